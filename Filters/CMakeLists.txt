@@ -1,0 +1,11 @@
+# The VTK-free algorithm lives in Core/ (a static library the C++ tests link directly); the
+# VTK class converts, calls it and attaches results.
+file(GLOB _tc_filters_core CONFIGURE_DEPENDS "${CMAKE_CURRENT_SOURCE_DIR}/Core/*.cxx")
+add_library(TetraCastFiltersCore STATIC ${_tc_filters_core})
+target_include_directories(TetraCastFiltersCore PUBLIC "${CMAKE_CURRENT_SOURCE_DIR}/Core")
+target_link_libraries(TetraCastFiltersCore PUBLIC TetGen::TetGen)
+
+vtk_module_add_module(TetraCast::Filters
+  CLASSES
+    vtkAdaptiveTetrahedralReduction)
+vtk_module_link(TetraCast::Filters PRIVATE TetraCastFiltersCore)

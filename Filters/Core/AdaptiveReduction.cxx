@@ -1,0 +1,681 @@
+// SPDX-License-Identifier: BSD-3-Clause
+/**
+ * Passes of ReduceVolume():
+ *  1. validate, find the finite range, normalise to [0,1] while building the VoxelSet (8 bytes
+ *     per finite voxel) ordered by the cells of the coarse Kuhn mesh;
+ *  2. greedy conforming bisection (TetraBisection) driven by the local best-fit error; with an
+ *     error target, alternate refinement with the global L2 fit until the fitted error (not just
+ *     the estimate) meets the target, warm-starting each fit from the previous one (new
+ *     midpoints get the average of their edge, i.e. the parent's interpolant);
+ *  3. optionally replace the mesh by TetGen's Delaunay tetrahedralization of the refinement's
+ *     vertices (an error-driven selection);
+ *  4. L2 fit (or sampling) of the vertex values, then one exact pass over all voxels for the
+ *     reported errors (L2 and sampled), per-cell errors, omission of empty cells, output.
+ */
+#include "AdaptiveReduction.h"
+
+#include "L2Fit.h"
+#include "ReductionInternal.h"
+#include "TetGenMesher.h"
+#include "TetraBisection.h"
+
+#include <algorithm>
+#include <cmath>
+#include <limits>
+#include <sstream>
+
+namespace tetracast
+{
+namespace
+{
+using namespace detail;
+
+int BitsFor(int n)
+{
+  int b = 0;
+  while (b < 31 && (1u << b) < static_cast<unsigned>(n))
+  {
+    ++b;
+  }
+  return b;
+}
+
+/// Trilinear sample of the normalised data at index-space point x, ignoring non-finite corners
+/// (weights renormalised). Returns NaN if no corner with non-zero weight is finite.
+double SampleTrilinear(const VolumeGrid& g, const double* x, double fmin, double invRange)
+{
+  int i0[3];
+  double t[3];
+  for (int a = 0; a < 3; ++a)
+  {
+    const double c = std::min(std::max(x[a], 0.0), static_cast<double>(g.Dims[a] - 1));
+    i0[a] = std::min(static_cast<int>(c), g.Dims[a] - 2);
+    t[a] = c - i0[a];
+  }
+  double s = 0.0;
+  double w = 0.0;
+  for (int c = 0; c < 8; ++c)
+  {
+    const int di = c & 1, dj = (c >> 1) & 1, dk = (c >> 2) & 1;
+    const double wc = (di ? t[0] : 1.0 - t[0]) * (dj ? t[1] : 1.0 - t[1]) * (dk ? t[2] : 1.0 - t[2]);
+    const std::size_t id = static_cast<std::size_t>(i0[0] + di) +
+      static_cast<std::size_t>(g.Dims[0]) *
+        (static_cast<std::size_t>(i0[1] + dj) + static_cast<std::size_t>(g.Dims[1]) * (i0[2] + dk));
+    const float v = g.Values[id];
+    if (wc > 0.0 && std::isfinite(v))
+    {
+      s += wc * (static_cast<double>(v) - fmin) * invRange;
+      w += wc;
+    }
+  }
+  return w > 0.0 ? s / w : std::numeric_limits<double>::quiet_NaN();
+}
+
+/// Sampled vertex values; vertices whose corners are all non-finite take @a fallback (the L2
+/// value, or 0 = the data minimum when there is none).
+void SampleVertices(const VolumeGrid& g, const LeafMesh& mesh, double fmin, double invRange,
+  const std::vector<double>* fallback, const ParallelFor& pf, std::vector<double>& s)
+{
+  const std::int64_t nv = static_cast<std::int64_t>(mesh.X.size() / 3);
+  s.resize(nv);
+  RunFor(pf, nv, 1024, [&](std::int64_t b, std::int64_t e) {
+    for (std::int64_t v = b; v < e; ++v)
+    {
+      double val = SampleTrilinear(g, &mesh.X[3 * v], fmin, invRange);
+      if (!std::isfinite(val))
+      {
+        val = fallback && v < static_cast<std::int64_t>(fallback->size()) ? (*fallback)[v] : 0.0;
+      }
+      s[v] = val;
+    }
+  });
+}
+
+struct FitOutcome
+{
+  std::vector<double> U;       ///< L2 values (empty if not computed)
+  std::vector<double> Sampled; ///< sampled values
+  int Iterations = 0;
+  bool Aborted = false;
+};
+
+/// Vertex values for @a mesh by the requested method; @a warm is the start of CG.
+void FitMesh(const VolumeGrid& g, const LeafMesh& mesh, FitMethod method, double fmin,
+  double invRange, const std::vector<double>* warm, const ParallelFor& pf, Monitor& mon,
+  std::vector<double>& em, std::vector<double>& eb, std::vector<double>& ec, FitOutcome& out)
+{
+  ComputeElementSystems(mesh, pf, em, eb, ec);
+  SampleVertices(g, mesh, fmin, invRange, nullptr, pf, out.Sampled);
+  if (method == FitMethod::LeastSquares)
+  {
+    out.U = (warm && warm->size() == out.Sampled.size()) ? *warm : out.Sampled;
+    const FitStats st = SolveL2(mesh, em, eb, pf, &mon, out.U);
+    out.Iterations = st.Iterations;
+    out.Aborted = st.Aborted;
+    // Fallback for vertices no finite voxel reaches in the sampling.
+    for (std::size_t v = 0; v < out.Sampled.size(); ++v)
+    {
+      if (!std::isfinite(SampleTrilinear(g, &mesh.X[3 * v], fmin, invRange)))
+      {
+        out.Sampled[v] = out.U[v];
+      }
+    }
+  }
+}
+
+double MeshSSE(const LeafMesh& mesh, const std::vector<double>& em, const std::vector<double>& eb,
+  const std::vector<double>& ec, const std::vector<double>& u, const ParallelFor& pf)
+{
+  return DeterministicSum(pf, mesh.NumberOfTets(), [&](std::int64_t t) {
+    double ut[4];
+    for (int i = 0; i < 4; ++i)
+    {
+      ut[i] = u[mesh.Tets[4 * t + i]];
+    }
+    return CellSSE(&em[10 * t], &eb[4 * t], ec[t], ut);
+  });
+}
+
+void Append(std::string& w, const std::string& s)
+{
+  if (!w.empty())
+  {
+    w += " ";
+  }
+  w += s;
+}
+} // namespace
+
+//------------------------------------------------------------------------------------------------
+bool ReduceVolume(const VolumeGrid& grid, const ReductionOptions& options,
+  ReductionResult& result, std::string& error)
+{
+  result = ReductionResult();
+  error.clear();
+  Monitor mon(options);
+
+  // --- Validation --------------------------------------------------------------------------
+  const int* d = grid.Dims;
+  if (!grid.Values || d[0] <= 0 || d[1] <= 0 || d[2] <= 0)
+  {
+    error = "the input image is empty (no samples)";
+    return false;
+  }
+  if (d[0] < 2 || d[1] < 2 || d[2] < 2)
+  {
+    // A tetrahedral mesh needs a box of positive volume; a 1-sample-thick (2-D) image has none.
+    std::ostringstream os;
+    os << "the image is " << d[0] << " x " << d[1] << " x " << d[2]
+       << " samples: the reduction needs at least 2 samples along every axis (a 3-D volume)";
+    error = os.str();
+    return false;
+  }
+  for (int a = 0; a < 3; ++a)
+  {
+    if (!(grid.Spacing[a] > 0.0) || !std::isfinite(grid.Spacing[a]))
+    {
+      error = "the image spacing must be positive and finite along every axis";
+      return false;
+    }
+    if (!std::isfinite(grid.Origin[a]))
+    {
+      error = "the image origin must be finite";
+      return false;
+    }
+  }
+  if (options.TargetNumberOfTetrahedra < 0)
+  {
+    error = "TargetNumberOfTetrahedra must not be negative (0 disables it)";
+    return false;
+  }
+  if (!(options.TargetRelativeError >= 0.0) || !std::isfinite(options.TargetRelativeError))
+  {
+    error = "TargetRelativeError must be a finite non-negative number (0 disables it)";
+    return false;
+  }
+  if (options.MaximumLevel < 0)
+  {
+    error = "MaximumLevel must not be negative";
+    return false;
+  }
+  if (options.OmitEmptyCells &&
+    (!(options.KeepRange[0] <= options.KeepRange[1]) || std::isnan(options.KeepRange[0]) ||
+      std::isnan(options.KeepRange[1])))
+  {
+    error = "OmitEmptyCells needs KeepRange[0] <= KeepRange[1]";
+    return false;
+  }
+  const int bx = BitsFor(d[0]), by = BitsFor(d[1]), bz = BitsFor(d[2]);
+  if (bx + by + bz > 32)
+  {
+    error = "the image is too large for the reduction core (more than 2^32 voxel positions)";
+    return false;
+  }
+
+  // --- Range of the finite data -----------------------------------------------------------------
+  const std::size_t nvox = static_cast<std::size_t>(d[0]) * d[1] * d[2];
+  double fmin = std::numeric_limits<double>::max();
+  double fmax = -std::numeric_limits<double>::max();
+  std::size_t nfinite = 0;
+  for (std::size_t i = 0; i < nvox; ++i)
+  {
+    const float v = grid.Values[i];
+    if (std::isfinite(v))
+    {
+      fmin = std::min(fmin, static_cast<double>(v));
+      fmax = std::max(fmax, static_cast<double>(v));
+      ++nfinite;
+    }
+  }
+  if (nfinite == 0)
+  {
+    error = "the image has no finite values (all NaN/Inf)";
+    return false;
+  }
+  result.DataRange[0] = fmin;
+  result.DataRange[1] = fmax;
+  result.NumberOfFiniteVoxels = static_cast<std::int64_t>(nfinite);
+  // Work in [0,1]: no overflow for huge ranges, and relative errors are plain RMS values. A
+  // constant image keeps range 0 (everything is exactly 0, no division by zero anywhere).
+  const double range = fmax - fmin;
+  const double invRange = range > 0.0 ? 1.0 / range : 0.0;
+  if (nfinite < nvox)
+  {
+    Append(result.Warning, "Ignored " + std::to_string(nvox - nfinite) + " NaN/Inf voxels.");
+  }
+
+  std::int64_t targetN = options.TargetNumberOfTetrahedra;
+  double targetE = options.TargetRelativeError;
+  if (targetN == 0 && targetE == 0.0)
+  {
+    targetE = 0.01;
+    Append(result.Warning,
+      "Neither TargetNumberOfTetrahedra nor TargetRelativeError set: using a target relative "
+      "RMS error of 0.01.");
+  }
+  result.EffectiveTargetRelativeError = targetE;
+  mon.Progress(0.0);
+
+  // --- Coarse mesh: blocks about cubic in world space, 2 along the longest axis ---------------
+  int nb[3];
+  {
+    double ext[3];
+    for (int a = 0; a < 3; ++a)
+    {
+      ext[a] = (d[a] - 1) * grid.Spacing[a];
+    }
+    const double emax = std::max(ext[0], std::max(ext[1], ext[2]));
+    for (int a = 0; a < 3; ++a)
+    {
+      const long n = std::lround(2.0 * ext[a] / emax);
+      nb[a] = static_cast<int>(std::max(1L, std::min<long>(n, d[a] - 1)));
+    }
+  }
+  VoxelSet vox;
+  vox.Dims[0] = d[0];
+  vox.Dims[1] = d[1];
+  vox.Dims[2] = d[2];
+  vox.ShiftY = bx;
+  vox.ShiftZ = bx + by;
+  vox.MaskX = bx > 0 ? (1u << bx) - 1u : 0u;
+  vox.MaskY = by > 0 ? (1u << by) - 1u : 0u;
+  BisectionMesh mesh;
+  if (!mesh.Build(grid, nb, fmin, invRange, vox, options.For))
+  {
+    error = "the image has no finite values";
+    return false;
+  }
+  result.CoarseNumberOfTetrahedra = mesh.NumberOfCells();
+  mon.Progress(0.1);
+  if (mon.Aborted())
+  {
+    result = ReductionResult();
+    result.Aborted = true;
+    return true;
+  }
+
+  // Finest useful level: a level-L cell has 1/2^L of the coarse cell's volume; below one voxel
+  // per cell the voxels no longer determine the linear function.
+  int maxLevel = options.MaximumLevel;
+  {
+    const double v0 = static_cast<double>(d[0] - 1) / nb[0] * (d[1] - 1) / nb[1] * (d[2] - 1) /
+      nb[2] / 6.0;
+    const int voxLevel = v0 >= 1.0 ? static_cast<int>(std::floor(std::log2(v0))) : 0;
+    maxLevel = std::min(std::min(maxLevel, voxLevel), 36);
+  }
+  result.MaximumUsefulLevel = maxLevel;
+
+  // --- Refinement ---------------------------------------------------------------------------
+  BisectionMesh::Control ctl;
+  ctl.MaxLevel = maxLevel;
+  ctl.OmitEmpty = options.OmitEmptyCells;
+  if (options.OmitEmptyCells)
+  {
+    // Normalised keep range (widened by a float ulp so that boundary values stay kept).
+    const double lo = range > 0.0 ? (options.KeepRange[0] - fmin) * invRange
+                                  : (options.KeepRange[0] <= fmin ? -1.0 : 2.0);
+    const double hi = range > 0.0 ? (options.KeepRange[1] - fmin) * invRange
+                                  : (options.KeepRange[1] >= fmin ? 2.0 : -1.0);
+    ctl.KeepLo = static_cast<float>(std::max(-2.0, std::min(3.0, lo))) - 1e-6f;
+    ctl.KeepHi = static_cast<float>(std::max(-2.0, std::min(3.0, hi))) + 1e-6f;
+  }
+  ctl.Mon = &mon;
+  ctl.Progress0 = 0.1;
+  ctl.Progress1 = 0.7;
+  if (targetN > 0 && targetN <= mesh.NumberOfCells())
+  {
+    if (targetN < mesh.NumberOfCells())
+    {
+      Append(result.Warning,
+        "TargetNumberOfTetrahedra " + std::to_string(targetN) + " is below the " +
+          std::to_string(mesh.NumberOfCells()) + " cells of the coarse mesh: returning the coarse mesh.");
+    }
+    ctl.MaxTets = mesh.NumberOfCells();
+  }
+  else
+  {
+    ctl.MaxTets = targetN;
+  }
+  const double thetaSSE = targetE * targetE * static_cast<double>(nfinite);
+
+  std::vector<double> em, eb, ec;
+  FitOutcome fit;
+  LeafMesh leaves;
+  bool fitCurrent = false; // fit matches the current mesh
+  BisectionMesh::Stop stop = BisectionMesh::Stop::Exhausted;
+  // The local estimate is a lower bound of the fitted error; start by aiming at half the target
+  // and tighten by the observed ratio.
+  double factor = 0.5;
+  for (int pass = 0; pass < 12; ++pass)
+  {
+    ctl.StopSSE = targetE > 0.0 ? factor * thetaSSE : -1.0;
+    stop = mesh.Refine(ctl);
+    if (stop == BisectionMesh::Stop::Aborted)
+    {
+      break;
+    }
+    if (stop == BisectionMesh::Stop::Failed || !mesh.Consistent())
+    {
+      error = "internal error: the bisection lost conformity";
+      return false;
+    }
+    fitCurrent = false;
+    if (targetE <= 0.0 || stop != BisectionMesh::Stop::Error)
+    {
+      break;
+    }
+    // Check the target with the actual fitted function (from the element systems: no voxel
+    // pass needed).
+    mesh.Export(leaves);
+    const std::vector<double>* warm = pass > 0 ? &mesh.Value : nullptr;
+    FitMesh(grid, leaves, options.Fit, fmin, invRange, warm, options.For, mon, em, eb, ec, fit);
+    if (fit.Aborted)
+    {
+      stop = BisectionMesh::Stop::Aborted;
+      break;
+    }
+    const std::vector<double>& uu = options.Fit == FitMethod::LeastSquares ? fit.U : fit.Sampled;
+    fitCurrent = true;
+    mesh.Value = uu;
+    double sse = MeshSSE(leaves, em, eb, ec, uu, options.For);
+    if (options.OmitEmptyCells)
+    {
+      // Only the kept region counts: subtract the cells that will be dropped (by voxel data).
+      sse -= DeterministicSum(options.For, leaves.NumberOfTets(), [&](std::int64_t t) {
+        const Moments& m = leaves.Mom[t];
+        if (!(m.FMax < ctl.KeepLo || m.FMin > ctl.KeepHi))
+        {
+          return 0.0;
+        }
+        double ut[4];
+        for (int i = 0; i < 4; ++i)
+        {
+          ut[i] = uu[leaves.Tets[4 * t + i]];
+        }
+        return CellSSE(&em[10 * t], &eb[4 * t], ec[t], ut);
+      });
+    }
+    if (sse <= thetaSSE)
+    {
+      break;
+    }
+    factor *= std::max(0.05, 0.9 * thetaSSE / sse);
+  }
+  if (stop == BisectionMesh::Stop::Aborted)
+  {
+    result = ReductionResult();
+    result.Aborted = true;
+    return true;
+  }
+  if (stop == BisectionMesh::Stop::Exhausted)
+  {
+    const bool countMissed = targetN > 0 && mesh.NumberOfCells() < targetN;
+    const bool errorMissed = targetE > 0.0;
+    if (countMissed || errorMissed)
+    {
+      std::ostringstream os;
+      os << "Refinement stopped with " << mesh.NumberOfCells() << " cells before reaching the "
+         << (countMissed ? "target number of tetrahedra" : "target error")
+         << ": every remaining cell is at the finest useful level (" << maxLevel
+         << (maxLevel == options.MaximumLevel ? ", MaximumLevel" : ", limited by the voxel size")
+         << ") or already fits its voxels exactly.";
+      Append(result.Warning, os.str());
+    }
+  }
+  mon.Progress(0.7);
+
+  // --- Final mesh ---------------------------------------------------------------------------
+  if (!fitCurrent)
+  {
+    mesh.Export(leaves);
+  }
+  const bool haveWarm = fitCurrent || !fit.U.empty();
+  std::vector<double> warmValues = mesh.Value;
+  int levels = mesh.DeepestLevel();
+  if (options.Strategy == MeshStrategy::TetGenDelaunay)
+  {
+    // Error-driven vertex set: the bisection's vertices in creation order. Delaunay meshes of
+    // these points have a slightly different cell count per vertex than the bisection; adjust the
+    // prefix (or refine further) so the count lands near the target.
+    const double spacing[3] = { grid.Spacing[0], grid.Spacing[1], grid.Spacing[2] };
+    std::size_t count = mesh.Value.size();
+    LeafMesh tg;
+    std::vector<std::int32_t> nbrs;
+    for (int attempt = 0; attempt < 4; ++attempt)
+    {
+      if (!TetGenDelaunay(mesh.X, count, spacing, tg, nbrs, error))
+      {
+        return false;
+      }
+      const std::int64_t nt = tg.NumberOfTets();
+      if (targetN <= 0 || std::llabs(nt - targetN) <= targetN / 50 || mon.Aborted())
+      {
+        break;
+      }
+      const double ratio = static_cast<double>(targetN) / static_cast<double>(nt);
+      std::size_t want = static_cast<std::size_t>(std::llround(count * ratio));
+      if (want > mesh.Value.size())
+      {
+        // Need more vertices than the bisection made: continue its greedy refinement.
+        BisectionMesh::Control more = ctl;
+        more.StopSSE = -1.0;
+        more.MaxTets = static_cast<std::int64_t>(mesh.NumberOfCells() * ratio * 1.02);
+        more.Mon = &mon;
+        if (mesh.Refine(more) == BisectionMesh::Stop::Aborted)
+        {
+          break;
+        }
+        want = std::min(want, mesh.Value.size());
+      }
+      want = std::max<std::size_t>(want, 8);
+      if (want == count)
+      {
+        break;
+      }
+      count = want;
+    }
+    if (mon.Aborted())
+    {
+      result = ReductionResult();
+      result.Aborted = true;
+      return true;
+    }
+    if (!AssignVoxels(tg, nbrs, vox, options.For, &mon))
+    {
+      result = ReductionResult();
+      result.Aborted = true;
+      return true;
+    }
+    warmValues.assign(mesh.Value.begin(), mesh.Value.begin() + std::min(count, mesh.Value.size()));
+    warmValues.resize(tg.X.size() / 3, 0.0);
+    leaves = std::move(tg);
+    fitCurrent = false;
+  }
+
+  if (!fitCurrent)
+  {
+    FitMesh(grid, leaves, options.Fit, fmin, invRange, haveWarm ? &warmValues : nullptr,
+      options.For, mon, em, eb, ec, fit);
+    if (fit.Aborted || mon.Aborted())
+    {
+      result = ReductionResult();
+      result.Aborted = true;
+      return true;
+    }
+  }
+  else if (options.Fit == FitMethod::LeastSquares)
+  {
+    fit.U = mesh.Value; // unchanged since the last check
+  }
+  mon.Progress(0.9);
+  const std::vector<double>& u = options.Fit == FitMethod::LeastSquares ? fit.U : fit.Sampled;
+  const bool haveL2 = options.Fit == FitMethod::LeastSquares;
+
+  // --- Exact errors over all voxels, per cell -----------------------------------------------
+  const std::int64_t nt = leaves.NumberOfTets();
+  std::vector<double> cellSSE(nt, 0.0), cellMax(nt, 0.0), cellSSES(nt, 0.0), cellSSEL2(nt, 0.0);
+  RunFor(options.For, nt, 64, [&](std::int64_t b, std::int64_t e) {
+    for (std::int64_t t = b; t < e; ++t)
+    {
+      const double* P[4];
+      double ut[4], st[4];
+      for (int i = 0; i < 4; ++i)
+      {
+        const std::int32_t v = leaves.Tets[4 * t + i];
+        P[i] = &leaves.X[3 * static_cast<std::size_t>(v)];
+        ut[i] = u[v];
+        st[i] = fit.Sampled[v];
+      }
+      double R[12];
+      BarycentricMap(P, R);
+      double sse = 0.0, ses = 0.0, mx = 0.0;
+      for (std::uint32_t q = leaves.Begin[t]; q < leaves.End[t]; ++q)
+      {
+        int x, y, z;
+        vox.Decode(vox.Pos[q], x, y, z);
+        const double qx = x - R[9], qy = y - R[10], qz = z - R[11];
+        const double l1 = R[0] * qx + R[1] * qy + R[2] * qz;
+        const double l2 = R[3] * qx + R[4] * qy + R[5] * qz;
+        const double l3 = R[6] * qx + R[7] * qy + R[8] * qz;
+        const double l0 = 1.0 - l1 - l2 - l3;
+        const double f = vox.Val[q];
+        const double eu = l0 * ut[0] + l1 * ut[1] + l2 * ut[2] + l3 * ut[3] - f;
+        const double es = l0 * st[0] + l1 * st[1] + l2 * st[2] + l3 * st[3] - f;
+        sse += eu * eu;
+        ses += es * es;
+        mx = std::max(mx, std::fabs(eu));
+      }
+      cellSSE[t] = sse;
+      cellSSES[t] = ses;
+      cellMax[t] = mx;
+    }
+  });
+  mon.Progress(0.95);
+
+  // --- Omit empty cells ------------------------------------------------------------------------
+  std::vector<char> keep(nt, 1);
+  if (options.OmitEmptyCells)
+  {
+    const double lo = options.KeepRange[0], hi = options.KeepRange[1];
+    for (std::int64_t t = 0; t < nt; ++t)
+    {
+      const Moments& m = leaves.Mom[t];
+      const bool hasVox = leaves.End[t] > leaves.Begin[t];
+      const double vmin = hasVox ? fmin + m.FMin * range : std::numeric_limits<double>::max();
+      const double vmax = hasVox ? fmin + m.FMax * range : -std::numeric_limits<double>::max();
+      double umin = vmin, umax = vmax;
+      for (int i = 0; i < 4; ++i)
+      {
+        const double uv = fmin + u[leaves.Tets[4 * t + i]] * range;
+        umin = std::min(umin, uv);
+        umax = std::max(umax, uv);
+      }
+      if (umax < lo || umin > hi)
+      {
+        keep[t] = 0;
+      }
+    }
+  }
+
+  // --- Output ---------------------------------------------------------------------------------
+  const std::int64_t nv = static_cast<std::int64_t>(leaves.X.size() / 3);
+  std::vector<std::int64_t> newId(nv, -1);
+  for (std::int64_t t = 0; t < nt; ++t)
+  {
+    if (keep[t])
+    {
+      for (int i = 0; i < 4; ++i)
+      {
+        newId[leaves.Tets[4 * t + i]] = 0;
+      }
+    }
+  }
+  std::int64_t nOut = 0;
+  for (std::int64_t v = 0; v < nv; ++v)
+  {
+    if (newId[v] == 0)
+    {
+      newId[v] = nOut++;
+    }
+  }
+  result.Points.resize(3 * nOut);
+  result.PointValues.resize(nOut);
+  const double flo = -static_cast<double>(std::numeric_limits<float>::max());
+  const double fhi = static_cast<double>(std::numeric_limits<float>::max());
+  for (std::int64_t v = 0; v < nv; ++v)
+  {
+    if (newId[v] >= 0)
+    {
+      const std::int64_t o = newId[v];
+      for (int a = 0; a < 3; ++a)
+      {
+        result.Points[3 * o + a] = grid.Origin[a] + grid.Spacing[a] * leaves.X[3 * v + a];
+      }
+      const double val = fmin + u[v] * range;
+      result.PointValues[o] = static_cast<float>(std::min(fhi, std::max(flo, val)));
+    }
+  }
+  double sse = 0.0, ses = 0.0, mx = 0.0, nKept = 0.0;
+  levels = 0;
+  for (std::int64_t t = 0; t < nt; ++t)
+  {
+    if (!keep[t])
+    {
+      continue;
+    }
+    std::int64_t v[4];
+    for (int i = 0; i < 4; ++i)
+    {
+      v[i] = newId[leaves.Tets[4 * t + i]];
+    }
+    // Positive orientation in world space (spacing is positive, so index space has the same
+    // sign); Maubach's children alternate orientation, TetGen's are fixed already.
+    const double* P[4];
+    for (int i = 0; i < 4; ++i)
+    {
+      P[i] = &leaves.X[3 * static_cast<std::size_t>(leaves.Tets[4 * t + i])];
+    }
+    const double a[3] = { P[1][0] - P[0][0], P[1][1] - P[0][1], P[1][2] - P[0][2] };
+    const double b[3] = { P[2][0] - P[0][0], P[2][1] - P[0][1], P[2][2] - P[0][2] };
+    const double c[3] = { P[3][0] - P[0][0], P[3][1] - P[0][1], P[3][2] - P[0][2] };
+    const double det = a[0] * (b[1] * c[2] - b[2] * c[1]) - a[1] * (b[0] * c[2] - b[2] * c[0]) +
+      a[2] * (b[0] * c[1] - b[1] * c[0]);
+    if (det < 0.0)
+    {
+      std::swap(v[2], v[3]);
+    }
+    for (int i = 0; i < 4; ++i)
+    {
+      result.Tets.push_back(v[i]);
+    }
+    result.CellLevel.push_back(leaves.Level[t]);
+    levels = std::max(levels, leaves.Level[t]);
+    const double n = static_cast<double>(leaves.End[t] - leaves.Begin[t]);
+    result.CellError.push_back(
+      n > 0.0 ? static_cast<float>(std::sqrt(cellSSE[t] / n) * range) : 0.0f);
+    sse += cellSSE[t];
+    ses += cellSSES[t];
+    mx = std::max(mx, cellMax[t]);
+    nKept += n;
+  }
+  result.NumberOfFiniteVoxels = static_cast<std::int64_t>(nKept);
+  const double denom = nKept > 0.0 ? nKept : 1.0;
+  result.RelativeRmsError = range > 0.0 ? std::sqrt(sse / denom) : 0.0;
+  result.RelativeMaxError = range > 0.0 ? mx : 0.0;
+  result.SamplingRelativeRmsError = range > 0.0 ? std::sqrt(ses / denom) : 0.0;
+  result.L2RelativeRmsError = haveL2 ? result.RelativeRmsError : 0.0;
+  result.Levels = options.Strategy == MeshStrategy::TetGenDelaunay ? mesh.DeepestLevel() : levels;
+  result.FitIterations = fit.Iterations;
+  if (targetE > 0.0 && result.RelativeRmsError > targetE * 1.0001 &&
+    stop == BisectionMesh::Stop::Error)
+  {
+    std::ostringstream os;
+    os << "Reached relative RMS error " << result.RelativeRmsError << " above the target "
+       << targetE << ".";
+    Append(result.Warning, os.str());
+  }
+  mon.Progress(1.0);
+  return true;
+}
+
+} // namespace tetracast

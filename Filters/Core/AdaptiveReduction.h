@@ -1,0 +1,106 @@
+// SPDX-License-Identifier: BSD-3-Clause
+/**
+ * @file AdaptiveReduction.h
+ * @brief VTK-free core of vtkAdaptiveTetrahedralReduction.
+ *
+ * Turns a regular volume into an adaptively refined, conforming tetrahedral mesh whose vertex
+ * values are the least-squares (L2) best piecewise-linear approximation of the voxel data
+ * (Lürig, Grosso, Ertl, "Implicit Adaptive Volume Ray-Casting", section 1, after [GLE96]).
+ *
+ * The VTK class converts the input array to float, fills VolumeGrid, calls ReduceVolume() and
+ * wraps the result into a vtkUnstructuredGrid. Nothing here includes a VTK header.
+ */
+#ifndef tetracast_AdaptiveReduction_h
+#define tetracast_AdaptiveReduction_h
+
+#include <cstdint>
+#include <functional>
+#include <string>
+#include <vector>
+
+namespace tetracast
+{
+
+/// A regular grid of samples, x fastest. Values may hold NaN/Inf (see ReduceVolume()).
+struct VolumeGrid
+{
+  int Dims[3] = { 0, 0, 0 };
+  double Origin[3] = { 0.0, 0.0, 0.0 };
+  double Spacing[3] = { 1.0, 1.0, 1.0 };
+  const float* Values = nullptr; // Dims[0]*Dims[1]*Dims[2] values
+};
+
+enum class MeshStrategy
+{
+  Bisection = 0,     ///< conforming newest-vertex bisection of a Kuhn subdivision of the box
+  TetGenDelaunay = 1 ///< error-driven vertex selection, then a TetGen tetrahedralization
+};
+
+enum class FitMethod
+{
+  LeastSquares = 0, ///< vertex values minimise the L2 error against the voxels
+  Sampling = 1      ///< vertex values are the data sampled (trilinearly) at the vertices
+};
+
+/// Runs body(begin, end) over [0, n) in chunks, possibly on several threads. The VTK layer
+/// passes a vtkSMPTools-backed implementation; the default runs serially. Results must not
+/// depend on how the range is split.
+using ParallelFor = std::function<void(
+  std::int64_t n, std::int64_t grain, const std::function<void(std::int64_t, std::int64_t)>& body)>;
+
+struct ReductionOptions
+{
+  std::int64_t TargetNumberOfTetrahedra = 0; ///< 0: not used
+  double TargetRelativeError = 0.0;          ///< RMS error / data range; 0: not used
+  int MaximumLevel = 30;                     ///< bisection levels below the coarse mesh
+  FitMethod Fit = FitMethod::LeastSquares;
+  MeshStrategy Strategy = MeshStrategy::Bisection;
+
+  /// Leave out cells where the data is empty: every voxel covered by the cell and every vertex
+  /// value lies outside [KeepRange[0], KeepRange[1]], all on the same side (below or above), so
+  /// the linear interpolant cannot cross the range inside the cell. Such regions are not refined.
+  bool OmitEmptyCells = false;
+  double KeepRange[2] = { 0.0, 0.0 };
+
+  ParallelFor For;                         ///< empty: serial
+  std::function<void(double)> Progress;    ///< fraction in [0,1]; may be empty
+  std::function<bool()> Abort;             ///< returns true to stop early; may be empty
+};
+
+struct ReductionResult
+{
+  std::vector<double> Points;        ///< 3 per vertex
+  std::vector<std::int64_t> Tets;    ///< 4 vertex ids per tetrahedron, positive orientation
+  std::vector<float> PointValues;    ///< fitted value per vertex
+  std::vector<int> CellLevel;        ///< refinement level per tetrahedron
+  std::vector<float> CellError;      ///< local RMS error per tetrahedron (data units)
+
+  double DataRange[2] = { 0.0, 0.0 }; ///< finite range of the input
+  double RelativeRmsError = 0.0;      ///< RMS over voxels / range, of the returned mesh
+  double RelativeMaxError = 0.0;      ///< max over voxels / range
+  double SamplingRelativeRmsError = 0.0; ///< same mesh, values sampled at vertices
+  int Levels = 0;                     ///< deepest refinement level reached
+  int FitIterations = 0;              ///< CG iterations of the last fit
+  bool Aborted = false;
+  std::string Warning;                ///< non-fatal remarks (e.g. target clamped)
+
+  // Additional diagnostics (all errors above are over the finite voxels of the returned cells;
+  // with OmitEmptyCells that is the kept region only).
+  std::int64_t CoarseNumberOfTetrahedra = 0; ///< cells of the Kuhn start mesh
+  std::int64_t NumberOfFiniteVoxels = 0;     ///< voxels the errors are measured over
+  double L2RelativeRmsError = 0.0;           ///< same mesh, L2-fitted values
+  double EffectiveTargetRelativeError = 0.0; ///< the error target used (default when none set)
+  int MaximumUsefulLevel = 0;                ///< level limit from MaximumLevel and voxel size
+};
+
+/**
+ * Reduce @a grid. Returns false and sets @a error for input that cannot give a mesh (no
+ * samples, not 3-D, conflicting options); never throws for bad data. NaN/Inf voxels are
+ * ignored by the fit and the error estimator.
+ */
+bool ReduceVolume(const VolumeGrid& grid, const ReductionOptions& options,
+  ReductionResult& result, std::string& error);
+
+} // namespace tetracast
+
+#endif

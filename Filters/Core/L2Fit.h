@@ -1,0 +1,52 @@
+// SPDX-License-Identifier: BSD-3-Clause
+/**
+ * @file L2Fit.h
+ * @brief Discrete L2 fit of a piecewise-linear function on a tetrahedral mesh to voxel data.
+ *
+ * Minimises sum over finite voxels (f_h(x_v) - f_v)^2 over the vertex values (the paper's
+ * "best approximation ... in the sense of the least squares approximation with the L2 norm",
+ * section 1, after [GLE96]). The normal equations A u = b have A = sum_T M_T with the element
+ * matrices M_T = sum_v lambda(x_v) lambda(x_v)^T, which follow exactly from the voxel moments of
+ * each cell (ElementSystem), so assembling never touches the voxels again.
+ *
+ * A vertex whose cells hold no voxel would make A singular; a tiny multiple of the graph
+ * Laplacian of the mesh edges (plus a tinier multiple of the identity) makes A SPD and gives such
+ * vertices the harmonic average of their neighbours, with a bias far below the data's precision
+ * elsewhere. The system is solved by Jacobi-preconditioned CG from a warm start.
+ */
+#ifndef tetracast_L2Fit_h
+#define tetracast_L2Fit_h
+
+#include "ReductionInternal.h"
+
+#include <cstdint>
+#include <vector>
+
+namespace tetracast
+{
+namespace detail
+{
+
+/// Element systems of all cells (10 + 4 + 1 doubles per cell). Degenerate cells get zeros.
+void ComputeElementSystems(const LeafMesh& mesh, const ParallelFor& pf, std::vector<double>& em,
+  std::vector<double>& eb, std::vector<double>& ec);
+
+struct FitStats
+{
+  int Iterations = 0;
+  double RelativeResidual = 0.0;
+  bool Aborted = false;
+};
+
+/// Solves for the vertex values @a u (in: warm start, out: fit). Returns the statistics.
+FitStats SolveL2(const LeafMesh& mesh, const std::vector<double>& em, const std::vector<double>& eb,
+  const ParallelFor& pf, Monitor* mon, std::vector<double>& u, double tol = 1e-7,
+  int maxIterations = 2000);
+
+/// Sum of squared errors of the vertex values u on cell t, from its element system.
+double CellSSE(const double* M, const double* B, double C, const double u[4]);
+
+} // namespace detail
+} // namespace tetracast
+
+#endif

@@ -1,0 +1,176 @@
+// SPDX-License-Identifier: BSD-3-Clause
+/**
+ * @file ReductionInternal.h
+ * @brief Private building blocks shared by the adaptive reduction core (not installed).
+ *
+ * - VoxelSet: the finite voxels as a structure of arrays (packed grid position + value
+ *   normalised to [0,1]), 8 bytes per voxel. Every mesh cell owns one contiguous range of it, so
+ *   refinement only ever partitions a cell's range in place (no per-level point location).
+ * - Moments: the 15 sums over a cell's voxels from which the element matrix of the L2 fit and the
+ *   local best-fit error follow exactly (the local linear basis is an affine function of x).
+ * - LeafMesh: the final cells as plain arrays, the common input of the fit and of the output.
+ * - Deterministic parallel helpers: fixed-size blocks reduced in a fixed order, so results do not
+ *   depend on how ParallelFor splits a range.
+ */
+#ifndef tetracast_ReductionInternal_h
+#define tetracast_ReductionInternal_h
+
+#include "AdaptiveReduction.h"
+
+#include <cstdint>
+#include <functional>
+#include <vector>
+
+namespace tetracast
+{
+namespace detail
+{
+
+/// Finite voxels, partitioned by cell. Positions are in voxel index space: voxel (i,j,k) sits at
+/// the point (i,j,k); the mesh lives in the same space and is mapped to world coordinates at the
+/// very end (origin + spacing * x), which keeps all geometric predicates scale free.
+struct VoxelSet
+{
+  int Dims[3] = { 0, 0, 0 };
+  int ShiftY = 0, ShiftZ = 0;
+  std::uint32_t MaskX = 0, MaskY = 0;
+  std::vector<std::uint32_t> Pos; ///< packed i | j << ShiftY | k << ShiftZ
+  std::vector<float> Val;         ///< (f - min) / range, in [0,1]
+
+  void Decode(std::uint32_t p, int& i, int& j, int& k) const
+  {
+    i = static_cast<int>(p & this->MaskX);
+    j = static_cast<int>((p >> this->ShiftY) & this->MaskY);
+    k = static_cast<int>(p >> this->ShiftZ);
+  }
+};
+
+/// Sums over the voxels of one cell, coordinates relative to the cell's vertex 0 (which keeps
+/// the second moments small and the cancellation in the centred forms harmless).
+struct Moments
+{
+  double N = 0.0;
+  double S[3] = { 0.0, 0.0, 0.0 };
+  double Sxx[6] = { 0.0, 0.0, 0.0, 0.0, 0.0, 0.0 }; ///< xx xy xz yy yz zz
+  double F = 0.0;
+  double FX[3] = { 0.0, 0.0, 0.0 };
+  double FF = 0.0;
+  float FMin = 1e30f;
+  float FMax = -1e30f;
+
+  void Add(double x, double y, double z, double f)
+  {
+    this->N += 1.0;
+    this->S[0] += x;
+    this->S[1] += y;
+    this->S[2] += z;
+    this->Sxx[0] += x * x;
+    this->Sxx[1] += x * y;
+    this->Sxx[2] += x * z;
+    this->Sxx[3] += y * y;
+    this->Sxx[4] += y * z;
+    this->Sxx[5] += z * z;
+    this->F += f;
+    this->FX[0] += f * x;
+    this->FX[1] += f * y;
+    this->FX[2] += f * z;
+    this->FF += f * f;
+  }
+
+  Moments& operator+=(const Moments& o)
+  {
+    this->N += o.N;
+    for (int a = 0; a < 3; ++a)
+    {
+      this->S[a] += o.S[a];
+      this->FX[a] += o.FX[a];
+    }
+    for (int a = 0; a < 6; ++a)
+    {
+      this->Sxx[a] += o.Sxx[a];
+    }
+    this->F += o.F;
+    this->FF += o.FF;
+    this->FMin = this->FMin < o.FMin ? this->FMin : o.FMin;
+    this->FMax = this->FMax > o.FMax ? this->FMax : o.FMax;
+    return *this;
+  }
+};
+
+/// Sum of squared errors of the best linear function on the cell alone (discontinuous local L2
+/// projection), from the centred moments: q - r^T C^-1 r. This is the local best-approximation
+/// error e(T) of adaptive tree approximation (Binev/DeVore): it is a lower bound of the error of
+/// any continuous fit on T and equivalent to it for shape-regular meshes, and it needs no global
+/// solve, so greedy refinement can use it after every single bisection.
+double LocalBestFitSSE(const Moments& m);
+
+/// Element system of the L2 fit on one cell: M = sum lambda lambda^T (packed upper 4x4:
+/// 00 01 02 03 11 12 13 22 23 33), B = sum f lambda, C = sum f^2, where lambda are the barycentric
+/// coordinates of the voxels. P holds the 4 vertex positions (index space); the moments are
+/// relative to P[0]. Returns false for a degenerate cell.
+bool ElementSystem(const Moments& m, const double* const P[4], double M[10], double B[4], double& C);
+
+/// Affine barycentric map of a cell: lambda_(1..3) = R[0..8] (x - R[9..11]) (row major),
+/// lambda_0 = 1 - lambda_1 - lambda_2 - lambda_3. Returns false (R zero) for a degenerate cell.
+bool BarycentricMap(const double* const P[4], double R[12]);
+
+/// The mesh handed to the fit and the output: vertices in index space, 4 ids per cell, each
+/// cell's voxel range in the VoxelSet and its moments.
+struct LeafMesh
+{
+  std::vector<double> X;
+  std::vector<std::int32_t> Tets;
+  std::vector<std::uint32_t> Begin, End;
+  std::vector<Moments> Mom;
+  std::vector<int> Level;
+  std::int64_t NumberOfTets() const { return static_cast<std::int64_t>(this->Tets.size() / 4); }
+};
+
+/// Runs body over [0,n) through the seam (serially when it is empty).
+void RunFor(const ParallelFor& pf, std::int64_t n, std::int64_t grain,
+  const std::function<void(std::int64_t, std::int64_t)>& body);
+
+/// Deterministic sum of term(i) over [0,n): fixed blocks of DetBlock items summed serially, block
+/// results combined in block order, independent of the seam's split.
+constexpr std::int64_t DetBlock = 2048;
+double DeterministicSum(
+  const ParallelFor& pf, std::int64_t n, const std::function<double(std::int64_t)>& term);
+
+/// Monotone progress reporting and throttled abort checks.
+class Monitor
+{
+public:
+  Monitor(const ReductionOptions& o)
+    : Options(o)
+  {
+  }
+  void Progress(double f)
+  {
+    if (f > this->Last + 1e-3 || (f >= 1.0 && this->Last < 1.0))
+    {
+      this->Last = f > 1.0 ? 1.0 : f;
+      if (this->Options.Progress)
+      {
+        this->Options.Progress(this->Last);
+      }
+    }
+  }
+  bool Aborted()
+  {
+    if (!this->Flag && this->Options.Abort && this->Options.Abort())
+    {
+      this->Flag = true;
+    }
+    return this->Flag;
+  }
+  bool Flag = false;
+
+private:
+  const ReductionOptions& Options;
+  double Last = -1.0;
+};
+
+} // namespace detail
+} // namespace tetracast
+
+#endif

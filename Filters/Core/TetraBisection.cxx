@@ -1,0 +1,824 @@
+// SPDX-License-Identifier: BSD-3-Clause
+#include "TetraBisection.h"
+
+#include <algorithm>
+#include <cmath>
+#include <utility>
+
+namespace tetracast
+{
+namespace detail
+{
+
+namespace
+{
+constexpr std::uint32_t EmptyKey = 0xFFFFFFFFu;
+/// Lattice units per coarse block edge: every 3 bisection levels halve the Kuhn cube, so
+/// 2^LatticeBits keeps all midpoints exact for 3 * LatticeBits levels.
+constexpr int LatticeBits = 12;
+
+inline void Sort3(std::uint32_t& a, std::uint32_t& b, std::uint32_t& c)
+{
+  if (a > b)
+  {
+    std::swap(a, b);
+  }
+  if (b > c)
+  {
+    std::swap(b, c);
+  }
+  if (a > b)
+  {
+    std::swap(a, b);
+  }
+}
+
+/// The 4 faces of a cell as vertex triples (face i is opposite vertex i).
+inline void FaceOf(const std::int32_t* v, int i, std::uint32_t k[3])
+{
+  int n = 0;
+  for (int j = 0; j < 4; ++j)
+  {
+    if (j != i)
+    {
+      k[n++] = static_cast<std::uint32_t>(v[j]);
+    }
+  }
+  Sort3(k[0], k[1], k[2]);
+}
+} // namespace
+
+//------------------------------------------------------------------------------------------------
+// FaceTable: linear probing with backward-shift deletion (no tombstones, so the table does not
+// fill up with the faces of cells that were bisected long ago).
+std::uint64_t FaceTable::Hash(std::uint32_t a, std::uint32_t b, std::uint32_t c)
+{
+  std::uint64_t h = a * 0x9E3779B97F4A7C15ull;
+  h ^= (b + 0x632BE59BD9B4E019ull) * 0xC2B2AE3D27D4EB4Full;
+  h ^= (c + 0x85EBCA77C2B2AE63ull) * 0x165667B19E3779F9ull;
+  h ^= h >> 31;
+  h *= 0xD6E8FEB86659FD93ull;
+  h ^= h >> 32;
+  return h;
+}
+
+void FaceTable::Reserve(std::size_t faces)
+{
+  std::size_t cap = 64;
+  while (cap < 2 * faces)
+  {
+    cap *= 2;
+  }
+  if (cap <= this->Slots.size())
+  {
+    return;
+  }
+  std::vector<Slot> old;
+  old.swap(this->Slots);
+  Slot empty;
+  empty.K[0] = empty.K[1] = empty.K[2] = EmptyKey;
+  empty.T[0] = empty.T[1] = -1;
+  this->Slots.assign(cap, empty);
+  this->Mask = cap - 1;
+  for (const Slot& s : old)
+  {
+    if (s.K[0] != EmptyKey)
+    {
+      this->Slots[this->Find(s.K)] = s;
+    }
+  }
+}
+
+void FaceTable::Grow()
+{
+  this->Reserve(this->Slots.size());
+}
+
+std::size_t FaceTable::Find(const std::uint32_t k[3]) const
+{
+  std::size_t i = Hash(k[0], k[1], k[2]) & this->Mask;
+  while (true)
+  {
+    const Slot& s = this->Slots[i];
+    if (s.K[0] == EmptyKey || (s.K[0] == k[0] && s.K[1] == k[1] && s.K[2] == k[2]))
+    {
+      return i;
+    }
+    i = (i + 1) & this->Mask;
+  }
+}
+
+void FaceTable::Add(std::uint32_t a, std::uint32_t b, std::uint32_t c, std::int32_t t)
+{
+  if (2 * (this->Count + 1) > this->Slots.size())
+  {
+    this->Grow();
+  }
+  const std::uint32_t k[3] = { a, b, c };
+  Slot& s = this->Slots[this->Find(k)];
+  if (s.K[0] == EmptyKey)
+  {
+    s.K[0] = a;
+    s.K[1] = b;
+    s.K[2] = c;
+    s.T[0] = t;
+    s.T[1] = -1;
+    ++this->Count;
+  }
+  else if (s.T[0] < 0)
+  {
+    s.T[0] = t;
+  }
+  else if (s.T[1] < 0)
+  {
+    s.T[1] = t;
+  }
+  else
+  {
+    this->Consistent = false;
+  }
+}
+
+void FaceTable::Remove(std::uint32_t a, std::uint32_t b, std::uint32_t c, std::int32_t t)
+{
+  const std::uint32_t k[3] = { a, b, c };
+  std::size_t i = this->Find(k);
+  Slot& s = this->Slots[i];
+  if (s.K[0] == EmptyKey)
+  {
+    this->Consistent = false;
+    return;
+  }
+  if (s.T[0] == t)
+  {
+    s.T[0] = -1;
+  }
+  else if (s.T[1] == t)
+  {
+    s.T[1] = -1;
+  }
+  else
+  {
+    this->Consistent = false;
+  }
+  if (s.T[0] >= 0 || s.T[1] >= 0)
+  {
+    return;
+  }
+  // Backward-shift deletion.
+  --this->Count;
+  std::size_t j = i;
+  while (true)
+  {
+    j = (j + 1) & this->Mask;
+    if (this->Slots[j].K[0] == EmptyKey)
+    {
+      break;
+    }
+    const std::size_t home =
+      Hash(this->Slots[j].K[0], this->Slots[j].K[1], this->Slots[j].K[2]) & this->Mask;
+    const bool stays = (i <= j) ? (i < home && home <= j) : (i < home || home <= j);
+    if (!stays)
+    {
+      this->Slots[i] = this->Slots[j];
+      i = j;
+    }
+  }
+  this->Slots[i].K[0] = this->Slots[i].K[1] = this->Slots[i].K[2] = EmptyKey;
+  this->Slots[i].T[0] = this->Slots[i].T[1] = -1;
+}
+
+std::int32_t FaceTable::Other(std::uint32_t a, std::uint32_t b, std::uint32_t c, std::int32_t t) const
+{
+  Sort3(a, b, c);
+  const std::uint32_t k[3] = { a, b, c };
+  const Slot& s = this->Slots[this->Find(k)];
+  if (s.K[0] == EmptyKey)
+  {
+    return -1;
+  }
+  return s.T[0] == t ? s.T[1] : s.T[0];
+}
+
+//------------------------------------------------------------------------------------------------
+bool BisectionMesh::Build(const VolumeGrid& grid, const int nb[3], double fmin, double invRange,
+  VoxelSet& vox, const ParallelFor& pf)
+{
+  this->Vox = &vox;
+  const int* d = grid.Dims;
+  double h[3];
+  for (int a = 0; a < 3; ++a)
+  {
+    h[a] = static_cast<double>(d[a] - 1) / nb[a];
+    this->Scale[a] = h[a] / static_cast<double>(1 << LatticeBits);
+  }
+
+  // Vertices of the block grid.
+  const int nv[3] = { nb[0] + 1, nb[1] + 1, nb[2] + 1 };
+  const std::size_t nverts = static_cast<std::size_t>(nv[0]) * nv[1] * nv[2];
+  this->L.resize(3 * nverts);
+  this->X.resize(3 * nverts);
+  this->Value.assign(nverts, 0.0);
+  for (int k = 0; k < nv[2]; ++k)
+  {
+    for (int j = 0; j < nv[1]; ++j)
+    {
+      for (int i = 0; i < nv[0]; ++i)
+      {
+        const std::size_t id = i + static_cast<std::size_t>(nv[0]) * (j + nv[1] * k);
+        const int ijk[3] = { i, j, k };
+        for (int a = 0; a < 3; ++a)
+        {
+          this->L[3 * id + a] = ijk[a] << LatticeBits;
+          // The last layer is placed exactly on the box face.
+          this->X[3 * id + a] = ijk[a] == nb[a] ? static_cast<double>(d[a] - 1)
+                                                : this->L[3 * id + a] * this->Scale[a];
+        }
+      }
+    }
+  }
+
+  // 6 Kuhn cells per block: x0 = block corner 000, x_i = x_(i-1) + e_perm(i-1), x3 = corner 111.
+  static const int Perm[6][3] = { { 0, 1, 2 }, { 0, 2, 1 }, { 1, 0, 2 }, { 1, 2, 0 }, { 2, 0, 1 },
+    { 2, 1, 0 } };
+  const std::int64_t nblocks = static_cast<std::int64_t>(nb[0]) * nb[1] * nb[2];
+  this->Cells.clear();
+  this->Cells.resize(6 * nblocks);
+  for (std::int64_t b = 0; b < nblocks; ++b)
+  {
+    const int bi = static_cast<int>(b % nb[0]);
+    const int bj = static_cast<int>((b / nb[0]) % nb[1]);
+    const int bk = static_cast<int>(b / (static_cast<std::int64_t>(nb[0]) * nb[1]));
+    for (int p = 0; p < 6; ++p)
+    {
+      Cell& c = this->Cells[6 * b + p];
+      int cur[3] = { bi, bj, bk };
+      c.V[0] = static_cast<std::int32_t>(cur[0] + nv[0] * (cur[1] + nv[1] * cur[2]));
+      for (int s = 0; s < 3; ++s)
+      {
+        ++cur[Perm[p][s]];
+        c.V[s + 1] = static_cast<std::int32_t>(cur[0] + nv[0] * (cur[1] + nv[1] * cur[2]));
+      }
+      c.Tag = 3;
+      c.Level = 0;
+      c.Version = 0;
+      c.Begin = c.End = 0;
+      c.Est = 0.0;
+      c.Gain = 0.0;
+    }
+  }
+
+  // Voxel ownership: the Kuhn cell containing u (local block coordinates in [0,1]^3) is the one
+  // whose permutation sorts u in decreasing order; ties lie on shared faces, any choice is valid.
+  auto cellOf = [&](int i, int j, int k) -> std::int64_t {
+    const int ijk[3] = { i, j, k };
+    double u[3];
+    int blk[3];
+    for (int a = 0; a < 3; ++a)
+    {
+      const double t = ijk[a] / h[a];
+      blk[a] = std::min(nb[a] - 1, static_cast<int>(t));
+      u[a] = t - blk[a];
+    }
+    int o[3] = { 0, 1, 2 };
+    auto before = [&](int x, int y) { return u[x] > u[y] || (u[x] == u[y] && x < y); };
+    if (before(o[1], o[0]))
+    {
+      std::swap(o[0], o[1]);
+    }
+    if (before(o[2], o[1]))
+    {
+      std::swap(o[1], o[2]);
+    }
+    if (before(o[1], o[0]))
+    {
+      std::swap(o[0], o[1]);
+    }
+    const int pidx = o[0] * 2 + (o[1] > o[2] ? 1 : 0);
+    return 6 * (blk[0] + static_cast<std::int64_t>(nb[0]) * (blk[1] + nb[1] * blk[2])) + pidx;
+  };
+
+  // Two passes (count, fill) over the grid, serial to keep the order fixed; values are normalised
+  // once here so that all sums below work on [0,1] data regardless of the input's range.
+  std::vector<std::uint32_t> count(this->Cells.size() + 1, 0);
+  const float* f = grid.Values;
+  for (int k = 0; k < d[2]; ++k)
+  {
+    for (int j = 0; j < d[1]; ++j)
+    {
+      const float* row = f + static_cast<std::size_t>(d[0]) * (j + static_cast<std::size_t>(d[1]) * k);
+      for (int i = 0; i < d[0]; ++i)
+      {
+        if (std::isfinite(row[i]))
+        {
+          ++count[cellOf(i, j, k) + 1];
+        }
+      }
+    }
+  }
+  for (std::size_t c = 0; c < this->Cells.size(); ++c)
+  {
+    count[c + 1] += count[c];
+    this->Cells[c].Begin = count[c];
+    this->Cells[c].End = count[c + 1];
+  }
+  const std::uint32_t nfinite = count.back();
+  if (nfinite == 0)
+  {
+    return false;
+  }
+  vox.Pos.resize(nfinite);
+  vox.Val.resize(nfinite);
+  for (int k = 0; k < d[2]; ++k)
+  {
+    for (int j = 0; j < d[1]; ++j)
+    {
+      const float* row = f + static_cast<std::size_t>(d[0]) * (j + static_cast<std::size_t>(d[1]) * k);
+      for (int i = 0; i < d[0]; ++i)
+      {
+        if (std::isfinite(row[i]))
+        {
+          const std::uint32_t at = count[cellOf(i, j, k)]++;
+          vox.Pos[at] = static_cast<std::uint32_t>(i) | (static_cast<std::uint32_t>(j) << vox.ShiftY) |
+            (static_cast<std::uint32_t>(k) << vox.ShiftZ);
+          double v = (static_cast<double>(row[i]) - fmin) * invRange;
+          vox.Val[at] = static_cast<float>(std::min(1.0, std::max(0.0, v)));
+        }
+      }
+    }
+  }
+
+  // Moments of the coarse cells (independent per cell, so any split gives the same sums).
+  RunFor(pf, static_cast<std::int64_t>(this->Cells.size()), 1,
+    [&](std::int64_t b, std::int64_t e) {
+      for (std::int64_t c = b; c < e; ++c)
+      {
+        Cell& cell = this->Cells[c];
+        const double* o = &this->X[3 * cell.V[0]];
+        const double* pk = &this->X[3 * cell.V[cell.Tag]];
+        const double z[3] = { 0.5 * (o[0] + pk[0]), 0.5 * (o[1] + pk[1]), 0.5 * (o[2] + pk[2]) };
+        double nrm[3], off;
+        this->Plane(cell, z, nrm, off);
+        Moments half[2];
+        for (std::uint32_t q = cell.Begin; q < cell.End; ++q)
+        {
+          int i, j, k;
+          vox.Decode(vox.Pos[q], i, j, k);
+          const float v = vox.Val[q];
+          Moments& h = half[(nrm[0] * i + nrm[1] * j + nrm[2] * k >= off) ? 0 : 1];
+          h.Add(i - o[0], j - o[1], k - o[2], v);
+          h.FMin = std::min(h.FMin, v);
+          h.FMax = std::max(h.FMax, v);
+        }
+        Moments m = half[0];
+        m += half[1];
+        cell.M = m;
+        cell.Est = LocalBestFitSSE(m);
+        cell.Gain = cell.Est - LocalBestFitSSE(half[0]) - LocalBestFitSSE(half[1]);
+      }
+    });
+
+  this->Faces = FaceTable();
+  this->Faces.Reserve(4 * this->Cells.size());
+  for (std::size_t c = 0; c < this->Cells.size(); ++c)
+  {
+    this->AddFaces(static_cast<std::int32_t>(c));
+  }
+  this->Queue = std::priority_queue<QItem>();
+  this->Broken = false;
+  return true;
+}
+
+//------------------------------------------------------------------------------------------------
+void BisectionMesh::AddFaces(std::int32_t t)
+{
+  for (int i = 0; i < 4; ++i)
+  {
+    std::uint32_t k[3];
+    FaceOf(this->Cells[t].V, i, k);
+    this->Faces.Add(k[0], k[1], k[2], t);
+  }
+}
+
+void BisectionMesh::RemoveFaces(std::int32_t t)
+{
+  for (int i = 0; i < 4; ++i)
+  {
+    std::uint32_t k[3];
+    FaceOf(this->Cells[t].V, i, k);
+    this->Faces.Remove(k[0], k[1], k[2], t);
+  }
+}
+
+bool BisectionMesh::Refinable(const Cell& c) const
+{
+  if (c.Level >= this->Ctl->MaxLevel || c.End - c.Begin < 4)
+  {
+    return false;
+  }
+  // Below this the local fit is exact up to rounding (constant or linear data): refining is
+  // pointless. The bound is relative to the voxel count because the centred sums carry
+  // rounding of that order.
+  if (!(c.Est > 1e-13 * (c.End - c.Begin)))
+  {
+    return false;
+  }
+  if (this->Empty(c))
+  {
+    return false; // empty region: no need to resolve it, it will be dropped
+  }
+  return true;
+}
+
+void BisectionMesh::Push(std::int32_t t)
+{
+  const Cell& c = this->Cells[t];
+  if (this->Refinable(c))
+  {
+    this->Queue.push(QItem{ this->Priority(c), t, c.Version });
+  }
+}
+
+bool BisectionMesh::Empty(const Cell& c) const
+{
+  return this->Ctl && this->Ctl->OmitEmpty &&
+    (c.M.FMax < this->Ctl->KeepLo || c.M.FMin > this->Ctl->KeepHi);
+}
+
+void BisectionMesh::Plane(const Cell& c, const double* z, double n[3], double& off) const
+{
+  // The bisecting plane contains the edge midpoint z and the two vertices off the refinement
+  // edge; it separates x0 from xk.
+  int u = -1, w = -1;
+  for (int i = 1; i < 4; ++i)
+  {
+    if (i != c.Tag)
+    {
+      (u < 0 ? u : w) = i;
+    }
+  }
+  const double* P0 = &this->X[3 * c.V[0]];
+  const double* PU = &this->X[3 * c.V[u]];
+  const double* PW = &this->X[3 * c.V[w]];
+  const double e1[3] = { PU[0] - z[0], PU[1] - z[1], PU[2] - z[2] };
+  const double e2[3] = { PW[0] - z[0], PW[1] - z[1], PW[2] - z[2] };
+  n[0] = e1[1] * e2[2] - e1[2] * e2[1];
+  n[1] = e1[2] * e2[0] - e1[0] * e2[2];
+  n[2] = e1[0] * e2[1] - e1[1] * e2[0];
+  if (n[0] * (P0[0] - z[0]) + n[1] * (P0[1] - z[1]) + n[2] * (P0[2] - z[2]) < 0.0)
+  {
+    n[0] = -n[0];
+    n[1] = -n[1];
+    n[2] = -n[2];
+  }
+  off = n[0] * z[0] + n[1] * z[1] + n[2] * z[2];
+}
+
+double BisectionMesh::Priority(const Cell& c) const
+{
+  // Mostly the lookahead gain; a small share of the error itself keeps cells whose first split
+  // happens to gain little (a feature centred on the bisecting plane) from starving.
+  return c.Gain + 0.05 * c.Est;
+}
+
+double BisectionMesh::TotalEst() const
+{
+  double s = 0.0;
+  for (const Cell& c : this->Cells)
+  {
+    s += this->Eff(c);
+  }
+  return s;
+}
+
+int BisectionMesh::DeepestLevel() const
+{
+  int l = 0;
+  for (const Cell& c : this->Cells)
+  {
+    l = std::max(l, static_cast<int>(c.Level));
+  }
+  return l;
+}
+
+BisectionMesh::Stop BisectionMesh::Refine(const Control& ctl)
+{
+  this->Ctl = &ctl;
+  // Rebuild the queue: MaxLevel and the emptiness rule may differ from the previous call.
+  this->Queue = std::priority_queue<QItem>();
+  for (std::size_t t = 0; t < this->Cells.size(); ++t)
+  {
+    this->Push(static_cast<std::int32_t>(t));
+  }
+  this->TotalEstAcc = this->TotalEst();
+  const double est0 = this->TotalEstAcc;
+  const std::int64_t n0 = this->NumberOfCells();
+  std::int64_t iter = 0;
+  Stop result = Stop::Exhausted;
+  while (true)
+  {
+    if (this->Broken)
+    {
+      result = Stop::Failed;
+      break;
+    }
+    if (ctl.MaxTets > 0 && this->NumberOfCells() >= ctl.MaxTets)
+    {
+      result = Stop::Count;
+      break;
+    }
+    if (this->TotalEstAcc <= ctl.StopSSE)
+    {
+      // The running sum drifts by rounding; confirm with an exact sum before stopping.
+      this->TotalEstAcc = this->TotalEst();
+      if (this->TotalEstAcc <= ctl.StopSSE)
+      {
+        result = Stop::Error;
+        break;
+      }
+    }
+    if ((++iter & 255) == 0 && ctl.Mon)
+    {
+      if (ctl.Mon->Aborted())
+      {
+        result = Stop::Aborted;
+        break;
+      }
+      // Progress: the larger of the count fraction and the (log) error fraction.
+      double frac = 0.0;
+      if (ctl.MaxTets > n0)
+      {
+        frac = static_cast<double>(this->NumberOfCells() - n0) / static_cast<double>(ctl.MaxTets - n0);
+      }
+      if (ctl.StopSSE > 0.0 && est0 > ctl.StopSSE && this->TotalEstAcc > 0.0)
+      {
+        frac = std::max(frac,
+          std::log(est0 / std::max(this->TotalEstAcc, ctl.StopSSE)) / std::log(est0 / ctl.StopSSE));
+      }
+      ctl.Mon->Progress(ctl.Progress0 + (ctl.Progress1 - ctl.Progress0) * std::min(1.0, frac));
+    }
+    bool found = false;
+    while (!this->Queue.empty())
+    {
+      const QItem q = this->Queue.top();
+      this->Queue.pop();
+      if (this->Cells[q.T].Version == q.Ver)
+      {
+        found = true;
+        this->RefineCell(q.T, 0);
+        break;
+      }
+    }
+    if (!found)
+    {
+      result = Stop::Exhausted;
+      break;
+    }
+  }
+  this->Ctl = nullptr;
+  return result;
+}
+
+bool BisectionMesh::CollectStar(
+  std::int32_t t, std::int32_t a, std::int32_t b, std::vector<std::int32_t>& star)
+{
+  star.clear();
+  star.push_back(t);
+  std::int32_t others[2];
+  int n = 0;
+  for (int i = 0; i < 4; ++i)
+  {
+    const std::int32_t v = this->Cells[t].V[i];
+    if (v != a && v != b)
+    {
+      others[n++] = v;
+    }
+  }
+  // Walk around the edge through the faces (a, b, third); a closed walk returns to t, an open
+  // one (edge on the boundary) is completed by walking the other way from t.
+  for (int dir = 0; dir < 2; ++dir)
+  {
+    std::int32_t cur = t;
+    std::int32_t third = others[dir];
+    for (int guard = 0; guard < 256; ++guard)
+    {
+      const std::int32_t nb = this->Faces.Other(a, b, third, cur);
+      if (nb < 0)
+      {
+        break;
+      }
+      if (nb == t)
+      {
+        return dir == 0;
+      }
+      star.push_back(nb);
+      std::int32_t q = -1;
+      for (int i = 0; i < 4; ++i)
+      {
+        const std::int32_t v = this->Cells[nb].V[i];
+        if (v != a && v != b && v != third)
+        {
+          q = v;
+        }
+      }
+      cur = nb;
+      third = q;
+      if (guard == 255)
+      {
+        return false;
+      }
+    }
+  }
+  return true;
+}
+
+void BisectionMesh::RefineCell(std::int32_t t, int depth)
+{
+  if (depth > 100)
+  {
+    // Cannot happen for a Kuhn mesh (bounded by the level difference); refuse rather than
+    // recurse without end if the invariants were ever broken.
+    this->Broken = true;
+    return;
+  }
+  if (static_cast<std::size_t>(depth) >= this->Stars.size())
+  {
+    this->Stars.resize(depth + 1);
+  }
+  const std::uint32_t ver = this->Cells[t].Version;
+  while (!this->Broken && this->Cells[t].Version == ver)
+  {
+    const Cell& c = this->Cells[t];
+    const std::int32_t a = c.V[0];
+    const std::int32_t b = c.V[c.Tag];
+    std::vector<std::int32_t>& star = this->Stars[depth];
+    if (!this->CollectStar(t, a, b, star))
+    {
+      this->Broken = true;
+      return;
+    }
+    std::int32_t bad = -1;
+    for (std::int32_t s : star)
+    {
+      const Cell& cs = this->Cells[s];
+      const std::int32_t sa = cs.V[0];
+      const std::int32_t sb = cs.V[cs.Tag];
+      if (!((sa == a && sb == b) || (sa == b && sb == a)))
+      {
+        bad = s;
+        break;
+      }
+    }
+    if (bad >= 0)
+    {
+      this->RefineCell(bad, depth + 1);
+      continue;
+    }
+    // The whole star shares the refinement edge: bisect it at one new midpoint.
+    const std::int32_t m = static_cast<std::int32_t>(this->Value.size());
+    for (int ax = 0; ax < 3; ++ax)
+    {
+      const std::int32_t lm = (this->L[3 * a + ax] + this->L[3 * b + ax]) / 2;
+      this->L.push_back(lm);
+    }
+    for (int ax = 0; ax < 3; ++ax)
+    {
+      this->X.push_back(0.5 * (this->X[3 * a + ax] + this->X[3 * b + ax]));
+    }
+    this->Value.push_back(0.5 * (this->Value[a] + this->Value[b]));
+    // Copy: BisectCell appends cells, and the star buffer of this depth is reused below us.
+    const std::size_t ns = star.size();
+    std::int32_t local[64];
+    const std::size_t nl = std::min<std::size_t>(ns, 64);
+    std::copy(star.begin(), star.begin() + nl, local);
+    if (ns > 64)
+    {
+      this->Broken = true;
+      return;
+    }
+    for (std::size_t s = 0; s < nl; ++s)
+    {
+      this->BisectCell(local[s], m);
+    }
+  }
+}
+
+void BisectionMesh::BisectCell(std::int32_t t, std::int32_t m)
+{
+  this->RemoveFaces(t);
+  const Cell p = this->Cells[t];
+  const int k = p.Tag;
+  Cell c1 = p;
+  Cell c2 = p;
+  c1.V[k] = m;
+  for (int i = 0; i < k; ++i)
+  {
+    c2.V[i] = p.V[i + 1];
+  }
+  c2.V[k] = m;
+  c1.Tag = c2.Tag = static_cast<std::uint8_t>(k > 1 ? k - 1 : 3);
+  c1.Level = c2.Level = static_cast<std::uint8_t>(p.Level + 1);
+  c1.Version = p.Version + 1;
+  c2.Version = 0;
+
+  // Voxels on x0's side of the bisecting plane go to T1 (which keeps x0), the others to T2;
+  // points on the plane go to T1 (both children contain them, any choice is valid). The same
+  // pass splits each child's share by that child's own bisecting plane (lookahead for its gain);
+  // all four parts are accumulated in their child's frame, so a child's moments are the sum.
+  const double* Z = &this->X[3 * m];
+  double nrm[3], off;
+  this->Plane(p, Z, nrm, off);
+  double cn[2][3], coff[2];
+  const Cell* ch[2] = { &c1, &c2 };
+  double org[2][3];
+  for (int s = 0; s < 2; ++s)
+  {
+    const double* a = &this->X[3 * ch[s]->V[0]];
+    const double* b = &this->X[3 * ch[s]->V[ch[s]->Tag]];
+    const double z[3] = { 0.5 * (a[0] + b[0]), 0.5 * (a[1] + b[1]), 0.5 * (a[2] + b[2]) };
+    this->Plane(*ch[s], z, cn[s], coff[s]);
+    org[s][0] = a[0];
+    org[s][1] = a[1];
+    org[s][2] = a[2];
+  }
+
+  VoxelSet& vox = *this->Vox;
+  std::uint32_t* pos = vox.Pos.data();
+  float* val = vox.Val.data();
+  Moments acc[4];
+  std::uint32_t i = p.Begin;
+  std::uint32_t j = p.End;
+  while (i < j)
+  {
+    int x, y, z;
+    vox.Decode(pos[i], x, y, z);
+    const float v = val[i];
+    const int side = (nrm[0] * x + nrm[1] * y + nrm[2] * z >= off) ? 0 : 1;
+    const double* n2 = cn[side];
+    const int sub = (n2[0] * x + n2[1] * y + n2[2] * z >= coff[side]) ? 0 : 1;
+    Moments& a = acc[2 * side + sub];
+    a.Add(x - org[side][0], y - org[side][1], z - org[side][2], v);
+    a.FMin = std::min(a.FMin, v);
+    a.FMax = std::max(a.FMax, v);
+    if (side == 0)
+    {
+      ++i;
+    }
+    else
+    {
+      --j;
+      std::swap(pos[i], pos[j]);
+      std::swap(val[i], val[j]);
+    }
+  }
+  c1.Begin = p.Begin;
+  c1.End = i;
+  c2.Begin = i;
+  c2.End = p.End;
+  c1.M = acc[0];
+  c1.M += acc[1];
+  c2.M = acc[2];
+  c2.M += acc[3];
+  c1.Est = LocalBestFitSSE(c1.M);
+  c2.Est = LocalBestFitSSE(c2.M);
+  c1.Gain = c1.Est - LocalBestFitSSE(acc[0]) - LocalBestFitSSE(acc[1]);
+  c2.Gain = c2.Est - LocalBestFitSSE(acc[2]) - LocalBestFitSSE(acc[3]);
+  this->TotalEstAcc += this->Eff(c1) + this->Eff(c2) - this->Eff(p);
+
+  const std::int32_t t2 = static_cast<std::int32_t>(this->Cells.size());
+  this->Cells[t] = c1;
+  this->Cells.push_back(c2);
+  this->AddFaces(t);
+  this->AddFaces(t2);
+  if (this->Ctl)
+  {
+    this->Push(t);
+    this->Push(t2);
+  }
+}
+
+void BisectionMesh::Export(LeafMesh& out) const
+{
+  out.X = this->X;
+  const std::size_t n = this->Cells.size();
+  out.Tets.resize(4 * n);
+  out.Begin.resize(n);
+  out.End.resize(n);
+  out.Mom.resize(n);
+  out.Level.resize(n);
+  for (std::size_t t = 0; t < n; ++t)
+  {
+    const Cell& c = this->Cells[t];
+    for (int i = 0; i < 4; ++i)
+    {
+      out.Tets[4 * t + i] = c.V[i];
+    }
+    out.Begin[t] = c.Begin;
+    out.End[t] = c.End;
+    out.Mom[t] = c.M;
+    out.Level[t] = c.Level;
+  }
+}
+
+} // namespace detail
+} // namespace tetracast

@@ -1,0 +1,365 @@
+// SPDX-License-Identifier: BSD-3-Clause
+/**
+ * Benchmark of the adaptive reduction core: time and peak memory of a 256^3 reduction to
+ * ~200,000 tetrahedra, and error-against-count curves of both mesh strategies next to uniform
+ * downsampling + Kuhn tetrahedra with sampled values (the vtkDataSetTriangleFilter baseline) on
+ * the real data sets. Usage: BenchAdaptiveReductionCore [data-dir] [--quick]
+ */
+#include "AdaptiveReduction.h"
+
+#include <sys/resource.h>
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <cstdio>
+#include <cstring>
+#include <fstream>
+#include <string>
+#include <thread>
+#include <vector>
+
+using namespace tetracast;
+
+namespace
+{
+struct Volume
+{
+  std::string Name;
+  int Dims[3] = { 0, 0, 0 };
+  double Spacing[3] = { 1, 1, 1 };
+  std::vector<float> V;
+  VolumeGrid Grid() const
+  {
+    VolumeGrid g;
+    for (int a = 0; a < 3; ++a)
+    {
+      g.Dims[a] = this->Dims[a];
+      g.Spacing[a] = this->Spacing[a];
+    }
+    g.Values = this->V.data();
+    return g;
+  }
+};
+
+std::vector<unsigned char> ReadFile(const std::string& path)
+{
+  std::ifstream in(path, std::ios::binary);
+  return std::vector<unsigned char>((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+}
+
+bool LoadBrain(const std::string& dir, Volume& v)
+{
+  const auto buf = ReadFile(dir + "/brainsmall.den");
+  const std::size_t n = 128 * 128 * 84;
+  if (buf.size() < 62 + n)
+  {
+    return false;
+  }
+  v.Name = "brainsmall 128x128x84";
+  v.Dims[0] = v.Dims[1] = 128;
+  v.Dims[2] = 84;
+  v.V.assign(buf.begin() + 62, buf.begin() + 62 + n);
+  return true;
+}
+
+bool LoadHead(const std::string& dir, Volume& v)
+{
+  v.Name = "headsq 64x64x93";
+  v.Dims[0] = v.Dims[1] = 64;
+  v.Dims[2] = 93;
+  v.Spacing[0] = v.Spacing[1] = 3.2;
+  v.Spacing[2] = 1.5;
+  v.V.resize(64 * 64 * 93);
+  for (int k = 0; k < 93; ++k)
+  {
+    const auto buf = ReadFile(dir + "/headsq/quarter." + std::to_string(k + 1));
+    if (buf.size() < 64 * 64 * 2)
+    {
+      return false;
+    }
+    for (int i = 0; i < 64 * 64; ++i)
+    {
+      v.V[64 * 64 * k + i] = static_cast<float>(buf[2 * i] | (buf[2 * i + 1] << 8));
+    }
+  }
+  return true;
+}
+
+bool LoadIron(const std::string& dir, Volume& v)
+{
+  const auto buf = ReadFile(dir + "/ironProt.vtk");
+  const std::string s(buf.begin(), buf.end());
+  const std::size_t p = s.find("LOOKUP_TABLE");
+  if (p == std::string::npos)
+  {
+    return false;
+  }
+  const std::size_t start = s.find('\n', p) + 1;
+  const std::size_t n = 68 * 68 * 68;
+  if (buf.size() < start + n)
+  {
+    return false;
+  }
+  v.Name = "ironProt 68^3";
+  v.Dims[0] = v.Dims[1] = v.Dims[2] = 68;
+  v.V.assign(buf.begin() + start, buf.begin() + start + n);
+  return true;
+}
+
+/// Uniform baseline (see TestAdaptiveReductionCore.cxx): m^3 lattice resampled trilinearly,
+/// 6 Kuhn tetrahedra per cube, values sampled; returns RMS and max error relative to the range.
+void UniformKuhnError(const Volume& v, const int m[3], std::int64_t& count, double& rms, double& mx)
+{
+  const int* d = v.Dims;
+  auto at = [&](int i, int j, int k) {
+    return static_cast<double>(v.V[i + static_cast<std::size_t>(d[0]) * (j + static_cast<std::size_t>(d[1]) * k)]);
+  };
+  double h[3];
+  for (int a = 0; a < 3; ++a)
+  {
+    h[a] = static_cast<double>(d[a] - 1) / (m[a] - 1);
+  }
+  std::vector<double> s(static_cast<std::size_t>(m[0]) * m[1] * m[2]);
+  for (int k = 0; k < m[2]; ++k)
+  {
+    for (int j = 0; j < m[1]; ++j)
+    {
+      for (int i = 0; i < m[0]; ++i)
+      {
+        const double c[3] = { std::min(i * h[0], d[0] - 1.0), std::min(j * h[1], d[1] - 1.0),
+          std::min(k * h[2], d[2] - 1.0) };
+        int i0[3];
+        double t[3];
+        for (int a = 0; a < 3; ++a)
+        {
+          i0[a] = std::min(static_cast<int>(c[a]), d[a] - 2);
+          t[a] = c[a] - i0[a];
+        }
+        double val = 0;
+        for (int q = 0; q < 8; ++q)
+        {
+          const int di = q & 1, dj = (q >> 1) & 1, dk = (q >> 2) & 1;
+          val += (di ? t[0] : 1 - t[0]) * (dj ? t[1] : 1 - t[1]) * (dk ? t[2] : 1 - t[2]) *
+            at(i0[0] + di, i0[1] + dj, i0[2] + dk);
+        }
+        s[i + static_cast<std::size_t>(m[0]) * (j + static_cast<std::size_t>(m[1]) * k)] = val;
+      }
+    }
+  }
+  count = 6LL * (m[0] - 1) * (m[1] - 1) * (m[2] - 1);
+  double fmin = 1e300, fmax = -1e300;
+  for (float f : v.V)
+  {
+    fmin = std::min(fmin, static_cast<double>(f));
+    fmax = std::max(fmax, static_cast<double>(f));
+  }
+  double sse = 0;
+  mx = 0;
+  for (int k = 0; k < d[2]; ++k)
+  {
+    for (int j = 0; j < d[1]; ++j)
+    {
+      for (int i = 0; i < d[0]; ++i)
+      {
+        const int ijk[3] = { i, j, k };
+        int c[3];
+        double u[3];
+        for (int a = 0; a < 3; ++a)
+        {
+          const double t = ijk[a] / h[a];
+          c[a] = std::min(static_cast<int>(t), m[a] - 2);
+          u[a] = t - c[a];
+        }
+        int o[3] = { 0, 1, 2 };
+        std::sort(o, o + 3, [&](int x, int y) { return u[x] > u[y]; });
+        int p[3] = { c[0], c[1], c[2] };
+        auto sv = [&]() {
+          return s[p[0] + static_cast<std::size_t>(m[0]) * (p[1] + static_cast<std::size_t>(m[1]) * p[2])];
+        };
+        double val = (1.0 - u[o[0]]) * sv();
+        ++p[o[0]];
+        val += (u[o[0]] - u[o[1]]) * sv();
+        ++p[o[1]];
+        val += (u[o[1]] - u[o[2]]) * sv();
+        ++p[o[2]];
+        val += u[o[2]] * sv();
+        const double e = val - at(i, j, k);
+        sse += e * e;
+        mx = std::max(mx, std::fabs(e));
+      }
+    }
+  }
+  const double range = fmax > fmin ? fmax - fmin : 1.0;
+  rms = std::sqrt(sse / v.V.size()) / range;
+  mx /= range;
+}
+
+double PeakRssMB()
+{
+  rusage ru;
+  getrusage(RUSAGE_SELF, &ru);
+  return ru.ru_maxrss / 1024.0;
+}
+
+ParallelFor ThreadedFor(int threads)
+{
+  return [threads](std::int64_t n, std::int64_t,
+           const std::function<void(std::int64_t, std::int64_t)>& body) {
+    std::vector<std::thread> th;
+    for (int c = 1; c < threads; ++c)
+    {
+      const std::int64_t b = n * c / threads, e = n * (c + 1) / threads;
+      if (e > b)
+      {
+        th.emplace_back([&body, b, e]() { body(b, e); });
+      }
+    }
+    if (n / threads > 0)
+    {
+      body(0, n / threads);
+    }
+    for (auto& t : th)
+    {
+      t.join();
+    }
+  };
+}
+
+double Seconds(std::chrono::steady_clock::time_point t0)
+{
+  return std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+}
+} // namespace
+
+int main(int argc, char* argv[])
+{
+  std::string dir = "/work/shared/data";
+  bool quick = false;
+  for (int i = 1; i < argc; ++i)
+  {
+    if (std::strcmp(argv[i], "--quick") == 0)
+    {
+      quick = true;
+    }
+    else
+    {
+      dir = argv[i];
+    }
+  }
+
+  // --- 256^3 timing -----------------------------------------------------------------------------
+  {
+    const int n = quick ? 128 : 256;
+    Volume v;
+    v.Name = "synthetic";
+    v.Dims[0] = v.Dims[1] = v.Dims[2] = n;
+    v.V.resize(static_cast<std::size_t>(n) * n * n);
+    // A few blobs with sharp and soft boundaries, a smooth background and mild noise: features at
+    // several scales, like a CT/MRI volume.
+    std::uint32_t seed = 12345;
+    for (int k = 0; k < n; ++k)
+    {
+      for (int j = 0; j < n; ++j)
+      {
+        for (int i = 0; i < n; ++i)
+        {
+          const double x = i / (n - 1.0), y = j / (n - 1.0), z = k / (n - 1.0);
+          const double r1 = std::sqrt((x - 0.4) * (x - 0.4) + (y - 0.5) * (y - 0.5) + (z - 0.5) * (z - 0.5));
+          const double r2 = std::sqrt((x - 0.7) * (x - 0.7) + (y - 0.3) * (y - 0.3) + (z - 0.6) * (z - 0.6));
+          double f = 40.0 * x + 20.0 * std::sin(6.0 * y) * z;
+          f += r1 < 0.3 ? 120.0 : 0.0;
+          f += 80.0 * std::exp(-r2 * r2 / 0.005);
+          seed = seed * 1664525u + 1013904223u;
+          f += 2.0 * ((seed >> 8) / 16777216.0 - 0.5);
+          v.V[i + static_cast<std::size_t>(n) * (j + static_cast<std::size_t>(n) * k)] =
+            static_cast<float>(f);
+        }
+      }
+    }
+    std::printf("volume %d^3 float (%.0f MB), peak RSS before reduction %.0f MB\n", n,
+      v.V.size() * 4.0 / 1048576.0, PeakRssMB());
+    for (int threads : { 1, 2 })
+    {
+      ReductionOptions o;
+      o.TargetNumberOfTetrahedra = quick ? 50000 : 200000;
+      if (threads > 1)
+      {
+        o.For = ThreadedFor(threads);
+      }
+      ReductionResult r;
+      std::string err;
+      const auto t0 = std::chrono::steady_clock::now();
+      const bool ok = ReduceVolume(v.Grid(), o, r, err);
+      const double t = Seconds(t0);
+      std::printf("bisection %d thread(s): ok=%d %zu tets %zu points, %.3f s, rel RMS %.5f "
+                  "(sampled %.5f), rel max %.4f, levels %d, CG its %d, peak RSS %.0f MB %s\n",
+        threads, ok, r.Tets.size() / 4, r.Points.size() / 3, t, r.RelativeRmsError,
+        r.SamplingRelativeRmsError, r.RelativeMaxError, r.Levels, r.FitIterations, PeakRssMB(),
+        err.c_str());
+    }
+    {
+      ReductionOptions o;
+      o.TargetNumberOfTetrahedra = quick ? 50000 : 200000;
+      o.Strategy = MeshStrategy::TetGenDelaunay;
+      ReductionResult r;
+      std::string err;
+      const auto t0 = std::chrono::steady_clock::now();
+      const bool ok = ReduceVolume(v.Grid(), o, r, err);
+      std::printf("tetgen   1 thread : ok=%d %zu tets, %.3f s, rel RMS %.5f (sampled %.5f), peak "
+                  "RSS %.0f MB %s\n",
+        ok, r.Tets.size() / 4, Seconds(t0), r.RelativeRmsError, r.SamplingRelativeRmsError,
+        PeakRssMB(), err.c_str());
+    }
+  }
+
+  // --- Error curves on real data ----------------------------------------------------------------
+  std::vector<Volume> data(3);
+  const bool have[3] = { LoadBrain(dir, data[0]), LoadHead(dir, data[1]), LoadIron(dir, data[2]) };
+  for (int s = 0; s < 3; ++s)
+  {
+    if (!have[s])
+    {
+      std::printf("skip data set %d (not found in %s)\n", s, dir.c_str());
+      continue;
+    }
+    const Volume& v = data[s];
+    std::printf("\n%s: tets | uniform RMS max | bisection RMS max (sampled RMS) time | tetgen tets "
+                "RMS max time | ratio bisection/uniform\n",
+      v.Name.c_str());
+    const double ext[3] = { (v.Dims[0] - 1) * v.Spacing[0], (v.Dims[1] - 1) * v.Spacing[1],
+      (v.Dims[2] - 1) * v.Spacing[2] };
+    const double emax = std::max(ext[0], std::max(ext[1], ext[2]));
+    for (int res : { 8, 12, 16, 24, 32 })
+    {
+      if (quick && res > 16)
+      {
+        break;
+      }
+      int m[3];
+      for (int a = 0; a < 3; ++a)
+      {
+        m[a] = std::max(2, std::min(v.Dims[a], static_cast<int>(std::lround(res * ext[a] / emax)) + 1));
+      }
+      std::int64_t count = 0;
+      double urms = 0, umax = 0;
+      UniformKuhnError(v, m, count, urms, umax);
+      ReductionOptions o;
+      o.TargetNumberOfTetrahedra = count;
+      ReductionResult rb, rt;
+      std::string err;
+      auto t0 = std::chrono::steady_clock::now();
+      ReduceVolume(v.Grid(), o, rb, err);
+      const double tb = Seconds(t0);
+      o.Strategy = MeshStrategy::TetGenDelaunay;
+      t0 = std::chrono::steady_clock::now();
+      ReduceVolume(v.Grid(), o, rt, err);
+      const double tt = Seconds(t0);
+      std::printf("%8lld | %.5f %.4f | %.5f %.4f (%.5f) %.3fs | %zu %.5f %.4f %.3fs | %.3f\n",
+        static_cast<long long>(count), urms, umax, rb.RelativeRmsError, rb.RelativeMaxError,
+        rb.SamplingRelativeRmsError, tb, rt.Tets.size() / 4, rt.RelativeRmsError,
+        rt.RelativeMaxError, tt, rb.RelativeRmsError / urms);
+    }
+  }
+  return 0;
+}

@@ -1,0 +1,772 @@
+// SPDX-License-Identifier: BSD-3-Clause
+/**
+ * Tests of the VTK-free adaptive reduction core (tetracast::ReduceVolume): mesh validity
+ * (conforming, positive, tiling the box), the L2 fit against sampling, adaptivity, stop criteria,
+ * thread-split independence, bad input, the TetGen strategy, empty-cell omission, abort and
+ * progress. Plain C++; returns nonzero on failure. Optional argument: the data directory
+ * (default ../shared/data relative to the repository, i.e. /work/shared/data).
+ */
+#include "AdaptiveReduction.h"
+
+#include <algorithm>
+#include <array>
+#include <cmath>
+#include <cstdio>
+#include <cstring>
+#include <fstream>
+#include <map>
+#include <string>
+#include <thread>
+#include <vector>
+
+using namespace tetracast;
+
+namespace
+{
+int Failures = 0;
+
+void Check(bool ok, const char* what, const std::string& detail = std::string())
+{
+  std::printf("[%s] %s%s%s\n", ok ? "PASS" : "FAIL", what, detail.empty() ? "" : ": ",
+    detail.c_str());
+  if (!ok)
+  {
+    ++Failures;
+  }
+}
+
+std::string Num(double v)
+{
+  char b[64];
+  std::snprintf(b, sizeof(b), "%.6g", v);
+  return b;
+}
+
+struct Volume
+{
+  int Dims[3] = { 0, 0, 0 };
+  double Spacing[3] = { 1, 1, 1 };
+  double Origin[3] = { 0, 0, 0 };
+  std::vector<float> V;
+  VolumeGrid Grid() const
+  {
+    VolumeGrid g;
+    for (int a = 0; a < 3; ++a)
+    {
+      g.Dims[a] = this->Dims[a];
+      g.Spacing[a] = this->Spacing[a];
+      g.Origin[a] = this->Origin[a];
+    }
+    g.Values = this->V.empty() ? nullptr : this->V.data();
+    return g;
+  }
+};
+
+template <class F>
+Volume Make(int nx, int ny, int nz, F f)
+{
+  Volume v;
+  v.Dims[0] = nx;
+  v.Dims[1] = ny;
+  v.Dims[2] = nz;
+  v.V.resize(static_cast<std::size_t>(nx) * ny * nz);
+  for (int k = 0; k < nz; ++k)
+  {
+    for (int j = 0; j < ny; ++j)
+    {
+      for (int i = 0; i < nx; ++i)
+      {
+        v.V[i + static_cast<std::size_t>(nx) * (j + static_cast<std::size_t>(ny) * k)] =
+          static_cast<float>(f(i, j, k));
+      }
+    }
+  }
+  return v;
+}
+
+bool LoadBrain(const std::string& dir, Volume& v)
+{
+  std::ifstream in(dir + "/brainsmall.den", std::ios::binary);
+  if (!in)
+  {
+    return false;
+  }
+  std::vector<unsigned char> buf((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+  const std::size_t n = 128 * 128 * 84;
+  if (buf.size() < 62 + n)
+  {
+    return false;
+  }
+  v.Dims[0] = 128;
+  v.Dims[1] = 128;
+  v.Dims[2] = 84;
+  v.V.resize(n);
+  for (std::size_t i = 0; i < n; ++i)
+  {
+    v.V[i] = buf[62 + i];
+  }
+  return true;
+}
+
+/// A std::thread ParallelFor that cuts [0,n) into exactly `chunks` pieces.
+ParallelFor ThreadedFor(int chunks)
+{
+  return [chunks](std::int64_t n, std::int64_t,
+           const std::function<void(std::int64_t, std::int64_t)>& body) {
+    std::vector<std::thread> th;
+    for (int c = 0; c < chunks; ++c)
+    {
+      const std::int64_t b = n * c / chunks, e = n * (c + 1) / chunks;
+      if (e > b)
+      {
+        th.emplace_back([&body, b, e]() { body(b, e); });
+      }
+    }
+    for (auto& t : th)
+    {
+      t.join();
+    }
+  };
+}
+
+double Orient(const double* a, const double* b, const double* c, const double* d)
+{
+  const double u[3] = { b[0] - a[0], b[1] - a[1], b[2] - a[2] };
+  const double v[3] = { c[0] - a[0], c[1] - a[1], c[2] - a[2] };
+  const double w[3] = { d[0] - a[0], d[1] - a[1], d[2] - a[2] };
+  return u[0] * (v[1] * w[2] - v[2] * w[1]) - u[1] * (v[0] * w[2] - v[2] * w[0]) +
+    u[2] * (v[0] * w[1] - v[1] * w[0]);
+}
+
+struct MeshReport
+{
+  bool PositiveVolumes = true;
+  bool FacesAtMostTwice = true;
+  bool InteriorFacesOpposite = true;
+  bool BoundaryOnBox = true;
+  bool NoUnusedPoints = true;
+  bool FiniteValues = true;
+  double Volume = 0, BoundaryArea = 0, MinVolume = 1e300;
+  std::size_t BoundaryFaces = 0;
+};
+
+/// Conformity: every face of a cell appears at most twice, interior faces with opposite
+/// orientation (a face split on one side only would appear once inside the box); boundary faces
+/// on the box surface; volumes positive and summing to the box.
+MeshReport Validate(const ReductionResult& r, const Volume& vol)
+{
+  MeshReport m;
+  const std::size_t nt = r.Tets.size() / 4;
+  const std::size_t np = r.Points.size() / 3;
+  std::map<std::array<std::int64_t, 3>, std::vector<int>> faces; // sorted ids -> signs
+  std::vector<char> used(np, 0);
+  static const int F[4][3] = { { 1, 2, 3 }, { 0, 3, 2 }, { 0, 1, 3 }, { 0, 2, 1 } };
+  for (std::size_t t = 0; t < nt; ++t)
+  {
+    const std::int64_t* v = &r.Tets[4 * t];
+    const double* P[4];
+    for (int i = 0; i < 4; ++i)
+    {
+      P[i] = &r.Points[3 * v[i]];
+      used[v[i]] = 1;
+    }
+    const double vol6 = Orient(P[0], P[1], P[2], P[3]);
+    m.MinVolume = std::min(m.MinVolume, vol6 / 6.0);
+    if (!(vol6 > 0.0))
+    {
+      m.PositiveVolumes = false;
+    }
+    m.Volume += vol6 / 6.0;
+    for (int f = 0; f < 4; ++f)
+    {
+      std::array<std::int64_t, 3> k = { v[F[f][0]], v[F[f][1]], v[F[f][2]] };
+      // Sign of the cyclic order after sorting tells the face's orientation.
+      int sign = 1;
+      for (int a = 0; a < 2; ++a)
+      {
+        for (int b = 0; b < 2 - a; ++b)
+        {
+          if (k[b] > k[b + 1])
+          {
+            std::swap(k[b], k[b + 1]);
+            sign = -sign;
+          }
+        }
+      }
+      faces[k].push_back(sign);
+    }
+  }
+  double lo[3], hi[3];
+  for (int a = 0; a < 3; ++a)
+  {
+    lo[a] = vol.Origin[a];
+    hi[a] = vol.Origin[a] + (vol.Dims[a] - 1) * vol.Spacing[a];
+  }
+  for (const auto& kv : faces)
+  {
+    if (kv.second.size() > 2)
+    {
+      m.FacesAtMostTwice = false;
+    }
+    else if (kv.second.size() == 2)
+    {
+      if (kv.second[0] == kv.second[1])
+      {
+        m.InteriorFacesOpposite = false;
+      }
+    }
+    else
+    {
+      ++m.BoundaryFaces;
+      const double* a = &r.Points[3 * kv.first[0]];
+      const double* b = &r.Points[3 * kv.first[1]];
+      const double* c = &r.Points[3 * kv.first[2]];
+      const double u[3] = { b[0] - a[0], b[1] - a[1], b[2] - a[2] };
+      const double w[3] = { c[0] - a[0], c[1] - a[1], c[2] - a[2] };
+      const double n[3] = { u[1] * w[2] - u[2] * w[1], u[2] * w[0] - u[0] * w[2],
+        u[0] * w[1] - u[1] * w[0] };
+      m.BoundaryArea += 0.5 * std::sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2]);
+      bool onBox = false;
+      for (int ax = 0; ax < 3 && !onBox; ++ax)
+      {
+        const double tol = 1e-9 * (hi[ax] - lo[ax] + 1.0);
+        for (double plane : { lo[ax], hi[ax] })
+        {
+          if (std::fabs(a[ax] - plane) < tol && std::fabs(b[ax] - plane) < tol &&
+            std::fabs(c[ax] - plane) < tol)
+          {
+            onBox = true;
+          }
+        }
+      }
+      if (!onBox)
+      {
+        m.BoundaryOnBox = false;
+      }
+    }
+  }
+  for (char u : used)
+  {
+    if (!u)
+    {
+      m.NoUnusedPoints = false;
+    }
+  }
+  for (float v : r.PointValues)
+  {
+    if (!std::isfinite(v))
+    {
+      m.FiniteValues = false;
+    }
+  }
+  for (float v : r.CellError)
+  {
+    if (!std::isfinite(v))
+    {
+      m.FiniteValues = false;
+    }
+  }
+  return m;
+}
+
+void CheckValidMesh(const char* name, const ReductionResult& r, const Volume& vol, bool convex)
+{
+  const MeshReport m = Validate(r, vol);
+  const std::string n(name);
+  Check(m.PositiveVolumes, (n + ": all cell volumes positive").c_str(), "min " + Num(m.MinVolume));
+  Check(m.FacesAtMostTwice && m.InteriorFacesOpposite,
+    (n + ": every face shared by at most two cells, with opposite orientation").c_str());
+  Check(m.NoUnusedPoints && m.FiniteValues, (n + ": no unused points, finite values").c_str());
+  Check(r.CellLevel.size() == r.Tets.size() / 4 && r.CellError.size() == r.Tets.size() / 4 &&
+      r.PointValues.size() == r.Points.size() / 3,
+    (n + ": array sizes consistent").c_str());
+  if (convex)
+  {
+    double ext[3], boxV = 1.0;
+    for (int a = 0; a < 3; ++a)
+    {
+      ext[a] = (vol.Dims[a] - 1) * vol.Spacing[a];
+      boxV *= ext[a];
+    }
+    const double boxA = 2.0 * (ext[0] * ext[1] + ext[1] * ext[2] + ext[0] * ext[2]);
+    Check(m.BoundaryOnBox, (n + ": every unpaired face lies on the box surface").c_str(),
+      std::to_string(m.BoundaryFaces) + " boundary faces");
+    Check(std::fabs(m.BoundaryArea - boxA) < 1e-9 * boxA,
+      (n + ": boundary faces tile the box surface").c_str(),
+      "area " + Num(m.BoundaryArea) + " vs " + Num(boxA));
+    Check(std::fabs(m.Volume - boxV) < 1e-9 * boxV, (n + ": volumes sum to the box volume").c_str(),
+      Num(m.Volume) + " vs " + Num(boxV));
+  }
+}
+
+/// Uniform baseline: samples on an m[0] x m[1] x m[2] lattice spanning the box (trilinear
+/// resampling), Kuhn tetrahedra (6 per cube), vertex values sampled; RMS error over all voxels
+/// relative to the range. Returns the number of tetrahedra in @a count.
+double UniformKuhnError(const Volume& v, const int m[3], std::int64_t& count)
+{
+  const int* d = v.Dims;
+  auto at = [&](int i, int j, int k) {
+    return static_cast<double>(v.V[i + static_cast<std::size_t>(d[0]) * (j + static_cast<std::size_t>(d[1]) * k)]);
+  };
+  auto trilinear = [&](double x, double y, double z) {
+    const double c[3] = { x, y, z };
+    int i0[3];
+    double t[3];
+    for (int a = 0; a < 3; ++a)
+    {
+      i0[a] = std::min(static_cast<int>(c[a]), d[a] - 2);
+      t[a] = c[a] - i0[a];
+    }
+    double s = 0;
+    for (int q = 0; q < 8; ++q)
+    {
+      const int di = q & 1, dj = (q >> 1) & 1, dk = (q >> 2) & 1;
+      s += (di ? t[0] : 1 - t[0]) * (dj ? t[1] : 1 - t[1]) * (dk ? t[2] : 1 - t[2]) *
+        at(i0[0] + di, i0[1] + dj, i0[2] + dk);
+    }
+    return s;
+  };
+  double h[3];
+  for (int a = 0; a < 3; ++a)
+  {
+    h[a] = static_cast<double>(d[a] - 1) / (m[a] - 1);
+  }
+  std::vector<double> s(static_cast<std::size_t>(m[0]) * m[1] * m[2]);
+  for (int k = 0; k < m[2]; ++k)
+  {
+    for (int j = 0; j < m[1]; ++j)
+    {
+      for (int i = 0; i < m[0]; ++i)
+      {
+        s[i + static_cast<std::size_t>(m[0]) * (j + static_cast<std::size_t>(m[1]) * k)] =
+          trilinear(std::min(i * h[0], d[0] - 1.0), std::min(j * h[1], d[1] - 1.0),
+            std::min(k * h[2], d[2] - 1.0));
+      }
+    }
+  }
+  count = 6LL * (m[0] - 1) * (m[1] - 1) * (m[2] - 1);
+  double fmin = 1e300, fmax = -1e300;
+  for (float f : v.V)
+  {
+    fmin = std::min(fmin, static_cast<double>(f));
+    fmax = std::max(fmax, static_cast<double>(f));
+  }
+  double sse = 0;
+  for (int k = 0; k < d[2]; ++k)
+  {
+    for (int j = 0; j < d[1]; ++j)
+    {
+      for (int i = 0; i < d[0]; ++i)
+      {
+        const int ijk[3] = { i, j, k };
+        int c[3];
+        double u[3];
+        for (int a = 0; a < 3; ++a)
+        {
+          const double t = ijk[a] / h[a];
+          c[a] = std::min(static_cast<int>(t), m[a] - 2);
+          u[a] = t - c[a];
+        }
+        int o[3] = { 0, 1, 2 };
+        std::sort(o, o + 3, [&](int x, int y) { return u[x] > u[y]; });
+        int p[3] = { c[0], c[1], c[2] };
+        auto sv = [&]() {
+          return s[p[0] + static_cast<std::size_t>(m[0]) * (p[1] + static_cast<std::size_t>(m[1]) * p[2])];
+        };
+        double val = (1.0 - u[o[0]]) * sv();
+        ++p[o[0]];
+        val += (u[o[0]] - u[o[1]]) * sv();
+        ++p[o[1]];
+        val += (u[o[1]] - u[o[2]]) * sv();
+        ++p[o[2]];
+        val += u[o[2]] * sv();
+        const double e = val - at(i, j, k);
+        sse += e * e;
+      }
+    }
+  }
+  return std::sqrt(sse / v.V.size()) / (fmax - fmin);
+}
+
+bool SameResult(const ReductionResult& a, const ReductionResult& b)
+{
+  return a.Points == b.Points && a.Tets == b.Tets && a.PointValues == b.PointValues &&
+    a.CellError == b.CellError && a.CellLevel == b.CellLevel &&
+    a.RelativeRmsError == b.RelativeRmsError && a.RelativeMaxError == b.RelativeMaxError &&
+    a.SamplingRelativeRmsError == b.SamplingRelativeRmsError && a.FitIterations == b.FitIterations;
+}
+
+bool Run(const Volume& v, const ReductionOptions& o, ReductionResult& r, std::string& err)
+{
+  return ReduceVolume(v.Grid(), o, r, err);
+}
+} // namespace
+
+int main(int argc, char* argv[])
+{
+  const std::string dataDir = argc > 1 ? argv[1] : "/work/shared/data";
+  const int n = 48;
+  const double R = 12.0;
+  auto sphere = [&](int i, int j, int k) {
+    const double x = i - 20.3, y = j - 24.1, z = k - 23.7;
+    return std::sqrt(x * x + y * y + z * z) < R ? 200.0 : 10.0;
+  };
+  auto smooth = [&](int i, int j, int k) {
+    const double x = i / 47.0, y = j / 39.0, z = k / 31.0;
+    return 100.0 * std::exp(-8.0 * ((x - 0.4) * (x - 0.4) + (y - 0.6) * (y - 0.6))) *
+        std::cos(3.0 * z) +
+      20.0 * x * y;
+  };
+  const Volume sph = Make(n, n, n, sphere);
+  Volume smo = Make(48, 40, 32, smooth);
+  smo.Spacing[0] = 0.5;
+  smo.Spacing[1] = 0.7;
+  smo.Spacing[2] = 1.3;
+  smo.Origin[0] = -3.0;
+  smo.Origin[1] = 10.0;
+  smo.Origin[2] = 2.5;
+
+  // --- Validity, count target, L2 vs sampling ---------------------------------------------------
+  {
+    ReductionOptions o;
+    o.TargetNumberOfTetrahedra = 20000;
+    ReductionResult r;
+    std::string err;
+    const bool ok = Run(smo, o, r, err);
+    Check(ok, "smooth anisotropic volume reduces", err);
+    CheckValidMesh("smooth/bisection", r, smo, true);
+    const double nt = static_cast<double>(r.Tets.size() / 4);
+    Check(std::fabs(nt - 20000) <= 0.03 * 20000, "TargetNumberOfTetrahedra honoured within 3%",
+      Num(nt) + " tets");
+    Check(r.RelativeRmsError < r.SamplingRelativeRmsError,
+      "L2 fit has lower RMS error than vertex sampling on the same mesh",
+      "L2 " + Num(r.RelativeRmsError) + ", sampling " + Num(r.SamplingRelativeRmsError) +
+        ", CG iterations " + std::to_string(r.FitIterations));
+    Check(r.RelativeMaxError >= r.RelativeRmsError && r.RelativeRmsError > 0,
+      "max error >= RMS error > 0", Num(r.RelativeMaxError));
+
+    ReductionOptions os = o;
+    os.Fit = FitMethod::Sampling;
+    ReductionResult rs;
+    Run(smo, os, rs, err);
+    Check(rs.Tets == r.Tets && std::fabs(rs.RelativeRmsError - r.SamplingRelativeRmsError) <
+        1e-9 * (1 + r.SamplingRelativeRmsError),
+      "FitMethod::Sampling returns the sampled values on the same mesh",
+      Num(rs.RelativeRmsError));
+  }
+
+  // --- Adaptivity on a sphere (step) ------------------------------------------------------------
+  {
+    ReductionOptions o;
+    o.TargetNumberOfTetrahedra = 30000;
+    ReductionResult r;
+    std::string err;
+    const bool ok = Run(sph, o, r, err);
+    Check(ok, "sphere volume reduces", err);
+    CheckValidMesh("sphere/bisection", r, sph, true);
+    double nearV = 0, farV = 0;
+    int nearN = 0, farN = 0;
+    for (std::size_t t = 0; t < r.Tets.size() / 4; ++t)
+    {
+      double c[3] = { 0, 0, 0 };
+      const double* P[4];
+      for (int i = 0; i < 4; ++i)
+      {
+        P[i] = &r.Points[3 * r.Tets[4 * t + i]];
+        for (int a = 0; a < 3; ++a)
+        {
+          c[a] += 0.25 * P[i][a];
+        }
+      }
+      const double dist = std::sqrt((c[0] - 20.3) * (c[0] - 20.3) + (c[1] - 24.1) * (c[1] - 24.1) +
+        (c[2] - 23.7) * (c[2] - 23.7));
+      const double vol = Orient(P[0], P[1], P[2], P[3]) / 6.0;
+      if (std::fabs(dist - R) < 1.5)
+      {
+        nearV += vol;
+        ++nearN;
+      }
+      else if (std::fabs(dist - R) > 6.0)
+      {
+        farV += vol;
+        ++farN;
+      }
+    }
+    const double ratio = (nearV / std::max(1, nearN)) / (farV / std::max(1, farN));
+    Check(nearN > 0 && farN > 0 && ratio < 0.05,
+      "refinement concentrates at the sphere surface (mean volume near / far < 0.05)",
+      "near " + Num(nearV / std::max(1, nearN)) + " (" + std::to_string(nearN) + " cells), far " +
+        Num(farV / std::max(1, farN)) + " (" + std::to_string(farN) + " cells)");
+
+    // TetGen strategy on the same target.
+    ReductionOptions ot = o;
+    ot.Strategy = MeshStrategy::TetGenDelaunay;
+    ReductionResult rt;
+    const bool okT = Run(sph, ot, rt, err);
+    Check(okT, "TetGen strategy reduces the sphere", err);
+    CheckValidMesh("sphere/tetgen", rt, sph, true);
+    const double ntT = static_cast<double>(rt.Tets.size() / 4);
+    Check(std::fabs(ntT - 30000) < 0.05 * 30000, "TetGen cell count near the target",
+      Num(ntT));
+    Check(rt.RelativeRmsError < 1.5 * r.RelativeRmsError,
+      "TetGen fitted error comparable to bisection (< 1.5x)",
+      "TetGen " + Num(rt.RelativeRmsError) + " vs bisection " + Num(r.RelativeRmsError));
+  }
+
+  // --- Error target -------------------------------------------------------------------------------
+  {
+    ReductionOptions o;
+    o.TargetRelativeError = 0.004;
+    ReductionResult r;
+    std::string err;
+    const bool ok = Run(smo, o, r, err);
+    Check(ok && r.RelativeRmsError <= 0.004 && r.Warning.empty(),
+      "TargetRelativeError reached", Num(r.RelativeRmsError) + " with " +
+        std::to_string(r.Tets.size() / 4) + " tets" + (r.Warning.empty() ? "" : "; " + r.Warning));
+    ReductionOptions o2 = o;
+    o2.TargetRelativeError = 0.002;
+    ReductionResult r2;
+    Run(smo, o2, r2, err);
+    Check(r2.RelativeRmsError <= 0.002 && r2.Tets.size() > r.Tets.size(),
+      "tighter error target gives more cells", std::to_string(r2.Tets.size() / 4) + " tets, " +
+        Num(r2.RelativeRmsError));
+    ReductionOptions o3;
+    o3.TargetRelativeError = 0.004;
+    o3.TargetNumberOfTetrahedra = 500;
+    ReductionResult r3;
+    Run(smo, o3, r3, err);
+    Check(r3.Tets.size() / 4 <= 520 && r3.Tets.size() / 4 >= 480,
+      "both targets: the count target is reached first and stops", std::to_string(r3.Tets.size() / 4));
+    ReductionOptions o4;
+    o4.TargetNumberOfTetrahedra = 100000;
+    o4.MaximumLevel = 4;
+    ReductionResult r4;
+    Run(smo, o4, r4, err);
+    Check(r4.Levels <= 4 && !r4.Warning.empty(), "MaximumLevel stops refinement (with a remark)",
+      "levels " + std::to_string(r4.Levels) + ": " + r4.Warning);
+  }
+
+  // --- Determinism across thread splits --------------------------------------------------------
+  for (int strategy = 0; strategy < 2; ++strategy)
+  {
+    ReductionOptions o;
+    o.TargetNumberOfTetrahedra = 15000;
+    o.Strategy = strategy ? MeshStrategy::TetGenDelaunay : MeshStrategy::Bisection;
+    ReductionResult ref;
+    std::string err;
+    Run(smo, o, ref, err);
+    bool same = true;
+    for (int chunks = 1; chunks <= 3; ++chunks)
+    {
+      ReductionOptions ot = o;
+      ot.For = ThreadedFor(chunks);
+      ReductionResult r;
+      Run(smo, ot, r, err);
+      same = same && SameResult(ref, r);
+    }
+    ReductionOptions oe = o;
+    oe.TargetNumberOfTetrahedra = 0;
+    oe.TargetRelativeError = 0.003;
+    ReductionResult refE;
+    Run(smo, oe, refE, err);
+    oe.For = ThreadedFor(3);
+    ReductionResult rE;
+    Run(smo, oe, rE, err);
+    same = same && SameResult(refE, rE);
+    Check(same, strategy ? "TetGen: bit-identical output serial vs 1/2/3 threaded chunks"
+                         : "bisection: bit-identical output serial vs 1/2/3 threaded chunks");
+  }
+
+  // --- Omit empty cells ------------------------------------------------------------------------
+  {
+    ReductionOptions o;
+    o.TargetNumberOfTetrahedra = 20000;
+    o.OmitEmptyCells = true;
+    o.KeepRange[0] = 100.0;
+    o.KeepRange[1] = 1000.0;
+    ReductionResult r, full;
+    std::string err;
+    const bool ok = Run(sph, o, r, err);
+    ReductionOptions of = o;
+    of.OmitEmptyCells = false;
+    Run(sph, of, full, err);
+    Check(ok && !r.Tets.empty() && r.Tets.size() < full.Tets.size(),
+      "OmitEmptyCells drops cells", std::to_string(r.Tets.size() / 4) + " of " +
+        std::to_string(full.Tets.size() / 4));
+    CheckValidMesh("sphere/omit-empty", r, sph, false);
+    // Every kept cell touches the range: some vertex value or voxel inside [lo, hi] or both sides.
+    double keptVol = 0;
+    for (std::size_t t = 0; t < r.Tets.size() / 4; ++t)
+    {
+      const double* P[4];
+      for (int i = 0; i < 4; ++i)
+      {
+        P[i] = &r.Points[3 * r.Tets[4 * t + i]];
+      }
+      keptVol += Orient(P[0], P[1], P[2], P[3]) / 6.0;
+    }
+    const double sphereVol = 4.0 / 3.0 * M_PI * R * R * R;
+    Check(keptVol >= 0.9 * sphereVol && keptVol < 47.0 * 47 * 47 * 0.5,
+      "kept region covers the sphere and is much smaller than the box",
+      "kept volume " + Num(keptVol) + ", sphere " + Num(sphereVol));
+  }
+
+  // --- Bad and degenerate input ------------------------------------------------------------------
+  {
+    ReductionOptions o;
+    o.TargetNumberOfTetrahedra = 1000;
+    ReductionResult r;
+    std::string err;
+    Volume empty;
+    Check(!Run(empty, o, r, err) && !err.empty(), "empty image -> false", err);
+    const Volume flat = Make(16, 16, 1, [](int i, int, int) { return i; });
+    Check(!Run(flat, o, r, err) && err.find("at least 2 samples") != std::string::npos,
+      "2-D image -> false", err);
+    const Volume line = Make(16, 1, 1, [](int i, int, int) { return i; });
+    Check(!Run(line, o, r, err), "1-D image -> false", err);
+    const Volume one = Make(1, 1, 1, [](int, int, int) { return 1; });
+    Check(!Run(one, o, r, err), "single voxel -> false", err);
+    const Volume nan = Make(8, 8, 8, [](int, int, int) { return std::nan(""); });
+    Check(!Run(nan, o, r, err) && !err.empty(), "all-NaN -> false", err);
+    Volume neg = Make(8, 8, 8, [](int i, int, int) { return i; });
+    neg.Spacing[1] = -1.0;
+    Check(!Run(neg, o, r, err), "negative spacing -> false", err);
+    neg.Spacing[1] = 0.0;
+    Check(!Run(neg, o, r, err), "zero spacing -> false", err);
+    ReductionOptions bad = o;
+    bad.TargetNumberOfTetrahedra = -5;
+    Check(!Run(smo, bad, r, err), "negative target count -> false", err);
+    bad = o;
+    bad.TargetRelativeError = -0.1;
+    Check(!Run(smo, bad, r, err), "negative target error -> false", err);
+    bad = o;
+    bad.TargetRelativeError = std::nan("");
+    Check(!Run(smo, bad, r, err), "NaN target error -> false", err);
+    bad = o;
+    bad.MaximumLevel = -1;
+    Check(!Run(smo, bad, r, err), "negative MaximumLevel -> false", err);
+    bad = o;
+    bad.OmitEmptyCells = true;
+    bad.KeepRange[0] = 5;
+    bad.KeepRange[1] = 1;
+    Check(!Run(smo, bad, r, err), "inverted KeepRange -> false", err);
+
+    const Volume cst = Make(20, 17, 9, [](int, int, int) { return 42.5; });
+    ReductionOptions oc;
+    oc.TargetNumberOfTetrahedra = 5000;
+    bool ok = Run(cst, oc, r, err);
+    bool allConst = true;
+    for (float v : r.PointValues)
+    {
+      allConst = allConst && v == 42.5f;
+    }
+    Check(ok && r.Tets.size() / 4 == static_cast<std::size_t>(r.CoarseNumberOfTetrahedra) &&
+        allConst && r.RelativeRmsError == 0 && r.RelativeMaxError == 0,
+      "constant data -> coarse mesh, exact values, zero error",
+      std::to_string(r.Tets.size() / 4) + " tets; " + r.Warning);
+    CheckValidMesh("constant", r, cst, true);
+
+    Volume holes = smo;
+    for (std::size_t i = 0; i < holes.V.size(); i += 7)
+    {
+      holes.V[i] = (i % 2) ? std::nanf("") : INFINITY;
+    }
+    ok = Run(holes, o, r, err);
+    const MeshReport m = Validate(r, holes);
+    Check(ok && m.FiniteValues && std::isfinite(r.RelativeRmsError) && !r.Warning.empty(),
+      "NaN/Inf voxels are ignored", Num(r.RelativeRmsError) + "; " + r.Warning);
+
+    Volume huge = smo;
+    for (float& v : huge.V)
+    {
+      v *= 1e36f;
+    }
+    ReductionResult rh, rn;
+    ok = Run(huge, o, rh, err);
+    Run(smo, o, rn, err);
+    const MeshReport mh = Validate(rh, huge);
+    Check(ok && mh.FiniteValues && std::fabs(rh.RelativeRmsError - rn.RelativeRmsError) <
+        1e-4 * rn.RelativeRmsError + 1e-7,
+      "huge value range (1e38) gives the same relative error", Num(rh.RelativeRmsError) + " vs " +
+        Num(rn.RelativeRmsError));
+
+    ReductionOptions small;
+    small.TargetNumberOfTetrahedra = 10;
+    ok = Run(smo, small, r, err);
+    Check(ok && static_cast<std::int64_t>(r.Tets.size() / 4) == r.CoarseNumberOfTetrahedra &&
+        !r.Warning.empty(),
+      "target below the coarse mesh -> coarse mesh with a warning", r.Warning);
+    ReductionOptions big;
+    big.TargetNumberOfTetrahedra = 100000000;
+    const Volume noisy = Make(12, 12, 12, [](int i, int j, int k) {
+      return static_cast<double>((i * 7919 + j * 104729 + k * 1299709) % 251);
+    });
+    ok = Run(noisy, big, r, err);
+    Check(ok && r.Tets.size() / 4 < 12 * 12 * 12 * 6 && !r.Warning.empty(),
+      "target above what the voxels support -> finest useful level with a warning",
+      std::to_string(r.Tets.size() / 4) + " tets, level " + std::to_string(r.Levels) + "; " +
+        r.Warning);
+    CheckValidMesh("noisy/finest", r, noisy, true);
+    ReductionOptions none;
+    ok = Run(smo, none, r, err);
+    Check(ok && r.EffectiveTargetRelativeError == 0.01 && !r.Warning.empty() &&
+        r.RelativeRmsError <= 0.01,
+      "no target -> default relative error 0.01 with a remark", r.Warning);
+    const Volume tiny = Make(2, 2, 2, [](int i, int j, int k) { return i + 2 * j + 4 * k; });
+    ok = Run(tiny, o, r, err);
+    Check(ok && r.RelativeRmsError < 1e-6, "2x2x2 linear volume is fitted exactly",
+      std::to_string(r.Tets.size() / 4) + " tets, error " + Num(r.RelativeRmsError));
+  }
+
+  // --- Abort and progress -------------------------------------------------------------------------
+  {
+    ReductionOptions o;
+    o.TargetNumberOfTetrahedra = 30000;
+    std::vector<double> prog;
+    o.Progress = [&](double f) { prog.push_back(f); };
+    ReductionResult r;
+    std::string err;
+    Run(sph, o, r, err);
+    bool mono = !prog.empty() && prog.back() == 1.0;
+    for (std::size_t i = 1; i < prog.size(); ++i)
+    {
+      mono = mono && prog[i] >= prog[i - 1];
+    }
+    Check(mono && prog.size() >= 10, "progress is monotone, ends at 1, reported often",
+      std::to_string(prog.size()) + " reports");
+    int calls = 0;
+    o.Abort = [&]() { return ++calls > 3; };
+    ReductionResult ra;
+    const bool ok = Run(sph, o, ra, err);
+    Check(ok && ra.Aborted && ra.Tets.empty(), "abort returns promptly with Aborted and no mesh",
+      std::to_string(calls) + " abort checks");
+  }
+
+  // --- Real data: adaptive L2 vs uniform downsampling ------------------------------------------
+  {
+    Volume brain;
+    if (LoadBrain(dataDir, brain))
+    {
+      const int m[3] = { 24, 24, 16 };
+      std::int64_t count = 0;
+      const double uni = UniformKuhnError(brain, m, count);
+      ReductionOptions o;
+      o.TargetNumberOfTetrahedra = count;
+      ReductionResult r;
+      std::string err;
+      Run(brain, o, r, err);
+      CheckValidMesh("brain/bisection", r, brain, true);
+      Check(r.RelativeRmsError <= 0.5 * uni,
+        "brainsmall: adaptive L2 RMS error at most half of uniform Kuhn sampling at equal count",
+        "adaptive " + Num(r.RelativeRmsError) + " (" + std::to_string(r.Tets.size() / 4) +
+          " tets), uniform " + Num(uni) + " (" + std::to_string(count) + " tets)");
+    }
+    else
+    {
+      std::printf("[SKIP] brainsmall.den not found in %s\n", dataDir.c_str());
+    }
+  }
+
+  std::printf("%d failure(s)\n", Failures);
+  return Failures == 0 ? 0 : 1;
+}

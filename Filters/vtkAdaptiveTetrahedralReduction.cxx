@@ -1,0 +1,269 @@
+// SPDX-License-Identifier: BSD-3-Clause
+#include "vtkAdaptiveTetrahedralReduction.h"
+
+#include "AdaptiveReduction.h"
+
+#include "vtkArrayDispatch.h"
+#include "vtkCellArray.h"
+#include "vtkCellData.h"
+#include "vtkDataArray.h"
+#include "vtkDataArrayRange.h"
+#include "vtkDoubleArray.h"
+#include "vtkFloatArray.h"
+#include "vtkIdTypeArray.h"
+#include "vtkImageData.h"
+#include "vtkInformation.h"
+#include "vtkInformationVector.h"
+#include "vtkMatrix3x3.h"
+#include "vtkNew.h"
+#include "vtkObjectFactory.h"
+#include "vtkPointData.h"
+#include "vtkPoints.h"
+#include "vtkSMPTools.h"
+#include "vtkUnsignedCharArray.h"
+#include "vtkUnstructuredGrid.h"
+
+#include <algorithm>
+#include <vector>
+
+namespace
+{
+// Copies any scalar array into floats (the core's input); one component, checked by the caller.
+struct ToFloatWorker
+{
+  template <typename ArrayT>
+  void operator()(ArrayT* array, float* out)
+  {
+    const auto values = vtk::DataArrayValueRange<1>(array);
+    vtkSMPTools::For(0, static_cast<vtkIdType>(values.size()),
+      [&](vtkIdType begin, vtkIdType end)
+      {
+        for (vtkIdType i = begin; i < end; ++i)
+        {
+          out[i] = static_cast<float>(values[i]);
+        }
+      });
+  }
+};
+
+tetracast::ParallelFor MakeSMPParallelFor()
+{
+  return [](std::int64_t n, std::int64_t grain,
+           const std::function<void(std::int64_t, std::int64_t)>& body)
+  {
+    vtkSMPTools::For(0, static_cast<vtkIdType>(n), static_cast<vtkIdType>(std::max<std::int64_t>(grain, 1)),
+      [&](vtkIdType begin, vtkIdType end) { body(begin, end); });
+  };
+}
+} // namespace
+
+// Here is the VTK class proper.
+vtkStandardNewMacro(vtkAdaptiveTetrahedralReduction);
+
+//------------------------------------------------------------------------------
+vtkAdaptiveTetrahedralReduction::vtkAdaptiveTetrahedralReduction()
+{
+  this->SetInputArrayToProcess(
+    0, 0, 0, vtkDataObject::FIELD_ASSOCIATION_POINTS, vtkDataSetAttributes::SCALARS);
+}
+
+//------------------------------------------------------------------------------
+int vtkAdaptiveTetrahedralReduction::FillInputPortInformation(int, vtkInformation* info)
+{
+  info->Set(vtkAlgorithm::INPUT_REQUIRED_DATA_TYPE(), "vtkImageData");
+  return 1;
+}
+
+//------------------------------------------------------------------------------
+int vtkAdaptiveTetrahedralReduction::RequestData(vtkInformation*,
+  vtkInformationVector** inputVector, vtkInformationVector* outputVector)
+{
+  vtkImageData* input = vtkImageData::GetData(inputVector[0]);
+  vtkUnstructuredGrid* output = vtkUnstructuredGrid::GetData(outputVector);
+  this->RelativeRMSError = this->RelativeMaximumError = this->SamplingRelativeRMSError = 0.0;
+  this->NumberOfLevels = this->NumberOfFitIterations = 0;
+  if (!input || !output)
+  {
+    vtkErrorMacro("Needs a vtkImageData input.");
+    return 0;
+  }
+  output->Initialize();
+
+  int association = vtkDataObject::FIELD_ASSOCIATION_POINTS;
+  vtkDataArray* scalars = this->GetInputArrayToProcess(0, inputVector, association);
+  if (input->GetNumberOfPoints() == 0)
+  {
+    vtkErrorMacro("The input image is empty.");
+    return 0;
+  }
+  if (!scalars)
+  {
+    vtkErrorMacro("The input image has no scalar array to process (see SetInputArrayToProcess).");
+    return 0;
+  }
+  if (association != vtkDataObject::FIELD_ASSOCIATION_POINTS)
+  {
+    vtkErrorMacro("Array '" << (scalars->GetName() ? scalars->GetName() : "")
+                            << "' is cell data; point data is needed (vtkCellDataToPointData).");
+    return 0;
+  }
+  if (scalars->GetNumberOfComponents() != 1)
+  {
+    vtkErrorMacro("Array '" << (scalars->GetName() ? scalars->GetName() : "") << "' has "
+                            << scalars->GetNumberOfComponents()
+                            << " components; one is needed (vtkImageExtractComponents).");
+    return 0;
+  }
+
+  int extent[6];
+  input->GetExtent(extent);
+  tetracast::VolumeGrid grid;
+  double origin[3];
+  input->TransformIndexToPhysicalPoint(extent[0], extent[2], extent[4], origin);
+  for (int a = 0; a < 3; ++a)
+  {
+    grid.Dims[a] = extent[2 * a + 1] - extent[2 * a] + 1;
+    grid.Spacing[a] = input->GetSpacing()[a];
+    // The core works in the image's axis frame; a direction matrix rotates the result below.
+    grid.Origin[a] = 0.0;
+  }
+  std::vector<float> values(static_cast<std::size_t>(scalars->GetNumberOfTuples()));
+  ToFloatWorker worker;
+  if (!vtkArrayDispatch::Dispatch::Execute(scalars, worker, values.data()))
+  {
+    worker(scalars, values.data()); // generic vtkDataArray fallback
+  }
+  grid.Values = values.data();
+
+  tetracast::ReductionOptions options;
+  options.TargetNumberOfTetrahedra = this->TargetNumberOfTetrahedra;
+  options.TargetRelativeError = this->TargetRelativeError;
+  options.MaximumLevel = this->MaximumLevel;
+  options.Fit = this->FitMethod == SAMPLING ? tetracast::FitMethod::Sampling
+                                            : tetracast::FitMethod::LeastSquares;
+  options.Strategy = this->MeshingStrategy == TETGEN_DELAUNAY
+    ? tetracast::MeshStrategy::TetGenDelaunay
+    : tetracast::MeshStrategy::Bisection;
+  options.OmitEmptyCells = this->OmitEmptyCells;
+  options.KeepRange[0] = this->KeepRange[0];
+  options.KeepRange[1] = this->KeepRange[1];
+  options.For = MakeSMPParallelFor();
+  options.Progress = [this](double f) { this->UpdateProgress(f); };
+  options.Abort = [this]() { return this->GetAbortExecute() != 0; };
+
+  tetracast::ReductionResult result;
+  std::string error;
+  if (!tetracast::ReduceVolume(grid, options, result, error))
+  {
+    vtkErrorMacro("Reduction failed: " << error);
+    return 0;
+  }
+  if (!result.Warning.empty())
+  {
+    vtkWarningMacro(<< result.Warning);
+  }
+  if (result.Aborted)
+  {
+    vtkWarningMacro("Reduction aborted; the output is the mesh reached so far.");
+  }
+
+  // Points: the core's axis frame -> physical space (origin + direction * local).
+  const vtkIdType nPoints = static_cast<vtkIdType>(result.Points.size() / 3);
+  vtkNew<vtkDoubleArray> coords;
+  coords->SetNumberOfComponents(3);
+  coords->SetNumberOfTuples(nPoints);
+  const double* dir = input->GetDirectionMatrix()->GetData();
+  double* out = coords->GetPointer(0);
+  vtkSMPTools::For(0, nPoints,
+    [&](vtkIdType begin, vtkIdType end)
+    {
+      for (vtkIdType i = begin; i < end; ++i)
+      {
+        const double* p = &result.Points[3 * i];
+        for (int r = 0; r < 3; ++r)
+        {
+          out[3 * i + r] = origin[r] + dir[3 * r] * p[0] + dir[3 * r + 1] * p[1] + dir[3 * r + 2] * p[2];
+        }
+      }
+    });
+  vtkNew<vtkPoints> points;
+  points->SetData(coords);
+  output->SetPoints(points);
+
+  const vtkIdType nTets = static_cast<vtkIdType>(result.Tets.size() / 4);
+  vtkNew<vtkIdTypeArray> offsets;
+  offsets->SetNumberOfTuples(nTets + 1);
+  vtkNew<vtkIdTypeArray> connectivity;
+  connectivity->SetNumberOfTuples(4 * nTets);
+  vtkIdType* off = offsets->GetPointer(0);
+  vtkIdType* conn = connectivity->GetPointer(0);
+  // A direction matrix with negative determinant mirrors the cells; swap two ids to keep the
+  // positive orientation the core guarantees.
+  const bool mirrored = input->GetDirectionMatrix()->Determinant() < 0.0;
+  vtkSMPTools::For(0, nTets,
+    [&](vtkIdType begin, vtkIdType end)
+    {
+      for (vtkIdType c = begin; c < end; ++c)
+      {
+        off[c] = 4 * c;
+        for (int k = 0; k < 4; ++k)
+        {
+          conn[4 * c + k] = static_cast<vtkIdType>(result.Tets[4 * c + k]);
+        }
+        if (mirrored)
+        {
+          std::swap(conn[4 * c + 2], conn[4 * c + 3]);
+        }
+      }
+    });
+  off[nTets] = 4 * nTets;
+  vtkNew<vtkCellArray> cells;
+  cells->SetData(offsets, connectivity);
+  output->SetCells(VTK_TETRA, cells);
+
+  vtkNew<vtkFloatArray> fitted;
+  fitted->SetName(scalars->GetName() ? scalars->GetName() : "Scalars");
+  fitted->SetNumberOfTuples(nPoints);
+  std::copy(result.PointValues.begin(), result.PointValues.end(), fitted->GetPointer(0));
+  output->GetPointData()->SetScalars(fitted);
+
+  vtkNew<vtkUnsignedCharArray> level;
+  level->SetName("RefinementLevel");
+  level->SetNumberOfTuples(nTets);
+  vtkNew<vtkFloatArray> localError;
+  localError->SetName("LocalError");
+  localError->SetNumberOfTuples(nTets);
+  for (vtkIdType c = 0; c < nTets; ++c)
+  {
+    level->SetValue(c, static_cast<unsigned char>(std::min(255, std::max(0, result.CellLevel[c]))));
+    localError->SetValue(c, result.CellError[c]);
+  }
+  output->GetCellData()->AddArray(level);
+  output->GetCellData()->AddArray(localError);
+
+  this->RelativeRMSError = result.RelativeRmsError;
+  this->RelativeMaximumError = result.RelativeMaxError;
+  this->SamplingRelativeRMSError = result.SamplingRelativeRmsError;
+  this->NumberOfLevels = result.Levels;
+  this->NumberOfFitIterations = result.FitIterations;
+  return 1;
+}
+
+//------------------------------------------------------------------------------
+void vtkAdaptiveTetrahedralReduction::PrintSelf(ostream& os, vtkIndent indent)
+{
+  this->Superclass::PrintSelf(os, indent);
+  os << indent << "TargetNumberOfTetrahedra: " << this->TargetNumberOfTetrahedra << "\n";
+  os << indent << "TargetRelativeError: " << this->TargetRelativeError << "\n";
+  os << indent << "MaximumLevel: " << this->MaximumLevel << "\n";
+  os << indent << "FitMethod: " << (this->FitMethod == SAMPLING ? "Sampling" : "LeastSquares")
+     << "\n";
+  os << indent << "MeshingStrategy: "
+     << (this->MeshingStrategy == TETGEN_DELAUNAY ? "TetGenDelaunay" : "Bisection") << "\n";
+  os << indent << "OmitEmptyCells: " << this->OmitEmptyCells << "\n";
+  os << indent << "KeepRange: " << this->KeepRange[0] << ", " << this->KeepRange[1] << "\n";
+  os << indent << "RelativeRMSError: " << this->RelativeRMSError << "\n";
+  os << indent << "RelativeMaximumError: " << this->RelativeMaximumError << "\n";
+  os << indent << "SamplingRelativeRMSError: " << this->SamplingRelativeRMSError << "\n";
+  os << indent << "NumberOfLevels: " << this->NumberOfLevels << "\n";
+}

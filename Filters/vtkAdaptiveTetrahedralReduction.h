@@ -1,0 +1,169 @@
+// SPDX-License-Identifier: BSD-3-Clause
+/**
+ * @class   vtkAdaptiveTetrahedralReduction
+ * @brief   reduce a regular volume to an adaptive tetrahedral grid, the L2-best linear fit
+ *
+ * vtkAdaptiveTetrahedralReduction turns a vtkImageData into a conforming, adaptively refined
+ * vtkUnstructuredGrid of VTK_TETRA cells whose vertex values give the least-squares (L2) best
+ * piecewise-linear approximation of the voxel data for a given number of tetrahedra or a
+ * given error. This is the preprocessing of Lürig, Grosso, Ertl, "Implicit Adaptive Volume
+ * Ray-Casting" (section 1, after Grosso et al. [GLE96]):
+ *
+ * 1. the box is split into a coarse Kuhn (Freudenthal) tetrahedrization;
+ * 2. a local error estimator marks the cells where the current fit is worst, and those are
+ *    refined by conforming newest-vertex bisection (no hanging vertices), level by level;
+ * 3. the vertex values are fitted in the L2 sense (a sparse SPD system solved by
+ *    preconditioned conjugate gradients, warm-started from the previous level).
+ *
+ * Refinement stops at whichever comes first: TargetNumberOfTetrahedra, TargetRelativeError
+ * (RMS error divided by the data range) or MaximumLevel. Fine cells end up where the data
+ * varies fast, coarse ones where it is smooth; with OmitEmptyCells, none where the data lies
+ * outside KeepRange (the output is then possibly non-convex).
+ *
+ * The output carries the fitted point scalars under the input array's name, plus the cell
+ * arrays "RefinementLevel" and "LocalError" (local RMS error, data units). After an update,
+ * GetRelativeRMSError(), GetRelativeMaximumError() and GetSamplingRelativeRMSError() report
+ * the achieved error of the fit and, for comparison, of plain vertex sampling on the same mesh.
+ *
+ * The scalars are chosen with SetInputArrayToProcess() (default: the active point scalars);
+ * any scalar type, one component.
+ *
+ * @warning
+ * The image needs at least two samples along every axis. NaN/Inf voxels are ignored by the fit.
+ * Work is threaded with vtkSMPTools; the output does not depend on the number of threads.
+ *
+ * @sa
+ * vtkTetraRayCastMapper vtkAdaptiveVolumeMapper vtkDataSetTriangleFilter
+ */
+#ifndef vtkAdaptiveTetrahedralReduction_h
+#define vtkAdaptiveTetrahedralReduction_h
+
+#include "TetraCastFiltersModule.h" // for export macro
+#include "vtkUnstructuredGridAlgorithm.h"
+
+class TETRACASTFILTERS_EXPORT vtkAdaptiveTetrahedralReduction : public vtkUnstructuredGridAlgorithm
+{
+public:
+  static vtkAdaptiveTetrahedralReduction* New();
+  vtkTypeMacro(vtkAdaptiveTetrahedralReduction, vtkUnstructuredGridAlgorithm);
+  void PrintSelf(ostream& os, vtkIndent indent) override;
+
+  ///@{
+  /**
+   * Stop refining once the mesh has this many tetrahedra (0: no count target). The final count
+   * is close to, and not above, the target by more than one refinement step. Default 0.
+   */
+  vtkSetClampMacro(TargetNumberOfTetrahedra, vtkIdType, 0, VTK_ID_MAX);
+  vtkGetMacro(TargetNumberOfTetrahedra, vtkIdType);
+  ///@}
+
+  ///@{
+  /**
+   * Stop refining once the RMS error over all voxels, divided by the data range, is at most
+   * this (0: no error target). When neither target is set, 0.01 is used. Default 0.
+   */
+  vtkSetClampMacro(TargetRelativeError, double, 0.0, 1.0);
+  vtkGetMacro(TargetRelativeError, double);
+  ///@}
+
+  ///@{
+  /**
+   * Maximum number of bisection levels below the coarse mesh (three levels halve every edge).
+   * Refinement never goes below about one voxel per tetrahedron. Default 30.
+   */
+  vtkSetClampMacro(MaximumLevel, int, 0, 60);
+  vtkGetMacro(MaximumLevel, int);
+  ///@}
+
+  enum FitMethods
+  {
+    LEAST_SQUARES = 0, ///< vertex values minimise the L2 error (the paper's "best" fit)
+    SAMPLING = 1       ///< vertex values are the data sampled at the vertices
+  };
+
+  ///@{
+  /**
+   * How vertex values are computed. Default LEAST_SQUARES.
+   */
+  vtkSetClampMacro(FitMethod, int, LEAST_SQUARES, SAMPLING);
+  vtkGetMacro(FitMethod, int);
+  void SetFitMethodToLeastSquares() { this->SetFitMethod(LEAST_SQUARES); }
+  void SetFitMethodToSampling() { this->SetFitMethod(SAMPLING); }
+  ///@}
+
+  enum MeshingStrategies
+  {
+    BISECTION = 0,      ///< conforming newest-vertex bisection of a Kuhn mesh
+    TETGEN_DELAUNAY = 1 ///< error-driven vertices tetrahedralized by TetGen
+  };
+
+  ///@{
+  /**
+   * How the mesh is built. Default BISECTION (see the benchmark report for the comparison).
+   */
+  vtkSetClampMacro(MeshingStrategy, int, BISECTION, TETGEN_DELAUNAY);
+  vtkGetMacro(MeshingStrategy, int);
+  void SetMeshingStrategyToBisection() { this->SetMeshingStrategy(BISECTION); }
+  void SetMeshingStrategyToTetGenDelaunay() { this->SetMeshingStrategy(TETGEN_DELAUNAY); }
+  ///@}
+
+  ///@{
+  /**
+   * Leave out cells where the data is empty: all voxels they cover and all their vertex values
+   * lie outside KeepRange. Default off.
+   */
+  vtkSetMacro(OmitEmptyCells, bool);
+  vtkGetMacro(OmitEmptyCells, bool);
+  vtkBooleanMacro(OmitEmptyCells, bool);
+  ///@}
+
+  ///@{
+  /**
+   * Scalar range of interest used by OmitEmptyCells. Default [1, VTK_DOUBLE_MAX]: cells where
+   * the data is below 1 everywhere are dropped.
+   */
+  vtkSetVector2Macro(KeepRange, double);
+  vtkGetVector2Macro(KeepRange, double);
+  ///@}
+
+  ///@{
+  /**
+   * Results of the last update: RMS and maximum error over the voxels divided by the data
+   * range, the same RMS error with vertex sampling instead of the fit, the deepest level
+   * reached and the conjugate-gradient iterations of the final fit.
+   */
+  vtkGetMacro(RelativeRMSError, double);
+  vtkGetMacro(RelativeMaximumError, double);
+  vtkGetMacro(SamplingRelativeRMSError, double);
+  vtkGetMacro(NumberOfLevels, int);
+  vtkGetMacro(NumberOfFitIterations, int);
+  ///@}
+
+protected:
+  vtkAdaptiveTetrahedralReduction();
+  ~vtkAdaptiveTetrahedralReduction() override = default;
+
+  int FillInputPortInformation(int port, vtkInformation* info) override;
+  int RequestData(vtkInformation* request, vtkInformationVector** inputVector,
+    vtkInformationVector* outputVector) override;
+
+  vtkIdType TargetNumberOfTetrahedra = 0;
+  double TargetRelativeError = 0.0;
+  int MaximumLevel = 30;
+  int FitMethod = LEAST_SQUARES;
+  int MeshingStrategy = BISECTION;
+  bool OmitEmptyCells = false;
+  double KeepRange[2] = { 1.0, VTK_DOUBLE_MAX };
+
+  double RelativeRMSError = 0.0;
+  double RelativeMaximumError = 0.0;
+  double SamplingRelativeRMSError = 0.0;
+  int NumberOfLevels = 0;
+  int NumberOfFitIterations = 0;
+
+private:
+  vtkAdaptiveTetrahedralReduction(const vtkAdaptiveTetrahedralReduction&) = delete;
+  void operator=(const vtkAdaptiveTetrahedralReduction&) = delete;
+};
+
+#endif

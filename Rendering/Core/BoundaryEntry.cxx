@@ -1,0 +1,268 @@
+// SPDX-License-Identifier: BSD-3-Clause
+#include "BoundaryEntry.h"
+
+#include <algorithm>
+#include <cmath>
+#include <limits>
+#include <numeric>
+
+namespace tetracast
+{
+
+namespace
+{
+constexpr int LeafSize = 4;
+constexpr int MaxDepth = 60;
+
+struct BuildItem
+{
+  double Centroid[3];
+  std::int32_t Index;
+};
+}
+
+void BoundaryRay::Set(const double o[3], const double d[3])
+{
+  for (int k = 0; k < 3; ++k)
+  {
+    this->O[k] = o[k];
+    this->D[k] = d[k];
+    this->InvD[k] = d[k] != 0.0 ? 1.0 / d[k] : 0.0;
+  }
+  // Woop et al.: project along the dominant axis; swapping x and y for a negative dominant
+  // component keeps the winding, so edge-function signs keep their meaning.
+  const double ax = std::fabs(d[0]), ay = std::fabs(d[1]), az = std::fabs(d[2]);
+  this->Kz = (ax >= ay && ax >= az) ? 0 : (ay >= az ? 1 : 2);
+  this->Kx = (this->Kz + 1) % 3;
+  this->Ky = (this->Kx + 1) % 3;
+  if (d[this->Kz] < 0.0)
+  {
+    std::swap(this->Kx, this->Ky);
+  }
+  this->Sx = d[this->Kx] / d[this->Kz];
+  this->Sy = d[this->Ky] / d[this->Kz];
+  this->Sz = 1.0 / d[this->Kz];
+}
+
+void BoundaryBVH::Clear()
+{
+  this->Nodes.clear();
+  this->Nodes.shrink_to_fit();
+  this->Triangles.clear();
+  this->Triangles.shrink_to_fit();
+}
+
+void BoundaryBVH::Build(std::vector<BoundaryTriangle>&& triangles, double diagonal)
+{
+  this->Clear();
+  const std::size_t n = triangles.size();
+  if (n == 0)
+  {
+    return;
+  }
+  // Boxes are padded so that the plane-based hit parameter, which may differ from the exact
+  // one by rounding, never falls outside its box's slab interval.
+  this->Pad = 1e-9 * diagonal + std::numeric_limits<double>::min();
+
+  std::vector<BuildItem> items(n);
+  for (std::size_t i = 0; i < n; ++i)
+  {
+    for (int k = 0; k < 3; ++k)
+    {
+      items[i].Centroid[k] =
+        (triangles[i].P[k] + triangles[i].P[3 + k] + triangles[i].P[6 + k]) / 3.0;
+    }
+    items[i].Index = static_cast<std::int32_t>(i);
+  }
+
+  this->Nodes.reserve(2 * n / LeafSize + 2);
+  this->Nodes.push_back(Node());
+  struct Task
+  {
+    std::int32_t Node, Begin, End, Depth;
+  };
+  std::vector<Task> stack;
+  stack.push_back({ 0, 0, static_cast<std::int32_t>(n), 0 });
+  std::vector<BoundaryTriangle> ordered;
+  ordered.reserve(n);
+  // Depth-first with the left child first, so leaf triangles come out in a deterministic order.
+  while (!stack.empty())
+  {
+    Task task = stack.back();
+    stack.pop_back();
+    double cmin[3], cmax[3];
+    for (int k = 0; k < 3; ++k)
+    {
+      cmin[k] = std::numeric_limits<double>::infinity();
+      cmax[k] = -cmin[k];
+    }
+    Node node;
+    for (int k = 0; k < 3; ++k)
+    {
+      node.Min[k] = std::numeric_limits<double>::infinity();
+      node.Max[k] = -node.Min[k];
+    }
+    for (std::int32_t i = task.Begin; i < task.End; ++i)
+    {
+      const BoundaryTriangle& tri = triangles[items[i].Index];
+      for (int k = 0; k < 3; ++k)
+      {
+        cmin[k] = std::min(cmin[k], items[i].Centroid[k]);
+        cmax[k] = std::max(cmax[k], items[i].Centroid[k]);
+        for (int v = 0; v < 3; ++v)
+        {
+          node.Min[k] = std::min(node.Min[k], tri.P[3 * v + k]);
+          node.Max[k] = std::max(node.Max[k], tri.P[3 * v + k]);
+        }
+      }
+    }
+    for (int k = 0; k < 3; ++k)
+    {
+      node.Min[k] -= this->Pad;
+      node.Max[k] += this->Pad;
+    }
+    const std::int32_t count = task.End - task.Begin;
+    int axis = 0;
+    for (int k = 1; k < 3; ++k)
+    {
+      if (cmax[k] - cmin[k] > cmax[axis] - cmin[axis])
+      {
+        axis = k;
+      }
+    }
+    if (count <= LeafSize || task.Depth >= MaxDepth || !(cmax[axis] > cmin[axis]))
+    {
+      node.First = static_cast<std::int32_t>(ordered.size());
+      node.Count = count;
+      for (std::int32_t i = task.Begin; i < task.End; ++i)
+      {
+        ordered.push_back(triangles[items[i].Index]);
+      }
+      this->Nodes[task.Node] = node;
+      continue;
+    }
+    const std::int32_t mid = task.Begin + count / 2;
+    std::nth_element(items.begin() + task.Begin, items.begin() + mid, items.begin() + task.End,
+      [axis](const BuildItem& a, const BuildItem& b) {
+        return a.Centroid[axis] < b.Centroid[axis] ||
+          (a.Centroid[axis] == b.Centroid[axis] && a.Index < b.Index);
+      });
+    node.First = static_cast<std::int32_t>(this->Nodes.size());
+    node.Count = 0;
+    this->Nodes[task.Node] = node;
+    this->Nodes.push_back(Node());
+    this->Nodes.push_back(Node());
+    // Right pushed first so that the left subtree is emitted first.
+    stack.push_back({ node.First + 1, mid, task.End, task.Depth + 1 });
+    stack.push_back({ node.First, task.Begin, mid, task.Depth + 1 });
+  }
+  this->Triangles = std::move(ordered);
+  triangles.clear();
+}
+
+std::size_t BoundaryBVH::GetMemoryBytes() const
+{
+  return this->Nodes.size() * sizeof(Node) + this->Triangles.size() * sizeof(BoundaryTriangle);
+}
+
+std::int32_t BoundaryBVH::Next(const BoundaryRay& ray, double tMin, double tMax,
+  const std::int32_t* exclude, int nExclude, bool allowExit, const double* planes, double& tHit,
+  bool& entering) const
+{
+  if (this->Nodes.empty() || !(tMax >= tMin))
+  {
+    return -1;
+  }
+  std::int32_t best = -1;
+  double bestT = tMax;
+  std::int32_t stack[2 * MaxDepth + 8];
+  int top = 0;
+  stack[top++] = 0;
+  while (top > 0)
+  {
+    const Node& node = this->Nodes[stack[--top]];
+    double tn = tMin, tf = bestT;
+    bool miss = false;
+    for (int k = 0; k < 3 && !miss; ++k)
+    {
+      if (ray.D[k] == 0.0)
+      {
+        miss = ray.O[k] < node.Min[k] || ray.O[k] > node.Max[k];
+        continue;
+      }
+      double t1 = (node.Min[k] - ray.O[k]) * ray.InvD[k];
+      double t2 = (node.Max[k] - ray.O[k]) * ray.InvD[k];
+      if (t1 > t2)
+      {
+        std::swap(t1, t2);
+      }
+      tn = std::max(tn, t1);
+      tf = std::min(tf, t2);
+      miss = tn > tf;
+    }
+    if (miss)
+    {
+      continue;
+    }
+    if (node.Count == 0)
+    {
+      stack[top++] = node.First + 1;
+      stack[top++] = node.First;
+      continue;
+    }
+    for (std::int32_t i = node.First; i < node.First + node.Count; ++i)
+    {
+      const BoundaryTriangle& tri = this->Triangles[i];
+      const double* pl = planes + 16 * (tri.Owner >> 2);
+      const int f = tri.Owner & 3;
+      const double den = pl[f] * ray.D[0] + pl[4 + f] * ray.D[1] + pl[8 + f] * ray.D[2];
+      if (den == 0.0 || (den > 0.0 && !allowExit))
+      {
+        continue;
+      }
+      const double num =
+        pl[12 + f] - (pl[f] * ray.O[0] + pl[4 + f] * ray.O[1] + pl[8 + f] * ray.O[2]);
+      const double t = num / den;
+      if (!(t >= tMin && t <= bestT) || (t == bestT && best >= 0 && i > best))
+      {
+        continue;
+      }
+      bool excluded = false;
+      for (int e = 0; e < nExclude; ++e)
+      {
+        excluded = excluded || exclude[e] == i;
+      }
+      if (excluded)
+      {
+        continue;
+      }
+      // Watertight inside test in ray space; vertices are sorted by id, and each edge function
+      // takes its lower-id vertex first, so shared edges give identical values.
+      double x[3], y[3];
+      for (int v = 0; v < 3; ++v)
+      {
+        const double ax = tri.P[3 * v + ray.Kx] - ray.O[ray.Kx];
+        const double ay = tri.P[3 * v + ray.Ky] - ray.O[ray.Ky];
+        const double az = tri.P[3 * v + ray.Kz] - ray.O[ray.Kz];
+        x[v] = ax - ray.Sx * az;
+        y[v] = ay - ray.Sy * az;
+      }
+      const double e01 = x[0] * y[1] - y[0] * x[1];
+      const double e12 = x[1] * y[2] - y[1] * x[2];
+      const double e20 = -(x[0] * y[2] - y[0] * x[2]);
+      const bool neg = e01 < 0.0 || e12 < 0.0 || e20 < 0.0;
+      const bool pos = e01 > 0.0 || e12 > 0.0 || e20 > 0.0;
+      if ((neg && pos) || (!neg && !pos))
+      {
+        continue;
+      }
+      best = i;
+      bestT = t;
+      entering = den < 0.0;
+    }
+  }
+  tHit = bestT;
+  return best;
+}
+
+} // namespace tetracast

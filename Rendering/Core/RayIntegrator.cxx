@@ -1,0 +1,190 @@
+// SPDX-License-Identifier: BSD-3-Clause
+#include "RayIntegrator.h"
+
+#include <limits>
+
+namespace tetracast
+{
+
+namespace
+{
+
+/// Value of a piecewise-linear function of @a comps components at @a s, as the limit from the
+/// left (side < 0) or the right (side > 0), so duplicated nodes (steps) keep both values.
+void EvalSide(const std::vector<double>& xs, const float* ys, int comps, bool clamp, double s,
+  int side, const double* empty, double* out)
+{
+  const std::size_t n = xs.size();
+  if (n == 0)
+  {
+    std::copy(empty, empty + comps, out);
+    return;
+  }
+  const bool left = s < xs[0] || (s == xs[0] && side < 0 && n > 1);
+  const bool right = s > xs[n - 1] || (s == xs[n - 1] && side > 0 && n > 1);
+  if (left || right)
+  {
+    const std::size_t j = left ? 0 : n - 1;
+    for (int c = 0; c < comps; ++c)
+    {
+      out[c] = clamp ? static_cast<double>(ys[comps * j + c]) : 0.0;
+    }
+    return;
+  }
+  if (n == 1)
+  {
+    for (int c = 0; c < comps; ++c)
+    {
+      out[c] = ys[c];
+    }
+    return;
+  }
+  // Segment [x_j, x_j+1] holding s, from the side asked for.
+  std::size_t j;
+  if (side < 0)
+  {
+    j = static_cast<std::size_t>(std::lower_bound(xs.begin(), xs.end(), s) - xs.begin());
+    j = j == 0 ? 0 : j - 1;
+  }
+  else
+  {
+    j = static_cast<std::size_t>(std::upper_bound(xs.begin(), xs.end(), s) - xs.begin());
+    j = j == 0 ? 0 : j - 1;
+    j = std::min(j, n - 2);
+  }
+  const double x0 = xs[j], x1 = xs[j + 1];
+  const double u = x1 > x0 ? std::min(1.0, std::max(0.0, (s - x0) / (x1 - x0))) : 1.0;
+  for (int c = 0; c < comps; ++c)
+  {
+    const double y0 = ys[comps * j + c], y1 = ys[comps * (j + 1) + c];
+    out[c] = y0 + (y1 - y0) * u;
+  }
+}
+
+bool CheckNodes(const std::vector<double>& xs, std::size_t nvalues, int comps, const char* what,
+  std::string& error)
+{
+  if (nvalues != xs.size() * comps)
+  {
+    error = std::string("TransferFunction: ") + what + " has mismatched node and value counts";
+    return false;
+  }
+  for (std::size_t i = 0; i < xs.size(); ++i)
+  {
+    if (!std::isfinite(xs[i]) || (i > 0 && xs[i] < xs[i - 1]))
+    {
+      error = std::string("TransferFunction: ") + what + " nodes must be finite and sorted";
+      return false;
+    }
+  }
+  return true;
+}
+
+} // namespace
+
+bool PreparedTF::Prepare(const TransferFunction& tf, std::string& error)
+{
+  if (tf.OpacityX.empty())
+  {
+    error = "TransferFunction: the opacity function is empty";
+    return false;
+  }
+  if (!CheckNodes(tf.OpacityX, tf.OpacityY.size(), 1, "opacity", error) ||
+    !CheckNodes(tf.ColorX, tf.ColorRGB.size(), 3, "colour", error))
+  {
+    return false;
+  }
+  if (!(tf.UnitDistance > 0.0) || !std::isfinite(tf.UnitDistance))
+  {
+    error = "TransferFunction: UnitDistance must be positive and finite";
+    return false;
+  }
+  for (float y : tf.OpacityY)
+  {
+    if (!std::isfinite(y))
+    {
+      error = "TransferFunction: non-finite opacity";
+      return false;
+    }
+  }
+  for (float y : tf.ColorRGB)
+  {
+    if (!std::isfinite(y))
+    {
+      error = "TransferFunction: non-finite colour";
+      return false;
+    }
+  }
+  this->Exponential = tf.Convention == OpacityConvention::Exponential;
+  this->UnitDistance = tf.UnitDistance;
+  this->InvUnit = 1.0 / tf.UnitDistance;
+
+  this->X.clear();
+  this->X.insert(this->X.end(), tf.OpacityX.begin(), tf.OpacityX.end());
+  this->X.insert(this->X.end(), tf.ColorX.begin(), tf.ColorX.end());
+  std::sort(this->X.begin(), this->X.end());
+  this->X.erase(std::unique(this->X.begin(), this->X.end()), this->X.end());
+  const int n = static_cast<int>(this->X.size());
+  this->MinSpacing = std::numeric_limits<double>::infinity();
+  for (int i = 1; i < n; ++i)
+  {
+    this->MinSpacing = std::min(this->MinSpacing, this->X[i] - this->X[i - 1]);
+  }
+
+  // No colour function means white, i.e. VTK's gray ramp left to the VTK layer.
+  static const double white[3] = { 1.0, 1.0, 1.0 };
+  static const double zero[1] = { 0.0 };
+  auto sample = [&](double s, int side, double& a, double c[3]) {
+    EvalSide(tf.OpacityX, tf.OpacityY.data(), 1, tf.ClampOpacity, s, side, zero, &a);
+    EvalSide(tf.ColorX, tf.ColorRGB.data(), 3, tf.ClampColor, s, side, white, c);
+    a = std::min(1.0, std::max(0.0, a));
+    for (int k = 0; k < 3; ++k)
+    {
+      c[k] = std::min(1.0, std::max(0.0, c[k]));
+    }
+  };
+  this->Iv.assign(n + 1, Interval());
+  for (int k = 0; k <= n; ++k)
+  {
+    Interval& iv = this->Iv[k];
+    double a0, a1, c0[3], c1[3];
+    if (k == 0 || k == n)
+    {
+      // Outside the merged nodes both functions are outside their own node ranges: constant,
+      // either the end value (clamped) or zero/black.
+      const bool first = k == 0;
+      const std::size_t no = tf.OpacityY.size(), nc = tf.ColorX.size();
+      a0 = tf.ClampOpacity ? static_cast<double>(tf.OpacityY[first ? 0 : no - 1]) : 0.0;
+      a0 = std::min(1.0, std::max(0.0, a0));
+      for (int c = 0; c < 3; ++c)
+      {
+        c0[c] = nc == 0 ? 1.0
+                        : (tf.ClampColor ? static_cast<double>(tf.ColorRGB[3 * (first ? 0 : nc - 1) + c])
+                                         : 0.0);
+        c0[c] = std::min(1.0, std::max(0.0, c0[c]));
+      }
+      const double s = first ? this->X[0] : this->X[n - 1];
+      a1 = a0;
+      std::copy(c0, c0 + 3, c1);
+      iv.X0 = s;
+      iv.InvDX = 0.0;
+    }
+    else
+    {
+      sample(this->X[k - 1], 1, a0, c0);
+      sample(this->X[k], -1, a1, c1);
+      iv.X0 = this->X[k - 1];
+      iv.InvDX = 1.0 / (this->X[k] - this->X[k - 1]);
+    }
+    iv.A0 = a0;
+    iv.DA = a1 - a0;
+    for (int c = 0; c < 3; ++c)
+    {
+      iv.C0[c] = c0[c];
+      iv.DC[c] = c1[c] - c0[c];
+    }
+  }
+  return true;
+}
+
+} // namespace tetracast

@@ -1,0 +1,514 @@
+// SPDX-License-Identifier: BSD-3-Clause
+// PreparedMesh: the preprocessing of paper section 2.1 (and the gradient interpolants of
+// section 3). See TetraMeshPrep.h for the data layout and the shared-plane invariant.
+#include "TetraMeshPrep.h"
+
+#include <algorithm>
+#include <array>
+#include <cmath>
+#include <limits>
+
+namespace tetracast
+{
+
+namespace
+{
+
+struct FaceRecord
+{
+  std::int64_t Key[3]; ///< sorted vertex ids
+  std::int32_t Slot;   ///< tet * 4 + face
+};
+
+inline bool FaceLess(const FaceRecord& a, const FaceRecord& b)
+{
+  if (a.Key[0] != b.Key[0])
+  {
+    return a.Key[0] < b.Key[0];
+  }
+  if (a.Key[1] != b.Key[1])
+  {
+    return a.Key[1] < b.Key[1];
+  }
+  if (a.Key[2] != b.Key[2])
+  {
+    return a.Key[2] < b.Key[2];
+  }
+  return a.Slot < b.Slot;
+}
+
+inline bool SameFace(const FaceRecord& a, const FaceRecord& b)
+{
+  return a.Key[0] == b.Key[0] && a.Key[1] == b.Key[1] && a.Key[2] == b.Key[2];
+}
+
+inline void Cross(const double a[3], const double b[3], double c[3])
+{
+  c[0] = a[1] * b[2] - a[2] * b[1];
+  c[1] = a[2] * b[0] - a[0] * b[2];
+  c[2] = a[0] * b[1] - a[1] * b[0];
+}
+
+inline double Dot(const double a[3], const double b[3])
+{
+  return a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
+}
+
+/// Solves eq. 2 for the linear function through four vertex values, relative to vertex 0 (the
+/// per-tet origin that keeps the solve well conditioned), returning a in the local frame and the
+/// gradient. Returns false for a numerically flat tetrahedron.
+bool SolveLinear(const double* p[4], const double f[4], double& a, double g[3], double& volume6)
+{
+  double e[3][3];
+  double lmax2 = 0.0;
+  for (int i = 0; i < 3; ++i)
+  {
+    for (int k = 0; k < 3; ++k)
+    {
+      e[i][k] = p[i + 1][k] - p[0][k];
+    }
+    lmax2 = std::max(lmax2, Dot(e[i], e[i]));
+  }
+  double c23[3], c31[3], c12[3];
+  Cross(e[1], e[2], c23);
+  Cross(e[2], e[0], c31);
+  Cross(e[0], e[1], c12);
+  const double det = Dot(e[0], c23);
+  volume6 = det;
+  // Relative threshold: the solve amplifies rounding by about lmax^3 / |det|.
+  const double lmax3 = lmax2 * std::sqrt(lmax2);
+  if (!(std::fabs(det) > 1e-13 * lmax3))
+  {
+    return false;
+  }
+  const double d1 = f[1] - f[0], d2 = f[2] - f[0], d3 = f[3] - f[0];
+  for (int k = 0; k < 3; ++k)
+  {
+    g[k] = (d1 * c23[k] + d2 * c31[k] + d3 * c12[k]) / det;
+  }
+  a = f[0] - Dot(g, p[0]);
+  return std::isfinite(a) && std::isfinite(g[0]) && std::isfinite(g[1]) && std::isfinite(g[2]);
+}
+
+void RunFor(const ParallelFor& pf, std::int64_t n, std::int64_t grain,
+  const std::function<void(std::int64_t, std::int64_t)>& body)
+{
+  if (pf)
+  {
+    pf(n, grain, body);
+  }
+  else
+  {
+    body(0, n);
+  }
+}
+
+} // namespace
+
+PreparedMesh::PreparedMesh()
+  : Internal(new Impl)
+{
+}
+
+PreparedMesh::~PreparedMesh() = default;
+
+bool PreparedMesh::HasGradients() const
+{
+  return this->Internal->Gradients;
+}
+
+bool PreparedMesh::HasSmoothGradients() const
+{
+  return this->Internal->SmoothGradients;
+}
+
+void PreparedMesh::ReleaseGradients()
+{
+  this->Internal->Gradients = false;
+  this->Internal->SmoothGradients = false;
+  std::vector<float>().swap(this->Internal->GradientCoeffs);
+}
+
+std::int64_t PreparedMesh::GetNumberOfTets() const
+{
+  return this->Internal->NumberOfTets;
+}
+
+std::int64_t PreparedMesh::GetNumberOfBoundaryFaces() const
+{
+  return this->Internal->Boundary.GetNumberOfTriangles();
+}
+
+std::int64_t PreparedMesh::GetNumberOfDegenerateTets() const
+{
+  return this->Internal->NumberOfDegenerate;
+}
+
+void PreparedMesh::GetScalarRange(double range[2]) const
+{
+  range[0] = this->Internal->ScalarRange[0];
+  range[1] = this->Internal->ScalarRange[1];
+}
+
+void PreparedMesh::GetBounds(double bounds[6]) const
+{
+  std::copy(this->Internal->Bounds, this->Internal->Bounds + 6, bounds);
+}
+
+std::size_t PreparedMesh::GetMemoryBytes() const
+{
+  const Impl& m = *this->Internal;
+  return m.Planes.capacity() * sizeof(double) + m.Coeffs.capacity() * sizeof(double) +
+    m.Range.capacity() * sizeof(double) + m.Neighbors.capacity() * sizeof(std::int32_t) +
+    m.Flags.capacity() + m.GradientCoeffs.capacity() * sizeof(float) +
+    m.Boundary.GetMemoryBytes();
+}
+
+bool PreparedMesh::Build(const TetMeshInput& mesh, bool needGradients, bool smoothGradients,
+  std::string& error, const ParallelFor& parallelFor)
+{
+  this->Internal.reset(new Impl);
+  Impl& m = *this->Internal;
+  const std::int64_t nt = mesh.NumberOfTets;
+  const std::int64_t np = mesh.NumberOfPoints;
+  if (nt <= 0 || np <= 0 || !mesh.Tets || !mesh.Points || !mesh.Scalars)
+  {
+    error = "PreparedMesh: the mesh has no tetrahedra, no points or no scalars";
+    return false;
+  }
+  // Neighbour slots are tet * 4 + face in 32 bits.
+  if (nt > (std::int64_t(1) << 29))
+  {
+    error = "PreparedMesh: more than 2^29 tetrahedra are not supported";
+    return false;
+  }
+  for (std::int64_t i = 0; i < 4 * nt; ++i)
+  {
+    if (mesh.Tets[i] < 0 || mesh.Tets[i] >= np)
+    {
+      error = "PreparedMesh: tetrahedron " + std::to_string(i / 4) + " has a point id out of range";
+      return false;
+    }
+  }
+  double bmin[3], bmax[3];
+  for (int k = 0; k < 3; ++k)
+  {
+    bmin[k] = std::numeric_limits<double>::infinity();
+    bmax[k] = -bmin[k];
+  }
+  // Bounds over the points the tetrahedra use: stray unused points must not move the frame.
+  for (std::int64_t i = 0; i < 4 * nt; ++i)
+  {
+    const double* p = mesh.Points + 3 * mesh.Tets[i];
+    for (int k = 0; k < 3; ++k)
+    {
+      if (!std::isfinite(p[k]))
+      {
+        error = "PreparedMesh: non-finite point coordinates";
+        return false;
+      }
+      bmin[k] = std::min(bmin[k], p[k]);
+      bmax[k] = std::max(bmax[k], p[k]);
+    }
+  }
+  double diag2 = 0.0;
+  for (int k = 0; k < 3; ++k)
+  {
+    m.Bounds[2 * k] = bmin[k];
+    m.Bounds[2 * k + 1] = bmax[k];
+    m.Origin[k] = 0.5 * (bmin[k] + bmax[k]);
+    diag2 += (bmax[k] - bmin[k]) * (bmax[k] - bmin[k]);
+  }
+  m.Diagonal = std::sqrt(diag2);
+  if (!(m.Diagonal > 0.0) || !std::isfinite(m.Diagonal))
+  {
+    error = "PreparedMesh: the mesh has zero or infinite extent";
+    return false;
+  }
+  m.NumberOfTets = nt;
+
+  // Local frame: differences to the box centre are exact to the cells' own precision.
+  std::vector<double> lp(3 * static_cast<std::size_t>(np));
+  for (std::int64_t i = 0; i < np; ++i)
+  {
+    for (int k = 0; k < 3; ++k)
+    {
+      lp[3 * i + k] = mesh.Points[3 * i + k] - m.Origin[k];
+    }
+  }
+
+  m.Coeffs.assign(4 * nt, 0.0);
+  m.Range.assign(2 * nt, 0.0);
+  m.Flags.assign(nt, 0);
+  std::vector<double> volume(nt, 0.0);
+  RunFor(parallelFor, nt, 4096, [&](std::int64_t begin, std::int64_t end) {
+    for (std::int64_t t = begin; t < end; ++t)
+    {
+      const double* p[4];
+      double f[4];
+      bool finite = true;
+      for (int v = 0; v < 4; ++v)
+      {
+        const std::int64_t id = mesh.Tets[4 * t + v];
+        p[v] = lp.data() + 3 * id;
+        f[v] = mesh.Scalars[id];
+        finite = finite && std::isfinite(f[v]);
+      }
+      double a = 0.0, g[3] = { 0.0, 0.0, 0.0 }, v6 = 0.0;
+      const bool solved = SolveLinear(p, f, a, g, v6);
+      volume[t] = std::fabs(v6) / 6.0;
+      std::uint8_t flags = solved ? 0 : TetDegenerate;
+      if (!finite)
+      {
+        flags |= TetNoData;
+      }
+      else
+      {
+        const double fmin = std::min(std::min(f[0], f[1]), std::min(f[2], f[3]));
+        const double fmax = std::max(std::max(f[0], f[1]), std::max(f[2], f[3]));
+        m.Range[2 * t] = fmin;
+        m.Range[2 * t + 1] = fmax;
+        if (!solved)
+        {
+          // A flat cell has no well-defined gradient; its mean value stands for it.
+          a = 0.25 * (f[0] + f[1] + f[2] + f[3]);
+          g[0] = g[1] = g[2] = 0.0;
+          if (!std::isfinite(a))
+          {
+            a = 0.5 * fmin + 0.5 * fmax;
+          }
+        }
+        m.Coeffs[4 * t] = a;
+        m.Coeffs[4 * t + 1] = g[0];
+        m.Coeffs[4 * t + 2] = g[1];
+        m.Coeffs[4 * t + 3] = g[2];
+      }
+      m.Flags[t] = flags;
+    }
+  });
+
+  double srange[2] = { std::numeric_limits<double>::infinity(),
+    -std::numeric_limits<double>::infinity() };
+  double edgeSum = 0.0;
+  for (std::int64_t t = 0; t < nt; ++t)
+  {
+    if (m.Flags[t] & TetDegenerate)
+    {
+      ++m.NumberOfDegenerate;
+    }
+    if (!(m.Flags[t] & TetNoData))
+    {
+      srange[0] = std::min(srange[0], m.Range[2 * t]);
+      srange[1] = std::max(srange[1], m.Range[2 * t + 1]);
+    }
+    edgeSum += std::cbrt(6.0 * volume[t]);
+  }
+  if (!(srange[0] <= srange[1]))
+  {
+    srange[0] = srange[1] = 0.0;
+  }
+  m.ScalarRange[0] = srange[0];
+  m.ScalarRange[1] = srange[1];
+  m.MeanEdge = edgeSum / static_cast<double>(nt);
+  if (!(m.MeanEdge > 0.0))
+  {
+    m.MeanEdge = m.Diagonal / std::cbrt(static_cast<double>(nt));
+  }
+
+  // Face matching by sorting the sorted vertex triples (a deterministic stand-in for hashing).
+  std::vector<FaceRecord> faces(4 * nt);
+  RunFor(parallelFor, nt, 4096, [&](std::int64_t begin, std::int64_t end) {
+    for (std::int64_t t = begin; t < end; ++t)
+    {
+      const std::int64_t* c = mesh.Tets + 4 * t;
+      for (int f = 0; f < 4; ++f)
+      {
+        std::int64_t k[3];
+        int j = 0;
+        for (int v = 0; v < 4; ++v)
+        {
+          if (v != f)
+          {
+            k[j++] = c[v];
+          }
+        }
+        std::sort(k, k + 3);
+        FaceRecord& r = faces[4 * t + f];
+        std::copy(k, k + 3, r.Key);
+        r.Slot = static_cast<std::int32_t>(4 * t + f);
+      }
+    }
+  });
+  std::sort(faces.begin(), faces.end(), FaceLess);
+
+  m.Planes.assign(16 * nt, 0.0);
+  m.Neighbors.assign(4 * nt, -1);
+  std::vector<BoundaryTriangle> boundary;
+  // Signed plane of one face for one tet; returns the orientation sign that was applied.
+  auto setPlane = [&](const FaceRecord& r, const double n[3], double w) -> int {
+    const std::int32_t t = r.Slot >> 2;
+    const int f = r.Slot & 3;
+    const double* opp = lp.data() + 3 * mesh.Tets[4 * t + f];
+    const double side = Dot(n, opp) - w;
+    // Outward: the opposite vertex lies on the negative side.
+    const double s = side > 0.0 ? -1.0 : 1.0;
+    double* pl = m.Planes.data() + 16 * t;
+    pl[f] = s * n[0];
+    pl[4 + f] = s * n[1];
+    pl[8 + f] = s * n[2];
+    pl[12 + f] = s * w;
+    return side > 0.0 ? -1 : (side < 0.0 ? 1 : 0);
+  };
+  auto addBoundary = [&](const FaceRecord& r) {
+    BoundaryTriangle tri;
+    for (int v = 0; v < 3; ++v)
+    {
+      tri.Ids[v] = r.Key[v];
+      for (int k = 0; k < 3; ++k)
+      {
+        tri.P[3 * v + k] = lp[3 * r.Key[v] + k];
+      }
+    }
+    tri.Owner = r.Slot;
+    boundary.push_back(tri);
+  };
+  for (std::size_t i = 0; i < faces.size();)
+  {
+    std::size_t j = i + 1;
+    while (j < faces.size() && SameFace(faces[i], faces[j]))
+    {
+      ++j;
+    }
+    // One plane per distinct face, from its sorted vertices: the shared-plane invariant.
+    const double* pa = lp.data() + 3 * faces[i].Key[0];
+    const double* pb = lp.data() + 3 * faces[i].Key[1];
+    const double* pc = lp.data() + 3 * faces[i].Key[2];
+    double e1[3] = { pb[0] - pa[0], pb[1] - pa[1], pb[2] - pa[2] };
+    double e2[3] = { pc[0] - pa[0], pc[1] - pa[1], pc[2] - pa[2] };
+    double n[3];
+    Cross(e1, e2, n);
+    const double len = std::sqrt(Dot(n, n));
+    if (len > 0.0 && std::isfinite(len))
+    {
+      n[0] /= len;
+      n[1] /= len;
+      n[2] /= len;
+    }
+    else
+    {
+      n[0] = n[1] = n[2] = 0.0;
+    }
+    const double w = Dot(n, pa);
+    int sides[2] = { 0, 0 };
+    for (std::size_t r = i; r < j; ++r)
+    {
+      const int s = setPlane(faces[r], n, w);
+      if (r - i < 2)
+      {
+        sides[r - i] = s;
+      }
+    }
+    // A conforming interior face has two cells on opposite sides; anything else (non-manifold,
+    // overlapping or hanging faces) is boundary, and the walk re-enters through it.
+    if (j - i == 2 && sides[0] * sides[1] <= 0)
+    {
+      m.Neighbors[faces[i].Slot] = faces[i + 1].Slot;
+      m.Neighbors[faces[i + 1].Slot] = faces[i].Slot;
+      // Store exact negations, taking the sign from a cell that is not flat at this face, so
+      // that crossing the face stays consistent even next to a degenerate cell.
+      const bool firstKeeps = sides[0] != 0;
+      const std::int32_t keep = firstKeeps ? faces[i].Slot : faces[i + 1].Slot;
+      const std::int32_t other = firstKeeps ? faces[i + 1].Slot : faces[i].Slot;
+      const double* q = m.Planes.data() + 16 * (keep >> 2);
+      double* pl = m.Planes.data() + 16 * (other >> 2);
+      const int g = keep & 3, f = other & 3;
+      for (int c = 0; c < 4; ++c)
+      {
+        pl[4 * c + f] = -q[4 * c + g];
+      }
+    }
+    else
+    {
+      for (std::size_t r = i; r < j; ++r)
+      {
+        addBoundary(faces[r]);
+      }
+    }
+    i = j;
+  }
+  std::vector<FaceRecord>().swap(faces);
+  m.Boundary.Build(std::move(boundary), m.Diagonal);
+
+  if (needGradients)
+  {
+    m.Gradients = true;
+    m.SmoothGradients = smoothGradients;
+  }
+  if (needGradients && smoothGradients)
+  {
+    // Section 3: every tetrahedron adds its volume-weighted gradient to its vertices; the
+    // vertex gradient is the volume-weighted mean.
+    std::vector<double> vg(3 * np, 0.0), vw(np, 0.0);
+    for (std::int64_t t = 0; t < nt; ++t)
+    {
+      if (m.Flags[t] & (TetDegenerate | TetNoData))
+      {
+        continue;
+      }
+      for (int v = 0; v < 4; ++v)
+      {
+        const std::int64_t id = mesh.Tets[4 * t + v];
+        for (int k = 0; k < 3; ++k)
+        {
+          vg[3 * id + k] += volume[t] * m.Coeffs[4 * t + 1 + k];
+        }
+        vw[id] += volume[t];
+      }
+    }
+    for (std::int64_t i = 0; i < np; ++i)
+    {
+      if (vw[i] > 0.0)
+      {
+        for (int k = 0; k < 3; ++k)
+        {
+          vg[3 * i + k] /= vw[i];
+        }
+      }
+    }
+    // Then eq. 2 once more per gradient component gives the linear gradient interpolants.
+    m.GradientCoeffs.assign(12 * nt, 0.0f);
+    RunFor(parallelFor, nt, 4096, [&](std::int64_t begin, std::int64_t end) {
+      for (std::int64_t t = begin; t < end; ++t)
+      {
+        const double* p[4];
+        std::int64_t ids[4];
+        for (int v = 0; v < 4; ++v)
+        {
+          ids[v] = mesh.Tets[4 * t + v];
+          p[v] = lp.data() + 3 * ids[v];
+        }
+        float* out = m.GradientCoeffs.data() + 12 * t;
+        for (int k = 0; k < 3; ++k)
+        {
+          double f[4], a = 0.0, g[3] = { 0.0, 0.0, 0.0 }, v6 = 0.0;
+          for (int v = 0; v < 4; ++v)
+          {
+            f[v] = vg[3 * ids[v] + k];
+          }
+          if ((m.Flags[t] & TetDegenerate) || !SolveLinear(p, f, a, g, v6))
+          {
+            a = 0.25 * (f[0] + f[1] + f[2] + f[3]);
+            g[0] = g[1] = g[2] = 0.0;
+          }
+          out[4 * k] = static_cast<float>(a);
+          out[4 * k + 1] = static_cast<float>(g[0]);
+          out[4 * k + 2] = static_cast<float>(g[1]);
+          out[4 * k + 3] = static_cast<float>(g[2]);
+        }
+      }
+    });
+  }
+  return true;
+}
+
+} // namespace tetracast

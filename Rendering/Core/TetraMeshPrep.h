@@ -1,0 +1,69 @@
+// SPDX-License-Identifier: BSD-3-Clause
+/**
+ * @file TetraMeshPrep.h
+ * @brief Private: the precomputed per-tetrahedron arrays behind tetracast::PreparedMesh.
+ *
+ * Paper section 2.1: "for every tetrahedron an interpolation function is computed" (eq. 1-2) and
+ * "the normal forms of the triangles" are stored, with the neighbour across each face implicit
+ * in the enumeration. Everything is kept as structure of arrays in a mesh-local frame (origin at
+ * the centre of the bounding box), so that a mesh translated far from the origin keeps the full
+ * double precision of its cell sizes.
+ *
+ * Robustness rests on one invariant: each shared face's plane is computed once, from its vertex
+ * ids in sorted order, and stored in both tetrahedra with opposite signs. A ray's crossing
+ * parameter and direction test for that face are therefore bit-identical (up to sign) in the two
+ * cells, so the walk can never disagree with itself about which side of a face the ray is on.
+ */
+#ifndef tetracast_TetraMeshPrep_h
+#define tetracast_TetraMeshPrep_h
+
+#include "BoundaryEntry.h"
+#include "TetraRayCaster.h"
+
+#include <cstdint>
+#include <vector>
+
+namespace tetracast
+{
+
+/// Bits of PreparedMesh::Impl::Flags.
+enum TetFlags : std::uint8_t
+{
+  TetDegenerate = 1, ///< (near) zero volume: traversed with zero length, never integrated
+  TetNoData = 2      ///< a vertex scalar is NaN/Inf: transparent, ignored by MIP and iso
+};
+
+struct PreparedMesh::Impl
+{
+  std::int64_t NumberOfTets = 0;
+  std::int64_t NumberOfDegenerate = 0;
+  double Origin[3] = { 0.0, 0.0, 0.0 }; ///< world position of the local frame's origin
+  double Bounds[6] = { 0.0, 0.0, 0.0, 0.0, 0.0, 0.0 }; ///< world bounds
+  double ScalarRange[2] = { 0.0, 0.0 };
+  double Diagonal = 0.0;        ///< bounding-box diagonal (local and world alike)
+  double MeanEdge = 0.0;        ///< mean edge length: the scale of relocation nudges
+
+  /// 16 per tet: nx[4], ny[4], nz[4], w[4]; face f (opposite vertex f) is {x : n.x <= w},
+  /// n outward and of unit length (zero for a zero-area face).
+  std::vector<double> Planes;
+  /// 4 per tet: f(x) = a + g.x in the local frame (eq. 1), a, gx, gy, gz.
+  std::vector<double> Coeffs;
+  /// 2 per tet: min and max vertex scalar; exit values are clamped into it, which keeps slivers
+  /// (where a + g.x amplifies rounding) within what linear interpolation can produce.
+  std::vector<double> Range;
+  /// 4 per tet: neighbour tet * 4 + its face index across face f, or -1 (boundary).
+  std::vector<std::int32_t> Neighbors;
+  std::vector<std::uint8_t> Flags; ///< TetFlags per tet
+
+  BoundaryBVH Boundary; ///< boundary triangles for entry and re-entry (section 5)
+
+  bool Gradients = false;
+  bool SmoothGradients = false;
+  /// 12 per tet when smooth: for each gradient component k, a_k, b_k (3): the linear interpolant
+  /// of the volume-weighted vertex gradients (section 3, eq. 2 per component).
+  std::vector<float> GradientCoeffs;
+};
+
+} // namespace tetracast
+
+#endif

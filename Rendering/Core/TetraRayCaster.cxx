@@ -1,0 +1,979 @@
+// SPDX-License-Identifier: BSD-3-Clause
+// RenderImage: ray entrance, cell-to-cell traversal and compositing (paper sections 2.2-3).
+// PreparedMesh lives in TetraMeshPrep.cxx, the boundary hierarchy in BoundaryEntry.cxx and the
+// integration rules in RayIntegrator.h.
+#include "TetraRayCaster.h"
+
+#include "BoundaryEntry.h"
+#include "RayIntegrator.h"
+#include "TetraMeshPrep.h"
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <limits>
+#include <type_traits>
+
+namespace tetracast
+{
+
+namespace
+{
+
+constexpr int TileSize = 16;
+constexpr int MaxEntries = 4096;    ///< boundary entries per ray
+constexpr int MaxExcluded = 32;     ///< recently used entry faces remembered per ray
+constexpr int MaxZeroSteps = 256;   ///< consecutive zero-length steps before relocating
+constexpr int MaxRelocateSteps = 1024;
+constexpr int MaxLights = 8;
+constexpr double SubPieceDepth = 0.5; ///< optical-depth bound of one emission sub-piece
+constexpr int MaxSubPieces = 64;
+constexpr int ReferenceStepsPerUnit = 16;
+constexpr int ReferenceMinSteps = 16;
+constexpr int ReferenceMaxSteps = 1 << 14;
+
+using Impl = PreparedMesh::Impl;
+
+// ---------------------------------------------------------------------------------------------
+// Geometry shared by the forward walk, the backward location walk and recovery.
+
+/// Paper 2.3 "alpha-clipping": the exit among the faces the ray leaves through (outward normal
+/// along the ray), excluding the entry face. Ties keep the lower face index. Shared faces give
+/// bit-identical parameters in both cells (TetraMeshPrep.h), so the choice is consistent.
+inline int ExitFace(const double* pl, const double o[3], const double d[3], int entry, double& tExit)
+{
+  int best = -1;
+  double bt = std::numeric_limits<double>::infinity();
+  for (int f = 0; f < 4; ++f)
+  {
+    const double den = pl[f] * d[0] + pl[4 + f] * d[1] + pl[8 + f] * d[2];
+    if (f == entry || !(den > 0.0))
+    {
+      continue;
+    }
+    const double t = (pl[12 + f] - (pl[f] * o[0] + pl[4 + f] * o[1] + pl[8 + f] * o[2])) / den;
+    if (t < bt)
+    {
+      bt = t;
+      best = f;
+    }
+  }
+  tExit = bt;
+  return best;
+}
+
+/// Paper 2.2 search: move to the neighbour across the face whose plane the point violates
+/// most. Returns 1 when a containing cell is found, 0 when the walk leaves the mesh, -1 when it
+/// does not settle.
+inline int GreedyLocate(const Impl& m, const double p[3], double tol, std::int32_t& cell)
+{
+  for (int it = 0; it < MaxRelocateSteps; ++it)
+  {
+    const double* pl = m.Planes.data() + 16 * cell;
+    int worst = 0;
+    double dmax = -std::numeric_limits<double>::infinity();
+    for (int f = 0; f < 4; ++f)
+    {
+      const double dist = pl[f] * p[0] + pl[4 + f] * p[1] + pl[8 + f] * p[2] - pl[12 + f];
+      if (dist > dmax)
+      {
+        dmax = dist;
+        worst = f;
+      }
+    }
+    if (dmax <= tol)
+    {
+      return 1;
+    }
+    const std::int32_t nb = m.Neighbors[4 * cell + worst];
+    if (nb < 0)
+    {
+      return 0;
+    }
+    cell = nb >> 2;
+  }
+  return -1;
+}
+
+/// Finds the cell containing the ray point at @a tTarget by walking the ray backwards from a
+/// boundary face it leaves through at @a tHit (camera inside the mesh, recovery). Uses the same
+/// consistent exit rule as the forward walk, on the reversed ray.
+bool LocateBackward(const Impl& m, const double o[3], const double d[3], std::int32_t slot,
+  double tTarget, std::int64_t maxSteps, std::int32_t& cell)
+{
+  const double nd[3] = { -d[0], -d[1], -d[2] };
+  cell = slot >> 2;
+  int entry = slot & 3;
+  const double target = -tTarget;
+  for (std::int64_t s = 0; s < maxSteps; ++s)
+  {
+    double tx;
+    const int f = ExitFace(m.Planes.data() + 16 * cell, o, nd, entry, tx);
+    if (f < 0)
+    {
+      return false;
+    }
+    if (tx >= target)
+    {
+      return true;
+    }
+    const std::int32_t nb = m.Neighbors[4 * cell + f];
+    if (nb < 0)
+    {
+      return false;
+    }
+    cell = nb >> 2;
+    entry = nb & 3;
+  }
+  return false;
+}
+
+inline void GradientAt(const Impl& m, std::int32_t cell, const double o[3], const double d[3],
+  double t, double g[3])
+{
+  if (m.SmoothGradients && !m.GradientCoeffs.empty())
+  {
+    const float* gc = m.GradientCoeffs.data() + 12 * static_cast<std::size_t>(cell);
+    const double p[3] = { o[0] + t * d[0], o[1] + t * d[1], o[2] + t * d[2] };
+    for (int k = 0; k < 3; ++k)
+    {
+      g[k] = gc[4 * k] + gc[4 * k + 1] * p[0] + gc[4 * k + 2] * p[1] + gc[4 * k + 3] * p[2];
+    }
+  }
+  else
+  {
+    const double* c = m.Coeffs.data() + 4 * static_cast<std::size_t>(cell);
+    g[0] = c[1];
+    g[1] = c[2];
+    g[2] = c[3];
+  }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Segment policies. Segment() returns true when the ray should stop (opaque enough).
+
+struct PolicyBase
+{
+  const Impl* M = nullptr;
+  const PreparedTF* TF = nullptr;
+  RayShader* Shader = nullptr;
+  const double* O = nullptr;
+  const double* D = nullptr;
+  double StopTransmittance = 0.0;
+  double FirstHit = std::numeric_limits<double>::infinity();
+};
+
+inline void StoreComposite(const RayAccum& acc, float* px)
+{
+  const double a = 1.0 - acc.Transmittance;
+  px[0] = static_cast<float>(std::min(1.0, std::max(0.0, acc.R)));
+  px[1] = static_cast<float>(std::min(1.0, std::max(0.0, acc.G)));
+  px[2] = static_cast<float>(std::min(1.0, std::max(0.0, acc.B)));
+  px[3] = static_cast<float>(std::min(1.0, std::max(0.0, a)));
+}
+
+template <bool Shaded>
+struct TrapezoidPolicy : PolicyBase
+{
+  RayAccum Acc;
+  double LastS = std::numeric_limits<double>::quiet_NaN();
+  double LastTau = 0.0, LastC[3] = { 0.0, 0.0, 0.0 };
+
+  void Reset()
+  {
+    this->Acc = RayAccum();
+    this->LastS = std::numeric_limits<double>::quiet_NaN();
+    this->FirstHit = std::numeric_limits<double>::infinity();
+  }
+  bool Segment(std::int32_t cell, double t0, double t1, double s0, double s1)
+  {
+    double a, c0[3], c1[3], tau0, tau1;
+    // The exit value of one cell is the entry value of the next: reuse its transfer function.
+    if (s0 == this->LastS)
+    {
+      tau0 = this->LastTau;
+      std::copy(this->LastC, this->LastC + 3, c0);
+    }
+    else
+    {
+      this->TF->Eval(s0, a, c0);
+      tau0 = this->TF->Tau(a);
+    }
+    this->TF->Eval(s1, a, c1);
+    tau1 = this->TF->Tau(a);
+    this->LastS = s1;
+    this->LastTau = tau1;
+    std::copy(c1, c1 + 3, this->LastC);
+    const double T = (t1 - t0) * 0.5 * (tau0 + tau1);
+    if (!(T > 0.0))
+    {
+      return false;
+    }
+    this->FirstHit = std::min(this->FirstHit, t0);
+    double c[3] = { 0.5 * (c0[0] + c1[0]), 0.5 * (c0[1] + c1[1]), 0.5 * (c0[2] + c1[2]) };
+    if (Shaded)
+    {
+      double g[3], sc[3];
+      GradientAt(*this->M, cell, this->O, this->D, 0.5 * (t0 + t1), g);
+      this->Shader->Shade(g, c, sc);
+      std::copy(sc, sc + 3, c);
+    }
+    EmitConstant(this->Acc, T, c);
+    return this->Acc.Transmittance <= this->StopTransmittance;
+  }
+  void Finish(float* px) const { StoreComposite(this->Acc, px); }
+};
+
+template <bool Shaded>
+struct StiffPolicy : PolicyBase
+{
+  RayAccum Acc;
+
+  void Reset()
+  {
+    this->Acc = RayAccum();
+    this->FirstHit = std::numeric_limits<double>::infinity();
+  }
+
+  /// One piece on which alpha and colour are linear in distance (interval @a k of the TF).
+  bool Piece(int k, double sa, double sb, std::int32_t cell, double tStart, double len)
+  {
+    if (!(len > 0.0))
+    {
+      return false;
+    }
+    double aa, ab, ca[3], cb[3];
+    this->TF->Eval(k, sa, aa, ca);
+    this->TF->Eval(k, sb, ab, cb);
+    if (aa <= 0.0 && ab <= 0.0)
+    {
+      return false;
+    }
+    const double T = len * this->TF->MeanTau(aa, ab);
+    if (!(T > 0.0))
+    {
+      return false;
+    }
+    this->FirstHit = std::min(this->FirstHit, tStart);
+    if (!Shaded && T <= SubPieceDepth)
+    {
+      EmitLinear(this->Acc, T, ca, cb);
+      return this->Acc.Transmittance <= this->StopTransmittance;
+    }
+    const int n = T <= SubPieceDepth
+      ? 1
+      : static_cast<int>(std::min<double>(MaxSubPieces, std::ceil(T / SubPieceDepth)));
+    const double inv = 1.0 / n;
+    double a0 = aa, c0[3] = { ca[0], ca[1], ca[2] };
+    for (int j = 0; j < n; ++j)
+    {
+      const double u1 = (j + 1) * inv;
+      const double a1 = j + 1 == n ? ab : aa + (ab - aa) * u1;
+      double c1[3];
+      for (int q = 0; q < 3; ++q)
+      {
+        c1[q] = j + 1 == n ? cb[q] : ca[q] + (cb[q] - ca[q]) * u1;
+      }
+      const double Tj = n == 1 ? T : len * inv * this->TF->MeanTau(a0, a1);
+      if (Shaded)
+      {
+        double g[3], sa3[3], sb3[3];
+        GradientAt(*this->M, cell, this->O, this->D, tStart + (j + 0.5) * inv * len, g);
+        this->Shader->Shade(g, c0, sa3);
+        this->Shader->Shade(g, c1, sb3);
+        EmitLinear(this->Acc, Tj, sa3, sb3);
+      }
+      else
+      {
+        EmitLinear(this->Acc, Tj, c0, c1);
+      }
+      if (this->Acc.Transmittance <= this->StopTransmittance)
+      {
+        return true;
+      }
+      a0 = a1;
+      std::copy(c1, c1 + 3, c0);
+    }
+    return false;
+  }
+
+  bool Segment(std::int32_t cell, double t0, double t1, double s0, double s1)
+  {
+    const PreparedTF& tf = *this->TF;
+    const double len = t1 - t0;
+    const int k0 = tf.Locate(s0), k1 = tf.Locate(s1);
+    if (k0 == k1)
+    {
+      return this->Piece(k0, s0, s1, cell, t0, len);
+    }
+    // The scalar is linear along the segment: split where it crosses transfer-function nodes.
+    const int dir = k1 > k0 ? 1 : -1;
+    const double ds = s1 - s0;
+    double ua = 0.0, sa = s0;
+    for (int k = k0; k != k1; k += dir)
+    {
+      const double node = dir > 0 ? tf.X[k] : tf.X[k - 1];
+      const double ub = std::min(1.0, std::max(ua, (node - s0) / ds));
+      if (this->Piece(k, sa, node, cell, t0 + ua * len, (ub - ua) * len))
+      {
+        return true;
+      }
+      ua = ub;
+      sa = node;
+    }
+    return this->Piece(k1, sa, s1, cell, t0 + ua * len, (1.0 - ua) * len);
+  }
+  void Finish(float* px) const { StoreComposite(this->Acc, px); }
+};
+
+template <bool Shaded>
+struct ReferencePolicy : PolicyBase
+{
+  RayAccum Acc;
+
+  void Reset()
+  {
+    this->Acc = RayAccum();
+    this->FirstHit = std::numeric_limits<double>::infinity();
+  }
+  bool Segment(std::int32_t cell, double t0, double t1, double s0, double s1)
+  {
+    const PreparedTF& tf = *this->TF;
+    const double len = t1 - t0;
+    double n = std::ceil(len * ReferenceStepsPerUnit / tf.UnitDistance);
+    if (tf.MinSpacing > 0.0 && std::isfinite(tf.MinSpacing))
+    {
+      n = std::max(n, std::ceil(std::fabs(s1 - s0) * ReferenceStepsPerUnit / tf.MinSpacing));
+    }
+    const int steps = static_cast<int>(std::min<double>(
+      ReferenceMaxSteps, std::max<double>(ReferenceMinSteps, std::isfinite(n) ? n : 0.0)));
+    const double h = len / steps;
+    for (int j = 0; j < steps; ++j)
+    {
+      const double u = (j + 0.5) / steps;
+      double a, c[3];
+      tf.Eval(s0 + (s1 - s0) * u, a, c);
+      const double T = h * tf.Tau(a);
+      if (!(T > 0.0))
+      {
+        continue;
+      }
+      this->FirstHit = std::min(this->FirstHit, t0 + j * h);
+      if (Shaded)
+      {
+        double g[3], sc[3];
+        GradientAt(*this->M, cell, this->O, this->D, t0 + u * len, g);
+        this->Shader->Shade(g, c, sc);
+        std::copy(sc, sc + 3, c);
+      }
+      EmitConstant(this->Acc, T, c);
+      if (this->Acc.Transmittance <= this->StopTransmittance)
+      {
+        return true;
+      }
+    }
+    return false;
+  }
+  void Finish(float* px) const { StoreComposite(this->Acc, px); }
+};
+
+/// Maximum intensity: exact on linear cells, the maximum of a segment is at one of its ends.
+struct MaximumPolicy : PolicyBase
+{
+  double Max = -std::numeric_limits<double>::infinity();
+  bool Any = false;
+
+  void Reset()
+  {
+    this->Max = -std::numeric_limits<double>::infinity();
+    this->Any = false;
+  }
+  bool Segment(std::int32_t, double, double, double s0, double s1)
+  {
+    this->Max = std::max(this->Max, std::max(s0, s1));
+    this->Any = true;
+    return false;
+  }
+  void Finish(float* px) const
+  {
+    if (!this->Any)
+    {
+      px[0] = px[1] = px[2] = px[3] = 0.0f;
+      return;
+    }
+    double a, c[3];
+    this->TF->Eval(this->Max, a, c);
+    px[0] = static_cast<float>(c[0] * a);
+    px[1] = static_cast<float>(c[1] * a);
+    px[2] = static_cast<float>(c[2] * a);
+    px[3] = static_cast<float>(a);
+  }
+};
+
+/// Section 3: iso-values between the entry and exit value are hit at the exact linear position,
+/// in ray order; constant surface opacity, shaded with the (smoothed) gradient there.
+struct IsoPolicy : PolicyBase
+{
+  const double* Values = nullptr;  ///< sorted ascending
+  const double* Opacity = nullptr;
+  const double* Colors = nullptr;  ///< 3 per value
+  int Count = 0;
+  RayAccum Acc;
+
+  void Reset()
+  {
+    this->Acc = RayAccum();
+    this->FirstHit = std::numeric_limits<double>::infinity();
+  }
+  bool Hit(int k, std::int32_t cell, double t)
+  {
+    double g[3], c[3];
+    GradientAt(*this->M, cell, this->O, this->D, t, g);
+    this->Shader->Shade(g, this->Colors + 3 * k, c);
+    this->FirstHit = std::min(this->FirstHit, t);
+    const double w = this->Opacity[k] * this->Acc.Transmittance;
+    this->Acc.R += w * c[0];
+    this->Acc.G += w * c[1];
+    this->Acc.B += w * c[2];
+    this->Acc.Transmittance *= 1.0 - this->Opacity[k];
+    return this->Acc.Transmittance <= this->StopTransmittance;
+  }
+  bool Segment(std::int32_t cell, double t0, double t1, double s0, double s1)
+  {
+    if (s0 == s1)
+    {
+      return false;
+    }
+    const double* v = this->Values;
+    const double inv = (t1 - t0) / (s1 - s0);
+    // Half-open (s0, s1]: a value met exactly at a face is counted once, in the cell it enters.
+    if (s1 > s0)
+    {
+      for (int k = static_cast<int>(std::upper_bound(v, v + this->Count, s0) - v);
+           k < this->Count && v[k] <= s1; ++k)
+      {
+        if (this->Hit(k, cell, t0 + (v[k] - s0) * inv))
+        {
+          return true;
+        }
+      }
+    }
+    else
+    {
+      for (int k = static_cast<int>(std::lower_bound(v, v + this->Count, s0) - v) - 1;
+           k >= 0 && v[k] >= s1; --k)
+      {
+        if (this->Hit(k, cell, t0 + (v[k] - s0) * inv))
+        {
+          return true;
+        }
+      }
+    }
+    return false;
+  }
+  void Finish(float* px) const { StoreComposite(this->Acc, px); }
+};
+
+// ---------------------------------------------------------------------------------------------
+// The walk.
+
+struct RayCounters
+{
+  std::int64_t Steps = 0;
+  int Entries = 0;
+  bool Recovered = false;
+  bool Lost = false;
+  bool StepLimit = false;
+  bool Terminated = false;
+};
+
+enum class WalkEnd
+{
+  Exited,    ///< left through a boundary face at t
+  Done,      ///< reached the end of the ray
+  Stopped,   ///< the policy stopped the ray (opaque)
+  Relocate,  ///< inconsistency; the point at t must be located through the boundary structure
+  StepLimit
+};
+
+struct RayFrame
+{
+  double O[3];
+  double D[3];
+  double Nudge;
+  double Tol;
+  std::int64_t MaxSteps;
+};
+
+template <class Policy>
+WalkEnd Walk(const Impl& m, const RayFrame& ray, std::int32_t cell, int entry, double& t,
+  double tEnd, Policy& pol, RayCounters& rc, std::int64_t& cellSteps)
+{
+  const double* o = ray.O;
+  const double* d = ray.D;
+  int zeroSteps = 0;
+  for (;;)
+  {
+    if (++rc.Steps > ray.MaxSteps)
+    {
+      return WalkEnd::StepLimit;
+    }
+    double tx;
+    const int f = ExitFace(m.Planes.data() + 16 * static_cast<std::size_t>(cell), o, d, entry, tx);
+    if (f < 0 || zeroSteps > MaxZeroSteps)
+    {
+      // No face to leave through (a degenerate cell) or no progress: move the point a little
+      // along the ray (the paper's correction, section 2.3) and find its cell again.
+      rc.Recovered = true;
+      t += ray.Nudge;
+      if (t >= tEnd)
+      {
+        return WalkEnd::Done;
+      }
+      const double p[3] = { o[0] + t * d[0], o[1] + t * d[1], o[2] + t * d[2] };
+      if (GreedyLocate(m, p, ray.Tol, cell) == 1)
+      {
+        entry = -1;
+        zeroSteps = 0;
+        continue;
+      }
+      return WalkEnd::Relocate;
+    }
+    tx = tx < t ? t : tx;
+    const bool last = tx >= tEnd;
+    tx = last ? tEnd : tx;
+    if (tx > t)
+    {
+      zeroSteps = 0;
+      if (!(m.Flags[cell] & TetNoData))
+      {
+        const double* c = m.Coeffs.data() + 4 * static_cast<std::size_t>(cell);
+        const double* r = m.Range.data() + 2 * static_cast<std::size_t>(cell);
+        // Eq. 1 along the ray: f(o + t d) = (a + g.o) + t (g.d).
+        const double A = c[0] + c[1] * o[0] + c[2] * o[1] + c[3] * o[2];
+        const double B = c[1] * d[0] + c[2] * d[1] + c[3] * d[2];
+        const double s0 = std::min(r[1], std::max(r[0], A + t * B));
+        const double s1 = std::min(r[1], std::max(r[0], A + tx * B));
+        ++cellSteps;
+        if (pol.Segment(cell, t, tx, s0, s1))
+        {
+          t = tx;
+          return WalkEnd::Stopped;
+        }
+      }
+    }
+    else
+    {
+      ++zeroSteps;
+    }
+    t = tx;
+    if (last)
+    {
+      return WalkEnd::Done;
+    }
+    const std::int32_t nb = m.Neighbors[4 * static_cast<std::size_t>(cell) + f];
+    if (nb < 0)
+    {
+      return WalkEnd::Exited;
+    }
+    cell = nb >> 2;
+    entry = nb & 3;
+  }
+}
+
+/// One ray from t = 0 to @a tEnd: entries through the boundary (section 5), the walk (2.3),
+/// re-entry after each exit, location from the boundary when the ray starts inside the mesh or
+/// after an inconsistency.
+template <class Policy>
+void TraceRay(const Impl& m, const RayFrame& ray, double tEnd, Policy& pol, RayCounters& rc,
+  std::int64_t& cellSteps)
+{
+  BoundaryRay br;
+  br.Set(ray.O, ray.D);
+  std::int32_t excluded[MaxExcluded];
+  int nExcluded = 0, nextSlot = 0;
+  double t = 0.0;
+  // Inside-check: the nearest boundary crossing of any kind tells whether the point at t lies
+  // inside the mesh (it is then an exit). Needed at the ray start and after an inconsistency.
+  bool inside = true;
+  bool recovering = false;
+  int queries = 0;
+  while (t < tEnd && rc.Entries < MaxEntries && queries++ < 2 * MaxEntries)
+  {
+    double tHit;
+    bool entering = false;
+    const std::int32_t bf = m.Boundary.Next(br, t - ray.Tol, tEnd, excluded, nExcluded, inside,
+      m.Planes.data(), tHit, entering);
+    if (bf < 0)
+    {
+      break;
+    }
+    const std::int32_t slot = m.Boundary.GetTriangle(bf).Owner;
+    std::int32_t cell;
+    int entry;
+    if (!entering)
+    {
+      inside = false;
+      if (!LocateBackward(m, ray.O, ray.D, slot, t, ray.MaxSteps, cell))
+      {
+        rc.Lost = rc.Lost || recovering;
+        t = std::max(t, tHit);
+        continue;
+      }
+      entry = -1;
+    }
+    else
+    {
+      inside = false;
+      cell = slot >> 2;
+      entry = slot & 3;
+      t = std::max(t, tHit);
+      excluded[nextSlot] = bf;
+      nextSlot = (nextSlot + 1) % MaxExcluded;
+      nExcluded = std::min(nExcluded + 1, MaxExcluded);
+    }
+    recovering = false;
+    ++rc.Entries;
+    const WalkEnd end = Walk(m, ray, cell, entry, t, tEnd, pol, rc, cellSteps);
+    if (end == WalkEnd::Done)
+    {
+      break;
+    }
+    if (end == WalkEnd::Stopped)
+    {
+      rc.Terminated = true;
+      break;
+    }
+    if (end == WalkEnd::StepLimit)
+    {
+      rc.StepLimit = true;
+      break;
+    }
+    if (end == WalkEnd::Relocate)
+    {
+      inside = true;
+      recovering = true;
+    }
+  }
+}
+
+struct TileStats
+{
+  std::int64_t Rays = 0, Hit = 0, Steps = 0, Entries = 0, Lost = 0, Recovered = 0,
+               Terminated = 0, StepLimit = 0;
+};
+
+inline bool Unproject(const double* M, double x, double y, double z, double out[3])
+{
+  double v[4];
+  for (int r = 0; r < 4; ++r)
+  {
+    v[r] = M[4 * r] * x + M[4 * r + 1] * y + M[4 * r + 2] * z + M[4 * r + 3];
+  }
+  if (!(v[3] != 0.0) || !std::isfinite(v[3]))
+  {
+    return false;
+  }
+  for (int k = 0; k < 3; ++k)
+  {
+    out[k] = v[k] / v[3];
+  }
+  return std::isfinite(out[0]) && std::isfinite(out[1]) && std::isfinite(out[2]);
+}
+
+struct RenderJob
+{
+  const Impl* M;
+  const PreparedTF* TF;
+  const RenderSettings* S;
+  float* RGBA;
+  int TilesX;
+  double StopTransmittance;
+  bool TerminationEnabled;
+  // Shading
+  std::vector<double> LightDir, LightColor;
+  // Iso
+  std::vector<double> IsoValues, IsoOpacity, IsoColors;
+};
+
+template <class Policy>
+void RenderTiles(const RenderJob& job, std::int64_t begin, std::int64_t end, TileStats* stats)
+{
+  const Impl& m = *job.M;
+  const RenderSettings& s = *job.S;
+  RayShader shader;
+  shader.Ambient = s.Shade.Ambient;
+  shader.Diffuse = s.Shade.Diffuse;
+  shader.Specular = s.Shade.Specular;
+  shader.Power = s.Shade.SpecularPower;
+  shader.NumLights = static_cast<int>(job.LightDir.size() / 3);
+  shader.LightDir = job.LightDir.data();
+  shader.LightColor = job.LightColor.data();
+
+  Policy pol;
+  pol.M = &m;
+  pol.TF = job.TF;
+  pol.Shader = &shader;
+  pol.StopTransmittance = job.StopTransmittance;
+  if constexpr (std::is_same<Policy, IsoPolicy>::value)
+  {
+    pol.Values = job.IsoValues.data();
+    pol.Opacity = job.IsoOpacity.data();
+    pol.Colors = job.IsoColors.data();
+    pol.Count = static_cast<int>(job.IsoValues.size());
+  }
+  RayFrame ray;
+  pol.O = ray.O;
+  pol.D = ray.D;
+  ray.MaxSteps = 2 * m.NumberOfTets + 4096;
+
+  for (std::int64_t tile = begin; tile < end; ++tile)
+  {
+    TileStats& ts = stats[tile];
+    const int tx = static_cast<int>(tile % job.TilesX), ty = static_cast<int>(tile / job.TilesX);
+    const int i0 = tx * TileSize, j0 = ty * TileSize;
+    const int i1 = std::min(s.Width, i0 + TileSize), j1 = std::min(s.Height, j0 + TileSize);
+    for (int j = j0; j < j1; ++j)
+    {
+      for (int i = i0; i < i1; ++i)
+      {
+        float* px = job.RGBA + 4 * (static_cast<std::size_t>(j) * s.Width + i);
+        px[0] = px[1] = px[2] = px[3] = 0.0f;
+        if (s.FirstHitDistance)
+        {
+          s.FirstHitDistance[static_cast<std::size_t>(j) * s.Width + i] =
+            std::numeric_limits<float>::infinity();
+        }
+        ++ts.Rays;
+        const double x = 2.0 * (i + 0.5) / s.Width - 1.0;
+        const double y = 2.0 * (j + 0.5) / s.Height - 1.0;
+        double pn[3], pf[3];
+        if (!Unproject(s.InverseViewProjection, x, y, -1.0, pn) ||
+          !Unproject(s.InverseViewProjection, x, y, 1.0, pf))
+        {
+          continue;
+        }
+        double dir[3] = { pf[0] - pn[0], pf[1] - pn[1], pf[2] - pn[2] };
+        const double len = std::sqrt(dir[0] * dir[0] + dir[1] * dir[1] + dir[2] * dir[2]);
+        if (!(len > 0.0) || !std::isfinite(len))
+        {
+          continue;
+        }
+        double onorm = 0.0;
+        for (int k = 0; k < 3; ++k)
+        {
+          ray.D[k] = dir[k] / len;
+          ray.O[k] = pn[k] - m.Origin[k];
+          onorm = std::max(onorm, std::fabs(ray.O[k]));
+        }
+        double tEnd = len;
+        if (s.Depth)
+        {
+          const double z = s.Depth[static_cast<std::size_t>(j) * s.Width + i];
+          double pz[3];
+          if (z < 1.0 && Unproject(s.InverseViewProjection, x, y, 2.0 * z - 1.0, pz))
+          {
+            tEnd = std::min(tEnd, std::max(0.0, (pz[0] - pn[0]) * ray.D[0] +
+                                     (pz[1] - pn[1]) * ray.D[1] + (pz[2] - pn[2]) * ray.D[2]));
+          }
+        }
+        // Tolerances scale with the precision of t (camera distance) and the cell size.
+        const double scale = onorm + m.Diagonal + len;
+        ray.Tol = 1e-10 * scale;
+        ray.Nudge = 1e-7 * m.MeanEdge + 1e-13 * scale;
+        shader.SetView(ray.D);
+        pol.Reset();
+        RayCounters rc;
+        std::int64_t cellSteps = 0;
+        TraceRay(m, ray, tEnd, pol, rc, cellSteps);
+        pol.Finish(px);
+        if (s.FirstHitDistance)
+        {
+          s.FirstHitDistance[static_cast<std::size_t>(j) * s.Width + i] =
+            static_cast<float>(pol.FirstHit);
+        }
+        ts.Steps += cellSteps;
+        ts.Entries += rc.Entries;
+        ts.Hit += rc.Entries > 0 ? 1 : 0;
+        ts.Lost += rc.Lost ? 1 : 0;
+        ts.Recovered += (rc.Recovered && !rc.Lost) ? 1 : 0;
+        ts.StepLimit += rc.StepLimit ? 1 : 0;
+        ts.Terminated += (rc.Terminated && job.TerminationEnabled) ? 1 : 0;
+      }
+    }
+  }
+}
+
+using TileFunction = void (*)(const RenderJob&, std::int64_t, std::int64_t, TileStats*);
+
+template <template <bool> class P>
+TileFunction PickShaded(bool shaded)
+{
+  return shaded ? &RenderTiles<P<true>> : &RenderTiles<P<false>>;
+}
+
+} // namespace
+
+bool RenderImage(const PreparedMesh& mesh, const TransferFunction& tf,
+  const RenderSettings& settings, float* rgba, RenderStats& stats, std::string& error)
+{
+  const auto start = std::chrono::steady_clock::now();
+  stats = RenderStats();
+  const Impl* m = mesh.GetImpl();
+  if (!m || m->NumberOfTets <= 0)
+  {
+    error = "RenderImage: the mesh is empty or was not built";
+    return false;
+  }
+  if (settings.Width <= 0 || settings.Height <= 0 ||
+    static_cast<std::int64_t>(settings.Width) * settings.Height > (std::int64_t(1) << 28))
+  {
+    error = "RenderImage: the image size must be positive (and at most 2^28 pixels)";
+    return false;
+  }
+  if (!rgba)
+  {
+    error = "RenderImage: no output buffer";
+    return false;
+  }
+  for (double v : settings.InverseViewProjection)
+  {
+    if (!std::isfinite(v))
+    {
+      error = "RenderImage: non-finite InverseViewProjection";
+      return false;
+    }
+  }
+  if (std::isnan(settings.EarlyRayTerminationThreshold))
+  {
+    error = "RenderImage: EarlyRayTerminationThreshold is NaN";
+    return false;
+  }
+  PreparedTF ptf;
+  if (!ptf.Prepare(tf, error))
+  {
+    return false;
+  }
+
+  RenderJob job;
+  job.M = m;
+  job.TF = &ptf;
+  job.S = &settings;
+  job.RGBA = rgba;
+  job.TilesX = (settings.Width + TileSize - 1) / TileSize;
+  const int tilesY = (settings.Height + TileSize - 1) / TileSize;
+  job.TerminationEnabled = settings.EarlyRayTerminationThreshold < 1.0;
+  job.StopTransmittance =
+    job.TerminationEnabled ? 1.0 - std::max(0.0, settings.EarlyRayTerminationThreshold) : 0.0;
+
+  const Shading& sh = settings.Shade;
+  for (double v : { sh.Ambient, sh.Diffuse, sh.Specular, sh.SpecularPower })
+  {
+    if (!std::isfinite(v))
+    {
+      error = "RenderImage: non-finite shading parameter";
+      return false;
+    }
+  }
+  for (std::size_t l = 0; l < sh.Lights.size() && l < static_cast<std::size_t>(MaxLights); ++l)
+  {
+    const Light& light = sh.Lights[l];
+    const double len = std::sqrt(light.Direction[0] * light.Direction[0] +
+      light.Direction[1] * light.Direction[1] + light.Direction[2] * light.Direction[2]);
+    if (!(len > 0.0) || !std::isfinite(len))
+    {
+      error = "RenderImage: a light has a zero or non-finite direction";
+      return false;
+    }
+    for (int k = 0; k < 3; ++k)
+    {
+      job.LightDir.push_back(light.Direction[k] / len);
+      job.LightColor.push_back(light.Color[k]);
+    }
+  }
+
+  TileFunction fn = nullptr;
+  if (settings.Blend == BlendMode::MaximumIntensity)
+  {
+    fn = &RenderTiles<MaximumPolicy>;
+  }
+  else if (settings.Blend == BlendMode::IsoSurface)
+  {
+    if (!settings.IsoOpacities.empty() &&
+      settings.IsoOpacities.size() != settings.IsoValues.size())
+    {
+      error = "RenderImage: IsoOpacities must be empty or have one value per iso value";
+      return false;
+    }
+    std::vector<std::pair<double, double>> iso;
+    for (std::size_t k = 0; k < settings.IsoValues.size(); ++k)
+    {
+      const double op = settings.IsoOpacities.empty() ? 1.0 : settings.IsoOpacities[k];
+      if (!std::isfinite(settings.IsoValues[k]) || !std::isfinite(op))
+      {
+        error = "RenderImage: non-finite iso value or opacity";
+        return false;
+      }
+      iso.emplace_back(settings.IsoValues[k], std::min(1.0, std::max(0.0, op)));
+    }
+    std::sort(iso.begin(), iso.end());
+    iso.erase(std::unique(iso.begin(), iso.end(),
+                [](const std::pair<double, double>& a, const std::pair<double, double>& b) {
+                  return a.first == b.first;
+                }),
+      iso.end());
+    for (const auto& v : iso)
+    {
+      double a, c[3];
+      ptf.Eval(v.first, a, c);
+      job.IsoValues.push_back(v.first);
+      job.IsoOpacity.push_back(v.second);
+      job.IsoColors.insert(job.IsoColors.end(), c, c + 3);
+    }
+    fn = &RenderTiles<IsoPolicy>;
+  }
+  else
+  {
+    const bool shaded = sh.Enabled;
+    switch (settings.Integration)
+    {
+      case IntegrationMode::Trapezoid:
+        fn = PickShaded<TrapezoidPolicy>(shaded);
+        break;
+      case IntegrationMode::Reference:
+        fn = PickShaded<ReferencePolicy>(shaded);
+        break;
+      default:
+        fn = PickShaded<StiffPolicy>(shaded);
+        break;
+    }
+  }
+
+  const std::int64_t nTiles = static_cast<std::int64_t>(job.TilesX) * tilesY;
+  std::vector<TileStats> tileStats(nTiles);
+  auto body = [&](std::int64_t b, std::int64_t e) { fn(job, b, e, tileStats.data()); };
+  if (settings.For)
+  {
+    settings.For(nTiles, 1, body);
+  }
+  else
+  {
+    body(0, nTiles);
+  }
+  for (const TileStats& ts : tileStats)
+  {
+    stats.Rays += ts.Rays;
+    stats.RaysHit += ts.Hit;
+    stats.CellSteps += ts.Steps;
+    stats.Entries += ts.Entries;
+    stats.LostRays += ts.Lost;
+    stats.RecoveredRays += ts.Recovered;
+    stats.TerminatedRays += ts.Terminated;
+    stats.StepLimitRays += ts.StepLimit;
+  }
+  stats.Seconds =
+    std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+  return true;
+}
+
+} // namespace tetracast

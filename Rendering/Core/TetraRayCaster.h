@@ -1,0 +1,187 @@
+// SPDX-License-Identifier: BSD-3-Clause
+/**
+ * @file TetraRayCaster.h
+ * @brief VTK-free core of vtkTetraRayCastMapper: cell-to-cell ray casting of linear tetrahedra.
+ *
+ * Implements section 2 and 3 of Lürig, Grosso, Ertl, "Implicit Adaptive Volume Ray-Casting":
+ * per-tetrahedron interpolation coefficients (eq. 1-2) and face planes are precomputed
+ * (PreparedMesh), each ray enters the mesh through a boundary face and walks from face to face
+ * through the neighbour table; every cell segment is integrated (trapezoid rule, or exactly with
+ * respect to the transfer function's control points), so the step size is the cell itself.
+ *
+ * The VTK class converts the grid, the transfer functions and the camera into the plain
+ * structures below, calls RenderImage() and draws the returned RGBA buffer.
+ */
+#ifndef tetracast_TetraRayCaster_h
+#define tetracast_TetraRayCaster_h
+
+#include <cstddef>
+#include <cstdint>
+#include <functional>
+#include <memory>
+#include <string>
+#include <vector>
+
+namespace tetracast
+{
+
+/// Runs body(begin, end) over [0, n) in chunks, possibly on several threads (see
+/// AdaptiveReduction.h); empty means serial. Output must not depend on the split.
+using ParallelFor = std::function<void(
+  std::int64_t n, std::int64_t grain, const std::function<void(std::int64_t, std::int64_t)>& body)>;
+
+/// Raw tetrahedral mesh: arrays are only read during PreparedMesh::Build().
+struct TetMeshInput
+{
+  std::int64_t NumberOfPoints = 0;
+  const double* Points = nullptr; ///< 3 per point
+  std::int64_t NumberOfTets = 0;
+  const std::int64_t* Tets = nullptr; ///< 4 point ids per tetrahedron, any orientation
+  const double* Scalars = nullptr;    ///< 1 per point; NaN marks "no data" (transparent)
+};
+
+enum class OpacityConvention
+{
+  Exponential = 0, ///< vtkVolumeProperty / image ray casters: tau = -ln(1 - alpha) / unit
+  Linear = 1       ///< VTK's unstructured ray integrators: tau = alpha / unit
+};
+
+enum class IntegrationMode
+{
+  Trapezoid = 0,  ///< paper: transfer function at entry/exit face only, trapezoid rule
+  StiffAware = 1, ///< split at transfer-function nodes, exact optical depth (default)
+  Reference = 2   ///< very fine sub-stepping; the converged reference for error measurement
+};
+
+enum class BlendMode
+{
+  Composite = 0,
+  MaximumIntensity = 1,
+  IsoSurface = 2
+};
+
+/**
+ * Transfer functions, piecewise linear in the scalar between sorted nodes. The VTK layer adds
+ * extra nodes where VTK's own functions are not linear (midpoint/sharpness, log scale).
+ * Opacity is the opacity accumulated over UnitDistance (vtkVolumeProperty's convention).
+ */
+struct TransferFunction
+{
+  std::vector<double> ColorX;
+  std::vector<float> ColorRGB; ///< 3 per color node, in [0,1]
+  std::vector<double> OpacityX;
+  std::vector<float> OpacityY; ///< 1 per opacity node, in [0,1]
+  bool ClampColor = true;      ///< outside the node range: end value (true) or black (false)
+  bool ClampOpacity = true;    ///< outside the node range: end value (true) or 0 (false)
+  double UnitDistance = 1.0;   ///< > 0
+  OpacityConvention Convention = OpacityConvention::Exponential;
+};
+
+/// A directional light; direction points from the scene towards the light, world coordinates.
+struct Light
+{
+  double Direction[3] = { 0.0, 0.0, 1.0 };
+  double Color[3] = { 1.0, 1.0, 1.0 }; ///< colour times intensity
+};
+
+struct Shading
+{
+  bool Enabled = false; ///< shade direct volume rendering (iso-surfaces are always shaded)
+  double Ambient = 0.1;
+  double Diffuse = 0.7;
+  double Specular = 0.2;
+  double SpecularPower = 10.0;
+  std::vector<Light> Lights; ///< empty: a headlight along the view direction
+};
+
+struct RenderSettings
+{
+  int Width = 0;
+  int Height = 0;
+  /// Maps normalised device coordinates [-1,1]^3 to world (row-major 4x4, column vectors).
+  /// Pixel (i, j), j = 0 at the bottom, has NDC x = 2 (i + 0.5) / Width - 1, likewise y; the
+  /// ray runs from NDC z = -1 (near plane) to z = +1 (far plane).
+  double InverseViewProjection[16] = { 0 };
+  /// Optional depth buffer of opaque geometry (Width*Height, window depth in [0,1], 1 = far):
+  /// rays stop there. May be null.
+  const float* Depth = nullptr;
+  /// Optional output (Width*Height): world distance from the pixel's near-plane point to the
+  /// first iso-surface hit (IsoSurface) or to the start of the first cell piece with non-zero
+  /// opacity (Composite); +infinity where nothing was hit and for MaximumIntensity. May be null.
+  float* FirstHitDistance = nullptr;
+
+  BlendMode Blend = BlendMode::Composite;
+  IntegrationMode Integration = IntegrationMode::StiffAware;
+  double EarlyRayTerminationThreshold = 0.99; ///< accumulated opacity; >= 1 disables
+
+  std::vector<double> IsoValues;    ///< for BlendMode::IsoSurface
+  std::vector<double> IsoOpacities; ///< one per iso value (constant surface opacity)
+  Shading Shade;
+
+  ParallelFor For; ///< threads over image tiles
+};
+
+struct RenderStats
+{
+  std::int64_t Rays = 0;          ///< rays cast (one per pixel)
+  std::int64_t RaysHit = 0;       ///< rays that entered the mesh at least once
+  std::int64_t CellSteps = 0;     ///< cell segments integrated
+  std::int64_t Entries = 0;       ///< mesh entries (several per ray for non-convex meshes)
+  std::int64_t LostRays = 0;      ///< rays that lost the mesh and could not be recovered
+  std::int64_t RecoveredRays = 0; ///< rays that lost the mesh and were recovered
+  std::int64_t TerminatedRays = 0; ///< rays stopped by early ray termination
+  std::int64_t StepLimitRays = 0; ///< rays stopped by the hard step bound
+  double Seconds = 0.0;
+};
+
+/**
+ * Everything a ray needs, precomputed once per mesh (structure of arrays): interpolation
+ * coefficients, face planes, the neighbour across each face, boundary faces for entry, and,
+ * only when asked for, the gradient interpolants used for shading.
+ */
+class PreparedMesh
+{
+public:
+  PreparedMesh();
+  ~PreparedMesh();
+  PreparedMesh(const PreparedMesh&) = delete;
+  PreparedMesh& operator=(const PreparedMesh&) = delete;
+
+  /// Returns false and sets @a error for unusable input (no tetrahedra, ids out of range,
+  /// non-finite points). Degenerate (numerically flat) cells are kept so that neighbours stay
+  /// linked; the walk passes through them and they take their mean vertex value.
+  bool Build(const TetMeshInput& mesh, bool needGradients, bool smoothGradients,
+    std::string& error, const ParallelFor& parallelFor = ParallelFor());
+
+  bool HasGradients() const;
+  bool HasSmoothGradients() const;
+  /// Frees the gradient interpolants (e.g. when shading is turned off).
+  void ReleaseGradients();
+
+  std::int64_t GetNumberOfTets() const;
+  std::int64_t GetNumberOfBoundaryFaces() const;
+  std::int64_t GetNumberOfDegenerateTets() const;
+  /// Finite scalar range of the mesh.
+  void GetScalarRange(double range[2]) const;
+  /// Axis-aligned bounds xmin,xmax,ymin,ymax,zmin,zmax.
+  void GetBounds(double bounds[6]) const;
+  /// Bytes held by the precomputed arrays.
+  std::size_t GetMemoryBytes() const;
+
+  struct Impl;
+  const Impl* GetImpl() const { return this->Internal.get(); }
+
+private:
+  std::unique_ptr<Impl> Internal;
+};
+
+/**
+ * Render @a mesh into @a rgba (Width*Height*4 floats, premultiplied colour, alpha = accumulated
+ * opacity, rows bottom to top). Returns false and sets @a error for bad settings.
+ */
+bool RenderImage(const PreparedMesh& mesh, const TransferFunction& tf,
+  const RenderSettings& settings, float* rgba, RenderStats& stats, std::string& error);
+
+} // namespace tetracast
+
+#endif

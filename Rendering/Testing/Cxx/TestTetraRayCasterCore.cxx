@@ -1,0 +1,1028 @@
+// SPDX-License-Identifier: BSD-3-Clause
+// Tests of the VTK-free ray-caster core (Rendering/Core/TetraRayCaster.h): exact Beer-Lambert,
+// thread invariance, rays through vertices/edges/faces of Kuhn grids, non-convex and
+// non-conforming meshes, extreme coordinates, stiff transfer functions against the reference,
+// maximum intensity, iso-surfaces with smoothed normals, degenerate cells and bad input.
+// Every check prints its figures; the exit code is the number of failed checks.
+#include "TetraCoreTestUtilities.h"
+
+#include <cstdio>
+#include <cstring>
+#include <string>
+
+using namespace tetracast;
+using namespace tetracast::test;
+
+namespace
+{
+
+int Failures = 0;
+
+void Check(bool ok, const std::string& what)
+{
+  std::printf("[%s] %s\n", ok ? " ok " : "FAIL", what.c_str());
+  std::fflush(stdout);
+  Failures += ok ? 0 : 1;
+}
+
+std::string Fmt(const char* f, double a, double b = 0.0, double c = 0.0, double d = 0.0)
+{
+  char buf[512];
+  std::snprintf(buf, sizeof(buf), f, a, b, c, d);
+  return buf;
+}
+
+TransferFunction ConstantTF(double alpha, double unit, OpacityConvention conv)
+{
+  TransferFunction tf;
+  tf.OpacityX = { 0.0, 1.0 };
+  tf.OpacityY = { float(alpha), float(alpha) };
+  tf.ColorX = { 0.0, 1.0 };
+  tf.ColorRGB = { 1.0f, 0.5f, 0.25f, 1.0f, 0.5f, 0.25f };
+  tf.UnitDistance = unit;
+  tf.Convention = conv;
+  return tf;
+}
+
+bool Render(const PreparedMesh& pm, const TransferFunction& tf, const RenderSettings& s,
+  std::vector<float>& img, RenderStats& st)
+{
+  img.assign(4 * static_cast<std::size_t>(std::max(0, s.Width) * std::max(0, s.Height)), -1.f);
+  std::string err;
+  const bool ok = RenderImage(pm, tf, s, img.data(), st, err);
+  if (!ok)
+  {
+    std::printf("       render error: %s\n", err.c_str());
+  }
+  return ok;
+}
+
+bool Prepare(PreparedMesh& pm, const Mesh& m, bool grad = false, bool smooth = true)
+{
+  std::string err;
+  const bool ok = pm.Build(m.Input(), grad, smooth, err);
+  if (!ok)
+  {
+    std::printf("       build error: %s\n", err.c_str());
+  }
+  return ok;
+}
+
+bool AllFinite(const std::vector<float>& img)
+{
+  for (std::size_t i = 0; i < img.size(); ++i)
+  {
+    if (!std::isfinite(img[i]) || img[i] < 0.f || img[i] > 1.f)
+    {
+      return false;
+    }
+  }
+  return true;
+}
+
+const char* ModeName(IntegrationMode m)
+{
+  return m == IntegrationMode::Trapezoid ? "trapezoid"
+                                         : (m == IntegrationMode::StiffAware ? "stiff" : "reference");
+}
+
+/// Max error of a homogeneous-medium image against 1-(1-a)^(L/u) (or 1-exp(-aL/u)) with L from
+/// box clipping; boxes may be several (disjoint pieces). Pixels whose ray lies within 1e-9 of
+/// a box face plane are skipped when @a skipGrazing (the length there is a matter of rounding).
+double BeerLambertError(const RenderSettings& s, const std::vector<float>& img, double a,
+  double unit, OpacityConvention conv, const std::vector<std::array<double, 6>>& boxes,
+  bool skipGrazing, int* checked = nullptr)
+{
+  double err = 0.0;
+  int n = 0;
+  const double c[3] = { 1.0, 0.5, 0.25 };
+  for (int j = 0; j < s.Height; ++j)
+  {
+    for (int i = 0; i < s.Width; ++i)
+    {
+      double o[3], d[3], len;
+      PixelRay(s, i, j, o, d, len);
+      double L = 0.0;
+      bool grazing = false;
+      for (const auto& b : boxes)
+      {
+        const double lo[3] = { b[0], b[2], b[4] }, hi[3] = { b[1], b[3], b[5] };
+        L += ClipLength(o, d, len, lo, hi);
+        for (int k = 0; k < 3; ++k)
+        {
+          if (std::fabs(d[k]) < 1e-12 && (std::fabs(o[k] - lo[k]) < 1e-9 || std::fabs(o[k] - hi[k]) < 1e-9))
+          {
+            grazing = true;
+          }
+        }
+      }
+      if (skipGrazing && grazing)
+      {
+        continue;
+      }
+      const double alpha = conv == OpacityConvention::Exponential
+        ? 1.0 - std::pow(1.0 - a, L / unit)
+        : 1.0 - std::exp(-a * L / unit);
+      const float* px = img.data() + 4 * (j * s.Width + i);
+      err = std::max(err, std::fabs(px[3] - alpha));
+      for (int k = 0; k < 3; ++k)
+      {
+        err = std::max(err, std::fabs(px[k] - c[k] * alpha));
+      }
+      ++n;
+    }
+  }
+  if (checked)
+  {
+    *checked = n;
+  }
+  return err;
+}
+
+double SmoothField(double x, double y, double z)
+{
+  return 0.5 + 0.25 * std::sin(3.1 * x + 0.7) * std::cos(2.3 * y - 0.4) + 0.2 * (z - 0.5) +
+    0.05 * std::sin(7.0 * x * y);
+}
+
+// ---------------------------------------------------------------------------------------------
+
+void TestBeerLambert()
+{
+  std::printf("== exact Beer-Lambert through a homogeneous block\n");
+  const int n[3] = { 4, 4, 4 };
+  const double org[3] = { 0.0, 0.0, 0.0 };
+  Mesh m = MakeKuhnBox(n, org, 0.25, [](double, double, double) { return 0.5; });
+  PreparedMesh pm;
+  Check(Prepare(pm, m), "build 4^3 Kuhn block");
+  Camera cam;
+  const double eye[3] = { 2.2, 1.7, 3.1 }, foc[3] = { 0.5, 0.5, 0.5 };
+  std::copy(eye, eye + 3, cam.Eye);
+  std::copy(foc, foc + 3, cam.Focal);
+  cam.ViewAngle = 35.0;
+  RenderSettings s;
+  SetCamera(cam, 48, 40, s);
+  s.EarlyRayTerminationThreshold = 1.0;
+  const std::vector<std::array<double, 6>> box = { { 0, 1, 0, 1, 0, 1 } };
+  for (OpacityConvention conv : { OpacityConvention::Exponential, OpacityConvention::Linear })
+  {
+    for (double unit : { 0.2, 0.25e-4 })
+    {
+      for (IntegrationMode mode :
+        { IntegrationMode::Trapezoid, IntegrationMode::StiffAware, IntegrationMode::Reference })
+      {
+        s.Integration = mode;
+        TransferFunction tf = ConstantTF(0.3, unit, conv);
+        std::vector<float> img;
+        RenderStats st;
+        const bool ok = Render(pm, tf, s, img, st);
+        const double err = BeerLambertError(s, img, 0.3, unit, conv, box, false);
+        Check(ok && err <= 1e-6 && st.LostRays == 0,
+          std::string(conv == OpacityConvention::Exponential ? "exponential" : "linear") + " " +
+            ModeName(mode) + Fmt(" unit %g: max error %.3g (<=1e-6), hit %g rays, lost %g", unit,
+                               err, double(st.RaysHit), double(st.LostRays)));
+      }
+    }
+  }
+  // Early ray termination stops at the threshold: opacity then lies in [threshold, 1].
+  s.Integration = IntegrationMode::StiffAware;
+  s.EarlyRayTerminationThreshold = 0.5;
+  std::vector<float> img;
+  RenderStats st;
+  TransferFunction tf = ConstantTF(0.3, 0.05, OpacityConvention::Exponential);
+  Render(pm, tf, s, img, st);
+  double amax = 0.0;
+  for (std::size_t p = 0; p < img.size(); p += 4)
+  {
+    amax = std::max(amax, double(img[p + 3]));
+  }
+  Check(st.TerminatedRays > 0 && amax >= 0.5 && amax < 0.9,
+    Fmt("early termination at 0.5: %g rays terminated, max alpha %.4f", double(st.TerminatedRays),
+      amax));
+}
+
+void TestThreads()
+{
+  std::printf("== identical images for any thread count\n");
+  const int n[3] = { 8, 8, 8 };
+  const double org[3] = { 0.0, 0.0, 0.0 };
+  Mesh m = MakeKuhnBox(n, org, 0.125, SmoothField);
+  PreparedMesh pm;
+  Prepare(pm, m, true, true);
+  Camera cam;
+  const double eye[3] = { -1.5, 2.0, 2.5 }, foc[3] = { 0.5, 0.5, 0.5 };
+  std::copy(eye, eye + 3, cam.Eye);
+  std::copy(foc, foc + 3, cam.Focal);
+  RenderSettings s;
+  SetCamera(cam, 67, 53, s);
+  s.Shade.Enabled = true;
+  TransferFunction tf;
+  tf.OpacityX = { 0.2, 0.45, 0.55, 0.8 };
+  tf.OpacityY = { 0.0, 0.6, 0.1, 0.9 };
+  tf.ColorX = { 0.2, 0.5, 0.8 };
+  tf.ColorRGB = { 0, 0, 1, 0, 1, 0, 1, 0, 0 };
+  tf.UnitDistance = 0.1;
+  for (BlendMode blend : { BlendMode::Composite, BlendMode::MaximumIntensity, BlendMode::IsoSurface })
+  {
+    s.Blend = blend;
+    s.IsoValues = { 0.4, 0.6 };
+    s.IsoOpacities = { 0.5, 1.0 };
+    std::vector<float> ref, img;
+    RenderStats st0, st;
+    s.For = ParallelFor();
+    Render(pm, tf, s, ref, st0);
+    bool same = true;
+    for (int threads : { 1, 2, 3, 8 })
+    {
+      s.For = ThreadFor(threads);
+      Render(pm, tf, s, img, st);
+      same = same && std::memcmp(ref.data(), img.data(), ref.size() * sizeof(float)) == 0 &&
+        st.CellSteps == st0.CellSteps && st.Entries == st0.Entries;
+    }
+    Check(same && AllFinite(ref),
+      Fmt("blend %g: serial and 1/2/3/8 threads bit-identical (%g cell steps)", double(int(blend)),
+        double(st0.CellSteps)));
+  }
+}
+
+/// Orthographic camera whose pixel centres lie on the projected vertex lattice of a Kuhn grid
+/// with unit spacing, for view direction @a dir (towards the scene) and up vector @a up.
+void LatticeCamera(const double dir[3], const double up[3], double du, double dv, int w, int h,
+  const double focal[3], RenderSettings& s)
+{
+  Camera cam;
+  cam.Parallel = true;
+  for (int k = 0; k < 3; ++k)
+  {
+    cam.Focal[k] = focal[k];
+    cam.Eye[k] = focal[k] - 30.0 * dir[k];
+    cam.Up[k] = up[k];
+  }
+  cam.Near = 1.0;
+  cam.Far = 60.0;
+  cam.ParallelScale = 0.5 * h * dv;
+  SetCamera(cam, w, h, s);
+  // Non-square pixels (du != dv): rescale the x row of the projection, i.e. the first column
+  // of its inverse.
+  const double aspectFix = (du * w) / (dv * h) / (double(w) / h);
+  for (int r = 0; r < 4; ++r)
+  {
+    s.InverseViewProjection[4 * r] *= aspectFix;
+  }
+}
+
+void TestLatticeRays()
+{
+  std::printf("== rays exactly through vertices, along edges and within faces (Kuhn grid)\n");
+  const int n[3] = { 6, 6, 6 };
+  const double org[3] = { 0.0, 0.0, 0.0 };
+  Mesh constant = MakeKuhnBox(n, org, 1.0, [](double, double, double) { return 0.5; });
+  Mesh linear = MakeKuhnBox(n, org, 1.0, [](double x, double y, double z) { return x + 2 * y + 3 * z; });
+  PreparedMesh pc, pl;
+  Prepare(pc, constant);
+  Prepare(pl, linear);
+  const std::vector<std::array<double, 6>> box = { { 0, 6, 0, 6, 0, 6 } };
+  struct View
+  {
+    const char* Name;
+    double Dir[3], Up[3], Du, Dv;
+  };
+  const double s2 = std::sqrt(2.0), s3 = std::sqrt(3.0), s6 = std::sqrt(6.0);
+  const View views[] = {
+    { "axis -z", { 0, 0, -1 }, { 0, 1, 0 }, 1.0, 1.0 },
+    { "axis +x", { 1, 0, 0 }, { 0, 0, 1 }, 1.0, 1.0 },
+    { "axis -y", { 0, -1, 0 }, { 1, 0, 0 }, 0.5, 0.5 },
+    { "face diagonal (1,1,0)", { -1 / s2, -1 / s2, 0 }, { 0, 0, 1 }, 1 / s2, 0.5 },
+    { "face diagonal (0,1,-1)", { 0, 1 / s2, -1 / s2 }, { 1, 0, 0 }, 1 / s2, 1.0 },
+    { "main diagonal (1,1,1)", { -1 / s3, -1 / s3, -1 / s3 }, { 0, 0, 1 }, 1 / s2, 1 / s6 },
+    { "main diagonal (1,-1,1)", { 1 / s3, -1 / s3, 1 / s3 }, { 0, 0, 1 }, 1 / s2, 1 / s6 },
+  };
+  const double focal[3] = { 3.0, 3.0, 3.0 };
+  for (const View& v : views)
+  {
+    RenderSettings s;
+    LatticeCamera(v.Dir, v.Up, v.Du, v.Dv, 31, 29, focal, s);
+    s.EarlyRayTerminationThreshold = 1.0;
+    for (IntegrationMode mode : { IntegrationMode::Trapezoid, IntegrationMode::StiffAware })
+    {
+      s.Integration = mode;
+      TransferFunction tf = ConstantTF(0.2, 1.5, OpacityConvention::Exponential);
+      std::vector<float> img;
+      RenderStats st;
+      Render(pc, tf, s, img, st);
+      int checked = 0;
+      const double err = BeerLambertError(s, img, 0.2, 1.5, OpacityConvention::Exponential, box,
+        true, &checked);
+      Check(st.LostRays == 0 && st.StepLimitRays == 0 && err <= 1e-6,
+        std::string(v.Name) + " " + ModeName(mode) +
+          Fmt(": constant field max error %.3g over %g rays, lost %g, recovered %g", err,
+            double(checked), double(st.LostRays), double(st.RecoveredRays)));
+    }
+    // Linear field, linear opacity ramp, linear convention: optical depth is L/u times the mean
+    // of the end opacities, exactly.
+    TransferFunction tf;
+    tf.OpacityX = { 0.0, 36.0 };
+    tf.OpacityY = { 0.0f, 0.5f };
+    tf.UnitDistance = 2.0;
+    tf.Convention = OpacityConvention::Linear;
+    s.Integration = IntegrationMode::StiffAware;
+    std::vector<float> img;
+    RenderStats st;
+    Render(pl, tf, s, img, st);
+    double err = 0.0;
+    for (int j = 0; j < s.Height; ++j)
+    {
+      for (int i = 0; i < s.Width; ++i)
+      {
+        double o[3], d[3], len, tin = 0.0;
+        PixelRay(s, i, j, o, d, len);
+        const double lo[3] = { 0, 0, 0 }, hi[3] = { 6, 6, 6 };
+        const double L = ClipLength(o, d, len, lo, hi, &tin);
+        bool grazing = false;
+        for (int k = 0; k < 3; ++k)
+        {
+          grazing = grazing || (std::fabs(d[k]) < 1e-12 &&
+                                 (std::fabs(o[k]) < 1e-9 || std::fabs(o[k] - 6) < 1e-9));
+        }
+        if (grazing)
+        {
+          continue;
+        }
+        auto f = [&](double t) {
+          return (o[0] + t * d[0]) + 2 * (o[1] + t * d[1]) + 3 * (o[2] + t * d[2]);
+        };
+        const double a0 = 0.5 * f(tin) / 36.0, a1 = 0.5 * f(tin + L) / 36.0;
+        const double alpha = L > 0 ? 1.0 - std::exp(-L / 2.0 * 0.5 * (a0 + a1)) : 0.0;
+        err = std::max(err, std::fabs(img[4 * (j * s.Width + i) + 3] - alpha));
+      }
+    }
+    Check(st.LostRays == 0 && err <= 1e-6,
+      std::string(v.Name) + Fmt(": linear field max error %.3g, %g cell steps, lost %g", err,
+                              double(st.CellSteps), double(st.LostRays)));
+  }
+}
+
+void TestNonConvex()
+{
+  std::printf("== non-convex, disconnected and non-conforming meshes, camera inside\n");
+  const double a = 0.3, unit = 0.5;
+  TransferFunction tf = ConstantTF(a, unit, OpacityConvention::Exponential);
+  auto one = [](double, double, double) { return 0.5; };
+  {
+    // Two separated blocks along the view direction.
+    const int n1[3] = { 3, 3, 3 }, n2[3] = { 2, 2, 2 };
+    const double o1[3] = { 0, 0, 0 }, o2[3] = { 0, 0, 2 };
+    Mesh m = MakeKuhnBox(n1, o1, 1.0 / 3.0, one);
+    m.Append(MakeKuhnBox(n2, o2, 0.5, one));
+    PreparedMesh pm;
+    Prepare(pm, m);
+    Camera cam;
+    cam.Parallel = true;
+    cam.Eye[0] = cam.Focal[0] = 0.5;
+    cam.Eye[1] = cam.Focal[1] = 0.5;
+    cam.Eye[2] = 10;
+    cam.Focal[2] = 0;
+    cam.ParallelScale = 0.45;
+    RenderSettings s;
+    SetCamera(cam, 16, 16, s);
+    s.EarlyRayTerminationThreshold = 1.0;
+    std::vector<float> img;
+    RenderStats st;
+    Render(pm, tf, s, img, st);
+    const double expected = 1.0 - std::pow(1.0 - a, 2.0 / unit);
+    double err = 0.0;
+    for (std::size_t p = 0; p < img.size(); p += 4)
+    {
+      err = std::max(err, std::fabs(img[p + 3] - expected));
+    }
+    Check(err < 1e-6 && st.Entries == 2 * st.Rays && st.RaysHit == st.Rays && st.LostRays == 0,
+      Fmt("two blocks along the ray: alpha error %.3g, entries/ray %.3f (2), expected alpha %.6f",
+        err, double(st.Entries) / st.Rays, expected));
+  }
+  {
+    // Omitted cubes (a 3D checkerboard with holes) seen obliquely: every kept cube adds its
+    // clipped length.
+    const int n[3] = { 4, 4, 4 };
+    const double org[3] = { 0, 0, 0 };
+    auto keep = [](int i, int j, int k) { return ((i + j + k) % 2 == 0) || (i == 1 && j == 2); };
+    Mesh m = MakeKuhnBox(n, org, 0.25, one, keep);
+    PreparedMesh pm;
+    Prepare(pm, m);
+    std::vector<std::array<double, 6>> boxes;
+    for (int k = 0; k < 4; ++k)
+    {
+      for (int j = 0; j < 4; ++j)
+      {
+        for (int i = 0; i < 4; ++i)
+        {
+          if (keep(i, j, k))
+          {
+            boxes.push_back({ i * 0.25, (i + 1) * 0.25, j * 0.25, (j + 1) * 0.25, k * 0.25,
+              (k + 1) * 0.25 });
+          }
+        }
+      }
+    }
+    Camera cam;
+    const double eye[3] = { 2.1, -1.3, 1.9 };
+    std::copy(eye, eye + 3, cam.Eye);
+    cam.Focal[0] = cam.Focal[1] = cam.Focal[2] = 0.5;
+    RenderSettings s;
+    SetCamera(cam, 50, 50, s);
+    s.EarlyRayTerminationThreshold = 1.0;
+    std::vector<float> img;
+    RenderStats st;
+    Render(pm, tf, s, img, st);
+    const double err = BeerLambertError(s, img, a, unit, OpacityConvention::Exponential, boxes,
+      false);
+    Check(err < 1e-5 && st.LostRays == 0,
+      Fmt("checkerboard with omitted cubes: max error %.3g, entries/hit ray %.2f, boundary %g",
+        err, double(st.Entries) / std::max<double>(1, st.RaysHit),
+        double(pm.GetNumberOfBoundaryFaces())));
+  }
+  {
+    // Non-conforming join: 2^3 and 3^3 subdivisions meet at z = 1 with unmatched faces.
+    const int n1[3] = { 2, 2, 2 }, n2[3] = { 3, 3, 3 };
+    const double o1[3] = { 0, 0, 0 }, o2[3] = { 0, 0, 1 };
+    Mesh m = MakeKuhnBox(n1, o1, 0.5, one);
+    m.Append(MakeKuhnBox(n2, o2, 1.0 / 3.0, one));
+    PreparedMesh pm;
+    Prepare(pm, m);
+    Camera cam;
+    const double eye[3] = { 0.4, 0.7, 6.0 }, foc[3] = { 0.5, 0.5, 0.0 };
+    std::copy(eye, eye + 3, cam.Eye);
+    std::copy(foc, foc + 3, cam.Focal);
+    cam.ViewAngle = 12;
+    RenderSettings s;
+    SetCamera(cam, 40, 40, s);
+    s.EarlyRayTerminationThreshold = 1.0;
+    std::vector<float> img;
+    RenderStats st;
+    Render(pm, tf, s, img, st);
+    const std::vector<std::array<double, 6>> box = { { 0, 1, 0, 1, 0, 2 } };
+    const double err = BeerLambertError(s, img, a, unit, OpacityConvention::Exponential, box, false);
+    Check(err < 1e-5 && st.LostRays == 0,
+      Fmt("non-conforming join (boundary + re-entry): max error %.3g, entries/hit ray %.2f", err,
+        double(st.Entries) / std::max<double>(1, st.RaysHit)));
+  }
+  {
+    // Camera inside the mesh, and exactly on a vertex.
+    const int n[3] = { 4, 4, 4 };
+    const double org[3] = { 0, 0, 0 };
+    Mesh m = MakeKuhnBox(n, org, 0.25, one);
+    PreparedMesh pm;
+    Prepare(pm, m);
+    const std::vector<std::array<double, 6>> box = { { 0, 1, 0, 1, 0, 1 } };
+    for (int onVertex = 0; onVertex < 2; ++onVertex)
+    {
+      Camera cam;
+      const double eye[3] = { 0.43, 0.61, 0.37 }, vtx[3] = { 0.5, 0.5, 0.5 };
+      std::copy(onVertex ? vtx : eye, (onVertex ? vtx : eye) + 3, cam.Eye);
+      cam.Focal[0] = 2.0;
+      cam.Focal[1] = 1.5;
+      cam.Focal[2] = -1.0;
+      cam.ViewAngle = 100;
+      cam.Near = onVertex ? 1e-9 : 0.01;
+      RenderSettings s;
+      SetCamera(cam, 32, 32, s);
+      s.EarlyRayTerminationThreshold = 1.0;
+      std::vector<float> img;
+      RenderStats st;
+      Render(pm, tf, s, img, st);
+      const double err = BeerLambertError(s, img, a, unit, OpacityConvention::Exponential, box,
+        false);
+      Check(err < 1e-5 && st.LostRays == 0 && st.RaysHit == st.Rays,
+        Fmt(onVertex ? "camera on a vertex: max error %.3g, rays hit %g of %g"
+                     : "camera inside a cell: max error %.3g, rays hit %g of %g",
+          err, double(st.RaysHit), double(st.Rays)));
+    }
+  }
+}
+
+void TestExtremeCoordinates()
+{
+  std::printf("== translated by 1e6, scaled by 1e-6 and 1e6\n");
+  const int n[3] = { 6, 6, 6 };
+  TransferFunction tf;
+  tf.OpacityX = { 0.2, 0.5, 0.8 };
+  tf.OpacityY = { 0.0f, 0.7f, 0.1f };
+  tf.ColorX = { 0.2, 0.8 };
+  tf.ColorRGB = { 0, 0.3f, 1, 1, 0.6f, 0 };
+  std::vector<float> base;
+  struct Variant
+  {
+    const char* Name;
+    double Scale, Shift;
+  };
+  const Variant variants[] = { { "base", 1.0, 0.0 }, { "translated 1e6", 1.0, 1e6 },
+    { "scaled 1e-6", 1e-6, 0.0 }, { "scaled 1e6", 1e6, 0.0 },
+    { "scaled 1e-6, translated 1e6*scale", 1e-6, 1.0 } };
+  for (const Variant& v : variants)
+  {
+    const double org[3] = { v.Shift, v.Shift, v.Shift };
+    Mesh m = MakeKuhnBox(n, org, v.Scale / 6.0, [&](double x, double y, double z) {
+      return SmoothField((x - v.Shift) / v.Scale, (y - v.Shift) / v.Scale, (z - v.Shift) / v.Scale);
+    });
+    PreparedMesh pm;
+    Prepare(pm, m);
+    Camera cam;
+    const double eye[3] = { 2.3, 1.8, -1.7 };
+    for (int k = 0; k < 3; ++k)
+    {
+      cam.Eye[k] = eye[k] * v.Scale + v.Shift;
+      cam.Focal[k] = 0.5 * v.Scale + v.Shift;
+    }
+    cam.Near = 0.5 * v.Scale;
+    cam.Far = 10.0 * v.Scale;
+    RenderSettings s;
+    SetCamera(cam, 48, 48, s);
+    tf.UnitDistance = 0.1 * v.Scale;
+    std::vector<float> img;
+    RenderStats st;
+    Render(pm, tf, s, img, st);
+    if (v.Scale == 1.0 && v.Shift == 0.0)
+    {
+      base = img;
+      Check(st.RaysHit > 0 && AllFinite(img),
+        Fmt("base image: %g rays hit, %g cell steps", double(st.RaysHit), double(st.CellSteps)));
+      continue;
+    }
+    const double diff = MaxDifference(base, img);
+    Check(diff <= 1e-5 && st.LostRays == 0,
+      std::string(v.Name) + Fmt(": max difference to base %.3g (<=1e-5), lost %g", diff,
+                              double(st.LostRays)));
+  }
+}
+
+void TestStiff()
+{
+  std::printf("== StiffAware and Trapezoid against the Reference\n");
+  const int n[3] = { 8, 8, 8 };
+  const double org[3] = { 0, 0, 0 };
+  Mesh m = MakeKuhnBox(n, org, 0.125, SmoothField);
+  PreparedMesh pm;
+  Prepare(pm, m);
+  Camera cam;
+  const double eye[3] = { 2.0, -1.2, 2.4 };
+  std::copy(eye, eye + 3, cam.Eye);
+  cam.Focal[0] = cam.Focal[1] = cam.Focal[2] = 0.5;
+  RenderSettings s;
+  SetCamera(cam, 64, 64, s);
+  s.EarlyRayTerminationThreshold = 1.0;
+  struct Case
+  {
+    const char* Name;
+    TransferFunction TF;
+    bool TrapezoidMustFail;
+  };
+  std::vector<Case> cases;
+  {
+    TransferFunction tf;
+    tf.OpacityX = { 0.0, 0.3, 0.7, 1.0 };
+    tf.OpacityY = { 0.0f, 0.1f, 0.6f, 0.2f };
+    tf.ColorX = { 0.0, 0.5, 1.0 };
+    tf.ColorRGB = { 0, 0, 1, 0, 1, 0, 1, 0, 0 };
+    tf.UnitDistance = 0.1;
+    cases.push_back({ "smooth TF", tf, false });
+  }
+  {
+    TransferFunction tf;
+    tf.OpacityX = { 0.0, 0.49, 0.5, 0.51, 1.0 };
+    tf.OpacityY = { 0.0f, 0.0f, 0.9f, 0.0f, 0.0f };
+    tf.ColorX = { 0.0, 0.49, 0.5, 0.51, 1.0 };
+    tf.ColorRGB = { 0, 0, 1, 0, 0, 1, 1, 0.2f, 0, 0, 0, 1, 0, 0, 1 };
+    tf.UnitDistance = 0.02;
+    cases.push_back({ "spiky TF (spike 0.02 wide)", tf, true });
+  }
+  {
+    TransferFunction tf;
+    tf.OpacityX = { 0.0, 0.45, 0.55, 1.0 };
+    tf.OpacityY = { 0.0f, 0.0f, 0.8f, 0.8f };
+    tf.ColorX = { 0.0, 0.5, 1.0 };
+    tf.ColorRGB = { 0, 0, 1, 0, 1, 0, 1, 0, 0 };
+    tf.UnitDistance = 0.125e-4; // 1e-4 of a cell: nearly opaque cells
+    cases.push_back({ "opaque cells (unit 1e-4 of a cell)", tf, false });
+  }
+  for (OpacityConvention conv : { OpacityConvention::Exponential, OpacityConvention::Linear })
+  {
+    for (Case& c : cases)
+    {
+      c.TF.Convention = conv;
+      std::vector<float> ref, stiff, trap;
+      RenderStats st;
+      s.Integration = IntegrationMode::Reference;
+      Render(pm, c.TF, s, ref, st);
+      s.Integration = IntegrationMode::StiffAware;
+      Render(pm, c.TF, s, stiff, st);
+      const double tStiff = st.Seconds;
+      s.Integration = IntegrationMode::Trapezoid;
+      Render(pm, c.TF, s, trap, st);
+      const double eStiff = RmsDifference(ref, stiff), eTrap = RmsDifference(ref, trap);
+      const bool ok = eStiff <= 1.0 / 255.0 && AllFinite(stiff) && AllFinite(ref) &&
+        (!c.TrapezoidMustFail || eTrap > 3.0 * eStiff);
+      Check(ok,
+        std::string(conv == OpacityConvention::Exponential ? "exponential " : "linear ") + c.Name +
+          Fmt(": RMS vs reference stiff %.2f/255, trapezoid %.2f/255, max stiff %.2f/255 (%.3f s)",
+            255 * eStiff, 255 * eTrap, 255 * MaxDifference(ref, stiff), tStiff));
+    }
+  }
+}
+
+void TestMaximumIntensity()
+{
+  std::printf("== maximum intensity projection\n");
+  const int n[3] = { 5, 5, 5 };
+  const double org[3] = { 0, 0, 0 };
+  Mesh m = MakeKuhnBox(n, org, 0.2, [](double x, double y, double z) { return x + 2 * y + 3 * z; });
+  PreparedMesh pm;
+  Prepare(pm, m);
+  TransferFunction tf;
+  tf.OpacityX = { 0.0, 6.0 };
+  tf.OpacityY = { 0.0f, 1.0f };
+  tf.ColorX = { 0.0, 6.0 };
+  tf.ColorRGB = { 0, 0, 1, 1, 0, 0 };
+  Camera cam;
+  const double eye[3] = { 2.5, -1.5, 1.0 };
+  std::copy(eye, eye + 3, cam.Eye);
+  cam.Focal[0] = cam.Focal[1] = cam.Focal[2] = 0.5;
+  RenderSettings s;
+  SetCamera(cam, 48, 48, s);
+  s.Blend = BlendMode::MaximumIntensity;
+  std::vector<float> img;
+  RenderStats st;
+  Render(pm, tf, s, img, st);
+  double err = 0.0;
+  int hits = 0;
+  for (int j = 0; j < s.Height; ++j)
+  {
+    for (int i = 0; i < s.Width; ++i)
+    {
+      double o[3], d[3], len, tin = 0.0;
+      PixelRay(s, i, j, o, d, len);
+      const double lo[3] = { 0, 0, 0 }, hi[3] = { 1, 1, 1 };
+      const double L = ClipLength(o, d, len, lo, hi, &tin);
+      double a = 0.0, c[3] = { 0, 0, 0 };
+      if (L > 0)
+      {
+        auto f = [&](double t) {
+          return (o[0] + t * d[0]) + 2 * (o[1] + t * d[1]) + 3 * (o[2] + t * d[2]);
+        };
+        const double fm = std::max(f(tin), f(tin + L));
+        a = fm / 6.0;
+        c[0] = a * a;
+        c[2] = (1.0 - a) * a;
+        ++hits;
+      }
+      const float* px = img.data() + 4 * (j * s.Width + i);
+      err = std::max({ err, std::fabs(px[3] - a), std::fabs(px[0] - c[0]), std::fabs(px[2] - c[2]) });
+    }
+  }
+  Check(err <= 1e-5 && hits > 0, Fmt("MIP exact on a linear field: max error %.3g over %g rays",
+                                   err, double(hits)));
+}
+
+void TestIsoSphere()
+{
+  std::printf("== iso-surface of a sampled distance field (sphere)\n");
+  const int n[3] = { 16, 16, 16 };
+  const double org[3] = { -1, -1, -1 }, h = 0.125, r = 0.6;
+  const double ctr[3] = { 0.03, -0.02, 0.01 };
+  Mesh m = MakeKuhnBox(n, org, h, [&](double x, double y, double z) {
+    return std::sqrt((x - ctr[0]) * (x - ctr[0]) + (y - ctr[1]) * (y - ctr[1]) +
+      (z - ctr[2]) * (z - ctr[2]));
+  });
+  TransferFunction tf;
+  tf.OpacityX = { 0.0, 2.0 };
+  tf.OpacityY = { 1.0f, 1.0f };
+  tf.ColorX = { 0.0, 2.0 };
+  tf.ColorRGB = { 1, 1, 1, 1, 1, 1 };
+  double angles[2][2];
+  for (int smooth = 1; smooth >= 0; --smooth)
+  {
+    PreparedMesh pm;
+    Prepare(pm, m, true, smooth == 1);
+    Camera cam;
+    cam.Parallel = true;
+    cam.Eye[2] = 5.0;
+    cam.ParallelScale = 0.8;
+    cam.Near = 1.0;
+    cam.Far = 10.0;
+    RenderSettings s;
+    SetCamera(cam, 64, 64, s);
+    s.Blend = BlendMode::IsoSurface;
+    s.IsoValues = { r };
+    s.IsoOpacities = { 1.0 };
+    s.Shade.Ambient = 0.0;
+    s.Shade.Diffuse = 1.0;
+    s.Shade.Specular = 0.0;
+    const double dirs[5][3] = { { 1, 0, 0 }, { -1, 0, 0 }, { 0, 1, 0 }, { 0, -1, 0 }, { 0, 0, 1 } };
+    std::vector<float> imgs[5];
+    std::vector<float> depth(64 * 64);
+    RenderStats st;
+    for (int l = 0; l < 5; ++l)
+    {
+      Light light;
+      std::copy(dirs[l], dirs[l] + 3, light.Direction);
+      s.Shade.Lights = { light };
+      s.FirstHitDistance = depth.data();
+      Render(pm, tf, s, imgs[l], st);
+    }
+    double posMax = 0.0, posSum = 0.0, angMax = 0.0, angSum = 0.0;
+    int hits = 0;
+    for (int j = 0; j < 64; ++j)
+    {
+      for (int i = 0; i < 64; ++i)
+      {
+        const std::size_t p = j * 64 + i;
+        if (!std::isfinite(depth[p]))
+        {
+          continue;
+        }
+        double o[3], d[3], len;
+        PixelRay(s, i, j, o, d, len);
+        double q[3], nt[3];
+        for (int k = 0; k < 3; ++k)
+        {
+          q[k] = o[k] + depth[p] * d[k] - ctr[k];
+        }
+        const double rad = std::sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2]);
+        for (int k = 0; k < 3; ++k)
+        {
+          nt[k] = q[k] / rad;
+        }
+        // Diffuse-only renders under +-x, +-y and +z lights give the shading normal.
+        double nn[3] = { imgs[0][4 * p] - imgs[1][4 * p], imgs[2][4 * p] - imgs[3][4 * p],
+          imgs[4][4 * p] };
+        const double nl = std::sqrt(nn[0] * nn[0] + nn[1] * nn[1] + nn[2] * nn[2]);
+        const double cosang = (nn[0] * nt[0] + nn[1] * nt[1] + nn[2] * nt[2]) / nl;
+        // Skip the silhouette, where the true normal is perpendicular to the view and the
+        // two-sided flip makes the comparison meaningless.
+        if (nt[2] < 0.3)
+        {
+          continue;
+        }
+        const double ang = std::acos(std::min(1.0, std::max(-1.0, cosang))) * 180.0 / 3.14159265358979;
+        const double pe = std::fabs(rad - r) / h;
+        posMax = std::max(posMax, pe);
+        posSum += pe;
+        angMax = std::max(angMax, ang);
+        angSum += ang;
+        ++hits;
+      }
+    }
+    angles[smooth][0] = angSum / std::max(1, hits);
+    angles[smooth][1] = angMax;
+    Check(hits > 1000 && posMax < 0.1 && st.LostRays == 0,
+      std::string(smooth ? "smooth" : "flat") +
+        Fmt(" gradients: %g hits, position error mean %.4f max %.4f cells; normal error mean "
+            "%.2f deg",
+          double(hits), posSum / std::max(1, hits), posMax, angles[smooth][0]) +
+        Fmt(" max %.2f deg", angMax));
+  }
+  Check(angles[1][0] < 0.35 * angles[0][0],
+    Fmt("smoothed normals closer to the true normal: mean %.2f deg vs flat %.2f deg (max %.2f vs "
+        "%.2f)",
+      angles[1][0], angles[0][0], angles[1][1], angles[0][1]));
+}
+
+void TestIsoAndShadingExtras()
+{
+  std::printf("== several transparent iso-surfaces, out-of-range values, zero gradients\n");
+  const int n[3] = { 6, 6, 6 };
+  const double org[3] = { 0, 0, 0 };
+  Mesh m = MakeKuhnBox(n, org, 1.0 / 6.0, [](double, double, double z) { return z; });
+  PreparedMesh pm;
+  Prepare(pm, m, true, true);
+  TransferFunction tf = ConstantTF(0.5, 1.0, OpacityConvention::Exponential);
+  Camera cam;
+  cam.Parallel = true;
+  cam.Eye[0] = cam.Focal[0] = 0.5;
+  cam.Eye[1] = cam.Focal[1] = 0.5;
+  cam.Eye[2] = 5.0;
+  cam.Focal[2] = 0.0;
+  cam.ParallelScale = 0.4;
+  RenderSettings s;
+  SetCamera(cam, 8, 8, s);
+  s.Blend = BlendMode::IsoSurface;
+  s.IsoValues = { 0.25, 0.5, 0.75 };
+  s.IsoOpacities = { 0.5, 0.5, 0.5 };
+  s.Shade.Ambient = 0.0;
+  s.Shade.Diffuse = 1.0;
+  s.Shade.Specular = 0.0;
+  std::vector<float> img;
+  RenderStats st;
+  Render(pm, tf, s, img, st);
+  // Three surfaces of opacity 0.5 facing the headlight: alpha 1 - 0.5^3, colour c * alpha.
+  double err = std::fabs(img[3] - 0.875) + std::fabs(img[0] - 0.875) + std::fabs(img[1] - 0.4375);
+  Check(err < 1e-5, Fmt("three iso-surfaces of opacity 0.5: alpha %.6f (0.875), red %.6f", img[3],
+                      img[0]));
+  s.IsoValues = { 5.0, -3.0 };
+  s.IsoOpacities = {};
+  Render(pm, tf, s, img, st);
+  double amax = 0;
+  for (std::size_t p = 0; p < img.size(); p += 4)
+  {
+    amax = std::max(amax, double(img[p + 3]));
+  }
+  Check(amax == 0.0 && AllFinite(img), "iso values outside the data range draw nothing");
+  // Zero gradient everywhere with shading on: no NaN.
+  Mesh flat = MakeKuhnBox(n, org, 1.0 / 6.0, [](double, double, double) { return 0.5; });
+  PreparedMesh pf;
+  Prepare(pf, flat, true, true);
+  s.Blend = BlendMode::Composite;
+  s.Shade.Enabled = true;
+  Render(pf, tf, s, img, st);
+  Check(AllFinite(img) && img[3] > 0.0f,
+    Fmt("shaded DVR of a constant field (zero gradients): finite, alpha %.4f", img[3]));
+}
+
+void TestDegenerate()
+{
+  std::printf("== degenerate cells, inverted cells, NaN scalars, bad input\n");
+  const int n[3] = { 6, 6, 6 };
+  const double org[3] = { 0, 0, 0 };
+  TransferFunction tf = ConstantTF(0.2, 0.5, OpacityConvention::Exponential);
+  const double s2 = std::sqrt(2.0), s3 = std::sqrt(3.0), s6 = std::sqrt(6.0);
+  for (double gap : { 0.0, 1e-12 })
+  {
+    // Layer k = 3 collapsed onto k = 2 (zero-volume cells, or slivers of relative volume 1e-12),
+    // seen along the axis and the diagonal through the lattice.
+    Mesh m = MakeKuhnBox(n, org, 1.0, [](double, double, double) { return 0.5; });
+    for (std::size_t p = 0; p < m.Points.size(); p += 3)
+    {
+      if (m.Points[p + 2] == 3.0)
+      {
+        m.Points[p + 2] = 2.0 + gap;
+      }
+      else if (m.Points[p + 2] > 3.0)
+      {
+        m.Points[p + 2] -= 1.0;
+      }
+    }
+    PreparedMesh pm;
+    Prepare(pm, m);
+    const std::vector<std::array<double, 6>> box = { { 0, 6, 0, 6, 0, 5 } };
+    const double dirs[2][3] = { { 0, 0, -1 }, { -1 / s3, -1 / s3, -1 / s3 } };
+    const double ups[2][3] = { { 0, 1, 0 }, { 0, 0, 1 } };
+    const double du[2] = { 1.0, 1 / s2 }, dv[2] = { 1.0, 1 / s6 };
+    const double focal[3] = { 3, 3, 2 };
+    for (int v = 0; v < 2; ++v)
+    {
+      RenderSettings s;
+      LatticeCamera(dirs[v], ups[v], du[v], dv[v], 31, 29, focal, s);
+      s.EarlyRayTerminationThreshold = 1.0;
+      std::vector<float> img;
+      RenderStats st;
+      Render(pm, tf, s, img, st);
+      int checked = 0;
+      const double err = BeerLambertError(s, img, 0.2, 0.5, OpacityConvention::Exponential, box,
+        true, &checked);
+      Check(err < 1e-6 && st.LostRays == 0 && st.StepLimitRays == 0,
+        Fmt(gap == 0.0 ? "zero-volume layer (%g degenerate tets), view %g: max error %.3g, "
+                         "recovered %g"
+                       : "sliver layer (%g degenerate tets), view %g: max error %.3g, recovered %g",
+          double(pm.GetNumberOfDegenerateTets()), double(v), err, double(st.RecoveredRays)));
+    }
+  }
+  {
+    // Inverted orientation of every other cell: same image.
+    Mesh m = MakeKuhnBox(n, org, 1.0 / 6.0, SmoothField);
+    PreparedMesh pa, pb;
+    Prepare(pa, m);
+    Mesh inv = m;
+    for (std::size_t t = 0; t < inv.Tets.size(); t += 8)
+    {
+      std::swap(inv.Tets[t + 1], inv.Tets[t + 2]);
+    }
+    Prepare(pb, inv);
+    Camera cam;
+    const double eye[3] = { 2.0, 1.5, 2.5 };
+    std::copy(eye, eye + 3, cam.Eye);
+    cam.Focal[0] = cam.Focal[1] = cam.Focal[2] = 0.5;
+    RenderSettings s;
+    SetCamera(cam, 40, 40, s);
+    TransferFunction t2 = ConstantTF(0.2, 0.1, OpacityConvention::Exponential);
+    t2.OpacityX = { 0.3, 0.7 };
+    t2.OpacityY = { 0.0f, 0.8f };
+    std::vector<float> a, b;
+    RenderStats st;
+    Render(pa, t2, s, a, st);
+    Render(pb, t2, s, b, st);
+    Check(MaxDifference(a, b) < 1e-6 && st.LostRays == 0,
+      Fmt("inverted cells: max difference %.3g", MaxDifference(a, b)));
+
+    // NaN and Inf scalars: those cells are transparent, no NaN pixels.
+    Mesh bad = m;
+    for (std::size_t p = 0; p < bad.Scalars.size(); p += 7)
+    {
+      bad.Scalars[p] = p % 2 ? std::numeric_limits<double>::quiet_NaN()
+                             : std::numeric_limits<double>::infinity();
+    }
+    PreparedMesh pn;
+    const bool built = Prepare(pn, bad, true, true);
+    for (BlendMode blend : { BlendMode::Composite, BlendMode::MaximumIntensity, BlendMode::IsoSurface })
+    {
+      s.Blend = blend;
+      s.IsoValues = { 0.5 };
+      s.Shade.Enabled = true;
+      const bool ok = Render(pn, t2, s, a, st);
+      Check(built && ok && AllFinite(a),
+        Fmt("NaN/Inf scalars, blend %g: finite image in [0,1]", double(int(blend))));
+    }
+  }
+  {
+    // A single tetrahedron, seen from everywhere on a sphere of directions.
+    Mesh m;
+    m.Points = { 0, 0, 0, 1, 0, 0, 0, 1, 0, 0, 0, 1 };
+    m.Tets = { 0, 1, 2, 3 };
+    m.Scalars = { 0.5, 0.5, 0.5, 0.5 };
+    PreparedMesh pm;
+    Check(Prepare(pm, m) && pm.GetNumberOfBoundaryFaces() == 4, "single tetrahedron: 4 boundary faces");
+    RenderSettings s;
+    Camera cam;
+    cam.Eye[0] = 3;
+    cam.Eye[1] = 2;
+    cam.Eye[2] = 1;
+    cam.Focal[0] = cam.Focal[1] = cam.Focal[2] = 0.25;
+    SetCamera(cam, 32, 32, s);
+    std::vector<float> img;
+    RenderStats st;
+    Render(pm, tf, s, img, st);
+    Check(st.RaysHit > 0 && st.Entries == st.RaysHit && AllFinite(img),
+      Fmt("single tetrahedron: %g rays hit, one entry each", double(st.RaysHit)));
+  }
+  {
+    std::string err;
+    PreparedMesh pm;
+    Mesh empty;
+    Check(!pm.Build(empty.Input(), false, false, err), "empty mesh rejected: " + err);
+    Mesh m;
+    m.Points = { 0, 0, 0, 1, 0, 0, 0, 1, 0, 0, 0, 1 };
+    m.Tets = { 0, 1, 2, 7 };
+    m.Scalars = { 0, 0, 0, 0 };
+    Check(!pm.Build(m.Input(), false, false, err), "point id out of range rejected: " + err);
+    m.Tets = { 0, 1, 2, 3 };
+    m.Points[4] = std::numeric_limits<double>::quiet_NaN();
+    Check(!pm.Build(m.Input(), false, false, err), "NaN point rejected: " + err);
+    m.Points[4] = 0.0;
+    m.Points = { 0, 0, 0, 1, 0, 0, 2, 0, 0, 3, 0, 0 };
+    Check(pm.Build(m.Input(), false, false, err) && pm.GetNumberOfDegenerateTets() == 1,
+      "flat (collinear) tetrahedron kept as degenerate");
+    TransferFunction t1 = ConstantTF(0.5, 1.0, OpacityConvention::Exponential);
+    RenderSettings s;
+    Camera cam;
+    SetCamera(cam, 8, 8, s);
+    std::vector<float> img(8 * 8 * 4);
+    RenderStats st;
+    Check(RenderImage(pm, t1, s, img.data(), st, err) && AllFinite(img),
+      "rendering a mesh of one flat tetrahedron: defined (empty) result");
+    PreparedMesh unbuilt;
+    Check(!RenderImage(unbuilt, t1, s, img.data(), st, err), "unbuilt mesh rejected: " + err);
+    m.Points = { 0, 0, 0, 1, 0, 0, 0, 1, 0, 0, 0, 1 };
+    pm.Build(m.Input(), false, false, err);
+    RenderSettings bad = s;
+    bad.Width = 0;
+    Check(!RenderImage(pm, t1, bad, img.data(), st, err), "zero width rejected: " + err);
+    bad = s;
+    bad.Height = -3;
+    Check(!RenderImage(pm, t1, bad, img.data(), st, err), "negative height rejected: " + err);
+    bad = s;
+    bad.InverseViewProjection[5] = std::numeric_limits<double>::quiet_NaN();
+    Check(!RenderImage(pm, t1, bad, img.data(), st, err), "NaN matrix rejected: " + err);
+    bad = s;
+    std::fill(bad.InverseViewProjection, bad.InverseViewProjection + 16, 0.0);
+    Check(RenderImage(pm, t1, bad, img.data(), st, err) && AllFinite(img),
+      "singular (zero) matrix: defined empty image");
+    TransferFunction t0;
+    Check(!RenderImage(pm, t0, s, img.data(), st, err), "empty opacity function rejected: " + err);
+    t0 = t1;
+    t0.UnitDistance = 0.0;
+    Check(!RenderImage(pm, t0, s, img.data(), st, err), "zero unit distance rejected: " + err);
+    t0 = t1;
+    t0.OpacityX = { 1.0, 0.0 };
+    Check(!RenderImage(pm, t0, s, img.data(), st, err), "unsorted nodes rejected: " + err);
+    bad = s;
+    bad.Blend = BlendMode::IsoSurface;
+    bad.IsoValues = { 0.1, 0.2 };
+    bad.IsoOpacities = { 1.0 };
+    Check(!RenderImage(pm, t1, bad, img.data(), st, err), "iso opacity count mismatch rejected: " + err);
+  }
+}
+
+} // namespace
+
+int main()
+{
+  TestBeerLambert();
+  TestThreads();
+  TestLatticeRays();
+  TestNonConvex();
+  TestExtremeCoordinates();
+  TestStiff();
+  TestMaximumIntensity();
+  TestIsoSphere();
+  TestIsoAndShadingExtras();
+  TestDegenerate();
+  std::printf("%d failure(s)\n", Failures);
+  return Failures;
+}

@@ -1,0 +1,808 @@
+// SPDX-License-Identifier: BSD-3-Clause
+#include "vtkTetraRayCastMapper.h"
+
+#include "TetraRayCaster.h"
+
+#include "vtkAlgorithm.h"
+#include "vtkArrayDispatch.h"
+#include "vtkCamera.h"
+#include "vtkCellArray.h"
+#include "vtkCellType.h"
+#include "vtkColorTransferFunction.h"
+#include "vtkContourValues.h"
+#include "vtkDataArray.h"
+#include "vtkDataArrayRange.h"
+#include "vtkDataSetTriangleFilter.h"
+#include "vtkFloatArray.h"
+#include "vtkIdList.h"
+#include "vtkImageData.h"
+#include "vtkLight.h"
+#include "vtkLightCollection.h"
+#include "vtkMath.h"
+#include "vtkMatrix4x4.h"
+#include "vtkNew.h"
+#include "vtkObjectFactory.h"
+#include "vtkPiecewiseFunction.h"
+#include "vtkPointData.h"
+#include "vtkPoints.h"
+#include "vtkRayCastImageDisplayHelper.h"
+#include "vtkRenderWindow.h"
+#include "vtkRenderer.h"
+#include "vtkSMPTools.h"
+#include "vtkSmartPointer.h"
+#include "vtkTimerLog.h"
+#include "vtkUnstructuredGrid.h"
+#include "vtkUnstructuredGridBase.h"
+#include "vtkVolume.h"
+#include "vtkVolumeProperty.h"
+
+#include <algorithm>
+#include <cmath>
+#include <limits>
+#include <string>
+#include <vector>
+
+namespace
+{
+tetracast::ParallelFor MakeSMPParallelFor()
+{
+  return [](std::int64_t n, std::int64_t grain,
+           const std::function<void(std::int64_t, std::int64_t)>& body)
+  {
+    vtkSMPTools::For(0, static_cast<vtkIdType>(n),
+      static_cast<vtkIdType>(std::max<std::int64_t>(grain, 1)),
+      [&](vtkIdType begin, vtkIdType end) { body(begin, end); });
+  };
+}
+
+// Copies any 1-component array (or the points' 3-component array) into doubles.
+struct ToDoubleWorker
+{
+  template <typename ArrayT>
+  void operator()(ArrayT* array, double* out)
+  {
+    const auto values = vtk::DataArrayValueRange(array);
+    const vtkIdType n = static_cast<vtkIdType>(values.size());
+    vtkSMPTools::For(0, n,
+      [&](vtkIdType begin, vtkIdType end)
+      {
+        for (vtkIdType i = begin; i < end; ++i)
+        {
+          out[i] = static_cast<double>(values[i]);
+        }
+      });
+  }
+};
+
+void CopyToDouble(vtkDataArray* array, std::vector<double>& out)
+{
+  out.resize(static_cast<std::size_t>(array->GetNumberOfValues()));
+  ToDoubleWorker worker;
+  if (!vtkArrayDispatch::Dispatch::Execute(array, worker, out.data()))
+  {
+    worker(array, out.data());
+  }
+}
+
+// A VTK transfer function is linear between nodes only with midpoint 0.5, sharpness 0 and a
+// linear scale in RGB space; elsewhere it is sampled finely enough that the piecewise-linear
+// core reproduces it.
+constexpr int kSubdivisions = 32;
+
+bool IsLinearNode(double midpoint, double sharpness)
+{
+  return std::abs(midpoint - 0.5) < 1e-12 && std::abs(sharpness) < 1e-12;
+}
+
+void ConvertOpacity(vtkPiecewiseFunction* pwf, tetracast::TransferFunction& tf)
+{
+  tf.OpacityX.clear();
+  tf.OpacityY.clear();
+  const int n = pwf ? pwf->GetSize() : 0;
+  for (int i = 0; i < n; ++i)
+  {
+    double node[4];
+    pwf->GetNodeValue(i, node);
+    tf.OpacityX.push_back(node[0]);
+    tf.OpacityY.push_back(static_cast<float>(node[1]));
+    if (i + 1 < n && !IsLinearNode(node[2], node[3]))
+    {
+      double next[4];
+      pwf->GetNodeValue(i + 1, next);
+      for (int k = 1; k < kSubdivisions; ++k)
+      {
+        const double x = node[0] + (next[0] - node[0]) * k / kSubdivisions;
+        tf.OpacityX.push_back(x);
+        tf.OpacityY.push_back(static_cast<float>(pwf->GetValue(x)));
+      }
+    }
+  }
+  tf.ClampOpacity = pwf ? pwf->GetClamping() != 0 : true;
+}
+
+void ConvertGray(vtkPiecewiseFunction* pwf, tetracast::TransferFunction& tf)
+{
+  tetracast::TransferFunction tmp;
+  ConvertOpacity(pwf, tmp);
+  tf.ColorX = tmp.OpacityX;
+  tf.ColorRGB.clear();
+  for (float g : tmp.OpacityY)
+  {
+    tf.ColorRGB.insert(tf.ColorRGB.end(), { g, g, g });
+  }
+  tf.ClampColor = tmp.ClampOpacity;
+}
+
+void ConvertColor(vtkColorTransferFunction* ctf, tetracast::TransferFunction& tf)
+{
+  tf.ColorX.clear();
+  tf.ColorRGB.clear();
+  const int n = ctf ? ctf->GetSize() : 0;
+  const bool linearSpace =
+    ctf && ctf->GetColorSpace() == VTK_CTF_RGB && ctf->GetScale() == VTK_CTF_LINEAR;
+  for (int i = 0; i < n; ++i)
+  {
+    double node[6];
+    ctf->GetNodeValue(i, node);
+    tf.ColorX.push_back(node[0]);
+    tf.ColorRGB.insert(tf.ColorRGB.end(),
+      { static_cast<float>(node[1]), static_cast<float>(node[2]), static_cast<float>(node[3]) });
+    if (i + 1 < n && (!linearSpace || !IsLinearNode(node[4], node[5])))
+    {
+      double next[6];
+      ctf->GetNodeValue(i + 1, next);
+      for (int k = 1; k < kSubdivisions; ++k)
+      {
+        const double x = node[0] + (next[0] - node[0]) * k / kSubdivisions;
+        double rgb[3];
+        ctf->GetColor(x, rgb);
+        tf.ColorX.push_back(x);
+        tf.ColorRGB.insert(tf.ColorRGB.end(),
+          { static_cast<float>(rgb[0]), static_cast<float>(rgb[1]), static_cast<float>(rgb[2]) });
+      }
+    }
+  }
+  tf.ClampColor = ctf ? ctf->GetClamping() != 0 : true;
+}
+
+void CopyMatrix(vtkMatrix4x4* m, double out[16])
+{
+  for (int i = 0; i < 4; ++i)
+  {
+    for (int j = 0; j < 4; ++j)
+    {
+      out[4 * i + j] = m->GetElement(i, j);
+    }
+  }
+}
+} // namespace
+
+namespace
+{
+// Everything a render needs besides the camera: transfer functions and render settings.
+struct FrameSetup
+{
+  tetracast::TransferFunction TF;
+  tetracast::RenderSettings Settings;
+};
+} // namespace
+
+struct vtkTetraRayCastMapper::Internals
+{
+  tetracast::PreparedMesh Mesh;
+  bool Valid = false;
+  vtkMTimeType InputTime = 0;
+  vtkDataArray* ScalarArray = nullptr;
+  vtkMTimeType ScalarTime = 0;
+  vtkDataSet* Input = nullptr;
+  bool BuiltSmooth = false;
+  std::string Error;
+
+  std::vector<float> Rgba;
+  std::vector<unsigned char> Texture;
+  std::vector<float> Depth;
+
+  vtkDataSet* CheckedInput = nullptr;
+  vtkMTimeType CheckedTime = 0;
+  vtkSmartPointer<vtkDataSet> Tetrahedralized; // only for inputs with non-tetrahedral cells
+
+  bool PrepareMesh(vtkDataSet* input, vtkDataArray* scalars, bool needGradients, bool smooth,
+    double& seconds, vtkDataSet* tetInput);
+  bool SetupFrame(vtkTetraRayCastMapper* self, vtkVolume* vol, FrameSetup& frame,
+    std::string& error);
+  static void StoreStats(vtkTetraRayCastMapper* self, const tetracast::RenderStats& st);
+};
+
+// Here is the VTK class proper.
+vtkStandardNewMacro(vtkTetraRayCastMapper);
+
+//------------------------------------------------------------------------------
+vtkTetraRayCastMapper::vtkTetraRayCastMapper()
+  : Internal(new Internals)
+{
+  this->ImageDisplayHelper = vtkRayCastImageDisplayHelper::New();
+  if (this->ImageDisplayHelper)
+  {
+    this->ImageDisplayHelper->PreMultipliedColorsOn();
+  }
+}
+
+//------------------------------------------------------------------------------
+vtkTetraRayCastMapper::~vtkTetraRayCastMapper()
+{
+  if (this->ImageDisplayHelper)
+  {
+    this->ImageDisplayHelper->Delete();
+  }
+}
+
+//------------------------------------------------------------------------------
+vtkIdType vtkTetraRayCastMapper::GetNumberOfTetrahedra()
+{
+  return this->Internal->Valid ? static_cast<vtkIdType>(this->Internal->Mesh.GetNumberOfTets())
+                               : 0;
+}
+
+//------------------------------------------------------------------------------
+void vtkTetraRayCastMapper::ReleaseGraphicsResources(vtkWindow* win)
+{
+  if (this->ImageDisplayHelper)
+  {
+    this->ImageDisplayHelper->ReleaseGraphicsResources(win);
+  }
+}
+
+namespace
+{
+// Fills the core's raw mesh from any vtkUnstructuredGridBase made of tetrahedra.
+bool ExtractTetrahedra(vtkDataSet* input, std::vector<double>& points,
+  std::vector<std::int64_t>& tets, std::string& error)
+{
+  vtkPoints* pts = nullptr;
+  if (auto* ug = vtkUnstructuredGridBase::SafeDownCast(input))
+  {
+    pts = ug->GetPoints();
+  }
+  if (!pts || input->GetNumberOfPoints() == 0)
+  {
+    error = "the input has no points";
+    return false;
+  }
+  CopyToDouble(pts->GetData(), points);
+  const vtkIdType nCells = input->GetNumberOfCells();
+  tets.resize(static_cast<std::size_t>(4 * nCells));
+  if (auto* grid = vtkUnstructuredGrid::SafeDownCast(input))
+  {
+    vtkCellArray* cells = grid->GetCells();
+    vtkNew<vtkIdList> ids;
+    for (vtkIdType c = 0; c < nCells; ++c)
+    {
+      cells->GetCellAtId(c, ids);
+      for (int k = 0; k < 4; ++k)
+      {
+        tets[4 * c + k] = ids->GetId(k);
+      }
+    }
+  }
+  else
+  {
+    vtkNew<vtkIdList> ids;
+    for (vtkIdType c = 0; c < nCells; ++c)
+    {
+      input->GetCellPoints(c, ids);
+      for (int k = 0; k < 4; ++k)
+      {
+        tets[4 * c + k] = ids->GetId(k);
+      }
+    }
+  }
+  return true;
+}
+
+bool AllTetrahedra(vtkDataSet* input)
+{
+  if (auto* grid = vtkUnstructuredGrid::SafeDownCast(input))
+  {
+    if (grid->IsHomogeneous())
+    {
+      return grid->GetNumberOfCells() == 0 || grid->GetCellType(0) == VTK_TETRA;
+    }
+    return false;
+  }
+  for (vtkIdType c = 0; c < input->GetNumberOfCells(); ++c)
+  {
+    if (input->GetCellType(c) != VTK_TETRA)
+    {
+      return false;
+    }
+  }
+  return true;
+}
+} // namespace
+
+//------------------------------------------------------------------------------
+// Brings the preprocessed mesh up to date: rebuilt only when the input, the scalars or the
+// need for gradients changed (gradients are freed when no longer needed).
+bool vtkTetraRayCastMapper::Internals::PrepareMesh(vtkDataSet* input, vtkDataArray* scalars,
+  bool needGradients, bool smooth, double& seconds, vtkDataSet* tetInput)
+{
+  Internals& in = *this;
+  seconds = 0.0;
+  const bool gradientsOk =
+    !needGradients || (in.Mesh.HasGradients() && in.BuiltSmooth == smooth);
+  if (in.Valid && in.Input == input && in.InputTime == input->GetMTime() &&
+    in.ScalarArray == scalars && in.ScalarTime == scalars->GetMTime() && gradientsOk)
+  {
+    if (!needGradients && in.Mesh.HasGradients())
+    {
+      in.Mesh.ReleaseGradients();
+    }
+    return true;
+  }
+  vtkNew<vtkTimerLog> timer;
+  timer->StartTimer();
+  in.Valid = false;
+
+  std::vector<double> points;
+  std::vector<std::int64_t> tets;
+  std::vector<double> values;
+  vtkDataSet* source = tetInput ? tetInput : input;
+  vtkDataArray* sourceScalars = scalars;
+  if (tetInput)
+  {
+    sourceScalars = tetInput->GetPointData()->GetArray(scalars->GetName());
+    if (!sourceScalars)
+    {
+      sourceScalars = tetInput->GetPointData()->GetScalars();
+    }
+    if (!sourceScalars)
+    {
+      in.Error = "the tetrahedralized input lost its scalars";
+      return false;
+    }
+  }
+  if (!ExtractTetrahedra(source, points, tets, in.Error))
+  {
+    return false;
+  }
+  CopyToDouble(sourceScalars, values);
+
+  tetracast::TetMeshInput raw;
+  raw.NumberOfPoints = static_cast<std::int64_t>(points.size() / 3);
+  raw.Points = points.data();
+  raw.NumberOfTets = static_cast<std::int64_t>(tets.size() / 4);
+  raw.Tets = tets.data();
+  raw.Scalars = values.data();
+  if (!in.Mesh.Build(raw, needGradients, smooth, in.Error, MakeSMPParallelFor()))
+  {
+    return false;
+  }
+  in.Valid = true;
+  in.Input = input;
+  in.InputTime = input->GetMTime();
+  in.ScalarArray = scalars;
+  in.ScalarTime = scalars->GetMTime();
+  in.BuiltSmooth = smooth;
+  timer->StopTimer();
+  seconds = timer->GetElapsedTime();
+  return true;
+}
+
+//------------------------------------------------------------------------------
+// Shared by Render() and RenderToImage(): validates the input, prepares the mesh and fills
+// transfer function and render settings (all but the camera and image size).
+bool vtkTetraRayCastMapper::Internals::SetupFrame(
+  vtkTetraRayCastMapper* self, vtkVolume* vol, FrameSetup& frame, std::string& error)
+{
+  Internals& in = *this;
+  vtkDataSet* input = self->GetDataSetInput();
+  if (!input)
+  {
+    error = "no input";
+    return false;
+  }
+  if (input->GetNumberOfCells() == 0 || input->GetNumberOfPoints() == 0)
+  {
+    error = "the input grid is empty";
+    return false;
+  }
+  vtkVolumeProperty* prop = vol ? vol->GetProperty() : nullptr;
+  if (!prop)
+  {
+    error = "the volume has no vtkVolumeProperty";
+    return false;
+  }
+
+  int cellFlag = 0;
+  vtkDataArray* scalars = vtkAbstractMapper::GetScalars(input, self->GetScalarMode(),
+    self->GetArrayAccessMode(), self->GetArrayId(), self->GetArrayName(), cellFlag);
+  if (!scalars)
+  {
+    error = "the input has no scalars to render (see SetScalarMode / SelectScalarArray)";
+    return false;
+  }
+  if (cellFlag)
+  {
+    error = "cell scalars are not supported; convert them with vtkCellDataToPointData";
+    return false;
+  }
+  if (scalars->GetNumberOfComponents() != 1)
+  {
+    error = "the scalars have " + std::to_string(scalars->GetNumberOfComponents()) +
+      " components; one is needed";
+    return false;
+  }
+
+  // Cells are checked (and tetrahedralized if need be) once per input modification.
+  if (in.CheckedInput != input || in.CheckedTime != input->GetMTime())
+  {
+    in.CheckedInput = input;
+    in.CheckedTime = input->GetMTime();
+    in.Tetrahedralized = nullptr;
+    if (!AllTetrahedra(input))
+    {
+      vtkWarningWithObjectMacro(self, "The input has non-tetrahedral cells; tetrahedralizing "
+                                      "it with vtkDataSetTriangleFilter.");
+      vtkNew<vtkDataSetTriangleFilter> tetra;
+      tetra->SetInputData(input);
+      tetra->TetrahedraOnlyOn();
+      tetra->Update();
+      in.Tetrahedralized = tetra->GetOutput();
+      if (in.Tetrahedralized->GetNumberOfCells() == 0)
+      {
+        in.CheckedInput = nullptr;
+        error = "the input has no 3-D cells to render";
+        return false;
+      }
+    }
+  }
+
+  const int blend = self->GetBlendMode();
+  const bool iso = blend == vtkTetraRayCastMapper::ISOSURFACE_BLEND;
+  const bool shade = prop->GetShade(0) != 0;
+  const bool needGradients = iso || shade;
+  double prepSeconds = 0.0;
+  if (!in.PrepareMesh(
+        input, scalars, needGradients, self->SmoothGradients, prepSeconds, in.Tetrahedralized))
+  {
+    error = in.Error;
+    return false;
+  }
+  if (prepSeconds > 0.0)
+  {
+    self->PreprocessingTime = prepSeconds;
+  }
+  self->PreprocessedMemory = static_cast<vtkIdType>(in.Mesh.GetMemoryBytes());
+
+  tetracast::TransferFunction& tf = frame.TF;
+  if (prop->GetColorChannels(0) == 1)
+  {
+    ConvertGray(prop->GetGrayTransferFunction(0), tf);
+  }
+  else
+  {
+    ConvertColor(prop->GetRGBTransferFunction(0), tf);
+  }
+  ConvertOpacity(prop->GetScalarOpacity(0), tf);
+  tf.UnitDistance = std::max(prop->GetScalarOpacityUnitDistance(0), 1e-30);
+  tf.Convention = self->GetOpacityConvention() == vtkTetraRayCastMapper::LINEAR
+    ? tetracast::OpacityConvention::Linear
+    : tetracast::OpacityConvention::Exponential;
+
+  tetracast::RenderSettings& s = frame.Settings;
+  switch (blend)
+  {
+    case vtkTetraRayCastMapper::MAXIMUM_INTENSITY_BLEND:
+      s.Blend = tetracast::BlendMode::MaximumIntensity;
+      break;
+    case vtkTetraRayCastMapper::ISOSURFACE_BLEND:
+      s.Blend = tetracast::BlendMode::IsoSurface;
+      break;
+    case vtkTetraRayCastMapper::COMPOSITE_BLEND:
+      s.Blend = tetracast::BlendMode::Composite;
+      break;
+    default:
+      error = "unsupported blend mode " + std::to_string(blend) +
+        " (composite, maximum intensity or iso-surface)";
+      return false;
+  }
+  s.Integration = static_cast<tetracast::IntegrationMode>(self->GetIntegrationMode());
+  s.EarlyRayTerminationThreshold = self->GetEarlyRayTerminationThreshold();
+  if (iso)
+  {
+    vtkContourValues* values = prop->GetIsoSurfaceValues();
+    const int n = values ? values->GetNumberOfContours() : 0;
+    for (int k = 0; k < n; ++k)
+    {
+      const double v = values->GetValue(k);
+      s.IsoValues.push_back(v);
+      vtkPiecewiseFunction* pwf = prop->GetScalarOpacity(0);
+      s.IsoOpacities.push_back(pwf ? std::min(1.0, std::max(0.0, pwf->GetValue(v))) : 1.0);
+    }
+  }
+  s.Shade.Enabled = shade;
+  s.Shade.Ambient = prop->GetAmbient(0);
+  s.Shade.Diffuse = prop->GetDiffuse(0);
+  s.Shade.Specular = prop->GetSpecular(0);
+  s.Shade.SpecularPower = prop->GetSpecularPower(0);
+  s.For = MakeSMPParallelFor();
+  return true;
+}
+
+//------------------------------------------------------------------------------
+// Data -> NDC matrix of @a camera for @a aspect, inverted: the core's ray generator.
+static bool InverseViewProjection(vtkCamera* camera, vtkVolume* vol, double aspect,
+  double out[16])
+{
+  vtkNew<vtkMatrix4x4> m;
+  vtkMatrix4x4::Multiply4x4(
+    camera->GetCompositeProjectionTransformMatrix(aspect, -1.0, 1.0), vol->GetMatrix(), m);
+  vtkNew<vtkMatrix4x4> inv;
+  vtkMatrix4x4::Invert(m, inv);
+  CopyMatrix(inv, out);
+  for (int i = 0; i < 16; ++i)
+  {
+    if (!std::isfinite(out[i]))
+    {
+      return false;
+    }
+  }
+  return true;
+}
+
+//------------------------------------------------------------------------------
+void vtkTetraRayCastMapper::Internals::StoreStats(
+  vtkTetraRayCastMapper* self, const tetracast::RenderStats& st)
+{
+  self->NumberOfRays = st.Rays;
+  self->NumberOfRaysHit = st.RaysHit;
+  self->NumberOfCellSteps = st.CellSteps;
+  self->NumberOfEntries = st.Entries;
+  self->NumberOfTerminatedRays = st.TerminatedRays;
+  self->NumberOfRecoveredRays = st.RecoveredRays;
+  self->NumberOfLostRays = st.LostRays;
+  self->NumberOfStepLimitRays = st.StepLimitRays;
+}
+
+//------------------------------------------------------------------------------
+bool vtkTetraRayCastMapper::RenderToImage(
+  vtkCamera* camera, vtkVolume* volume, int width, int height, vtkImageData* output)
+{
+  if (!camera || !volume || !output)
+  {
+    vtkErrorMacro("RenderToImage needs a camera, a volume and an output image.");
+    return false;
+  }
+  if (width <= 0 || height <= 0 || width > 32768 || height > 32768)
+  {
+    vtkErrorMacro("RenderToImage: invalid image size " << width << " x " << height << ".");
+    return false;
+  }
+  if (this->GetInputAlgorithm())
+  {
+    this->GetInputAlgorithm()->Update();
+  }
+  vtkNew<vtkTimerLog> timer;
+  timer->StartTimer();
+  FrameSetup frame;
+  std::string error;
+  if (!this->Internal->SetupFrame(this, volume, frame, error))
+  {
+    vtkErrorMacro("Cannot render: " << error << ".");
+    return false;
+  }
+  tetracast::RenderSettings& s = frame.Settings;
+  s.Width = width;
+  s.Height = height;
+  if (!InverseViewProjection(camera, volume, static_cast<double>(width) / height,
+        s.InverseViewProjection))
+  {
+    vtkErrorMacro("Cannot render: the camera matrix is singular.");
+    return false;
+  }
+
+  output->SetDimensions(width, height, 1);
+  output->SetOrigin(0, 0, 0);
+  output->SetSpacing(1, 1, 1);
+  vtkNew<vtkFloatArray> rgba;
+  rgba->SetName("RGBA");
+  rgba->SetNumberOfComponents(4);
+  rgba->SetNumberOfTuples(static_cast<vtkIdType>(width) * height);
+  tetracast::RenderStats stats;
+  if (!tetracast::RenderImage(this->Internal->Mesh, frame.TF, s, rgba->GetPointer(0), stats,
+        error))
+  {
+    vtkErrorMacro("Cannot render: " << error << ".");
+    return false;
+  }
+  output->GetPointData()->SetScalars(rgba);
+  Internals::StoreStats(this, stats);
+  timer->StopTimer();
+  this->TimeToDraw = timer->GetElapsedTime();
+  return true;
+}
+
+//------------------------------------------------------------------------------
+void vtkTetraRayCastMapper::Render(vtkRenderer* ren, vtkVolume* vol)
+{
+  if (!ren || !vol || !ren->GetRenderWindow())
+  {
+    return;
+  }
+  if (this->GetInputAlgorithm())
+  {
+    this->GetInputAlgorithm()->UpdateInformation();
+    this->GetInputAlgorithm()->Update();
+  }
+  vtkNew<vtkTimerLog> timer;
+  timer->StartTimer();
+
+  FrameSetup frame;
+  std::string error;
+  if (!this->Internal->SetupFrame(this, vol, frame, error))
+  {
+    vtkErrorMacro("Cannot render: " << error << ".");
+    return;
+  }
+
+  int tiled[2];
+  ren->GetTiledSize(&tiled[0], &tiled[1]);
+  const double dist = this->ImageSampleDistance;
+  int viewport[2] = { std::max(1, static_cast<int>(tiled[0] / dist)),
+    std::max(1, static_cast<int>(tiled[1] / dist)) };
+  tetracast::RenderSettings& s = frame.Settings;
+  s.Width = viewport[0];
+  s.Height = viewport[1];
+  ren->ComputeAspect();
+  const double* aspect = ren->GetAspect();
+  if (!InverseViewProjection(
+        ren->GetActiveCamera(), vol, aspect[0] / aspect[1], s.InverseViewProjection))
+  {
+    vtkErrorMacro("Cannot render: the camera matrix is singular.");
+    return;
+  }
+
+  // Lights: directional approximations of the renderer's lights, in data coordinates.
+  vtkNew<vtkMatrix4x4> toData;
+  vtkMatrix4x4::Invert(vol->GetMatrix(), toData);
+  vtkLightCollection* lights = ren->GetLights();
+  vtkCollectionSimpleIterator it;
+  lights->InitTraversal(it);
+  while (vtkLight* light = lights->GetNextLight(it))
+  {
+    if (!light->GetSwitch() || light->GetIntensity() <= 0.0)
+    {
+      continue;
+    }
+    double* p = light->GetTransformedPosition();
+    double* f = light->GetTransformedFocalPoint();
+    double dir[4] = { p[0] - f[0], p[1] - f[1], p[2] - f[2], 0.0 };
+    double dataDir[4];
+    toData->MultiplyPoint(dir, dataDir);
+    if (vtkMath::Normalize(dataDir) <= 0.0)
+    {
+      continue;
+    }
+    tetracast::Light l;
+    const double* c = light->GetDiffuseColor();
+    for (int a = 0; a < 3; ++a)
+    {
+      l.Direction[a] = dataDir[a];
+      l.Color[a] = c[a] * light->GetIntensity();
+    }
+    s.Shade.Lights.push_back(l);
+  }
+
+  // Depth of opaque geometry already drawn.
+  Internals& in = *this->Internal;
+  s.Depth = nullptr;
+  if (this->IntermixIntersectingGeometry && ren->GetNumberOfPropsRendered() > 0)
+  {
+    const double* vp = ren->GetViewport();
+    const int* winSize = ren->GetRenderWindow()->GetSize();
+    const int x1 = static_cast<int>(vp[0] * winSize[0]);
+    const int y1 = static_cast<int>(vp[1] * winSize[1]);
+    std::vector<float> z(static_cast<std::size_t>(tiled[0]) * tiled[1]);
+    if (ren->GetRenderWindow()->GetZbufferData(
+          x1, y1, x1 + tiled[0] - 1, y1 + tiled[1] - 1, z.data()) == VTK_OK)
+    {
+      in.Depth.resize(static_cast<std::size_t>(viewport[0]) * viewport[1]);
+      for (int j = 0; j < viewport[1]; ++j)
+      {
+        const int y = std::min(tiled[1] - 1, static_cast<int>((j + 0.5) * dist));
+        for (int i = 0; i < viewport[0]; ++i)
+        {
+          const int x = std::min(tiled[0] - 1, static_cast<int>((i + 0.5) * dist));
+          in.Depth[static_cast<std::size_t>(j) * viewport[0] + i] =
+            z[static_cast<std::size_t>(y) * tiled[0] + x];
+        }
+      }
+      s.Depth = in.Depth.data();
+    }
+  }
+
+  const std::size_t nPixels = static_cast<std::size_t>(viewport[0]) * viewport[1];
+  in.Rgba.resize(4 * nPixels);
+  tetracast::RenderStats stats;
+  if (!tetracast::RenderImage(in.Mesh, frame.TF, s, in.Rgba.data(), stats, error))
+  {
+    vtkErrorMacro("Cannot render: " << error << ".");
+    return;
+  }
+  Internals::StoreStats(this, stats);
+
+  if (ren->GetRenderWindow()->GetAbortRender() || !this->ImageDisplayHelper)
+  {
+    return;
+  }
+  // The display helper wants a power-of-two texture; the image sits in its lower-left corner.
+  int memory[2] = { 32, 32 };
+  while (memory[0] < viewport[0])
+  {
+    memory[0] *= 2;
+  }
+  while (memory[1] < viewport[1])
+  {
+    memory[1] *= 2;
+  }
+  in.Texture.assign(static_cast<std::size_t>(memory[0]) * memory[1] * 4, 0);
+  for (int j = 0; j < viewport[1]; ++j)
+  {
+    const float* src = &in.Rgba[4 * static_cast<std::size_t>(j) * viewport[0]];
+    unsigned char* dst = &in.Texture[4 * static_cast<std::size_t>(j) * memory[0]];
+    for (int i = 0; i < 4 * viewport[0]; ++i)
+    {
+      const float v = std::min(1.0f, std::max(0.0f, src[i]));
+      dst[i] = static_cast<unsigned char>(v * 255.0f + 0.5f);
+    }
+  }
+  int origin[2] = { 0, 0 };
+  float depth = -1.0f;
+  if (this->IntermixIntersectingGeometry)
+  {
+    // Draw the texture at the nearest depth of the volume's bounds, as VTK's ray casters do.
+    double bounds[6];
+    vol->GetBounds(bounds);
+    vtkMatrix4x4* proj = ren->GetActiveCamera()->GetCompositeProjectionTransformMatrix(
+      aspect[0] / aspect[1], -1.0, 1.0);
+    double minZ = 1.0;
+    for (int k = 0; k < 8; ++k)
+    {
+      double pIn[4] = { bounds[k & 1], bounds[2 + ((k >> 1) & 1)], bounds[4 + ((k >> 2) & 1)],
+        1.0 };
+      double pOut[4];
+      proj->MultiplyPoint(pIn, pOut);
+      if (pOut[3] != 0.0)
+      {
+        minZ = std::min(minZ, pOut[2] / pOut[3]);
+      }
+    }
+    depth = static_cast<float>(std::max(-1.0, minZ));
+  }
+  this->ImageDisplayHelper->RenderTexture(
+    vol, ren, memory, viewport, viewport, origin, depth, in.Texture.data());
+
+  timer->StopTimer();
+  this->TimeToDraw = timer->GetElapsedTime();
+}
+
+//------------------------------------------------------------------------------
+void vtkTetraRayCastMapper::PrintSelf(ostream& os, vtkIndent indent)
+{
+  this->Superclass::PrintSelf(os, indent);
+  os << indent << "EarlyRayTerminationThreshold: " << this->EarlyRayTerminationThreshold << "\n";
+  static const char* modes[] = { "Trapezoid", "StiffAware", "Reference" };
+  os << indent << "IntegrationMode: " << modes[this->IntegrationMode] << "\n";
+  os << indent << "OpacityConvention: "
+     << (this->OpacityConvention == LINEAR ? "Linear" : "Exponential") << "\n";
+  os << indent << "SmoothGradients: " << this->SmoothGradients << "\n";
+  os << indent << "ImageSampleDistance: " << this->ImageSampleDistance << "\n";
+  os << indent << "IntermixIntersectingGeometry: " << this->IntermixIntersectingGeometry << "\n";
+  os << indent << "NumberOfRays: " << this->NumberOfRays << "\n";
+  os << indent << "NumberOfCellSteps: " << this->NumberOfCellSteps << "\n";
+  os << indent << "NumberOfEntries: " << this->NumberOfEntries << "\n";
+  os << indent << "NumberOfLostRays: " << this->NumberOfLostRays << "\n";
+  os << indent << "NumberOfRecoveredRays: " << this->NumberOfRecoveredRays << "\n";
+  os << indent << "PreprocessingTime: " << this->PreprocessingTime << "\n";
+  os << indent << "PreprocessedMemory: " << this->PreprocessedMemory << "\n";
+}

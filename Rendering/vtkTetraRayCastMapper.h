@@ -1,0 +1,222 @@
+// SPDX-License-Identifier: BSD-3-Clause
+/**
+ * @class   vtkTetraRayCastMapper
+ * @brief   ray casts tetrahedral grids cell to cell through the neighbour table
+ *
+ * vtkTetraRayCastMapper is a vtkUnstructuredGridVolumeMapper for linear tetrahedral grids that
+ * needs no search inside the mesh: it implements Lürig, Grosso, Ertl, "Implicit Adaptive Volume
+ * Ray-Casting" (sections 2 and 3).
+ *
+ * - Preprocessing (cached; redone only when the input, the scalars or the needed render mode
+ *   change): per tetrahedron the coefficients of the linear interpolant (eq. 1-2), the four
+ *   face planes and the neighbour across each face; gradient interpolants only when shading or
+ *   iso-surfaces need them.
+ * - Each ray enters the mesh through a boundary face (non-convex meshes and several
+ *   entry/exit points per ray are handled), then walks from face to face; every cell segment
+ *   is integrated, so the step size is the cell itself ("implicit adaptivity").
+ * - Integration follows vtkVolumeProperty: colour (or gray) and scalar opacity transfer
+ *   functions, ScalarOpacityUnitDistance with the image ray casters' convention
+ *   tau = -ln(1 - alpha) / unitDistance (SetOpacityConventionToLinear() gives the
+ *   unstructured integrators' tau = alpha / unitDistance), front-to-back compositing, early
+ *   ray termination, the depth of opaque geometry already rendered.
+ *   SetIntegrationModeToStiffAware() (default) splits each segment at the transfer function's
+ *   nodes and integrates the optical depth exactly; SetIntegrationModeToTrapezoid() is the
+ *   paper's plain trapezoid rule (fastest); SetIntegrationModeToReference() sub-steps finely
+ *   and serves as the converged reference for error measurements.
+ * - Blend modes: composite, maximum intensity (exact on linear cells) and iso-surfaces
+ *   (values from vtkVolumeProperty::GetIsoSurfaceValues(), hit exactly inside each cell,
+ *   colour from the colour transfer function and opacity from the scalar opacity function at
+ *   the iso-value, shaded with smoothed volume-weighted vertex gradients).
+ *
+ * RenderToImage() renders without any window (camera + volume + size -> float RGBA image),
+ * for tests, benchmarks and batch use; Render() draws the same image into the renderer.
+ * After each render the statistics (rays, cell steps, entries, lost and recovered rays) and
+ * GetTimeToDraw() describe what was done.
+ *
+ * @warning
+ * Non-tetrahedral cells are tetrahedralized (vtkDataSetTriangleFilter) with a warning. Point
+ * scalars with one component are needed. Threads come from vtkSMPTools; images do not depend
+ * on the number of threads.
+ *
+ * @sa
+ * vtkUnstructuredGridVolumeRayCastMapper vtkProjectedTetrahedraMapper
+ * vtkAdaptiveTetrahedralReduction vtkAdaptiveVolumeMapper
+ */
+#ifndef vtkTetraRayCastMapper_h
+#define vtkTetraRayCastMapper_h
+
+#include "TetraCastRenderingModule.h" // for export macro
+#include "vtkUnstructuredGridVolumeMapper.h"
+
+#include <memory> // for std::unique_ptr
+
+class vtkCamera;
+class vtkImageData;
+class vtkRayCastImageDisplayHelper;
+
+class TETRACASTRENDERING_EXPORT vtkTetraRayCastMapper : public vtkUnstructuredGridVolumeMapper
+{
+public:
+  static vtkTetraRayCastMapper* New();
+  vtkTypeMacro(vtkTetraRayCastMapper, vtkUnstructuredGridVolumeMapper);
+  void PrintSelf(ostream& os, vtkIndent indent) override;
+
+  /// Same value as vtkVolumeMapper::ISOSURFACE_BLEND.
+  static constexpr int ISOSURFACE_BLEND = 5;
+  void SetBlendModeToIsoSurface() { this->SetBlendMode(ISOSURFACE_BLEND); }
+
+  ///@{
+  /**
+   * Stop a ray once its accumulated opacity reaches this value (the paper used 0.8); 1
+   * disables early ray termination. Default 0.99.
+   */
+  vtkSetClampMacro(EarlyRayTerminationThreshold, double, 0.0, 1.0);
+  vtkGetMacro(EarlyRayTerminationThreshold, double);
+  ///@}
+
+  enum IntegrationModes
+  {
+    TRAPEZOID = 0,   ///< paper: transfer function at the faces only
+    STIFF_AWARE = 1, ///< split at transfer-function nodes, exact optical depth
+    REFERENCE = 2    ///< fine sub-stepping, the converged reference
+  };
+
+  ///@{
+  /**
+   * How each cell segment is integrated. Default STIFF_AWARE.
+   */
+  vtkSetClampMacro(IntegrationMode, int, TRAPEZOID, REFERENCE);
+  vtkGetMacro(IntegrationMode, int);
+  void SetIntegrationModeToTrapezoid() { this->SetIntegrationMode(TRAPEZOID); }
+  void SetIntegrationModeToStiffAware() { this->SetIntegrationMode(STIFF_AWARE); }
+  void SetIntegrationModeToReference() { this->SetIntegrationMode(REFERENCE); }
+  ///@}
+
+  enum OpacityConventions
+  {
+    EXPONENTIAL = 0, ///< vtkVolumeProperty / image ray casters: tau = -ln(1-a)/unit
+    LINEAR = 1       ///< VTK's unstructured ray integrators: tau = a/unit
+  };
+
+  ///@{
+  /**
+   * Meaning of ScalarOpacityUnitDistance. Default EXPONENTIAL, so a reduced mesh looks like the
+   * original volume in vtkFixedPointVolumeRayCastMapper / vtkGPUVolumeRayCastMapper.
+   */
+  vtkSetClampMacro(OpacityConvention, int, EXPONENTIAL, LINEAR);
+  vtkGetMacro(OpacityConvention, int);
+  void SetOpacityConventionToExponential() { this->SetOpacityConvention(EXPONENTIAL); }
+  void SetOpacityConventionToLinear() { this->SetOpacityConvention(LINEAR); }
+  ///@}
+
+  ///@{
+  /**
+   * Shading normals from volume-weighted vertex gradients interpolated linearly (true,
+   * the paper's section 3) or the flat per-cell gradient (false). Default true.
+   */
+  vtkSetMacro(SmoothGradients, bool);
+  vtkGetMacro(SmoothGradients, bool);
+  vtkBooleanMacro(SmoothGradients, bool);
+  ///@}
+
+  ///@{
+  /**
+   * Cast one ray per ImageSampleDistance x ImageSampleDistance pixels (1: one per pixel);
+   * larger values for interactive use. Default 1.
+   */
+  vtkSetClampMacro(ImageSampleDistance, double, 0.1, 32.0);
+  vtkGetMacro(ImageSampleDistance, double);
+  ///@}
+
+  ///@{
+  /**
+   * Stop rays at the depth of opaque geometry rendered before the volume. Default true.
+   */
+  vtkSetMacro(IntermixIntersectingGeometry, bool);
+  vtkGetMacro(IntermixIntersectingGeometry, bool);
+  vtkBooleanMacro(IntermixIntersectingGeometry, bool);
+  ///@}
+
+  /**
+   * Render @a volume (its property and matrix, this mapper's input) seen by @a camera into
+   * @a output: a width x height image with a float RGBA point array "RGBA" (premultiplied
+   * colour, alpha = accumulated opacity) over a transparent background. Needs no window or
+   * OpenGL. Lights: a headlight. Returns false (with an error) when nothing could be rendered.
+   */
+  bool RenderToImage(vtkCamera* camera, vtkVolume* volume, int width, int height,
+    vtkImageData* output);
+
+  ///@{
+  /**
+   * Statistics of the last render: rays cast, rays that met the mesh, cell segments
+   * integrated, mesh entries (several per ray for non-convex meshes), rays stopped by early
+   * termination, rays that lost the mesh and were recovered, and rays that lost it for good
+   * (should be 0), rays stopped by the hard per-ray step bound.
+   */
+  vtkGetMacro(NumberOfRays, vtkIdType);
+  vtkGetMacro(NumberOfRaysHit, vtkIdType);
+  vtkGetMacro(NumberOfCellSteps, vtkIdType);
+  vtkGetMacro(NumberOfEntries, vtkIdType);
+  vtkGetMacro(NumberOfTerminatedRays, vtkIdType);
+  vtkGetMacro(NumberOfRecoveredRays, vtkIdType);
+  vtkGetMacro(NumberOfLostRays, vtkIdType);
+  vtkGetMacro(NumberOfStepLimitRays, vtkIdType);
+  ///@}
+
+  ///@{
+  /**
+   * Time of the last preprocessing (seconds) and the bytes the preprocessed mesh holds.
+   */
+  vtkGetMacro(PreprocessingTime, double);
+  vtkGetMacro(PreprocessedMemory, vtkIdType);
+  ///@}
+
+  /**
+   * Number of tetrahedra of the preprocessed mesh (after tetrahedralization, if any).
+   */
+  vtkIdType GetNumberOfTetrahedra();
+
+  /**
+   * WARNING: INTERNAL METHOD - NOT INTENDED FOR GENERAL USE
+   * Render the volume into the renderer.
+   */
+  void Render(vtkRenderer* ren, vtkVolume* vol) override;
+
+  /**
+   * WARNING: INTERNAL METHOD - NOT INTENDED FOR GENERAL USE
+   */
+  void ReleaseGraphicsResources(vtkWindow*) override;
+
+protected:
+  vtkTetraRayCastMapper();
+  ~vtkTetraRayCastMapper() override;
+
+  double EarlyRayTerminationThreshold = 0.99;
+  int IntegrationMode = STIFF_AWARE;
+  int OpacityConvention = EXPONENTIAL;
+  bool SmoothGradients = true;
+  double ImageSampleDistance = 1.0;
+  bool IntermixIntersectingGeometry = true;
+
+  vtkIdType NumberOfRays = 0;
+  vtkIdType NumberOfRaysHit = 0;
+  vtkIdType NumberOfCellSteps = 0;
+  vtkIdType NumberOfEntries = 0;
+  vtkIdType NumberOfTerminatedRays = 0;
+  vtkIdType NumberOfRecoveredRays = 0;
+  vtkIdType NumberOfLostRays = 0;
+  vtkIdType NumberOfStepLimitRays = 0;
+  double PreprocessingTime = 0.0;
+  vtkIdType PreprocessedMemory = 0;
+
+  vtkRayCastImageDisplayHelper* ImageDisplayHelper = nullptr;
+
+private:
+  vtkTetraRayCastMapper(const vtkTetraRayCastMapper&) = delete;
+  void operator=(const vtkTetraRayCastMapper&) = delete;
+
+  struct Internals;
+  std::unique_ptr<Internals> Internal;
+};
+
+#endif
