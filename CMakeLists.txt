@@ -56,7 +56,8 @@ if (TETRACAST_PARAVIEW)
     RUNTIME_DESTINATION "${CMAKE_INSTALL_BINDIR}"
     LIBRARY_DESTINATION "${CMAKE_INSTALL_LIBDIR}"
     LIBRARY_SUBDIRECTORY "paraview-5.11/plugins"
-    AUTOLOAD ${_tc_plugins})
+    # The generated help pages need Qt's help tools; the panels keep their documentation.
+    DISABLE_XML_DOCUMENTATION ON)
   set(TETRACAST_PLUGIN_DIR
     "${CMAKE_BINARY_DIR}/${CMAKE_INSTALL_LIBDIR}/paraview-5.11/plugins/TetraCast")
 else ()

@@ -22,10 +22,17 @@
 #include "vtkMatrix4x4.h"
 #include "vtkNew.h"
 #include "vtkObjectFactory.h"
+#include "vtkOpenGLHelper.h"
+#include "vtkOpenGLRenderUtilities.h"
+#include "vtkOpenGLRenderWindow.h"
+#include "vtkOpenGLShaderCache.h"
+#include "vtkOpenGLState.h"
+#include "vtkOpenGLVertexArrayObject.h"
+#include "vtkShaderProgram.h"
+#include "vtkTextureObject.h"
 #include "vtkPiecewiseFunction.h"
 #include "vtkPointData.h"
 #include "vtkPoints.h"
-#include "vtkRayCastImageDisplayHelper.h"
 #include "vtkRenderWindow.h"
 #include "vtkRenderer.h"
 #include "vtkSMPTools.h"
@@ -187,8 +194,77 @@ struct FrameSetup
 };
 } // namespace
 
+// Draws the ray-cast image into the renderer's viewport, texel k exactly on pixel k (VTK's
+// vtkRayCastImageDisplayHelper maps texel centres to the viewport's edges, which resamples the
+// image by up to half a pixel), blended with premultiplied alpha over what is already drawn.
+struct ImageDrawer
+{
+  vtkNew<vtkTextureObject> Texture;
+  vtkOpenGLHelper Quad;
+
+  void Draw(vtkRenderer* ren, const int size[2], const unsigned char* rgba, float depth,
+    bool linear)
+  {
+    auto* win = vtkOpenGLRenderWindow::SafeDownCast(ren->GetRenderWindow());
+    if (!win)
+    {
+      return;
+    }
+    this->Texture->SetContext(win);
+    const int filter = linear ? vtkTextureObject::Linear : vtkTextureObject::Nearest;
+    this->Texture->SetMinificationFilter(filter);
+    this->Texture->SetMagnificationFilter(filter);
+    this->Texture->SetWrapS(vtkTextureObject::ClampToEdge);
+    this->Texture->SetWrapT(vtkTextureObject::ClampToEdge);
+    this->Texture->Create2DFromRaw(static_cast<unsigned int>(size[0]),
+      static_cast<unsigned int>(size[1]), 4, VTK_UNSIGNED_CHAR,
+      const_cast<unsigned char*>(rgba));
+    static const char* vs = "//VTK::System::Dec\n"
+                            "attribute vec4 vertexMC;\n"
+                            "attribute vec2 tcoordMC;\n"
+                            "varying vec2 tcoordVC;\n"
+                            "void main() { tcoordVC = tcoordMC; gl_Position = vertexMC; }\n";
+    static const char* fs = "//VTK::System::Dec\n"
+                            "//VTK::Output::Dec\n"
+                            "varying vec2 tcoordVC;\n"
+                            "uniform sampler2D source;\n"
+                            "void main() { gl_FragData[0] = texture2D(source, tcoordVC); }\n";
+    vtkShaderProgram* program = win->GetShaderCache()->ReadyShaderProgram(vs, fs, "");
+    if (!program)
+    {
+      return;
+    }
+    if (program != this->Quad.Program)
+    {
+      this->Quad.Program = program;
+      this->Quad.VAO->ShaderProgramChanged();
+    }
+    vtkOpenGLState* state = win->GetState();
+    vtkOpenGLState::ScopedglDepthMask depthMask(state);
+    vtkOpenGLState::ScopedglBlendFuncSeparate blendFunc(state);
+    vtkOpenGLState::ScopedglEnableDisable blend(state, GL_BLEND);
+    state->vtkglDepthMask(GL_FALSE);
+    state->vtkglEnable(GL_BLEND);
+    state->vtkglBlendFuncSeparate(GL_ONE, GL_ONE_MINUS_SRC_ALPHA, GL_ONE, GL_ONE_MINUS_SRC_ALPHA);
+    this->Texture->Activate();
+    program->SetUniformi("source", this->Texture->GetTextureUnit());
+    float verts[12] = { -1.f, -1.f, depth, 1.f, -1.f, depth, 1.f, 1.f, depth, -1.f, 1.f, depth };
+    float tcoords[8] = { 0.f, 0.f, 1.f, 0.f, 1.f, 1.f, 0.f, 1.f };
+    vtkOpenGLRenderUtilities::RenderQuad(verts, tcoords, program, this->Quad.VAO);
+    this->Texture->Deactivate();
+  }
+
+  void Release(vtkWindow* win)
+  {
+    this->Texture->ReleaseGraphicsResources(win);
+    this->Quad.ReleaseGraphicsResources(win);
+  }
+};
+
 struct vtkTetraRayCastMapper::Internals
 {
+  ImageDrawer Drawer;
+
   tetracast::PreparedMesh Mesh;
   bool Valid = false;
   vtkMTimeType InputTime = 0;
@@ -220,21 +296,10 @@ vtkStandardNewMacro(vtkTetraRayCastMapper);
 vtkTetraRayCastMapper::vtkTetraRayCastMapper()
   : Internal(new Internals)
 {
-  this->ImageDisplayHelper = vtkRayCastImageDisplayHelper::New();
-  if (this->ImageDisplayHelper)
-  {
-    this->ImageDisplayHelper->PreMultipliedColorsOn();
-  }
 }
 
 //------------------------------------------------------------------------------
-vtkTetraRayCastMapper::~vtkTetraRayCastMapper()
-{
-  if (this->ImageDisplayHelper)
-  {
-    this->ImageDisplayHelper->Delete();
-  }
-}
+vtkTetraRayCastMapper::~vtkTetraRayCastMapper() = default;
 
 //------------------------------------------------------------------------------
 vtkIdType vtkTetraRayCastMapper::GetNumberOfTetrahedra()
@@ -246,10 +311,7 @@ vtkIdType vtkTetraRayCastMapper::GetNumberOfTetrahedra()
 //------------------------------------------------------------------------------
 void vtkTetraRayCastMapper::ReleaseGraphicsResources(vtkWindow* win)
 {
-  if (this->ImageDisplayHelper)
-  {
-    this->ImageDisplayHelper->ReleaseGraphicsResources(win);
-  }
+  this->Internal->Drawer.Release(win);
 }
 
 namespace
@@ -731,36 +793,21 @@ void vtkTetraRayCastMapper::Render(vtkRenderer* ren, vtkVolume* vol)
   }
   Internals::StoreStats(this, stats);
 
-  if (ren->GetRenderWindow()->GetAbortRender() || !this->ImageDisplayHelper)
+  if (ren->GetRenderWindow()->GetAbortRender())
   {
     return;
   }
-  // The display helper wants a power-of-two texture; the image sits in its lower-left corner.
-  int memory[2] = { 32, 32 };
-  while (memory[0] < viewport[0])
+  in.Texture.resize(4 * nPixels);
+  for (std::size_t i = 0; i < 4 * nPixels; ++i)
   {
-    memory[0] *= 2;
+    const float v = std::min(1.0f, std::max(0.0f, in.Rgba[i]));
+    in.Texture[i] = static_cast<unsigned char>(v * 255.0f + 0.5f);
   }
-  while (memory[1] < viewport[1])
-  {
-    memory[1] *= 2;
-  }
-  in.Texture.assign(static_cast<std::size_t>(memory[0]) * memory[1] * 4, 0);
-  for (int j = 0; j < viewport[1]; ++j)
-  {
-    const float* src = &in.Rgba[4 * static_cast<std::size_t>(j) * viewport[0]];
-    unsigned char* dst = &in.Texture[4 * static_cast<std::size_t>(j) * memory[0]];
-    for (int i = 0; i < 4 * viewport[0]; ++i)
-    {
-      const float v = std::min(1.0f, std::max(0.0f, src[i]));
-      dst[i] = static_cast<unsigned char>(v * 255.0f + 0.5f);
-    }
-  }
-  int origin[2] = { 0, 0 };
   float depth = -1.0f;
   if (this->IntermixIntersectingGeometry)
   {
-    // Draw the texture at the nearest depth of the volume's bounds, as VTK's ray casters do.
+    // Draw at the nearest depth of the volume's bounds, as VTK's ray casters do, so opaque
+    // geometry in front of the whole volume still hides it.
     double bounds[6];
     vol->GetBounds(bounds);
     vtkMatrix4x4* proj = ren->GetActiveCamera()->GetCompositeProjectionTransformMatrix(
@@ -772,15 +819,14 @@ void vtkTetraRayCastMapper::Render(vtkRenderer* ren, vtkVolume* vol)
         1.0 };
       double pOut[4];
       proj->MultiplyPoint(pIn, pOut);
-      if (pOut[3] != 0.0)
+      if (pOut[3] > 0.0)
       {
         minZ = std::min(minZ, pOut[2] / pOut[3]);
       }
     }
     depth = static_cast<float>(std::max(-1.0, minZ));
   }
-  this->ImageDisplayHelper->RenderTexture(
-    vol, ren, memory, viewport, viewport, origin, depth, in.Texture.data());
+  in.Drawer.Draw(ren, viewport, in.Texture.data(), depth, dist != 1.0);
 
   timer->StopTimer();
   this->TimeToDraw = timer->GetElapsedTime();

@@ -52,7 +52,6 @@
 
 class vtkCamera;
 class vtkImageData;
-class vtkRayCastImageDisplayHelper;
 
 class TETRACASTRENDERING_EXPORT vtkTetraRayCastMapper : public vtkUnstructuredGridVolumeMapper
 {
@@ -208,8 +207,6 @@ protected:
   vtkIdType NumberOfStepLimitRays = 0;
   double PreprocessingTime = 0.0;
   vtkIdType PreprocessedMemory = 0;
-
-  vtkRayCastImageDisplayHelper* ImageDisplayHelper = nullptr;
 
 private:
   vtkTetraRayCastMapper(const vtkTetraRayCastMapper&) = delete;

@@ -22,8 +22,23 @@ foreach (_tc_test IN ITEMS
     target_link_libraries(${_tc_name} PRIVATE ${_tc_lib})
     target_include_directories(${_tc_name} PRIVATE "${PROJECT_SOURCE_DIR}/Rendering/Testing/Cxx")
     add_test(NAME core.${_tc_name}
-      COMMAND ${TETRACAST_TIMEOUT} 900 $<TARGET_FILE:${_tc_name}>
+      COMMAND ${TETRACAST_TIMEOUT} 900 $<TARGET_FILE:${_tc_name}> "${PROJECT_SOURCE_DIR}/Testing/Data"
       WORKING_DIRECTORY "${TETRACAST_TEST_OUTPUT}")
+  endif ()
+endforeach ()
+
+# Core benchmarks (run by the benchmark report, not as tests).
+foreach (_tc_bench IN ITEMS
+    "Filters/Testing/Cxx/BenchAdaptiveReductionCore.cxx|TetraCastFiltersCore"
+    "Rendering/Testing/Cxx/BenchTetraRayCasterCore.cxx|TetraCastRenderingCore")
+  string(REPLACE "|" ";" _tc_parts "${_tc_bench}")
+  list(GET _tc_parts 0 _tc_src)
+  list(GET _tc_parts 1 _tc_lib)
+  if (EXISTS "${PROJECT_SOURCE_DIR}/${_tc_src}")
+    get_filename_component(_tc_name "${_tc_src}" NAME_WE)
+    add_executable(${_tc_name} "${PROJECT_SOURCE_DIR}/${_tc_src}")
+    target_link_libraries(${_tc_name} PRIVATE ${_tc_lib})
+    target_include_directories(${_tc_name} PRIVATE "${PROJECT_SOURCE_DIR}/Rendering/Testing/Cxx")
   endif ()
 endforeach ()
 

@@ -87,6 +87,11 @@ else
   for d in bin lib include share; do
     $SUDO mkdir -p "$PV_PREFIX/usr/$d"
   done
+  # ParaView's CMake files take their import prefix from their own folder unless its real path
+  # is the system one: the folder must be a real copy for the prefix's hierarchy files and
+  # Python modules to be used. The files themselves are small (3 MB).
+  $SUDO mkdir -p "$PV_PREFIX/usr/lib/x86_64-linux-gnu/cmake"
+  $SUDO cp -a /usr/lib/x86_64-linux-gnu/cmake/paraview-5.11 "$PV_PREFIX/usr/lib/x86_64-linux-gnu/cmake/"
   mirror /usr/bin "$PV_PREFIX/usr/bin"
   mirror /usr/lib "$PV_PREFIX/usr/lib"
   mirror /usr/include "$PV_PREFIX/usr/include"

@@ -3,10 +3,18 @@
  * Passes of ReduceVolume():
  *  1. validate, find the finite range, normalise to [0,1] while building the VoxelSet (8 bytes
  *     per finite voxel) ordered by the cells of the coarse Kuhn mesh;
- *  2. greedy conforming bisection (TetraBisection) driven by the local best-fit error; with an
- *     error target, alternate refinement with the global L2 fit until the fitted error (not just
- *     the estimate) meets the target, warm-starting each fit from the previous one (new
- *     midpoints get the average of their edge, i.e. the parent's interpolant);
+ *  2. greedy conforming bisection (TetraBisection) driven by the local best-fit error, up to
+ *     half the target count (or the error target, for the local estimate);
+ *  2b. fit-driven rounds (FitDrivenRefinement; always the L2 fit, also when sampled values are
+ *     requested, so both give the same mesh): fit the current mesh, take every
+ *     cell's error under the continuous fit, refine greedily by that error (children inherit the
+ *     parent's linear function, i.e. new midpoints get the average of their edge) by at most
+ *     1.5x the cell count, and repeat, warm-starting each fit from the previous one, until the
+ *     count or the fitted error (not just an estimate) meets its target. The local best-fit error
+ *     is a lower bound that ignores continuity: it is 0 for cells with 4 voxels or fewer and
+ *     cannot see where the conforming fit is poor, so refining by the fitted error places
+ *     cells better and lets refinement go below one voxel per cell where the data is sharp.
+ *     Without it (or with sampling), error targets alternate local refinement and fit checks;
  *  3. optionally replace the mesh by TetGen's Delaunay tetrahedralization of the refinement's
  *     vertices (an error-driven selection);
  *  4. L2 fit (or sampling) of the vertex values, then one exact pass over all voxels for the
@@ -57,7 +65,8 @@ double SampleTrilinear(const VolumeGrid& g, const double* x, double fmin, double
   for (int c = 0; c < 8; ++c)
   {
     const int di = c & 1, dj = (c >> 1) & 1, dk = (c >> 2) & 1;
-    const double wc = (di ? t[0] : 1.0 - t[0]) * (dj ? t[1] : 1.0 - t[1]) * (dk ? t[2] : 1.0 - t[2]);
+    const double wc =
+      (di ? t[0] : 1.0 - t[0]) * (dj ? t[1] : 1.0 - t[1]) * (dk ? t[2] : 1.0 - t[2]);
     const std::size_t id = static_cast<std::size_t>(i0[0] + di) +
       static_cast<std::size_t>(g.Dims[0]) *
         (static_cast<std::size_t>(i0[1] + dj) + static_cast<std::size_t>(g.Dims[1]) * (i0[2] + dk));
@@ -73,22 +82,31 @@ double SampleTrilinear(const VolumeGrid& g, const double* x, double fmin, double
 
 /// Sampled vertex values; vertices whose corners are all non-finite take @a fallback (the L2
 /// value, or 0 = the data minimum when there is none).
-void SampleVertices(const VolumeGrid& g, const LeafMesh& mesh, double fmin, double invRange,
-  const std::vector<double>* fallback, const ParallelFor& pf, std::vector<double>& s)
+void SampleVertices(const VolumeGrid& g,
+  const LeafMesh& mesh,
+  double fmin,
+  double invRange,
+  const std::vector<double>* fallback,
+  const ParallelFor& pf,
+  std::vector<double>& s)
 {
   const std::int64_t nv = static_cast<std::int64_t>(mesh.X.size() / 3);
   s.resize(nv);
-  RunFor(pf, nv, 1024, [&](std::int64_t b, std::int64_t e) {
-    for (std::int64_t v = b; v < e; ++v)
+  RunFor(pf,
+    nv,
+    1024,
+    [&](std::int64_t b, std::int64_t e)
     {
-      double val = SampleTrilinear(g, &mesh.X[3 * v], fmin, invRange);
-      if (!std::isfinite(val))
+      for (std::int64_t v = b; v < e; ++v)
       {
-        val = fallback && v < static_cast<std::int64_t>(fallback->size()) ? (*fallback)[v] : 0.0;
+        double val = SampleTrilinear(g, &mesh.X[3 * v], fmin, invRange);
+        if (!std::isfinite(val))
+        {
+          val = fallback && v < static_cast<std::int64_t>(fallback->size()) ? (*fallback)[v] : 0.0;
+        }
+        s[v] = val;
       }
-      s[v] = val;
-    }
-  });
+    });
 }
 
 struct FitOutcome
@@ -100,11 +118,21 @@ struct FitOutcome
 };
 
 /// Vertex values for @a mesh by the requested method; @a warm is the start of CG.
-void FitMesh(const VolumeGrid& g, const LeafMesh& mesh, FitMethod method, double fmin,
-  double invRange, const std::vector<double>* warm, const ParallelFor& pf, Monitor& mon,
-  std::vector<double>& em, std::vector<double>& eb, std::vector<double>& ec, FitOutcome& out)
+void FitMesh(const VolumeGrid& g,
+  LeafMesh& mesh,
+  FitMethod method,
+  double fmin,
+  double invRange,
+  const std::vector<double>* warm,
+  const ParallelFor& pf,
+  Monitor& mon,
+  std::vector<double>& em,
+  std::vector<double>& eb,
+  std::vector<double>& ec,
+  FitOutcome& out)
 {
   ComputeElementSystems(mesh, pf, em, eb, ec);
+  mesh.CompactMoments();
   SampleVertices(g, mesh, fmin, invRange, nullptr, pf, out.Sampled);
   if (method == FitMethod::LeastSquares)
   {
@@ -123,18 +151,40 @@ void FitMesh(const VolumeGrid& g, const LeafMesh& mesh, FitMethod method, double
   }
 }
 
-double MeshSSE(const LeafMesh& mesh, const std::vector<double>& em, const std::vector<double>& eb,
-  const std::vector<double>& ec, const std::vector<double>& u, const ParallelFor& pf)
+/// SSE of the vertex values over the cells that will be kept (with OmitEmptyCells, cells whose
+/// voxels all lie on one side outside the keep range are dropped and do not count).
+double KeptSSE(const LeafMesh& mesh,
+  const std::vector<double>& em,
+  const std::vector<double>& eb,
+  const std::vector<double>& ec,
+  const std::vector<double>& u,
+  const BisectionMesh::Control& ctl,
+  const ParallelFor& pf)
 {
-  return DeterministicSum(pf, mesh.NumberOfTets(), [&](std::int64_t t) {
-    double ut[4];
-    for (int i = 0; i < 4; ++i)
+  return DeterministicSum(pf,
+    mesh.NumberOfTets(),
+    [&](std::int64_t t)
     {
-      ut[i] = u[mesh.Tets[4 * t + i]];
-    }
-    return CellSSE(&em[10 * t], &eb[4 * t], ec[t], ut);
-  });
+      if (ctl.OmitEmpty && (mesh.FHi[t] < ctl.KeepLo || mesh.FLo[t] > ctl.KeepHi))
+      {
+        return 0.0;
+      }
+      double ut[4];
+      for (int i = 0; i < 4; ++i)
+      {
+        ut[i] = u[mesh.Tets[4 * t + i]];
+      }
+      return CellSSE(&em[10 * t], &eb[4 * t], ec[t], ut);
+    });
 }
+
+/// Fit-driven refinement: the local estimator brings the mesh to this fraction of the target
+/// count, then every round grows the cell count by at most this factor. Measured on the
+/// benchmark data (relative RMS at equal count, vs. local estimator only): start 0.5 / growth 1.5
+/// gains 2-4% at low counts and, with the finer level limit, 2-3x at high counts on sharp data;
+/// 0.25 / 1.25 gains another 0-3% at 1.5-2x the time, so the cheaper setting is used.
+constexpr double FitDrivenStart = 0.5;
+constexpr double FitDrivenGrowth = 1.5;
 
 void Append(std::string& w, const std::string& s)
 {
@@ -147,8 +197,10 @@ void Append(std::string& w, const std::string& s)
 } // namespace
 
 //------------------------------------------------------------------------------------------------
-bool ReduceVolume(const VolumeGrid& grid, const ReductionOptions& options,
-  ReductionResult& result, std::string& error)
+bool ReduceVolume(const VolumeGrid& grid,
+  const ReductionOptions& options,
+  ReductionResult& result,
+  std::string& error)
 {
   result = ReductionResult();
   error.clear();
@@ -298,9 +350,14 @@ bool ReduceVolume(const VolumeGrid& grid, const ReductionOptions& options,
   // per cell the voxels no longer determine the linear function.
   int maxLevel = options.MaximumLevel;
   {
-    const double v0 = static_cast<double>(d[0] - 1) / nb[0] * (d[1] - 1) / nb[1] * (d[2] - 1) /
-      nb[2] / 6.0;
-    const int voxLevel = v0 >= 1.0 ? static_cast<int>(std::floor(std::log2(v0))) : 0;
+    const double v0 =
+      static_cast<double>(d[0] - 1) / nb[0] * (d[1] - 1) / nb[1] * (d[2] - 1) / nb[2] / 6.0;
+    // Down to cells of 1/6 voxel, the size of the Kuhn tetrahedra of the voxel lattice itself:
+    // the continuous fit still improves there (fit-driven refinement), which matters on sharp
+    // data (ironProt: 0.027 -> 0.008 relative RMS at 164k tetrahedra). The local best fit never
+    // refines cells with fewer than 4 voxels, so the bisection-only path is unaffected.
+    const double vFine = 6.0 * v0;
+    const int voxLevel = vFine >= 1.0 ? static_cast<int>(std::floor(std::log2(vFine))) : 0;
     maxLevel = std::min(std::min(maxLevel, voxLevel), 36);
   }
   result.MaximumUsefulLevel = maxLevel;
@@ -328,7 +385,8 @@ bool ReduceVolume(const VolumeGrid& grid, const ReductionOptions& options,
     {
       Append(result.Warning,
         "TargetNumberOfTetrahedra " + std::to_string(targetN) + " is below the " +
-          std::to_string(mesh.NumberOfCells()) + " cells of the coarse mesh: returning the coarse mesh.");
+          std::to_string(mesh.NumberOfCells()) +
+          " cells of the coarse mesh: returning the coarse mesh.");
     }
     ctl.MaxTets = mesh.NumberOfCells();
   }
@@ -337,6 +395,21 @@ bool ReduceVolume(const VolumeGrid& grid, const ReductionOptions& options,
     ctl.MaxTets = targetN;
   }
   const double thetaSSE = targetE * targetE * static_cast<double>(nfinite);
+  // Fit-driven refinement (see the pass list at the top) is driven by the L2 fit whatever
+  // options.Fit says, so both fit methods give the same mesh for a count target.
+  const bool fitDriven = options.FitDrivenRefinement;
+  const std::int64_t finalMaxTets = ctl.MaxTets;
+  if (finalMaxTets > 0)
+  {
+    // Exact capacity instead of vector doubling (which transiently holds 3x the cells). The
+    // closure of the last bisection may overshoot by a few cells; reserve a small margin.
+    mesh.Reserve(finalMaxTets + 1024);
+  }
+  if (fitDriven && finalMaxTets > mesh.NumberOfCells())
+  {
+    ctl.MaxTets = std::max(mesh.NumberOfCells() + 1,
+      static_cast<std::int64_t>(FitDrivenStart * static_cast<double>(finalMaxTets)));
+  }
 
   std::vector<double> em, eb, ec;
   FitOutcome fit;
@@ -345,8 +418,8 @@ bool ReduceVolume(const VolumeGrid& grid, const ReductionOptions& options,
   BisectionMesh::Stop stop = BisectionMesh::Stop::Exhausted;
   // The local estimate is a lower bound of the fitted error; start by aiming at half the target
   // and tighten by the observed ratio.
-  double factor = 0.5;
-  for (int pass = 0; pass < 12; ++pass)
+  double factor = fitDriven ? 1.0 : 0.5;
+  for (int pass = 0; pass < (fitDriven ? 1 : 12); ++pass)
   {
     ctl.StopSSE = targetE > 0.0 ? factor * thetaSSE : -1.0;
     stop = mesh.Refine(ctl);
@@ -360,7 +433,7 @@ bool ReduceVolume(const VolumeGrid& grid, const ReductionOptions& options,
       return false;
     }
     fitCurrent = false;
-    if (targetE <= 0.0 || stop != BisectionMesh::Stop::Error)
+    if (fitDriven || targetE <= 0.0 || stop != BisectionMesh::Stop::Error)
     {
       break;
     }
@@ -377,29 +450,115 @@ bool ReduceVolume(const VolumeGrid& grid, const ReductionOptions& options,
     const std::vector<double>& uu = options.Fit == FitMethod::LeastSquares ? fit.U : fit.Sampled;
     fitCurrent = true;
     mesh.Value = uu;
-    double sse = MeshSSE(leaves, em, eb, ec, uu, options.For);
-    if (options.OmitEmptyCells)
-    {
-      // Only the kept region counts: subtract the cells that will be dropped (by voxel data).
-      sse -= DeterministicSum(options.For, leaves.NumberOfTets(), [&](std::int64_t t) {
-        const Moments& m = leaves.Mom[t];
-        if (!(m.FMax < ctl.KeepLo || m.FMin > ctl.KeepHi))
-        {
-          return 0.0;
-        }
-        double ut[4];
-        for (int i = 0; i < 4; ++i)
-        {
-          ut[i] = uu[leaves.Tets[4 * t + i]];
-        }
-        return CellSSE(&em[10 * t], &eb[4 * t], ec[t], ut);
-      });
-    }
+    const double sse = KeptSSE(leaves, em, eb, ec, uu, ctl, options.For);
     if (sse <= thetaSSE)
     {
       break;
     }
     factor *= std::max(0.05, 0.9 * thetaSSE / sse);
+  }
+  if (fitDriven && stop != BisectionMesh::Stop::Aborted)
+  {
+    // Rounds of fit -> per-cell error of the continuous fit -> greedy refinement by that error
+    // (children inherit the parent's linear function until the next fit), warm-started.
+    std::vector<double> cellErr;
+    for (int round = 0; round < 200; ++round)
+    {
+      mesh.Export(leaves);
+      FitMesh(grid,
+        leaves,
+        FitMethod::LeastSquares,
+        fmin,
+        invRange,
+        round > 0 ? &mesh.Value : nullptr,
+        options.For,
+        mon,
+        em,
+        eb,
+        ec,
+        fit);
+      if (fit.Aborted)
+      {
+        stop = BisectionMesh::Stop::Aborted;
+        break;
+      }
+      fitCurrent = true;
+      const std::int64_t nt = leaves.NumberOfTets();
+      cellErr.resize(nt);
+      RunFor(options.For,
+        nt,
+        1024,
+        [&](std::int64_t b, std::int64_t e)
+        {
+          for (std::int64_t t = b; t < e; ++t)
+          {
+            double ut[4];
+            for (int i = 0; i < 4; ++i)
+            {
+              ut[i] = fit.U[leaves.Tets[4 * t + i]];
+            }
+            cellErr[t] = CellSSE(&em[10 * t], &eb[4 * t], ec[t], ut);
+          }
+        });
+      mesh.SetFit(cellErr, fit.U);
+      BisectionMesh::Control fc = ctl;
+      fc.FitDriven = true;
+      fc.StopSSE = -1.0;
+      std::int64_t next = static_cast<std::int64_t>(FitDrivenGrowth * static_cast<double>(nt));
+      if (targetE > 0.0)
+      {
+        const std::vector<double>& uu =
+          options.Fit == FitMethod::LeastSquares ? fit.U : fit.Sampled;
+        const double sse = KeptSSE(leaves, em, eb, ec, uu, ctl, options.For);
+        if (sse <= thetaSSE)
+        {
+          stop = BisectionMesh::Stop::Error;
+          break;
+        }
+        // Grow by about the missing factor (SSE falls roughly like 1/N on the benchmark data).
+        const double want = std::min(FitDrivenGrowth, std::max(1.05, sse / thetaSSE));
+        next = static_cast<std::int64_t>(want * static_cast<double>(nt));
+      }
+      if (finalMaxTets > 0)
+      {
+        if (nt >= finalMaxTets)
+        {
+          stop = BisectionMesh::Stop::Count;
+          break;
+        }
+        next = std::min(next, finalMaxTets);
+      }
+      fc.MaxTets = std::max(nt + 1, next);
+      // The exported mesh and its element systems are rebuilt after refining: free them now so
+      // that they do not add to the refinement's peak memory.
+      LeafMesh().Swap(leaves);
+      std::vector<double>().swap(em);
+      std::vector<double>().swap(eb);
+      std::vector<double>().swap(ec);
+      const BisectionMesh::Stop s = mesh.Refine(fc);
+      if (s == BisectionMesh::Stop::Failed || !mesh.Consistent())
+      {
+        error = "internal error: the bisection lost conformity";
+        return false;
+      }
+      if (s == BisectionMesh::Stop::Aborted)
+      {
+        stop = s;
+        break;
+      }
+      fitCurrent = false;
+      if (s == BisectionMesh::Stop::Exhausted && mesh.NumberOfCells() == nt)
+      {
+        stop = s;
+        fitCurrent = true; // nothing changed since the fit above
+        break;
+      }
+      stop = s;
+    }
+    if (fitCurrent)
+    {
+      mesh.Value = fit.U;
+    }
   }
   if (stop == BisectionMesh::Stop::Aborted)
   {
@@ -491,11 +650,25 @@ bool ReduceVolume(const VolumeGrid& grid, const ReductionOptions& options,
     leaves = std::move(tg);
     fitCurrent = false;
   }
+  // The refinement's topology (cells with moments, face hash, queue) is no longer needed: free it
+  // before the fit and the output arrays are allocated (about 70 MB at 200k cells).
+  const int deepestBisectionLevel = mesh.DeepestLevel();
+  mesh.ReleaseTopology();
 
   if (!fitCurrent)
   {
-    FitMesh(grid, leaves, options.Fit, fmin, invRange, haveWarm ? &warmValues : nullptr,
-      options.For, mon, em, eb, ec, fit);
+    FitMesh(grid,
+      leaves,
+      options.Fit,
+      fmin,
+      invRange,
+      haveWarm ? &warmValues : nullptr,
+      options.For,
+      mon,
+      em,
+      eb,
+      ec,
+      fit);
     if (fit.Aborted || mon.Aborted())
     {
       result = ReductionResult();
@@ -514,42 +687,46 @@ bool ReduceVolume(const VolumeGrid& grid, const ReductionOptions& options,
   // --- Exact errors over all voxels, per cell -----------------------------------------------
   const std::int64_t nt = leaves.NumberOfTets();
   std::vector<double> cellSSE(nt, 0.0), cellMax(nt, 0.0), cellSSES(nt, 0.0), cellSSEL2(nt, 0.0);
-  RunFor(options.For, nt, 64, [&](std::int64_t b, std::int64_t e) {
-    for (std::int64_t t = b; t < e; ++t)
+  RunFor(options.For,
+    nt,
+    64,
+    [&](std::int64_t b, std::int64_t e)
     {
-      const double* P[4];
-      double ut[4], st[4];
-      for (int i = 0; i < 4; ++i)
+      for (std::int64_t t = b; t < e; ++t)
       {
-        const std::int32_t v = leaves.Tets[4 * t + i];
-        P[i] = &leaves.X[3 * static_cast<std::size_t>(v)];
-        ut[i] = u[v];
-        st[i] = fit.Sampled[v];
+        const double* P[4];
+        double ut[4], st[4];
+        for (int i = 0; i < 4; ++i)
+        {
+          const std::int32_t v = leaves.Tets[4 * t + i];
+          P[i] = &leaves.X[3 * static_cast<std::size_t>(v)];
+          ut[i] = u[v];
+          st[i] = fit.Sampled[v];
+        }
+        double R[12];
+        BarycentricMap(P, R);
+        double sse = 0.0, ses = 0.0, mx = 0.0;
+        for (std::uint32_t q = leaves.Begin[t]; q < leaves.End[t]; ++q)
+        {
+          int x, y, z;
+          vox.Decode(vox.Pos[q], x, y, z);
+          const double qx = x - R[9], qy = y - R[10], qz = z - R[11];
+          const double l1 = R[0] * qx + R[1] * qy + R[2] * qz;
+          const double l2 = R[3] * qx + R[4] * qy + R[5] * qz;
+          const double l3 = R[6] * qx + R[7] * qy + R[8] * qz;
+          const double l0 = 1.0 - l1 - l2 - l3;
+          const double f = vox.Val[q];
+          const double eu = l0 * ut[0] + l1 * ut[1] + l2 * ut[2] + l3 * ut[3] - f;
+          const double es = l0 * st[0] + l1 * st[1] + l2 * st[2] + l3 * st[3] - f;
+          sse += eu * eu;
+          ses += es * es;
+          mx = std::max(mx, std::fabs(eu));
+        }
+        cellSSE[t] = sse;
+        cellSSES[t] = ses;
+        cellMax[t] = mx;
       }
-      double R[12];
-      BarycentricMap(P, R);
-      double sse = 0.0, ses = 0.0, mx = 0.0;
-      for (std::uint32_t q = leaves.Begin[t]; q < leaves.End[t]; ++q)
-      {
-        int x, y, z;
-        vox.Decode(vox.Pos[q], x, y, z);
-        const double qx = x - R[9], qy = y - R[10], qz = z - R[11];
-        const double l1 = R[0] * qx + R[1] * qy + R[2] * qz;
-        const double l2 = R[3] * qx + R[4] * qy + R[5] * qz;
-        const double l3 = R[6] * qx + R[7] * qy + R[8] * qz;
-        const double l0 = 1.0 - l1 - l2 - l3;
-        const double f = vox.Val[q];
-        const double eu = l0 * ut[0] + l1 * ut[1] + l2 * ut[2] + l3 * ut[3] - f;
-        const double es = l0 * st[0] + l1 * st[1] + l2 * st[2] + l3 * st[3] - f;
-        sse += eu * eu;
-        ses += es * es;
-        mx = std::max(mx, std::fabs(eu));
-      }
-      cellSSE[t] = sse;
-      cellSSES[t] = ses;
-      cellMax[t] = mx;
-    }
-  });
+    });
   mon.Progress(0.95);
 
   // --- Omit empty cells ------------------------------------------------------------------------
@@ -559,10 +736,9 @@ bool ReduceVolume(const VolumeGrid& grid, const ReductionOptions& options,
     const double lo = options.KeepRange[0], hi = options.KeepRange[1];
     for (std::int64_t t = 0; t < nt; ++t)
     {
-      const Moments& m = leaves.Mom[t];
       const bool hasVox = leaves.End[t] > leaves.Begin[t];
-      const double vmin = hasVox ? fmin + m.FMin * range : std::numeric_limits<double>::max();
-      const double vmax = hasVox ? fmin + m.FMax * range : -std::numeric_limits<double>::max();
+      const double vmin = hasVox ? fmin + leaves.FLo[t] * range : std::numeric_limits<double>::max();
+      const double vmax = hasVox ? fmin + leaves.FHi[t] * range : -std::numeric_limits<double>::max();
       double umin = vmin, umax = vmax;
       for (int i = 0; i < 4; ++i)
       {
@@ -664,7 +840,8 @@ bool ReduceVolume(const VolumeGrid& grid, const ReductionOptions& options,
   result.RelativeMaxError = range > 0.0 ? mx : 0.0;
   result.SamplingRelativeRmsError = range > 0.0 ? std::sqrt(ses / denom) : 0.0;
   result.L2RelativeRmsError = haveL2 ? result.RelativeRmsError : 0.0;
-  result.Levels = options.Strategy == MeshStrategy::TetGenDelaunay ? mesh.DeepestLevel() : levels;
+  result.Levels =
+    options.Strategy == MeshStrategy::TetGenDelaunay ? deepestBisectionLevel : levels;
   result.FitIterations = fit.Iterations;
   if (targetE > 0.0 && result.RelativeRmsError > targetE * 1.0001 &&
     stop == BisectionMesh::Stop::Error)

@@ -55,6 +55,11 @@ struct ReductionOptions
   int MaximumLevel = 30;                     ///< bisection levels below the coarse mesh
   FitMethod Fit = FitMethod::LeastSquares;
   MeshStrategy Strategy = MeshStrategy::Bisection;
+  /// Refine by the error of the continuous L2 fit in rounds (fit, refine the worst cells, refit)
+  /// after a start by the local best-fit error; false: the local best-fit error throughout
+  /// (faster, larger error). The rounds use the L2 fit also when Fit is Sampling, so the mesh
+  /// does not depend on Fit for a count target.
+  bool FitDrivenRefinement = true;
 
   /// Leave out cells where the data is empty: every voxel covered by the cell and every vertex
   /// value lies outside [KeepRange[0], KeepRange[1]], all on the same side (below or above), so

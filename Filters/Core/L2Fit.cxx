@@ -10,7 +10,9 @@ namespace detail
 {
 
 //------------------------------------------------------------------------------------------------
-void RunFor(const ParallelFor& pf, std::int64_t n, std::int64_t grain,
+void RunFor(const ParallelFor& pf,
+  std::int64_t n,
+  std::int64_t grain,
   const std::function<void(std::int64_t, std::int64_t)>& body)
 {
   if (n <= 0)
@@ -27,23 +29,28 @@ void RunFor(const ParallelFor& pf, std::int64_t n, std::int64_t grain,
   }
 }
 
-double DeterministicSum(
-  const ParallelFor& pf, std::int64_t n, const std::function<double(std::int64_t)>& term)
+double DeterministicSum(const ParallelFor& pf,
+  std::int64_t n,
+  const std::function<double(std::int64_t)>& term)
 {
   const std::int64_t nb = (n + DetBlock - 1) / DetBlock;
   std::vector<double> part(static_cast<std::size_t>(nb), 0.0);
-  RunFor(pf, nb, 1, [&](std::int64_t b, std::int64_t e) {
-    for (std::int64_t blk = b; blk < e; ++blk)
+  RunFor(pf,
+    nb,
+    1,
+    [&](std::int64_t b, std::int64_t e)
     {
-      const std::int64_t i1 = std::min(n, (blk + 1) * DetBlock);
-      double s = 0.0;
-      for (std::int64_t i = blk * DetBlock; i < i1; ++i)
+      for (std::int64_t blk = b; blk < e; ++blk)
       {
-        s += term(i);
+        const std::int64_t i1 = std::min(n, (blk + 1) * DetBlock);
+        double s = 0.0;
+        for (std::int64_t i = blk * DetBlock; i < i1; ++i)
+        {
+          s += term(i);
+        }
+        part[blk] = s;
       }
-      part[blk] = s;
-    }
-  });
+    });
   double s = 0.0;
   for (double p : part)
   {
@@ -103,11 +110,15 @@ double LocalBestFitSSE(const Moments& m)
   {
     return 0.0;
   }
-  double C[6] = { m.Sxx[0] - n * xb[0] * xb[0], m.Sxx[1] - n * xb[0] * xb[1],
-    m.Sxx[2] - n * xb[0] * xb[2], m.Sxx[3] - n * xb[1] * xb[1], m.Sxx[4] - n * xb[1] * xb[2],
+  double C[6] = { m.Sxx[0] - n * xb[0] * xb[0],
+    m.Sxx[1] - n * xb[0] * xb[1],
+    m.Sxx[2] - n * xb[0] * xb[2],
+    m.Sxx[3] - n * xb[1] * xb[1],
+    m.Sxx[4] - n * xb[1] * xb[2],
     m.Sxx[5] - n * xb[2] * xb[2] };
-  const double r[3] = { m.FX[0] - n * xb[0] * fb, m.FX[1] - n * xb[1] * fb,
-    m.FX[2] - n * xb[2] * fb };
+  const double r[3] = {
+    m.FX[0] - n * xb[0] * fb, m.FX[1] - n * xb[1] * fb, m.FX[2] - n * xb[2] * fb
+  };
   const double tr = C[0] + C[3] + C[5];
   if (!(tr > 0.0))
   {
@@ -174,7 +185,8 @@ bool ElementSystem(const Moments& m, const double* const P[4], double M[10], dou
   H[1][3] = H[2][3] = H[3][3] = 0.0;
   // S4 = sum (q,1)(q,1)^T, T4 = sum f (q,1)
   const double S4[4][4] = { { m.Sxx[0], m.Sxx[1], m.Sxx[2], m.S[0] },
-    { m.Sxx[1], m.Sxx[3], m.Sxx[4], m.S[1] }, { m.Sxx[2], m.Sxx[4], m.Sxx[5], m.S[2] },
+    { m.Sxx[1], m.Sxx[3], m.Sxx[4], m.S[1] },
+    { m.Sxx[2], m.Sxx[4], m.Sxx[5], m.S[2] },
     { m.S[0], m.S[1], m.S[2], m.N } };
   const double T4[4] = { m.FX[0], m.FX[1], m.FX[2], m.F };
   double SH[4][4]; // S4 * H_j
@@ -254,33 +266,46 @@ double CellSSE(const double* M, const double* B, double C, const double u[4])
   return std::max(0.0, s);
 }
 
-void ComputeElementSystems(const LeafMesh& mesh, const ParallelFor& pf, std::vector<double>& em,
-  std::vector<double>& eb, std::vector<double>& ec)
+void ComputeElementSystems(const LeafMesh& mesh,
+  const ParallelFor& pf,
+  std::vector<double>& em,
+  std::vector<double>& eb,
+  std::vector<double>& ec)
 {
   const std::int64_t nt = mesh.NumberOfTets();
   em.assign(10 * nt, 0.0);
   eb.assign(4 * nt, 0.0);
   ec.assign(nt, 0.0);
-  RunFor(pf, nt, 256, [&](std::int64_t b, std::int64_t e) {
-    for (std::int64_t t = b; t < e; ++t)
+  RunFor(pf,
+    nt,
+    256,
+    [&](std::int64_t b, std::int64_t e)
     {
-      const double* P[4];
-      for (int i = 0; i < 4; ++i)
+      for (std::int64_t t = b; t < e; ++t)
       {
-        P[i] = &mesh.X[3 * static_cast<std::size_t>(mesh.Tets[4 * t + i])];
+        const double* P[4];
+        for (int i = 0; i < 4; ++i)
+        {
+          P[i] = &mesh.X[3 * static_cast<std::size_t>(mesh.Tets[4 * t + i])];
+        }
+        if (!ElementSystem(mesh.Mom[t], P, &em[10 * t], &eb[4 * t], ec[t]))
+        {
+          std::fill(&em[10 * t], &em[10 * t] + 10, 0.0);
+          std::fill(&eb[4 * t], &eb[4 * t] + 4, 0.0);
+        }
       }
-      if (!ElementSystem(mesh.Mom[t], P, &em[10 * t], &eb[4 * t], ec[t]))
-      {
-        std::fill(&em[10 * t], &em[10 * t] + 10, 0.0);
-        std::fill(&eb[4 * t], &eb[4 * t] + 4, 0.0);
-      }
-    }
-  });
+    });
 }
 
 //------------------------------------------------------------------------------------------------
-FitStats SolveL2(const LeafMesh& mesh, const std::vector<double>& em, const std::vector<double>& eb,
-  const ParallelFor& pf, Monitor* mon, std::vector<double>& u, double tol, int maxIterations)
+FitStats SolveL2(const LeafMesh& mesh,
+  const std::vector<double>& em,
+  const std::vector<double>& eb,
+  const ParallelFor& pf,
+  Monitor* mon,
+  std::vector<double>& u,
+  double tol,
+  int maxIterations)
 {
   FitStats stats;
   const std::int64_t nt = mesh.NumberOfTets();
@@ -309,23 +334,27 @@ FitStats SolveL2(const LeafMesh& mesh, const std::vector<double>& em, const std:
   // CSR pattern: row v holds v and every vertex sharing a cell with it, sorted.
   std::vector<std::int64_t> rowStart(nv + 1, 0);
   std::vector<std::int32_t> rowLen(nv, 0);
-  RunFor(pf, nv, 1024, [&](std::int64_t b, std::int64_t e) {
-    std::vector<std::int32_t> buf;
-    for (std::int64_t v = b; v < e; ++v)
+  RunFor(pf,
+    nv,
+    1024,
+    [&](std::int64_t b, std::int64_t e)
     {
-      buf.clear();
-      for (std::int64_t q = vtStart[v]; q < vtStart[v + 1]; ++q)
+      std::vector<std::int32_t> buf;
+      for (std::int64_t v = b; v < e; ++v)
       {
-        const std::int64_t t = vtList[q] / 4;
-        for (int i = 0; i < 4; ++i)
+        buf.clear();
+        for (std::int64_t q = vtStart[v]; q < vtStart[v + 1]; ++q)
         {
-          buf.push_back(mesh.Tets[4 * t + i]);
+          const std::int64_t t = vtList[q] / 4;
+          for (int i = 0; i < 4; ++i)
+          {
+            buf.push_back(mesh.Tets[4 * t + i]);
+          }
         }
+        std::sort(buf.begin(), buf.end());
+        rowLen[v] = static_cast<std::int32_t>(std::unique(buf.begin(), buf.end()) - buf.begin());
       }
-      std::sort(buf.begin(), buf.end());
-      rowLen[v] = static_cast<std::int32_t>(std::unique(buf.begin(), buf.end()) - buf.begin());
-    }
-  });
+    });
   for (std::int64_t v = 0; v < nv; ++v)
   {
     rowStart[v + 1] = rowStart[v] + std::max<std::int32_t>(1, rowLen[v]);
@@ -335,93 +364,111 @@ FitStats SolveL2(const LeafMesh& mesh, const std::vector<double>& em, const std:
   std::vector<double> val(nnz, 0.0);
   std::vector<double> rhs(nv, 0.0);
   std::vector<double> diag(nv, 0.0);
-  RunFor(pf, nv, 1024, [&](std::int64_t b, std::int64_t e) {
-    std::vector<std::int32_t> buf;
-    for (std::int64_t v = b; v < e; ++v)
+  RunFor(pf,
+    nv,
+    1024,
+    [&](std::int64_t b, std::int64_t e)
     {
-      buf.clear();
-      for (std::int64_t q = vtStart[v]; q < vtStart[v + 1]; ++q)
-      {
-        const std::int64_t t = vtList[q] / 4;
-        for (int i = 0; i < 4; ++i)
-        {
-          buf.push_back(mesh.Tets[4 * t + i]);
-        }
-      }
-      if (buf.empty())
-      {
-        buf.push_back(static_cast<std::int32_t>(v)); // unused vertex: identity row
-      }
-      std::sort(buf.begin(), buf.end());
-      buf.erase(std::unique(buf.begin(), buf.end()), buf.end());
-      std::copy(buf.begin(), buf.end(), col.begin() + rowStart[v]);
-      double* rv = &val[rowStart[v]];
-      const std::int32_t* rc = &col[rowStart[v]];
-      const std::int64_t len = static_cast<std::int64_t>(buf.size());
-      double bsum = 0.0;
-      for (std::int64_t q = vtStart[v]; q < vtStart[v + 1]; ++q)
-      {
-        const std::int64_t t = vtList[q] / 4;
-        const int a = vtList[q] % 4;
-        for (int i = 0; i < 4; ++i)
-        {
-          const std::int32_t w = mesh.Tets[4 * t + i];
-          const std::int64_t at = std::lower_bound(rc, rc + len, w) - rc;
-          rv[at] += em[10 * t + PackedIndex(a, i)];
-        }
-        bsum += eb[4 * t + a];
-      }
-      rhs[v] = bsum;
-    }
-  });
-
-  // Regularisation scale: the mean data diagonal (deterministic sum).
-  const double meanDiag = DeterministicSum(pf, nv, [&](std::int64_t v) {
-    const std::int32_t* rc = &col[rowStart[v]];
-    const std::int64_t len = rowStart[v + 1] - rowStart[v];
-    return val[rowStart[v] + (std::lower_bound(rc, rc + len, static_cast<std::int32_t>(v)) - rc)];
-  }) / std::max<std::int64_t>(1, nv);
-  const double eps = 1e-6 * (meanDiag > 0.0 ? meanDiag : 1.0);
-  RunFor(pf, nv, 1024, [&](std::int64_t b, std::int64_t e) {
-    for (std::int64_t v = b; v < e; ++v)
-    {
-      double* rv = &val[rowStart[v]];
-      const std::int32_t* rc = &col[rowStart[v]];
-      const std::int64_t len = rowStart[v + 1] - rowStart[v];
-      std::int64_t di = 0;
-      for (std::int64_t q = 0; q < len; ++q)
-      {
-        if (rc[q] == v)
-        {
-          di = q;
-        }
-        else
-        {
-          rv[q] -= eps;
-        }
-      }
-      rv[di] += eps * (len - 1) + 1e-4 * eps;
-      diag[v] = rv[di];
-    }
-  });
-
-  // Jacobi-preconditioned CG.
-  auto matvec = [&](const std::vector<double>& x, std::vector<double>& y) {
-    RunFor(pf, nv, 2048, [&](std::int64_t b, std::int64_t e) {
+      std::vector<std::int32_t> buf;
       for (std::int64_t v = b; v < e; ++v)
       {
-        double s = 0.0;
-        for (std::int64_t q = rowStart[v]; q < rowStart[v + 1]; ++q)
+        buf.clear();
+        for (std::int64_t q = vtStart[v]; q < vtStart[v + 1]; ++q)
         {
-          s += val[q] * x[col[q]];
+          const std::int64_t t = vtList[q] / 4;
+          for (int i = 0; i < 4; ++i)
+          {
+            buf.push_back(mesh.Tets[4 * t + i]);
+          }
         }
-        y[v] = s;
+        if (buf.empty())
+        {
+          buf.push_back(static_cast<std::int32_t>(v)); // unused vertex: identity row
+        }
+        std::sort(buf.begin(), buf.end());
+        buf.erase(std::unique(buf.begin(), buf.end()), buf.end());
+        std::copy(buf.begin(), buf.end(), col.begin() + rowStart[v]);
+        double* rv = &val[rowStart[v]];
+        const std::int32_t* rc = &col[rowStart[v]];
+        const std::int64_t len = static_cast<std::int64_t>(buf.size());
+        double bsum = 0.0;
+        for (std::int64_t q = vtStart[v]; q < vtStart[v + 1]; ++q)
+        {
+          const std::int64_t t = vtList[q] / 4;
+          const int a = vtList[q] % 4;
+          for (int i = 0; i < 4; ++i)
+          {
+            const std::int32_t w = mesh.Tets[4 * t + i];
+            const std::int64_t at = std::lower_bound(rc, rc + len, w) - rc;
+            rv[at] += em[10 * t + PackedIndex(a, i)];
+          }
+          bsum += eb[4 * t + a];
+        }
+        rhs[v] = bsum;
       }
     });
+
+  // Regularisation scale: the mean data diagonal (deterministic sum).
+  const double meanDiag =
+    DeterministicSum(pf,
+      nv,
+      [&](std::int64_t v)
+      {
+        const std::int32_t* rc = &col[rowStart[v]];
+        const std::int64_t len = rowStart[v + 1] - rowStart[v];
+        return val[rowStart[v] +
+          (std::lower_bound(rc, rc + len, static_cast<std::int32_t>(v)) - rc)];
+      }) /
+    std::max<std::int64_t>(1, nv);
+  const double eps = 1e-6 * (meanDiag > 0.0 ? meanDiag : 1.0);
+  RunFor(pf,
+    nv,
+    1024,
+    [&](std::int64_t b, std::int64_t e)
+    {
+      for (std::int64_t v = b; v < e; ++v)
+      {
+        double* rv = &val[rowStart[v]];
+        const std::int32_t* rc = &col[rowStart[v]];
+        const std::int64_t len = rowStart[v + 1] - rowStart[v];
+        std::int64_t di = 0;
+        for (std::int64_t q = 0; q < len; ++q)
+        {
+          if (rc[q] == v)
+          {
+            di = q;
+          }
+          else
+          {
+            rv[q] -= eps;
+          }
+        }
+        rv[di] += eps * (len - 1) + 1e-4 * eps;
+        diag[v] = rv[di];
+      }
+    });
+
+  // Jacobi-preconditioned CG.
+  auto matvec = [&](const std::vector<double>& x, std::vector<double>& y)
+  {
+    RunFor(pf,
+      nv,
+      2048,
+      [&](std::int64_t b, std::int64_t e)
+      {
+        for (std::int64_t v = b; v < e; ++v)
+        {
+          double s = 0.0;
+          for (std::int64_t q = rowStart[v]; q < rowStart[v + 1]; ++q)
+          {
+            s += val[q] * x[col[q]];
+          }
+          y[v] = s;
+        }
+      });
   };
-  auto dot = [&](const std::vector<double>& x, const std::vector<double>& y) {
-    return DeterministicSum(pf, nv, [&](std::int64_t i) { return x[i] * y[i]; });
-  };
+  auto dot = [&](const std::vector<double>& x, const std::vector<double>& y)
+  { return DeterministicSum(pf, nv, [&](std::int64_t i) { return x[i] * y[i]; }); };
   std::vector<double> r(nv), z(nv), p(nv), q(nv);
   for (std::int64_t v = 0; v < nv; ++v)
   {
@@ -456,25 +503,33 @@ FitStats SolveL2(const LeafMesh& mesh, const std::vector<double>& em, const std:
       break;
     }
     const double alpha = rz / pq;
-    RunFor(pf, nv, 4096, [&](std::int64_t b, std::int64_t e) {
-      for (std::int64_t v = b; v < e; ++v)
+    RunFor(pf,
+      nv,
+      4096,
+      [&](std::int64_t b, std::int64_t e)
       {
-        u[v] += alpha * p[v];
-        r[v] -= alpha * q[v];
-        z[v] = r[v] / diag[v];
-      }
-    });
+        for (std::int64_t v = b; v < e; ++v)
+        {
+          u[v] += alpha * p[v];
+          r[v] -= alpha * q[v];
+          z[v] = r[v] / diag[v];
+        }
+      });
     ++it;
     const double rzNew = dot(r, z);
     rnorm = std::sqrt(dot(r, r));
     const double beta = rzNew / rz;
     rz = rzNew;
-    RunFor(pf, nv, 4096, [&](std::int64_t b, std::int64_t e) {
-      for (std::int64_t v = b; v < e; ++v)
+    RunFor(pf,
+      nv,
+      4096,
+      [&](std::int64_t b, std::int64_t e)
       {
-        p[v] = z[v] + beta * p[v];
-      }
-    });
+        for (std::int64_t v = b; v < e; ++v)
+        {
+          p[v] = z[v] + beta * p[v];
+        }
+      });
   }
   stats.Iterations = it;
   stats.RelativeResidual = rnorm / (bnorm > 0.0 ? bnorm : 1.0);

@@ -28,8 +28,11 @@ namespace detail
 {
 
 /// Element systems of all cells (10 + 4 + 1 doubles per cell). Degenerate cells get zeros.
-void ComputeElementSystems(const LeafMesh& mesh, const ParallelFor& pf, std::vector<double>& em,
-  std::vector<double>& eb, std::vector<double>& ec);
+void ComputeElementSystems(const LeafMesh& mesh,
+  const ParallelFor& pf,
+  std::vector<double>& em,
+  std::vector<double>& eb,
+  std::vector<double>& ec);
 
 struct FitStats
 {
@@ -39,8 +42,13 @@ struct FitStats
 };
 
 /// Solves for the vertex values @a u (in: warm start, out: fit). Returns the statistics.
-FitStats SolveL2(const LeafMesh& mesh, const std::vector<double>& em, const std::vector<double>& eb,
-  const ParallelFor& pf, Monitor* mon, std::vector<double>& u, double tol = 1e-7,
+FitStats SolveL2(const LeafMesh& mesh,
+  const std::vector<double>& em,
+  const std::vector<double>& eb,
+  const ParallelFor& pf,
+  Monitor* mon,
+  std::vector<double>& u,
+  double tol = 1e-7,
   int maxIterations = 2000);
 
 /// Sum of squared errors of the vertex values u on cell t, from its element system.

@@ -108,7 +108,11 @@ double LocalBestFitSSE(const Moments& m);
 /// 00 01 02 03 11 12 13 22 23 33), B = sum f lambda, C = sum f^2, where lambda are the barycentric
 /// coordinates of the voxels. P holds the 4 vertex positions (index space); the moments are
 /// relative to P[0]. Returns false for a degenerate cell.
-bool ElementSystem(const Moments& m, const double* const P[4], double M[10], double B[4], double& C);
+bool ElementSystem(const Moments& m,
+  const double* const P[4],
+  double M[10],
+  double B[4],
+  double& C);
 
 /// Affine barycentric map of a cell: lambda_(1..3) = R[0..8] (x - R[9..11]) (row major),
 /// lambda_0 = 1 - lambda_1 - lambda_2 - lambda_3. Returns false (R zero) for a degenerate cell.
@@ -121,20 +125,48 @@ struct LeafMesh
   std::vector<double> X;
   std::vector<std::int32_t> Tets;
   std::vector<std::uint32_t> Begin, End;
-  std::vector<Moments> Mom;
+  std::vector<Moments> Mom; ///< freed by CompactMoments() once the element systems exist
   std::vector<int> Level;
+  std::vector<float> FLo, FHi; ///< per-cell voxel value range (from CompactMoments())
   std::int64_t NumberOfTets() const { return static_cast<std::int64_t>(this->Tets.size() / 4); }
+  void Swap(LeafMesh& o)
+  {
+    this->X.swap(o.X);
+    this->Tets.swap(o.Tets);
+    this->Begin.swap(o.Begin);
+    this->End.swap(o.End);
+    this->Mom.swap(o.Mom);
+    this->Level.swap(o.Level);
+    this->FLo.swap(o.FLo);
+    this->FHi.swap(o.FHi);
+  }
+  /// Keeps only the value range of the moments (all that is needed after the element systems
+  /// are built) and frees the rest: 120 bytes per cell less at the memory peak.
+  void CompactMoments()
+  {
+    this->FLo.resize(this->Mom.size());
+    this->FHi.resize(this->Mom.size());
+    for (std::size_t t = 0; t < this->Mom.size(); ++t)
+    {
+      this->FLo[t] = this->Mom[t].FMin;
+      this->FHi[t] = this->Mom[t].FMax;
+    }
+    std::vector<Moments>().swap(this->Mom);
+  }
 };
 
 /// Runs body over [0,n) through the seam (serially when it is empty).
-void RunFor(const ParallelFor& pf, std::int64_t n, std::int64_t grain,
+void RunFor(const ParallelFor& pf,
+  std::int64_t n,
+  std::int64_t grain,
   const std::function<void(std::int64_t, std::int64_t)>& body);
 
 /// Deterministic sum of term(i) over [0,n): fixed blocks of DetBlock items summed serially, block
 /// results combined in block order, independent of the seam's split.
 constexpr std::int64_t DetBlock = 2048;
-double DeterministicSum(
-  const ParallelFor& pf, std::int64_t n, const std::function<double(std::int64_t)>& term);
+double DeterministicSum(const ParallelFor& pf,
+  std::int64_t n,
+  const std::function<double(std::int64_t)>& term);
 
 /// Monotone progress reporting and throttled abort checks.
 class Monitor

@@ -12,8 +12,12 @@ namespace tetracast
 namespace detail
 {
 
-bool TetGenDelaunay(const std::vector<double>& X, std::size_t count, const double spacing[3],
-  LeafMesh& mesh, std::vector<std::int32_t>& neighbors, std::string& error)
+bool TetGenDelaunay(const std::vector<double>& X,
+  std::size_t count,
+  const double spacing[3],
+  LeafMesh& mesh,
+  std::vector<std::int32_t>& neighbors,
+  std::string& error)
 {
   tetgenio in;
   tetgenio out;
@@ -98,24 +102,32 @@ bool TetGenDelaunay(const std::vector<double>& X, std::size_t count, const doubl
   return true;
 }
 
-bool AssignVoxels(LeafMesh& mesh, const std::vector<std::int32_t>& neighbors, VoxelSet& vox,
-  const ParallelFor& pf, Monitor* mon)
+bool AssignVoxels(LeafMesh& mesh,
+  const std::vector<std::int32_t>& neighbors,
+  VoxelSet& vox,
+  const ParallelFor& pf,
+  Monitor* mon)
 {
   const std::int64_t nt = mesh.NumberOfTets();
   // Affine maps lambda_(1..3) = R (x - P0) per cell.
   std::vector<double> aff(12 * nt);
-  RunFor(pf, nt, 1024, [&](std::int64_t b, std::int64_t e) {
-    for (std::int64_t t = b; t < e; ++t)
+  RunFor(pf,
+    nt,
+    1024,
+    [&](std::int64_t b, std::int64_t e)
     {
-      const double* P[4];
-      for (int i = 0; i < 4; ++i)
+      for (std::int64_t t = b; t < e; ++t)
       {
-        P[i] = &mesh.X[3 * static_cast<std::size_t>(mesh.Tets[4 * t + i])];
+        const double* P[4];
+        for (int i = 0; i < 4; ++i)
+        {
+          P[i] = &mesh.X[3 * static_cast<std::size_t>(mesh.Tets[4 * t + i])];
+        }
+        BarycentricMap(P, &aff[12 * t]);
       }
-      BarycentricMap(P, &aff[12 * t]);
-    }
-  });
-  auto bary = [&](std::int64_t t, double x, double y, double z, double l[4]) {
+    });
+  auto bary = [&](std::int64_t t, double x, double y, double z, double l[4])
+  {
     const double* R = &aff[12 * t];
     const double q[3] = { x - R[9], y - R[10], z - R[11] };
     l[1] = R[0] * q[0] + R[1] * q[1] + R[2] * q[2];
@@ -126,7 +138,8 @@ bool AssignVoxels(LeafMesh& mesh, const std::vector<std::int32_t>& neighbors, Vo
   // Visibility walk: step across the face with the most negative barycentric coordinate. It
   // terminates on Delaunay meshes; the step guard and the exhaustive fallback only protect
   // against rounding near degenerate configurations.
-  auto locate = [&](std::int64_t start, double x, double y, double z) -> std::int64_t {
+  auto locate = [&](std::int64_t start, double x, double y, double z) -> std::int64_t
+  {
     std::int64_t t = start;
     double l[4];
     for (int step = 0; step < 20000; ++step)
@@ -174,20 +187,24 @@ bool AssignVoxels(LeafMesh& mesh, const std::vector<std::int32_t>& neighbors, Vo
   {
     return false;
   }
-  RunFor(pf, nblocks, 4, [&](std::int64_t b, std::int64_t e) {
-    for (std::int64_t blk = b; blk < e; ++blk)
+  RunFor(pf,
+    nblocks,
+    4,
+    [&](std::int64_t b, std::int64_t e)
     {
-      std::int64_t cur = 0; // a fixed start per block keeps the result independent of the split
-      const std::int64_t i1 = std::min(nvox, (blk + 1) * Block);
-      for (std::int64_t q = blk * Block; q < i1; ++q)
+      for (std::int64_t blk = b; blk < e; ++blk)
       {
-        int x, y, z;
-        vox.Decode(vox.Pos[q], x, y, z);
-        cur = locate(cur, x, y, z);
-        owner[q] = static_cast<std::uint32_t>(cur);
+        std::int64_t cur = 0; // a fixed start per block keeps the result independent of the split
+        const std::int64_t i1 = std::min(nvox, (blk + 1) * Block);
+        for (std::int64_t q = blk * Block; q < i1; ++q)
+        {
+          int x, y, z;
+          vox.Decode(vox.Pos[q], x, y, z);
+          cur = locate(cur, x, y, z);
+          owner[q] = static_cast<std::uint32_t>(cur);
+        }
       }
-    }
-  });
+    });
   if (mon && mon->Aborted())
   {
     return false;
@@ -229,25 +246,29 @@ bool AssignVoxels(LeafMesh& mesh, const std::vector<std::int32_t>& neighbors, Vo
   mesh.End.resize(nt);
   mesh.Mom.assign(nt, Moments());
   mesh.Level.assign(nt, 0);
-  RunFor(pf, nt, 256, [&](std::int64_t b, std::int64_t e) {
-    for (std::int64_t t = b; t < e; ++t)
+  RunFor(pf,
+    nt,
+    256,
+    [&](std::int64_t b, std::int64_t e)
     {
-      mesh.Begin[t] = start[t];
-      mesh.End[t] = start[t + 1];
-      const double* o = &mesh.X[3 * static_cast<std::size_t>(mesh.Tets[4 * t])];
-      Moments m;
-      for (std::uint32_t q = start[t]; q < start[t + 1]; ++q)
+      for (std::int64_t t = b; t < e; ++t)
       {
-        int x, y, z;
-        vox.Decode(vox.Pos[q], x, y, z);
-        const float v = vox.Val[q];
-        m.Add(x - o[0], y - o[1], z - o[2], v);
-        m.FMin = std::min(m.FMin, v);
-        m.FMax = std::max(m.FMax, v);
+        mesh.Begin[t] = start[t];
+        mesh.End[t] = start[t + 1];
+        const double* o = &mesh.X[3 * static_cast<std::size_t>(mesh.Tets[4 * t])];
+        Moments m;
+        for (std::uint32_t q = start[t]; q < start[t + 1]; ++q)
+        {
+          int x, y, z;
+          vox.Decode(vox.Pos[q], x, y, z);
+          const float v = vox.Val[q];
+          m.Add(x - o[0], y - o[1], z - o[2], v);
+          m.FMin = std::min(m.FMin, v);
+          m.FMax = std::max(m.FMax, v);
+        }
+        mesh.Mom[t] = m;
       }
-      mesh.Mom[t] = m;
-    }
-  });
+    });
   return true;
 }
 

@@ -27,14 +27,21 @@ namespace detail
 /// maps them to world metric). Fills mesh.X/Tets (positive orientation) and @a neighbors (4 per
 /// cell, neighbour i opposite vertex i, -1 on the boundary). Returns false with @a error when
 /// TetGen fails.
-bool TetGenDelaunay(const std::vector<double>& X, std::size_t count, const double spacing[3],
-  LeafMesh& mesh, std::vector<std::int32_t>& neighbors, std::string& error);
+bool TetGenDelaunay(const std::vector<double>& X,
+  std::size_t count,
+  const double spacing[3],
+  LeafMesh& mesh,
+  std::vector<std::int32_t>& neighbors,
+  std::string& error);
 
 /// Assigns every voxel to the cell containing it (visibility walk through @a neighbors from a
 /// fixed start per block of voxels, so the result does not depend on the thread split), reorders
 /// @a vox by cell in place and fills mesh.Begin/End/Mom/Level.
-bool AssignVoxels(LeafMesh& mesh, const std::vector<std::int32_t>& neighbors, VoxelSet& vox,
-  const ParallelFor& pf, Monitor* mon);
+bool AssignVoxels(LeafMesh& mesh,
+  const std::vector<std::int32_t>& neighbors,
+  VoxelSet& vox,
+  const ParallelFor& pf,
+  Monitor* mon);
 
 } // namespace detail
 } // namespace tetracast

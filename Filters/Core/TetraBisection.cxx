@@ -1,6 +1,8 @@
 // SPDX-License-Identifier: BSD-3-Clause
 #include "TetraBisection.h"
 
+#include "L2Fit.h"
+
 #include <algorithm>
 #include <cmath>
 #include <utility>
@@ -188,7 +190,10 @@ void FaceTable::Remove(std::uint32_t a, std::uint32_t b, std::uint32_t c, std::i
   this->Slots[i].T[0] = this->Slots[i].T[1] = -1;
 }
 
-std::int32_t FaceTable::Other(std::uint32_t a, std::uint32_t b, std::uint32_t c, std::int32_t t) const
+std::int32_t FaceTable::Other(std::uint32_t a,
+  std::uint32_t b,
+  std::uint32_t c,
+  std::int32_t t) const
 {
   Sort3(a, b, c);
   const std::uint32_t k[3] = { a, b, c };
@@ -201,8 +206,12 @@ std::int32_t FaceTable::Other(std::uint32_t a, std::uint32_t b, std::uint32_t c,
 }
 
 //------------------------------------------------------------------------------------------------
-bool BisectionMesh::Build(const VolumeGrid& grid, const int nb[3], double fmin, double invRange,
-  VoxelSet& vox, const ParallelFor& pf)
+bool BisectionMesh::Build(const VolumeGrid& grid,
+  const int nb[3],
+  double fmin,
+  double invRange,
+  VoxelSet& vox,
+  const ParallelFor& pf)
 {
   this->Vox = &vox;
   const int* d = grid.Dims;
@@ -231,16 +240,17 @@ bool BisectionMesh::Build(const VolumeGrid& grid, const int nb[3], double fmin, 
         {
           this->L[3 * id + a] = ijk[a] << LatticeBits;
           // The last layer is placed exactly on the box face.
-          this->X[3 * id + a] = ijk[a] == nb[a] ? static_cast<double>(d[a] - 1)
-                                                : this->L[3 * id + a] * this->Scale[a];
+          this->X[3 * id + a] =
+            ijk[a] == nb[a] ? static_cast<double>(d[a] - 1) : this->L[3 * id + a] * this->Scale[a];
         }
       }
     }
   }
 
   // 6 Kuhn cells per block: x0 = block corner 000, x_i = x_(i-1) + e_perm(i-1), x3 = corner 111.
-  static const int Perm[6][3] = { { 0, 1, 2 }, { 0, 2, 1 }, { 1, 0, 2 }, { 1, 2, 0 }, { 2, 0, 1 },
-    { 2, 1, 0 } };
+  static const int Perm[6][3] = {
+    { 0, 1, 2 }, { 0, 2, 1 }, { 1, 0, 2 }, { 1, 2, 0 }, { 2, 0, 1 }, { 2, 1, 0 }
+  };
   const std::int64_t nblocks = static_cast<std::int64_t>(nb[0]) * nb[1] * nb[2];
   this->Cells.clear();
   this->Cells.resize(6 * nblocks);
@@ -264,13 +274,14 @@ bool BisectionMesh::Build(const VolumeGrid& grid, const int nb[3], double fmin, 
       c.Version = 0;
       c.Begin = c.End = 0;
       c.Est = 0.0;
-      c.Gain = 0.0;
+      c.Fit = 0.0;
     }
   }
 
   // Voxel ownership: the Kuhn cell containing u (local block coordinates in [0,1]^3) is the one
   // whose permutation sorts u in decreasing order; ties lie on shared faces, any choice is valid.
-  auto cellOf = [&](int i, int j, int k) -> std::int64_t {
+  auto cellOf = [&](int i, int j, int k) -> std::int64_t
+  {
     const int ijk[3] = { i, j, k };
     double u[3];
     int blk[3];
@@ -306,7 +317,8 @@ bool BisectionMesh::Build(const VolumeGrid& grid, const int nb[3], double fmin, 
   {
     for (int j = 0; j < d[1]; ++j)
     {
-      const float* row = f + static_cast<std::size_t>(d[0]) * (j + static_cast<std::size_t>(d[1]) * k);
+      const float* row =
+        f + static_cast<std::size_t>(d[0]) * (j + static_cast<std::size_t>(d[1]) * k);
       for (int i = 0; i < d[0]; ++i)
       {
         if (std::isfinite(row[i]))
@@ -333,13 +345,15 @@ bool BisectionMesh::Build(const VolumeGrid& grid, const int nb[3], double fmin, 
   {
     for (int j = 0; j < d[1]; ++j)
     {
-      const float* row = f + static_cast<std::size_t>(d[0]) * (j + static_cast<std::size_t>(d[1]) * k);
+      const float* row =
+        f + static_cast<std::size_t>(d[0]) * (j + static_cast<std::size_t>(d[1]) * k);
       for (int i = 0; i < d[0]; ++i)
       {
         if (std::isfinite(row[i]))
         {
           const std::uint32_t at = count[cellOf(i, j, k)]++;
-          vox.Pos[at] = static_cast<std::uint32_t>(i) | (static_cast<std::uint32_t>(j) << vox.ShiftY) |
+          vox.Pos[at] = static_cast<std::uint32_t>(i) |
+            (static_cast<std::uint32_t>(j) << vox.ShiftY) |
             (static_cast<std::uint32_t>(k) << vox.ShiftZ);
           double v = (static_cast<double>(row[i]) - fmin) * invRange;
           vox.Val[at] = static_cast<float>(std::min(1.0, std::max(0.0, v)));
@@ -349,32 +363,27 @@ bool BisectionMesh::Build(const VolumeGrid& grid, const int nb[3], double fmin, 
   }
 
   // Moments of the coarse cells (independent per cell, so any split gives the same sums).
-  RunFor(pf, static_cast<std::int64_t>(this->Cells.size()), 1,
-    [&](std::int64_t b, std::int64_t e) {
+  RunFor(pf,
+    static_cast<std::int64_t>(this->Cells.size()),
+    1,
+    [&](std::int64_t b, std::int64_t e)
+    {
       for (std::int64_t c = b; c < e; ++c)
       {
         Cell& cell = this->Cells[c];
         const double* o = &this->X[3 * cell.V[0]];
-        const double* pk = &this->X[3 * cell.V[cell.Tag]];
-        const double z[3] = { 0.5 * (o[0] + pk[0]), 0.5 * (o[1] + pk[1]), 0.5 * (o[2] + pk[2]) };
-        double nrm[3], off;
-        this->Plane(cell, z, nrm, off);
-        Moments half[2];
+        Moments m;
         for (std::uint32_t q = cell.Begin; q < cell.End; ++q)
         {
           int i, j, k;
           vox.Decode(vox.Pos[q], i, j, k);
           const float v = vox.Val[q];
-          Moments& h = half[(nrm[0] * i + nrm[1] * j + nrm[2] * k >= off) ? 0 : 1];
-          h.Add(i - o[0], j - o[1], k - o[2], v);
-          h.FMin = std::min(h.FMin, v);
-          h.FMax = std::max(h.FMax, v);
+          m.Add(i - o[0], j - o[1], k - o[2], v);
+          m.FMin = std::min(m.FMin, v);
+          m.FMax = std::max(m.FMax, v);
         }
-        Moments m = half[0];
-        m += half[1];
         cell.M = m;
         cell.Est = LocalBestFitSSE(m);
-        cell.Gain = cell.Est - LocalBestFitSSE(half[0]) - LocalBestFitSSE(half[1]);
       }
     });
 
@@ -412,14 +421,18 @@ void BisectionMesh::RemoveFaces(std::int32_t t)
 
 bool BisectionMesh::Refinable(const Cell& c) const
 {
-  if (c.Level >= this->Ctl->MaxLevel || c.End - c.Begin < 4)
+  // The local best fit needs 4 voxels; the continuous fit also improves cells with fewer (their
+  // neighbours determine the values), down to the level limit.
+  const std::uint32_t minVoxels = this->Ctl->FitDriven ? 1 : 4;
+  if (c.Level >= this->Ctl->MaxLevel || c.End - c.Begin < minVoxels)
   {
     return false;
   }
   // Below this the local fit is exact up to rounding (constant or linear data): refining is
   // pointless. The bound is relative to the voxel count because the centred sums carry
   // rounding of that order.
-  if (!(c.Est > 1e-13 * (c.End - c.Begin)))
+  const double e = this->Ctl->FitDriven ? c.Fit : c.Est;
+  if (!(e > 1e-13 * (c.End - c.Begin)))
   {
     return false;
   }
@@ -476,9 +489,14 @@ void BisectionMesh::Plane(const Cell& c, const double* z, double n[3], double& o
 
 double BisectionMesh::Priority(const Cell& c) const
 {
-  // Mostly the lookahead gain; a small share of the error itself keeps cells whose first split
-  // happens to gain little (a feature centred on the bisecting plane) from starving.
-  return c.Gain + 0.05 * c.Est;
+  if (this->Ctl && this->Ctl->FitDriven)
+  {
+    return c.Fit;
+  }
+  // Largest local error first (Binev/DeVore greedy). A one-level lookahead gain (error minus the
+  // children's errors) was measured too: it changed the RMS error by < 1% on the benchmark data
+  // and cost a second plane test per voxel, so the plain error is used.
+  return c.Est;
 }
 
 double BisectionMesh::TotalEst() const
@@ -537,7 +555,7 @@ BisectionMesh::Stop BisectionMesh::Refine(const Control& ctl)
         break;
       }
     }
-    if ((++iter & 255) == 0 && ctl.Mon)
+    if ((++iter & 31) == 0 && ctl.Mon)
     {
       if (ctl.Mon->Aborted())
       {
@@ -548,7 +566,8 @@ BisectionMesh::Stop BisectionMesh::Refine(const Control& ctl)
       double frac = 0.0;
       if (ctl.MaxTets > n0)
       {
-        frac = static_cast<double>(this->NumberOfCells() - n0) / static_cast<double>(ctl.MaxTets - n0);
+        frac =
+          static_cast<double>(this->NumberOfCells() - n0) / static_cast<double>(ctl.MaxTets - n0);
       }
       if (ctl.StopSSE > 0.0 && est0 > ctl.StopSSE && this->TotalEstAcc > 0.0)
       {
@@ -579,8 +598,10 @@ BisectionMesh::Stop BisectionMesh::Refine(const Control& ctl)
   return result;
 }
 
-bool BisectionMesh::CollectStar(
-  std::int32_t t, std::int32_t a, std::int32_t b, std::vector<std::int32_t>& star)
+bool BisectionMesh::CollectStar(std::int32_t t,
+  std::int32_t a,
+  std::int32_t b,
+  std::vector<std::int32_t>& star)
 {
   star.clear();
   star.push_back(t);
@@ -722,30 +743,22 @@ void BisectionMesh::BisectCell(std::int32_t t, std::int32_t m)
   c2.Version = 0;
 
   // Voxels on x0's side of the bisecting plane go to T1 (which keeps x0), the others to T2;
-  // points on the plane go to T1 (both children contain them, any choice is valid). The same
-  // pass splits each child's share by that child's own bisecting plane (lookahead for its gain);
-  // all four parts are accumulated in their child's frame, so a child's moments are the sum.
+  // points on the plane go to T1 (both children contain them, any choice is valid). Moments are
+  // accumulated in each child's frame (its vertex 0) in the same pass.
   const double* Z = &this->X[3 * m];
   double nrm[3], off;
   this->Plane(p, Z, nrm, off);
-  double cn[2][3], coff[2];
-  const Cell* ch[2] = { &c1, &c2 };
   double org[2][3];
-  for (int s = 0; s < 2; ++s)
+  for (int a = 0; a < 3; ++a)
   {
-    const double* a = &this->X[3 * ch[s]->V[0]];
-    const double* b = &this->X[3 * ch[s]->V[ch[s]->Tag]];
-    const double z[3] = { 0.5 * (a[0] + b[0]), 0.5 * (a[1] + b[1]), 0.5 * (a[2] + b[2]) };
-    this->Plane(*ch[s], z, cn[s], coff[s]);
-    org[s][0] = a[0];
-    org[s][1] = a[1];
-    org[s][2] = a[2];
+    org[0][a] = this->X[3 * c1.V[0] + a];
+    org[1][a] = this->X[3 * c2.V[0] + a];
   }
 
   VoxelSet& vox = *this->Vox;
   std::uint32_t* pos = vox.Pos.data();
   float* val = vox.Val.data();
-  Moments acc[4];
+  Moments acc[2];
   std::uint32_t i = p.Begin;
   std::uint32_t j = p.End;
   while (i < j)
@@ -754,9 +767,7 @@ void BisectionMesh::BisectCell(std::int32_t t, std::int32_t m)
     vox.Decode(pos[i], x, y, z);
     const float v = val[i];
     const int side = (nrm[0] * x + nrm[1] * y + nrm[2] * z >= off) ? 0 : 1;
-    const double* n2 = cn[side];
-    const int sub = (n2[0] * x + n2[1] * y + n2[2] * z >= coff[side]) ? 0 : 1;
-    Moments& a = acc[2 * side + sub];
+    Moments& a = acc[side];
     a.Add(x - org[side][0], y - org[side][1], z - org[side][2], v);
     a.FMin = std::min(a.FMin, v);
     a.FMax = std::max(a.FMax, v);
@@ -776,13 +787,16 @@ void BisectionMesh::BisectCell(std::int32_t t, std::int32_t m)
   c2.Begin = i;
   c2.End = p.End;
   c1.M = acc[0];
-  c1.M += acc[1];
-  c2.M = acc[2];
-  c2.M += acc[3];
+  c2.M = acc[1];
   c1.Est = LocalBestFitSSE(c1.M);
   c2.Est = LocalBestFitSSE(c2.M);
-  c1.Gain = c1.Est - LocalBestFitSSE(acc[0]) - LocalBestFitSSE(acc[1]);
-  c2.Gain = c2.Est - LocalBestFitSSE(acc[2]) - LocalBestFitSSE(acc[3]);
+  if (this->Ctl && this->Ctl->FitDriven)
+  {
+    // The midpoint's value is its edge average, so the children carry the parent's linear
+    // function until the next fit: their error under it is the parent's error, split.
+    c1.Fit = this->InheritedSSE(c1);
+    c2.Fit = this->InheritedSSE(c2);
+  }
   this->TotalEstAcc += this->Eff(c1) + this->Eff(c2) - this->Eff(p);
 
   const std::int32_t t2 = static_cast<std::int32_t>(this->Cells.size());
@@ -795,6 +809,51 @@ void BisectionMesh::BisectCell(std::int32_t t, std::int32_t m)
     this->Push(t);
     this->Push(t2);
   }
+}
+
+double BisectionMesh::InheritedSSE(const Cell& c) const
+{
+  const double* P[4];
+  double u[4];
+  for (int i = 0; i < 4; ++i)
+  {
+    P[i] = &this->X[3 * static_cast<std::size_t>(c.V[i])];
+    u[i] = this->Value[c.V[i]];
+  }
+  double M[10], B[4], C;
+  if (!ElementSystem(c.M, P, M, B, C))
+  {
+    return 0.0;
+  }
+  return CellSSE(M, B, C, u);
+}
+
+void BisectionMesh::SetFit(const std::vector<double>& cellSSE, const std::vector<double>& values)
+{
+  for (std::size_t t = 0; t < this->Cells.size() && t < cellSSE.size(); ++t)
+  {
+    this->Cells[t].Fit = cellSSE[t];
+  }
+  this->Value = values;
+}
+
+void BisectionMesh::Reserve(std::int64_t cells)
+{
+  if (cells > 0)
+  {
+    this->Cells.reserve(static_cast<std::size_t>(cells));
+    // Each cell has 4 faces, interior faces are shared: about 2 faces per cell.
+    this->Faces.Reserve(2 * static_cast<std::size_t>(cells) + 4096);
+  }
+}
+
+void BisectionMesh::ReleaseTopology()
+{
+  std::vector<Cell>().swap(this->Cells);
+  std::vector<std::int32_t>().swap(this->L);
+  this->Faces = FaceTable();
+  this->Queue = std::priority_queue<QItem>();
+  std::vector<std::vector<std::int32_t>>().swap(this->Stars);
 }
 
 void BisectionMesh::Export(LeafMesh& out) const

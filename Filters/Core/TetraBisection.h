@@ -21,12 +21,8 @@
  * bisecting plane (lambda_0 = lambda_k) and accumulates both children's moments in the same pass,
  * so voxel ownership is maintained incrementally at the cost of one streaming pass per level.
  *
- * Greedy refinement pops the leaf whose bisection reduces the local best-fit error
- * (LocalBestFitSSE) the most, as in greedy tree approximation (Binev, DeVore 2004). The gain is a
- * one-level lookahead: the partition pass that splits a cell's voxels between its children also
- * splits each child's share by the child's own (already determined) bisecting plane, so both
- * children know their gain without another pass. Ranking by gain instead of by error keeps noise
- * (large error that no split removes) from soaking up the cell budget.
+ * Greedy refinement pops the leaf with the largest local best-fit error (LocalBestFitSSE) from a
+ * priority queue, as in greedy tree approximation (Binev, DeVore 2004).
  */
 #ifndef tetracast_TetraBisection_h
 #define tetracast_TetraBisection_h
@@ -77,26 +73,33 @@ public:
     std::uint32_t Begin, End;
     std::uint32_t Version;
     std::uint8_t Tag, Level;
-    double Est;  ///< LocalBestFitSSE of this cell
-    double Gain; ///< Est minus the children's LocalBestFitSSE (one-level lookahead)
+    double Est; ///< LocalBestFitSSE of this cell
+    double Fit; ///< SSE of the current vertex values on this cell (fit-driven refinement)
     Moments M;
   };
 
   /// Builds the coarse Kuhn mesh of nb[0] x nb[1] x nb[2] blocks over the box [0, dims-1] (index
   /// space) and fills @a voxels (finite voxels only, values normalised with fmin and invRange),
   /// ordered by coarse cell. Returns false if no voxel is finite.
-  bool Build(const VolumeGrid& grid, const int nb[3], double fmin, double invRange,
-    VoxelSet& voxels, const ParallelFor& pf);
+  bool Build(const VolumeGrid& grid,
+    const int nb[3],
+    double fmin,
+    double invRange,
+    VoxelSet& voxels,
+    const ParallelFor& pf);
 
   struct Control
   {
-    std::int64_t MaxTets = 0;   ///< stop when this many cells exist (0: no limit)
-    double StopSSE = -1.0;      ///< stop when the total local error drops to this
-    int MaxLevel = 0;           ///< cells at this level are not refined
-    bool OmitEmpty = false;     ///< cells whose voxels all lie on one side outside Keep are final
+    std::int64_t MaxTets = 0; ///< stop when this many cells exist (0: no limit)
+    double StopSSE = -1.0;    ///< stop when the total local error drops to this
+    int MaxLevel = 0;         ///< cells at this level are not refined
+    bool OmitEmpty = false;   ///< cells whose voxels all lie on one side outside Keep are final
     float KeepLo = 0.f, KeepHi = 0.f;
     Monitor* Mon = nullptr;
     double Progress0 = 0.0, Progress1 = 1.0;
+    /// Priority by Cell::Fit (the error of the current continuous fit, children inheriting the
+    /// parent's linear function) instead of the local best-fit error Cell::Est.
+    bool FitDriven = false;
   };
   enum class Stop
   {
@@ -111,6 +114,14 @@ public:
   Stop Refine(const Control& c);
 
   void Export(LeafMesh& out) const;
+
+  /// Capacity for @a cells cells (and their faces), so that refinement does not reallocate.
+  void Reserve(std::int64_t cells);
+  /// Frees cells, faces and queue; X and Value stay. The mesh cannot be refined afterwards.
+  void ReleaseTopology();
+
+  /// Sets Cell::Fit of every cell (same order as Export) and Value to the fitted vertex values.
+  void SetFit(const std::vector<double>& cellSSE, const std::vector<double>& values);
 
   std::int64_t NumberOfCells() const { return static_cast<std::int64_t>(this->Cells.size()); }
   double TotalEst() const;
@@ -128,7 +139,10 @@ private:
     double E;
     std::int32_t T;
     std::uint32_t Ver;
-    bool operator<(const QItem& o) const { return this->E < o.E || (this->E == o.E && this->T > o.T); }
+    bool operator<(const QItem& o) const
+    {
+      return this->E < o.E || (this->E == o.E && this->T > o.T);
+    }
   };
   bool Refinable(const Cell& c) const;
   /// With OmitEmptyCells, cells whose voxels all lie on one side outside the keep range will be
@@ -142,6 +156,8 @@ private:
   /// Bisecting plane n.x >= off of cell @a c (x0's side), from its vertices.
   void Plane(const Cell& c, const double* z, double n[3], double& off) const;
   double Priority(const Cell& c) const;
+  /// SSE of the current vertex values (Value) on cell @a c, from its moments.
+  double InheritedSSE(const Cell& c) const;
   void AddFaces(std::int32_t t);
   void RemoveFaces(std::int32_t t);
 

@@ -37,6 +37,12 @@ namespace tetracast
 /// over one unit distance becomes an optical depth of about 20.7 per unit.
 constexpr double MaxAlpha = 1.0 - 1e-9;
 
+/// E for constant extinction: (1 - e^-T) / T, written so that 1 - E keeps its precision.
+inline double ConstantE(double T)
+{
+  return T < 1e-3 ? 1.0 - T * (0.5 - T * (1.0 / 6.0 - T * (1.0 / 24.0))) : -std::expm1(-T) / T;
+}
+
 /// The colour and opacity functions merged onto one sorted node list. Interval 0 is left of
 /// the first node, interval k in 1..n-1 spans [X[k-1], X[k]], interval n is right of the last
 /// node; each interval stores both end values, so steps at nodes are represented exactly.
@@ -114,6 +120,27 @@ struct PreparedTF
     const double r = 1.0 - (bb * std::log1p(-ab) - ba * std::log1p(-aa)) / (bb - ba);
     return r * this->InvUnit;
   }
+
+  /**
+   * E = int_0^1 exp(-T(u)) du for a sub-piece of length @a len on which alpha is linear from
+   * @a aa to @a ab, total optical depth @a T. Where the extinction varies, the emission is
+   * weighted towards the denser end; two-point Gauss-Legendre on the exact partial depths is
+   * accurate to about T^4 / 4000 for the bounded sub-piece depths used here. Nearly constant
+   * extinction and very deep sub-pieces (where emission sits at the front) use ConstantE().
+   */
+  double EmissionE(double aa, double ab, double len, double T) const
+  {
+    const double da = ab - aa;
+    if (std::fabs(da) <= 1e-6 * (aa + ab) || T > 4.0)
+    {
+      return ConstantE(T);
+    }
+    constexpr double g0 = 0.21132486540518711775, g1 = 0.78867513459481288225;
+    const double a0 = aa + da * g0, a1 = aa + da * g1;
+    const double T0 = len * g0 * this->MeanTau(aa, a0);
+    const double T1 = len * g1 * this->MeanTau(aa, a1);
+    return 0.5 * (std::exp(-T0) + std::exp(-T1));
+  }
 };
 
 /// Running front-to-back state: premultiplied colour and transmittance.
@@ -124,14 +151,15 @@ struct RayAccum
 };
 
 /**
- * Emission of a sub-piece with optical depth @a T, constant extinction and colour linear from
- * @a ca to @a cb: C = ca (1 - E) + cb (E - e^-T), E = (1 - e^-T) / T, exact for that model;
- * both weights are non-negative and sum to the opacity 1 - e^-T.
+ * Emission of a sub-piece with colour linear from @a ca to @a cb and optical depth T(u),
+ * u in [0,1], T(1) = @a T. With W = 1 - e^-T and E = int_0^1 e^-T(u) du, integration by parts
+ * gives C = int c dW = ca (1 - E) + cb (E - e^-T) exactly; both weights are non-negative and sum
+ * to the opacity W. @a E comes from EmissionE() or, for constant extinction, from ConstantE().
  */
-inline void EmitLinear(RayAccum& acc, double T, const double ca[3], const double cb[3])
+inline void EmitLinear(RayAccum& acc, double T, double E, const double ca[3], const double cb[3])
 {
   const double W = -std::expm1(-T);
-  const double oneMinusE = T < 1e-3 ? T * (0.5 - T * (1.0 / 6.0 - T * (1.0 / 24.0))) : 1.0 - W / T;
+  const double oneMinusE = std::min(W, std::max(0.0, 1.0 - E));
   const double wa = oneMinusE * acc.Transmittance;
   const double wb = (W - oneMinusE) * acc.Transmittance;
   acc.R += wa * ca[0] + wb * cb[0];

@@ -56,8 +56,10 @@ inline double Dot(const double a[3], const double b[3])
 
 /// Solves eq. 2 for the linear function through four vertex values, relative to vertex 0 (the
 /// per-tet origin that keeps the solve well conditioned), returning a in the local frame and the
-/// gradient. Returns false for a numerically flat tetrahedron.
-bool SolveLinear(const double* p[4], const double f[4], double& a, double g[3], double& volume6)
+/// gradient. Returns false for a numerically flat tetrahedron (@a flat set) or a non-finite
+/// result.
+bool SolveLinear(const double* p[4], const double f[4], double& a, double g[3], double& volume6,
+  bool& flat)
 {
   double e[3][3];
   double lmax2 = 0.0;
@@ -77,7 +79,8 @@ bool SolveLinear(const double* p[4], const double f[4], double& a, double g[3], 
   volume6 = det;
   // Relative threshold: the solve amplifies rounding by about lmax^3 / |det|.
   const double lmax3 = lmax2 * std::sqrt(lmax2);
-  if (!(std::fabs(det) > 1e-13 * lmax3))
+  flat = !(std::fabs(det) > 1e-13 * lmax3);
+  if (flat)
   {
     return false;
   }
@@ -255,10 +258,12 @@ bool PreparedMesh::Build(const TetMeshInput& mesh, bool needGradients, bool smoo
         finite = finite && std::isfinite(f[v]);
       }
       double a = 0.0, g[3] = { 0.0, 0.0, 0.0 }, v6 = 0.0;
-      const bool solved = SolveLinear(p, f, a, g, v6);
+      bool flat = false;
+      const bool solved = SolveLinear(p, f, a, g, v6, flat);
       volume[t] = std::fabs(v6) / 6.0;
-      std::uint8_t flags = solved ? 0 : TetDegenerate;
-      if (!finite)
+      // Degeneracy is geometric only: cells without data must still be walked normally.
+      std::uint8_t flags = flat ? TetDegenerate : 0;
+      if (!finite || (!solved && !flat))
       {
         flags |= TetNoData;
       }
@@ -437,6 +442,27 @@ bool PreparedMesh::Build(const TetMeshInput& mesh, bool needGradients, bool smoo
     i = j;
   }
   std::vector<FaceRecord>().swap(faces);
+  // Box domain test: each boundary triangle has all three vertices on one bounding-box plane.
+  m.BoxDomain = !boundary.empty();
+  const double boxTol = 1e-12 * m.Diagonal;
+  for (const BoundaryTriangle& tri : boundary)
+  {
+    bool onPlane = false;
+    for (int k = 0; k < 3 && !onPlane; ++k)
+    {
+      for (int side = 0; side < 2 && !onPlane; ++side)
+      {
+        const double plane = (side ? bmax[k] : bmin[k]) - m.Origin[k];
+        onPlane = std::fabs(tri.P[k] - plane) <= boxTol &&
+          std::fabs(tri.P[3 + k] - plane) <= boxTol && std::fabs(tri.P[6 + k] - plane) <= boxTol;
+      }
+    }
+    if (!onPlane)
+    {
+      m.BoxDomain = false;
+      break;
+    }
+  }
   m.Boundary.Build(std::move(boundary), m.Diagonal);
 
   if (needGradients)
@@ -495,7 +521,8 @@ bool PreparedMesh::Build(const TetMeshInput& mesh, bool needGradients, bool smoo
           {
             f[v] = vg[3 * ids[v] + k];
           }
-          if ((m.Flags[t] & TetDegenerate) || !SolveLinear(p, f, a, g, v6))
+          bool flat = false;
+          if ((m.Flags[t] & TetDegenerate) || !SolveLinear(p, f, a, g, v6, flat))
           {
             a = 0.25 * (f[0] + f[1] + f[2] + f[3]);
             g[0] = g[1] = g[2] = 0.0;

@@ -56,6 +56,9 @@ struct PreparedMesh::Impl
   std::vector<std::uint8_t> Flags; ///< TetFlags per tet
 
   BoundaryBVH Boundary; ///< boundary triangles for entry and re-entry (section 5)
+  /// Every boundary triangle lies on a face of the bounding box: the domain is the box (the
+  /// paper's case), so it is convex and a ray enters it at most once.
+  bool BoxDomain = false;
 
   bool Gradients = false;
   bool SmoothGradients = false;

@@ -31,6 +31,7 @@ constexpr int MaxSubPieces = 64;
 constexpr int ReferenceStepsPerUnit = 16;
 constexpr int ReferenceMinSteps = 16;
 constexpr int ReferenceMaxSteps = 1 << 14;
+constexpr double NegligibleTransmittance = 1e-12;
 
 using Impl = PreparedMesh::Impl;
 
@@ -42,50 +43,118 @@ using Impl = PreparedMesh::Impl;
 /// bit-identical parameters in both cells (TetraMeshPrep.h), so the choice is consistent.
 inline int ExitFace(const double* pl, const double o[3], const double d[3], int entry, double& tExit)
 {
+  // Straight-line form over the four faces (nx[4], ny[4], nz[4], w[4]) so that the compiler
+  // can use SIMD; the selection below is the only branchy part.
+  double den[4], num[4];
+  for (int f = 0; f < 4; ++f)
+  {
+    den[f] = pl[f] * d[0] + pl[4 + f] * d[1] + pl[8 + f] * d[2];
+    num[f] = pl[12 + f] - (pl[f] * o[0] + pl[4 + f] * o[1] + pl[8 + f] * o[2]);
+  }
   int best = -1;
   double bt = std::numeric_limits<double>::infinity();
   for (int f = 0; f < 4; ++f)
   {
-    const double den = pl[f] * d[0] + pl[4 + f] * d[1] + pl[8 + f] * d[2];
-    if (f == entry || !(den > 0.0))
+    if (f != entry && den[f] > 0.0)
     {
-      continue;
-    }
-    const double t = (pl[12 + f] - (pl[f] * o[0] + pl[4 + f] * o[1] + pl[8 + f] * o[2])) / den;
-    if (t < bt)
-    {
-      bt = t;
-      best = f;
+      const double t = num[f] / den[f];
+      if (t < bt)
+      {
+        bt = t;
+        best = f;
+      }
     }
   }
   tExit = bt;
   return best;
 }
 
+/// Largest signed distance of @a p outside the face planes of @a cell, and that face.
+inline double Outside(const Impl& m, std::int32_t cell, const double p[3], int& worst)
+{
+  const double* pl = m.Planes.data() + 16 * static_cast<std::size_t>(cell);
+  double dmax = -std::numeric_limits<double>::infinity();
+  worst = 0;
+  for (int f = 0; f < 4; ++f)
+  {
+    const double dist = pl[f] * p[0] + pl[4 + f] * p[1] + pl[8 + f] * p[2] - pl[12 + f];
+    if (dist > dmax)
+    {
+      dmax = dist;
+      worst = f;
+    }
+  }
+  return dmax;
+}
+
+/// A flat cell's planes say nothing about where a point is. Searches the connected flat cells
+/// around @a cell (bounded) for the adjacent regular cell that the point violates least.
+inline std::int32_t LeaveDegenerate(const Impl& m, const double p[3], std::int32_t cell)
+{
+  constexpr int MaxVisit = 256;
+  std::int32_t visit[MaxVisit];
+  int nv = 0, head = 0;
+  visit[nv++] = cell;
+  std::int32_t best = -1;
+  double bestOut = std::numeric_limits<double>::infinity();
+  while (head < nv)
+  {
+    const std::int32_t c = visit[head++];
+    for (int f = 0; f < 4; ++f)
+    {
+      const std::int32_t nb = m.Neighbors[4 * static_cast<std::size_t>(c) + f];
+      if (nb < 0)
+      {
+        continue;
+      }
+      const std::int32_t n = nb >> 2;
+      if (m.Flags[n] & TetDegenerate)
+      {
+        bool seen = false;
+        for (int i = 0; i < nv && !seen; ++i)
+        {
+          seen = visit[i] == n;
+        }
+        if (!seen && nv < MaxVisit)
+        {
+          visit[nv++] = n;
+        }
+        continue;
+      }
+      int w;
+      const double out = Outside(m, n, p, w);
+      if (out < bestOut || (out == bestOut && n < best))
+      {
+        bestOut = out;
+        best = n;
+      }
+    }
+  }
+  return best;
+}
+
 /// Paper 2.2 search: move to the neighbour across the face whose plane the point violates
-/// most. Returns 1 when a containing cell is found, 0 when the walk leaves the mesh, -1 when it
-/// does not settle.
+/// most. Flat cells are stepped over (LeaveDegenerate). Returns 1 when a regular cell containing
+/// the point is found, 0 when the walk leaves the mesh, -1 when it does not settle.
 inline int GreedyLocate(const Impl& m, const double p[3], double tol, std::int32_t& cell)
 {
   for (int it = 0; it < MaxRelocateSteps; ++it)
   {
-    const double* pl = m.Planes.data() + 16 * cell;
-    int worst = 0;
-    double dmax = -std::numeric_limits<double>::infinity();
-    for (int f = 0; f < 4; ++f)
+    if (m.Flags[cell] & TetDegenerate)
     {
-      const double dist = pl[f] * p[0] + pl[4 + f] * p[1] + pl[8 + f] * p[2] - pl[12 + f];
-      if (dist > dmax)
+      const std::int32_t next = LeaveDegenerate(m, p, cell);
+      if (next < 0)
       {
-        dmax = dist;
-        worst = f;
+        return -1;
       }
+      cell = next;
     }
-    if (dmax <= tol)
+    int worst;
+    if (Outside(m, cell, p, worst) <= tol)
     {
       return 1;
     }
-    const std::int32_t nb = m.Neighbors[4 * cell + worst];
+    const std::int32_t nb = m.Neighbors[4 * static_cast<std::size_t>(cell) + worst];
     if (nb < 0)
     {
       return 0;
@@ -257,7 +326,7 @@ struct StiffPolicy : PolicyBase
     this->FirstHit = std::min(this->FirstHit, tStart);
     if (!Shaded && T <= SubPieceDepth)
     {
-      EmitLinear(this->Acc, T, ca, cb);
+      EmitLinear(this->Acc, T, this->TF->EmissionE(aa, ab, len, T), ca, cb);
       return this->Acc.Transmittance <= this->StopTransmittance;
     }
     const int n = T <= SubPieceDepth
@@ -275,17 +344,18 @@ struct StiffPolicy : PolicyBase
         c1[q] = j + 1 == n ? cb[q] : ca[q] + (cb[q] - ca[q]) * u1;
       }
       const double Tj = n == 1 ? T : len * inv * this->TF->MeanTau(a0, a1);
+      const double Ej = this->TF->EmissionE(a0, a1, len * inv, Tj);
       if (Shaded)
       {
         double g[3], sa3[3], sb3[3];
         GradientAt(*this->M, cell, this->O, this->D, tStart + (j + 0.5) * inv * len, g);
         this->Shader->Shade(g, c0, sa3);
         this->Shader->Shade(g, c1, sb3);
-        EmitLinear(this->Acc, Tj, sa3, sb3);
+        EmitLinear(this->Acc, Tj, Ej, sa3, sb3);
       }
       else
       {
-        EmitLinear(this->Acc, Tj, c0, c1);
+        EmitLinear(this->Acc, Tj, Ej, c0, c1);
       }
       if (this->Acc.Transmittance <= this->StopTransmittance)
       {
@@ -502,6 +572,7 @@ struct RayFrame
   double D[3];
   double Nudge;
   double Tol;
+  double BoxTol; ///< slab-clip versus face-plane parameter mismatch allowed at a box entry
   std::int64_t MaxSteps;
 };
 
@@ -519,12 +590,16 @@ WalkEnd Walk(const Impl& m, const RayFrame& ray, std::int32_t cell, int entry, d
       return WalkEnd::StepLimit;
     }
     double tx;
-    const int f = ExitFace(m.Planes.data() + 16 * static_cast<std::size_t>(cell), o, d, entry, tx);
+    const bool flat = (m.Flags[cell] & TetDegenerate) != 0;
+    const int f = flat ? -1
+                       : ExitFace(m.Planes.data() + 16 * static_cast<std::size_t>(cell), o, d,
+                           entry, tx);
     if (f < 0 || zeroSteps > MaxZeroSteps)
     {
-      // No face to leave through (a degenerate cell) or no progress: move the point a little
-      // along the ray (the paper's correction, section 2.3) and find its cell again.
-      rc.Recovered = true;
+      // A flat cell (its planes carry no orientation), no face to leave through, or no
+      // progress: move the point a little along the ray (the paper's correction, section 2.3)
+      // and find its cell again. Only the latter two are inconsistencies worth counting.
+      rc.Recovered = rc.Recovered || !flat;
       t += ray.Nudge;
       if (t >= tEnd)
       {
@@ -598,12 +673,55 @@ void TraceRay(const Impl& m, const RayFrame& ray, double tEnd, Policy& pol, RayC
   bool inside = true;
   bool recovering = false;
   int queries = 0;
+  // Box domain (section 2.2): the ray is clipped with the box first; the entry query then only
+  // searches around the entry point, and a ray that leaves the box cannot come back.
+  double boxIn = 0.0;
+  bool boxFast = false;
+  if (m.BoxDomain)
+  {
+    double t0 = 0.0, t1 = tEnd;
+    for (int k = 0; k < 3; ++k)
+    {
+      const double lo = m.Bounds[2 * k] - m.Origin[k], hi = m.Bounds[2 * k + 1] - m.Origin[k];
+      if (ray.D[k] == 0.0)
+      {
+        if (ray.O[k] < lo || ray.O[k] > hi)
+        {
+          return;
+        }
+        continue;
+      }
+      double a = (lo - ray.O[k]) / ray.D[k], b = (hi - ray.O[k]) / ray.D[k];
+      if (a > b)
+      {
+        std::swap(a, b);
+      }
+      t0 = std::max(t0, a);
+      t1 = std::min(t1, b);
+    }
+    if (t1 < t0 - ray.Tol)
+    {
+      return;
+    }
+    boxIn = t0;
+    boxFast = t0 > ray.Tol;
+  }
   while (t < tEnd && rc.Entries < MaxEntries && queries++ < 2 * MaxEntries)
   {
     double tHit;
     bool entering = false;
-    const std::int32_t bf = m.Boundary.Next(br, t - ray.Tol, tEnd, excluded, nExcluded, inside,
-      m.Planes.data(), tHit, entering);
+    std::int32_t bf = -1;
+    if (boxFast)
+    {
+      boxFast = false;
+      bf = m.Boundary.Next(br, boxIn - ray.BoxTol, std::min(tEnd, boxIn + ray.BoxTol), excluded,
+        0, false, m.Planes.data(), tHit, entering);
+    }
+    if (bf < 0)
+    {
+      bf = m.Boundary.Next(br, t - ray.Tol, tEnd, excluded, nExcluded, inside, m.Planes.data(),
+        tHit, entering);
+    }
     if (bf < 0)
     {
       break;
@@ -614,7 +732,16 @@ void TraceRay(const Impl& m, const RayFrame& ray, double tEnd, Policy& pol, RayC
     if (!entering)
     {
       inside = false;
-      if (!LocateBackward(m, ray.O, ray.D, slot, t, ray.MaxSteps, cell))
+      bool found = LocateBackward(m, ray.O, ray.D, slot, t, ray.MaxSteps, cell);
+      if (!found)
+      {
+        // The backward walk met a flat or inconsistent cell: search from the exit face's cell.
+        const double p[3] = { ray.O[0] + t * ray.D[0], ray.O[1] + t * ray.D[1],
+          ray.O[2] + t * ray.D[2] };
+        cell = slot >> 2;
+        found = GreedyLocate(m, p, ray.Tol, cell) == 1;
+      }
+      if (!found)
       {
         rc.Lost = rc.Lost || recovering;
         t = std::max(t, tHit);
@@ -647,6 +774,10 @@ void TraceRay(const Impl& m, const RayFrame& ray, double tEnd, Policy& pol, RayC
     if (end == WalkEnd::StepLimit)
     {
       rc.StepLimit = true;
+      break;
+    }
+    if (end == WalkEnd::Exited && m.BoxDomain)
+    {
       break;
     }
     if (end == WalkEnd::Relocate)
@@ -780,6 +911,7 @@ void RenderTiles(const RenderJob& job, std::int64_t begin, std::int64_t end, Til
         // Tolerances scale with the precision of t (camera distance) and the cell size.
         const double scale = onorm + m.Diagonal + len;
         ray.Tol = 1e-10 * scale;
+        ray.BoxTol = 1e-8 * scale;
         ray.Nudge = 1e-7 * m.MeanEdge + 1e-13 * scale;
         shader.SetView(ray.D);
         pol.Reset();
@@ -863,8 +995,10 @@ bool RenderImage(const PreparedMesh& mesh, const TransferFunction& tf,
   job.TilesX = (settings.Width + TileSize - 1) / TileSize;
   const int tilesY = (settings.Height + TileSize - 1) / TileSize;
   job.TerminationEnabled = settings.EarlyRayTerminationThreshold < 1.0;
-  job.StopTransmittance =
-    job.TerminationEnabled ? 1.0 - std::max(0.0, settings.EarlyRayTerminationThreshold) : 0.0;
+  // Without early termination a ray still stops once its remaining transmittance is below
+  // 1e-12: nothing behind can change the image by more than that.
+  job.StopTransmittance = std::max(NegligibleTransmittance,
+    job.TerminationEnabled ? 1.0 - std::max(0.0, settings.EarlyRayTerminationThreshold) : 0.0);
 
   const Shading& sh = settings.Shade;
   for (double v : { sh.Ambient, sh.Diffuse, sh.Specular, sh.SpecularPower })

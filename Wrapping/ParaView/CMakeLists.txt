@@ -1,9 +1,12 @@
 # The ParaView plugin `TetraCast`: the same two VTK modules, wrapped for ParaView's
 # client-server layer, plus the server-manager XML at the top of the source tree.
+# Their tests are registered once for both flavours in Testing/, not per module.
 paraview_add_plugin(TetraCast
   VERSION "${PROJECT_VERSION}"
   MODULES TetraCast::Filters TetraCast::Rendering
   MODULE_FILES
     "${PROJECT_SOURCE_DIR}/Filters/vtk.module"
     "${PROJECT_SOURCE_DIR}/Rendering/vtk.module"
+  MODULE_ARGS
+    TEST_DIRECTORY_NAME NONE
   SERVER_MANAGER_XML "${PROJECT_SOURCE_DIR}/paraview-plugin.xml")

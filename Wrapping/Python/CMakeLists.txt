@@ -18,3 +18,10 @@ foreach (_tc_py IN LISTS _tc_py_files)
     DESTINATION "${TETRACAST_PYTHON_DESTINATION}/${_tc_py_dir}")
 endforeach ()
 add_custom_target(TetraCastPythonFiles ALL DEPENDS ${_tc_py_outputs})
+
+# Lets the build tree's package find the bundled data of its source tree.
+file(WRITE "${CMAKE_BINARY_DIR}/${TETRACAST_PYTHON_DESTINATION}/tetracast/_source_dir.txt"
+  "${PROJECT_SOURCE_DIR}\n")
+install(DIRECTORY "${PROJECT_SOURCE_DIR}/Testing/Data/"
+  DESTINATION "${CMAKE_INSTALL_DATADIR}/tetracast/data"
+  PATTERN "Baseline" EXCLUDE)

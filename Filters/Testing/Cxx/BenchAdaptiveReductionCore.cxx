@@ -3,7 +3,7 @@
  * Benchmark of the adaptive reduction core: time and peak memory of a 256^3 reduction to
  * ~200,000 tetrahedra, and error-against-count curves of both mesh strategies next to uniform
  * downsampling + Kuhn tetrahedra with sampled values (the vtkDataSetTriangleFilter baseline) on
- * the real data sets. Usage: BenchAdaptiveReductionCore [data-dir] [--quick]
+ * the real data sets. Usage: BenchAdaptiveReductionCore [data-dir] [--quick] [--curves-only] [--no-tetgen]
  */
 #include "AdaptiveReduction.h"
 
@@ -45,7 +45,8 @@ struct Volume
 std::vector<unsigned char> ReadFile(const std::string& path)
 {
   std::ifstream in(path, std::ios::binary);
-  return std::vector<unsigned char>((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+  return std::vector<unsigned char>(
+    (std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
 }
 
 bool LoadBrain(const std::string& dir, Volume& v)
@@ -107,13 +108,20 @@ bool LoadIron(const std::string& dir, Volume& v)
   return true;
 }
 
-/// Uniform baseline (see TestAdaptiveReductionCore.cxx): m^3 lattice resampled trilinearly,
-/// 6 Kuhn tetrahedra per cube, values sampled; returns RMS and max error relative to the range.
-void UniformKuhnError(const Volume& v, const int m[3], std::int64_t& count, double& rms, double& mx)
+/// Uniform baseline, as a VTK user builds it: vtkImageResample (linear interpolation) to an
+/// m[0] x m[1] x m[2] lattice spanning the box, then vtkDataSetTriangleFilter, which splits every
+/// voxel into 5 tetrahedra (vtkVoxel::Triangulate, the two mirror-image patterns alternating
+/// with the parity of i+j+k so that faces match), values sampled at the lattice points. The error
+/// is measured at every input voxel (what vtkProbeFilter of the mesh at the voxel centres gives).
+/// With @a kuhn the 6-tetrahedra Kuhn split is used instead (the previous baseline).
+void UniformError(const Volume& v, const int m[3], bool kuhn, std::int64_t& count, double& rms,
+  double& mx)
 {
   const int* d = v.Dims;
-  auto at = [&](int i, int j, int k) {
-    return static_cast<double>(v.V[i + static_cast<std::size_t>(d[0]) * (j + static_cast<std::size_t>(d[1]) * k)]);
+  auto at = [&](int i, int j, int k)
+  {
+    return static_cast<double>(
+      v.V[i + static_cast<std::size_t>(d[0]) * (j + static_cast<std::size_t>(d[1]) * k)]);
   };
   double h[3];
   for (int a = 0; a < 3; ++a)
@@ -127,7 +135,8 @@ void UniformKuhnError(const Volume& v, const int m[3], std::int64_t& count, doub
     {
       for (int i = 0; i < m[0]; ++i)
       {
-        const double c[3] = { std::min(i * h[0], d[0] - 1.0), std::min(j * h[1], d[1] - 1.0),
+        const double c[3] = { std::min(i * h[0], d[0] - 1.0),
+          std::min(j * h[1], d[1] - 1.0),
           std::min(k * h[2], d[2] - 1.0) };
         int i0[3];
         double t[3];
@@ -147,7 +156,7 @@ void UniformKuhnError(const Volume& v, const int m[3], std::int64_t& count, doub
       }
     }
   }
-  count = 6LL * (m[0] - 1) * (m[1] - 1) * (m[2] - 1);
+  count = (kuhn ? 6LL : 5LL) * (m[0] - 1) * (m[1] - 1) * (m[2] - 1);
   double fmin = 1e300, fmax = -1e300;
   for (float f : v.V)
   {
@@ -171,19 +180,61 @@ void UniformKuhnError(const Volume& v, const int m[3], std::int64_t& count, doub
           c[a] = std::min(static_cast<int>(t), m[a] - 2);
           u[a] = t - c[a];
         }
-        int o[3] = { 0, 1, 2 };
-        std::sort(o, o + 3, [&](int x, int y) { return u[x] > u[y]; });
-        int p[3] = { c[0], c[1], c[2] };
-        auto sv = [&]() {
-          return s[p[0] + static_cast<std::size_t>(m[0]) * (p[1] + static_cast<std::size_t>(m[1]) * p[2])];
+        // Value at lattice corner (c + o) of the current cube.
+        auto sv = [&](int ox, int oy, int oz)
+        {
+          return s[(c[0] + ox) +
+            static_cast<std::size_t>(m[0]) *
+              ((c[1] + oy) + static_cast<std::size_t>(m[1]) * (c[2] + oz))];
         };
-        double val = (1.0 - u[o[0]]) * sv();
-        ++p[o[0]];
-        val += (u[o[0]] - u[o[1]]) * sv();
-        ++p[o[1]];
-        val += (u[o[1]] - u[o[2]]) * sv();
-        ++p[o[2]];
-        val += u[o[2]] * sv();
+        double val = 0.0;
+        if (kuhn)
+        {
+          int o[3] = { 0, 1, 2 };
+          std::sort(o, o + 3, [&](int x, int y) { return u[x] > u[y]; });
+          int p[3] = { 0, 0, 0 };
+          val = (1.0 - u[o[0]]) * sv(p[0], p[1], p[2]);
+          ++p[o[0]];
+          val += (u[o[0]] - u[o[1]]) * sv(p[0], p[1], p[2]);
+          ++p[o[1]];
+          val += (u[o[1]] - u[o[2]]) * sv(p[0], p[1], p[2]);
+          ++p[o[2]];
+          val += u[o[2]] * sv(p[0], p[1], p[2]);
+        }
+        else
+        {
+          // Even cubes cut off the corners 100, 010, 001, 111 and keep the tetrahedron
+          // (000, 110, 011, 101); odd cubes are the mirror image in x.
+          const bool odd = ((c[0] + c[1] + c[2]) & 1) != 0;
+          const double x = odd ? 1.0 - u[0] : u[0], y = u[1], z = u[2];
+          auto f = [&](int ox, int oy, int oz) { return sv(odd ? 1 - ox : ox, oy, oz); };
+          if (x - y - z > 0.0)
+          {
+            val = (x - y - z) * f(1, 0, 0) + (1.0 - x) * f(0, 0, 0) + y * f(1, 1, 0) +
+              z * f(1, 0, 1);
+          }
+          else if (y - x - z > 0.0)
+          {
+            val = (y - x - z) * f(0, 1, 0) + (1.0 - y) * f(0, 0, 0) + x * f(1, 1, 0) +
+              z * f(0, 1, 1);
+          }
+          else if (z - x - y > 0.0)
+          {
+            val = (z - x - y) * f(0, 0, 1) + (1.0 - z) * f(0, 0, 0) + x * f(1, 0, 1) +
+              y * f(0, 1, 1);
+          }
+          else if (x + y + z > 2.0)
+          {
+            val = (x + y + z - 2.0) * f(1, 1, 1) + (1.0 - x) * f(0, 1, 1) +
+              (1.0 - y) * f(1, 0, 1) + (1.0 - z) * f(1, 1, 0);
+          }
+          else
+          {
+            const double hs = 0.5 * (x + y + z);
+            val = (1.0 - hs) * f(0, 0, 0) + (hs - z) * f(1, 1, 0) + (hs - x) * f(0, 1, 1) +
+              (hs - y) * f(1, 0, 1);
+          }
+        }
         const double e = val - at(i, j, k);
         sse += e * e;
         mx = std::max(mx, std::fabs(e));
@@ -204,8 +255,10 @@ double PeakRssMB()
 
 ParallelFor ThreadedFor(int threads)
 {
-  return [threads](std::int64_t n, std::int64_t,
-           const std::function<void(std::int64_t, std::int64_t)>& body) {
+  return
+    [threads](
+      std::int64_t n, std::int64_t, const std::function<void(std::int64_t, std::int64_t)>& body)
+  {
     std::vector<std::thread> th;
     for (int c = 1; c < threads; ++c)
     {
@@ -236,11 +289,21 @@ int main(int argc, char* argv[])
 {
   std::string dir = "/work/shared/data";
   bool quick = false;
+  bool timing = true;
+  bool tetgen = true;
   for (int i = 1; i < argc; ++i)
   {
     if (std::strcmp(argv[i], "--quick") == 0)
     {
       quick = true;
+    }
+    else if (std::strcmp(argv[i], "--curves-only") == 0)
+    {
+      timing = false;
+    }
+    else if (std::strcmp(argv[i], "--no-tetgen") == 0)
+    {
+      tetgen = false;
     }
     else
     {
@@ -249,6 +312,7 @@ int main(int argc, char* argv[])
   }
 
   // --- 256^3 timing -----------------------------------------------------------------------------
+  if (timing)
   {
     const int n = quick ? 128 : 256;
     Volume v;
@@ -265,8 +329,10 @@ int main(int argc, char* argv[])
         for (int i = 0; i < n; ++i)
         {
           const double x = i / (n - 1.0), y = j / (n - 1.0), z = k / (n - 1.0);
-          const double r1 = std::sqrt((x - 0.4) * (x - 0.4) + (y - 0.5) * (y - 0.5) + (z - 0.5) * (z - 0.5));
-          const double r2 = std::sqrt((x - 0.7) * (x - 0.7) + (y - 0.3) * (y - 0.3) + (z - 0.6) * (z - 0.6));
+          const double r1 =
+            std::sqrt((x - 0.4) * (x - 0.4) + (y - 0.5) * (y - 0.5) + (z - 0.5) * (z - 0.5));
+          const double r2 =
+            std::sqrt((x - 0.7) * (x - 0.7) + (y - 0.3) * (y - 0.3) + (z - 0.6) * (z - 0.6));
           double f = 40.0 * x + 20.0 * std::sin(6.0 * y) * z;
           f += r1 < 0.3 ? 120.0 : 0.0;
           f += 80.0 * std::exp(-r2 * r2 / 0.005);
@@ -277,8 +343,10 @@ int main(int argc, char* argv[])
         }
       }
     }
-    std::printf("volume %d^3 float (%.0f MB), peak RSS before reduction %.0f MB\n", n,
-      v.V.size() * 4.0 / 1048576.0, PeakRssMB());
+    std::printf("volume %d^3 float (%.0f MB), peak RSS before reduction %.0f MB\n",
+      n,
+      v.V.size() * 4.0 / 1048576.0,
+      PeakRssMB());
     for (int threads : { 1, 2 })
     {
       ReductionOptions o;
@@ -294,8 +362,17 @@ int main(int argc, char* argv[])
       const double t = Seconds(t0);
       std::printf("bisection %d thread(s): ok=%d %zu tets %zu points, %.3f s, rel RMS %.5f "
                   "(sampled %.5f), rel max %.4f, levels %d, CG its %d, peak RSS %.0f MB %s\n",
-        threads, ok, r.Tets.size() / 4, r.Points.size() / 3, t, r.RelativeRmsError,
-        r.SamplingRelativeRmsError, r.RelativeMaxError, r.Levels, r.FitIterations, PeakRssMB(),
+        threads,
+        ok,
+        r.Tets.size() / 4,
+        r.Points.size() / 3,
+        t,
+        r.RelativeRmsError,
+        r.SamplingRelativeRmsError,
+        r.RelativeMaxError,
+        r.Levels,
+        r.FitIterations,
+        PeakRssMB(),
         err.c_str());
     }
     {
@@ -308,8 +385,13 @@ int main(int argc, char* argv[])
       const bool ok = ReduceVolume(v.Grid(), o, r, err);
       std::printf("tetgen   1 thread : ok=%d %zu tets, %.3f s, rel RMS %.5f (sampled %.5f), peak "
                   "RSS %.0f MB %s\n",
-        ok, r.Tets.size() / 4, Seconds(t0), r.RelativeRmsError, r.SamplingRelativeRmsError,
-        PeakRssMB(), err.c_str());
+        ok,
+        r.Tets.size() / 4,
+        Seconds(t0),
+        r.RelativeRmsError,
+        r.SamplingRelativeRmsError,
+        PeakRssMB(),
+        err.c_str());
     }
   }
 
@@ -324,11 +406,13 @@ int main(int argc, char* argv[])
       continue;
     }
     const Volume& v = data[s];
-    std::printf("\n%s: tets | uniform RMS max | bisection RMS max (sampled RMS) time | tetgen tets "
-                "RMS max time | ratio bisection/uniform\n",
+    std::printf("\n%s: tets | uniform (vtkImageResample + vtkDataSetTriangleFilter) RMS max | "
+                "bisection tets RMS max (sampled RMS) time | tetgen tets RMS max time | ratio "
+                "bisection/uniform tetgen/uniform | Kuhn-6 uniform tets RMS\n",
       v.Name.c_str());
-    const double ext[3] = { (v.Dims[0] - 1) * v.Spacing[0], (v.Dims[1] - 1) * v.Spacing[1],
-      (v.Dims[2] - 1) * v.Spacing[2] };
+    const double ext[3] = {
+      (v.Dims[0] - 1) * v.Spacing[0], (v.Dims[1] - 1) * v.Spacing[1], (v.Dims[2] - 1) * v.Spacing[2]
+    };
     const double emax = std::max(ext[0], std::max(ext[1], ext[2]));
     for (int res : { 8, 12, 16, 24, 32 })
     {
@@ -339,11 +423,13 @@ int main(int argc, char* argv[])
       int m[3];
       for (int a = 0; a < 3; ++a)
       {
-        m[a] = std::max(2, std::min(v.Dims[a], static_cast<int>(std::lround(res * ext[a] / emax)) + 1));
+        m[a] =
+          std::max(2, std::min(v.Dims[a], static_cast<int>(std::lround(res * ext[a] / emax)) + 1));
       }
-      std::int64_t count = 0;
-      double urms = 0, umax = 0;
-      UniformKuhnError(v, m, count, urms, umax);
+      std::int64_t count = 0, countK = 0;
+      double urms = 0, umax = 0, krms = 0, kmax = 0;
+      UniformError(v, m, false, count, urms, umax);
+      UniformError(v, m, true, countK, krms, kmax);
       ReductionOptions o;
       o.TargetNumberOfTetrahedra = count;
       ReductionResult rb, rt;
@@ -351,14 +437,33 @@ int main(int argc, char* argv[])
       auto t0 = std::chrono::steady_clock::now();
       ReduceVolume(v.Grid(), o, rb, err);
       const double tb = Seconds(t0);
-      o.Strategy = MeshStrategy::TetGenDelaunay;
-      t0 = std::chrono::steady_clock::now();
-      ReduceVolume(v.Grid(), o, rt, err);
-      const double tt = Seconds(t0);
-      std::printf("%8lld | %.5f %.4f | %.5f %.4f (%.5f) %.3fs | %zu %.5f %.4f %.3fs | %.3f\n",
-        static_cast<long long>(count), urms, umax, rb.RelativeRmsError, rb.RelativeMaxError,
-        rb.SamplingRelativeRmsError, tb, rt.Tets.size() / 4, rt.RelativeRmsError,
-        rt.RelativeMaxError, tt, rb.RelativeRmsError / urms);
+      double tt = 0.0;
+      if (tetgen)
+      {
+        o.Strategy = MeshStrategy::TetGenDelaunay;
+        t0 = std::chrono::steady_clock::now();
+        ReduceVolume(v.Grid(), o, rt, err);
+        tt = Seconds(t0);
+      }
+      std::printf("%8lld | %.5f %.4f | %zu %.5f %.4f (%.5f) %.3fs | %zu %.5f %.4f %.3fs | %.3f %.3f | "
+                  "%lld %.5f\n",
+        static_cast<long long>(count),
+        urms,
+        umax,
+        rb.Tets.size() / 4,
+        rb.RelativeRmsError,
+        rb.RelativeMaxError,
+        rb.SamplingRelativeRmsError,
+        tb,
+        rt.Tets.size() / 4,
+        rt.RelativeRmsError,
+        rt.RelativeMaxError,
+        tt,
+        rb.RelativeRmsError / urms,
+        tetgen ? rt.RelativeRmsError / urms : 0.0,
+        static_cast<long long>(countK),
+        krms);
+      std::fflush(stdout);
     }
   }
   return 0;

@@ -6,6 +6,7 @@
 // Every check prints its figures; the exit code is the number of failed checks.
 #include "TetraCoreTestUtilities.h"
 
+#include <chrono>
 #include <cstdio>
 #include <cstring>
 #include <string>
@@ -955,15 +956,24 @@ void TestDegenerate()
     std::string err;
     PreparedMesh pm;
     Mesh empty;
-    Check(!pm.Build(empty.Input(), false, false, err), "empty mesh rejected: " + err);
+    {
+      const bool r = !pm.Build(empty.Input(), false, false, err);
+      Check(r, "empty mesh rejected: " + err);
+    }
     Mesh m;
     m.Points = { 0, 0, 0, 1, 0, 0, 0, 1, 0, 0, 0, 1 };
     m.Tets = { 0, 1, 2, 7 };
     m.Scalars = { 0, 0, 0, 0 };
-    Check(!pm.Build(m.Input(), false, false, err), "point id out of range rejected: " + err);
+    {
+      const bool r = !pm.Build(m.Input(), false, false, err);
+      Check(r, "point id out of range rejected: " + err);
+    }
     m.Tets = { 0, 1, 2, 3 };
     m.Points[4] = std::numeric_limits<double>::quiet_NaN();
-    Check(!pm.Build(m.Input(), false, false, err), "NaN point rejected: " + err);
+    {
+      const bool r = !pm.Build(m.Input(), false, false, err);
+      Check(r, "NaN point rejected: " + err);
+    }
     m.Points[4] = 0.0;
     m.Points = { 0, 0, 0, 1, 0, 0, 2, 0, 0, 3, 0, 0 };
     Check(pm.Build(m.Input(), false, false, err) && pm.GetNumberOfDegenerateTets() == 1,
@@ -977,35 +987,59 @@ void TestDegenerate()
     Check(RenderImage(pm, t1, s, img.data(), st, err) && AllFinite(img),
       "rendering a mesh of one flat tetrahedron: defined (empty) result");
     PreparedMesh unbuilt;
-    Check(!RenderImage(unbuilt, t1, s, img.data(), st, err), "unbuilt mesh rejected: " + err);
+    {
+      const bool r = !RenderImage(unbuilt, t1, s, img.data(), st, err);
+      Check(r, "unbuilt mesh rejected: " + err);
+    }
     m.Points = { 0, 0, 0, 1, 0, 0, 0, 1, 0, 0, 0, 1 };
     pm.Build(m.Input(), false, false, err);
     RenderSettings bad = s;
     bad.Width = 0;
-    Check(!RenderImage(pm, t1, bad, img.data(), st, err), "zero width rejected: " + err);
+    {
+      const bool r = !RenderImage(pm, t1, bad, img.data(), st, err);
+      Check(r, "zero width rejected: " + err);
+    }
     bad = s;
     bad.Height = -3;
-    Check(!RenderImage(pm, t1, bad, img.data(), st, err), "negative height rejected: " + err);
+    {
+      const bool r = !RenderImage(pm, t1, bad, img.data(), st, err);
+      Check(r, "negative height rejected: " + err);
+    }
     bad = s;
     bad.InverseViewProjection[5] = std::numeric_limits<double>::quiet_NaN();
-    Check(!RenderImage(pm, t1, bad, img.data(), st, err), "NaN matrix rejected: " + err);
+    {
+      const bool r = !RenderImage(pm, t1, bad, img.data(), st, err);
+      Check(r, "NaN matrix rejected: " + err);
+    }
     bad = s;
     std::fill(bad.InverseViewProjection, bad.InverseViewProjection + 16, 0.0);
     Check(RenderImage(pm, t1, bad, img.data(), st, err) && AllFinite(img),
       "singular (zero) matrix: defined empty image");
     TransferFunction t0;
-    Check(!RenderImage(pm, t0, s, img.data(), st, err), "empty opacity function rejected: " + err);
+    {
+      const bool r = !RenderImage(pm, t0, s, img.data(), st, err);
+      Check(r, "empty opacity function rejected: " + err);
+    }
     t0 = t1;
     t0.UnitDistance = 0.0;
-    Check(!RenderImage(pm, t0, s, img.data(), st, err), "zero unit distance rejected: " + err);
+    {
+      const bool r = !RenderImage(pm, t0, s, img.data(), st, err);
+      Check(r, "zero unit distance rejected: " + err);
+    }
     t0 = t1;
     t0.OpacityX = { 1.0, 0.0 };
-    Check(!RenderImage(pm, t0, s, img.data(), st, err), "unsorted nodes rejected: " + err);
+    {
+      const bool r = !RenderImage(pm, t0, s, img.data(), st, err);
+      Check(r, "unsorted nodes rejected: " + err);
+    }
     bad = s;
     bad.Blend = BlendMode::IsoSurface;
     bad.IsoValues = { 0.1, 0.2 };
     bad.IsoOpacities = { 1.0 };
-    Check(!RenderImage(pm, t1, bad, img.data(), st, err), "iso opacity count mismatch rejected: " + err);
+    {
+      const bool r = !RenderImage(pm, t1, bad, img.data(), st, err);
+      Check(r, "iso opacity count mismatch rejected: " + err);
+    }
   }
 }
 
@@ -1013,16 +1047,18 @@ void TestDegenerate()
 
 int main()
 {
-  TestBeerLambert();
-  TestThreads();
-  TestLatticeRays();
-  TestNonConvex();
-  TestExtremeCoordinates();
-  TestStiff();
-  TestMaximumIntensity();
-  TestIsoSphere();
-  TestIsoAndShadingExtras();
-  TestDegenerate();
+  const std::pair<const char*, void (*)()> tests[] = { { "BeerLambert", TestBeerLambert },
+    { "Threads", TestThreads }, { "LatticeRays", TestLatticeRays }, { "NonConvex", TestNonConvex },
+    { "ExtremeCoordinates", TestExtremeCoordinates }, { "Stiff", TestStiff },
+    { "MaximumIntensity", TestMaximumIntensity }, { "IsoSphere", TestIsoSphere },
+    { "IsoAndShadingExtras", TestIsoAndShadingExtras }, { "Degenerate", TestDegenerate } };
+  for (const auto& t : tests)
+  {
+    const auto start = std::chrono::steady_clock::now();
+    t.second();
+    std::printf("   (%s: %.2f s)\n", t.first,
+      std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count());
+  }
   std::printf("%d failure(s)\n", Failures);
   return Failures;
 }

@@ -1,0 +1,239 @@
+"""vtkAdaptiveTetrahedralReduction through VTK's pipeline: output, arrays, mesh validity, fit
+quality, adaptivity, options and bad input."""
+
+import numpy as np
+import pytest
+from vtkmodules.util import numpy_support
+from vtkmodules.vtkCommonDataModel import vtkDataObject, vtkImageData
+from vtkmodules.vtkImagingCore import vtkRTAnalyticSource
+
+import tetracast
+from tetracast import data, testing
+
+
+def image_from(values, spacing=(1.0, 1.0, 1.0), origin=(0.0, 0.0, 0.0), name="f"):
+    """vtkImageData from a numpy array indexed [z, y, x]."""
+    nz, ny, nx = values.shape
+    img = vtkImageData()
+    img.SetDimensions(nx, ny, nz)
+    img.SetSpacing(*spacing)
+    img.SetOrigin(*origin)
+    arr = numpy_support.numpy_to_vtk(np.ascontiguousarray(values).ravel(), deep=1)
+    arr.SetName(name)
+    img.GetPointData().SetScalars(arr)
+    return img
+
+
+def reduce(img, **settings):
+    red = tetracast.vtkAdaptiveTetrahedralReduction()
+    red.SetInputData(img)
+    for key, value in settings.items():
+        getattr(red, "Set" + key)(value)
+    obs = testing.ErrorObserver(red)
+    red.Update()
+    return red, red.GetOutput(), obs
+
+
+def sphere_image(n=33):
+    ax = np.linspace(-1, 1, n)
+    z, y, x = np.meshgrid(ax, ax, ax, indexing="ij")
+    h = 2.0 / (n - 1)
+    return image_from(np.where(np.sqrt(x * x + y * y + z * z) < 0.6, 100.0, 0.0),
+                      spacing=(h, h, h), origin=(-1.0, -1.0, -1.0))
+
+
+def test_output_is_tetrahedral_grid_with_fitted_scalars_and_cell_arrays():
+    src = vtkRTAnalyticSource()
+    src.SetWholeExtent(0, 31, 0, 31, 0, 31)
+    src.Update()
+    red, out, obs = reduce(src.GetOutput(), TargetNumberOfTetrahedra=6000)
+    assert not obs.errors
+    assert out.IsA("vtkUnstructuredGrid")
+    assert out.IsHomogeneous() and out.GetCellType(0) == 10  # VTK_TETRA
+    assert 0.9 * 6000 <= out.GetNumberOfCells() <= 1.05 * 6000
+    assert out.GetPointData().GetScalars().GetName() == "RTData"
+    assert out.GetCellData().GetArray("RefinementLevel") is not None
+    assert out.GetCellData().GetArray("LocalError") is not None
+    assert 0 < red.GetRelativeRMSError() < red.GetSamplingRelativeRMSError()
+    assert red.GetNumberOfLevels() > 0
+
+
+def test_mesh_is_conforming_positive_and_tiles_the_box():
+    img = data.load("headsq")
+    red, out, obs = reduce(img, TargetNumberOfTetrahedra=20000)
+    assert not obs.errors
+    pts, tets = testing.grid_arrays(out)
+    vol = testing.tet_volumes(pts, tets)
+    assert vol.min() > 0.0
+    b = img.GetBounds()
+    box = (b[1] - b[0]) * (b[3] - b[2]) * (b[5] - b[4])
+    assert vol.sum() == pytest.approx(box, rel=1e-9)
+    faces, counts = testing.mesh_faces(tets)
+    assert counts.max() == 2  # no face shared by three cells (non-manifold / overlap)
+    boundary = faces[counts == 1]
+    # Every boundary face lies on the box surface: no hanging vertices inside.
+    on_box = np.zeros(len(boundary), dtype=bool)
+    for axis in range(3):
+        for bound in (b[2 * axis], b[2 * axis + 1]):
+            on_box |= np.all(np.isclose(pts[boundary][:, :, axis], bound), axis=1)
+    assert on_box.all()
+
+
+def test_points_follow_origin_spacing_and_extent():
+    values = np.random.default_rng(1).random((9, 7, 5))
+    img = image_from(values, spacing=(0.5, 2.0, 3.0), origin=(10.0, -4.0, 1.0))
+    img.SetExtent(2, 6, 0, 6, 1, 9)  # same number of samples, shifted extent
+    _, out, obs = reduce(img, TargetNumberOfTetrahedra=500)
+    assert not obs.errors
+    expect = img.GetBounds()
+    assert np.allclose(out.GetBounds(), expect)
+
+
+def test_input_array_to_process_selects_the_array():
+    img = sphere_image(17)
+    other = numpy_support.numpy_to_vtk(np.linspace(0, 1, img.GetNumberOfPoints()), deep=1)
+    other.SetName("ramp")
+    img.GetPointData().AddArray(other)
+    red = tetracast.vtkAdaptiveTetrahedralReduction()
+    red.SetInputData(img)
+    red.SetInputArrayToProcess(0, 0, 0, vtkDataObject.FIELD_ASSOCIATION_POINTS, "ramp")
+    red.SetTargetNumberOfTetrahedra(1000)
+    red.Update()
+    arr = red.GetOutput().GetPointData().GetScalars()
+    assert arr.GetName() == "ramp"
+    lo, hi = arr.GetRange()
+    assert lo > -0.05 and hi < 1.05
+
+
+def test_any_scalar_type():
+    base = sphere_image(17).GetPointData().GetScalars()
+    vals = numpy_support.vtk_to_numpy(base).reshape(17, 17, 17)
+    results = []
+    for dtype in (np.uint8, np.int16, np.uint16, np.int32, np.float32, np.float64):
+        _, out, obs = reduce(image_from(vals.astype(dtype)), TargetNumberOfTetrahedra=2000)
+        assert not obs.errors, dtype
+        results.append(out.GetNumberOfCells())
+    assert len(set(results)) == 1  # the same data gives the same mesh whatever its type
+
+
+def test_refinement_concentrates_at_the_sphere_surface():
+    _, out, _ = reduce(sphere_image(41), TargetNumberOfTetrahedra=20000)
+    pts, tets = testing.grid_arrays(out)
+    vol = testing.tet_volumes(pts, tets)
+    centre = pts[tets].mean(axis=1)
+    r = np.linalg.norm(centre, axis=1)
+    near = np.abs(r - 0.6) < 0.1
+    far = r > 1.0
+    assert near.any() and far.any()
+    assert vol[near].mean() < 0.1 * vol[far].mean()
+
+
+def test_target_error_is_reached():
+    src = vtkRTAnalyticSource()
+    src.SetWholeExtent(0, 31, 0, 31, 0, 31)
+    src.Update()
+    red, out, obs = reduce(src.GetOutput(), TargetRelativeError=0.02)
+    assert not obs.errors
+    assert red.GetRelativeRMSError() <= 0.02
+    coarse, _, _ = reduce(src.GetOutput(), TargetRelativeError=0.05)
+    assert coarse.GetOutput().GetNumberOfCells() < out.GetNumberOfCells()
+
+
+def test_omit_empty_cells_gives_smaller_mesh_without_empty_cells():
+    img = sphere_image(33)
+    _, full, _ = reduce(img, TargetNumberOfTetrahedra=8000)
+    red = tetracast.vtkAdaptiveTetrahedralReduction()
+    red.SetInputData(img)
+    red.SetTargetNumberOfTetrahedra(8000)
+    red.OmitEmptyCellsOn()
+    red.SetKeepRange(1.0, 1e300)
+    red.Update()
+    kept = red.GetOutput()
+    assert 0 < kept.GetNumberOfCells() < full.GetNumberOfCells()
+    pts, tets = testing.grid_arrays(kept)
+    assert testing.tet_volumes(pts, tets).min() > 0
+    _, counts = testing.mesh_faces(tets)
+    assert counts.max() == 2
+    # The kept region still covers the sphere.
+    b = kept.GetBounds()
+    assert b[0] <= -0.6 and b[1] >= 0.6
+
+
+def test_tetgen_strategy_gives_a_valid_fitted_mesh():
+    img = data.load("ironProt")
+    red, out, obs = reduce(img, TargetNumberOfTetrahedra=10000, MeshingStrategy=1)
+    assert not obs.errors
+    pts, tets = testing.grid_arrays(out)
+    assert testing.tet_volumes(pts, tets).min() > 0
+    _, counts = testing.mesh_faces(tets)
+    assert counts.max() == 2
+    assert 0.8 * 10000 < out.GetNumberOfCells() < 1.2 * 10000
+    assert 0 < red.GetRelativeRMSError() < red.GetSamplingRelativeRMSError()
+
+
+def test_l2_fit_beats_sampling_on_real_data():
+    img = data.load("brainsmall")
+    l2, _, _ = reduce(img, TargetNumberOfTetrahedra=30000)
+    smp, _, _ = reduce(img, TargetNumberOfTetrahedra=30000, FitMethod=1)
+    assert l2.GetRelativeRMSError() < smp.GetRelativeRMSError()
+    assert smp.GetRelativeRMSError() == pytest.approx(l2.GetSamplingRelativeRMSError(), rel=0.2)
+
+
+@pytest.mark.parametrize("case", ["empty", "flat2d", "thin", "multicomponent", "cellscalars"])
+def test_bad_input_gives_a_clear_error_and_no_output(case):
+    if case == "empty":
+        img = vtkImageData()
+    elif case == "flat2d":
+        img = image_from(np.ones((1, 8, 8)))
+    elif case == "thin":
+        img = image_from(np.ones((8, 1, 8)))
+    elif case == "multicomponent":
+        img = vtkImageData()
+        img.SetDimensions(4, 4, 4)
+        arr = numpy_support.numpy_to_vtk(np.ones((64, 3)), deep=1)
+        arr.SetName("v")
+        img.GetPointData().SetScalars(arr)
+    else:
+        img = vtkImageData()
+        img.SetDimensions(4, 4, 4)
+        arr = numpy_support.numpy_to_vtk(np.ones(27), deep=1)
+        arr.SetName("c")
+        img.GetCellData().SetScalars(arr)
+        red = tetracast.vtkAdaptiveTetrahedralReduction()
+        red.SetInputData(img)
+        red.SetInputArrayToProcess(0, 0, 0, vtkDataObject.FIELD_ASSOCIATION_CELLS, "c")
+        obs = testing.ErrorObserver(red)
+        red.Update()
+        assert obs.errors and "point data" in obs.errors[0]
+        assert red.GetOutput().GetNumberOfCells() == 0
+        return
+    _, out, obs = reduce(img, TargetNumberOfTetrahedra=100)
+    assert obs.errors, case
+    assert out.GetNumberOfCells() == 0
+
+
+def test_nan_and_constant_data_give_finite_results():
+    vals = np.full((9, 9, 9), 5.0)
+    _, out, obs = reduce(image_from(vals), TargetNumberOfTetrahedra=1000)
+    assert not obs.errors
+    fitted = numpy_support.vtk_to_numpy(out.GetPointData().GetScalars())
+    assert np.allclose(fitted, 5.0)
+    vals = np.random.default_rng(2).random((9, 9, 9)) * 1e30
+    vals[3, 4, 5] = np.nan
+    vals[1, 1, 1] = np.inf
+    red, out, obs = reduce(image_from(vals), TargetNumberOfTetrahedra=1000)
+    assert not obs.errors
+    fitted = numpy_support.vtk_to_numpy(out.GetPointData().GetScalars())
+    assert np.isfinite(fitted).all()
+    assert np.isfinite(red.GetRelativeRMSError())
+
+
+def test_progress_events_reach_one():
+    seen = []
+    red = tetracast.vtkAdaptiveTetrahedralReduction()
+    red.SetInputData(sphere_image(25))
+    red.SetTargetNumberOfTetrahedra(5000)
+    red.AddObserver("ProgressEvent", lambda o, e: seen.append(o.GetProgress()))
+    red.Update()
+    assert len(seen) >= 3
+    assert seen == sorted(seen) and seen[-1] == pytest.approx(1.0)

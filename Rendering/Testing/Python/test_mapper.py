@@ -1,0 +1,216 @@
+"""vtkTetraRayCastMapper through VTK: the offscreen path, VTK's transfer-function and opacity
+conventions, statistics, caching, and bad input."""
+
+import math
+
+import numpy as np
+import pytest
+from vtkmodules.util import numpy_support
+from vtkmodules.vtkCommonDataModel import vtkImageData, vtkPiecewiseFunction, vtkUnstructuredGrid
+from vtkmodules.vtkRenderingCore import vtkColorTransferFunction, vtkVolumeProperty
+
+import tetracast
+from tetracast import scene, testing
+
+
+def constant_property(alpha, unit=1.0, rgb=(1.0, 0.5, 0.25)):
+    prop = vtkVolumeProperty()
+    ctf = vtkColorTransferFunction()
+    ctf.AddRGBPoint(0.0, *rgb)
+    ctf.AddRGBPoint(10.0, *rgb)
+    pwf = vtkPiecewiseFunction()
+    pwf.AddPoint(0.0, alpha)
+    pwf.AddPoint(10.0, alpha)
+    prop.SetColor(ctf)
+    prop.SetScalarOpacity(pwf)
+    prop.SetScalarOpacityUnitDistance(unit)
+    return prop
+
+
+def render(grid, prop, camera, size=(32, 32), **settings):
+    mapper = tetracast.vtkTetraRayCastMapper()
+    mapper.SetInputData(grid)
+    for key, value in settings.items():
+        getattr(mapper, "Set" + key)(value)
+    vol = scene.make_volume(mapper, prop)
+    out = vtkImageData()
+    obs = testing.ErrorObserver(mapper)
+    ok = mapper.RenderToImage(camera, vol, size[0], size[1], out)
+    rgba = scene.image_to_numpy(out) if ok else None
+    return ok, rgba, mapper, obs
+
+
+def front_camera(bounds, axis=2):
+    """Orthographic camera looking down -axis at the box, filling the view with it."""
+    cam = scene.make_camera(bounds, azimuth=0.0, elevation=90.0 if axis == 2 else 0.0,
+                            parallel=True, view_up=(0.0, 1.0, 0.0))
+    cam.SetParallelScale(0.3 * (bounds[1] - bounds[0]))
+    return cam
+
+
+@pytest.mark.parametrize("convention", ["EXPONENTIAL", "LINEAR"])
+def test_beer_lambert_through_a_homogeneous_block(convention):
+    grid = testing.kuhn_grid(4, (0, 0, 0), (2.0, 2.0, 2.0), field=lambda x, y, z: 5.0 + 0 * x)
+    alpha, unit = 0.3, 0.5
+    ok, rgba, mapper, obs = render(
+        grid, constant_property(alpha, unit), front_camera(grid.GetBounds()),
+        OpacityConvention=getattr(tetracast.vtkTetraRayCastMapper, convention),
+        EarlyRayTerminationThreshold=1.0)
+    assert ok and not obs.errors
+    length = 2.0
+    if convention == "EXPONENTIAL":
+        expect = 1.0 - (1.0 - alpha) ** (length / unit)
+    else:
+        expect = 1.0 - math.exp(-alpha * length / unit)
+    centre = rgba[12:20, 12:20]
+    assert np.allclose(centre[..., 3], expect, atol=1e-5)
+    # Premultiplied colour: the emission colour times the accumulated opacity.
+    assert np.allclose(centre[..., 0], expect * 1.0, atol=1e-5)
+    assert np.allclose(centre[..., 1], expect * 0.5, atol=1e-5)
+    assert mapper.GetNumberOfLostRays() == 0
+
+
+def test_statistics_and_no_lost_rays_on_axis_aligned_kuhn_grid():
+    grid = testing.kuhn_grid(8, field=lambda x, y, z: x + y + z)
+    prop = scene.make_property((0, 3), "ramp", bounds=grid.GetBounds())
+    cam = front_camera(grid.GetBounds())
+    cam.SetParallelScale(0.5)  # pixel centres on grid lines: rays through vertices and edges
+    ok, rgba, mapper, obs = render(grid, prop, cam, size=(17, 17))
+    assert ok and not obs.errors
+    assert mapper.GetNumberOfRays() == 17 * 17
+    assert mapper.GetNumberOfRaysHit() > 0
+    assert mapper.GetNumberOfLostRays() == 0
+    assert mapper.GetNumberOfCellSteps() >= mapper.GetNumberOfRaysHit()
+    assert mapper.GetNumberOfEntries() >= mapper.GetNumberOfRaysHit()
+    assert mapper.GetNumberOfTetrahedra() == 6 * 8 ** 3
+    assert mapper.GetPreprocessedMemory() > 0
+    assert np.isfinite(rgba).all() and rgba[..., 3].max() <= 1.0
+
+
+def test_integration_modes_agree_on_smooth_transfer_function():
+    grid = testing.kuhn_grid(6, field=lambda x, y, z: np.sin(3 * x) + np.cos(2 * y) + z)
+    rng = grid.GetPointData().GetScalars().GetRange()
+    prop = scene.make_property(rng, "ramp", bounds=grid.GetBounds())
+    cam = scene.make_camera(grid.GetBounds(), 30, 20)
+    images = {}
+    for mode in ("TRAPEZOID", "STIFF_AWARE", "REFERENCE"):
+        ok, rgba, mapper, _ = render(grid, prop, cam, size=(48, 48), EarlyRayTerminationThreshold=1.0,
+                                     IntegrationMode=getattr(tetracast.vtkTetraRayCastMapper, mode))
+        assert ok
+        images[mode] = scene.rgba_to_rgb(rgba)
+    ref = images["REFERENCE"]
+    rmse = lambda a: math.sqrt(((a - ref) ** 2).mean())
+    assert rmse(images["STIFF_AWARE"]) < 1.0 / 255
+    assert rmse(images["TRAPEZOID"]) < 4.0 / 255
+
+
+def test_stiff_aware_handles_a_spike_the_trapezoid_misses():
+    grid = testing.kuhn_grid(3, field=lambda x, y, z: 10.0 * z)
+    prop = scene.make_property((0, 10), "spike", unit_distance=0.05)
+    cam = scene.make_camera(grid.GetBounds(), 10, 60)
+    out = {}
+    for mode in ("TRAPEZOID", "STIFF_AWARE", "REFERENCE"):
+        ok, rgba, _, _ = render(grid, prop, cam, size=(32, 32), EarlyRayTerminationThreshold=1.0,
+                                IntegrationMode=getattr(tetracast.vtkTetraRayCastMapper, mode))
+        assert ok
+        out[mode] = rgba[..., 3]
+    err_stiff = np.abs(out["STIFF_AWARE"] - out["REFERENCE"]).max()
+    err_trap = np.abs(out["TRAPEZOID"] - out["REFERENCE"]).max()
+    assert err_stiff < 0.01
+    assert err_trap > 10 * err_stiff
+
+
+def test_maximum_intensity_is_exact_on_linear_cells():
+    grid = testing.kuhn_grid(4, field=lambda x, y, z: 2.0 * z + x)
+    pwf = vtkPiecewiseFunction()
+    pwf.AddPoint(0.0, 0.0)
+    pwf.AddPoint(3.0, 1.0)
+    ctf = vtkColorTransferFunction()
+    ctf.AddRGBPoint(0.0, 0.0, 0.0, 0.0)
+    ctf.AddRGBPoint(3.0, 1.0, 1.0, 1.0)
+    prop = vtkVolumeProperty()
+    prop.SetColor(ctf)
+    prop.SetScalarOpacity(pwf)
+    cam = front_camera(grid.GetBounds())  # looking down z: the max is at z = 1
+    ok, rgba, _, obs = render(grid, prop, cam, size=(16, 16), BlendMode=1)
+    assert ok and not obs.errors
+    # pixel centres -> x; the maximum along each ray is 2 + x, mapped linearly to [0, 1].
+    b = grid.GetBounds()
+    scale = cam.GetParallelScale()
+    for i in (4, 8, 12):
+        x = 0.5 + (2 * (i + 0.5) / 16 - 1) * scale
+        assert rgba[8, i, 0] == pytest.approx((2.0 + x) / 3.0 * (2.0 + x) / 3.0, abs=1e-3)
+
+
+def test_non_tetrahedral_cells_are_tetrahedralized_with_a_warning():
+    from vtkmodules.vtkImagingCore import vtkRTAnalyticSource
+    from vtkmodules.vtkFiltersCore import vtkThreshold
+
+    src = vtkRTAnalyticSource()
+    src.SetWholeExtent(0, 7, 0, 7, 0, 7)
+    thr = vtkThreshold()  # hexahedra as an unstructured grid
+    thr.SetInputConnection(src.GetOutputPort())
+    thr.SetLowerThreshold(-1e9)
+    thr.Update()
+    grid = thr.GetOutput()
+    prop = scene.make_property(grid.GetPointData().GetScalars().GetRange(), "ramp",
+                               bounds=grid.GetBounds())
+    ok, rgba, mapper, obs = render(grid, prop, scene.make_camera(grid.GetBounds()))
+    assert ok
+    assert any("tetrahedraliz" in w for w in obs.warnings)
+    assert mapper.GetNumberOfTetrahedra() >= 5 * grid.GetNumberOfCells()
+    assert rgba[..., 3].max() > 0
+
+
+def test_cache_is_reused_and_rebuilt_on_change():
+    grid = testing.kuhn_grid(6, field=lambda x, y, z: x)
+    prop = scene.make_property((0, 1), "ramp", bounds=grid.GetBounds())
+    cam = scene.make_camera(grid.GetBounds())
+    mapper = tetracast.vtkTetraRayCastMapper()
+    mapper.SetInputData(grid)
+    vol = scene.make_volume(mapper, prop)
+    out = vtkImageData()
+    assert mapper.RenderToImage(cam, vol, 16, 16, out)
+    first = mapper.GetPreprocessingTime()
+    assert first > 0
+    mem_plain = mapper.GetPreprocessedMemory()
+    prop.ShadeOn()  # gradients needed now: more memory
+    assert mapper.RenderToImage(cam, vol, 16, 16, out)
+    assert mapper.GetPreprocessedMemory() > mem_plain
+    prop.ShadeOff()  # and freed again
+    assert mapper.RenderToImage(cam, vol, 16, 16, out)
+    assert mapper.GetPreprocessedMemory() == mem_plain
+
+
+@pytest.mark.parametrize("case", ["empty", "no_scalars", "multicomponent", "cell_scalars",
+                                  "bad_size"])
+def test_bad_input_gives_a_clear_error_not_a_crash(case):
+    grid = testing.kuhn_grid(2, field=lambda x, y, z: x)
+    size = (8, 8)
+    if case == "empty":
+        grid = vtkUnstructuredGrid()
+    elif case == "no_scalars":
+        grid.GetPointData().RemoveArray("scalars")
+    elif case == "multicomponent":
+        arr = numpy_support.numpy_to_vtk(np.ones((grid.GetNumberOfPoints(), 3)), deep=1)
+        arr.SetName("v")
+        grid.GetPointData().SetScalars(arr)
+    elif case == "cell_scalars":
+        grid.GetPointData().RemoveArray("scalars")
+        arr = numpy_support.numpy_to_vtk(np.ones(grid.GetNumberOfCells()), deep=1)
+        arr.SetName("c")
+        grid.GetCellData().SetScalars(arr)
+    else:
+        size = (0, 8)
+    prop = constant_property(0.5)
+    ok, _, _, obs = render(grid, prop, scene.make_camera((0, 1, 0, 1, 0, 1)), size=size)
+    assert not ok
+    assert obs.errors and len(obs.errors[0]) > 10
+
+
+def test_nan_scalars_are_transparent_and_finite():
+    grid = testing.kuhn_grid(4, field=lambda x, y, z: np.where(x < 0.5, np.nan, 5.0))
+    ok, rgba, mapper, _ = render(grid, constant_property(0.5), front_camera(grid.GetBounds()))
+    assert ok
+    assert np.isfinite(rgba).all()
+    assert mapper.GetNumberOfLostRays() == 0

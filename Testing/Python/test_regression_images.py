@@ -1,0 +1,81 @@
+"""Regression images: TetraCast scenes rendered in a real vtkRenderWindow (under Xvfb),
+compared with committed baselines (Testing/Data/Baseline) at an explicit tolerance. On failure
+the actual and difference images are written to $TETRACAST_TEST_OUTPUT."""
+
+import os
+
+import pytest
+
+import tetracast
+from tetracast import data, scene, testing
+
+BASELINES = os.path.join(os.environ.get("TETRACAST_SOURCE_DIR", ""), "Testing", "Data",
+                         "Baseline")
+TOLERANCE = 2.0  # RMSE in 8-bit levels
+
+
+def baseline(name):
+    return os.path.join(BASELINES, name + ".png")
+
+
+@pytest.fixture(scope="module")
+def combustion():
+    return data.load("combustion")
+
+
+@pytest.fixture(scope="module")
+def head_reduced():
+    img = data.load("headsq")
+    red = tetracast.vtkAdaptiveTetrahedralReduction()
+    red.SetInputData(img)
+    red.SetTargetNumberOfTetrahedra(60000)
+    red.Update()
+    return img, red.GetOutput()
+
+
+def test_combustion_chamber_composite(combustion):
+    rng = combustion.GetPointData().GetScalars().GetRange()
+    prop = scene.make_property(rng, "ramp", bounds=combustion.GetBounds())
+    mapper = tetracast.vtkTetraRayCastMapper()
+    mapper.SetInputData(combustion)
+    cam = scene.make_camera(combustion.GetBounds(), azimuth=-60, elevation=30, zoom=1.1)
+    rgb, _ = scene.render_window(mapper, prop, cam, (300, 300))
+    assert mapper.GetNumberOfLostRays() == 0
+    assert rgb.max() > 0.2  # something is drawn
+    testing.assert_image_matches(rgb, baseline("combustion_composite"), TOLERANCE)
+
+
+def test_reduced_ct_head_composite(head_reduced):
+    img, grid = head_reduced
+    prop = scene.make_property(img.GetScalarRange(), "ct", bounds=grid.GetBounds())
+    mapper = tetracast.vtkTetraRayCastMapper()
+    mapper.SetInputData(grid)
+    cam = scene.make_camera(grid.GetBounds(), azimuth=-90, elevation=10, view_up=(0, 0, -1))
+    rgb, _ = scene.render_window(mapper, prop, cam, (300, 300))
+    assert mapper.GetNumberOfLostRays() == 0
+    testing.assert_image_matches(rgb, baseline("headsq_reduced_composite"), TOLERANCE)
+
+
+def test_reduced_ct_head_maximum_intensity(head_reduced):
+    img, grid = head_reduced
+    prop = scene.make_property(img.GetScalarRange(), "gray", bounds=grid.GetBounds())
+    mapper = tetracast.vtkTetraRayCastMapper()
+    mapper.SetInputData(grid)
+    mapper.SetBlendModeToMaximumIntensity()
+    cam = scene.make_camera(grid.GetBounds(), azimuth=-90, elevation=10, view_up=(0, 0, -1))
+    rgb, _ = scene.render_window(mapper, prop, cam, (300, 300))
+    testing.assert_image_matches(rgb, baseline("headsq_reduced_mip"), TOLERANCE)
+
+
+def test_window_and_offscreen_paths_draw_the_same_image(head_reduced):
+    img, grid = head_reduced
+    prop = scene.make_property(img.GetScalarRange(), "ct", bounds=grid.GetBounds())
+    mapper = tetracast.vtkTetraRayCastMapper()
+    mapper.SetInputData(grid)
+    cam = scene.make_camera(grid.GetBounds(), azimuth=-90, elevation=10, view_up=(0, 0, -1))
+    window, _ = scene.render_window(mapper, prop, cam, (200, 160))
+    offscreen, _ = scene.render_tetracast(mapper, prop, cam, (200, 160))
+    import numpy as np
+
+    # The window path draws the same pixels, quantized to 8 bits: within one level.
+    assert np.abs(window - offscreen).max() <= 1.0 / 255

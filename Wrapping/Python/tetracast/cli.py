@@ -1,0 +1,367 @@
+"""Command line of TetraCast: ``python3 -m tetracast <command> ...``.
+
+Commands: ``demo`` (the main job on bundled real data), ``reduce``, ``render``, ``compare``,
+``info`` and ``report`` (error against run time). ``python3 -m tetracast <command> --help``
+describes each.
+"""
+
+import argparse
+import os
+import sys
+import time
+
+
+class CliError(Exception):
+    """A user error: printed as one line, exit status 2."""
+
+
+def _progress(label):
+    """A vtkCommand observer printing a progress line on the terminal."""
+    state = {"last": -1}
+
+    def observer(obj, _event):
+        p = int(obj.GetProgress() * 100)
+        if p // 10 != state["last"] // 10:
+            state["last"] = p
+            sys.stderr.write("\r%s: %3d%%" % (label, p))
+            if p >= 100:
+                sys.stderr.write("\n")
+            sys.stderr.flush()
+
+    return observer
+
+
+def _positive_int(text):
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError("%r is not an integer" % text)
+    if v <= 0:
+        raise argparse.ArgumentTypeError("must be positive, got %d" % v)
+    return v
+
+
+def _nonnegative_float(text):
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError("%r is not a number" % text)
+    if not (v >= 0.0):
+        raise argparse.ArgumentTypeError("must be >= 0, got %r" % text)
+    return v
+
+
+def _unit_float(text):
+    v = _nonnegative_float(text)
+    if v > 1.0:
+        raise argparse.ArgumentTypeError("must be in [0, 1], got %r" % text)
+    return v
+
+
+def _load(name):
+    from . import data
+
+    try:
+        return data.load(name)
+    except data.DataError as e:
+        raise CliError(str(e))
+
+
+def _reduce(image, args, quiet=False):
+    import tetracast
+
+    red = tetracast.vtkAdaptiveTetrahedralReduction()
+    red.SetInputData(image)
+    if args.tets:
+        red.SetTargetNumberOfTetrahedra(args.tets)
+    if args.error:
+        red.SetTargetRelativeError(args.error)
+    if args.max_level is not None:
+        red.SetMaximumLevel(args.max_level)
+    if args.strategy == "tetgen":
+        red.SetMeshingStrategyToTetGenDelaunay()
+    if args.fit == "sampling":
+        red.SetFitMethodToSampling()
+    if args.omit_below is not None:
+        red.OmitEmptyCellsOn()
+        red.SetKeepRange(args.omit_below, 1e300)
+    if not quiet:
+        red.AddObserver("ProgressEvent", _progress("reduce"))
+    t0 = time.perf_counter()
+    red.Update()
+    seconds = time.perf_counter() - t0
+    out = red.GetOutput()
+    if out.GetNumberOfCells() == 0:
+        raise CliError("the reduction produced no tetrahedra (see the error above)")
+    return red, out, seconds
+
+
+def _add_reduce_options(p):
+    p.add_argument("--tets", type=_positive_int, default=None,
+                   help="target number of tetrahedra")
+    p.add_argument("--error", type=_unit_float, default=None,
+                   help="target RMS error relative to the data range")
+    p.add_argument("--max-level", type=int, default=None, help="maximum bisection level")
+    p.add_argument("--strategy", choices=["bisection", "tetgen"], default="bisection")
+    p.add_argument("--fit", choices=["l2", "sampling"], default="l2")
+    p.add_argument("--omit-below", type=float, default=None,
+                   help="leave out cells whose data is below this value everywhere")
+
+
+def _add_render_options(p):
+    p.add_argument("--size", type=_positive_int, nargs=2, default=[500, 500],
+                   metavar=("W", "H"))
+    p.add_argument("--mode", choices=["composite", "mip", "iso"], default="composite")
+    p.add_argument("--iso", type=float, nargs="+", default=None,
+                   help="iso-values for --mode iso (default: middle of the range)")
+    p.add_argument("--integration", choices=["trapezoid", "stiff", "reference"],
+                   default="stiff")
+    p.add_argument("--ert", type=_unit_float, default=0.99,
+                   help="early ray termination threshold (1 disables)")
+    p.add_argument("--preset", choices=["ramp", "ct", "spike", "gray"], default=None,
+                   help="transfer function (default: ct for headsq, else ramp)")
+    p.add_argument("--shade", action="store_true", help="shade direct volume rendering")
+    p.add_argument("--flat", action="store_true", help="flat per-cell gradients")
+    p.add_argument("--azimuth", type=float, default=None, help="camera azimuth (degrees)")
+    p.add_argument("--elevation", type=float, default=None, help="camera elevation (degrees)")
+
+
+def _make_mapper(grid, args):
+    import tetracast
+
+    mapper = tetracast.vtkTetraRayCastMapper()
+    mapper.SetInputData(grid)
+    mapper.SetEarlyRayTerminationThreshold(args.ert)
+    {"trapezoid": mapper.SetIntegrationModeToTrapezoid,
+     "stiff": mapper.SetIntegrationModeToStiffAware,
+     "reference": mapper.SetIntegrationModeToReference}[args.integration]()
+    if args.mode == "mip":
+        mapper.SetBlendModeToMaximumIntensity()
+    elif args.mode == "iso":
+        mapper.SetBlendModeToIsoSurface()
+    mapper.SetSmoothGradients(not args.flat)
+    return mapper
+
+
+# Cameras that show a data set the way its users know it (headsq: face to the front).
+_VIEWS = {"headsq": {"azimuth": -90.0, "elevation": 10.0, "view_up": (0.0, 0.0, -1.0)}}
+
+
+def _render(grid, args, preset, scalar_range=None, view=None):
+    from . import scene
+
+    # The transfer function follows the original data's range when there is one: an L2 fit
+    # overshoots a little at sharp edges, which must not shift the transfer function.
+    rng = scalar_range or grid.GetPointData().GetScalars().GetRange()
+    prop = scene.make_property(rng, preset, bounds=grid.GetBounds(), shade=args.shade)
+    if args.mode == "iso":
+        values = args.iso or [0.5 * (rng[0] + rng[1])]
+        for k, v in enumerate(values):
+            prop.GetIsoSurfaceValues().SetValue(k, v)
+    mapper = _make_mapper(grid, args)
+    v = dict(_VIEWS.get(view, {}))
+    if args.azimuth is not None:
+        v["azimuth"] = args.azimuth
+    if args.elevation is not None:
+        v["elevation"] = args.elevation
+    cam = scene.make_camera(grid.GetBounds(), **v)
+    rgb, seconds = scene.render_tetracast(mapper, prop, cam, args.size)
+    return rgb, seconds, mapper
+
+
+def _write_png(rgb, path):
+    import tetracast
+    from . import scene
+
+    d = os.path.dirname(os.path.abspath(path))
+    os.makedirs(d, exist_ok=True)
+    if not tetracast.vtkTetraCastImageComparator.WriteImage(scene.numpy_to_image(rgb), path):
+        raise CliError("could not write %s" % path)
+
+
+def _write_vtu(grid, path):
+    from vtkmodules.vtkIOXML import vtkXMLUnstructuredGridWriter
+
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    w = vtkXMLUnstructuredGridWriter()
+    w.SetFileName(path)
+    w.SetInputData(grid)
+    w.SetDataModeToAppended()
+    w.SetCompressorTypeToZLib()
+    if not w.Write():
+        raise CliError("could not write %s" % path)
+
+
+def cmd_demo(args):
+    from vtkmodules.vtkCommonDataModel import vtkImageData
+
+    image = _load(args.data)
+    if not isinstance(image, vtkImageData):
+        raise CliError("demo needs a volume (image data), %r is a mesh" % args.data)
+    dims = image.GetDimensions()
+    red, grid, t_reduce = _reduce(image, args)
+    preset = args.preset or ("ct" if args.data == "headsq" else "ramp")
+    rgb, t_render, mapper = _render(grid, args, preset, image.GetScalarRange(), args.data)
+    os.makedirs(args.output, exist_ok=True)
+    png = os.path.join(args.output, "demo.png")
+    vtu = os.path.join(args.output, "demo-reduced.vtu")
+    _write_png(rgb, png)
+    _write_vtu(grid, vtu)
+    voxels = dims[0] * dims[1] * dims[2]
+    print("TetraCast demo: %s" % args.data)
+    print("  volume       %d x %d x %d = %d voxels" % (dims[0], dims[1], dims[2], voxels))
+    print("  reduced to   %d tetrahedra, %d vertices (%.2f %% of the voxels) in %.2f s"
+          % (grid.GetNumberOfCells(), grid.GetNumberOfPoints(),
+             100.0 * grid.GetNumberOfPoints() / voxels, t_reduce))
+    print("  L2 fit       RMS error %.4f, max %.4f of the range (vertex sampling: RMS %.4f)"
+          % (red.GetRelativeRMSError(), red.GetRelativeMaximumError(),
+             red.GetSamplingRelativeRMSError()))
+    print("  rendered     %d x %d %s in %.3f s (preprocessing %.3f s, %.1f MB)"
+          % (args.size[0], args.size[1], args.mode, t_render, mapper.GetPreprocessingTime(),
+             mapper.GetPreprocessedMemory() / 1e6))
+    print("  rays         %d, %d hit, %.1f cell steps per hit ray, lost %d, recovered %d"
+          % (mapper.GetNumberOfRays(), mapper.GetNumberOfRaysHit(),
+             mapper.GetNumberOfCellSteps() / max(1, mapper.GetNumberOfRaysHit()),
+             mapper.GetNumberOfLostRays(), mapper.GetNumberOfRecoveredRays()))
+    print("  wrote        %s" % png)
+    print("               %s" % vtu)
+    return 0
+
+
+def cmd_reduce(args):
+    from vtkmodules.vtkCommonDataModel import vtkImageData
+
+    image = _load(args.input)
+    if not isinstance(image, vtkImageData):
+        raise CliError("reduce needs a volume (image data), %r is a mesh" % args.input)
+    red, grid, seconds = _reduce(image, args)
+    _write_vtu(grid, args.output)
+    print("%d tetrahedra, %d vertices, relative RMS error %.5f (sampling %.5f), max %.5f, "
+          "%.2f s -> %s" % (grid.GetNumberOfCells(), grid.GetNumberOfPoints(),
+                            red.GetRelativeRMSError(), red.GetSamplingRelativeRMSError(),
+                            red.GetRelativeMaximumError(), seconds, args.output))
+    return 0
+
+
+def cmd_render(args):
+    from vtkmodules.vtkCommonDataModel import vtkImageData
+
+    grid = _load(args.input)
+    rng = None
+    if isinstance(grid, vtkImageData):
+        if not args.tets and not args.error:
+            args.tets = 200000
+        rng = grid.GetScalarRange()
+        _, grid, _ = _reduce(grid, args)
+    if grid.GetPointData().GetScalars() is None:
+        raise CliError("%r has no point scalars to render" % args.input)
+    preset = args.preset or ("ct" if args.input == "headsq" else "ramp")
+    rgb, seconds, mapper = _render(grid, args, preset, rng, args.input)
+    _write_png(rgb, args.output)
+    print("%d x %d %s of %d tetrahedra in %.3f s: %d rays, %d cell steps, lost %d -> %s"
+          % (args.size[0], args.size[1], args.mode, mapper.GetNumberOfTetrahedra(), seconds,
+             mapper.GetNumberOfRays(), mapper.GetNumberOfCellSteps(),
+             mapper.GetNumberOfLostRays(), args.output))
+    return 0
+
+
+def cmd_compare(args):
+    import tetracast
+    from vtkmodules.vtkCommonDataModel import vtkImageData
+
+    a, b = vtkImageData(), vtkImageData()
+    for path, img in ((args.a, a), (args.b, b)):
+        if not os.path.exists(path):
+            raise CliError("no such image: %s" % path)
+        if not tetracast.vtkTetraCastImageComparator.ReadImage(path, img):
+            raise CliError("cannot read image %s" % path)
+    cmp = tetracast.vtkTetraCastImageComparator()
+    if not cmp.Compare(a, b):
+        raise CliError("images cannot be compared (sizes differ?)")
+    if args.diff:
+        tetracast.vtkTetraCastImageComparator.WriteImage(cmp.GetDifferenceImage(), args.diff)
+    print("RMSE %.6f (%.2f/255), max %.4f, PSNR %.2f dB, SSIM %.5f"
+          % (cmp.GetRMSE(), 255 * cmp.GetRMSE(), cmp.GetMaximumDifference(), cmp.GetPSNR(),
+             cmp.GetSSIM()))
+    return 0
+
+
+def cmd_info(args):
+    from vtkmodules.vtkCommonDataModel import vtkImageData
+
+    ds = _load(args.input)
+    kind = "volume" if isinstance(ds, vtkImageData) else "tetrahedral mesh"
+    s = ds.GetPointData().GetScalars()
+    print("%s: %s, %d points, %d cells, bounds %s, scalars %s range %s"
+          % (args.input, kind, ds.GetNumberOfPoints(), ds.GetNumberOfCells(),
+             tuple(round(b, 4) for b in ds.GetBounds()),
+             s.GetName() if s else None, s.GetRange() if s else None))
+    return 0
+
+
+def cmd_report(args):
+    from . import report
+
+    return report.run(args)
+
+
+def build_parser():
+    parser = argparse.ArgumentParser(
+        prog="python3 -m tetracast",
+        description="TetraCast: adaptive tetrahedral reduction of volumes and implicit "
+                    "adaptive (cell-to-cell) volume ray casting.")
+    sub = parser.add_subparsers(dest="command", metavar="command")
+
+    p = sub.add_parser("demo", help="the main job: reduce a bundled CT head and render it")
+    p.add_argument("--data", default="headsq", help="bundled data name or volume file")
+    p.add_argument("--output", default="tetracast-demo", help="output folder")
+    _add_reduce_options(p)
+    _add_render_options(p)
+    p.set_defaults(func=cmd_demo, tets=None)
+
+    p = sub.add_parser("reduce", help="reduce a volume to an adaptive tetrahedral grid (.vtu)")
+    p.add_argument("input", help="bundled data name or volume file")
+    p.add_argument("output", help="output .vtu file")
+    _add_reduce_options(p)
+    p.set_defaults(func=cmd_reduce)
+
+    p = sub.add_parser("render", help="render a volume or tetrahedral mesh to PNG")
+    p.add_argument("input", help="bundled data name, volume or mesh file")
+    p.add_argument("output", help="output .png file")
+    _add_reduce_options(p)
+    _add_render_options(p)
+    p.set_defaults(func=cmd_render)
+
+    p = sub.add_parser("compare", help="image error (RMSE, PSNR, SSIM) of two images")
+    p.add_argument("a")
+    p.add_argument("b")
+    p.add_argument("--diff", help="write the difference image here")
+    p.set_defaults(func=cmd_compare)
+
+    p = sub.add_parser("info", help="describe a data set")
+    p.add_argument("input")
+    p.set_defaults(func=cmd_info)
+
+    p = sub.add_parser("report", help="error against run time, beside VTK's mappers")
+    p.add_argument("--input", default=None,
+                   help="volume (default: brainsmall; --quick: headsq)")
+    p.add_argument("--output", default="tetracast-report", help="output folder")
+    p.add_argument("--quick", action="store_true", help="small and fast (for CI)")
+    p.add_argument("--size", type=_positive_int, default=None, help="image size (square)")
+    p.set_defaults(func=cmd_report)
+    return parser
+
+
+def main(argv=None):
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 2
+    if getattr(args, "tets", None) is None and hasattr(args, "tets") and args.command == "demo":
+        args.tets = 100000
+    try:
+        return args.func(args)
+    except CliError as e:
+        sys.stderr.write("python3 -m tetracast %s: error: %s\n" % (args.command, e))
+        return 2
