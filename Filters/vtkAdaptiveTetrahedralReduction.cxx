@@ -91,6 +91,20 @@ int vtkAdaptiveTetrahedralReduction::RequestData(vtkInformation*,
 
   int association = vtkDataObject::FIELD_ASSOCIATION_POINTS;
   vtkDataArray* scalars = this->GetInputArrayToProcess(0, inputVector, association);
+  if (!scalars)
+  {
+    // An unset or empty array name (e.g. a ParaView proxy created before its input had
+    // data) means the active point scalars.
+    vtkInformation* request = this->GetInputArrayInformation(0);
+    const char* name = request && request->Has(vtkDataObject::FIELD_NAME())
+      ? request->Get(vtkDataObject::FIELD_NAME())
+      : nullptr;
+    if (!name || !*name)
+    {
+      scalars = input->GetPointData()->GetScalars();
+      association = vtkDataObject::FIELD_ASSOCIATION_POINTS;
+    }
+  }
   if (input->GetNumberOfPoints() == 0)
   {
     vtkErrorMacro("The input image is empty.");
@@ -144,6 +158,7 @@ int vtkAdaptiveTetrahedralReduction::RequestData(vtkInformation*,
   options.Strategy = this->MeshingStrategy == TETGEN_DELAUNAY
     ? tetracast::MeshStrategy::TetGenDelaunay
     : tetracast::MeshStrategy::Bisection;
+  options.FitDrivenRefinement = this->FitDrivenRefinement;
   options.OmitEmptyCells = this->OmitEmptyCells;
   options.KeepRange[0] = this->KeepRange[0];
   options.KeepRange[1] = this->KeepRange[1];
@@ -260,6 +275,7 @@ void vtkAdaptiveTetrahedralReduction::PrintSelf(ostream& os, vtkIndent indent)
      << "\n";
   os << indent << "MeshingStrategy: "
      << (this->MeshingStrategy == TETGEN_DELAUNAY ? "TetGenDelaunay" : "Bisection") << "\n";
+  os << indent << "FitDrivenRefinement: " << (this->FitDrivenRefinement ? "On" : "Off") << "\n";
   os << indent << "OmitEmptyCells: " << this->OmitEmptyCells << "\n";
   os << indent << "KeepRange: " << this->KeepRange[0] << ", " << this->KeepRange[1] << "\n";
   os << indent << "RelativeRMSError: " << this->RelativeRMSError << "\n";

@@ -109,6 +109,17 @@ public:
 
   ///@{
   /**
+   * Refine by the error of the continuous L2 fit (rounds of fit, refine the worst cells, refit)
+   * after a start by the local best-fit error. Off: the local best-fit error only (somewhat
+   * faster, larger error, much larger on sharp data at high counts). Default on.
+   */
+  vtkSetMacro(FitDrivenRefinement, bool);
+  vtkGetMacro(FitDrivenRefinement, bool);
+  vtkBooleanMacro(FitDrivenRefinement, bool);
+  ///@}
+
+  ///@{
+  /**
    * Leave out cells where the data is empty: all voxels they cover and all their vertex values
    * lie outside KeepRange. Default off.
    */
@@ -152,6 +163,7 @@ protected:
   int MaximumLevel = 30;
   int FitMethod = LEAST_SQUARES;
   int MeshingStrategy = BISECTION;
+  bool FitDrivenRefinement = true;
   bool OmitEmptyCells = false;
   double KeepRange[2] = { 1.0, VTK_DOUBLE_MAX };
 

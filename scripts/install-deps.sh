@@ -59,6 +59,9 @@ mirror() {
   for e in "$src"/* ; do
     [ -e "$e" ] || [ -L "$e" ] || continue
     name="${e##*/}"
+    # The prefix's Python packages stay exactly python3-paraview's: mixing in the system's
+    # VTK 9.1 modules (same names, other suffix) would load them into ParaView.
+    [ "$name" = python3 ] && [ -d "$dst/$name" ] && continue
     if [ ! -e "$dst/$name" ] && [ ! -L "$dst/$name" ]; then
       ln -s "$e" "$dst/$name"
     elif [ "$depth" -gt 0 ] && [ -d "$dst/$name" ] && [ ! -L "$dst/$name" ] && [ -d "$e" ] \
@@ -69,7 +72,7 @@ mirror() {
 }
 
 pv_version=$(dpkg-query -W -f='${Version}' paraview)
-stamp="$PV_PREFIX/.tetracast-python3-paraview-$pv_version"
+stamp="$PV_PREFIX/.tetracast-python3-paraview-$pv_version-2"
 if [ -f "$stamp" ]; then
   say "private ParaView Python prefix ready: $PV_PREFIX"
 else

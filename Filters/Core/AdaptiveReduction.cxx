@@ -515,8 +515,10 @@ bool ReduceVolume(const VolumeGrid& grid,
           stop = BisectionMesh::Stop::Error;
           break;
         }
-        // Grow by about the missing factor (SSE falls roughly like 1/N on the benchmark data).
-        const double want = std::min(FitDrivenGrowth, std::max(1.05, sse / thetaSSE));
+        // Grow by about the missing factor: SSE falls like N^-1 (noisy data) to N^-4/3 (smooth
+        // data), so N^(3/4) of the SSE ratio rarely overshoots.
+        const double want =
+          std::min(FitDrivenGrowth, std::max(1.02, std::pow(sse / thetaSSE, 0.75)));
         next = static_cast<std::int64_t>(want * static_cast<double>(nt));
       }
       if (finalMaxTets > 0)
@@ -546,14 +548,12 @@ bool ReduceVolume(const VolumeGrid& grid,
         stop = s;
         break;
       }
-      fitCurrent = false;
-      if (s == BisectionMesh::Stop::Exhausted && mesh.NumberOfCells() == nt)
-      {
-        stop = s;
-        fitCurrent = true; // nothing changed since the fit above
-        break;
-      }
+      fitCurrent = false; // the exported mesh was freed; the final pass refits (warm)
       stop = s;
+      if (s == BisectionMesh::Stop::Exhausted)
+      {
+        break; // every cell is at the level limit or fits exactly
+      }
     }
     if (fitCurrent)
     {
@@ -737,8 +737,9 @@ bool ReduceVolume(const VolumeGrid& grid,
     for (std::int64_t t = 0; t < nt; ++t)
     {
       const bool hasVox = leaves.End[t] > leaves.Begin[t];
-      const double vmin = hasVox ? fmin + leaves.FLo[t] * range : std::numeric_limits<double>::max();
-      const double vmax = hasVox ? fmin + leaves.FHi[t] * range : -std::numeric_limits<double>::max();
+      const double big = std::numeric_limits<double>::max();
+      const double vmin = hasVox ? fmin + leaves.FLo[t] * range : big;
+      const double vmax = hasVox ? fmin + leaves.FHi[t] * range : -big;
       double umin = vmin, umax = vmax;
       for (int i = 0; i < 4; ++i)
       {

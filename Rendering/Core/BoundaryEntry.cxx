@@ -142,8 +142,11 @@ void BoundaryBVH::Build(std::vector<BoundaryTriangle>&& triangles, double diagon
       continue;
     }
     const std::int32_t mid = task.Begin + count / 2;
-    std::nth_element(items.begin() + task.Begin, items.begin() + mid, items.begin() + task.End,
-      [axis](const BuildItem& a, const BuildItem& b) {
+    std::nth_element(items.begin() + task.Begin,
+      items.begin() + mid,
+      items.begin() + task.End,
+      [axis](const BuildItem& a, const BuildItem& b)
+      {
         return a.Centroid[axis] < b.Centroid[axis] ||
           (a.Centroid[axis] == b.Centroid[axis] && a.Index < b.Index);
       });
@@ -165,8 +168,14 @@ std::size_t BoundaryBVH::GetMemoryBytes() const
   return this->Nodes.size() * sizeof(Node) + this->Triangles.size() * sizeof(BoundaryTriangle);
 }
 
-std::int32_t BoundaryBVH::Next(const BoundaryRay& ray, double tMin, double tMax,
-  const std::int32_t* exclude, int nExclude, bool allowExit, const double* planes, double& tHit,
+std::int32_t BoundaryBVH::Next(const BoundaryRay& ray,
+  double tMin,
+  double tMax,
+  const std::int32_t* exclude,
+  int nExclude,
+  bool allowExit,
+  const double* planes,
+  double& tHit,
   bool& entering) const
 {
   if (this->Nodes.empty() || !(tMax >= tMin))

@@ -55,8 +55,15 @@ public:
   /// exclude[0..nExclude): entering faces only (outward normal against the ray), or any face
   /// crossed transversally when @a allowExit. @a planes is PreparedMesh::Impl::Planes.
   /// Returns the triangle index or -1; @a t and @a entering describe the hit.
-  std::int32_t Next(const BoundaryRay& ray, double tMin, double tMax, const std::int32_t* exclude,
-    int nExclude, bool allowExit, const double* planes, double& t, bool& entering) const;
+  std::int32_t Next(const BoundaryRay& ray,
+    double tMin,
+    double tMax,
+    const std::int32_t* exclude,
+    int nExclude,
+    bool allowExit,
+    const double* planes,
+    double& t,
+    bool& entering) const;
 
   std::int64_t GetNumberOfTriangles() const
   {

@@ -11,8 +11,14 @@ namespace
 
 /// Value of a piecewise-linear function of @a comps components at @a s, as the limit from the
 /// left (side < 0) or the right (side > 0), so duplicated nodes (steps) keep both values.
-void EvalSide(const std::vector<double>& xs, const float* ys, int comps, bool clamp, double s,
-  int side, const double* empty, double* out)
+void EvalSide(const std::vector<double>& xs,
+  const float* ys,
+  int comps,
+  bool clamp,
+  double s,
+  int side,
+  const double* empty,
+  double* out)
 {
   const std::size_t n = xs.size();
   if (n == 0)
@@ -61,7 +67,10 @@ void EvalSide(const std::vector<double>& xs, const float* ys, int comps, bool cl
   }
 }
 
-bool CheckNodes(const std::vector<double>& xs, std::size_t nvalues, int comps, const char* what,
+bool CheckNodes(const std::vector<double>& xs,
+  std::size_t nvalues,
+  int comps,
+  const char* what,
   std::string& error)
 {
   if (nvalues != xs.size() * comps)
@@ -134,7 +143,8 @@ bool PreparedTF::Prepare(const TransferFunction& tf, std::string& error)
   // No colour function means white, i.e. VTK's gray ramp left to the VTK layer.
   static const double white[3] = { 1.0, 1.0, 1.0 };
   static const double zero[1] = { 0.0 };
-  auto sample = [&](double s, int side, double& a, double c[3]) {
+  auto sample = [&](double s, int side, double& a, double c[3])
+  {
     EvalSide(tf.OpacityX, tf.OpacityY.data(), 1, tf.ClampOpacity, s, side, zero, &a);
     EvalSide(tf.ColorX, tf.ColorRGB.data(), 3, tf.ClampColor, s, side, white, c);
     a = std::min(1.0, std::max(0.0, a));
@@ -158,9 +168,9 @@ bool PreparedTF::Prepare(const TransferFunction& tf, std::string& error)
       a0 = std::min(1.0, std::max(0.0, a0));
       for (int c = 0; c < 3; ++c)
       {
-        c0[c] = nc == 0 ? 1.0
-                        : (tf.ClampColor ? static_cast<double>(tf.ColorRGB[3 * (first ? 0 : nc - 1) + c])
-                                         : 0.0);
+        c0[c] = nc == 0
+          ? 1.0
+          : (tf.ClampColor ? static_cast<double>(tf.ColorRGB[3 * (first ? 0 : nc - 1) + c]) : 0.0);
         c0[c] = std::min(1.0, std::max(0.0, c0[c]));
       }
       const double s = first ? this->X[0] : this->X[n - 1];

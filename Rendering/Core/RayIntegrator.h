@@ -51,7 +51,7 @@ struct PreparedTF
   struct Interval
   {
     double X0, InvDX;
-    double A0, DA;    ///< alpha(s) = A0 + DA * (s - X0) * InvDX
+    double A0, DA; ///< alpha(s) = A0 + DA * (s - X0) * InvDX
     double C0[3], DC[3];
   };
   std::vector<double> X;
@@ -121,25 +121,57 @@ struct PreparedTF
     return r * this->InvUnit;
   }
 
-  /**
-   * E = int_0^1 exp(-T(u)) du for a sub-piece of length @a len on which alpha is linear from
-   * @a aa to @a ab, total optical depth @a T. Where the extinction varies, the emission is
-   * weighted towards the denser end; two-point Gauss-Legendre on the exact partial depths is
-   * accurate to about T^4 / 4000 for the bounded sub-piece depths used here. Nearly constant
-   * extinction and very deep sub-pieces (where emission sits at the front) use ConstantE().
-   */
-  double EmissionE(double aa, double ab, double len, double T) const
+  /// Mean extinction from the end extinctions @a ta, tb (per unit length) of a piece with
+  /// alpha linear from @a aa to @a ab: the trapezoid value minus the exact convexity correction
+  /// sum x^2k / (2k+1), x = (beta1 - beta0) / (beta1 + beta0), for the exponential convention;
+  /// no logarithm beyond those of the end values. Far from constant it uses MeanTau().
+  double MeanTauFromEnds(double aa, double ab, double ta, double tb) const
   {
-    const double da = ab - aa;
-    if (std::fabs(da) <= 1e-6 * (aa + ab) || T > 4.0)
+    if (!this->Exponential)
+    {
+      return 0.5 * (ta + tb);
+    }
+    const double ba = 1.0 - std::min(aa, MaxAlpha), bb = 1.0 - std::min(ab, MaxAlpha);
+    const double x = (bb - ba) / (bb + ba);
+    if (std::fabs(x) >= 0.05)
+    {
+      return this->MeanTau(aa, ab);
+    }
+    const double x2 = x * x;
+    const double corr = x2 * (1.0 / 3.0 + x2 * (1.0 / 5.0 + x2 * (1.0 / 7.0 + x2 * (1.0 / 9.0))));
+    return std::max(0.0, 0.5 * (ta + tb) - corr * this->InvUnit);
+  }
+
+  /**
+   * E = int_0^1 exp(-T(u)) du for a (sub-)piece of length @a len with end extinctions @a ta,
+   * @a tb and exact mean @a tm (T = len tm). Where the extinction varies, emission is weighted
+   * towards the denser end: the extinction profile is taken as the quadratic with these end
+   * values and this mean (exact for the linear convention), and E follows from two-point
+   * Gauss-Legendre, accurate to about T^4 / 4000 for the bounded sub-piece depths used here.
+   * When that weighting cannot matter (@a dc: largest colour change across the piece) or the
+   * piece is very deep (emission at its front), the constant-extinction value is used.
+   */
+  double EmissionE(double aa, double ab, double ta, double tb, double tm, double len, double dc)
+    const
+  {
+    const double T = len * tm;
+    if (T * dc < 2e-4 || T > 4.0 || std::fabs(tb - ta) <= 1e-6 * (ta + tb))
     {
       return ConstantE(T);
     }
     constexpr double g0 = 0.21132486540518711775, g1 = 0.78867513459481288225;
-    const double a0 = aa + da * g0, a1 = aa + da * g1;
-    const double T0 = len * g0 * this->MeanTau(aa, a0);
-    const double T1 = len * g1 * this->MeanTau(aa, a1);
-    return 0.5 * (std::exp(-T0) + std::exp(-T1));
+    if (this->Exponential && std::fabs(ab - aa) > 0.05 * (2.0 - aa - ab))
+    {
+      // Strongly varying -ln(1 - alpha) (a spike): exact partial depths at the Gauss nodes.
+      const double da = ab - aa;
+      const double T0 = len * g0 * this->MeanTau(aa, aa + da * g0);
+      const double T1 = len * g1 * this->MeanTau(aa, aa + da * g1);
+      return 0.5 * (std::exp(-T0) + std::exp(-T1));
+    }
+    const double k = 6.0 * (tm - 0.5 * (ta + tb));
+    auto depth = [&](double u)
+    { return len * u * (ta + 0.5 * (tb - ta) * u + k * (0.5 * u - u * u / 3.0)); };
+    return 0.5 * (std::exp(-depth(g0)) + std::exp(-depth(g1)));
   }
 };
 
@@ -198,8 +230,9 @@ struct RayShader
     const int nl = this->NumLights > 0 ? this->NumLights : 1;
     for (int l = 0; l < nl; ++l)
     {
-      double h[3] = { ld[3 * l] + this->View[0], ld[3 * l + 1] + this->View[1],
-        ld[3 * l + 2] + this->View[2] };
+      double h[3] = {
+        ld[3 * l] + this->View[0], ld[3 * l + 1] + this->View[1], ld[3 * l + 2] + this->View[2]
+      };
       const double len = std::sqrt(h[0] * h[0] + h[1] * h[1] + h[2] * h[2]);
       for (int k = 0; k < 3; ++k)
       {
@@ -240,8 +273,8 @@ struct RayShader
     for (int l = 0; l < nl; ++l)
     {
       const double nl_ = n[0] * ld[3 * l] + n[1] * ld[3 * l + 1] + n[2] * ld[3 * l + 2];
-      const double nh = n[0] * this->Half[3 * l] + n[1] * this->Half[3 * l + 1] +
-        n[2] * this->Half[3 * l + 2];
+      const double nh =
+        n[0] * this->Half[3 * l] + n[1] * this->Half[3 * l + 1] + n[2] * this->Half[3 * l + 2];
       const double dterm = nl_ > 0.0 ? nl_ : 0.0;
       const double sterm = (nh > 0.0 && nl_ > 0.0) ? std::pow(nh, this->Power) : 0.0;
       for (int k = 0; k < 3; ++k)

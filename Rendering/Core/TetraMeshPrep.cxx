@@ -58,7 +58,11 @@ inline double Dot(const double a[3], const double b[3])
 /// per-tet origin that keeps the solve well conditioned), returning a in the local frame and the
 /// gradient. Returns false for a numerically flat tetrahedron (@a flat set) or a non-finite
 /// result.
-bool SolveLinear(const double* p[4], const double f[4], double& a, double g[3], double& volume6,
+bool SolveLinear(const double* p[4],
+  const double f[4],
+  double& a,
+  double g[3],
+  double& volume6,
   bool& flat)
 {
   double e[3][3];
@@ -93,7 +97,9 @@ bool SolveLinear(const double* p[4], const double f[4], double& a, double g[3], 
   return std::isfinite(a) && std::isfinite(g[0]) && std::isfinite(g[1]) && std::isfinite(g[2]);
 }
 
-void RunFor(const ParallelFor& pf, std::int64_t n, std::int64_t grain,
+void RunFor(const ParallelFor& pf,
+  std::int64_t n,
+  std::int64_t grain,
   const std::function<void(std::int64_t, std::int64_t)>& body)
 {
   if (pf)
@@ -163,12 +169,14 @@ std::size_t PreparedMesh::GetMemoryBytes() const
   const Impl& m = *this->Internal;
   return m.Planes.capacity() * sizeof(double) + m.Coeffs.capacity() * sizeof(double) +
     m.Range.capacity() * sizeof(double) + m.Neighbors.capacity() * sizeof(std::int32_t) +
-    m.Flags.capacity() + m.GradientCoeffs.capacity() * sizeof(float) +
-    m.Boundary.GetMemoryBytes();
+    m.Flags.capacity() + m.GradientCoeffs.capacity() * sizeof(float) + m.Boundary.GetMemoryBytes();
 }
 
-bool PreparedMesh::Build(const TetMeshInput& mesh, bool needGradients, bool smoothGradients,
-  std::string& error, const ParallelFor& parallelFor)
+bool PreparedMesh::Build(const TetMeshInput& mesh,
+  bool needGradients,
+  bool smoothGradients,
+  std::string& error,
+  const ParallelFor& parallelFor)
 {
   this->Internal.reset(new Impl);
   Impl& m = *this->Internal;
@@ -244,53 +252,57 @@ bool PreparedMesh::Build(const TetMeshInput& mesh, bool needGradients, bool smoo
   m.Range.assign(2 * nt, 0.0);
   m.Flags.assign(nt, 0);
   std::vector<double> volume(nt, 0.0);
-  RunFor(parallelFor, nt, 4096, [&](std::int64_t begin, std::int64_t end) {
-    for (std::int64_t t = begin; t < end; ++t)
+  RunFor(parallelFor,
+    nt,
+    4096,
+    [&](std::int64_t begin, std::int64_t end)
     {
-      const double* p[4];
-      double f[4];
-      bool finite = true;
-      for (int v = 0; v < 4; ++v)
+      for (std::int64_t t = begin; t < end; ++t)
       {
-        const std::int64_t id = mesh.Tets[4 * t + v];
-        p[v] = lp.data() + 3 * id;
-        f[v] = mesh.Scalars[id];
-        finite = finite && std::isfinite(f[v]);
-      }
-      double a = 0.0, g[3] = { 0.0, 0.0, 0.0 }, v6 = 0.0;
-      bool flat = false;
-      const bool solved = SolveLinear(p, f, a, g, v6, flat);
-      volume[t] = std::fabs(v6) / 6.0;
-      // Degeneracy is geometric only: cells without data must still be walked normally.
-      std::uint8_t flags = flat ? TetDegenerate : 0;
-      if (!finite || (!solved && !flat))
-      {
-        flags |= TetNoData;
-      }
-      else
-      {
-        const double fmin = std::min(std::min(f[0], f[1]), std::min(f[2], f[3]));
-        const double fmax = std::max(std::max(f[0], f[1]), std::max(f[2], f[3]));
-        m.Range[2 * t] = fmin;
-        m.Range[2 * t + 1] = fmax;
-        if (!solved)
+        const double* p[4];
+        double f[4];
+        bool finite = true;
+        for (int v = 0; v < 4; ++v)
         {
-          // A flat cell has no well-defined gradient; its mean value stands for it.
-          a = 0.25 * (f[0] + f[1] + f[2] + f[3]);
-          g[0] = g[1] = g[2] = 0.0;
-          if (!std::isfinite(a))
-          {
-            a = 0.5 * fmin + 0.5 * fmax;
-          }
+          const std::int64_t id = mesh.Tets[4 * t + v];
+          p[v] = lp.data() + 3 * id;
+          f[v] = mesh.Scalars[id];
+          finite = finite && std::isfinite(f[v]);
         }
-        m.Coeffs[4 * t] = a;
-        m.Coeffs[4 * t + 1] = g[0];
-        m.Coeffs[4 * t + 2] = g[1];
-        m.Coeffs[4 * t + 3] = g[2];
+        double a = 0.0, g[3] = { 0.0, 0.0, 0.0 }, v6 = 0.0;
+        bool flat = false;
+        const bool solved = SolveLinear(p, f, a, g, v6, flat);
+        volume[t] = std::fabs(v6) / 6.0;
+        // Degeneracy is geometric only: cells without data must still be walked normally.
+        std::uint8_t flags = flat ? TetDegenerate : 0;
+        if (!finite || (!solved && !flat))
+        {
+          flags |= TetNoData;
+        }
+        else
+        {
+          const double fmin = std::min(std::min(f[0], f[1]), std::min(f[2], f[3]));
+          const double fmax = std::max(std::max(f[0], f[1]), std::max(f[2], f[3]));
+          m.Range[2 * t] = fmin;
+          m.Range[2 * t + 1] = fmax;
+          if (!solved)
+          {
+            // A flat cell has no well-defined gradient; its mean value stands for it.
+            a = 0.25 * (f[0] + f[1] + f[2] + f[3]);
+            g[0] = g[1] = g[2] = 0.0;
+            if (!std::isfinite(a))
+            {
+              a = 0.5 * fmin + 0.5 * fmax;
+            }
+          }
+          m.Coeffs[4 * t] = a;
+          m.Coeffs[4 * t + 1] = g[0];
+          m.Coeffs[4 * t + 2] = g[1];
+          m.Coeffs[4 * t + 3] = g[2];
+        }
+        m.Flags[t] = flags;
       }
-      m.Flags[t] = flags;
-    }
-  });
+    });
 
   double srange[2] = { std::numeric_limits<double>::infinity(),
     -std::numeric_limits<double>::infinity() };
@@ -322,35 +334,40 @@ bool PreparedMesh::Build(const TetMeshInput& mesh, bool needGradients, bool smoo
 
   // Face matching by sorting the sorted vertex triples (a deterministic stand-in for hashing).
   std::vector<FaceRecord> faces(4 * nt);
-  RunFor(parallelFor, nt, 4096, [&](std::int64_t begin, std::int64_t end) {
-    for (std::int64_t t = begin; t < end; ++t)
+  RunFor(parallelFor,
+    nt,
+    4096,
+    [&](std::int64_t begin, std::int64_t end)
     {
-      const std::int64_t* c = mesh.Tets + 4 * t;
-      for (int f = 0; f < 4; ++f)
+      for (std::int64_t t = begin; t < end; ++t)
       {
-        std::int64_t k[3];
-        int j = 0;
-        for (int v = 0; v < 4; ++v)
+        const std::int64_t* c = mesh.Tets + 4 * t;
+        for (int f = 0; f < 4; ++f)
         {
-          if (v != f)
+          std::int64_t k[3];
+          int j = 0;
+          for (int v = 0; v < 4; ++v)
           {
-            k[j++] = c[v];
+            if (v != f)
+            {
+              k[j++] = c[v];
+            }
           }
+          std::sort(k, k + 3);
+          FaceRecord& r = faces[4 * t + f];
+          std::copy(k, k + 3, r.Key);
+          r.Slot = static_cast<std::int32_t>(4 * t + f);
         }
-        std::sort(k, k + 3);
-        FaceRecord& r = faces[4 * t + f];
-        std::copy(k, k + 3, r.Key);
-        r.Slot = static_cast<std::int32_t>(4 * t + f);
       }
-    }
-  });
+    });
   std::sort(faces.begin(), faces.end(), FaceLess);
 
   m.Planes.assign(16 * nt, 0.0);
   m.Neighbors.assign(4 * nt, -1);
   std::vector<BoundaryTriangle> boundary;
   // Signed plane of one face for one tet; returns the orientation sign that was applied.
-  auto setPlane = [&](const FaceRecord& r, const double n[3], double w) -> int {
+  auto setPlane = [&](const FaceRecord& r, const double n[3], double w) -> int
+  {
     const std::int32_t t = r.Slot >> 2;
     const int f = r.Slot & 3;
     const double* opp = lp.data() + 3 * mesh.Tets[4 * t + f];
@@ -364,7 +381,8 @@ bool PreparedMesh::Build(const TetMeshInput& mesh, bool needGradients, bool smoo
     pl[12 + f] = s * w;
     return side > 0.0 ? -1 : (side < 0.0 ? 1 : 0);
   };
-  auto addBoundary = [&](const FaceRecord& r) {
+  auto addBoundary = [&](const FaceRecord& r)
+  {
     BoundaryTriangle tri;
     for (int v = 0; v < 3; ++v)
     {
@@ -503,37 +521,41 @@ bool PreparedMesh::Build(const TetMeshInput& mesh, bool needGradients, bool smoo
     }
     // Then eq. 2 once more per gradient component gives the linear gradient interpolants.
     m.GradientCoeffs.assign(12 * nt, 0.0f);
-    RunFor(parallelFor, nt, 4096, [&](std::int64_t begin, std::int64_t end) {
-      for (std::int64_t t = begin; t < end; ++t)
+    RunFor(parallelFor,
+      nt,
+      4096,
+      [&](std::int64_t begin, std::int64_t end)
       {
-        const double* p[4];
-        std::int64_t ids[4];
-        for (int v = 0; v < 4; ++v)
+        for (std::int64_t t = begin; t < end; ++t)
         {
-          ids[v] = mesh.Tets[4 * t + v];
-          p[v] = lp.data() + 3 * ids[v];
-        }
-        float* out = m.GradientCoeffs.data() + 12 * t;
-        for (int k = 0; k < 3; ++k)
-        {
-          double f[4], a = 0.0, g[3] = { 0.0, 0.0, 0.0 }, v6 = 0.0;
+          const double* p[4];
+          std::int64_t ids[4];
           for (int v = 0; v < 4; ++v)
           {
-            f[v] = vg[3 * ids[v] + k];
+            ids[v] = mesh.Tets[4 * t + v];
+            p[v] = lp.data() + 3 * ids[v];
           }
-          bool flat = false;
-          if ((m.Flags[t] & TetDegenerate) || !SolveLinear(p, f, a, g, v6, flat))
+          float* out = m.GradientCoeffs.data() + 12 * t;
+          for (int k = 0; k < 3; ++k)
           {
-            a = 0.25 * (f[0] + f[1] + f[2] + f[3]);
-            g[0] = g[1] = g[2] = 0.0;
+            double f[4], a = 0.0, g[3] = { 0.0, 0.0, 0.0 }, v6 = 0.0;
+            for (int v = 0; v < 4; ++v)
+            {
+              f[v] = vg[3 * ids[v] + k];
+            }
+            bool flat = false;
+            if ((m.Flags[t] & TetDegenerate) || !SolveLinear(p, f, a, g, v6, flat))
+            {
+              a = 0.25 * (f[0] + f[1] + f[2] + f[3]);
+              g[0] = g[1] = g[2] = 0.0;
+            }
+            out[4 * k] = static_cast<float>(a);
+            out[4 * k + 1] = static_cast<float>(g[0]);
+            out[4 * k + 2] = static_cast<float>(g[1]);
+            out[4 * k + 3] = static_cast<float>(g[2]);
           }
-          out[4 * k] = static_cast<float>(a);
-          out[4 * k + 1] = static_cast<float>(g[0]);
-          out[4 * k + 2] = static_cast<float>(g[1]);
-          out[4 * k + 3] = static_cast<float>(g[2]);
         }
-      }
-    });
+      });
   }
   return true;
 }

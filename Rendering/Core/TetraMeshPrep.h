@@ -40,8 +40,8 @@ struct PreparedMesh::Impl
   double Origin[3] = { 0.0, 0.0, 0.0 }; ///< world position of the local frame's origin
   double Bounds[6] = { 0.0, 0.0, 0.0, 0.0, 0.0, 0.0 }; ///< world bounds
   double ScalarRange[2] = { 0.0, 0.0 };
-  double Diagonal = 0.0;        ///< bounding-box diagonal (local and world alike)
-  double MeanEdge = 0.0;        ///< mean edge length: the scale of relocation nudges
+  double Diagonal = 0.0; ///< bounding-box diagonal (local and world alike)
+  double MeanEdge = 0.0; ///< mean edge length: the scale of relocation nudges
 
   /// 16 per tet: nx[4], ny[4], nz[4], w[4]; face f (opposite vertex f) is {x : n.x <= w},
   /// n outward and of unit length (zero for a zero-area face).

@@ -21,9 +21,9 @@ namespace
 {
 
 constexpr int TileSize = 16;
-constexpr int MaxEntries = 4096;    ///< boundary entries per ray
-constexpr int MaxExcluded = 32;     ///< recently used entry faces remembered per ray
-constexpr int MaxZeroSteps = 256;   ///< consecutive zero-length steps before relocating
+constexpr int MaxEntries = 4096;  ///< boundary entries per ray
+constexpr int MaxExcluded = 32;   ///< recently used entry faces remembered per ray
+constexpr int MaxZeroSteps = 256; ///< consecutive zero-length steps before relocating
 constexpr int MaxRelocateSteps = 1024;
 constexpr int MaxLights = 8;
 constexpr double SubPieceDepth = 0.5; ///< optical-depth bound of one emission sub-piece
@@ -41,7 +41,11 @@ using Impl = PreparedMesh::Impl;
 /// Paper 2.3 "alpha-clipping": the exit among the faces the ray leaves through (outward normal
 /// along the ray), excluding the entry face. Ties keep the lower face index. Shared faces give
 /// bit-identical parameters in both cells (TetraMeshPrep.h), so the choice is consistent.
-inline int ExitFace(const double* pl, const double o[3], const double d[3], int entry, double& tExit)
+inline int ExitFace(const double* pl,
+  const double o[3],
+  const double d[3],
+  int entry,
+  double& tExit)
 {
   // Straight-line form over the four faces (nx[4], ny[4], nz[4], w[4]) so that the compiler
   // can use SIMD; the selection below is the only branchy part.
@@ -167,8 +171,13 @@ inline int GreedyLocate(const Impl& m, const double p[3], double tol, std::int32
 /// Finds the cell containing the ray point at @a tTarget by walking the ray backwards from a
 /// boundary face it leaves through at @a tHit (camera inside the mesh, recovery). Uses the same
 /// consistent exit rule as the forward walk, on the reversed ray.
-bool LocateBackward(const Impl& m, const double o[3], const double d[3], std::int32_t slot,
-  double tTarget, std::int64_t maxSteps, std::int32_t& cell)
+bool LocateBackward(const Impl& m,
+  const double o[3],
+  const double d[3],
+  std::int32_t slot,
+  double tTarget,
+  std::int64_t maxSteps,
+  std::int32_t& cell)
 {
   const double nd[3] = { -d[0], -d[1], -d[2] };
   cell = slot >> 2;
@@ -197,8 +206,12 @@ bool LocateBackward(const Impl& m, const double o[3], const double d[3], std::in
   return false;
 }
 
-inline void GradientAt(const Impl& m, std::int32_t cell, const double o[3], const double d[3],
-  double t, double g[3])
+inline void GradientAt(const Impl& m,
+  std::int32_t cell,
+  const double o[3],
+  const double d[3],
+  double t,
+  double g[3])
 {
   if (m.SmoothGradients && !m.GradientCoeffs.empty())
   {
@@ -241,7 +254,7 @@ inline void StoreComposite(const RayAccum& acc, float* px)
   px[3] = static_cast<float>(std::min(1.0, std::max(0.0, a)));
 }
 
-template <bool Shaded>
+template<bool Shaded>
 struct TrapezoidPolicy : PolicyBase
 {
   RayAccum Acc;
@@ -293,58 +306,84 @@ struct TrapezoidPolicy : PolicyBase
   void Finish(float* px) const { StoreComposite(this->Acc, px); }
 };
 
-template <bool Shaded>
+template<bool Shaded>
 struct StiffPolicy : PolicyBase
 {
   RayAccum Acc;
+  // The end of one piece is the start of the next (also across cells, see Walk): its
+  // extinction, the one logarithm per piece end, is reused.
+  int LastK = -1;
+  double LastS = 0.0, LastTau = 0.0;
+  int SegK1 = -1;
+  double SegS1 = std::numeric_limits<double>::quiet_NaN();
 
   void Reset()
   {
     this->Acc = RayAccum();
     this->FirstHit = std::numeric_limits<double>::infinity();
+    this->LastK = -1;
+    this->SegK1 = -1;
+    this->SegS1 = std::numeric_limits<double>::quiet_NaN();
+  }
+
+  double EndTau(int k, double s, double a)
+  {
+    if (k == this->LastK && s == this->LastS)
+    {
+      return this->LastTau;
+    }
+    return this->TF->Tau(a);
   }
 
   /// One piece on which alpha and colour are linear in distance (interval @a k of the TF).
   bool Piece(int k, double sa, double sb, std::int32_t cell, double tStart, double len)
   {
-    if (!(len > 0.0))
-    {
-      return false;
-    }
     double aa, ab, ca[3], cb[3];
     this->TF->Eval(k, sa, aa, ca);
     this->TF->Eval(k, sb, ab, cb);
-    if (aa <= 0.0 && ab <= 0.0)
+    if (!(len > 0.0) || (aa <= 0.0 && ab <= 0.0))
     {
       return false;
     }
-    const double T = len * this->TF->MeanTau(aa, ab);
+    const double ta = this->EndTau(k, sa, aa);
+    const double tb = this->TF->Tau(ab);
+    this->LastK = k;
+    this->LastS = sb;
+    this->LastTau = tb;
+    const double tm = this->TF->MeanTauFromEnds(aa, ab, ta, tb);
+    const double T = len * tm;
     if (!(T > 0.0))
     {
       return false;
     }
     this->FirstHit = std::min(this->FirstHit, tStart);
+    const double dc = std::max(
+      std::fabs(cb[0] - ca[0]), std::max(std::fabs(cb[1] - ca[1]), std::fabs(cb[2] - ca[2])));
     if (!Shaded && T <= SubPieceDepth)
     {
-      EmitLinear(this->Acc, T, this->TF->EmissionE(aa, ab, len, T), ca, cb);
+      EmitLinear(this->Acc, T, this->TF->EmissionE(aa, ab, ta, tb, tm, len, dc), ca, cb);
       return this->Acc.Transmittance <= this->StopTransmittance;
     }
+    // Optically deep pieces are cut into sub-pieces of bounded depth so that the emission
+    // rule stays accurate for very opaque cells (unit distance far below the cell size).
     const int n = T <= SubPieceDepth
       ? 1
       : static_cast<int>(std::min<double>(MaxSubPieces, std::ceil(T / SubPieceDepth)));
     const double inv = 1.0 / n;
-    double a0 = aa, c0[3] = { ca[0], ca[1], ca[2] };
+    double a0 = aa, t0 = ta, c0[3] = { ca[0], ca[1], ca[2] };
     for (int j = 0; j < n; ++j)
     {
       const double u1 = (j + 1) * inv;
       const double a1 = j + 1 == n ? ab : aa + (ab - aa) * u1;
+      const double t1 = j + 1 == n ? tb : this->TF->Tau(a1);
       double c1[3];
       for (int q = 0; q < 3; ++q)
       {
         c1[q] = j + 1 == n ? cb[q] : ca[q] + (cb[q] - ca[q]) * u1;
       }
-      const double Tj = n == 1 ? T : len * inv * this->TF->MeanTau(a0, a1);
-      const double Ej = this->TF->EmissionE(a0, a1, len * inv, Tj);
+      const double tmj = n == 1 ? tm : this->TF->MeanTauFromEnds(a0, a1, t0, t1);
+      const double Tj = len * inv * tmj;
+      const double Ej = this->TF->EmissionE(a0, a1, t0, t1, tmj, len * inv, dc * inv);
       if (Shaded)
       {
         double g[3], sa3[3], sb3[3];
@@ -362,6 +401,7 @@ struct StiffPolicy : PolicyBase
         return true;
       }
       a0 = a1;
+      t0 = t1;
       std::copy(c1, c1 + 3, c0);
     }
     return false;
@@ -371,7 +411,11 @@ struct StiffPolicy : PolicyBase
   {
     const PreparedTF& tf = *this->TF;
     const double len = t1 - t0;
-    const int k0 = tf.Locate(s0), k1 = tf.Locate(s1);
+    // Entry value = previous exit value (Walk), so its interval is known already.
+    const int k0 = s0 == this->SegS1 ? this->SegK1 : tf.Locate(s0);
+    const int k1 = tf.Locate(s1);
+    this->SegS1 = s1;
+    this->SegK1 = k1;
     if (k0 == k1)
     {
       return this->Piece(k0, s0, s1, cell, t0, len);
@@ -396,7 +440,7 @@ struct StiffPolicy : PolicyBase
   void Finish(float* px) const { StoreComposite(this->Acc, px); }
 };
 
-template <bool Shaded>
+template<bool Shaded>
 struct ReferencePolicy : PolicyBase
 {
   RayAccum Acc;
@@ -484,9 +528,9 @@ struct MaximumPolicy : PolicyBase
 /// in ray order; constant surface opacity, shaded with the (smoothed) gradient there.
 struct IsoPolicy : PolicyBase
 {
-  const double* Values = nullptr;  ///< sorted ascending
+  const double* Values = nullptr; ///< sorted ascending
   const double* Opacity = nullptr;
-  const double* Colors = nullptr;  ///< 3 per value
+  const double* Colors = nullptr; ///< 3 per value
   int Count = 0;
   RayAccum Acc;
 
@@ -520,7 +564,8 @@ struct IsoPolicy : PolicyBase
     if (s1 > s0)
     {
       for (int k = static_cast<int>(std::upper_bound(v, v + this->Count, s0) - v);
-           k < this->Count && v[k] <= s1; ++k)
+           k < this->Count && v[k] <= s1;
+           ++k)
       {
         if (this->Hit(k, cell, t0 + (v[k] - s0) * inv))
         {
@@ -531,7 +576,8 @@ struct IsoPolicy : PolicyBase
     else
     {
       for (int k = static_cast<int>(std::lower_bound(v, v + this->Count, s0) - v) - 1;
-           k >= 0 && v[k] >= s1; --k)
+           k >= 0 && v[k] >= s1;
+           --k)
       {
         if (this->Hit(k, cell, t0 + (v[k] - s0) * inv))
         {
@@ -559,10 +605,10 @@ struct RayCounters
 
 enum class WalkEnd
 {
-  Exited,    ///< left through a boundary face at t
-  Done,      ///< reached the end of the ray
-  Stopped,   ///< the policy stopped the ray (opaque)
-  Relocate,  ///< inconsistency; the point at t must be located through the boundary structure
+  Exited,   ///< left through a boundary face at t
+  Done,     ///< reached the end of the ray
+  Stopped,  ///< the policy stopped the ray (opaque)
+  Relocate, ///< inconsistency; the point at t must be located through the boundary structure
   StepLimit
 };
 
@@ -576,13 +622,24 @@ struct RayFrame
   std::int64_t MaxSteps;
 };
 
-template <class Policy>
-WalkEnd Walk(const Impl& m, const RayFrame& ray, std::int32_t cell, int entry, double& t,
-  double tEnd, Policy& pol, RayCounters& rc, std::int64_t& cellSteps)
+template<class Policy>
+WalkEnd Walk(const Impl& m,
+  const RayFrame& ray,
+  std::int32_t cell,
+  int entry,
+  double& t,
+  double tEnd,
+  Policy& pol,
+  RayCounters& rc,
+  std::int64_t& cellSteps)
 {
   const double* o = ray.O;
   const double* d = ray.D;
   int zeroSteps = 0;
+  // The linear interpolants of face neighbours agree on the shared face, so the exit value of
+  // one cell is used as the entry value of the next: no rounding jump between cells.
+  bool havePrev = false;
+  double sPrev = 0.0;
   for (;;)
   {
     if (++rc.Steps > ray.MaxSteps)
@@ -591,9 +648,8 @@ WalkEnd Walk(const Impl& m, const RayFrame& ray, std::int32_t cell, int entry, d
     }
     double tx;
     const bool flat = (m.Flags[cell] & TetDegenerate) != 0;
-    const int f = flat ? -1
-                       : ExitFace(m.Planes.data() + 16 * static_cast<std::size_t>(cell), o, d,
-                           entry, tx);
+    const int f =
+      flat ? -1 : ExitFace(m.Planes.data() + 16 * static_cast<std::size_t>(cell), o, d, entry, tx);
     if (f < 0 || zeroSteps > MaxZeroSteps)
     {
       // A flat cell (its planes carry no orientation), no face to leave through, or no
@@ -606,6 +662,7 @@ WalkEnd Walk(const Impl& m, const RayFrame& ray, std::int32_t cell, int entry, d
         return WalkEnd::Done;
       }
       const double p[3] = { o[0] + t * d[0], o[1] + t * d[1], o[2] + t * d[2] };
+      havePrev = false;
       if (GreedyLocate(m, p, ray.Tol, cell) == 1)
       {
         entry = -1;
@@ -620,15 +677,21 @@ WalkEnd Walk(const Impl& m, const RayFrame& ray, std::int32_t cell, int entry, d
     if (tx > t)
     {
       zeroSteps = 0;
-      if (!(m.Flags[cell] & TetNoData))
+      if (m.Flags[cell] & TetNoData)
+      {
+        havePrev = false;
+      }
+      else
       {
         const double* c = m.Coeffs.data() + 4 * static_cast<std::size_t>(cell);
         const double* r = m.Range.data() + 2 * static_cast<std::size_t>(cell);
         // Eq. 1 along the ray: f(o + t d) = (a + g.o) + t (g.d).
         const double A = c[0] + c[1] * o[0] + c[2] * o[1] + c[3] * o[2];
         const double B = c[1] * d[0] + c[2] * d[1] + c[3] * d[2];
-        const double s0 = std::min(r[1], std::max(r[0], A + t * B));
+        const double s0 = havePrev ? sPrev : std::min(r[1], std::max(r[0], A + t * B));
         const double s1 = std::min(r[1], std::max(r[0], A + tx * B));
+        sPrev = s1;
+        havePrev = true;
         ++cellSteps;
         if (pol.Segment(cell, t, tx, s0, s1))
         {
@@ -659,8 +722,12 @@ WalkEnd Walk(const Impl& m, const RayFrame& ray, std::int32_t cell, int entry, d
 /// One ray from t = 0 to @a tEnd: entries through the boundary (section 5), the walk (2.3),
 /// re-entry after each exit, location from the boundary when the ray starts inside the mesh or
 /// after an inconsistency.
-template <class Policy>
-void TraceRay(const Impl& m, const RayFrame& ray, double tEnd, Policy& pol, RayCounters& rc,
+template<class Policy>
+void TraceRay(const Impl& m,
+  const RayFrame& ray,
+  double tEnd,
+  Policy& pol,
+  RayCounters& rc,
   std::int64_t& cellSteps)
 {
   BoundaryRay br;
@@ -714,13 +781,20 @@ void TraceRay(const Impl& m, const RayFrame& ray, double tEnd, Policy& pol, RayC
     if (boxFast)
     {
       boxFast = false;
-      bf = m.Boundary.Next(br, boxIn - ray.BoxTol, std::min(tEnd, boxIn + ray.BoxTol), excluded,
-        0, false, m.Planes.data(), tHit, entering);
+      bf = m.Boundary.Next(br,
+        boxIn - ray.BoxTol,
+        std::min(tEnd, boxIn + ray.BoxTol),
+        excluded,
+        0,
+        false,
+        m.Planes.data(),
+        tHit,
+        entering);
     }
     if (bf < 0)
     {
-      bf = m.Boundary.Next(br, t - ray.Tol, tEnd, excluded, nExcluded, inside, m.Planes.data(),
-        tHit, entering);
+      bf = m.Boundary.Next(
+        br, t - ray.Tol, tEnd, excluded, nExcluded, inside, m.Planes.data(), tHit, entering);
     }
     if (bf < 0)
     {
@@ -736,8 +810,9 @@ void TraceRay(const Impl& m, const RayFrame& ray, double tEnd, Policy& pol, RayC
       if (!found)
       {
         // The backward walk met a flat or inconsistent cell: search from the exit face's cell.
-        const double p[3] = { ray.O[0] + t * ray.D[0], ray.O[1] + t * ray.D[1],
-          ray.O[2] + t * ray.D[2] };
+        const double p[3] = {
+          ray.O[0] + t * ray.D[0], ray.O[1] + t * ray.D[1], ray.O[2] + t * ray.D[2]
+        };
         cell = slot >> 2;
         found = GreedyLocate(m, p, ray.Tol, cell) == 1;
       }
@@ -790,8 +865,8 @@ void TraceRay(const Impl& m, const RayFrame& ray, double tEnd, Policy& pol, RayC
 
 struct TileStats
 {
-  std::int64_t Rays = 0, Hit = 0, Steps = 0, Entries = 0, Lost = 0, Recovered = 0,
-               Terminated = 0, StepLimit = 0;
+  std::int64_t Rays = 0, Hit = 0, Steps = 0, Entries = 0, Lost = 0, Recovered = 0, Terminated = 0,
+               StepLimit = 0;
 };
 
 inline bool Unproject(const double* M, double x, double y, double z, double out[3])
@@ -827,7 +902,7 @@ struct RenderJob
   std::vector<double> IsoValues, IsoOpacity, IsoColors;
 };
 
-template <class Policy>
+template<class Policy>
 void RenderTiles(const RenderJob& job, std::int64_t begin, std::int64_t end, TileStats* stats)
 {
   const Impl& m = *job.M;
@@ -904,8 +979,10 @@ void RenderTiles(const RenderJob& job, std::int64_t begin, std::int64_t end, Til
           double pz[3];
           if (z < 1.0 && Unproject(s.InverseViewProjection, x, y, 2.0 * z - 1.0, pz))
           {
-            tEnd = std::min(tEnd, std::max(0.0, (pz[0] - pn[0]) * ray.D[0] +
-                                     (pz[1] - pn[1]) * ray.D[1] + (pz[2] - pn[2]) * ray.D[2]));
+            tEnd = std::min(tEnd,
+              std::max(0.0,
+                (pz[0] - pn[0]) * ray.D[0] + (pz[1] - pn[1]) * ray.D[1] +
+                  (pz[2] - pn[2]) * ray.D[2]));
           }
         }
         // Tolerances scale with the precision of t (camera distance) and the cell size.
@@ -938,7 +1015,7 @@ void RenderTiles(const RenderJob& job, std::int64_t begin, std::int64_t end, Til
 
 using TileFunction = void (*)(const RenderJob&, std::int64_t, std::int64_t, TileStats*);
 
-template <template <bool> class P>
+template<template<bool> class P>
 TileFunction PickShaded(bool shaded)
 {
   return shaded ? &RenderTiles<P<true>> : &RenderTiles<P<false>>;
@@ -946,8 +1023,12 @@ TileFunction PickShaded(bool shaded)
 
 } // namespace
 
-bool RenderImage(const PreparedMesh& mesh, const TransferFunction& tf,
-  const RenderSettings& settings, float* rgba, RenderStats& stats, std::string& error)
+bool RenderImage(const PreparedMesh& mesh,
+  const TransferFunction& tf,
+  const RenderSettings& settings,
+  float* rgba,
+  RenderStats& stats,
+  std::string& error)
 {
   const auto start = std::chrono::steady_clock::now();
   stats = RenderStats();
@@ -1033,8 +1114,7 @@ bool RenderImage(const PreparedMesh& mesh, const TransferFunction& tf,
   }
   else if (settings.Blend == BlendMode::IsoSurface)
   {
-    if (!settings.IsoOpacities.empty() &&
-      settings.IsoOpacities.size() != settings.IsoValues.size())
+    if (!settings.IsoOpacities.empty() && settings.IsoOpacities.size() != settings.IsoValues.size())
     {
       error = "RenderImage: IsoOpacities must be empty or have one value per iso value";
       return false;
@@ -1051,10 +1131,10 @@ bool RenderImage(const PreparedMesh& mesh, const TransferFunction& tf,
       iso.emplace_back(settings.IsoValues[k], std::min(1.0, std::max(0.0, op)));
     }
     std::sort(iso.begin(), iso.end());
-    iso.erase(std::unique(iso.begin(), iso.end(),
-                [](const std::pair<double, double>& a, const std::pair<double, double>& b) {
-                  return a.first == b.first;
-                }),
+    iso.erase(std::unique(iso.begin(),
+                iso.end(),
+                [](const std::pair<double, double>& a, const std::pair<double, double>& b)
+                { return a.first == b.first; }),
       iso.end());
     for (const auto& v : iso)
     {
@@ -1105,8 +1185,7 @@ bool RenderImage(const PreparedMesh& mesh, const TransferFunction& tf,
     stats.TerminatedRays += ts.Terminated;
     stats.StepLimitRays += ts.StepLimit;
   }
-  stats.Seconds =
-    std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+  stats.Seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
   return true;
 }
 

@@ -1,6 +1,10 @@
 # The ParaView plugin `TetraCast`: the same two VTK modules, wrapped for ParaView's
 # client-server layer, plus the server-manager XML at the top of the source tree.
 # Their tests are registered once for both flavours in Testing/, not per module.
+# The XML's file name becomes a C identifier in the generated code, so the hyphenated
+# top-level paraview-plugin.xml is used under a plain name.
+configure_file("${PROJECT_SOURCE_DIR}/paraview-plugin.xml"
+  "${CMAKE_CURRENT_BINARY_DIR}/TetraCastServerManager.xml" COPYONLY)
 paraview_add_plugin(TetraCast
   VERSION "${PROJECT_VERSION}"
   MODULES TetraCast::Filters TetraCast::Rendering
@@ -9,4 +13,4 @@ paraview_add_plugin(TetraCast
     "${PROJECT_SOURCE_DIR}/Rendering/vtk.module"
   MODULE_ARGS
     TEST_DIRECTORY_NAME NONE
-  SERVER_MANAGER_XML "${PROJECT_SOURCE_DIR}/paraview-plugin.xml")
+  SERVER_MANAGER_XML "${CMAKE_CURRENT_BINARY_DIR}/TetraCastServerManager.xml")

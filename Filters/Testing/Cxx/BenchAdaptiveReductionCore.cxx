@@ -2,8 +2,9 @@
 /**
  * Benchmark of the adaptive reduction core: time and peak memory of a 256^3 reduction to
  * ~200,000 tetrahedra, and error-against-count curves of both mesh strategies next to uniform
- * downsampling + Kuhn tetrahedra with sampled values (the vtkDataSetTriangleFilter baseline) on
- * the real data sets. Usage: BenchAdaptiveReductionCore [data-dir] [--quick] [--curves-only] [--no-tetgen]
+ * downsampling (vtkImageResample + vtkDataSetTriangleFilter, 5 tetrahedra per cube, sampled
+ * values, emulated exactly) on the real data sets.
+ * Usage: BenchAdaptiveReductionCore [data-dir] [--quick] [--curves-only] [--no-tetgen]
  */
 #include "AdaptiveReduction.h"
 
@@ -445,8 +446,8 @@ int main(int argc, char* argv[])
         ReduceVolume(v.Grid(), o, rt, err);
         tt = Seconds(t0);
       }
-      std::printf("%8lld | %.5f %.4f | %zu %.5f %.4f (%.5f) %.3fs | %zu %.5f %.4f %.3fs | %.3f %.3f | "
-                  "%lld %.5f\n",
+      std::printf("%8lld | %.5f %.4f | %zu %.5f %.4f (%.5f) %.3fs | %zu %.5f %.4f %.3fs | %.3f "
+                  "%.3f | %lld %.5f\n",
         static_cast<long long>(count),
         urms,
         umax,

@@ -18,7 +18,8 @@ namespace
 
 double Field(double x, double y, double z)
 {
-  const double r = std::sqrt((x - 0.5) * (x - 0.5) + (y - 0.45) * (y - 0.45) + (z - 0.55) * (z - 0.55));
+  const double r =
+    std::sqrt((x - 0.5) * (x - 0.5) + (y - 0.45) * (y - 0.45) + (z - 0.55) * (z - 0.55));
   return 0.5 + 0.3 * std::cos(9.0 * r) * std::exp(-1.5 * r) + 0.1 * std::sin(5.0 * x + 3.0 * y * z);
 }
 
@@ -37,8 +38,9 @@ int main(int argc, char** argv)
   tf.OpacityX = { 0.0, 0.3, 0.45, 0.6, 0.75, 1.0 };
   tf.OpacityY = { 0.0f, 0.0f, 0.15f, 0.05f, 0.5f, 0.8f };
   tf.ColorX = { 0.0, 0.35, 0.5, 0.65, 1.0 };
-  tf.ColorRGB = { 0.1f, 0.1f, 0.6f, 0.2f, 0.5f, 1.0f, 0.9f, 0.9f, 0.9f, 1.0f, 0.6f, 0.1f, 0.8f,
-    0.1f, 0.1f };
+  tf.ColorRGB = {
+    0.1f, 0.1f, 0.6f, 0.2f, 0.5f, 1.0f, 0.9f, 0.9f, 0.9f, 1.0f, 0.6f, 0.1f, 0.8f, 0.1f, 0.1f
+  };
   tf.UnitDistance = 0.05;
 
   Camera cam;
@@ -66,7 +68,9 @@ int main(int argc, char** argv)
     const double tb = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
     std::printf("mesh: %lld tets, %lld boundary faces, build %.3f s (serial), %.1f MB%s\n",
       static_cast<long long>(pm.GetNumberOfTets()),
-      static_cast<long long>(pm.GetNumberOfBoundaryFaces()), tb, pm.GetMemoryBytes() / 1048576.0,
+      static_cast<long long>(pm.GetNumberOfBoundaryFaces()),
+      tb,
+      pm.GetMemoryBytes() / 1048576.0,
       smooth ? " with smooth gradients" : "");
   }
 
@@ -94,8 +98,13 @@ int main(int argc, char** argv)
     { "iso-surfaces 0.4/0.6", BlendMode::IsoSurface, IntegrationMode::StiffAware, 0.99, true },
   };
   std::printf("%dx%d, %d thread(s) (and serial):\n", size, size, threads);
-  std::printf("%-24s %10s %10s %10s %10s %12s\n", "mode", "serial s", "threads s", "steps/ray",
-    "steps/hit", "RMS vs ref");
+  std::printf("%-24s %10s %10s %10s %10s %12s\n",
+    "mode",
+    "serial s",
+    "threads s",
+    "steps/ray",
+    "steps/hit",
+    "RMS vs ref");
   for (const Mode& m : modes)
   {
     RenderSettings s = base;
@@ -129,10 +138,15 @@ int main(int argc, char** argv)
       std::snprintf(buf, sizeof(buf), "%.3f/255", 255.0 * RmsDifference(reference, img));
       rms = buf;
     }
-    std::printf("%-24s %10.4f %10.4f %10.1f %10.1f %12s   lost %lld recovered %lld\n", m.Name,
-      best[0], best[1], double(st.CellSteps) / st.Rays,
-      double(st.CellSteps) / std::max<std::int64_t>(1, st.RaysHit), rms.c_str(),
-      static_cast<long long>(st.LostRays), static_cast<long long>(st.RecoveredRays));
+    std::printf("%-24s %10.4f %10.4f %10.1f %10.1f %12s   lost %lld recovered %lld\n",
+      m.Name,
+      best[0],
+      best[1],
+      double(st.CellSteps) / st.Rays,
+      double(st.CellSteps) / std::max<std::int64_t>(1, st.RaysHit),
+      rms.c_str(),
+      static_cast<long long>(st.LostRays),
+      static_cast<long long>(st.RecoveredRays));
   }
   return 0;
 }

@@ -45,8 +45,11 @@ TransferFunction ConstantTF(double alpha, double unit, OpacityConvention conv)
   return tf;
 }
 
-bool Render(const PreparedMesh& pm, const TransferFunction& tf, const RenderSettings& s,
-  std::vector<float>& img, RenderStats& st)
+bool Render(const PreparedMesh& pm,
+  const TransferFunction& tf,
+  const RenderSettings& s,
+  std::vector<float>& img,
+  RenderStats& st)
 {
   img.assign(4 * static_cast<std::size_t>(std::max(0, s.Width) * std::max(0, s.Height)), -1.f);
   std::string err;
@@ -83,16 +86,22 @@ bool AllFinite(const std::vector<float>& img)
 
 const char* ModeName(IntegrationMode m)
 {
-  return m == IntegrationMode::Trapezoid ? "trapezoid"
-                                         : (m == IntegrationMode::StiffAware ? "stiff" : "reference");
+  return m == IntegrationMode::Trapezoid
+    ? "trapezoid"
+    : (m == IntegrationMode::StiffAware ? "stiff" : "reference");
 }
 
 /// Max error of a homogeneous-medium image against 1-(1-a)^(L/u) (or 1-exp(-aL/u)) with L from
 /// box clipping; boxes may be several (disjoint pieces). Pixels whose ray lies within 1e-9 of
 /// a box face plane are skipped when @a skipGrazing (the length there is a matter of rounding).
-double BeerLambertError(const RenderSettings& s, const std::vector<float>& img, double a,
-  double unit, OpacityConvention conv, const std::vector<std::array<double, 6>>& boxes,
-  bool skipGrazing, int* checked = nullptr)
+double BeerLambertError(const RenderSettings& s,
+  const std::vector<float>& img,
+  double a,
+  double unit,
+  OpacityConvention conv,
+  const std::vector<std::array<double, 6>>& boxes,
+  bool skipGrazing,
+  int* checked = nullptr)
 {
   double err = 0.0;
   int n = 0;
@@ -111,7 +120,8 @@ double BeerLambertError(const RenderSettings& s, const std::vector<float>& img, 
         L += ClipLength(o, d, len, lo, hi);
         for (int k = 0; k < 3; ++k)
         {
-          if (std::fabs(d[k]) < 1e-12 && (std::fabs(o[k] - lo[k]) < 1e-9 || std::fabs(o[k] - hi[k]) < 1e-9))
+          if (std::fabs(d[k]) < 1e-12 &&
+            (std::fabs(o[k] - lo[k]) < 1e-9 || std::fabs(o[k] - hi[k]) < 1e-9))
           {
             grazing = true;
           }
@@ -180,8 +190,12 @@ void TestBeerLambert()
         const double err = BeerLambertError(s, img, 0.3, unit, conv, box, false);
         Check(ok && err <= 1e-6 && st.LostRays == 0,
           std::string(conv == OpacityConvention::Exponential ? "exponential" : "linear") + " " +
-            ModeName(mode) + Fmt(" unit %g: max error %.3g (<=1e-6), hit %g rays, lost %g", unit,
-                               err, double(st.RaysHit), double(st.LostRays)));
+            ModeName(mode) +
+            Fmt(" unit %g: max error %.3g (<=1e-6), hit %g rays, lost %g",
+              unit,
+              err,
+              double(st.RaysHit),
+              double(st.LostRays)));
       }
     }
   }
@@ -198,7 +212,8 @@ void TestBeerLambert()
     amax = std::max(amax, double(img[p + 3]));
   }
   Check(st.TerminatedRays > 0 && amax >= 0.5 && amax < 0.9,
-    Fmt("early termination at 0.5: %g rays terminated, max alpha %.4f", double(st.TerminatedRays),
+    Fmt("early termination at 0.5: %g rays terminated, max alpha %.4f",
+      double(st.TerminatedRays),
       amax));
 }
 
@@ -223,7 +238,8 @@ void TestThreads()
   tf.ColorX = { 0.2, 0.5, 0.8 };
   tf.ColorRGB = { 0, 0, 1, 0, 1, 0, 1, 0, 0 };
   tf.UnitDistance = 0.1;
-  for (BlendMode blend : { BlendMode::Composite, BlendMode::MaximumIntensity, BlendMode::IsoSurface })
+  for (BlendMode blend :
+    { BlendMode::Composite, BlendMode::MaximumIntensity, BlendMode::IsoSurface })
   {
     s.Blend = blend;
     s.IsoValues = { 0.4, 0.6 };
@@ -241,15 +257,22 @@ void TestThreads()
         st.CellSteps == st0.CellSteps && st.Entries == st0.Entries;
     }
     Check(same && AllFinite(ref),
-      Fmt("blend %g: serial and 1/2/3/8 threads bit-identical (%g cell steps)", double(int(blend)),
+      Fmt("blend %g: serial and 1/2/3/8 threads bit-identical (%g cell steps)",
+        double(int(blend)),
         double(st0.CellSteps)));
   }
 }
 
 /// Orthographic camera whose pixel centres lie on the projected vertex lattice of a Kuhn grid
 /// with unit spacing, for view direction @a dir (towards the scene) and up vector @a up.
-void LatticeCamera(const double dir[3], const double up[3], double du, double dv, int w, int h,
-  const double focal[3], RenderSettings& s)
+void LatticeCamera(const double dir[3],
+  const double up[3],
+  double du,
+  double dv,
+  int w,
+  int h,
+  const double focal[3],
+  RenderSettings& s)
 {
   Camera cam;
   cam.Parallel = true;
@@ -278,7 +301,8 @@ void TestLatticeRays()
   const int n[3] = { 6, 6, 6 };
   const double org[3] = { 0.0, 0.0, 0.0 };
   Mesh constant = MakeKuhnBox(n, org, 1.0, [](double, double, double) { return 0.5; });
-  Mesh linear = MakeKuhnBox(n, org, 1.0, [](double x, double y, double z) { return x + 2 * y + 3 * z; });
+  Mesh linear =
+    MakeKuhnBox(n, org, 1.0, [](double x, double y, double z) { return x + 2 * y + 3 * z; });
   PreparedMesh pc, pl;
   Prepare(pc, constant);
   Prepare(pl, linear);
@@ -312,12 +336,15 @@ void TestLatticeRays()
       RenderStats st;
       Render(pc, tf, s, img, st);
       int checked = 0;
-      const double err = BeerLambertError(s, img, 0.2, 1.5, OpacityConvention::Exponential, box,
-        true, &checked);
+      const double err =
+        BeerLambertError(s, img, 0.2, 1.5, OpacityConvention::Exponential, box, true, &checked);
       Check(st.LostRays == 0 && st.StepLimitRays == 0 && err <= 1e-6,
         std::string(v.Name) + " " + ModeName(mode) +
-          Fmt(": constant field max error %.3g over %g rays, lost %g, recovered %g", err,
-            double(checked), double(st.LostRays), double(st.RecoveredRays)));
+          Fmt(": constant field max error %.3g over %g rays, lost %g, recovered %g",
+            err,
+            double(checked),
+            double(st.LostRays),
+            double(st.RecoveredRays)));
     }
     // Linear field, linear opacity ramp, linear convention: optical depth is L/u times the mean
     // of the end opacities, exactly.
@@ -342,24 +369,26 @@ void TestLatticeRays()
         bool grazing = false;
         for (int k = 0; k < 3; ++k)
         {
-          grazing = grazing || (std::fabs(d[k]) < 1e-12 &&
-                                 (std::fabs(o[k]) < 1e-9 || std::fabs(o[k] - 6) < 1e-9));
+          grazing = grazing ||
+            (std::fabs(d[k]) < 1e-12 && (std::fabs(o[k]) < 1e-9 || std::fabs(o[k] - 6) < 1e-9));
         }
         if (grazing)
         {
           continue;
         }
-        auto f = [&](double t) {
-          return (o[0] + t * d[0]) + 2 * (o[1] + t * d[1]) + 3 * (o[2] + t * d[2]);
-        };
+        auto f = [&](double t)
+        { return (o[0] + t * d[0]) + 2 * (o[1] + t * d[1]) + 3 * (o[2] + t * d[2]); };
         const double a0 = 0.5 * f(tin) / 36.0, a1 = 0.5 * f(tin + L) / 36.0;
         const double alpha = L > 0 ? 1.0 - std::exp(-L / 2.0 * 0.5 * (a0 + a1)) : 0.0;
         err = std::max(err, std::fabs(img[4 * (j * s.Width + i) + 3] - alpha));
       }
     }
     Check(st.LostRays == 0 && err <= 1e-6,
-      std::string(v.Name) + Fmt(": linear field max error %.3g, %g cell steps, lost %g", err,
-                              double(st.CellSteps), double(st.LostRays)));
+      std::string(v.Name) +
+        Fmt(": linear field max error %.3g, %g cell steps, lost %g",
+          err,
+          double(st.CellSteps),
+          double(st.LostRays)));
   }
 }
 
@@ -398,7 +427,9 @@ void TestNonConvex()
     }
     Check(err < 1e-6 && st.Entries == 2 * st.Rays && st.RaysHit == st.Rays && st.LostRays == 0,
       Fmt("two blocks along the ray: alpha error %.3g, entries/ray %.3f (2), expected alpha %.6f",
-        err, double(st.Entries) / st.Rays, expected));
+        err,
+        double(st.Entries) / st.Rays,
+        expected));
   }
   {
     // Omitted cubes (a 3D checkerboard with holes) seen obliquely: every kept cube adds its
@@ -418,8 +449,8 @@ void TestNonConvex()
         {
           if (keep(i, j, k))
           {
-            boxes.push_back({ i * 0.25, (i + 1) * 0.25, j * 0.25, (j + 1) * 0.25, k * 0.25,
-              (k + 1) * 0.25 });
+            boxes.push_back(
+              { i * 0.25, (i + 1) * 0.25, j * 0.25, (j + 1) * 0.25, k * 0.25, (k + 1) * 0.25 });
           }
         }
       }
@@ -434,11 +465,12 @@ void TestNonConvex()
     std::vector<float> img;
     RenderStats st;
     Render(pm, tf, s, img, st);
-    const double err = BeerLambertError(s, img, a, unit, OpacityConvention::Exponential, boxes,
-      false);
+    const double err =
+      BeerLambertError(s, img, a, unit, OpacityConvention::Exponential, boxes, false);
     Check(err < 1e-5 && st.LostRays == 0,
       Fmt("checkerboard with omitted cubes: max error %.3g, entries/hit ray %.2f, boundary %g",
-        err, double(st.Entries) / std::max<double>(1, st.RaysHit),
+        err,
+        double(st.Entries) / std::max<double>(1, st.RaysHit),
         double(pm.GetNumberOfBoundaryFaces())));
   }
   {
@@ -461,9 +493,11 @@ void TestNonConvex()
     RenderStats st;
     Render(pm, tf, s, img, st);
     const std::vector<std::array<double, 6>> box = { { 0, 1, 0, 1, 0, 2 } };
-    const double err = BeerLambertError(s, img, a, unit, OpacityConvention::Exponential, box, false);
+    const double err =
+      BeerLambertError(s, img, a, unit, OpacityConvention::Exponential, box, false);
     Check(err < 1e-5 && st.LostRays == 0,
-      Fmt("non-conforming join (boundary + re-entry): max error %.3g, entries/hit ray %.2f", err,
+      Fmt("non-conforming join (boundary + re-entry): max error %.3g, entries/hit ray %.2f",
+        err,
         double(st.Entries) / std::max<double>(1, st.RaysHit)));
   }
   {
@@ -490,12 +524,14 @@ void TestNonConvex()
       std::vector<float> img;
       RenderStats st;
       Render(pm, tf, s, img, st);
-      const double err = BeerLambertError(s, img, a, unit, OpacityConvention::Exponential, box,
-        false);
+      const double err =
+        BeerLambertError(s, img, a, unit, OpacityConvention::Exponential, box, false);
       Check(err < 1e-5 && st.LostRays == 0 && st.RaysHit == st.Rays,
         Fmt(onVertex ? "camera on a vertex: max error %.3g, rays hit %g of %g"
                      : "camera inside a cell: max error %.3g, rays hit %g of %g",
-          err, double(st.RaysHit), double(st.Rays)));
+          err,
+          double(st.RaysHit),
+          double(st.Rays)));
     }
   }
 }
@@ -515,15 +551,21 @@ void TestExtremeCoordinates()
     const char* Name;
     double Scale, Shift;
   };
-  const Variant variants[] = { { "base", 1.0, 0.0 }, { "translated 1e6", 1.0, 1e6 },
-    { "scaled 1e-6", 1e-6, 0.0 }, { "scaled 1e6", 1e6, 0.0 },
+  const Variant variants[] = { { "base", 1.0, 0.0 },
+    { "translated 1e6", 1.0, 1e6 },
+    { "scaled 1e-6", 1e-6, 0.0 },
+    { "scaled 1e6", 1e6, 0.0 },
     { "scaled 1e-6, translated 1e6*scale", 1e-6, 1.0 } };
   for (const Variant& v : variants)
   {
     const double org[3] = { v.Shift, v.Shift, v.Shift };
-    Mesh m = MakeKuhnBox(n, org, v.Scale / 6.0, [&](double x, double y, double z) {
-      return SmoothField((x - v.Shift) / v.Scale, (y - v.Shift) / v.Scale, (z - v.Shift) / v.Scale);
-    });
+    Mesh m = MakeKuhnBox(n,
+      org,
+      v.Scale / 6.0,
+      [&](double x, double y, double z) {
+        return SmoothField(
+          (x - v.Shift) / v.Scale, (y - v.Shift) / v.Scale, (z - v.Shift) / v.Scale);
+      });
     PreparedMesh pm;
     Prepare(pm, m);
     Camera cam;
@@ -550,8 +592,8 @@ void TestExtremeCoordinates()
     }
     const double diff = MaxDifference(base, img);
     Check(diff <= 1e-5 && st.LostRays == 0,
-      std::string(v.Name) + Fmt(": max difference to base %.3g (<=1e-5), lost %g", diff,
-                              double(st.LostRays)));
+      std::string(v.Name) +
+        Fmt(": max difference to base %.3g (<=1e-5), lost %g", diff, double(st.LostRays)));
   }
 }
 
@@ -624,7 +666,10 @@ void TestStiff()
       Check(ok,
         std::string(conv == OpacityConvention::Exponential ? "exponential " : "linear ") + c.Name +
           Fmt(": RMS vs reference stiff %.2f/255, trapezoid %.2f/255, max stiff %.2f/255 (%.3f s)",
-            255 * eStiff, 255 * eTrap, 255 * MaxDifference(ref, stiff), tStiff));
+            255 * eStiff,
+            255 * eTrap,
+            255 * MaxDifference(ref, stiff),
+            tStiff));
     }
   }
 }
@@ -665,9 +710,8 @@ void TestMaximumIntensity()
       double a = 0.0, c[3] = { 0, 0, 0 };
       if (L > 0)
       {
-        auto f = [&](double t) {
-          return (o[0] + t * d[0]) + 2 * (o[1] + t * d[1]) + 3 * (o[2] + t * d[2]);
-        };
+        auto f = [&](double t)
+        { return (o[0] + t * d[0]) + 2 * (o[1] + t * d[1]) + 3 * (o[2] + t * d[2]); };
         const double fm = std::max(f(tin), f(tin + L));
         a = fm / 6.0;
         c[0] = a * a;
@@ -675,11 +719,12 @@ void TestMaximumIntensity()
         ++hits;
       }
       const float* px = img.data() + 4 * (j * s.Width + i);
-      err = std::max({ err, std::fabs(px[3] - a), std::fabs(px[0] - c[0]), std::fabs(px[2] - c[2]) });
+      err =
+        std::max({ err, std::fabs(px[3] - a), std::fabs(px[0] - c[0]), std::fabs(px[2] - c[2]) });
     }
   }
-  Check(err <= 1e-5 && hits > 0, Fmt("MIP exact on a linear field: max error %.3g over %g rays",
-                                   err, double(hits)));
+  Check(err <= 1e-5 && hits > 0,
+    Fmt("MIP exact on a linear field: max error %.3g over %g rays", err, double(hits)));
 }
 
 void TestIsoSphere()
@@ -688,10 +733,14 @@ void TestIsoSphere()
   const int n[3] = { 16, 16, 16 };
   const double org[3] = { -1, -1, -1 }, h = 0.125, r = 0.6;
   const double ctr[3] = { 0.03, -0.02, 0.01 };
-  Mesh m = MakeKuhnBox(n, org, h, [&](double x, double y, double z) {
-    return std::sqrt((x - ctr[0]) * (x - ctr[0]) + (y - ctr[1]) * (y - ctr[1]) +
-      (z - ctr[2]) * (z - ctr[2]));
-  });
+  Mesh m = MakeKuhnBox(n,
+    org,
+    h,
+    [&](double x, double y, double z)
+    {
+      return std::sqrt(
+        (x - ctr[0]) * (x - ctr[0]) + (y - ctr[1]) * (y - ctr[1]) + (z - ctr[2]) * (z - ctr[2]));
+    });
   TransferFunction tf;
   tf.OpacityX = { 0.0, 2.0 };
   tf.OpacityY = { 1.0f, 1.0f };
@@ -752,8 +801,9 @@ void TestIsoSphere()
           nt[k] = q[k] / rad;
         }
         // Diffuse-only renders under +-x, +-y and +z lights give the shading normal.
-        double nn[3] = { imgs[0][4 * p] - imgs[1][4 * p], imgs[2][4 * p] - imgs[3][4 * p],
-          imgs[4][4 * p] };
+        double nn[3] = {
+          imgs[0][4 * p] - imgs[1][4 * p], imgs[2][4 * p] - imgs[3][4 * p], imgs[4][4 * p]
+        };
         const double nl = std::sqrt(nn[0] * nn[0] + nn[1] * nn[1] + nn[2] * nn[2]);
         const double cosang = (nn[0] * nt[0] + nn[1] * nt[1] + nn[2] * nt[2]) / nl;
         // Skip the silhouette, where the true normal is perpendicular to the view and the
@@ -762,7 +812,8 @@ void TestIsoSphere()
         {
           continue;
         }
-        const double ang = std::acos(std::min(1.0, std::max(-1.0, cosang))) * 180.0 / 3.14159265358979;
+        const double ang =
+          std::acos(std::min(1.0, std::max(-1.0, cosang))) * 180.0 / 3.14159265358979;
         const double pe = std::fabs(rad - r) / h;
         posMax = std::max(posMax, pe);
         posSum += pe;
@@ -777,13 +828,19 @@ void TestIsoSphere()
       std::string(smooth ? "smooth" : "flat") +
         Fmt(" gradients: %g hits, position error mean %.4f max %.4f cells; normal error mean "
             "%.2f deg",
-          double(hits), posSum / std::max(1, hits), posMax, angles[smooth][0]) +
+          double(hits),
+          posSum / std::max(1, hits),
+          posMax,
+          angles[smooth][0]) +
         Fmt(" max %.2f deg", angMax));
   }
   Check(angles[1][0] < 0.35 * angles[0][0],
     Fmt("smoothed normals closer to the true normal: mean %.2f deg vs flat %.2f deg (max %.2f vs "
         "%.2f)",
-      angles[1][0], angles[0][0], angles[1][1], angles[0][1]));
+      angles[1][0],
+      angles[0][0],
+      angles[1][1],
+      angles[0][1]));
 }
 
 void TestIsoAndShadingExtras()
@@ -815,8 +872,8 @@ void TestIsoAndShadingExtras()
   Render(pm, tf, s, img, st);
   // Three surfaces of opacity 0.5 facing the headlight: alpha 1 - 0.5^3, colour c * alpha.
   double err = std::fabs(img[3] - 0.875) + std::fabs(img[0] - 0.875) + std::fabs(img[1] - 0.4375);
-  Check(err < 1e-5, Fmt("three iso-surfaces of opacity 0.5: alpha %.6f (0.875), red %.6f", img[3],
-                      img[0]));
+  Check(err < 1e-5,
+    Fmt("three iso-surfaces of opacity 0.5: alpha %.6f (0.875), red %.6f", img[3], img[0]));
   s.IsoValues = { 5.0, -3.0 };
   s.IsoOpacities = {};
   Render(pm, tf, s, img, st);
@@ -876,13 +933,16 @@ void TestDegenerate()
       RenderStats st;
       Render(pm, tf, s, img, st);
       int checked = 0;
-      const double err = BeerLambertError(s, img, 0.2, 0.5, OpacityConvention::Exponential, box,
-        true, &checked);
+      const double err =
+        BeerLambertError(s, img, 0.2, 0.5, OpacityConvention::Exponential, box, true, &checked);
       Check(err < 1e-6 && st.LostRays == 0 && st.StepLimitRays == 0,
         Fmt(gap == 0.0 ? "zero-volume layer (%g degenerate tets), view %g: max error %.3g, "
                          "recovered %g"
                        : "sliver layer (%g degenerate tets), view %g: max error %.3g, recovered %g",
-          double(pm.GetNumberOfDegenerateTets()), double(v), err, double(st.RecoveredRays)));
+          double(pm.GetNumberOfDegenerateTets()),
+          double(v),
+          err,
+          double(st.RecoveredRays)));
     }
   }
   {
@@ -916,12 +976,13 @@ void TestDegenerate()
     Mesh bad = m;
     for (std::size_t p = 0; p < bad.Scalars.size(); p += 7)
     {
-      bad.Scalars[p] = p % 2 ? std::numeric_limits<double>::quiet_NaN()
-                             : std::numeric_limits<double>::infinity();
+      bad.Scalars[p] =
+        p % 2 ? std::numeric_limits<double>::quiet_NaN() : std::numeric_limits<double>::infinity();
     }
     PreparedMesh pn;
     const bool built = Prepare(pn, bad, true, true);
-    for (BlendMode blend : { BlendMode::Composite, BlendMode::MaximumIntensity, BlendMode::IsoSurface })
+    for (BlendMode blend :
+      { BlendMode::Composite, BlendMode::MaximumIntensity, BlendMode::IsoSurface })
     {
       s.Blend = blend;
       s.IsoValues = { 0.5 };
@@ -938,7 +999,8 @@ void TestDegenerate()
     m.Tets = { 0, 1, 2, 3 };
     m.Scalars = { 0.5, 0.5, 0.5, 0.5 };
     PreparedMesh pm;
-    Check(Prepare(pm, m) && pm.GetNumberOfBoundaryFaces() == 4, "single tetrahedron: 4 boundary faces");
+    Check(
+      Prepare(pm, m) && pm.GetNumberOfBoundaryFaces() == 4, "single tetrahedron: 4 boundary faces");
     RenderSettings s;
     Camera cam;
     cam.Eye[0] = 3;
@@ -1048,15 +1110,21 @@ void TestDegenerate()
 int main()
 {
   const std::pair<const char*, void (*)()> tests[] = { { "BeerLambert", TestBeerLambert },
-    { "Threads", TestThreads }, { "LatticeRays", TestLatticeRays }, { "NonConvex", TestNonConvex },
-    { "ExtremeCoordinates", TestExtremeCoordinates }, { "Stiff", TestStiff },
-    { "MaximumIntensity", TestMaximumIntensity }, { "IsoSphere", TestIsoSphere },
-    { "IsoAndShadingExtras", TestIsoAndShadingExtras }, { "Degenerate", TestDegenerate } };
+    { "Threads", TestThreads },
+    { "LatticeRays", TestLatticeRays },
+    { "NonConvex", TestNonConvex },
+    { "ExtremeCoordinates", TestExtremeCoordinates },
+    { "Stiff", TestStiff },
+    { "MaximumIntensity", TestMaximumIntensity },
+    { "IsoSphere", TestIsoSphere },
+    { "IsoAndShadingExtras", TestIsoAndShadingExtras },
+    { "Degenerate", TestDegenerate } };
   for (const auto& t : tests)
   {
     const auto start = std::chrono::steady_clock::now();
     t.second();
-    std::printf("   (%s: %.2f s)\n", t.first,
+    std::printf("   (%s: %.2f s)\n",
+      t.first,
       std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count());
   }
   std::printf("%d failure(s)\n", Failures);

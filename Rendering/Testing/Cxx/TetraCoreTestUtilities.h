@@ -57,7 +57,9 @@ struct Mesh
 
 /// n[0] x n[1] x n[2] cubes of edge h from origin, each split into the 6 Kuhn tetrahedra around
 /// its main diagonal (a conforming subdivision). keep(i, j, k) may omit cubes.
-inline Mesh MakeKuhnBox(const int n[3], const double origin[3], double h,
+inline Mesh MakeKuhnBox(const int n[3],
+  const double origin[3],
+  double h,
   const std::function<double(double, double, double)>& field,
   const std::function<bool(int, int, int)>& keep = nullptr)
 {
@@ -76,8 +78,9 @@ inline Mesh MakeKuhnBox(const int n[3], const double origin[3], double h,
     }
   }
   auto id = [&](int i, int j, int k) { return static_cast<std::int64_t>(i + nx * (j + ny * k)); };
-  static const int perms[6][3] = { { 0, 1, 2 }, { 0, 2, 1 }, { 1, 0, 2 }, { 1, 2, 0 },
-    { 2, 0, 1 }, { 2, 1, 0 } };
+  static const int perms[6][3] = {
+    { 0, 1, 2 }, { 0, 2, 1 }, { 1, 0, 2 }, { 1, 2, 0 }, { 2, 0, 1 }, { 2, 1, 0 }
+  };
   for (int k = 0; k < n[2]; ++k)
   {
     for (int j = 0; j < n[1]; ++j)
@@ -185,8 +188,8 @@ struct Camera
   double Focal[3] = { 0.0, 0.0, 0.0 };
   double Up[3] = { 0.0, 1.0, 0.0 };
   bool Parallel = false;
-  double ViewAngle = 30.0;     ///< degrees, perspective
-  double ParallelScale = 1.0;  ///< half height, orthographic
+  double ViewAngle = 30.0;    ///< degrees, perspective
+  double ParallelScale = 1.0; ///< half height, orthographic
   double Near = 0.1, Far = 100.0;
 };
 
@@ -198,7 +201,8 @@ inline void SetCamera(const Camera& cam, int width, int height, RenderSettings& 
   {
     f[k] = cam.Focal[k] - cam.Eye[k];
   }
-  auto normalize = [](double v[3]) {
+  auto normalize = [](double v[3])
+  {
     const double l = std::sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]);
     v[0] /= l;
     v[1] /= l;
@@ -237,7 +241,8 @@ inline void SetCamera(const Camera& cam, int width, int height, RenderSettings& 
   }
   else
   {
-    const double t = n * std::tan(0.5 * cam.ViewAngle * 3.14159265358979323846 / 180.0), rr = t * aspect;
+    const double t = n * std::tan(0.5 * cam.ViewAngle * 3.14159265358979323846 / 180.0),
+                 rr = t * aspect;
     proj[0] = n / rr;
     proj[5] = n / t;
     proj[10] = -(fa + n) / (fa - n);
@@ -253,7 +258,8 @@ inline void SetCamera(const Camera& cam, int width, int height, RenderSettings& 
 /// The pixel ray exactly as the core defines it: near-plane point and unit direction.
 inline bool PixelRay(const RenderSettings& s, int i, int j, double o[3], double d[3], double& len)
 {
-  auto unproject = [&](double z, double out[3]) {
+  auto unproject = [&](double z, double out[3])
+  {
     const double x = 2.0 * (i + 0.5) / s.Width - 1.0, y = 2.0 * (j + 0.5) / s.Height - 1.0;
     double v[4];
     for (int r = 0; r < 4; ++r)
@@ -269,8 +275,8 @@ inline bool PixelRay(const RenderSettings& s, int i, int j, double o[3], double 
   double f[3];
   unproject(-1.0, o);
   unproject(1.0, f);
-  len = std::sqrt((f[0] - o[0]) * (f[0] - o[0]) + (f[1] - o[1]) * (f[1] - o[1]) +
-    (f[2] - o[2]) * (f[2] - o[2]));
+  len = std::sqrt(
+    (f[0] - o[0]) * (f[0] - o[0]) + (f[1] - o[1]) * (f[1] - o[1]) + (f[2] - o[2]) * (f[2] - o[2]));
   for (int k = 0; k < 3; ++k)
   {
     d[k] = (f[k] - o[k]) / len;
@@ -279,8 +285,12 @@ inline bool PixelRay(const RenderSettings& s, int i, int j, double o[3], double 
 }
 
 /// Length of the ray segment [0, tmax] inside an axis-aligned box (slab method).
-inline double ClipLength(const double o[3], const double d[3], double tmax, const double lo[3],
-  const double hi[3], double* tin = nullptr)
+inline double ClipLength(const double o[3],
+  const double d[3],
+  double tmax,
+  const double lo[3],
+  const double hi[3],
+  double* tin = nullptr)
 {
   double t0 = 0.0, t1 = tmax;
   for (int k = 0; k < 3; ++k)
@@ -312,11 +322,14 @@ inline double ClipLength(const double o[3], const double d[3], double tmax, cons
 /// run), which is exactly what the output must not depend on.
 inline ParallelFor ThreadFor(int threads)
 {
-  return [threads](std::int64_t n, std::int64_t grain,
-           const std::function<void(std::int64_t, std::int64_t)>& body) {
+  return [threads](std::int64_t n,
+           std::int64_t grain,
+           const std::function<void(std::int64_t, std::int64_t)>& body)
+  {
     std::atomic<std::int64_t> next(0);
     const std::int64_t g = std::max<std::int64_t>(1, grain);
-    auto worker = [&]() {
+    auto worker = [&]()
+    {
       for (;;)
       {
         const std::int64_t b = next.fetch_add(g);

@@ -1,0 +1,31 @@
+"""pvbatch: load the TetraCast plugin, find its filter proxy and run it on a real volume (the
+bundled CT head), checking the output is a tetrahedral grid of about the requested size."""
+import os
+import sys
+
+from paraview.simple import (LoadPlugin, OpenDataFile, UpdatePipeline,
+                             servermanager)
+
+plugin = os.environ["TETRACAST_PLUGIN"]
+LoadPlugin(plugin, remote=False, ns=globals())
+assert "AdaptiveTetrahedralReduction" in globals(), "the plugin's filter proxy is missing"
+
+head = os.path.join(os.environ["TETRACAST_SOURCE_DIR"], "Testing", "Data", "headsq",
+                    "quarter.nhdr")
+reader = OpenDataFile(head)
+reduction = AdaptiveTetrahedralReduction(Input=reader)  # noqa: F821 (defined by LoadPlugin)
+reduction.TargetNumberOfTetrahedra = 20000
+reduction.UpdatePipeline()
+
+info = reduction.GetDataInformation()
+cells = info.GetNumberOfCells()
+points = info.GetNumberOfPoints()
+print("AdaptiveTetrahedralReduction: %d tetrahedra, %d points" % (cells, points))
+assert 0.9 * 20000 <= cells <= 1.05 * 20000, cells
+grid = servermanager.Fetch(reduction)
+assert grid.IsA("vtkUnstructuredGrid")
+assert grid.IsHomogeneous() and grid.GetCellType(0) == 10  # VTK_TETRA
+assert grid.GetPointData().GetScalars() is not None
+assert grid.GetCellData().GetArray("RefinementLevel") is not None
+print("ok")
+sys.exit(0)
