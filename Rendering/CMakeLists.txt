@@ -9,5 +9,6 @@ target_link_libraries(TetraCastRenderingCore PUBLIC OpenImageIO::OpenImageIO Thr
 vtk_module_add_module(TetraCast::Rendering
   CLASSES
     vtkTetraRayCastMapper
+    vtkAdaptiveVolumeMapper
     vtkTetraCastImageComparator)
 vtk_module_link(TetraCast::Rendering PRIVATE TetraCastRenderingCore)

@@ -1,0 +1,251 @@
+// SPDX-License-Identifier: BSD-3-Clause
+#include "vtkAdaptiveVolumeMapper.h"
+
+#include "vtkAdaptiveTetrahedralReduction.h"
+#include "vtkAlgorithmOutput.h"
+#include "vtkDataArray.h"
+#include "vtkDataObject.h"
+#include "vtkDataSetAttributes.h"
+#include "vtkImageData.h"
+#include "vtkNew.h"
+#include "vtkObjectFactory.h"
+#include "vtkRenderer.h"
+#include "vtkTetraRayCastMapper.h"
+#include "vtkUnstructuredGrid.h"
+#include "vtkVolume.h"
+
+#include <string>
+
+struct vtkAdaptiveVolumeMapper::Internals
+{
+  vtkNew<vtkAdaptiveTetrahedralReduction> Reduction;
+  vtkNew<vtkTetraRayCastMapper> Mapper;
+
+  // The scalar selection last handed to the reduction, so that an unchanged selection does not
+  // modify the filter (SetInputArrayToProcess always does) and so force a new reduction.
+  bool ArraySelected = false;
+  std::string ArrayName; // empty: the active point scalars
+  bool WarnedCropping = false;
+};
+
+// Here is the VTK class proper.
+vtkStandardNewMacro(vtkAdaptiveVolumeMapper);
+
+//------------------------------------------------------------------------------
+vtkAdaptiveVolumeMapper::vtkAdaptiveVolumeMapper()
+  : Internal(new Internals)
+{
+  this->Internal->Mapper->SetInputConnection(this->Internal->Reduction->GetOutputPort());
+}
+
+//------------------------------------------------------------------------------
+vtkAdaptiveVolumeMapper::~vtkAdaptiveVolumeMapper() = default;
+
+//------------------------------------------------------------------------------
+vtkAdaptiveTetrahedralReduction* vtkAdaptiveVolumeMapper::GetReduction()
+{
+  return this->Internal->Reduction;
+}
+
+//------------------------------------------------------------------------------
+vtkTetraRayCastMapper* vtkAdaptiveVolumeMapper::GetTetraMapper()
+{
+  return this->Internal->Mapper;
+}
+
+//------------------------------------------------------------------------------
+bool vtkAdaptiveVolumeMapper::UpdateReduction()
+{
+  if (vtkAlgorithm* producer = this->GetInputAlgorithm())
+  {
+    producer->UpdateInformation();
+    producer->Update();
+  }
+  vtkImageData* image = vtkImageData::SafeDownCast(this->GetInput());
+  if (!image)
+  {
+    vtkErrorMacro("No input: vtkAdaptiveVolumeMapper renders a vtkImageData.");
+    return false;
+  }
+  int dims[3];
+  image->GetDimensions(dims);
+  if (image->GetNumberOfPoints() == 0)
+  {
+    vtkErrorMacro("The input image is empty; nothing to reduce or render.");
+    return false;
+  }
+  if (dims[0] < 2 || dims[1] < 2 || dims[2] < 2)
+  {
+    vtkErrorMacro("The input image is " << dims[0] << " x " << dims[1] << " x " << dims[2]
+                                        << "; the reduction needs at least two samples along "
+                                           "every axis.");
+    return false;
+  }
+
+  int cellFlag = 0;
+  vtkDataArray* scalars = vtkAbstractMapper::GetScalars(image, this->ScalarMode,
+    this->ArrayAccessMode, this->ArrayId, this->ArrayName, cellFlag);
+  if (!scalars)
+  {
+    vtkErrorMacro("The input image has no scalars to render (see SetScalarMode / "
+                  "SelectScalarArray).");
+    return false;
+  }
+  if (cellFlag)
+  {
+    vtkErrorMacro("Cell scalars are not supported; convert them with vtkCellDataToPointData.");
+    return false;
+  }
+  if (scalars->GetNumberOfComponents() != 1)
+  {
+    vtkErrorMacro("The scalars have " << scalars->GetNumberOfComponents()
+                                      << " components; one is needed.");
+    return false;
+  }
+  const char* name = scalars->GetName();
+  if ((!name || !*name) && scalars != image->GetPointData()->GetScalars())
+  {
+    vtkErrorMacro("The selected point array has no name; name it or make it the active "
+                  "scalars.");
+    return false;
+  }
+
+  Internals& in = *this->Internal;
+  vtkAdaptiveTetrahedralReduction* red = in.Reduction;
+  if (red->GetNumberOfInputConnections(0) != 1 ||
+    red->GetInputConnection(0, 0) != this->GetInputConnection(0, 0))
+  {
+    red->SetInputConnection(this->GetInputConnection(0, 0));
+  }
+  const std::string arrayName = name ? name : "";
+  if (!in.ArraySelected || in.ArrayName != arrayName)
+  {
+    if (arrayName.empty())
+    {
+      red->SetInputArrayToProcess(
+        0, 0, 0, vtkDataObject::FIELD_ASSOCIATION_POINTS, vtkDataSetAttributes::SCALARS);
+    }
+    else
+    {
+      red->SetInputArrayToProcess(
+        0, 0, 0, vtkDataObject::FIELD_ASSOCIATION_POINTS, arrayName.c_str());
+    }
+    in.ArraySelected = true;
+    in.ArrayName = arrayName;
+  }
+  red->SetTargetNumberOfTetrahedra(this->TargetNumberOfTetrahedra);
+  red->SetTargetRelativeError(this->TargetRelativeError);
+  red->SetMaximumLevel(this->MaximumLevel);
+  red->SetFitMethod(this->FitMethod);
+  red->SetMeshingStrategy(this->MeshingStrategy);
+  red->SetOmitEmptyCells(this->OmitEmptyCells);
+  red->SetKeepRange(this->KeepRange);
+
+  // The pipeline decides whether the reduction runs; a new output time tells that it did.
+  const vtkMTimeType before = red->GetOutput()->GetMTime();
+  red->Update();
+  vtkUnstructuredGrid* grid = red->GetOutput();
+  if (grid->GetMTime() != before)
+  {
+    ++this->NumberOfReductions;
+  }
+  if (grid->GetNumberOfCells() == 0)
+  {
+    vtkErrorMacro("The reduction produced no tetrahedra (with OmitEmptyCells, is KeepRange "
+                  "outside the data range?).");
+    return false;
+  }
+
+  // The reduced grid keeps the input array's name; select it the same way.
+  vtkTetraRayCastMapper* mapper = in.Mapper;
+  if (arrayName.empty())
+  {
+    mapper->SetScalarModeToUsePointData();
+  }
+  else
+  {
+    mapper->SetScalarModeToUsePointFieldData();
+    mapper->SelectScalarArray(arrayName.c_str());
+  }
+  return true;
+}
+
+namespace
+{
+// Copies the settings this mapper forwards; the Set macros leave an unchanged value unmodified.
+void ForwardRenderSettings(vtkAdaptiveVolumeMapper* self, vtkTetraRayCastMapper* mapper)
+{
+  mapper->SetBlendMode(self->GetBlendMode());
+  mapper->SetEarlyRayTerminationThreshold(self->GetEarlyRayTerminationThreshold());
+  mapper->SetIntegrationMode(self->GetIntegrationMode());
+  mapper->SetOpacityConvention(self->GetOpacityConvention());
+  mapper->SetSmoothGradients(self->GetSmoothGradients());
+  mapper->SetImageSampleDistance(self->GetImageSampleDistance());
+}
+} // namespace
+
+//------------------------------------------------------------------------------
+void vtkAdaptiveVolumeMapper::Render(vtkRenderer* ren, vtkVolume* vol)
+{
+  if (!ren || !vol)
+  {
+    return;
+  }
+  if (this->Cropping && !this->Internal->WarnedCropping)
+  {
+    vtkWarningMacro("Cropping is not supported; the whole volume is rendered.");
+    this->Internal->WarnedCropping = true;
+  }
+  if (!this->UpdateReduction())
+  {
+    return;
+  }
+  vtkTetraRayCastMapper* mapper = this->Internal->Mapper;
+  ForwardRenderSettings(this, mapper);
+  mapper->Render(ren, vol);
+  this->TimeToDraw = mapper->GetTimeToDraw();
+}
+
+//------------------------------------------------------------------------------
+bool vtkAdaptiveVolumeMapper::RenderToImage(
+  vtkCamera* camera, vtkVolume* volume, int width, int height, vtkImageData* output)
+{
+  if (!this->UpdateReduction())
+  {
+    return false;
+  }
+  vtkTetraRayCastMapper* mapper = this->Internal->Mapper;
+  ForwardRenderSettings(this, mapper);
+  const bool ok = mapper->RenderToImage(camera, volume, width, height, output);
+  this->TimeToDraw = mapper->GetTimeToDraw();
+  return ok;
+}
+
+//------------------------------------------------------------------------------
+void vtkAdaptiveVolumeMapper::ReleaseGraphicsResources(vtkWindow* win)
+{
+  this->Internal->Mapper->ReleaseGraphicsResources(win);
+}
+
+//------------------------------------------------------------------------------
+void vtkAdaptiveVolumeMapper::PrintSelf(ostream& os, vtkIndent indent)
+{
+  this->Superclass::PrintSelf(os, indent);
+  os << indent << "TargetNumberOfTetrahedra: " << this->TargetNumberOfTetrahedra << "\n";
+  os << indent << "TargetRelativeError: " << this->TargetRelativeError << "\n";
+  os << indent << "MaximumLevel: " << this->MaximumLevel << "\n";
+  os << indent << "FitMethod: " << this->FitMethod << "\n";
+  os << indent << "MeshingStrategy: " << this->MeshingStrategy << "\n";
+  os << indent << "OmitEmptyCells: " << this->OmitEmptyCells << "\n";
+  os << indent << "KeepRange: " << this->KeepRange[0] << " " << this->KeepRange[1] << "\n";
+  os << indent << "EarlyRayTerminationThreshold: " << this->EarlyRayTerminationThreshold << "\n";
+  os << indent << "IntegrationMode: " << this->IntegrationMode << "\n";
+  os << indent << "OpacityConvention: " << this->OpacityConvention << "\n";
+  os << indent << "SmoothGradients: " << this->SmoothGradients << "\n";
+  os << indent << "ImageSampleDistance: " << this->ImageSampleDistance << "\n";
+  os << indent << "NumberOfReductions: " << this->NumberOfReductions << "\n";
+  os << indent << "Reduction:\n";
+  this->Internal->Reduction->PrintSelf(os, indent.GetNextIndent());
+  os << indent << "TetraMapper:\n";
+  this->Internal->Mapper->PrintSelf(os, indent.GetNextIndent());
+}

@@ -1,0 +1,71 @@
+"""The command line: `python3 -m tetracast` lists its commands, runs them on bundled data, and
+answers bad arguments with a clear one-line error (exit status 2), never a traceback."""
+
+import os
+import subprocess
+import sys
+
+import pytest
+
+COMMANDS = ["demo", "reduce", "render", "compare", "info", "report"]
+
+
+def run(*args, cwd=None):
+    return subprocess.run([sys.executable, "-m", "tetracast", *args], capture_output=True,
+                          text=True, cwd=cwd, timeout=600)
+
+
+def test_help_lists_every_command():
+    out = run("--help")
+    assert out.returncode == 0
+    for command in COMMANDS:
+        assert command in out.stdout
+
+
+def test_no_command_prints_help_and_fails():
+    out = run()
+    assert out.returncode == 2
+    assert "usage" in out.stdout
+
+
+@pytest.mark.parametrize("args,message", [
+    (["reduce", "no-such-file.vti", "out.vtu"], "no such data set"),
+    (["reduce", "headsq", "out.vtu", "--tets", "-5"], "must be positive"),
+    (["reduce", "headsq", "out.vtu", "--error", "2"], "must be in [0, 1]"),
+    (["render", "headsq", "out.png", "--mode", "volume"], "invalid choice"),
+    (["render", "headsq", "out.png", "--size", "0", "10"], "must be positive"),
+    (["compare", "missing-a.png", "missing-b.png"], "no such image"),
+    (["reduce", "combustion", "out.vtu"], "needs a volume"),
+    (["demo", "--ert", "x"], "not a number"),
+    (["bogus"], "invalid choice"),
+])
+def test_bad_arguments_give_a_clear_error(args, message, tmp_path):
+    out = run(*args, cwd=tmp_path)
+    assert out.returncode == 2, out.stderr
+    assert message in out.stderr
+    assert "Traceback" not in out.stderr
+
+
+def test_demo_writes_an_image_and_prints_a_summary(tmp_path):
+    out = run("demo", "--tets", "8000", "--size", "96", "96", "--output", str(tmp_path))
+    assert out.returncode == 0, out.stderr
+    assert os.path.getsize(tmp_path / "demo.png") > 1000
+    assert os.path.getsize(tmp_path / "demo-reduced.vtu") > 1000
+    assert "tetrahedra" in out.stdout and "lost 0" in out.stdout
+
+
+def test_reduce_render_compare_round_trip(tmp_path):
+    vtu = str(tmp_path / "head.vtu")
+    out = run("reduce", "headsq", vtu, "--tets", "5000")
+    assert out.returncode == 0, out.stderr
+    assert "tetrahedra" in out.stdout
+    a, b = str(tmp_path / "a.png"), str(tmp_path / "b.png")
+    for png, mode in ((a, "composite"), (b, "mip")):
+        out = run("render", vtu, png, "--size", "64", "64", "--mode", mode)
+        assert out.returncode == 0, out.stderr
+    out = run("compare", a, a)
+    assert out.returncode == 0 and "RMSE 0.000000" in out.stdout
+    out = run("compare", a, b, "--diff", str(tmp_path / "d.png"))
+    assert out.returncode == 0 and os.path.exists(tmp_path / "d.png")
+    out = run("info", vtu)
+    assert out.returncode == 0 and "tetrahedral mesh" in out.stdout
