@@ -80,6 +80,11 @@ else ()
     SOVERSION 1
     TEST_DIRECTORY_NAME NONE)
 
+  configure_file("${CMAKE_CURRENT_SOURCE_DIR}/CMake/TetraCastConfig.cmake.in"
+    "${CMAKE_BINARY_DIR}/${CMAKE_INSTALL_LIBDIR}/cmake/TetraCast/TetraCastConfig.cmake" @ONLY)
+  install(FILES "${CMAKE_BINARY_DIR}/${CMAKE_INSTALL_LIBDIR}/cmake/TetraCast/TetraCastConfig.cmake"
+    DESTINATION "${CMAKE_INSTALL_LIBDIR}/cmake/TetraCast")
+
   set(TETRACAST_PYTHON_DESTINATION "${CMAKE_INSTALL_LIBDIR}/python3/dist-packages")
   # The wrapped modules sit in <prefix>/lib/python3/dist-packages/tetracast; the libraries in
   # <prefix>/lib.

@@ -9,6 +9,7 @@
 #include "vtkImageData.h"
 #include "vtkNew.h"
 #include "vtkObjectFactory.h"
+#include "vtkPointData.h"
 #include "vtkRenderer.h"
 #include "vtkTetraRayCastMapper.h"
 #include "vtkUnstructuredGrid.h"

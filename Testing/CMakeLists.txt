@@ -45,6 +45,16 @@ endforeach ()
 if (TETRACAST_PARAVIEW)
   add_subdirectory(ParaView)
 else ()
+  # The README's C++ example against the VTK modules, in a real render window.
+  add_executable(TestTetraCastPipeline Cxx/TestTetraCastPipeline.cxx)
+  target_link_libraries(TestTetraCastPipeline PRIVATE TetraCast::Filters TetraCast::Rendering
+    VTK::IOImage VTK::RenderingOpenGL2 VTK::RenderingCore VTK::RenderingVolume)
+  vtk_module_autoinit(TARGETS TestTetraCastPipeline MODULES VTK::RenderingOpenGL2)
+  add_test(NAME cxx.TestTetraCastPipeline
+    COMMAND ${TETRACAST_XVFB_RUN} -a ${TETRACAST_TIMEOUT} 600
+            $<TARGET_FILE:TestTetraCastPipeline> "${PROJECT_SOURCE_DIR}/Testing/Data"
+    WORKING_DIRECTORY "${TETRACAST_TEST_OUTPUT}")
+
   set(_tc_pythonpath "${CMAKE_BINARY_DIR}/${TETRACAST_PYTHON_DESTINATION}")
   set(_tc_env
     "PYTHONPATH=${_tc_pythonpath}"

@@ -14,6 +14,10 @@
 #include <limits>
 #include <type_traits>
 
+#if defined(__SSE2__)
+#include <emmintrin.h>
+#endif
+
 namespace tetracast
 {
 
@@ -47,8 +51,55 @@ inline int ExitFace(const double* pl,
   int entry,
   double& tExit)
 {
-  // Straight-line form over the four faces (nx[4], ny[4], nz[4], w[4]) so that the compiler
-  // can use SIMD; the selection below is the only branchy part.
+#if defined(__SSE2__)
+  // Two faces per SSE2 register, branch-free selection. The arithmetic is the scalar formula
+  // below operation for operation (no FMA on baseline x86-64), so the parameters stay
+  // bit-identical to BoundaryBVH::Next() and to the neighbour's view of a shared face.
+  const __m128d dx = _mm_set1_pd(d[0]), dy = _mm_set1_pd(d[1]), dz = _mm_set1_pd(d[2]);
+  const __m128d ox = _mm_set1_pd(o[0]), oy = _mm_set1_pd(o[1]), oz = _mm_set1_pd(o[2]);
+  const __m128d nx0 = _mm_loadu_pd(pl), nx1 = _mm_loadu_pd(pl + 2);
+  const __m128d ny0 = _mm_loadu_pd(pl + 4), ny1 = _mm_loadu_pd(pl + 6);
+  const __m128d nz0 = _mm_loadu_pd(pl + 8), nz1 = _mm_loadu_pd(pl + 10);
+  const __m128d w0 = _mm_loadu_pd(pl + 12), w1 = _mm_loadu_pd(pl + 14);
+  const __m128d den0 =
+    _mm_add_pd(_mm_add_pd(_mm_mul_pd(nx0, dx), _mm_mul_pd(ny0, dy)), _mm_mul_pd(nz0, dz));
+  const __m128d den1 =
+    _mm_add_pd(_mm_add_pd(_mm_mul_pd(nx1, dx), _mm_mul_pd(ny1, dy)), _mm_mul_pd(nz1, dz));
+  const __m128d num0 = _mm_sub_pd(
+    w0, _mm_add_pd(_mm_add_pd(_mm_mul_pd(nx0, ox), _mm_mul_pd(ny0, oy)), _mm_mul_pd(nz0, oz)));
+  const __m128d num1 = _mm_sub_pd(
+    w1, _mm_add_pd(_mm_add_pd(_mm_mul_pd(nx1, ox), _mm_mul_pd(ny1, oy)), _mm_mul_pd(nz1, oz)));
+  const __m128d t0 = _mm_div_pd(num0, den0), t1 = _mm_div_pd(num1, den1);
+  const __m128d zero = _mm_setzero_pd();
+  const __m128d inf = _mm_set1_pd(std::numeric_limits<double>::infinity());
+  const __m128d ent = _mm_set1_pd(static_cast<double>(entry));
+  // A face qualifies when the ray leaves through it, it is not the entry face, and its
+  // parameter is finite (t < inf also rejects NaN), exactly as the scalar rule.
+  const __m128d ok0 = _mm_and_pd(_mm_and_pd(_mm_cmpgt_pd(den0, zero), _mm_cmplt_pd(t0, inf)),
+    _mm_cmpneq_pd(_mm_set_pd(1.0, 0.0), ent));
+  const __m128d ok1 = _mm_and_pd(_mm_and_pd(_mm_cmpgt_pd(den1, zero), _mm_cmplt_pd(t1, inf)),
+    _mm_cmpneq_pd(_mm_set_pd(3.0, 2.0), ent));
+  const __m128d s0 = _mm_or_pd(_mm_and_pd(ok0, t0), _mm_andnot_pd(ok0, inf));
+  const __m128d s1 = _mm_or_pd(_mm_and_pd(ok1, t1), _mm_andnot_pd(ok1, inf));
+  const __m128d m2 = _mm_min_pd(s0, s1);
+  const __m128d m = _mm_min_pd(m2, _mm_unpackhi_pd(m2, m2));
+  const __m128d bt = _mm_unpacklo_pd(m, m);
+  const int hits = (_mm_movemask_pd(_mm_cmpeq_pd(s0, bt)) |
+                     (_mm_movemask_pd(_mm_cmpeq_pd(s1, bt)) << 2)) &
+    (_mm_movemask_pd(ok0) | (_mm_movemask_pd(ok1) << 2));
+  if (hits == 0)
+  {
+    tExit = std::numeric_limits<double>::infinity();
+    return -1;
+  }
+  // Ties keep the lower face index.
+  const int best = __builtin_ctz(static_cast<unsigned>(hits));
+  alignas(16) double ts[4];
+  _mm_store_pd(ts, s0);
+  _mm_store_pd(ts + 2, s1);
+  tExit = ts[best];
+  return best;
+#else
   double den[4], num[4];
   for (int f = 0; f < 4; ++f)
   {
@@ -71,6 +122,7 @@ inline int ExitFace(const double* pl,
   }
   tExit = bt;
   return best;
+#endif
 }
 
 /// Largest signed distance of @a p outside the face planes of @a cell, and that face.

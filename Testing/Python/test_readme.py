@@ -1,0 +1,35 @@
+"""The README's Python examples run as written (in one namespace, in order)."""
+
+import os
+import re
+
+import pytest
+
+README = os.path.join(os.environ.get("TETRACAST_SOURCE_DIR", ""), "README.md")
+
+
+def python_blocks():
+    with open(README) as f:
+        text = f.read()
+    blocks = re.findall(r"```python\n(.*?)```", text, re.S)
+    # ParaView's block runs in pvbatch (Testing/ParaView), not in /usr/bin/python3.
+    return [b for b in blocks if "paraview.simple" not in b]
+
+
+def test_readme_has_python_examples():
+    assert len(python_blocks()) >= 2
+
+
+def test_readme_python_examples_run(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setenv("TETRACAST_TEST_OUTPUT", str(tmp_path))
+    namespace = {}
+    # First pass writes the regression baseline of the example, the second compares with it.
+    monkeypatch.setenv("TETRACAST_UPDATE_BASELINES", "1")
+    for block in python_blocks():
+        exec(compile(block, README, "exec"), namespace)
+    assert os.path.exists(tmp_path / "Baseline" / "my_scene.png")
+    monkeypatch.setenv("TETRACAST_UPDATE_BASELINES", "0")
+    for block in python_blocks()[1:]:
+        exec(compile(block, README, "exec"), namespace)
+    assert namespace["mapper"].GetNumberOfLostRays() == 0
