@@ -80,6 +80,16 @@
         <Documentation>How the mesh is built: conforming bisection of a Kuhn mesh, or
         error-driven vertices tetrahedralized by TetGen.</Documentation>
       </IntVectorProperty>
+      <IntVectorProperty name="FitDrivenRefinement"
+                         command="SetFitDrivenRefinement"
+                         number_of_elements="1"
+                         default_values="1"
+                         panel_visibility="advanced">
+        <BooleanDomain name="bool"/>
+        <Documentation>Refine by the error of the continuous L2 fit (rounds of fit, refine the
+        worst cells, refit). Off: by the local best-fit error only (somewhat faster, larger
+        error).</Documentation>
+      </IntVectorProperty>
       <IntVectorProperty name="OmitEmptyCells"
                          command="SetOmitEmptyCells"
                          number_of_elements="1"
@@ -97,9 +107,369 @@
                                    property="OmitEmptyCells" value="1"/>
         </Hints>
       </DoubleVectorProperty>
+      <DoubleVectorProperty name="RelativeRMSErrorInfo"
+                            command="GetRelativeRMSError"
+                            information_only="1">
+        <SimpleDoubleInformationHelper/>
+        <Documentation>RMS error of the fit over all voxels divided by the data range (after
+        an update).</Documentation>
+      </DoubleVectorProperty>
+      <DoubleVectorProperty name="RelativeMaximumErrorInfo"
+                            command="GetRelativeMaximumError"
+                            information_only="1">
+        <SimpleDoubleInformationHelper/>
+        <Documentation>Maximum error of the fit divided by the data range.</Documentation>
+      </DoubleVectorProperty>
+      <IntVectorProperty name="NumberOfLevelsInfo"
+                         command="GetNumberOfLevels"
+                         information_only="1">
+        <SimpleIntInformationHelper/>
+        <Documentation>Deepest refinement level reached.</Documentation>
+      </IntVectorProperty>
       <Hints>
         <ShowInMenu category="TetraCast"/>
       </Hints>
     </SourceProxy>
+  </ProxyGroup>
+  <!-- ================================================================== -->
+  <!-- The "TetraCast Volume" representation type. ParaView's unstructured volume mappers are a
+       fixed list (vtkSIUnstructuredGridVolumeRepresentationProxy), so the plugin adds its own
+       representation and registers it as a new representation type of the unstructured-grid and
+       image-data composite representations, as ParaView's NVIDIA IndeX plugin does. Properties
+       that mean the same as those of ParaView's own representations (colour array, transfer
+       functions, lighting coefficients, transform) are shared with them; the TetraCast ones carry
+       the prefix "TetraCast" so that they never collide with an existing exposed property. -->
+  <ProxyGroup name="representations">
+    <RepresentationProxy name="TetraCastVolumeRepresentation"
+                         class="vtkTetraCastVolumeRepresentation"
+                         processes="client|renderserver|dataserver">
+      <Documentation
+          short_help="Ray cast a tetrahedral grid with the TetraCast mapper."
+          long_help="Volume rendering with vtkTetraRayCastMapper; image data is reduced first.">
+        Renders unstructured grids with vtkTetraRayCastMapper (cell-to-cell ray casting through
+        the neighbour table, Lürig, Grosso, Ertl). Image data is first reduced to an adaptive
+        tetrahedral grid of about Target Number Of Tetrahedra cells (cached: the reduction
+        reruns only when the data, the array or a reduction setting changes). The colour array
+        must be a one-component point array.
+      </Documentation>
+      <InputProperty name="Input" command="SetInputConnection">
+        <DataTypeDomain name="input_type" composite_data_supported="1">
+          <DataType value="vtkUnstructuredGridBase"/>
+          <DataType value="vtkImageData"/>
+        </DataTypeDomain>
+        <InputArrayDomain name="input_array_any"/>
+        <Documentation>Set the input to the representation.</Documentation>
+      </InputProperty>
+      <IntVectorProperty name="Visibility" command="SetVisibility"
+                         number_of_elements="1" default_values="1">
+        <BooleanDomain name="bool"/>
+      </IntVectorProperty>
+      <IntVectorProperty name="ForceUseCache" command="SetForceUseCache"
+                         number_of_elements="1" default_values="0" is_internal="1">
+        <BooleanDomain name="bool"/>
+      </IntVectorProperty>
+      <DoubleVectorProperty name="ForcedCacheKey" command="SetForcedCacheKey"
+                            number_of_elements="1" default_values="none" is_internal="1">
+        <DoubleRangeDomain name="range"/>
+      </DoubleVectorProperty>
+      <StringVectorProperty name="ColorArrayName" command="SetInputArrayToProcess"
+                            number_of_elements="5" element_types="0 0 0 0 2"
+                            no_custom_default="1">
+        <RepresentedArrayListDomain name="array_list" input_domain_name="input_array_any">
+          <RequiredProperties>
+            <Property name="Input" function="Input"/>
+          </RequiredProperties>
+        </RepresentedArrayListDomain>
+        <Documentation>The point array to render (one component).</Documentation>
+      </StringVectorProperty>
+      <StringVectorProperty name="Assembly" command="SetActiveAssembly"
+                            number_of_elements="1" default_values="Hierarchy"
+                            panel_visibility="multiblock_inspector">
+        <DataAssemblyListDomain name="data_assembly">
+          <RequiredProperties>
+            <Property name="Input" function="Input"/>
+          </RequiredProperties>
+        </DataAssemblyListDomain>
+      </StringVectorProperty>
+      <StringVectorProperty name="BlockSelectors" command="AddBlockSelector"
+                            clean_command="RemoveAllBlockSelectors" repeat_command="1"
+                            number_of_elements_per_command="1" number_of_elements="1"
+                            default_values="/" panel_visibility="multiblock_inspector">
+        <DataAssemblyDomain name="data_assembly">
+          <RequiredProperties>
+            <Property name="Input" function="Input"/>
+            <Property name="Assembly" function="ActiveAssembly"/>
+          </RequiredProperties>
+        </DataAssemblyDomain>
+      </StringVectorProperty>
+      <DoubleVectorProperty name="Position" command="SetPosition"
+                            number_of_elements="3" default_values="0 0 0">
+        <DoubleRangeDomain name="range"/>
+      </DoubleVectorProperty>
+      <DoubleVectorProperty name="Scale" command="SetScale"
+                            number_of_elements="3" default_values="1 1 1">
+        <DoubleRangeDomain name="range"/>
+      </DoubleVectorProperty>
+      <DoubleVectorProperty name="Orientation" command="SetOrientation"
+                            number_of_elements="3" default_values="0 0 0">
+        <DoubleRangeDomain name="range"/>
+      </DoubleVectorProperty>
+      <DoubleVectorProperty name="Origin" command="SetOrigin"
+                            number_of_elements="3" default_values="0 0 0">
+        <DoubleRangeDomain name="range"/>
+      </DoubleVectorProperty>
+      <IntVectorProperty name="Pickable" command="SetPickable"
+                         number_of_elements="1" default_values="1">
+        <BooleanDomain name="bool"/>
+        <Hints>
+          <NoDefault/>
+        </Hints>
+      </IntVectorProperty>
+      <ProxyProperty name="LookupTable" command="SetColor">
+        <ProxyGroupDomain name="groups">
+          <Group name="transfer_functions"/>
+        </ProxyGroupDomain>
+      </ProxyProperty>
+      <ProxyProperty name="ScalarOpacityFunction" command="SetScalarOpacity">
+        <ProxyGroupDomain name="groups">
+          <Group name="piecewise_functions"/>
+        </ProxyGroupDomain>
+      </ProxyProperty>
+      <DoubleVectorProperty name="ScalarOpacityUnitDistance"
+                            label="Scalar Opacity Unit Distance"
+                            command="SetScalarOpacityUnitDistance"
+                            number_of_elements="1" default_values="1">
+        <BoundsDomain name="bounds" mode="approximate_cell_length">
+          <RequiredProperties>
+            <Property name="Input" function="Input"/>
+          </RequiredProperties>
+        </BoundsDomain>
+        <Documentation>Distance over which the opacity of the transfer function accumulates
+        (vtkVolumeProperty's convention, as in VTK's image ray casters).</Documentation>
+      </DoubleVectorProperty>
+      <DoubleVectorProperty name="Ambient" command="SetAmbient"
+                            number_of_elements="1" default_values="0">
+        <DoubleRangeDomain name="range" min="0" max="1"/>
+      </DoubleVectorProperty>
+      <DoubleVectorProperty name="Diffuse" command="SetDiffuse"
+                            number_of_elements="1" default_values="1">
+        <DoubleRangeDomain name="range" min="0" max="1"/>
+      </DoubleVectorProperty>
+      <DoubleVectorProperty name="Specular" command="SetSpecular"
+                            number_of_elements="1" default_values="0">
+        <DoubleRangeDomain name="range" min="0" max="1"/>
+      </DoubleVectorProperty>
+      <DoubleVectorProperty name="SpecularPower" command="SetSpecularPower"
+                            number_of_elements="1" default_values="100">
+        <DoubleRangeDomain name="range" min="0" max="100"/>
+      </DoubleVectorProperty>
+      <IntVectorProperty name="TetraCastShade" label="Shade" command="SetShade"
+                         number_of_elements="1" default_values="0">
+        <BooleanDomain name="bool"/>
+        <Documentation>Phong shading with the gradient of the linear interpolant (the
+        lighting coefficients are those of the Lighting group).</Documentation>
+      </IntVectorProperty>
+      <IntVectorProperty name="TetraCastBlendMode" label="Blend Mode" command="SetBlendMode"
+                         number_of_elements="1" default_values="0">
+        <EnumerationDomain name="enum">
+          <Entry value="0" text="Composite"/>
+          <Entry value="1" text="Maximum Intensity"/>
+          <Entry value="5" text="Iso-surface"/>
+        </EnumerationDomain>
+        <Documentation>Composite (emission-absorption), maximum intensity projection (exact on
+        linear cells) or iso-surfaces at the Iso Values (hit exactly inside each cell, coloured by
+        the colour map and the opacity function at the iso-value).</Documentation>
+      </IntVectorProperty>
+      <DoubleVectorProperty name="TetraCastIsosurfaceValues" label="Iso Values"
+                            command="SetIsosurfaceValue" set_number_command="SetNumberOfIsosurfaces"
+                            number_of_elements="0" number_of_elements_per_command="1"
+                            repeat_command="1" use_index="1" animateable="1">
+        <ArrayRangeDomain name="scalar_range">
+          <RequiredProperties>
+            <Property name="Input" function="Input"/>
+            <Property name="ColorArrayName" function="ArraySelection"/>
+          </RequiredProperties>
+        </ArrayRangeDomain>
+        <Documentation>Iso-values of the Iso-surface blend mode.</Documentation>
+        <Hints>
+          <PropertyWidgetDecorator type="GenericDecorator" mode="visibility"
+                                   property="TetraCastBlendMode" value="5"/>
+        </Hints>
+      </DoubleVectorProperty>
+      <DoubleVectorProperty name="TetraCastEarlyRayTermination"
+                            label="Early Ray Termination"
+                            command="SetEarlyRayTerminationThreshold"
+                            number_of_elements="1" default_values="0.99">
+        <DoubleRangeDomain name="range" min="0" max="1"/>
+        <Documentation>Stop a ray once its accumulated opacity reaches this value (the paper
+        used 0.8); 1 disables early ray termination.</Documentation>
+      </DoubleVectorProperty>
+      <IntVectorProperty name="TetraCastIntegrationMode" label="Integration"
+                         command="SetIntegrationMode"
+                         number_of_elements="1" default_values="1">
+        <EnumerationDomain name="enum">
+          <Entry value="0" text="Trapezoid (paper)"/>
+          <Entry value="1" text="Stiff-aware"/>
+          <Entry value="2" text="Reference"/>
+        </EnumerationDomain>
+        <Documentation>How each cell segment of a ray is integrated: the paper's trapezoid rule
+        on the transfer function at the faces (fastest), split at the transfer function's nodes
+        with the exact optical depth (default), or fine sub-stepping (converged
+        reference).</Documentation>
+      </IntVectorProperty>
+      <IntVectorProperty name="TetraCastSmoothGradients" label="Smooth Gradients"
+                         command="SetSmoothGradients"
+                         number_of_elements="1" default_values="1">
+        <BooleanDomain name="bool"/>
+        <Documentation>Shading normals from volume-weighted vertex gradients (on) or the flat
+        per-cell gradient (off).</Documentation>
+      </IntVectorProperty>
+      <DoubleVectorProperty name="TetraCastImageSampleDistance" label="Image Sample Distance"
+                            command="SetImageSampleDistance"
+                            number_of_elements="1" default_values="1">
+        <DoubleRangeDomain name="range" min="0.5" max="8"/>
+        <Documentation>One ray per this many pixels along each image axis (1: one ray per
+        pixel); larger is faster and blurrier.</Documentation>
+      </DoubleVectorProperty>
+      <IntVectorProperty name="TetraCastOpacityConvention" label="Opacity Convention"
+                         command="SetOpacityConvention"
+                         number_of_elements="1" default_values="0">
+        <EnumerationDomain name="enum">
+          <Entry value="0" text="Exponential (image mappers)"/>
+          <Entry value="1" text="Linear (unstructured integrators)"/>
+        </EnumerationDomain>
+        <Documentation>Meaning of Scalar Opacity Unit Distance: tau = -ln(1 - alpha) / unit as
+        VTK's image ray casters and ParaView's image "Volume" (default), or tau = alpha / unit as
+        VTK's unstructured ray integrators.</Documentation>
+      </IntVectorProperty>
+      <IdTypeVectorProperty name="TetraCastTargetNumberOfTetrahedra"
+                            label="Target Number Of Tetrahedra"
+                            command="SetTargetNumberOfTetrahedra"
+                            number_of_elements="1" default_values="200000">
+        <IntRangeDomain name="range" min="0"/>
+        <Documentation>Image data: reduce to about this many tetrahedra (for the whole image;
+        each parallel piece gets its share). 0: no count target.</Documentation>
+      </IdTypeVectorProperty>
+      <DoubleVectorProperty name="TetraCastTargetRelativeError" label="Target Relative Error"
+                            command="SetTargetRelativeError"
+                            number_of_elements="1" default_values="0">
+        <DoubleRangeDomain name="range" min="0" max="1"/>
+        <Documentation>Image data: stop refining once the RMS error divided by the data range is
+        at most this (0: no error target).</Documentation>
+      </DoubleVectorProperty>
+      <IntVectorProperty name="TetraCastMaximumLevel" label="Maximum Level"
+                         command="SetMaximumLevel"
+                         number_of_elements="1" default_values="30">
+        <IntRangeDomain name="range" min="0" max="60"/>
+        <Documentation>Image data: maximum number of bisection levels.</Documentation>
+      </IntVectorProperty>
+      <IntVectorProperty name="TetraCastFitMethod" label="Fit"
+                         command="SetFitMethod"
+                         number_of_elements="1" default_values="0">
+        <EnumerationDomain name="enum">
+          <Entry value="0" text="Least squares (L2)"/>
+          <Entry value="1" text="Sampling"/>
+        </EnumerationDomain>
+        <Documentation>Image data: how the vertex values are computed.</Documentation>
+      </IntVectorProperty>
+      <IntVectorProperty name="TetraCastUseDataPartitions" label="Use Data Partitions"
+                         command="SetUseDataPartitions"
+                         number_of_elements="1" default_values="0">
+        <BooleanDomain name="bool"/>
+        <Documentation>Unstructured data in parallel: keep the pipeline's pieces instead of
+        letting the view redistribute the data into sortable regions. Only correct when the pieces
+        are convex and do not overlap.</Documentation>
+      </IntVectorProperty>
+      <IntVectorProperty name="NumberOfReductionsInfo" command="GetNumberOfReductions"
+                         information_only="1">
+        <SimpleIntInformationHelper/>
+        <Documentation>How often the adaptive reduction of image data actually ran (on the
+        first rank); a render that reuses the cached grid leaves it unchanged.</Documentation>
+      </IntVectorProperty>
+    </RepresentationProxy>
+
+    <Extension name="UnstructuredGridRepresentation">
+      <Documentation>Adds the representation type "TetraCast Volume".</Documentation>
+      <RepresentationType subproxy="TetraCastVolumeRepresentation" text="TetraCast Volume"/>
+      <SubProxy>
+        <Proxy name="TetraCastVolumeRepresentation" proxygroup="representations"
+               proxyname="TetraCastVolumeRepresentation"/>
+        <ShareProperties subproxy="SurfaceRepresentation">
+          <Exception name="Input"/>
+          <Exception name="Visibility"/>
+          <Exception name="Representation"/>
+        </ShareProperties>
+        <ShareProperties subproxy="VolumeRepresentation">
+          <Exception name="Input"/>
+          <Exception name="Visibility"/>
+          <Exception name="Representation"/>
+        </ShareProperties>
+        <ExposedProperties>
+        <Property name="NumberOfReductionsInfo" exposed_name="TetraCastNumberOfReductions"
+                  panel_visibility="never"/>
+        <PropertyGroup label="TetraCast Volume">
+          <Property name="TetraCastBlendMode"/>
+          <Property name="TetraCastIsosurfaceValues"/>
+          <Property name="TetraCastShade"/>
+          <Property name="TetraCastEarlyRayTermination"/>
+          <Property name="TetraCastIntegrationMode"/>
+          <Property name="TetraCastSmoothGradients"/>
+          <Property name="TetraCastImageSampleDistance"/>
+          <Property name="ScalarOpacityUnitDistance"
+                    exposed_name="TetraCastScalarOpacityUnitDistance"/>
+          <Property name="TetraCastOpacityConvention" panel_visibility="advanced"/>
+          <Property name="TetraCastUseDataPartitions" panel_visibility="advanced"/>
+          <Hints>
+            <PropertyWidgetDecorator type="GenericDecorator" mode="visibility"
+                                     property="Representation" value="TetraCast Volume"/>
+          </Hints>
+        </PropertyGroup>
+        </ExposedProperties>
+      </SubProxy>
+    </Extension>
+
+    <Extension name="UniformGridRepresentation">
+      <Documentation>Adds the representation type "TetraCast Volume": the image is reduced to an
+      adaptive tetrahedral grid first (cached), then ray cast.</Documentation>
+      <RepresentationType subproxy="TetraCastVolumeRepresentation" text="TetraCast Volume"/>
+      <SubProxy>
+        <Proxy name="TetraCastVolumeRepresentation" proxygroup="representations"
+               proxyname="TetraCastVolumeRepresentation"/>
+        <ShareProperties subproxy="SurfaceRepresentation">
+          <Exception name="Input"/>
+          <Exception name="Visibility"/>
+          <Exception name="Representation"/>
+        </ShareProperties>
+        <ShareProperties subproxy="VolumeRepresentation">
+          <Exception name="Input"/>
+          <Exception name="Visibility"/>
+          <Exception name="Representation"/>
+        </ShareProperties>
+        <ExposedProperties>
+        <Property name="NumberOfReductionsInfo" exposed_name="TetraCastNumberOfReductions"
+                  panel_visibility="never"/>
+        <PropertyGroup label="TetraCast Volume">
+          <Property name="TetraCastBlendMode"/>
+          <Property name="TetraCastIsosurfaceValues"/>
+          <Property name="TetraCastShade"/>
+          <Property name="TetraCastEarlyRayTermination"/>
+          <Property name="TetraCastIntegrationMode"/>
+          <Property name="TetraCastSmoothGradients"/>
+          <Property name="TetraCastImageSampleDistance"/>
+          <Property name="ScalarOpacityUnitDistance"
+                    exposed_name="TetraCastScalarOpacityUnitDistance"/>
+          <Property name="TetraCastOpacityConvention" panel_visibility="advanced"/>
+          <Property name="TetraCastTargetNumberOfTetrahedra"/>
+          <Property name="TetraCastTargetRelativeError" panel_visibility="advanced"/>
+          <Property name="TetraCastMaximumLevel" panel_visibility="advanced"/>
+          <Property name="TetraCastFitMethod" panel_visibility="advanced"/>
+          <Hints>
+            <PropertyWidgetDecorator type="GenericDecorator" mode="visibility"
+                                     property="Representation" value="TetraCast Volume"/>
+          </Hints>
+        </PropertyGroup>
+        </ExposedProperties>
+      </SubProxy>
+    </Extension>
   </ProxyGroup>
 </ServerManagerConfiguration>

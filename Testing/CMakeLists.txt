@@ -8,7 +8,8 @@ file(MAKE_DIRECTORY "${TETRACAST_TEST_OUTPUT}")
 get_filename_component(_tc_shared_data "${PROJECT_SOURCE_DIR}/../shared/data" ABSOLUTE)
 set(TETRACAST_SHARED_DATA "${_tc_shared_data}" CACHE PATH "Folder of the shared real data sets")
 
-# VTK-free core tests: plain executables, nonzero exit on failure.
+# VTK-free core tests: plain executables, nonzero exit on failure. The cores are the same code
+# in both flavours, so they run once, in the VTK flavour.
 foreach (_tc_test IN ITEMS
     "Filters/Testing/Cxx/TestAdaptiveReductionCore.cxx|TetraCastFiltersCore"
     "Rendering/Testing/Cxx/TestTetraRayCasterCore.cxx|TetraCastRenderingCore"
@@ -16,7 +17,7 @@ foreach (_tc_test IN ITEMS
   string(REPLACE "|" ";" _tc_parts "${_tc_test}")
   list(GET _tc_parts 0 _tc_src)
   list(GET _tc_parts 1 _tc_lib)
-  if (EXISTS "${PROJECT_SOURCE_DIR}/${_tc_src}")
+  if (EXISTS "${PROJECT_SOURCE_DIR}/${_tc_src}" AND NOT TETRACAST_PARAVIEW)
     get_filename_component(_tc_name "${_tc_src}" NAME_WE)
     add_executable(${_tc_name} "${PROJECT_SOURCE_DIR}/${_tc_src}")
     target_link_libraries(${_tc_name} PRIVATE ${_tc_lib})

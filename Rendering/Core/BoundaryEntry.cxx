@@ -168,6 +168,53 @@ std::size_t BoundaryBVH::GetMemoryBytes() const
   return this->Nodes.size() * sizeof(Node) + this->Triangles.size() * sizeof(BoundaryTriangle);
 }
 
+bool BoundaryBVH::Hit(const BoundaryRay& ray,
+  std::int32_t i,
+  double tMin,
+  double tMax,
+  bool allowExit,
+  const double* planes,
+  double& t,
+  bool& entering) const
+{
+  const BoundaryTriangle& tri = this->Triangles[i];
+  const double* pl = planes + 16 * (tri.Owner >> 2);
+  const int f = tri.Owner & 3;
+  const double den = pl[f] * ray.D[0] + pl[4 + f] * ray.D[1] + pl[8 + f] * ray.D[2];
+  if (den == 0.0 || (den > 0.0 && !allowExit))
+  {
+    return false;
+  }
+  const double num = pl[12 + f] - (pl[f] * ray.O[0] + pl[4 + f] * ray.O[1] + pl[8 + f] * ray.O[2]);
+  t = num / den;
+  if (!(t >= tMin && t <= tMax))
+  {
+    return false;
+  }
+  // Watertight inside test in ray space; vertices are sorted by id, and each edge function
+  // takes its lower-id vertex first, so shared edges give identical values.
+  double x[3], y[3];
+  for (int v = 0; v < 3; ++v)
+  {
+    const double ax = tri.P[3 * v + ray.Kx] - ray.O[ray.Kx];
+    const double ay = tri.P[3 * v + ray.Ky] - ray.O[ray.Ky];
+    const double az = tri.P[3 * v + ray.Kz] - ray.O[ray.Kz];
+    x[v] = ax - ray.Sx * az;
+    y[v] = ay - ray.Sy * az;
+  }
+  const double e01 = x[0] * y[1] - y[0] * x[1];
+  const double e12 = x[1] * y[2] - y[1] * x[2];
+  const double e20 = -(x[0] * y[2] - y[0] * x[2]);
+  const bool neg = e01 < 0.0 || e12 < 0.0 || e20 < 0.0;
+  const bool pos = e01 > 0.0 || e12 > 0.0 || e20 > 0.0;
+  if ((neg && pos) || (!neg && !pos))
+  {
+    return false;
+  }
+  entering = den < 0.0;
+  return true;
+}
+
 std::int32_t BoundaryBVH::Next(const BoundaryRay& ray,
   double tMin,
   double tMax,
@@ -221,18 +268,10 @@ std::int32_t BoundaryBVH::Next(const BoundaryRay& ray,
     }
     for (std::int32_t i = node.First; i < node.First + node.Count; ++i)
     {
-      const BoundaryTriangle& tri = this->Triangles[i];
-      const double* pl = planes + 16 * (tri.Owner >> 2);
-      const int f = tri.Owner & 3;
-      const double den = pl[f] * ray.D[0] + pl[4 + f] * ray.D[1] + pl[8 + f] * ray.D[2];
-      if (den == 0.0 || (den > 0.0 && !allowExit))
-      {
-        continue;
-      }
-      const double num =
-        pl[12 + f] - (pl[f] * ray.O[0] + pl[4 + f] * ray.O[1] + pl[8 + f] * ray.O[2]);
-      const double t = num / den;
-      if (!(t >= tMin && t <= bestT) || (t == bestT && best >= 0 && i > best))
+      double t;
+      bool enters;
+      if (!this->Hit(ray, i, tMin, bestT, allowExit, planes, t, enters) ||
+        (t == bestT && best >= 0 && i > best))
       {
         continue;
       }
@@ -245,29 +284,9 @@ std::int32_t BoundaryBVH::Next(const BoundaryRay& ray,
       {
         continue;
       }
-      // Watertight inside test in ray space; vertices are sorted by id, and each edge function
-      // takes its lower-id vertex first, so shared edges give identical values.
-      double x[3], y[3];
-      for (int v = 0; v < 3; ++v)
-      {
-        const double ax = tri.P[3 * v + ray.Kx] - ray.O[ray.Kx];
-        const double ay = tri.P[3 * v + ray.Ky] - ray.O[ray.Ky];
-        const double az = tri.P[3 * v + ray.Kz] - ray.O[ray.Kz];
-        x[v] = ax - ray.Sx * az;
-        y[v] = ay - ray.Sy * az;
-      }
-      const double e01 = x[0] * y[1] - y[0] * x[1];
-      const double e12 = x[1] * y[2] - y[1] * x[2];
-      const double e20 = -(x[0] * y[2] - y[0] * x[2]);
-      const bool neg = e01 < 0.0 || e12 < 0.0 || e20 < 0.0;
-      const bool pos = e01 > 0.0 || e12 > 0.0 || e20 > 0.0;
-      if ((neg && pos) || (!neg && !pos))
-      {
-        continue;
-      }
       best = i;
       bestT = t;
-      entering = den < 0.0;
+      entering = enters;
     }
   }
   tHit = bestT;

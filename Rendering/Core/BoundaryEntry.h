@@ -65,6 +65,18 @@ public:
     double& t,
     bool& entering) const;
 
+  /// The test Next() applies to one triangle: true when the ray crosses triangle @a i with t in
+  /// [tMin, tMax] (entering only unless @a allowExit). Lets a caller try a guess first (the
+  /// previous ray's entry face, paper 2.2) before searching the hierarchy.
+  bool Hit(const BoundaryRay& ray,
+    std::int32_t i,
+    double tMin,
+    double tMax,
+    bool allowExit,
+    const double* planes,
+    double& t,
+    bool& entering) const;
+
   std::int64_t GetNumberOfTriangles() const
   {
     return static_cast<std::int64_t>(this->Triangles.size());

@@ -188,6 +188,7 @@ bool PreparedTF::Prepare(const TransferFunction& tf, std::string& error)
     }
     iv.A0 = a0;
     iv.DA = a1 - a0;
+    iv.Transparent = a0 <= 0.0 && a1 <= 0.0;
     for (int c = 0; c < 3; ++c)
     {
       iv.C0[c] = c0[c];

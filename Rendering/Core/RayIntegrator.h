@@ -27,20 +27,204 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstdint>
+#include <cstring>
+#include <limits>
 #include <string>
 #include <vector>
 
+#if defined(__GNUC__)
+#define TETRACAST_INLINE inline __attribute__((always_inline))
+#else
+#define TETRACAST_INLINE inline
+#endif
+
 namespace tetracast
 {
+
+/// Table-driven exp and log for the integration rules: the libm versions (and log1p/expm1)
+/// were most of the per-step cost. Both are accurate to a few 1e-16 relative, far below what
+/// the exact Beer-Lambert tests (1e-6) or 8-bit output can see, deterministic and portable
+/// (plain double arithmetic, no FMA, no -march).
+namespace fastmath
+{
+/// 2^(j/32), j = 0..31.
+inline constexpr double Exp2Table[32] = {
+  0x1.0000000000000p+0, 0x1.059b0d3158574p+0, 0x1.0b5586cf9890fp+0, 0x1.11301d0125b51p+0,
+  0x1.172b83c7d517bp+0, 0x1.1d4873168b9aap+0, 0x1.2387a6e756238p+0, 0x1.29e9df51fdee1p+0,
+  0x1.306fe0a31b715p+0, 0x1.371a7373aa9cbp+0, 0x1.3dea64c123422p+0, 0x1.44e086061892dp+0,
+  0x1.4bfdad5362a27p+0, 0x1.5342b569d4f82p+0, 0x1.5ab07dd485429p+0, 0x1.6247eb03a5585p+0,
+  0x1.6a09e667f3bcdp+0, 0x1.71f75e8ec5f74p+0, 0x1.7a11473eb0187p+0, 0x1.82589994cce13p+0,
+  0x1.8ace5422aa0dbp+0, 0x1.93737b0cdc5e5p+0, 0x1.9c49182a3f090p+0, 0x1.a5503b23e255dp+0,
+  0x1.ae89f995ad3adp+0, 0x1.b7f76f2fb5e47p+0, 0x1.c199bdd85529cp+0, 0x1.cb720dcef9069p+0,
+  0x1.d5818dcfba487p+0, 0x1.dfc97337b9b5fp+0, 0x1.ea4afa2a490dap+0, 0x1.f50765b6e4540p+0
+};
+/// 1/c_j and log(c_j) for c_j = 1 + (j + 1/2)/128, j = 0..127 (log c_j = -log(1/c_j) exactly
+/// for the stored reciprocal).
+inline constexpr double LogInvC[128] = {
+  0x1.fe01fe01fe020p-1, 0x1.fa11caa01fa12p-1, 0x1.f6310aca0dbb5p-1, 0x1.f25f644230ab5p-1,
+  0x1.ee9c7f8458e02p-1, 0x1.eae807aba01ebp-1, 0x1.e741aa59750e4p-1, 0x1.e3a9179dc1a73p-1,
+  0x1.e01e01e01e01ep-1, 0x1.dca01dca01dcap-1, 0x1.d92f2231e7f8ap-1, 0x1.d5cac807572b2p-1,
+  0x1.d272ca3fc5b1ap-1, 0x1.cf26e5c44bfc6p-1, 0x1.cbe6d9601cbe7p-1, 0x1.c8b265afb8a42p-1,
+  0x1.c5894d10d4986p-1, 0x1.c26b5392ea01cp-1, 0x1.bf583ee868d8bp-1, 0x1.bc4fd65883e7bp-1,
+  0x1.b951e2b18ff23p-1, 0x1.b65e2e3beee05p-1, 0x1.b37484ad806cep-1, 0x1.b094b31d922a4p-1,
+  0x1.adbe87f94905ep-1, 0x1.aaf1d2f87ebfdp-1, 0x1.a82e65130e159p-1, 0x1.a574107688a4ap-1,
+  0x1.a2c2a87c51ca0p-1, 0x1.a01a01a01a01ap-1, 0x1.9d79f176b682dp-1, 0x1.9ae24ea5510dap-1,
+  0x1.9852f0d8ec0ffp-1, 0x1.95cbb0be377aep-1, 0x1.934c67f9b2ce6p-1, 0x1.90d4f120190d5p-1,
+  0x1.8e6527af1373fp-1, 0x1.8bfce8062ff3ap-1, 0x1.899c0f601899cp-1, 0x1.87427bcc092b9p-1,
+  0x1.84f00c2780614p-1, 0x1.82a4a0182a4a0p-1, 0x1.8060180601806p-1, 0x1.7e225515a4f1dp-1,
+  0x1.7beb3922e017cp-1, 0x1.79baa6bb6398bp-1, 0x1.77908119ac60dp-1, 0x1.756cac201756dp-1,
+  0x1.734f0c541fe8dp-1, 0x1.713786d9c7c09p-1, 0x1.6f26016f26017p-1, 0x1.6d1a62681c861p-1,
+  0x1.6b1490aa31a3dp-1, 0x1.691473a88d0c0p-1, 0x1.6719f3601671ap-1, 0x1.6524f853b4aa3p-1,
+  0x1.63356b88ac0dep-1, 0x1.614b36831ae94p-1, 0x1.5f66434292dfcp-1, 0x1.5d867c3ece2a5p-1,
+  0x1.5babcc647fa91p-1, 0x1.59d61f123ccaap-1, 0x1.5805601580560p-1, 0x1.56397ba7c52e2p-1,
+  0x1.54725e6bb82fep-1, 0x1.52aff56a8054bp-1, 0x1.50f22e111c4c5p-1, 0x1.4f38f62dd4c9bp-1,
+  0x1.4d843bedc2c4cp-1, 0x1.4bd3edda68fe1p-1, 0x1.4a27fad76014ap-1, 0x1.4880522014880p-1,
+  0x1.46dce34596066p-1, 0x1.453d9e2c776cap-1, 0x1.43a2730abee4dp-1, 0x1.420b5265e5951p-1,
+  0x1.40782d10e6566p-1, 0x1.3ee8f42a5af07p-1, 0x1.3d5d991aa75c6p-1, 0x1.3bd60d9232955p-1,
+  0x1.3a524387ac822p-1, 0x1.38d22d366088ep-1, 0x1.3755bd1c945eep-1, 0x1.35dce5f9f2af8p-1,
+  0x1.34679ace01346p-1, 0x1.32f5ced6a1dfap-1, 0x1.3187758e9ebb6p-1, 0x1.301c82ac40260p-1,
+  0x1.2eb4ea1fed14bp-1, 0x1.2d50a012d50a0p-1, 0x1.2bef98e5a3711p-1, 0x1.2a91c92f3c105p-1,
+  0x1.293725bb804a5p-1, 0x1.27dfa38a1ce4dp-1, 0x1.268b37cd60127p-1, 0x1.2539d7e9177b2p-1,
+  0x1.23eb79717605bp-1, 0x1.22a0122a0122ap-1, 0x1.21579804855e6p-1, 0x1.2012012012012p-1,
+  0x1.1ecf43c7fb84cp-1, 0x1.1d8f5672e4abdp-1, 0x1.1c522fc1ce059p-1, 0x1.1b17c67f2bae3p-1,
+  0x1.19e0119e0119ep-1, 0x1.18ab083902bdbp-1, 0x1.1778a191bd684p-1, 0x1.1648d50fc3201p-1,
+  0x1.151b9a3fdd5c9p-1, 0x1.13f0e8d344724p-1, 0x1.12c8b89edc0acp-1, 0x1.11a3019a74826p-1,
+  0x1.107fbbe011080p-1, 0x1.0f5edfab325a2p-1, 0x1.0e40655826011p-1, 0x1.0d24456359e3ap-1,
+  0x1.0c0a7868b4171p-1, 0x1.0af2f722eecb5p-1, 0x1.09ddba6af8360p-1, 0x1.08cabb37565e2p-1,
+  0x1.07b9f29b8eae2p-1, 0x1.06ab59c7912fbp-1, 0x1.059eea0727586p-1, 0x1.04949cc1664c5p-1,
+  0x1.038c6b78247fcp-1, 0x1.02864fc7729e9p-1, 0x1.0182436517a37p-1, 0x1.0080402010080p-1
+};
+inline constexpr double LogC[128] = {
+  0x1.ff00aa2b10ba0p-9, 0x1.7dc475f810a69p-7, 0x1.3cea44346a584p-6, 0x1.b9fc027af919ap-6,
+  0x1.1b0d98923d97fp-5, 0x1.58a5bafc8e4d3p-5, 0x1.95c830ec8e3f2p-5, 0x1.d276b8adb0b56p-5,
+  0x1.075983598e471p-4, 0x1.253f62f0a1417p-4, 0x1.42edcbea646eep-4, 0x1.60658a93750c4p-4,
+  0x1.7da766d7b12d0p-4, 0x1.9ab42462033aep-4, 0x1.b78c82bb0eda0p-4, 0x1.d4313d66cb35dp-4,
+  0x1.f0a30c01162a4p-4, 0x1.0671512ca596fp-3, 0x1.14785846742acp-3, 0x1.2266f190a5acdp-3,
+  0x1.303d718e47fd5p-3, 0x1.3dfc2b0ecc62ap-3, 0x1.4ba36f39a55e5p-3, 0x1.59338d9982085p-3,
+  0x1.66acd4272ad51p-3, 0x1.740f8f54037a3p-3, 0x1.815c0a14357e9p-3, 0x1.8e928de886d41p-3,
+  0x1.9bb362e7dfb85p-3, 0x1.a8becfc882f19p-3, 0x1.b5b519e8fb5a6p-3, 0x1.c2968558c18c2p-3,
+  0x1.cf6354e09c5ddp-3, 0x1.dc1bca0abec7bp-3, 0x1.e8c0252aa5a60p-3, 0x1.f550a564b7b37p-3,
+  0x1.00e6c45ad501dp-2, 0x1.071b85fcd590dp-2, 0x1.0d46b579ab74bp-2, 0x1.136870293a8b0p-2,
+  0x1.1980d2dd4236fp-2, 0x1.1f8ff9e48a2f3p-2, 0x1.2596010df763ap-2, 0x1.2b9303ab89d25p-2,
+  0x1.31871c9544185p-2, 0x1.3772662bfd85cp-2, 0x1.3d54fa5c1f710p-2, 0x1.432ef2a04e813p-2,
+  0x1.49006804009d0p-2, 0x1.4ec9732600269p-2, 0x1.548a2c3add263p-2, 0x1.5a42ab0f4cfe2p-2,
+  0x1.5ff3070a793d4p-2, 0x1.659b57303e1f2p-2, 0x1.6b3bb2235943dp-2, 0x1.70d42e2789236p-2,
+  0x1.7664e1239dbcfp-2, 0x1.7bede0a37afbfp-2, 0x1.816f41da0d495p-2, 0x1.86e919a330ba1p-2,
+  0x1.8c5b7c858b48bp-2, 0x1.91c67eb45a83ep-2, 0x1.972a341135159p-2, 0x1.9c86b02dc0862p-2,
+  0x1.a1dc064d5b995p-2, 0x1.a72a4966bd9e9p-2, 0x1.ac718c258b0e5p-2, 0x1.b1b1e0ebdfc5ap-2,
+  0x1.b6eb59d3cf35cp-2, 0x1.bc1e08b0dad0ap-2, 0x1.c149ff115f027p-2, 0x1.c66f4e3ff6ff9p-2,
+  0x1.cb8e0744d7acap-2, 0x1.d0a63ae721e64p-2, 0x1.d5b7f9ae2c684p-2, 0x1.dac353e2c5955p-2,
+  0x1.dfc859906d5b5p-2, 0x1.e4c71a8687704p-2, 0x1.e9bfa659861f5p-2, 0x1.eeb20c640ddf3p-2,
+  0x1.f39e5bc811e5dp-2, 0x1.f884a36fe9ec1p-2, 0x1.fd64f20f61571p-2, 0x1.011fab125ff8ap-1,
+  0x1.0389eefce633cp-1, 0x1.05f14bd26459cp-1, 0x1.0855c884b450ep-1, 0x1.0ab76bece14d2p-1,
+  0x1.0d163ccb9d6b8p-1, 0x1.0f7241c9b497dp-1, 0x1.11cb81787ccf8p-1, 0x1.1422025243d45p-1,
+  0x1.1675cababa60ep-1, 0x1.18c6e0ff5cf07p-1, 0x1.1b154b57da29ep-1, 0x1.1d610fe677003p-1,
+  0x1.1faa34b87094cp-1, 0x1.21f0bfc65beecp-1, 0x1.2434b6f483934p-1, 0x1.26762013430e0p-1,
+  0x1.28b500df60783p-1, 0x1.2af15f02640acp-1, 0x1.2d2b4012edc9dp-1, 0x1.2f62a99509546p-1,
+  0x1.3197a0fa7fe6ap-1, 0x1.33ca2ba328994p-1, 0x1.35fa4edd36ea0p-1, 0x1.38280fe58797fp-1,
+  0x1.3a5373e7ebdf9p-1, 0x1.3c7c7fff73206p-1, 0x1.3ea33936b2f5bp-1, 0x1.40c7a4880dceap-1,
+  0x1.42e9c6ddf80bfp-1, 0x1.4509a5133bb0ap-1, 0x1.472743f33aaadp-1, 0x1.4942a83a2fc07p-1,
+  0x1.4b5bd6956e273p-1, 0x1.4d72d3a39fd01p-1, 0x1.4f87a3f5026e9p-1, 0x1.519a4c0ba3446p-1,
+  0x1.53aad05b99b7cp-1, 0x1.55b9354b40bcep-1, 0x1.57c57f336f191p-1, 0x1.59cfb25fae87fp-1,
+  0x1.5bd7d30e71c73p-1, 0x1.5ddde57149923p-1, 0x1.5fe1edad18919p-1, 0x1.61e3efda46467p-1
+};
+
+inline std::uint64_t Bits(double x)
+{
+  std::uint64_t u;
+  std::memcpy(&u, &x, sizeof(u));
+  return u;
+}
+inline double FromBits(std::uint64_t u)
+{
+  double x;
+  std::memcpy(&x, &u, sizeof(x));
+  return x;
+}
+
+/// exp(x): x = (32 k + j) ln2/32 + r, |r| <= ln2/64, degree-5 Taylor (error 2e-15 relative).
+/// Underflows to 0 below -708, NaN stays NaN.
+TETRACAST_INLINE double Exp(double x)
+{
+  if (!(x > -708.0))
+  {
+    return x != x ? x : 0.0;
+  }
+  if (x > 709.0)
+  {
+    return std::numeric_limits<double>::infinity();
+  }
+  constexpr double Shift = 0x1.8p52;
+  constexpr double InvLn2x32 = 0x1.71547652b82fep+5;
+  // Cody-Waite split of ln2/32: the high part has trailing zeros, so kd * hi is exact.
+  constexpr double Ln2HiDiv32 = 6.93147180369123816490e-01 / 32.0;
+  constexpr double Ln2LoDiv32 = 1.90821492927058770002e-10 / 32.0;
+  const double kshift = x * InvLn2x32 + Shift;
+  const double kd = kshift - Shift;
+  const std::int64_t k = static_cast<std::int64_t>(Bits(kshift) & 0xFFFFFFFFull) -
+    static_cast<std::int64_t>(0x80000000ll);
+  const double r = (x - kd * Ln2HiDiv32) - kd * Ln2LoDiv32;
+  const double p =
+    1.0 + r * (1.0 + r * (0.5 + r * (1.0 / 6.0 + r * (1.0 / 24.0 + r * (1.0 / 120.0)))));
+  const std::int64_t j = k & 31;
+  const std::int64_t e = (k - j) >> 5; // exact: k - j is a multiple of 32
+  const double scale = FromBits(Bits(Exp2Table[j]) + (static_cast<std::uint64_t>(e) << 52));
+  return scale * p;
+}
+
+/// log(x) for finite x > 0 (normal numbers): table of 128 mantissa intervals, log1p series of
+/// degree 7 on |r| < 2^-8. Non-positive, denormal or non-finite input falls back to libm.
+TETRACAST_INLINE double Log(double x)
+{
+  const std::uint64_t u = Bits(x);
+  const std::uint64_t ex = u >> 52;
+  if (ex == 0 || ex >= 0x7FF)
+  {
+    return std::log(x);
+  }
+  auto log1pSeries = [](double r)
+  {
+    return r *
+      (1.0 +
+        r *
+          (-0.5 +
+            r * (1.0 / 3.0 + r * (-0.25 + r * (0.2 + r * (-1.0 / 6.0 + r * (1.0 / 7.0)))))));
+  };
+  // Near 1 the series on the exact difference keeps full relative precision (no cancellation
+  // between the exponent and table terms).
+  const double d1 = x - 1.0;
+  if (std::fabs(d1) < 0x1p-8)
+  {
+    return log1pSeries(d1);
+  }
+  const std::int64_t e = static_cast<std::int64_t>(ex) - 1023;
+  const int j = static_cast<int>((u >> 45) & 127);
+  const double m = FromBits((u & 0x000FFFFFFFFFFFFFull) | 0x3FF0000000000000ull);
+  constexpr double Ln2 = 0x1.62e42fefa39efp-1;
+  return static_cast<double>(e) * Ln2 + (LogC[j] + log1pSeries(m * LogInvC[j] - 1.0));
+}
+} // namespace fastmath
 
 /// Opacities are clamped below 1 so that the exponential convention stays finite: alpha = 1
 /// over one unit distance becomes an optical depth of about 20.7 per unit.
 constexpr double MaxAlpha = 1.0 - 1e-9;
 
 /// E for constant extinction: (1 - e^-T) / T, written so that 1 - E keeps its precision.
+inline double ConstantE(double T, double e)
+{
+  return T < 1e-3 ? 1.0 - T * (0.5 - T * (1.0 / 6.0 - T * (1.0 / 24.0))) : (1.0 - e) / T;
+}
 inline double ConstantE(double T)
 {
-  return T < 1e-3 ? 1.0 - T * (0.5 - T * (1.0 / 6.0 - T * (1.0 / 24.0))) : -std::expm1(-T) / T;
+  return ConstantE(T, fastmath::Exp(-T));
+}
+
+/// Opacity 1 - e^-T of optical depth @a T with its exponential @a e = e^-T: the series below
+/// 1e-3 keeps the relative precision that 1 - e loses there.
+inline double OpacityOf(double T, double e)
+{
+  return T < 1e-3 ? T * (1.0 - T * (0.5 - T * (1.0 / 6.0 - T * (1.0 / 24.0)))) : 1.0 - e;
 }
 
 /// The colour and opacity functions merged onto one sorted node list. Interval 0 is left of
@@ -53,6 +237,7 @@ struct PreparedTF
     double X0, InvDX;
     double A0, DA; ///< alpha(s) = A0 + DA * (s - X0) * InvDX
     double C0[3], DC[3];
+    bool Transparent; ///< alpha is 0 over the whole interval: nothing to integrate
   };
   std::vector<double> X;
   std::vector<Interval> Iv;
@@ -74,7 +259,24 @@ struct PreparedTF
     return k;
   }
 
-  void Eval(int k, double s, double& a, double c[3]) const
+  /// Locate() starting from a guess: the scalar changes little from one face to the next, so
+  /// the interval of the previous face value usually holds the next one (O(1)); otherwise, and
+  /// for the special cases at the last node, the binary search decides.
+  int LocateFrom(int k, double s) const
+  {
+    const int n = static_cast<int>(this->X.size());
+    if (k > 0 && k < n - 1)
+    {
+      const double* x = this->X.data();
+      if (x[k - 1] <= s && s < x[k])
+      {
+        return k;
+      }
+    }
+    return this->Locate(s);
+  }
+
+  TETRACAST_INLINE void Eval(int k, double s, double& a, double c[3]) const
   {
     const Interval& iv = this->Iv[k];
     double u = (s - iv.X0) * iv.InvDX;
@@ -88,11 +290,11 @@ struct PreparedTF
   void Eval(double s, double& a, double c[3]) const { this->Eval(this->Locate(s), s, a, c); }
 
   /// Extinction per unit length for opacity @a a (DESIGN.md opacity convention).
-  double Tau(double a) const
+  TETRACAST_INLINE double Tau(double a) const
   {
     if (this->Exponential)
     {
-      return -std::log1p(-std::min(a, MaxAlpha)) * this->InvUnit;
+      return -fastmath::Log(1.0 - std::min(a, MaxAlpha)) * this->InvUnit;
     }
     return a * this->InvUnit;
   }
@@ -114,10 +316,10 @@ struct PreparedTF
     {
       const double x2 = x * x;
       const double r =
-        -std::log1p(-0.5 * (aa + ab)) + x2 * (1.0 / 6.0 + x2 * (1.0 / 20.0 + x2 * (1.0 / 42.0)));
+        -fastmath::Log(1.0 - 0.5 * (aa + ab)) + x2 * (1.0 / 6.0 + x2 * (1.0 / 20.0 + x2 * (1.0 / 42.0)));
       return r * this->InvUnit;
     }
-    const double r = 1.0 - (bb * std::log1p(-ab) - ba * std::log1p(-aa)) / (bb - ba);
+    const double r = 1.0 - (bb * fastmath::Log(bb) - ba * fastmath::Log(ba)) / (bb - ba);
     return r * this->InvUnit;
   }
 
@@ -125,7 +327,7 @@ struct PreparedTF
   /// alpha linear from @a aa to @a ab: the trapezoid value minus the exact convexity correction
   /// sum x^2k / (2k+1), x = (beta1 - beta0) / (beta1 + beta0), for the exponential convention;
   /// no logarithm beyond those of the end values. Far from constant it uses MeanTau().
-  double MeanTauFromEnds(double aa, double ab, double ta, double tb) const
+  TETRACAST_INLINE double MeanTauFromEnds(double aa, double ab, double ta, double tb) const
   {
     if (!this->Exponential)
     {
@@ -151,13 +353,19 @@ struct PreparedTF
    * When that weighting cannot matter (@a dc: largest colour change across the piece) or the
    * piece is very deep (emission at its front), the constant-extinction value is used.
    */
-  double EmissionE(double aa, double ab, double ta, double tb, double tm, double len, double dc)
-    const
+  TETRACAST_INLINE double EmissionE(double aa,
+    double ab,
+    double ta,
+    double tb,
+    double tm,
+    double len,
+    double dc,
+    double e) const
   {
     const double T = len * tm;
     if (T * dc < 2e-4 || T > 4.0 || std::fabs(tb - ta) <= 1e-6 * (ta + tb))
     {
-      return ConstantE(T);
+      return ConstantE(T, e);
     }
     constexpr double g0 = 0.21132486540518711775, g1 = 0.78867513459481288225;
     if (this->Exponential && std::fabs(ab - aa) > 0.05 * (2.0 - aa - ab))
@@ -166,12 +374,12 @@ struct PreparedTF
       const double da = ab - aa;
       const double T0 = len * g0 * this->MeanTau(aa, aa + da * g0);
       const double T1 = len * g1 * this->MeanTau(aa, aa + da * g1);
-      return 0.5 * (std::exp(-T0) + std::exp(-T1));
+      return 0.5 * (fastmath::Exp(-T0) + fastmath::Exp(-T1));
     }
     const double k = 6.0 * (tm - 0.5 * (ta + tb));
     auto depth = [&](double u)
     { return len * u * (ta + 0.5 * (tb - ta) * u + k * (0.5 * u - u * u / 3.0)); };
-    return 0.5 * (std::exp(-depth(g0)) + std::exp(-depth(g1)));
+    return 0.5 * (fastmath::Exp(-depth(g0)) + fastmath::Exp(-depth(g1)));
   }
 };
 
@@ -186,28 +394,31 @@ struct RayAccum
  * Emission of a sub-piece with colour linear from @a ca to @a cb and optical depth T(u),
  * u in [0,1], T(1) = @a T. With W = 1 - e^-T and E = int_0^1 e^-T(u) du, integration by parts
  * gives C = int c dW = ca (1 - E) + cb (E - e^-T) exactly; both weights are non-negative and sum
- * to the opacity W. @a E comes from EmissionE() or, for constant extinction, from ConstantE().
+ * to the opacity W. @a e = e^-T is passed in (the caller needs it for E as well); @a E comes
+ * from EmissionE() or, for constant extinction, from ConstantE().
  */
-inline void EmitLinear(RayAccum& acc, double T, double E, const double ca[3], const double cb[3])
+TETRACAST_INLINE void EmitLinear(
+  RayAccum& acc, double T, double e, double E, const double ca[3], const double cb[3])
 {
-  const double W = -std::expm1(-T);
+  const double W = OpacityOf(T, e);
   const double oneMinusE = std::min(W, std::max(0.0, 1.0 - E));
   const double wa = oneMinusE * acc.Transmittance;
   const double wb = (W - oneMinusE) * acc.Transmittance;
   acc.R += wa * ca[0] + wb * cb[0];
   acc.G += wa * ca[1] + wb * cb[1];
   acc.B += wa * ca[2] + wb * cb[2];
-  acc.Transmittance *= 1.0 - W;
+  acc.Transmittance *= e;
 }
 
 /// Emission of a homogeneous step of optical depth @a T and colour @a c.
-inline void EmitConstant(RayAccum& acc, double T, const double c[3])
+TETRACAST_INLINE void EmitConstant(RayAccum& acc, double T, const double c[3])
 {
-  const double W = -std::expm1(-T) * acc.Transmittance;
+  const double e = fastmath::Exp(-T);
+  const double W = OpacityOf(T, e) * acc.Transmittance;
   acc.R += W * c[0];
   acc.G += W * c[1];
   acc.B += W * c[2];
-  acc.Transmittance *= std::exp(-T);
+  acc.Transmittance *= e;
 }
 
 /// Shading parameters resolved per ray (the view direction changes per ray in perspective).

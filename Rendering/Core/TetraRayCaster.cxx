@@ -312,6 +312,7 @@ struct TrapezoidPolicy : PolicyBase
   RayAccum Acc;
   double LastS = std::numeric_limits<double>::quiet_NaN();
   double LastTau = 0.0, LastC[3] = { 0.0, 0.0, 0.0 };
+  int LastK = 0;
 
   void Reset()
   {
@@ -321,20 +322,31 @@ struct TrapezoidPolicy : PolicyBase
   }
   bool Segment(std::int32_t cell, double t0, double t1, double s0, double s1)
   {
+    const PreparedTF& tf = *this->TF;
     double a, c0[3], c1[3], tau0, tau1;
     // The exit value of one cell is the entry value of the next: reuse its transfer function.
-    if (s0 == this->LastS)
+    const bool known = s0 == this->LastS;
+    const int k0 = known ? this->LastK : tf.LocateFrom(this->LastK, s0);
+    const int k1 = tf.LocateFrom(k0, s1);
+    this->LastK = k1;
+    if (tf.Iv[k0].Transparent && tf.Iv[k1].Transparent)
+    {
+      // Empty space: both face opacities are zero, so is the trapezoid.
+      this->LastS = std::numeric_limits<double>::quiet_NaN();
+      return false;
+    }
+    if (known)
     {
       tau0 = this->LastTau;
       std::copy(this->LastC, this->LastC + 3, c0);
     }
     else
     {
-      this->TF->Eval(s0, a, c0);
-      tau0 = this->TF->Tau(a);
+      tf.Eval(k0, s0, a, c0);
+      tau0 = tf.Tau(a);
     }
-    this->TF->Eval(s1, a, c1);
-    tau1 = this->TF->Tau(a);
+    tf.Eval(k1, s1, a, c1);
+    tau1 = tf.Tau(a);
     this->LastS = s1;
     this->LastTau = tau1;
     std::copy(c1, c1 + 3, this->LastC);
@@ -413,7 +425,8 @@ struct StiffPolicy : PolicyBase
       std::fabs(cb[0] - ca[0]), std::max(std::fabs(cb[1] - ca[1]), std::fabs(cb[2] - ca[2])));
     if (!Shaded && T <= SubPieceDepth)
     {
-      EmitLinear(this->Acc, T, this->TF->EmissionE(aa, ab, ta, tb, tm, len, dc), ca, cb);
+      const double e = fastmath::Exp(-T);
+      EmitLinear(this->Acc, T, e, this->TF->EmissionE(aa, ab, ta, tb, tm, len, dc, e), ca, cb);
       return this->Acc.Transmittance <= this->StopTransmittance;
     }
     // Optically deep pieces are cut into sub-pieces of bounded depth so that the emission
@@ -435,18 +448,19 @@ struct StiffPolicy : PolicyBase
       }
       const double tmj = n == 1 ? tm : this->TF->MeanTauFromEnds(a0, a1, t0, t1);
       const double Tj = len * inv * tmj;
-      const double Ej = this->TF->EmissionE(a0, a1, t0, t1, tmj, len * inv, dc * inv);
+      const double ej = fastmath::Exp(-Tj);
+      const double Ej = this->TF->EmissionE(a0, a1, t0, t1, tmj, len * inv, dc * inv, ej);
       if (Shaded)
       {
         double g[3], sa3[3], sb3[3];
         GradientAt(*this->M, cell, this->O, this->D, tStart + (j + 0.5) * inv * len, g);
         this->Shader->Shade(g, c0, sa3);
         this->Shader->Shade(g, c1, sb3);
-        EmitLinear(this->Acc, Tj, Ej, sa3, sb3);
+        EmitLinear(this->Acc, Tj, ej, Ej, sa3, sb3);
       }
       else
       {
-        EmitLinear(this->Acc, Tj, Ej, c0, c1);
+        EmitLinear(this->Acc, Tj, ej, Ej, c0, c1);
       }
       if (this->Acc.Transmittance <= this->StopTransmittance)
       {
@@ -464,13 +478,14 @@ struct StiffPolicy : PolicyBase
     const PreparedTF& tf = *this->TF;
     const double len = t1 - t0;
     // Entry value = previous exit value (Walk), so its interval is known already.
-    const int k0 = s0 == this->SegS1 ? this->SegK1 : tf.Locate(s0);
-    const int k1 = tf.Locate(s1);
+    const int k0 = s0 == this->SegS1 ? this->SegK1 : tf.LocateFrom(this->SegK1, s0);
+    const int k1 = tf.LocateFrom(k0, s1);
     this->SegS1 = s1;
     this->SegK1 = k1;
     if (k0 == k1)
     {
-      return this->Piece(k0, s0, s1, cell, t0, len);
+      // No node crossed: one piece, nothing at all in a fully transparent interval.
+      return !tf.Iv[k0].Transparent && this->Piece(k0, s0, s1, cell, t0, len);
     }
     // The scalar is linear along the segment: split where it crosses transfer-function nodes.
     const int dir = k1 > k0 ? 1 : -1;
@@ -984,6 +999,10 @@ void RenderTiles(const RenderJob& job, std::int64_t begin, std::int64_t end, Til
   pol.O = ray.O;
   pol.D = ray.D;
   ray.MaxSteps = 2 * m.NumberOfTets + 4096;
+  if (s.MaxStepsPerRay > 0)
+  {
+    ray.MaxSteps = std::min(ray.MaxSteps, s.MaxStepsPerRay);
+  }
 
   for (std::int64_t tile = begin; tile < end; ++tile)
   {

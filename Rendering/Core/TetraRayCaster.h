@@ -113,6 +113,10 @@ struct RenderSettings
   BlendMode Blend = BlendMode::Composite;
   IntegrationMode Integration = IntegrationMode::StiffAware;
   double EarlyRayTerminationThreshold = 0.99; ///< accumulated opacity; >= 1 disables
+  /// Hard bound on cell steps per ray (a safety net against inconsistent meshes; a ray that
+  /// reaches it stops and is counted in RenderStats::StepLimitRays). 0 = automatic
+  /// (2 * tetrahedra + 4096); a smaller positive value caps it further.
+  std::int64_t MaxStepsPerRay = 0;
 
   std::vector<double> IsoValues;    ///< for BlendMode::IsoSurface
   std::vector<double> IsoOpacities; ///< one per iso value (constant surface opacity)

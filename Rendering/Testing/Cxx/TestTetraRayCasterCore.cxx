@@ -217,6 +217,160 @@ void TestBeerLambert()
       amax));
 }
 
+/// Opaque geometry in the scene: a ray stops at the depth-buffer distance, so the opacity
+/// through a homogeneous block is Beer-Lambert over the clipped length only.
+void TestDepthBuffer()
+{
+  std::printf("== depth buffer of opaque geometry stops the rays\n");
+  const int n[3] = { 4, 4, 4 };
+  const double org[3] = { 0.0, 0.0, 0.0 };
+  Mesh m = MakeKuhnBox(n, org, 0.25, [](double, double, double) { return 0.5; });
+  PreparedMesh pm;
+  Check(Prepare(pm, m), "build 4^3 Kuhn block");
+  Camera cam;
+  const double eye[3] = { 2.2, 1.7, 3.1 }, foc[3] = { 0.5, 0.5, 0.5 };
+  std::copy(eye, eye + 3, cam.Eye);
+  std::copy(foc, foc + 3, cam.Focal);
+  cam.ViewAngle = 35.0;
+  RenderSettings s;
+  const int w = 48, h = 40;
+  SetCamera(cam, w, h, s);
+  s.EarlyRayTerminationThreshold = 1.0;
+  // Distance along a pixel's ray to the point at window depth z: what the core computes.
+  auto depthDistance = [&](int i, int j, double z)
+  {
+    double o[3], d[3], len;
+    PixelRay(s, i, j, o, d, len);
+    const double x = 2.0 * (i + 0.5) / w - 1.0, y = 2.0 * (j + 0.5) / h - 1.0;
+    const double* M = s.InverseViewProjection;
+    double v[4];
+    for (int r = 0; r < 4; ++r)
+    {
+      v[r] = M[4 * r] * x + M[4 * r + 1] * y + M[4 * r + 2] * (2.0 * z - 1.0) + M[4 * r + 3];
+    }
+    double t = 0.0;
+    for (int k = 0; k < 3; ++k)
+    {
+      t += (v[k] / v[3] - o[k]) * d[k];
+    }
+    return std::max(0.0, t);
+  };
+  const double lo[3] = { 0, 0, 0 }, hi[3] = { 1, 1, 1 };
+  // Opaque geometry in front of the block, inside it at a fraction of the chord growing to the
+  // right, or none, interleaved over the pixels. Window depth found by bisection.
+  std::vector<float> depth(static_cast<std::size_t>(w) * h, 1.0f);
+  for (int j = 0; j < h; ++j)
+  {
+    for (int i = 0; i < w; ++i)
+    {
+      const double u = (i + 0.5) / w;
+      double o[3], d[3], len, tin = 0.0;
+      PixelRay(s, i, j, o, d, len);
+      const double chord = ClipLength(o, d, len, lo, hi, &tin);
+      const int kind = (i + j) % 3;
+      if (chord <= 0.0 || kind == 2)
+      {
+        continue;
+      }
+      const double target = kind == 0 ? 0.5 * tin : tin + (0.1 + 0.8 * u) * chord;
+      double za = 0.0, zb = 1.0;
+      for (int it = 0; it < 60; ++it)
+      {
+        const double zm = 0.5 * (za + zb);
+        (depthDistance(i, j, zm) < target ? za : zb) = zm;
+      }
+      depth[static_cast<std::size_t>(j) * w + i] = static_cast<float>(0.5 * (za + zb));
+    }
+  }
+  s.Depth = depth.data();
+  const double alpha = 0.3, unit = 0.2;
+  const double tau = -std::log(1.0 - alpha) / unit;
+  for (IntegrationMode mode : { IntegrationMode::Trapezoid, IntegrationMode::StiffAware })
+  {
+    s.Integration = mode;
+    TransferFunction tf = ConstantTF(alpha, unit, OpacityConvention::Exponential);
+    std::vector<float> img;
+    RenderStats st;
+    const bool ok = Render(pm, tf, s, img, st);
+    double err = 0.0;
+    int cut = 0, hidden = 0;
+    for (int j = 0; j < h; ++j)
+    {
+      for (int i = 0; i < w; ++i)
+      {
+        double o[3], d[3], len;
+        PixelRay(s, i, j, o, d, len);
+        const std::size_t px = static_cast<std::size_t>(j) * w + i;
+        const double z = depth[px];
+        const double tmax = z < 1.0 ? std::min(len, depthDistance(i, j, z)) : len;
+        const double full = ClipLength(o, d, len, lo, hi);
+        const double part = ClipLength(o, d, tmax, lo, hi);
+        cut += (full > 0.0 && part < full - 1e-6) ? 1 : 0;
+        hidden += (full > 0.0 && part <= 0.0) ? 1 : 0;
+        const double expect = 1.0 - std::exp(-tau * part);
+        err = std::max(err, std::fabs(img[4 * px + 3] - expect));
+      }
+    }
+    Check(ok && err <= 1e-6 && cut > 50 && hidden > 20 && st.LostRays == 0,
+      std::string(ModeName(mode)) +
+        Fmt(": alpha error %.3g (<=1e-6) with %g depth-clipped rays, %g fully hidden, lost %g",
+          err,
+          cut,
+          hidden,
+          double(st.LostRays)));
+  }
+}
+
+/// The hard bound on steps per ray: with a tiny cap every long ray stops there, is counted,
+/// and the image stays defined; with the automatic bound no ray reaches it.
+void TestStepLimit()
+{
+  std::printf("== hard step bound per ray\n");
+  const int n[3] = { 6, 6, 6 };
+  const double org[3] = { 0.0, 0.0, 0.0 };
+  Mesh m = MakeKuhnBox(n, org, 1.0 / 6.0, [](double x, double, double) { return x; });
+  PreparedMesh pm;
+  Check(Prepare(pm, m), "build 6^3 Kuhn block");
+  Camera cam;
+  const double eye[3] = { 2.2, 1.7, 3.1 }, foc[3] = { 0.5, 0.5, 0.5 };
+  std::copy(eye, eye + 3, cam.Eye);
+  std::copy(foc, foc + 3, cam.Focal);
+  RenderSettings s;
+  SetCamera(cam, 40, 40, s);
+  s.EarlyRayTerminationThreshold = 1.0;
+  TransferFunction tf = ConstantTF(0.3, 0.5, OpacityConvention::Exponential);
+  for (IntegrationMode mode : { IntegrationMode::Trapezoid, IntegrationMode::StiffAware })
+  {
+    s.Integration = mode;
+    std::vector<float> full, capped;
+    RenderStats st0, st1;
+    s.MaxStepsPerRay = 0;
+    const bool ok0 = Render(pm, tf, s, full, st0);
+    s.MaxStepsPerRay = 5;
+    const auto start = std::chrono::steady_clock::now();
+    const bool ok1 = Render(pm, tf, s, capped, st1);
+    const double secs =
+      std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+    bool defined = true, lower = true;
+    for (std::size_t p = 0; p < capped.size(); ++p)
+    {
+      defined = defined && std::isfinite(capped[p]) && capped[p] >= 0.0f && capped[p] <= 1.0f;
+      if (p % 4 == 3)
+      {
+        lower = lower && capped[p] <= full[p] + 1e-7f;
+      }
+    }
+    Check(ok0 && ok1 && st0.StepLimitRays == 0 && st1.StepLimitRays > 0 &&
+        st1.CellSteps <= 5 * st1.RaysHit && defined && lower && secs < 5.0,
+      std::string(ModeName(mode)) +
+        Fmt(": cap 5 stops %g of %g hit rays (automatic bound: %g), %g steps, image defined",
+          double(st1.StepLimitRays),
+          double(st1.RaysHit),
+          double(st0.StepLimitRays),
+          double(st1.CellSteps)));
+  }
+}
+
 void TestThreads()
 {
   std::printf("== identical images for any thread count\n");
@@ -1110,6 +1264,8 @@ void TestDegenerate()
 int main()
 {
   const std::pair<const char*, void (*)()> tests[] = { { "BeerLambert", TestBeerLambert },
+    { "DepthBuffer", TestDepthBuffer },
+    { "StepLimit", TestStepLimit },
     { "Threads", TestThreads },
     { "LatticeRays", TestLatticeRays },
     { "NonConvex", TestNonConvex },

@@ -348,6 +348,12 @@ def build_parser():
     p.add_argument("--output", default="tetracast-report", help="output folder")
     p.add_argument("--quick", action="store_true", help="small and fast (for CI)")
     p.add_argument("--size", type=_positive_int, default=None, help="image size (square)")
+    p.add_argument("--levels", type=_positive_int, nargs="+", default=None,
+                   help="target tetrahedra counts of the reduction sweep")
+    p.add_argument("--repeats", type=_positive_int, default=None,
+                   help="renders per measurement (the fastest counts)")
+    p.add_argument("--no-scaling", action="store_true",
+                   help="skip the image-size, thread and volume-size scaling runs")
     p.set_defaults(func=cmd_report)
     return parser
 

@@ -1,0 +1,67 @@
+"""pvbatch: the "TetraCast Volume" representation on a real volume (the bundled CT head).
+
+1. AdaptiveTetrahedralReduction (the filter proxy) reduces the head; the unstructured grid is
+   shown with "TetraCast Volume" in composite and in iso-surface mode; both screenshots are
+   compared with baselines.
+2. The image itself is shown with "TetraCast Volume" (the representation reduces it, with the
+   same target): the screenshot equals the filter path's, and the reduction is cached (a camera,
+   transfer-function or render-setting change does not reduce again; a new target does).
+"""
+import os
+import sys
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import tetracast_pvscene as pvs  # noqa: E402
+from paraview.simple import Hide, Render  # noqa: E402
+
+TOLERANCE = 2.0  # RMSE in 8-bit levels, as for the VTK-flavour regression images
+
+pvs.load_plugin(globals())
+reader = pvs.open_head()
+info = reader.GetDataInformation()
+bounds = info.GetBounds()
+scalar_range = reader.PointData[pvs.ARRAY].GetRange()
+
+# 1. Reduction filter, then the representation on the unstructured grid.
+reduction = AdaptiveTetrahedralReduction(Input=reader)  # noqa: F821 (defined by LoadPlugin)
+reduction.TargetNumberOfTetrahedra = pvs.TARGET
+reduction.UpdatePipeline()
+cells = reduction.GetDataInformation().GetNumberOfCells()
+assert 0.9 * pvs.TARGET <= cells <= 1.05 * pvs.TARGET, cells
+
+view = pvs.make_view()
+disp = pvs.show_tetracast(reduction, view, scalar_range, bounds)
+assert "TetraCast Volume" in disp.GetProperty("Representation").Available
+pvs.set_head_camera(view, bounds)
+Render(view)
+shot = pvs.screenshot(view, "paraview_headsq_composite")
+pvs.compare_with_baseline(shot, "paraview_headsq_composite", TOLERANCE)
+
+pvs.set_iso(disp, scalar_range)
+Render(view)
+shot_iso = pvs.screenshot(view, "paraview_headsq_iso")
+pvs.compare_with_baseline(shot_iso, "paraview_headsq_iso", TOLERANCE)
+Hide(reduction, view)
+
+# 2. The image path: the representation reduces the image itself, cached.
+img_disp = pvs.show_tetracast(reader, view, scalar_range, bounds)
+img_disp.TetraCastTargetNumberOfTetrahedra = pvs.TARGET
+Render(view)
+shot_img = pvs.screenshot(view, "paraview_headsq_image_path")
+# Same reduction settings on the same image: the same grid, so the same picture.
+pvs.compare(shot_img, shot, 0.5, "image_path_vs_filter_path")
+assert pvs.number_of_reductions(img_disp) == 1
+
+view.CameraPosition = [p * 1.05 for p in view.CameraPosition]
+img_disp.TetraCastEarlyRayTermination = 0.9
+img_disp.TetraCastIntegrationMode = "Trapezoid (paper)"
+pvs.set_iso(img_disp, scalar_range)
+Render(view)
+assert pvs.number_of_reductions(img_disp) == 1, "a render setting re-ran the reduction"
+
+img_disp.TetraCastTargetNumberOfTetrahedra = pvs.TARGET // 2
+Render(view)
+Render(view)
+assert pvs.number_of_reductions(img_disp) == 2, pvs.number_of_reductions(img_disp)
+print("ok")
+sys.exit(0)

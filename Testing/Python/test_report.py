@@ -1,0 +1,96 @@
+"""The benchmark report's quick mode (``python3 -m tetracast report --quick``): it runs end to
+end and writes a report whose structure and numbers are sane. Needs an X server for VTK's window
+mappers (ctest runs it under xvfb-run). No assertion on times beyond "positive": the machine is
+shared and noisy."""
+
+import csv
+import json
+import math
+import os
+import subprocess
+import sys
+
+import tetracast
+
+
+def _run_quick_report(out):
+    env = dict(os.environ)
+    pkg_parent = os.path.dirname(os.path.dirname(os.path.abspath(tetracast.__file__)))
+    env["PYTHONPATH"] = pkg_parent + os.pathsep + env.get("PYTHONPATH", "")
+    proc = subprocess.run([sys.executable, "-m", "tetracast", "report", "--quick", "--output",
+                           str(out)], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                          universal_newlines=True, timeout=900, check=False)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return proc
+
+
+def test_quick_report_structure_and_sanity(tmp_path):
+    out = tmp_path / "report"
+    proc = _run_quick_report(out)
+    assert "[report" in proc.stderr  # progress lines
+
+    for name in ("results.json", "results.csv", "table1.csv", "ratios.csv", "error_vs_time.png",
+                 "time_vs_tets.png", "scaling.png", "plate.png"):
+        path = out / name
+        assert path.is_file() and path.stat().st_size > 0, name
+    with open(out / "results.json") as f:
+        res = json.load(f)
+    for key in ("meta", "reference", "table1", "runs", "ratios", "scaling",
+                "early_termination_factor"):
+        assert key in res, key
+    with open(out / "results.csv") as f:
+        assert len(list(csv.DictReader(f))) == len(res["runs"])
+
+    # The reference has zero error against itself.
+    assert res["reference"]["self_error"]["rmse"] == 0.0
+    assert res["reference"]["self_error"]["ssim"] == 1.0
+    ref_rows = [r for r in res["runs"] if r["method"] == "reference"]
+    assert len(ref_rows) == 1 and ref_rows[0]["rmse"] == 0.0
+
+    methods = {r["method"] for r in res["runs"]}
+    for m in ("tetracast adaptive", "tetracast adaptive (linear)", "tetracast full mesh",
+              "fixed-point", "fixed-point fine", "uniform + tetracast", "bunyk",
+              "projected tetrahedra"):
+        assert m in methods, m
+
+    for r in res["runs"]:
+        assert r["render_s"] > 0.0, r
+        assert 0.0 <= r["rmse"] <= 1.0 and math.isfinite(r["rmse"]), r
+        assert -1.0 <= r["ssim"] <= 1.0, r
+        if r["method"].startswith("tetracast"):
+            assert r["lost_rays"] == 0, r
+
+    # Table 1: one row per level, tetrahedra growing, error falling from the coarsest to the
+    # finest level (first against last, so small noise between neighbours is allowed).
+    levels = [r for r in res["table1"] if r["method"] == "tetracast adaptive"]
+    assert len(levels) == len(res["meta"]["config"]["levels"]) >= 2
+    cells = [r["cells"] for r in levels]
+    assert cells == sorted(cells)
+    assert levels[-1]["rmse255"] < levels[0]["rmse255"]
+    assert levels[-1]["approximation_rmse255"] < levels[0]["approximation_rmse255"]
+    assert levels[-1]["l2_relative_rms"] < levels[0]["l2_relative_rms"]
+    for r in levels:
+        assert r["reduction_s"] > 0.0 and r["render_s"] > 0.0 and r["vertices"] > 0
+    assert any(r["method"] == "fixed-point 2 samples/voxel" for r in res["table1"])
+
+    # Integration error (against the same mesh's reference) is the small part for the default
+    # options; early termination at 0.8 adds error by design.
+    for r in res["runs"]:
+        if r["method"] == "tetracast adaptive" and r["variant"] == "stiff/1":
+            assert r["rmse255_vs_mesh_reference"] < r["approximation_rmse255"] + 1.0
+
+    # Ratios exist for every baseline render and say where TetraCast stands.
+    baselines = [r for r in res["runs"] if r["method"] not in
+                 ("reference", "tetracast adaptive", "tetracast adaptive (linear)")]
+    assert len(res["ratios"]) == len(baselines)
+    for q in res["ratios"]:
+        assert q["verdict"]
+        if q["frame_ratio"] is not None:
+            assert q["frame_ratio"] > 0.0 and q["tetracast_rmse255"] <= q["baseline_rmse255"]
+
+    s = res["scaling"]
+    assert all(r["tetracast_s"] > 0.0 for r in s["image_size"]["rows"])
+    assert [r["threads"] for r in s["threads"]["in_process"]] == [1, 2]
+    assert [r["smp_estimated_threads"] for r in s["threads"]["subprocess"]] == [1, 2]
+    assert all(r["seconds"] > 0.0 and r["tets"] > 0 for r in s["reduction"]["rows"])
+    assert s["reduction"]["exponent"] is not None

@@ -1,0 +1,921 @@
+"""The benchmark report: error against run time, TetraCast beside VTK's mappers.
+
+``python3 -m tetracast report [--input DATA] [--output DIR] [--quick] [--size N]`` runs, in one
+process, with one camera, one transfer function and one image size:
+
+- the paper's Table 1 (section 4): a sweep of adaptive reduction levels (target tetrahedra), each
+  with tetrahedra, vertices, reduction, preprocessing and render time and image error;
+- baselines: the full-resolution volume with vtkFixedPointVolumeRayCastMapper at 2 samples per
+  voxel spacing (the paper's "traditional" ray caster) and coarser/finer sample distances;
+  uniform downsampling + vtkDataSetTriangleFilter at the same tetrahedra counts rendered with
+  TetraCast; vtkUnstructuredGridVolumeRayCastMapper (Bunyk) and vtkProjectedTetrahedraMapper on
+  the adaptive meshes; TetraCast on the full-resolution tetrahedralized volume;
+- TetraCast's options: early ray termination off (1.0), default (0.99) and the paper's 0.8;
+  stiff-aware against plain trapezoid integration;
+- scaling: render time against image size and thread count, reduction time against volume size
+  with a fitted power law;
+- ratios: TetraCast's run time against each baseline at matching error, from the same run.
+
+**Reference image.** The full-resolution volume is tetrahedralized (vtkDataSetTriangleFilter,
+5 tetrahedra per voxel cell), i.e. treated as the piecewise-linear field every mesh in the report
+approximates, and rendered with TetraCast's Reference integration mode (fine sub-stepping inside
+every cell, early termination off, floating point). This is chosen over a very finely sampled
+vtkFixedPointVolumeRayCastMapper image because that mapper quantizes opacity and colour in
+fixed-point tables, interpolates trilinearly (not piecewise-linearly, the field every mesh here
+represents) and treats the volume's boundary its own way, so it is not the limit of any of the
+meshes' renderings. Its distance to the reference is reported (row ``fixed-point fine``), and
+every exponential-convention row also carries its error against that image
+(``rmse255_vs_trilinear_reference``) as a second opinion. VTK's unstructured mappers use the
+linear opacity convention (tau = alpha / unit distance), so their rows are compared with a second
+reference rendered the same way with ``SetOpacityConventionToLinear`` (column ``convention``).
+All images are quantized to 8 bits before comparison (what a display shows; the window mappers
+deliver 8-bit images), so an image and itself have zero error.
+
+Outputs in the output folder: ``results.json`` (everything), ``results.csv`` (one row per
+render), ``table1.csv``, ``error_vs_time.png``, ``time_vs_tets.png``, ``scaling.png``,
+``plate.png``. A progress line per step goes to stderr. Times are measured on whatever machine
+runs the report; none are built in.
+"""
+
+import csv
+import datetime
+import json
+import math
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+# Settings of the two modes. Levels are target tetrahedra counts (the paper's Table 1 used
+# 12,570 .. 194,885 cells). Sample distances are in units of the smallest voxel spacing.
+FULL = {
+    "size": 500,
+    "levels": [12500, 25000, 50000, 100000, 200000],
+    "shrink": 1,
+    "fp_factors": [0.5, 1.0, 2.0, 4.0],
+    "fp_fine": 0.1,
+    "repeats": 3,
+    "image_sizes": [128, 256, 384, 512],
+    "volume_sizes": [64, 96, 128, 192, 256],
+    "volume_target": 200000,
+    "thread_counts": [1, 2],
+}
+QUICK = {
+    "size": 128,
+    "levels": [2000, 5000, 12000],
+    "shrink": 2,
+    "fp_factors": [0.5, 1.0, 2.0, 4.0],
+    "fp_fine": 0.1,
+    "repeats": 2,
+    "image_sizes": [64, 128],
+    "volume_sizes": [24, 48],
+    "volume_target": 8000,
+    "thread_counts": [1, 2],
+}
+
+# Cameras and transfer functions per data set (headsq: face to the front, as the CLI shows it).
+VIEWS = {
+    "headsq": {"azimuth": -90.0, "elevation": 10.0, "view_up": (0.0, 0.0, -1.0)},
+    "brainsmall": {"azimuth": 0.0, "elevation": 90.0, "view_up": (0.0, 1.0, 0.0), "zoom": 1.5},
+}
+PRESETS = {"headsq": "ct"}
+
+TC_VARIANTS = [("stiff", 0.99), ("stiff", 1.0), ("stiff", 0.8),
+               ("trapezoid", 0.99), ("trapezoid", 1.0), ("trapezoid", 0.8)]
+DEFAULT_VARIANT = ("stiff", 0.99)
+
+
+class Progress:
+    """One line per step on stderr, with the elapsed time."""
+
+    def __init__(self):
+        self.t0 = time.perf_counter()
+
+    def __call__(self, text):
+        sys.stderr.write("[report %7.1f s] %s\n" % (time.perf_counter() - self.t0, text))
+        sys.stderr.flush()
+
+
+# ------------------------------------------------------------------------------------------
+# Images and errors
+
+
+def quantize(rgb):
+    """An image as a display shows it: 8 bits per channel, back in [0, 1]."""
+    return np.round(np.clip(rgb, 0.0, 1.0) * 255.0) / 255.0
+
+
+def image_error(image, reference):
+    """RMSE (0..1 and 8-bit levels), PSNR (dB, None when identical) and SSIM over RGB."""
+    import tetracast
+    from . import scene
+
+    cmp = tetracast.vtkTetraCastImageComparator()
+    cmp.Compare(scene.numpy_to_image(quantize(image)), scene.numpy_to_image(quantize(reference)))
+    psnr = cmp.GetPSNR()
+    return {"rmse": cmp.GetRMSE(), "rmse255": cmp.GetRMSE() * 255.0,
+            "psnr": psnr if math.isfinite(psnr) else None, "ssim": cmp.GetSSIM()}
+
+
+# ------------------------------------------------------------------------------------------
+# Rendering with timing
+
+
+def make_tetracast(grid, integration="stiff", ert=0.99, convention="exponential"):
+    import tetracast
+
+    mapper = tetracast.vtkTetraRayCastMapper()
+    mapper.SetInputData(grid)
+    configure_tetracast(mapper, integration, ert, convention)
+    return mapper
+
+
+def configure_tetracast(mapper, integration, ert, convention):
+    {"trapezoid": mapper.SetIntegrationModeToTrapezoid,
+     "stiff": mapper.SetIntegrationModeToStiffAware,
+     "reference": mapper.SetIntegrationModeToReference}[integration]()
+    mapper.SetEarlyRayTerminationThreshold(ert)
+    if convention == "linear":
+        mapper.SetOpacityConventionToLinear()
+    else:
+        mapper.SetOpacityConventionToExponential()
+
+
+def time_tetracast(mapper, prop, camera, size, repeats):
+    """Render @a repeats times offscreen; the first render also preprocesses if needed.
+
+    Returns (rgb, render seconds = fastest repeat, preprocessing seconds of the first render or
+    0 when the cache was already valid)."""
+    from . import scene
+
+    # GetPreprocessingTime() keeps the time of the last preprocessing: a change tells that this
+    # render rebuilt the cache.
+    before = mapper.GetPreprocessingTime()
+    rgb, first = scene.render_tetracast(mapper, prop, camera, size)
+    pre = mapper.GetPreprocessingTime()
+    pre = pre if pre != before else 0.0
+    times = [first - pre]
+    for _ in range(max(0, repeats - 1)):
+        rgb, t = scene.render_tetracast(mapper, prop, camera, size)
+        times.append(t)
+    return rgb, min(times), pre
+
+
+def time_window(mapper, prop, camera, size, repeats, background=(0.0, 0.0, 0.0)):
+    """Render with any VTK volume mapper in an offscreen render window (needs an X server).
+
+    The window is opened (OpenGL context) before the volume is added, so the first volume render
+    holds only the mapper's own setup (Bunyk/PT: mesh preprocessing; fixed point: tables). Returns
+    (rgb, render seconds = fastest of the renders after the first, first-render seconds)."""
+    from vtkmodules.vtkRenderingCore import vtkCamera, vtkRenderer, vtkRenderWindow
+    from vtkmodules.vtkRenderingCore import vtkWindowToImageFilter
+    import vtkmodules.vtkRenderingOpenGL2  # noqa: F401  (factory overrides)
+    import vtkmodules.vtkRenderingVolumeOpenGL2  # noqa: F401
+
+    from . import scene
+
+    ren = vtkRenderer()
+    ren.SetBackground(*background)
+    win = vtkRenderWindow()
+    win.SetOffScreenRendering(1)
+    win.SetSize(int(size[0]), int(size[1]))
+    win.AddRenderer(ren)
+    cam = vtkCamera()
+    cam.DeepCopy(camera)
+    ren.SetActiveCamera(cam)
+    win.Render()
+    ren.AddVolume(scene.make_volume(mapper, prop))
+    t0 = time.perf_counter()
+    win.Render()
+    first = time.perf_counter() - t0
+    times = []
+    for _ in range(max(1, repeats - 1)):
+        t0 = time.perf_counter()
+        win.Render()
+        times.append(time.perf_counter() - t0)
+    grab = vtkWindowToImageFilter()
+    grab.SetInput(win)
+    grab.ReadFrontBufferOff()
+    grab.Update()
+    rgb = scene.image_to_numpy(grab.GetOutput())[..., :3] / 255.0
+    win.Finalize()
+    return rgb, min(times), first
+
+
+# ------------------------------------------------------------------------------------------
+# Meshes
+
+
+def tetrahedralize(image):
+    """Tetrahedra of a vtkImageData (5 per voxel cell) -> (grid, seconds)."""
+    from vtkmodules.vtkCommonDataModel import vtkUnstructuredGrid
+    from vtkmodules.vtkFiltersGeneral import vtkDataSetTriangleFilter
+
+    t0 = time.perf_counter()
+    tri = vtkDataSetTriangleFilter()
+    tri.SetInputData(image)
+    tri.TetrahedraOnlyOn()
+    tri.Update()
+    grid = vtkUnstructuredGrid()
+    grid.ShallowCopy(tri.GetOutput())
+    return grid, time.perf_counter() - t0
+
+
+def uniform_dimensions(dims, target):
+    """Grid dimensions, in proportion to @a dims, whose 5 tetrahedra per cell come closest to
+    @a target."""
+    cells = [d - 1 for d in dims]
+    best = None
+    f0 = (target / (5.0 * cells[0] * cells[1] * cells[2])) ** (1.0 / 3.0)
+    for f in np.linspace(0.8 * f0, 1.25 * f0, 64):
+        nd = [max(2, int(round(c * f)) + 1) for c in cells]
+        tets = 5 * (nd[0] - 1) * (nd[1] - 1) * (nd[2] - 1)
+        if best is None or abs(tets - target) < abs(best[1] - target):
+            best = (nd, tets)
+    return best[0]
+
+
+def resample(image, dims):
+    """Uniform downsampling: the volume sampled (trilinearly) on a coarser grid with the same
+    bounds."""
+    from vtkmodules.vtkImagingCore import vtkImageReslice
+
+    b = image.GetBounds()
+    spacing = [(b[2 * a + 1] - b[2 * a]) / (dims[a] - 1) for a in range(3)]
+    r = vtkImageReslice()
+    r.SetInputData(image)
+    r.SetOutputOrigin(b[0], b[2], b[4])
+    r.SetOutputSpacing(*spacing)
+    r.SetOutputExtent(0, dims[0] - 1, 0, dims[1] - 1, 0, dims[2] - 1)
+    r.SetInterpolationModeToLinear()
+    r.Update()
+    return r.GetOutput()
+
+
+def reduce(image, target):
+    """Adaptive L2 reduction -> (filter, grid, seconds)."""
+    import tetracast
+
+    red = tetracast.vtkAdaptiveTetrahedralReduction()
+    red.SetInputData(image)
+    red.SetTargetNumberOfTetrahedra(int(target))
+    t0 = time.perf_counter()
+    red.Update()
+    return red, red.GetOutput(), time.perf_counter() - t0
+
+
+# ------------------------------------------------------------------------------------------
+# The report proper
+
+
+class Report:
+    """Runs every measurement and keeps rows (one per render) and images."""
+
+    def __init__(self, args):
+        self.quick = bool(args.quick)
+        self.cfg = dict(QUICK if self.quick else FULL)
+        if getattr(args, "size", None):
+            self.cfg["size"] = args.size
+        if getattr(args, "levels", None):
+            self.cfg["levels"] = sorted(args.levels)
+        if getattr(args, "repeats", None):
+            self.cfg["repeats"] = args.repeats
+        self.scaling = not getattr(args, "no_scaling", False)
+        self.name = args.input or ("headsq" if self.quick else "brainsmall")
+        self.output = args.output
+        self.progress = Progress()
+        self.rows = []
+        self.images = {}
+        self.ref_trilinear = None  # the finest fixed-point image, a second opinion
+        self.size = (self.cfg["size"], self.cfg["size"])
+
+    # -- set-up -------------------------------------------------------------------------------
+
+    def load(self):
+        from vtkmodules.vtkCommonDataModel import vtkImageData
+
+        from . import data, scene
+
+        image = data.load(self.name)
+        if not isinstance(image, vtkImageData):
+            raise ValueError("the report needs a volume (image data); %r is a mesh" % self.name)
+        self.original_dims = image.GetDimensions()
+        if self.cfg["shrink"] > 1:
+            from vtkmodules.vtkImagingCore import vtkImageShrink3D
+
+            s = vtkImageShrink3D()
+            s.SetInputData(image)
+            s.SetShrinkFactors(*([self.cfg["shrink"]] * 3))
+            s.AveragingOn()
+            s.Update()
+            image = vtkImageData()
+            image.ShallowCopy(s.GetOutput())
+        self.image = image
+        self.dims = image.GetDimensions()
+        self.voxels = self.dims[0] * self.dims[1] * self.dims[2]
+        self.cells = (self.dims[0] - 1) * (self.dims[1] - 1) * (self.dims[2] - 1)
+        self.range = image.GetScalarRange()
+        base = os.path.basename(self.name).split(".")[0]
+        self.preset = PRESETS.get(base, "ramp")
+        self.view = dict(VIEWS.get(base, {}))
+        self.prop = scene.make_property(self.range, self.preset, bounds=image.GetBounds())
+        self.camera = scene.make_camera(image.GetBounds(), **self.view)
+        self.progress("loaded %s: %d x %d x %d voxels (%s), range %g..%g, %s transfer function, "
+                      "%d x %d images" % (self.name, self.dims[0], self.dims[1], self.dims[2],
+                                          "shrunk %dx for --quick" % self.cfg["shrink"]
+                                          if self.cfg["shrink"] > 1 else "full resolution",
+                                          self.range[0], self.range[1], self.preset,
+                                          self.size[0], self.size[1]))
+
+    def add_row(self, row, rgb, convention="exponential", mesh_reference=None):
+        """Record one render: errors against the full reference of its convention and, when
+        given, against the reference rendering of the same mesh."""
+        row.setdefault("convention", convention)
+        ref = self.ref_lin if row["convention"] == "linear" else self.ref_exp
+        row.update(image_error(rgb, ref))
+        if self.ref_trilinear is not None and row["convention"] == "exponential":
+            trilinear = image_error(rgb, self.ref_trilinear)
+            row["rmse255_vs_trilinear_reference"] = trilinear["rmse255"]
+        if mesh_reference is not None:
+            e = image_error(rgb, mesh_reference)
+            row["rmse_vs_mesh_reference"] = e["rmse"]
+            row["rmse255_vs_mesh_reference"] = e["rmse255"]
+            a = image_error(mesh_reference, ref)
+            row["approximation_rmse255"] = a["rmse255"]
+        row["total_s"] = (row.get("reduction_s") or 0.0) + (row.get("preprocess_s") or 0.0) + \
+            row["render_s"]
+        self.rows.append(row)
+        self.progress("  %-28s %-16s %8s tets  render %.3f s  RMSE %.2f/255  SSIM %.4f"
+                      % (row["method"], row.get("variant", ""),
+                         row.get("tets", "") if row.get("tets") is not None else "-",
+                         row["render_s"], row["rmse255"], row["ssim"]))
+        return row
+
+    # -- measurements --------------------------------------------------------------------------
+
+    def references(self):
+        """The converged reference images, from the full-resolution tetrahedralized volume."""
+        grid, t_tri = tetrahedralize(self.image)
+        n = grid.GetNumberOfCells()
+        self.progress("tetrahedralized the full volume: %d tetrahedra in %.2f s; rendering the "
+                      "reference (Reference integration, no early termination)" % (n, t_tri))
+        mapper = make_tetracast(grid, "reference", 1.0, "exponential")
+        self.ref_exp, t_ref, pre = time_tetracast(mapper, self.prop, self.camera, self.size, 1)
+        self.reference = {"tets": n, "vertices": grid.GetNumberOfPoints(),
+                          "tetrahedralize_s": t_tri, "preprocess_s": pre, "render_s": t_ref,
+                          "memory_mb": mapper.GetPreprocessedMemory() / 1e6,
+                          "lost_rays": mapper.GetNumberOfLostRays()}
+        configure_tetracast(mapper, "reference", 1.0, "linear")
+        self.ref_lin, t_lin, _ = time_tetracast(mapper, self.prop, self.camera, self.size, 1)
+        self.reference["render_linear_s"] = t_lin
+        self.images["reference"] = self.ref_exp
+        self.progress("reference: render %.2f s (preprocessing %.2f s, %.0f MB), linear-"
+                      "convention reference %.2f s" % (t_ref, pre, self.reference["memory_mb"],
+                                                       t_lin))
+        # Kept for full_mesh(): preprocessing the full mesh is the expensive part.
+        self._full = (grid, mapper, t_tri, pre)
+
+    def full_mesh(self):
+        """TetraCast's options on the full-resolution tetrahedralized volume (the paper's
+        full-resolution ray cast, and the reference's distance to itself)."""
+        grid, mapper, t_tri, pre = self._full
+        n = grid.GetNumberOfCells()
+        self.add_row({"method": "reference", "variant": "reference/1", "tets": n,
+                      "vertices": grid.GetNumberOfPoints(), "render_s": self.reference["render_s"],
+                      "preprocess_s": pre, "reduction_s": t_tri}, self.ref_exp)
+        variants = [("stiff", 0.99), ("stiff", 1.0), ("stiff", 0.8), ("trapezoid", 0.99),
+                    ("trapezoid", 0.8)]
+        for integration, ert in variants:
+            configure_tetracast(mapper, integration, ert, "exponential")
+            rgb, t, _ = time_tetracast(mapper, self.prop, self.camera, self.size, 1)
+            self.add_row({"method": "tetracast full mesh", "variant": "%s/%g" % (integration, ert),
+                          "integration": integration, "ert": ert, "tets": n,
+                          "vertices": grid.GetNumberOfPoints(), "reduction_s": t_tri,
+                          "preprocess_s": pre, "render_s": t,
+                          "memory_mb": mapper.GetPreprocessedMemory() / 1e6,
+                          "lost_rays": mapper.GetNumberOfLostRays()}, rgb,
+                         mesh_reference=self.ref_exp)
+            if (integration, ert) == DEFAULT_VARIANT:
+                self.images["tetracast full mesh"] = rgb
+        self._full = None
+
+    def adaptive_levels(self):
+        """The paper's Table 1: each reduction level with every TetraCast option, and VTK's
+        unstructured mappers on the same mesh."""
+        from vtkmodules.vtkRenderingVolume import (vtkProjectedTetrahedraMapper,
+                                                   vtkUnstructuredGridVolumeRayCastMapper)
+
+        repeats = self.cfg["repeats"]
+        self.meshes = {}
+        for target in self.cfg["levels"]:
+            red, grid, t_red = reduce(self.image, target)
+            n, nv = grid.GetNumberOfCells(), grid.GetNumberOfPoints()
+            self.progress("level %d: %d tetrahedra, %d vertices, reduced in %.2f s (L2 relative "
+                          "RMS %.4f)" % (target, n, nv, t_red, red.GetRelativeRMSError()))
+            if n == 0:
+                self.progress("  empty mesh, level skipped")
+                continue
+            self.meshes[target] = grid
+            base = {"target": target, "tets": n, "vertices": nv, "reduction_s": t_red,
+                    "l2_relative_rms": red.GetRelativeRMSError(),
+                    "l2_relative_max": red.GetRelativeMaximumError(),
+                    "sampling_relative_rms": red.GetSamplingRelativeRMSError()}
+            mapper = make_tetracast(grid, "reference", 1.0, "exponential")
+            mesh_ref, _, pre = time_tetracast(mapper, self.prop, self.camera, self.size, 1)
+            memory = mapper.GetPreprocessedMemory() / 1e6
+            for integration, ert in TC_VARIANTS:
+                configure_tetracast(mapper, integration, ert, "exponential")
+                rgb, t, _ = time_tetracast(mapper, self.prop, self.camera, self.size, repeats)
+                row = dict(base, method="tetracast adaptive", variant="%s/%g" % (integration, ert),
+                           integration=integration, ert=ert, preprocess_s=pre, render_s=t,
+                           memory_mb=memory, lost_rays=mapper.GetNumberOfLostRays(),
+                           recovered_rays=mapper.GetNumberOfRecoveredRays(),
+                           cell_steps_per_ray=mapper.GetNumberOfCellSteps()
+                           / max(1, mapper.GetNumberOfRaysHit()))
+                self.add_row(row, rgb, mesh_reference=mesh_ref)
+                if (integration, ert) == DEFAULT_VARIANT:
+                    self.images["level %d" % target] = rgb
+            configure_tetracast(mapper, "reference", 1.0, "linear")
+            mesh_ref_lin, _, _ = time_tetracast(mapper, self.prop, self.camera, self.size, 1)
+            for integration in ("stiff", "trapezoid"):
+                configure_tetracast(mapper, integration, 0.99, "linear")
+                rgb, t, _ = time_tetracast(mapper, self.prop, self.camera, self.size, repeats)
+                self.add_row(dict(base, method="tetracast adaptive (linear)",
+                                  variant="%s/0.99" % integration, integration=integration,
+                                  ert=0.99, preprocess_s=pre, render_s=t, memory_mb=memory,
+                                  lost_rays=mapper.GetNumberOfLostRays()), rgb, "linear",
+                             mesh_reference=mesh_ref_lin)
+            del mapper
+            for name, cls in (("bunyk", vtkUnstructuredGridVolumeRayCastMapper),
+                              ("projected tetrahedra", vtkProjectedTetrahedraMapper)):
+                vm = cls()
+                vm.SetInputData(grid)
+                rgb, t, first = time_window(vm, self.prop, self.camera, self.size, repeats)
+                self.add_row(dict(base, method=name, variant="vtk", render_s=t,
+                                  preprocess_s=max(0.0, first - t), first_render_s=first),
+                             rgb, "linear", mesh_reference=mesh_ref_lin)
+                if target == self.cfg["levels"][-1]:
+                    self.images[name] = rgb
+
+    def uniform_levels(self):
+        """Uniform downsampling + tetrahedrization at about the same counts, with TetraCast."""
+        for target in self.cfg["levels"]:
+            dims = uniform_dimensions(self.dims, target)
+            t0 = time.perf_counter()
+            coarse = resample(self.image, dims)
+            grid, _ = tetrahedralize(coarse)
+            t_build = time.perf_counter() - t0
+            mapper = make_tetracast(grid, "reference", 1.0, "exponential")
+            mesh_ref, _, pre = time_tetracast(mapper, self.prop, self.camera, self.size, 1)
+            configure_tetracast(mapper, *DEFAULT_VARIANT, "exponential")
+            rgb, t, _ = time_tetracast(mapper, self.prop, self.camera, self.size,
+                                       self.cfg["repeats"])
+            self.add_row({"method": "uniform + tetracast", "variant": "stiff/0.99",
+                          "target": target, "grid": list(dims), "tets": grid.GetNumberOfCells(),
+                          "vertices": grid.GetNumberOfPoints(), "reduction_s": t_build,
+                          "preprocess_s": pre, "render_s": t,
+                          "memory_mb": mapper.GetPreprocessedMemory() / 1e6,
+                          "lost_rays": mapper.GetNumberOfLostRays()}, rgb,
+                         mesh_reference=mesh_ref)
+            if target == self.cfg["levels"][-1]:
+                self.images["uniform"] = rgb
+
+    def fixed_point(self):
+        """vtkFixedPointVolumeRayCastMapper on the full-resolution volume."""
+        from vtkmodules.vtkRenderingVolume import vtkFixedPointVolumeRayCastMapper
+
+        spacing = min(self.image.GetSpacing())
+        factors = [self.cfg["fp_fine"]] + list(self.cfg["fp_factors"])
+        for f in factors:
+            fp = vtkFixedPointVolumeRayCastMapper()
+            fp.SetInputData(self.image)
+            fp.AutoAdjustSampleDistancesOff()
+            fp.SetSampleDistance(f * spacing)
+            fp.SetImageSampleDistance(1.0)
+            repeats = 2 if f == self.cfg["fp_fine"] else self.cfg["repeats"]
+            rgb, t, first = time_window(fp, self.prop, self.camera, self.size, repeats)
+            method = "fixed-point fine" if f == self.cfg["fp_fine"] else "fixed-point"
+            self.add_row({"method": method, "variant": "%g samples/voxel" % (1.0 / f),
+                          "sample_distance": f * spacing, "samples_per_voxel": 1.0 / f,
+                          "cells": self.cells, "vertices": self.voxels, "render_s": t,
+                          "preprocess_s": max(0.0, first - t), "first_render_s": first}, rgb)
+            if f == 0.5:
+                self.images["fixed-point 2 samples/voxel"] = rgb
+            if f == self.cfg["fp_fine"]:
+                self.ref_trilinear = rgb
+                self.rows[-1]["rmse255_vs_trilinear_reference"] = 0.0
+
+    # -- scaling -------------------------------------------------------------------------------
+
+    def _worker(self, argv, env=None):
+        import tetracast
+
+        pkg_parent = os.path.dirname(os.path.dirname(os.path.abspath(tetracast.__file__)))
+        e = dict(os.environ)
+        e["PYTHONPATH"] = pkg_parent + os.pathsep + e.get("PYTHONPATH", "")
+        e.update(env or {})
+        out = subprocess.run([sys.executable, "-m", "tetracast.report_worker"] + argv, env=e,
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, timeout=900,
+                             check=False, universal_newlines=True)
+        if out.returncode != 0:
+            raise RuntimeError("report worker %s failed: %s" % (argv[0], out.stderr[-2000:]))
+        return json.loads(out.stdout.strip().splitlines()[-1])
+
+    def scaling_runs(self):
+        """Render time against image size and threads; reduction time against volume size."""
+        from vtkmodules.vtkCommonCore import vtkSMPTools
+        from vtkmodules.vtkIOXML import vtkXMLUnstructuredGridWriter
+        from vtkmodules.vtkRenderingVolume import vtkFixedPointVolumeRayCastMapper
+
+        result = {}
+        target = max(self.meshes)
+        grid = self.meshes[target]
+        repeats = self.cfg["repeats"]
+        rows = []
+        for s in self.cfg["image_sizes"]:
+            mapper = make_tetracast(grid)
+            _, t, _ = time_tetracast(mapper, self.prop, self.camera, (s, s), repeats)
+            fp = vtkFixedPointVolumeRayCastMapper()
+            fp.SetInputData(self.image)
+            fp.AutoAdjustSampleDistancesOff()
+            fp.SetSampleDistance(0.5 * min(self.image.GetSpacing()))
+            _, t_fp, _ = time_window(fp, self.prop, self.camera, (s, s), repeats)
+            rows.append({"size": s, "pixels": s * s, "tetracast_s": t, "fixed_point_2spv_s": t_fp})
+            self.progress("scaling: %d x %d: TetraCast %.3f s, fixed point 2 samples/voxel %.3f s"
+                          % (s, s, t, t_fp))
+        result["image_size"] = {"tets": grid.GetNumberOfCells(), "rows": rows,
+                                "tetracast_exponent": fit_power(
+                                    [r["pixels"] for r in rows], [r["tetracast_s"] for r in rows])}
+
+        # Threads, in process (vtkSMPTools::Initialize) and in fresh processes
+        # (VTK_SMP_MAX_THREADS), at the report's image size.
+        threads = {"backend": vtkSMPTools.GetBackend(), "in_process": [], "subprocess": []}
+        mapper = make_tetracast(grid)
+        time_tetracast(mapper, self.prop, self.camera, self.size, 1)
+        for n in self.cfg["thread_counts"]:
+            vtkSMPTools.Initialize(n)
+            c0, w0 = time.process_time(), time.perf_counter()
+            _, t, _ = time_tetracast(mapper, self.prop, self.camera, self.size, repeats)
+            cpu = (time.process_time() - c0) / max(time.perf_counter() - w0, 1e-9)
+            threads["in_process"].append({"threads": n, "render_s": t, "cpu_per_wall": cpu,
+                                          "estimated_threads":
+                                              vtkSMPTools.GetEstimatedNumberOfThreads()})
+            self.progress("threads (in process, Initialize(%d)): %.3f s, %d estimated, CPU/wall "
+                          "%.2f" % (n, t, vtkSMPTools.GetEstimatedNumberOfThreads(), cpu))
+        vtkSMPTools.Initialize(0)
+        with tempfile.TemporaryDirectory() as tmp:
+            vtu = os.path.join(tmp, "mesh.vtu")
+            w = vtkXMLUnstructuredGridWriter()
+            w.SetFileName(vtu)
+            w.SetInputData(grid)
+            w.SetDataModeToAppended()
+            w.Write()
+            config = json.dumps({"range": list(self.range), "preset": self.preset,
+                                 "view": self.view, "repeats": repeats})
+            for n in self.cfg["thread_counts"]:
+                r = self._worker(["render", vtu, str(self.size[0]), config],
+                                 {"VTK_SMP_MAX_THREADS": str(n)})
+                r["threads"] = n
+                threads["subprocess"].append(r)
+                self.progress("threads (subprocess, VTK_SMP_MAX_THREADS=%d): %.3f s, %d "
+                              "estimated, %s OS threads, CPU/wall %.2f"
+                              % (n, r["render_s"], r["smp_estimated_threads"],
+                                 r["os_threads_after"], r["cpu_per_wall"]))
+        for key in ("in_process", "subprocess"):
+            rs = threads[key]
+            if len(rs) >= 2 and rs[-1]["render_s"] > 0:
+                threads[key + "_speedup"] = rs[0]["render_s"] / rs[-1]["render_s"]
+        result["threads"] = threads
+
+        rows = []
+        for n in self.cfg["volume_sizes"]:
+            r = self._worker(["reduce", str(n), str(self.cfg["volume_target"])])
+            rows.append(r)
+            self.progress("scaling: reduce synthetic %d^3 to %d tetrahedra: %.2f s, peak %.0f MB"
+                          % (n, r["tets"], r["seconds"], r["peak_rss_mb"]))
+        result["reduction"] = {"target": self.cfg["volume_target"], "rows": rows,
+                               "exponent": fit_power([r["voxels"] for r in rows],
+                                                     [r["seconds"] for r in rows])}
+        self.scaling_result = result
+
+    # -- analysis and output -------------------------------------------------------------------
+
+    def table1(self):
+        """The paper's Table 1: default TetraCast at each level, then the full resolution."""
+        rows = []
+        for r in self.rows:
+            if r["method"] == "tetracast adaptive" and r["variant"] == "%s/%g" % DEFAULT_VARIANT:
+                rows.append({"plate": "level %d" % r["target"], "method": "tetracast adaptive",
+                             "cells": r["tets"], "vertices": r["vertices"],
+                             "vertices_percent": 100.0 * r["vertices"] / self.voxels,
+                             "reduction_s": r["reduction_s"], "preprocess_s": r["preprocess_s"],
+                             "render_s": r["render_s"], "rmse255": r["rmse255"],
+                             "psnr": r["psnr"], "ssim": r["ssim"],
+                             "rmse255_vs_mesh_reference": r["rmse255_vs_mesh_reference"],
+                             "approximation_rmse255": r["approximation_rmse255"],
+                             "l2_relative_rms": r["l2_relative_rms"]})
+        for r in self.rows:
+            if r["method"] == "fixed-point" and r["samples_per_voxel"] == 2.0:
+                rows.append({"plate": "full resolution", "method": "fixed-point 2 samples/voxel",
+                             "cells": self.cells, "vertices": self.voxels,
+                             "vertices_percent": 100.0, "reduction_s": None,
+                             "preprocess_s": r["preprocess_s"], "render_s": r["render_s"],
+                             "rmse255": r["rmse255"], "psnr": r["psnr"], "ssim": r["ssim"]})
+            if r["method"] == "tetracast full mesh" and r["variant"] == "%s/%g" % DEFAULT_VARIANT:
+                rows.append({"plate": "full resolution", "method": "tetracast full mesh",
+                             "cells": r["tets"], "vertices": r["vertices"],
+                             "vertices_percent": 100.0, "reduction_s": r["reduction_s"],
+                             "preprocess_s": r["preprocess_s"], "render_s": r["render_s"],
+                             "rmse255": r["rmse255"], "psnr": r["psnr"], "ssim": r["ssim"],
+                             "rmse255_vs_mesh_reference": r["rmse255_vs_mesh_reference"]})
+        return rows
+
+    def early_termination(self):
+        """The paper's check that the speed-up factor of early termination stays constant:
+        full-mesh over reduced-mesh time, with termination off and at 0.8."""
+        out = []
+        full = {r["variant"]: r for r in self.rows if r["method"] == "tetracast full mesh"}
+        for r in self.rows:
+            if r["method"] != "tetracast adaptive" or r["integration"] != "stiff":
+                continue
+            f = full.get(r["variant"])
+            if f:
+                out.append({"target": r["target"], "tets": r["tets"], "variant": r["variant"],
+                            "full_over_reduced": f["render_s"] / r["render_s"]})
+        return out
+
+    def ratios(self):
+        """Where TetraCast stands against each baseline at matching error.
+
+        For every baseline render (error e, time t_b) the fastest TetraCast adaptive render (any
+        option, same opacity convention) with error <= e is found; the ratio t_b / t_tc above 1
+        means TetraCast is faster at that error. Frame time (render only) and total time (also
+        reduction and preprocessing, a one-off cost per data set) are both given."""
+        out = []
+        groups = {"exponential": "tetracast adaptive", "linear": "tetracast adaptive (linear)"}
+        for b in self.rows:
+            if b["method"] in ("reference", "tetracast adaptive", "tetracast adaptive (linear)"):
+                continue
+            conv = b["convention"]
+            candidates = [r for r in self.rows if r["method"] == groups[conv]
+                          and r["rmse"] <= b["rmse"] + 1e-12]
+            entry = {"baseline": b["method"], "variant": b["variant"], "tets": b.get("tets"),
+                     "convention": conv, "baseline_rmse255": b["rmse255"],
+                     "baseline_render_s": b["render_s"], "baseline_total_s": b["total_s"]}
+            if not candidates:
+                best = min(r["rmse255"] for r in self.rows if r["method"] == groups[conv])
+                entry.update({"tetracast": None, "frame_ratio": None, "total_ratio": None,
+                              "verdict": "TetraCast does not reach this error (its best is "
+                                         "%.2f/255)" % best})
+            else:
+                fast = min(candidates, key=lambda r: r["render_s"])
+                fast_total = min(candidates, key=lambda r: r["total_s"])
+                fr = b["render_s"] / fast["render_s"]
+                tr = b["total_s"] / fast_total["total_s"]
+                entry.update({"tetracast": "%d tets %s" % (fast["tets"], fast["variant"]),
+                              "tetracast_rmse255": fast["rmse255"],
+                              "tetracast_render_s": fast["render_s"], "frame_ratio": fr,
+                              "tetracast_total_s": fast_total["total_s"], "total_ratio": tr,
+                              "verdict": ("TetraCast faster" if fr > 1.0
+                                          else "TetraCast NOT faster") + " per frame, "
+                              + ("faster" if tr > 1.0 else "NOT faster") + " including "
+                              "reduction and preprocessing"})
+            out.append(entry)
+        return out
+
+    def meta(self):
+        cpu = "unknown"
+        try:
+            with open("/proc/cpuinfo") as f:
+                for line in f:
+                    if line.startswith("model name"):
+                        cpu = line.split(":", 1)[1].strip()
+                        break
+        except OSError:
+            pass
+        from vtkmodules.vtkCommonCore import vtkSMPTools, vtkVersion
+
+        commit = None
+        try:
+            here = os.path.dirname(os.path.abspath(__file__))
+            src = os.path.join(here, "_source_dir.txt")
+            root = open(src).read().strip() if os.path.exists(src) else here
+            commit = subprocess.run(["git", "-C", root, "rev-parse", "--short", "HEAD"],
+                                    stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
+                                    universal_newlines=True, timeout=10).stdout.strip() or None
+        except (OSError, subprocess.SubprocessError):
+            pass
+        return {"dataset": self.name, "original_dimensions": list(self.original_dims),
+                "dimensions": list(self.dims), "shrink": self.cfg["shrink"],
+                "spacing": list(self.image.GetSpacing()), "scalar_range": list(self.range),
+                "voxels": self.voxels, "image_size": list(self.size), "preset": self.preset,
+                "view": self.view, "quick": self.quick, "config": self.cfg,
+                "date": datetime.datetime.now().isoformat(timespec="seconds"),
+                "cpu": cpu, "nproc": os.cpu_count(), "load_average": list(os.getloadavg()),
+                "python": platform.python_version(), "vtk": vtkVersion.GetVTKVersion(),
+                "smp_backend": vtkSMPTools.GetBackend(), "git_commit": commit,
+                "timing": "render_s: fastest of %d renders after preprocessing "
+                          "(window mappers: after a first render that holds their setup)"
+                          % self.cfg["repeats"]}
+
+    def write(self):
+        from . import report_plots
+
+        os.makedirs(self.output, exist_ok=True)
+        self.reference["self_error"] = image_error(self.ref_exp, self.ref_exp)
+        self.reference["how"] = ("full-resolution volume tetrahedralized with "
+                                 "vtkDataSetTriangleFilter (5 tetrahedra per voxel cell) and "
+                                 "rendered with vtkTetraRayCastMapper in Reference integration "
+                                 "mode, early termination off; a second one with the linear "
+                                 "opacity convention for VTK's unstructured mappers")
+        fine = [r for r in self.rows if r["method"] == "fixed-point fine"]
+        if fine:
+            self.reference["fixed_point_fine_distance"] = {
+                k: fine[0][k] for k in ("rmse255", "psnr", "ssim", "samples_per_voxel")}
+        result = {"meta": self.meta(), "reference": self.reference, "table1": self.table1(),
+                  "runs": self.rows, "ratios": self.ratios(),
+                  "early_termination_factor": self.early_termination(),
+                  "scaling": getattr(self, "scaling_result", None)}
+        with open(os.path.join(self.output, "results.json"), "w") as f:
+            json.dump(result, f, indent=1, default=float)
+        write_csv(os.path.join(self.output, "results.csv"), self.rows)
+        write_csv(os.path.join(self.output, "table1.csv"), result["table1"])
+        write_csv(os.path.join(self.output, "ratios.csv"), result["ratios"])
+        report_plots.error_vs_time(result, os.path.join(self.output, "error_vs_time.png"))
+        report_plots.time_vs_tets(result, os.path.join(self.output, "time_vs_tets.png"))
+        if result["scaling"]:
+            report_plots.scaling(result, os.path.join(self.output, "scaling.png"))
+        report_plots.plate(result, self.images, os.path.join(self.output, "plate.png"))
+        write_markdown(result, os.path.join(self.output, "summary.md"))
+        self.progress("wrote %s" % os.path.abspath(self.output))
+        return result
+
+
+def fit_power(x, y):
+    """Exponent b of y = a x^b by least squares in log-log (None with fewer than 2 points)."""
+    pts = [(math.log(a), math.log(b)) for a, b in zip(x, y) if a > 0 and b > 0]
+    if len(pts) < 2:
+        return None
+    lx, ly = np.array(pts).T
+    return float(np.polyfit(lx, ly, 1)[0])
+
+
+def write_csv(path, rows):
+    keys = []
+    for r in rows:
+        for k in r:
+            if k not in keys:
+                keys.append(k)
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=keys)
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: (json.dumps(v) if isinstance(v, (list, dict)) else v)
+                        for k, v in r.items()})
+
+
+def _f(v, fmt="%.3f"):
+    return "-" if v is None else fmt % v
+
+
+def write_markdown(result, path):
+    """summary.md: the tables a reader wants first, in Markdown, from the result itself."""
+    m = result["meta"]
+    ref = result["reference"]
+    lines = ["# TetraCast report: %s" % m["dataset"], "",
+             "%s voxels (%s), %dx%d images, %s transfer function. Run %s on %s (%d cores), "
+             "load average at the end %.1f, VTK %s, SMP %s, commit %s."
+             % ("x".join(str(d) for d in m["dimensions"]),
+                "shrunk %dx" % m["shrink"] if m["shrink"] > 1 else "full resolution",
+                m["image_size"][0], m["image_size"][1], m["preset"], m["date"], m["cpu"],
+                m["nproc"], m["load_average"][0], m["vtk"], m["smp_backend"], m["git_commit"]),
+             "", "Reference: %s; %d tetrahedra, render %.2f s. Finest fixed-point image "
+             "(%g samples/voxel) against it: RMSE %s/255." % (
+                 ref["how"], ref["tets"], ref["render_s"],
+                 ref.get("fixed_point_fine_distance", {}).get("samples_per_voxel", float("nan")),
+                 _f(ref.get("fixed_point_fine_distance", {}).get("rmse255"), "%.2f")),
+             "", "## Table 1 (TetraCast stiff-aware, early termination 0.99)", "",
+             "| plate | method | cells | vertices | % vertices | reduction s | preprocessing s "
+             "| render s | RMSE/255 | PSNR dB | SSIM | RMSE/255 vs same mesh | approximation "
+             "RMSE/255 |", "|" + "---|" * 13]
+    for r in result["table1"]:
+        lines.append("| %s | %s | %d | %d | %.3f | %s | %s | %s | %s | %s | %s | %s | %s |" % (
+            r["plate"], r["method"], r["cells"], r["vertices"], r["vertices_percent"],
+            _f(r["reduction_s"], "%.2f"), _f(r["preprocess_s"]), _f(r["render_s"]),
+            _f(r["rmse255"], "%.2f"), _f(r["psnr"], "%.1f"), _f(r["ssim"], "%.4f"),
+            _f(r.get("rmse255_vs_mesh_reference"), "%.2f"),
+            _f(r.get("approximation_rmse255"), "%.2f")))
+    lines += ["", "## Every render", "",
+              "| method | variant | tets | convention | preprocessing s | render s | RMSE/255 "
+              "| SSIM | RMSE/255 vs same mesh | RMSE/255 vs fixed-point fine |", "|" + "---|" * 10]
+    for r in result["runs"]:
+        lines.append("| %s | %s | %s | %s | %s | %s | %s | %s | %s | %s |" % (
+            r["method"], r["variant"], r.get("tets", "-"), r["convention"],
+            _f(r.get("preprocess_s")), _f(r["render_s"]), _f(r["rmse255"], "%.2f"),
+            _f(r["ssim"], "%.4f"), _f(r.get("rmse255_vs_mesh_reference"), "%.2f"),
+            _f(r.get("rmse255_vs_trilinear_reference"), "%.2f")))
+    lines += ["", "## TetraCast against each baseline at matching error", "",
+              "Ratio = baseline time / time of the fastest TetraCast adaptive render (any option, "
+              "same opacity convention) whose error is at most the baseline's. Above 1: "
+              "TetraCast faster.", "",
+              "| baseline | variant | tets | baseline RMSE/255 | baseline s | TetraCast | "
+              "TetraCast RMSE/255 | TetraCast s | frame ratio | total ratio | verdict |",
+              "|" + "---|" * 11]
+    for q in result["ratios"]:
+        lines.append("| %s | %s | %s | %.2f | %.3f | %s | %s | %s | %s | %s | %s |" % (
+            q["baseline"], q["variant"], q.get("tets") or "-", q["baseline_rmse255"],
+            q["baseline_render_s"], q.get("tetracast") or "-",
+            _f(q.get("tetracast_rmse255"), "%.2f"), _f(q.get("tetracast_render_s")),
+            _f(q.get("frame_ratio"), "%.2f"), _f(q.get("total_ratio"), "%.2f"), q["verdict"]))
+    s = result.get("scaling")
+    if s:
+        lines += ["", "## Scaling", "", "Render time against image size (%d tets):" %
+                  s["image_size"]["tets"], "", "| size | TetraCast s | fixed point 2 spv s |",
+                  "|---|---|---|"]
+        for r in s["image_size"]["rows"]:
+            lines.append("| %d | %.3f | %.3f |" % (r["size"], r["tetracast_s"],
+                                                  r["fixed_point_2spv_s"]))
+        lines.append("")
+        lines.append("TetraCast time ~ pixels^%s." % _f(s["image_size"]["tetracast_exponent"],
+                                                        "%.2f"))
+        t = s["threads"]
+        lines += ["", "Threads (%s backend):" % t["backend"], "",
+                  "| how | threads | render s | estimated threads | OS threads | CPU/wall |",
+                  "|---|---|---|---|---|---|"]
+        for r in t["in_process"]:
+            lines.append("| vtkSMPTools.Initialize(n) | %d | %.3f | %d | - | %.2f |" % (
+                r["threads"], r["render_s"], r["estimated_threads"], r["cpu_per_wall"]))
+        for r in t["subprocess"]:
+            lines.append("| VTK_SMP_MAX_THREADS=n | %d | %.3f | %d | %s | %.2f |" % (
+                r["threads"], r["render_s"], r["smp_estimated_threads"], r["os_threads_after"],
+                r["cpu_per_wall"]))
+        lines.append("")
+        lines.append("Speed-up 1 -> 2 threads: in process %s, subprocess %s." % (
+            _f(t.get("in_process_speedup"), "%.2f"), _f(t.get("subprocess_speedup"), "%.2f")))
+        red = s["reduction"]
+        lines += ["", "Reduction of a synthetic smooth volume to %d tetrahedra:" % red["target"],
+                  "", "| volume | voxels | seconds | tets | relative RMS | peak RSS MB |",
+                  "|---|---|---|---|---|---|"]
+        for r in red["rows"]:
+            lines.append("| %d^3 | %d | %.2f | %d | %.4f | %.0f |" % (
+                r["n"], r["voxels"], r["seconds"], r["tets"], r["relative_rms_error"],
+                r["peak_rss_mb"]))
+        lines.append("")
+        lines.append("Fitted growth: time ~ voxels^%s." % _f(red["exponent"], "%.2f"))
+    et = result.get("early_termination_factor") or []
+    if et:
+        lines += ["", "## Early termination: full-mesh time / reduced-mesh time (stiff-aware)",
+                  "", "| tets | ert 1 | ert 0.99 | ert 0.8 |", "|---|---|---|---|"]
+        by = {}
+        for e in et:
+            by.setdefault(e["tets"], {})[e["variant"]] = e["full_over_reduced"]
+        for tets in sorted(by):
+            lines.append("| %d | %s | %s | %s |" % (
+                tets, _f(by[tets].get("stiff/1"), "%.1f"), _f(by[tets].get("stiff/0.99"), "%.1f"),
+                _f(by[tets].get("stiff/0.8"), "%.1f")))
+    with open(path, "w") as f:
+        f.write("\n".join(lines) + "\n")
+
+
+def run(args):
+    """Entry point of ``python3 -m tetracast report``; returns the exit status."""
+    # VTK's volume mappers are created through object factories: the OpenGL overrides must be
+    # registered before the first vtkFixedPointVolumeRayCastMapper etc. is made.
+    import vtkmodules.vtkRenderingOpenGL2  # noqa: F401
+    import vtkmodules.vtkRenderingVolumeOpenGL2  # noqa: F401
+
+    rep = Report(args)
+    rep.load()
+    rep.references()
+    rep.fixed_point()
+    rep.full_mesh()
+    rep.adaptive_levels()
+    rep.uniform_levels()
+    if rep.scaling:
+        rep.scaling_runs()
+    result = rep.write()
+    summary(result)
+    return 0
+
+
+def summary(result):
+    """A few lines on stdout: Table 1 and the ratios."""
+    print("TetraCast report: %s, %d x %d images" % (result["meta"]["dataset"],
+                                                    *result["meta"]["image_size"]))
+    print("%-22s %10s %9s %9s %9s %9s %10s" % ("plate", "cells", "vertices", "reduce s",
+                                               "prep s", "render s", "RMSE/255"))
+    for r in result["table1"]:
+        print("%-22s %10d %9d %9s %9.3f %9.3f %10.2f"
+              % (r["plate"] if r["method"] == "tetracast adaptive" else r["method"],
+                 r["cells"], r["vertices"],
+                 "%.2f" % r["reduction_s"] if r["reduction_s"] is not None else "-",
+                 r["preprocess_s"] or 0.0, r["render_s"], r["rmse255"]))
+    for r in result["ratios"]:
+        print("  vs %-22s %-20s RMSE %6.2f: %s%s" % (
+            r["baseline"], r["variant"], r["baseline_rmse255"], r["verdict"],
+            " (x%.2f frame, x%.2f total)" % (r["frame_ratio"], r["total_ratio"])
+            if r["frame_ratio"] else ""))
