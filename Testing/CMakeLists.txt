@@ -1,6 +1,16 @@
 # All tests, for both flavours. Every test that opens a window runs under xvfb-run (Debian's VTK
 # is GLX-only), and every command has a timeout.
 find_program(TETRACAST_XVFB_RUN xvfb-run REQUIRED)
+# `xvfb-run -a` picks the first free display from its start number; tests started at the same
+# time (ctest -j, or other jobs on the machine) with the same start number can pick the same
+# display and lose their X server. tetracast_xvfb(VAR) gives each test its own start number.
+set_property(GLOBAL PROPERTY TETRACAST_XVFB_NEXT 110)
+function (tetracast_xvfb out)
+  get_property(n GLOBAL PROPERTY TETRACAST_XVFB_NEXT)
+  math(EXPR next "${n} + 7")
+  set_property(GLOBAL PROPERTY TETRACAST_XVFB_NEXT ${next})
+  set(${out} ${TETRACAST_XVFB_RUN} -a -n ${n} -s "-screen 0 1280x1024x24" PARENT_SCOPE)
+endfunction ()
 find_program(TETRACAST_TIMEOUT timeout REQUIRED)
 set(TETRACAST_SOURCE_DIR "${PROJECT_SOURCE_DIR}")
 set(TETRACAST_TEST_OUTPUT "${CMAKE_BINARY_DIR}/Testing/Temporary")
@@ -28,6 +38,11 @@ foreach (_tc_test IN ITEMS
   endif ()
 endforeach ()
 
+if (NOT TETRACAST_PARAVIEW)
+  add_test(NAME layout.CoreIsVTKFree
+    COMMAND bash "${PROJECT_SOURCE_DIR}/scripts/check-core-vtk-free.sh")
+endif ()
+
 # Core benchmarks (run by the benchmark report, not as tests).
 foreach (_tc_bench IN ITEMS
     "Filters/Testing/Cxx/BenchAdaptiveReductionCore.cxx|TetraCastFiltersCore"
@@ -51,8 +66,9 @@ else ()
   target_link_libraries(TestTetraCastPipeline PRIVATE TetraCast::Filters TetraCast::Rendering
     VTK::IOImage VTK::RenderingOpenGL2 VTK::RenderingCore VTK::RenderingVolume)
   vtk_module_autoinit(TARGETS TestTetraCastPipeline MODULES VTK::RenderingOpenGL2)
+  tetracast_xvfb(_tc_xvfb)
   add_test(NAME cxx.TestTetraCastPipeline
-    COMMAND ${TETRACAST_XVFB_RUN} -a ${TETRACAST_TIMEOUT} 600
+    COMMAND ${_tc_xvfb} ${TETRACAST_TIMEOUT} 600
             $<TARGET_FILE:TestTetraCastPipeline> "${PROJECT_SOURCE_DIR}/Testing/Data"
     WORKING_DIRECTORY "${TETRACAST_TEST_OUTPUT}")
 
@@ -70,9 +86,9 @@ else ()
     "${PROJECT_SOURCE_DIR}/Testing/Python/test_*.py")
   foreach (_tc_pytest IN LISTS _tc_pytests)
     get_filename_component(_tc_name "${_tc_pytest}" NAME_WE)
+    tetracast_xvfb(_tc_xvfb)
     add_test(NAME python.${_tc_name}
-      COMMAND ${TETRACAST_XVFB_RUN} -a -s "-screen 0 1280x1024x24"
-              ${TETRACAST_TIMEOUT} 1200 ${Python3_EXECUTABLE} -m pytest -q -p no:cacheprovider
+      COMMAND ${_tc_xvfb} ${TETRACAST_TIMEOUT} 1200 ${Python3_EXECUTABLE} -m pytest -q -p no:cacheprovider
               "${_tc_pytest}"
       WORKING_DIRECTORY "${TETRACAST_TEST_OUTPUT}")
     set_tests_properties(python.${_tc_name} PROPERTIES ENVIRONMENT "${_tc_env}")

@@ -361,6 +361,21 @@ bool ReduceVolume(const VolumeGrid& grid,
     maxLevel = std::min(std::min(maxLevel, voxLevel), 36);
   }
   result.MaximumUsefulLevel = maxLevel;
+  // No mesh can have more cells than the coarse mesh refined uniformly down to maxLevel. A
+  // larger count target (e.g. 1e12) would otherwise size the cell reservation (bad_alloc) and
+  // the TetGen re-targeting arithmetic; clamp it here, once, with a warning.
+  {
+    const double reachable =
+      static_cast<double>(mesh.NumberOfCells()) * std::ldexp(1.0, std::max(0, maxLevel));
+    if (targetN > 0 && static_cast<double>(targetN) > reachable)
+    {
+      Append(result.Warning,
+        "TargetNumberOfTetrahedra " + std::to_string(targetN) + " exceeds the " +
+          std::to_string(static_cast<std::int64_t>(reachable)) +
+          " cells of a uniform refinement to the finest useful level: clamped.");
+      targetN = static_cast<std::int64_t>(reachable);
+    }
+  }
 
   // --- Refinement ---------------------------------------------------------------------------
   BisectionMesh::Control ctl;

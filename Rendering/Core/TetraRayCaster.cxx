@@ -795,7 +795,8 @@ void TraceRay(const Impl& m,
   double tEnd,
   Policy& pol,
   RayCounters& rc,
-  std::int64_t& cellSteps)
+  std::int64_t& cellSteps,
+  std::int32_t& entryHint)
 {
   BoundaryRay br;
   br.Set(ray.O, ray.D);
@@ -847,16 +848,21 @@ void TraceRay(const Impl& m,
     std::int32_t bf = -1;
     if (boxFast)
     {
+      // Paper 2.2 coherence: neighbouring rays usually enter the box through the same face,
+      // so the previous ray's entry triangle is tried before the hierarchy. In a box any
+      // entering triangle at the clip point is a valid entry.
       boxFast = false;
-      bf = m.Boundary.Next(br,
-        boxIn - ray.BoxTol,
-        std::min(tEnd, boxIn + ray.BoxTol),
-        excluded,
-        0,
-        false,
-        m.Planes.data(),
-        tHit,
-        entering);
+      const double lo = boxIn - ray.BoxTol, hi = std::min(tEnd, boxIn + ray.BoxTol);
+      if (entryHint >= 0 &&
+        m.Boundary.Hit(br, entryHint, lo, hi, false, m.Planes.data(), tHit, entering))
+      {
+        bf = entryHint;
+      }
+      else
+      {
+        bf = m.Boundary.Next(br, lo, hi, excluded, 0, false, m.Planes.data(), tHit, entering);
+        entryHint = bf >= 0 ? bf : entryHint;
+      }
     }
     if (bf < 0)
     {
@@ -1007,13 +1013,18 @@ void RenderTiles(const RenderJob& job, std::int64_t begin, std::int64_t end, Til
   for (std::int64_t tile = begin; tile < end; ++tile)
   {
     TileStats& ts = stats[tile];
+    // Reset per tile: the image must not depend on which thread ran which tiles before.
+    std::int32_t entryHint = -1;
     const int tx = static_cast<int>(tile % job.TilesX), ty = static_cast<int>(tile / job.TilesX);
     const int i0 = tx * TileSize, j0 = ty * TileSize;
     const int i1 = std::min(s.Width, i0 + TileSize), j1 = std::min(s.Height, j0 + TileSize);
     for (int j = j0; j < j1; ++j)
     {
-      for (int i = i0; i < i1; ++i)
+      // Serpentine order (paper 2.2): every row starts next to where the previous one ended.
+      const bool back = ((j - j0) & 1) != 0;
+      for (int ii = i0; ii < i1; ++ii)
       {
+        const int i = back ? i0 + i1 - 1 - ii : ii;
         float* px = job.RGBA + 4 * (static_cast<std::size_t>(j) * s.Width + i);
         px[0] = px[1] = px[2] = px[3] = 0.0f;
         if (s.FirstHitDistance)
@@ -1065,7 +1076,7 @@ void RenderTiles(const RenderJob& job, std::int64_t begin, std::int64_t end, Til
         pol.Reset();
         RayCounters rc;
         std::int64_t cellSteps = 0;
-        TraceRay(m, ray, tEnd, pol, rc, cellSteps);
+        TraceRay(m, ray, tEnd, pol, rc, cellSteps, entryHint);
         pol.Finish(px);
         if (s.FirstHitDistance)
         {

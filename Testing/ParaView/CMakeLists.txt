@@ -14,9 +14,9 @@ set(_tc_env
 file(GLOB _tc_pvtests CONFIGURE_DEPENDS "${CMAKE_CURRENT_SOURCE_DIR}/pvbatch_*.py")
 foreach (_tc_pvtest IN LISTS _tc_pvtests)
   get_filename_component(_tc_name "${_tc_pvtest}" NAME_WE)
+  tetracast_xvfb(_tc_xvfb)
   add_test(NAME paraview.${_tc_name}
-    COMMAND ${TETRACAST_XVFB_RUN} -a -s "-screen 0 1280x1024x24"
-            ${TETRACAST_TIMEOUT} 900 "${_tc_pvbatch}" --force-offscreen-rendering "${_tc_pvtest}"
+    COMMAND ${_tc_xvfb} ${TETRACAST_TIMEOUT} 900 "${_tc_pvbatch}" --force-offscreen-rendering "${_tc_pvtest}"
     WORKING_DIRECTORY "${TETRACAST_TEST_OUTPUT}")
   set_tests_properties(paraview.${_tc_name} PROPERTIES ENVIRONMENT "${_tc_env}")
 endforeach ()

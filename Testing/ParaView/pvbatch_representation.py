@@ -6,6 +6,10 @@
 2. The image itself is shown with "TetraCast Volume" (the representation reduces it, with the
    same target): the screenshot equals the filter path's, and the reduction is cached (a camera,
    transfer-function or render-setting change does not reduce again; a new target does).
+
+A failed assertion makes pvbatch exit with 1. (No sys.exit(0) at the end: leaving pvbatch that
+way while a render view exists aborts in the X teardown, with ParaView's own representations
+too.)
 """
 import os
 import sys
@@ -64,4 +68,3 @@ Render(view)
 Render(view)
 assert pvs.number_of_reductions(img_disp) == 2, pvs.number_of_reductions(img_disp)
 print("ok")
-sys.exit(0)

@@ -288,6 +288,7 @@ class Report:
         self.name = args.input or ("headsq" if self.quick else "brainsmall")
         self.output = args.output
         self.progress = Progress()
+        self.load_at_start = list(os.getloadavg())
         self.rows = []
         self.images = {}
         self.ref_trilinear = None  # the finest fixed-point image, a second opinion
@@ -715,7 +716,8 @@ class Report:
                 "voxels": self.voxels, "image_size": list(self.size), "preset": self.preset,
                 "view": self.view, "quick": self.quick, "config": self.cfg,
                 "date": datetime.datetime.now().isoformat(timespec="seconds"),
-                "cpu": cpu, "nproc": os.cpu_count(), "load_average": list(os.getloadavg()),
+                "cpu": cpu, "nproc": os.cpu_count(), "load_average_start": self.load_at_start,
+                "load_average": list(os.getloadavg()),
                 "python": platform.python_version(), "vtk": vtkVersion.GetVTKVersion(),
                 "smp_backend": vtkSMPTools.GetBackend(), "git_commit": commit,
                 "timing": "render_s: fastest of %d renders after preprocessing "
@@ -788,11 +790,11 @@ def write_markdown(result, path):
     ref = result["reference"]
     lines = ["# TetraCast report: %s" % m["dataset"], "",
              "%s voxels (%s), %dx%d images, %s transfer function. Run %s on %s (%d cores), "
-             "load average at the end %.1f, VTK %s, SMP %s, commit %s."
+             "load average (1 min) %.1f at the start and %.1f at the end, VTK %s, SMP %s, commit %s."
              % ("x".join(str(d) for d in m["dimensions"]),
                 "shrunk %dx" % m["shrink"] if m["shrink"] > 1 else "full resolution",
                 m["image_size"][0], m["image_size"][1], m["preset"], m["date"], m["cpu"],
-                m["nproc"], m["load_average"][0], m["vtk"], m["smp_backend"], m["git_commit"]),
+                m["nproc"], m["load_average_start"][0], m["load_average"][0], m["vtk"], m["smp_backend"], m["git_commit"]),
              "", "Reference: %s; %d tetrahedra, render %.2f s. Finest fixed-point image "
              "(%g samples/voxel) against it: RMSE %s/255." % (
                  ref["how"], ref["tets"], ref["render_s"],

@@ -97,8 +97,22 @@ def cmd_reduce(n, target):
     return {"n": n, "voxels": n ** 3, "target": target, "seconds": seconds,
             "tets": out.GetNumberOfCells(), "vertices": out.GetNumberOfPoints(),
             "relative_rms_error": red.GetRelativeRMSError(),
-            # Linux reports ru_maxrss in KiB; this includes the volume itself.
-            "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0}
+            "peak_rss_mb": _peak_rss_mb()}
+
+
+def _peak_rss_mb():
+    """Peak resident memory of this process (MB), volume and interpreter included.
+
+    VmHWM of /proc/self/status, not getrusage's ru_maxrss: Linux keeps ru_maxrss across
+    exec(), so a worker would report its parent's peak."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 1024.0
+    except (OSError, ValueError):
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
 def main(argv):
