@@ -41,6 +41,9 @@ endforeach ()
 if (NOT TETRACAST_PARAVIEW)
   add_test(NAME layout.CoreIsVTKFree
     COMMAND bash "${PROJECT_SOURCE_DIR}/scripts/check-core-vtk-free.sh")
+  add_test(NAME install.PythonAndCMakePackage
+    COMMAND ${TETRACAST_TIMEOUT} 600 bash "${PROJECT_SOURCE_DIR}/scripts/check-install.sh"
+            "${CMAKE_BINARY_DIR}")
 endif ()
 
 # Core benchmarks (run by the benchmark report, not as tests).

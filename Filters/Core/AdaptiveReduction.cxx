@@ -338,6 +338,10 @@ bool ReduceVolume(const VolumeGrid& grid,
     return false;
   }
   result.CoarseNumberOfTetrahedra = mesh.NumberOfCells();
+  // The coarse mesh's vertices come first in creation order and span the box (its corners
+  // included): any vertex prefix handed to TetGen must contain them, or the Delaunay mesh of a
+  // planar prefix aborts inside TetGen and a partial prefix leaves the box uncovered.
+  const std::size_t coarseVertices = mesh.Value.size();
   mon.Progress(0.1);
   if (mon.Aborted())
   {
@@ -641,7 +645,7 @@ bool ReduceVolume(const VolumeGrid& grid,
         }
         want = std::min(want, mesh.Value.size());
       }
-      want = std::max<std::size_t>(want, 8);
+      want = std::max<std::size_t>(want, coarseVertices);
       if (want == count)
       {
         break;

@@ -12,6 +12,69 @@ namespace tetracast
 namespace detail
 {
 
+namespace
+{
+/// True when the points span 3-D space. TetGen's exact predicates assert (abort the process,
+/// even with TETLIBRARY) on a point set with a flat bounding box, so flat sets must not reach it.
+bool SpansVolume(const double* p, std::size_t n)
+{
+  if (n < 4)
+  {
+    return false;
+  }
+  auto d2 = [&](std::size_t a, std::size_t b)
+  {
+    double s = 0.0;
+    for (int k = 0; k < 3; ++k)
+    {
+      s += (p[3 * a + k] - p[3 * b + k]) * (p[3 * a + k] - p[3 * b + k]);
+    }
+    return s;
+  };
+  std::size_t i1 = 0;
+  for (std::size_t i = 1; i < n; ++i)
+  {
+    i1 = d2(i, 0) > d2(i1, 0) ? i : i1;
+  }
+  const double scale2 = d2(i1, 0);
+  if (!(scale2 > 0.0))
+  {
+    return false;
+  }
+  const double u[3] = { p[3 * i1] - p[0], p[3 * i1 + 1] - p[1], p[3 * i1 + 2] - p[2] };
+  std::size_t i2 = 0;
+  double best = 0.0, nrm[3] = { 0, 0, 0 };
+  for (std::size_t i = 1; i < n; ++i)
+  {
+    const double v[3] = { p[3 * i] - p[0], p[3 * i + 1] - p[1], p[3 * i + 2] - p[2] };
+    const double c[3] = { u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2],
+      u[0] * v[1] - u[1] * v[0] };
+    const double a = c[0] * c[0] + c[1] * c[1] + c[2] * c[2];
+    if (a > best)
+    {
+      best = a;
+      i2 = i;
+      std::copy(c, c + 3, nrm);
+    }
+  }
+  if (!(best > 1e-24 * scale2 * scale2))
+  {
+    return false;
+  }
+  (void)i2;
+  const double nl = std::sqrt(best);
+  for (std::size_t i = 1; i < n; ++i)
+  {
+    const double v[3] = { p[3 * i] - p[0], p[3 * i + 1] - p[1], p[3 * i + 2] - p[2] };
+    if (std::fabs(nrm[0] * v[0] + nrm[1] * v[1] + nrm[2] * v[2]) / nl > 1e-12 * std::sqrt(scale2))
+    {
+      return true;
+    }
+  }
+  return false;
+}
+} // namespace
+
 bool TetGenDelaunay(const std::vector<double>& X,
   std::size_t count,
   const double spacing[3],
@@ -34,6 +97,11 @@ bool TetGenDelaunay(const std::vector<double>& X,
   // z: zero-based ids, n: neighbours, Q: quiet. No quality switch: Steiner points would break
   // the error-driven vertex budget, and the Delaunay criterion alone already maximises the
   // minimum angle of the triangulation of this point set.
+  if (!SpansVolume(in.pointlist, count))
+  {
+    error = "TetGen strategy: the selected vertices are coplanar (no tetrahedralization)";
+    return false;
+  }
   char switches[] = "zQn";
   try
   {
