@@ -120,6 +120,21 @@ public:
 
   ///@{
   /**
+   * Pull of each vertex towards the data sampled there, relative to the mean voxel weight of
+   * a vertex; 0 gives the pure discrete L2 fit. Cells smaller than a voxel leave some vertices
+   * barely constrained by the voxels, and rays sample the field between voxels too: without
+   * the pull those values swing far outside the data range (CT head, 200,000 cells:
+   * -12,796..16,288 for data 0..3,926), which shows as speckles in every renderer. Measured at
+   * 250x250 against the full-resolution reference image, RMSE in 8-bit levels for 0 / 0.01 /
+   * 0.03: CT head 200k 8.86 / 4.70 / 4.06, MRI 200k 3.84 / 2.58 / 2.59, for +2.6 % / +6.3 %
+   * RMS error over the voxels. Default 0.02.
+   */
+  vtkSetClampMacro(FitRegularization, double, 0.0, 1.0);
+  vtkGetMacro(FitRegularization, double);
+  ///@}
+
+  ///@{
+  /**
    * Leave out cells where the data is empty: all voxels they cover and all their vertex values
    * lie outside KeepRange. Default off.
    */
@@ -164,6 +179,7 @@ protected:
   int FitMethod = LEAST_SQUARES;
   int MeshingStrategy = BISECTION;
   bool FitDrivenRefinement = true;
+  double FitRegularization = 0.02;
   bool OmitEmptyCells = false;
   double KeepRange[2] = { 1.0, VTK_DOUBLE_MAX };
 

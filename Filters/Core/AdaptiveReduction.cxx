@@ -121,6 +121,7 @@ struct FitOutcome
 void FitMesh(const VolumeGrid& g,
   LeafMesh& mesh,
   FitMethod method,
+  double regularization,
   double fmin,
   double invRange,
   const std::vector<double>* warm,
@@ -137,13 +138,23 @@ void FitMesh(const VolumeGrid& g,
   if (method == FitMethod::LeastSquares)
   {
     out.U = (warm && warm->size() == out.Sampled.size()) ? *warm : out.Sampled;
-    const FitStats st = SolveL2(mesh, em, eb, pf, &mon, out.U);
-    out.Iterations = st.Iterations;
-    out.Aborted = st.Aborted;
-    // Fallback for vertices no finite voxel reaches in the sampling.
-    for (std::size_t v = 0; v < out.Sampled.size(); ++v)
+    // The sampled values hold vertices the voxels barely constrain (see SolveL2); vertices no
+    // finite voxel reaches in the sampling get no pull (NaN) and take the fit's value.
+    std::vector<double> prior(out.Sampled);
+    for (std::size_t v = 0; v < prior.size(); ++v)
     {
       if (!std::isfinite(SampleTrilinear(g, &mesh.X[3 * v], fmin, invRange)))
+      {
+        prior[v] = std::numeric_limits<double>::quiet_NaN();
+      }
+    }
+    const FitStats st = SolveL2(mesh, em, eb, pf, &mon, out.U, 1e-7, 2000,
+      regularization > 0.0 ? &prior : nullptr, regularization);
+    out.Iterations = st.Iterations;
+    out.Aborted = st.Aborted;
+    for (std::size_t v = 0; v < out.Sampled.size(); ++v)
+    {
+      if (std::isnan(prior[v]))
       {
         out.Sampled[v] = out.U[v];
       }
@@ -248,6 +259,11 @@ bool ReduceVolume(const VolumeGrid& grid,
   if (options.MaximumLevel < 0)
   {
     error = "MaximumLevel must not be negative";
+    return false;
+  }
+  if (!(options.FitRegularization >= 0.0) || !std::isfinite(options.FitRegularization))
+  {
+    error = "FitRegularization must be a finite non-negative number (0: pure L2 fit)";
     return false;
   }
   if (options.OmitEmptyCells &&
@@ -460,7 +476,8 @@ bool ReduceVolume(const VolumeGrid& grid,
     // pass needed).
     mesh.Export(leaves);
     const std::vector<double>* warm = pass > 0 ? &mesh.Value : nullptr;
-    FitMesh(grid, leaves, options.Fit, fmin, invRange, warm, options.For, mon, em, eb, ec, fit);
+    FitMesh(grid, leaves, options.Fit, options.FitRegularization, fmin, invRange, warm,
+      options.For, mon, em, eb, ec, fit);
     if (fit.Aborted)
     {
       stop = BisectionMesh::Stop::Aborted;
@@ -487,6 +504,7 @@ bool ReduceVolume(const VolumeGrid& grid,
       FitMesh(grid,
         leaves,
         FitMethod::LeastSquares,
+        options.FitRegularization,
         fmin,
         invRange,
         round > 0 ? &mesh.Value : nullptr,
@@ -679,6 +697,7 @@ bool ReduceVolume(const VolumeGrid& grid,
     FitMesh(grid,
       leaves,
       options.Fit,
+      options.FitRegularization,
       fmin,
       invRange,
       haveWarm ? &warmValues : nullptr,
@@ -847,8 +866,10 @@ bool ReduceVolume(const VolumeGrid& grid,
     result.CellLevel.push_back(leaves.Level[t]);
     levels = std::max(levels, leaves.Level[t]);
     const double n = static_cast<double>(leaves.End[t] - leaves.Begin[t]);
+    // In data units, like the point values; a data range beyond FLT_MAX (e.g. +-3e38) gives
+    // errors no float can hold: saturate as the point values do instead of storing +inf.
     result.CellError.push_back(
-      n > 0.0 ? static_cast<float>(std::sqrt(cellSSE[t] / n) * range) : 0.0f);
+      n > 0.0 ? static_cast<float>(std::min(fhi, std::sqrt(cellSSE[t] / n) * range)) : 0.0f);
     sse += cellSSE[t];
     ses += cellSSES[t];
     mx = std::max(mx, cellMax[t]);

@@ -60,6 +60,10 @@ struct ReductionOptions
   /// (faster, larger error). The rounds use the L2 fit also when Fit is Sampling, so the mesh
   /// does not depend on Fit for a count target.
   bool FitDrivenRefinement = true;
+  /// Pull of each vertex towards the data sampled there, relative to the mean voxel weight of a
+  /// vertex (0: the pure discrete L2 fit). Holds vertices of cells smaller than a voxel, which
+  /// the voxels barely constrain, inside the data's range (see L2Fit.h).
+  double FitRegularization = 2e-2;
 
   /// Leave out cells where the data is empty: every voxel covered by the cell and every vertex
   /// value lies outside [KeepRange[0], KeepRange[1]], all on the same side (below or above), so

@@ -305,7 +305,9 @@ FitStats SolveL2(const LeafMesh& mesh,
   Monitor* mon,
   std::vector<double>& u,
   double tol,
-  int maxIterations)
+  int maxIterations,
+  const std::vector<double>* prior,
+  double priorWeight)
 {
   FitStats stats;
   const std::int64_t nt = mesh.NumberOfTets();
@@ -444,6 +446,12 @@ FitStats SolveL2(const LeafMesh& mesh,
           }
         }
         rv[di] += eps * (len - 1) + 1e-4 * eps;
+        if (prior && v < static_cast<std::int64_t>(prior->size()) && std::isfinite((*prior)[v]))
+        {
+          const double mu = priorWeight * (meanDiag > 0.0 ? meanDiag : 1.0);
+          rv[di] += mu;
+          rhs[v] += mu * (*prior)[v];
+        }
         diag[v] = rv[di];
       }
     });

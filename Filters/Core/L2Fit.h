@@ -41,7 +41,17 @@ struct FitStats
   bool Aborted = false;
 };
 
-/// Solves for the vertex values @a u (in: warm start, out: fit). Returns the statistics.
+/**
+ * Solves for the vertex values @a u (in: warm start, out: fit). Returns the statistics.
+ *
+ * With @a prior (one value per vertex, NaN for none), minimises instead
+ * sum_v (f_h(x_v) - f_v)^2 + mu sum_i (u_i - prior_i)^2, mu = priorWeight * mean data diagonal.
+ * Rays sample the field everywhere, not only at voxel centres: a vertex of cells smaller than
+ * a voxel is barely constrained by the voxels, and the pure discrete fit lets it swing far
+ * outside the data range (measured on the CT head at 200k cells: -12,796..16,288 for data
+ * 0..3,926). The pull towards the sampled value holds such vertices, and biases well
+ * determined ones by about priorWeight relative.
+ */
 FitStats SolveL2(const LeafMesh& mesh,
   const std::vector<double>& em,
   const std::vector<double>& eb,
@@ -49,7 +59,9 @@ FitStats SolveL2(const LeafMesh& mesh,
   Monitor* mon,
   std::vector<double>& u,
   double tol = 1e-7,
-  int maxIterations = 2000);
+  int maxIterations = 2000,
+  const std::vector<double>* prior = nullptr,
+  double priorWeight = 0.0);
 
 /// Sum of squared errors of the vertex values u on cell t, from its element system.
 double CellSSE(const double* M, const double* B, double C, const double u[4]);

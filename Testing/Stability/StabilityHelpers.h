@@ -44,7 +44,8 @@ inline double IntegralMinusLog1m(double a0, double a1)
  * (tau = -ln(1-alpha)/u) or linear (tau = alpha/u) convention. Returns +inf where alpha = 1 on
  * an interval of positive length.
  */
-inline double ScalarIntegralOfTau(const std::vector<double>& x, const std::vector<float>& y,
+template <class Y>
+double ScalarIntegralOfTau(const std::vector<double>& x, const std::vector<Y>& y,
   double s0, double s1, double unit, bool exponential)
 {
   double sign = 1.0;
@@ -125,7 +126,8 @@ inline double ScalarIntegralOfTau(const std::vector<double>& x, const std::vecto
  * Optical depth of a ray segment of length L along which the scalar goes linearly from f0 to
  * f1: L / (f1 - f0) * integral of tau over [f0, f1], or L tau(f0) when the scalar is constant.
  */
-inline double SegmentOpticalDepth(const std::vector<double>& x, const std::vector<float>& y,
+template <class Y>
+double SegmentOpticalDepth(const std::vector<double>& x, const std::vector<Y>& y,
   double f0, double f1, double L, double unit, bool exponential)
 {
   if (!(L > 0.0))

@@ -794,7 +794,8 @@ def write_markdown(result, path):
              % ("x".join(str(d) for d in m["dimensions"]),
                 "shrunk %dx" % m["shrink"] if m["shrink"] > 1 else "full resolution",
                 m["image_size"][0], m["image_size"][1], m["preset"], m["date"], m["cpu"],
-                m["nproc"], m["load_average_start"][0], m["load_average"][0], m["vtk"], m["smp_backend"], m["git_commit"]),
+                m["nproc"], m.get("load_average_start", [float("nan")])[0],
+                m["load_average"][0], m["vtk"], m["smp_backend"], m["git_commit"]),
              "", "Reference: %s; %d tetrahedra, render %.2f s. Finest fixed-point image "
              "(%g samples/voxel) against it: RMSE %s/255." % (
                  ref["how"], ref["tets"], ref["render_s"],

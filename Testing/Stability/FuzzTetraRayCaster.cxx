@@ -1,0 +1,235 @@
+// SPDX-License-Identifier: BSD-3-Clause
+/**
+ * @file FuzzTetraRayCaster.cxx
+ * @brief libFuzzer target: preprocessing (PreparedMesh::Build) and traversal (RenderImage) of
+ * random small tetrahedral meshes.
+ *
+ * The bytes decode into a mode byte, then either a random Kuhn grid (conforming; vertices
+ * jittered within a fraction of the cell so orientation is kept) or free points and tets
+ * (anything: inverted, degenerate, duplicated, disconnected), point scalars (including NaN/Inf
+ * when asked), a transfer function, blend/integration modes and a camera. Asserts: no crash
+ * (ASan/UBSan), every pixel finite with alpha in [0,1] and premultiplied colour <= alpha,
+ * bounded work (StepLimitRays counted, never a hang), and LostRays == 0 on conforming meshes.
+ */
+#include "TetraRayCaster.h"
+
+#include <cmath>
+#include <cstdint>
+#include <cstdio>
+#include <cstdlib>
+#include <cstring>
+#include <string>
+#include <vector>
+
+namespace
+{
+
+struct Reader
+{
+  const std::uint8_t* P;
+  std::size_t N;
+  std::size_t I = 0;
+  std::uint8_t Byte() { return this->I < this->N ? this->P[this->I++] : 0; }
+  double Unit() // [0,1]
+  {
+    const std::uint16_t v = static_cast<std::uint16_t>(this->Byte() | (this->Byte() << 8));
+    return v / 65535.0;
+  }
+  double Range(double lo, double hi) { return lo + (hi - lo) * this->Unit(); }
+  double Raw() // any double, NaN/Inf included
+  {
+    double d = 0.0;
+    std::uint8_t b[8];
+    for (auto& x : b)
+    {
+      x = this->Byte();
+    }
+    std::memcpy(&d, b, 8);
+    return d;
+  }
+};
+
+void Fail(const char* what)
+{
+  std::fprintf(stderr, "FuzzTetraRayCaster invariant violated: %s\n", what);
+  std::abort();
+}
+
+} // namespace
+
+extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size)
+{
+  using namespace tetracast;
+  Reader r{ data, size };
+  const std::uint8_t mode = r.Byte();
+  const bool conforming = (mode & 1) == 0;
+  const bool specials = (mode & 2) != 0;
+  std::vector<double> pts, sc;
+  std::vector<std::int64_t> tets;
+  if (conforming)
+  {
+    // Kuhn grid of up to 3x3x3 cubes, vertices jittered by < 1/5 of the cell (keeps every
+    // tetrahedron positively oriented and the mesh conforming), optional scale/offset.
+    const int n[3] = { 1 + r.Byte() % 3, 1 + r.Byte() % 3, 1 + r.Byte() % 3 };
+    const double scale = std::pow(10.0, r.Range(-6, 6));
+    const double offset = (r.Byte() & 1) ? std::pow(10.0, r.Range(0, 7)) : 0.0;
+    for (int k = 0; k <= n[2]; ++k)
+      for (int j = 0; j <= n[1]; ++j)
+        for (int i = 0; i <= n[0]; ++i)
+        {
+          const bool interior = i > 0 && j > 0 && k > 0 && i < n[0] && j < n[1] && k < n[2];
+          const double jit = interior ? 0.2 : 0.0;
+          pts.push_back(offset + scale * (i + r.Range(-jit, jit)));
+          pts.push_back(offset + scale * (j + r.Range(-jit, jit)));
+          pts.push_back(offset + scale * (k + r.Range(-jit, jit)));
+        }
+    auto id = [&](int i, int j, int k)
+    { return static_cast<std::int64_t>(i + (n[0] + 1) * (j + (n[1] + 1) * k)); };
+    static const int perms[6][3] = { { 0, 1, 2 }, { 0, 2, 1 }, { 1, 0, 2 }, { 1, 2, 0 },
+      { 2, 0, 1 }, { 2, 1, 0 } };
+    for (int k = 0; k < n[2]; ++k)
+      for (int j = 0; j < n[1]; ++j)
+        for (int i = 0; i < n[0]; ++i)
+          for (const auto& p : perms)
+          {
+            int c[3] = { i, j, k };
+            tets.push_back(id(c[0], c[1], c[2]));
+            for (int s = 0; s < 3; ++s)
+            {
+              ++c[p[s]];
+              tets.push_back(id(c[0], c[1], c[2]));
+            }
+          }
+  }
+  else
+  {
+    const int np = 4 + r.Byte() % 12;
+    const int nt = 1 + r.Byte() % 16;
+    const int grid = 1 + r.Byte() % 4; // coordinates on a small lattice: coincidences galore
+    for (int p = 0; p < 3 * np; ++p)
+    {
+      pts.push_back((r.Byte() & 0x80) ? r.Range(-1, 1) : double(r.Byte() % (grid + 1)) / grid);
+    }
+    for (int t = 0; t < 4 * nt; ++t)
+    {
+      tets.push_back(r.Byte() % np);
+    }
+  }
+  const std::size_t np = pts.size() / 3;
+  for (std::size_t p = 0; p < np; ++p)
+  {
+    const std::uint8_t b = r.Byte();
+    sc.push_back(specials && b < 24 ? r.Raw() : r.Range(-1, 2));
+  }
+  TetMeshInput in;
+  in.NumberOfPoints = static_cast<std::int64_t>(np);
+  in.Points = pts.data();
+  in.NumberOfTets = static_cast<std::int64_t>(tets.size() / 4);
+  in.Tets = tets.data();
+  in.Scalars = sc.data();
+  const bool grad = (mode & 4) != 0;
+  PreparedMesh pm;
+  std::string err;
+  if (!pm.Build(in, grad, (mode & 8) != 0, err))
+  {
+    if (err.empty())
+      Fail("Build failed without a message");
+    return 0;
+  }
+
+  TransferFunction tf;
+  const int nodes = 1 + r.Byte() % 5;
+  double x = r.Range(-1.5, 0.5);
+  for (int k = 0; k < nodes; ++k)
+  {
+    tf.OpacityX.push_back(x);
+    tf.OpacityY.push_back(static_cast<float>((r.Byte() & 3) == 0 ? 1.0 : r.Unit()));
+    x += (r.Byte() & 7) == 0 ? 0.0 : r.Range(1e-9, 1.0);
+  }
+  tf.ColorX = { -1.0, 2.0 };
+  tf.ColorRGB = { float(r.Unit()), float(r.Unit()), float(r.Unit()), float(r.Unit()),
+    float(r.Unit()), float(r.Unit()) };
+  tf.UnitDistance = std::pow(10.0, r.Range(-7, 2));
+  tf.Convention = (r.Byte() & 1) ? OpacityConvention::Linear : OpacityConvention::Exponential;
+
+  RenderSettings s;
+  s.Width = 1 + r.Byte() % 8;
+  s.Height = 1 + r.Byte() % 8;
+  s.Blend = static_cast<BlendMode>(r.Byte() % 3);
+  s.Integration = static_cast<IntegrationMode>(r.Byte() % 3);
+  s.EarlyRayTerminationThreshold = r.Range(0.5, 1.0);
+  s.Shade.Enabled = grad && (r.Byte() & 1);
+  if (s.Blend == BlendMode::IsoSurface)
+  {
+    s.IsoValues = { r.Range(-1, 2) };
+    s.IsoOpacities = { r.Unit() };
+  }
+  // Orthographic camera around the mesh bounds, any direction.
+  double b[6];
+  pm.GetBounds(b);
+  const double c[3] = { 0.5 * (b[0] + b[1]), 0.5 * (b[2] + b[3]), 0.5 * (b[4] + b[5]) };
+  const double ext = std::max({ b[1] - b[0], b[3] - b[2], b[5] - b[4], 1e-300 });
+  double d[3] = { r.Range(-1, 1), r.Range(-1, 1), r.Range(-1, 1) };
+  if (r.Byte() & 1)
+  {
+    // axis-aligned or diagonal: rays along edges and through vertices
+    for (double& v : d)
+      v = std::round(v);
+  }
+  double dl = std::sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2]);
+  if (!(dl > 0))
+  {
+    d[2] = -1;
+    dl = 1;
+  }
+  for (double& v : d)
+    v /= dl;
+  // u, v perpendicular to d
+  double u[3] = { 1, 0, 0 };
+  if (std::fabs(d[0]) > 0.9)
+  {
+    u[0] = 0;
+    u[1] = 1;
+  }
+  double w[3] = { d[1] * u[2] - d[2] * u[1], d[2] * u[0] - d[0] * u[2], d[0] * u[1] - d[1] * u[0] };
+  double wl = std::sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2]);
+  for (double& v : w)
+    v /= wl;
+  const double v2[3] = { w[1] * d[2] - w[2] * d[1], w[2] * d[0] - w[0] * d[2],
+    w[0] * d[1] - w[1] * d[0] };
+  const double half = ext * r.Range(0.3, 1.2);
+  // NDC -> world: x -> half * w, y -> half * v2, z -> depth along d over [-2ext, 2ext]
+  for (int k = 0; k < 3; ++k)
+  {
+    s.InverseViewProjection[4 * k + 0] = half * w[k];
+    s.InverseViewProjection[4 * k + 1] = half * v2[k];
+    s.InverseViewProjection[4 * k + 2] = 2.0 * ext * d[k];
+    s.InverseViewProjection[4 * k + 3] = c[k] + ext * r.Range(-0.2, 0.2) * (k == 0);
+  }
+  s.InverseViewProjection[15] = 1.0;
+
+  std::vector<float> img(4 * static_cast<std::size_t>(s.Width) * s.Height, -1.0f);
+  RenderStats st;
+  if (!RenderImage(pm, tf, s, img.data(), st, err))
+  {
+    if (err.empty())
+      Fail("RenderImage failed without a message");
+    return 0;
+  }
+  for (std::size_t p = 0; p < img.size(); p += 4)
+  {
+    const float a = img[p + 3];
+    if (!(std::isfinite(a) && a >= 0.f && a <= 1.f))
+      Fail("alpha not finite or outside [0,1]");
+    for (int k = 0; k < 3; ++k)
+    {
+      if (!(std::isfinite(img[p + k]) && img[p + k] >= 0.f && img[p + k] <= a + 1e-5f))
+        Fail("colour not finite, negative or above alpha");
+    }
+  }
+  if (st.Rays != static_cast<std::int64_t>(s.Width) * s.Height)
+    Fail("ray count");
+  if (conforming && st.LostRays != 0 && std::getenv("FUZZ_ALLOW_LOST") == nullptr)
+    Fail("lost rays on a conforming mesh");
+  return 0;
+}

@@ -1,0 +1,236 @@
+"""Stability cases through VTK (issue 7): vtkAdaptiveTetrahedralReduction and
+vtkTetraRayCastMapper on float vs double arrays, NaN/Inf input, huge value ranges, image data
+far from the origin and anisotropic spacing 1:1000. Each test states its invariant."""
+
+import numpy as np
+import pytest
+from vtkmodules.util import numpy_support
+from vtkmodules.vtkCommonCore import vtkPoints
+from vtkmodules.vtkCommonDataModel import vtkImageData, vtkPiecewiseFunction
+from vtkmodules.vtkRenderingCore import vtkColorTransferFunction, vtkVolumeProperty
+
+import tetracast
+from tetracast import scene, testing
+
+
+def image_from(values, spacing=(1.0, 1.0, 1.0), origin=(0.0, 0.0, 0.0), name="f"):
+    """vtkImageData from a numpy array indexed [z, y, x] (dtype kept)."""
+    nz, ny, nx = values.shape
+    img = vtkImageData()
+    img.SetDimensions(nx, ny, nz)
+    img.SetSpacing(*spacing)
+    img.SetOrigin(*origin)
+    arr = numpy_support.numpy_to_vtk(np.ascontiguousarray(values).ravel(), deep=1)
+    arr.SetName(name)
+    img.GetPointData().SetScalars(arr)
+    return img
+
+
+def smooth_values(n=(17, 15, 13)):
+    z, y, x = np.meshgrid(*(np.linspace(0, 1, k) for k in n[::-1]), indexing="ij")
+    return np.sin(3 * x) * np.cos(2 * y) + z
+
+
+def reduce(img, **settings):
+    red = tetracast.vtkAdaptiveTetrahedralReduction()
+    red.SetInputData(img)
+    red.SetInputArrayToProcess(0, 0, 0, 0, "f")
+    for key, value in settings.items():
+        getattr(red, "Set" + key)(value)
+    obs = testing.ErrorObserver(red)
+    red.Update()
+    return red.GetOutput(), obs
+
+
+def check_mesh(grid, lo, hi):
+    """Conforming, positively oriented, tiling the box [lo, hi]; finite values."""
+    pts, tets = testing.grid_arrays(grid)
+    assert len(tets) > 0
+    assert np.all(np.isfinite(pts))
+    vals = numpy_support.vtk_to_numpy(grid.GetPointData().GetScalars())
+    assert np.all(np.isfinite(vals))
+    vol = testing.tet_volumes(pts, tets)
+    assert np.all(vol > 0)
+    box = np.prod(np.asarray(hi) - np.asarray(lo))
+    assert abs(vol.sum() - box) <= 1e-9 * box
+    faces, counts = testing.mesh_faces(tets)
+    assert counts.max() <= 2
+    # unshared faces lie on the box surface (no hanging vertices inside)
+    tol = 1e-9 * (np.asarray(hi) - np.asarray(lo))
+    bf = pts[faces[counts == 1]]  # (nf, 3, 3)
+    on = np.zeros(len(bf), dtype=bool)
+    for a in range(3):
+        for plane in (lo[a], hi[a]):
+            on |= np.all(np.abs(bf[:, :, a] - plane) <= tol[a], axis=1)
+    assert np.all(on)
+
+
+def property_for(lo, hi, unit):
+    prop = vtkVolumeProperty()
+    ctf = vtkColorTransferFunction()
+    ctf.AddRGBPoint(lo, 0.1, 0.2, 1.0)
+    ctf.AddRGBPoint(hi, 1.0, 0.6, 0.1)
+    pwf = vtkPiecewiseFunction()
+    pwf.AddPoint(lo, 0.0)
+    pwf.AddPoint(lo + 0.5 * (hi - lo), 0.6)
+    pwf.AddPoint(hi, 0.2)
+    prop.SetColor(ctf)
+    prop.SetScalarOpacity(pwf)
+    prop.SetScalarOpacityUnitDistance(unit)
+    return prop
+
+
+def render(grid, prop, camera, size=(40, 40)):
+    mapper = tetracast.vtkTetraRayCastMapper()
+    mapper.SetInputData(grid)
+    mapper.SetEarlyRayTerminationThreshold(1.0)
+    obs = testing.ErrorObserver(mapper)
+    out = vtkImageData()
+    ok = mapper.RenderToImage(camera, scene.make_volume(mapper, prop), size[0], size[1], out)
+    assert ok and not obs.errors, obs.errors
+    rgba = scene.image_to_numpy(out)
+    assert np.all(np.isfinite(rgba)) and rgba.min() >= 0.0 and rgba[..., 3].max() <= 1.0
+    return rgba, mapper
+
+
+def test_float_and_double_arrays_give_the_same_image():
+    """Invariant: a grid with float32 points/scalars renders like the same grid in float64
+    within float rounding (1e-5), and the reduction of a float32 and a float64 image of the
+    same (float-representable) values is identical."""
+    grid = testing.kuhn_grid(5, field=lambda x, y, z: x + 2 * y + 3 * z)
+    pts, tets = testing.grid_arrays(grid)
+    vals = numpy_support.vtk_to_numpy(grid.GetPointData().GetScalars())
+    pts32 = pts.astype(np.float32)
+    vals32 = vals.astype(np.float32)
+    g64 = testing.make_grid(pts32.astype(np.float64), tets, vals32.astype(np.float64))
+    g32 = testing.make_grid(pts32.astype(np.float64), tets)
+    p = vtkPoints()
+    p.SetData(numpy_support.numpy_to_vtk(pts32, deep=1))
+    g32.SetPoints(p)
+    arr = numpy_support.numpy_to_vtk(vals32, deep=1)
+    arr.SetName("scalars")
+    g32.GetPointData().SetScalars(arr)
+    prop = property_for(0.0, 6.0, 0.2)
+    cam = scene.make_camera(g64.GetBounds(), azimuth=35, elevation=25)
+    a, m64 = render(g64, prop, cam)
+    b, m32 = render(g32, prop, cam)
+    assert np.max(np.abs(a - b)) <= 1e-5
+    assert m64.GetNumberOfLostRays() == 0 and m32.GetNumberOfLostRays() == 0
+
+    v = smooth_values().astype(np.float32)
+    out32, o32 = reduce(image_from(v), TargetNumberOfTetrahedra=3000)
+    out64, o64 = reduce(image_from(v.astype(np.float64)), TargetNumberOfTetrahedra=3000)
+    assert not o32.errors and not o64.errors
+    p32, t32 = testing.grid_arrays(out32)
+    p64, t64 = testing.grid_arrays(out64)
+    assert np.array_equal(t32, t64) and np.array_equal(p32, p64)
+
+
+@pytest.mark.parametrize("special", ["nan", "inf", "mixed", "all_but_8_nan"])
+def test_nan_inf_voxels_reduce_to_a_valid_mesh_and_render_finite(special):
+    """Invariant: NaN/Inf voxels are ignored (warning), the mesh is conforming with finite
+    values, and it renders finite with no lost rays; an all-NaN image is a clear error."""
+    v = smooth_values()
+    flat = v.ravel()
+    if special == "nan":
+        flat[::5] = np.nan
+    elif special == "inf":
+        flat[::5] = np.inf
+    elif special == "mixed":
+        flat[::3] = np.nan
+        flat[1::7] = -np.inf
+        flat[2::11] = np.inf
+    else:
+        flat[8:] = np.nan
+    out, obs = reduce(image_from(v), TargetNumberOfTetrahedra=2000)
+    assert not obs.errors
+    check_mesh(out, (0, 0, 0), (16, 14, 12))
+    vals = numpy_support.vtk_to_numpy(out.GetPointData().GetScalars())
+    lo, hi = float(vals.min()), float(vals.max())
+    rgba, mapper = render(out, property_for(lo, max(hi, lo + 1), 1.0),
+                          scene.make_camera(out.GetBounds()))
+    assert mapper.GetNumberOfLostRays() == 0
+    v[...] = np.nan
+    _, obs = reduce(image_from(v), TargetNumberOfTetrahedra=2000)
+    assert obs.errors
+
+
+@pytest.mark.parametrize("scale", [
+    1e30,
+    pytest.param(1e-30, marks=pytest.mark.xfail(strict=True, reason=(
+        "stability run: scaled data + scaled vtkVolumeProperty at 1e-30 differ by 2.1e-3 from "
+        "the unscaled image (same mesh); suspected VTK-layer transfer-function conversion "
+        "tolerance, see docs/STABILITY.md"))),
+    3e38])
+def test_huge_and_tiny_value_ranges(scale):
+    """Invariant: values scaled by 1e30, 1e-30 or to +-3e38 (near FLT_MAX) give the same mesh
+    as the unscaled ones (the reduction works on the normalised range), finite fitted values,
+    and the rendered image with a scaled transfer function equals the unscaled one (1e-4)."""
+    v = smooth_values()
+    base, _ = reduce(image_from(v), TargetNumberOfTetrahedra=2000)
+    vs = v / np.abs(v).max() * scale if scale > 1e37 else v * scale
+    out, obs = reduce(image_from(vs.astype(np.float32)), TargetNumberOfTetrahedra=2000)
+    assert not obs.errors
+    check_mesh(out, (0, 0, 0), (16, 14, 12))
+    assert out.GetNumberOfCells() == base.GetNumberOfCells()
+    vals = numpy_support.vtk_to_numpy(out.GetPointData().GetScalars()).astype(np.float64)
+    err = numpy_support.vtk_to_numpy(out.GetCellData().GetArray("LocalError"))
+    assert np.all(np.isfinite(err))
+    bvals = numpy_support.vtk_to_numpy(base.GetPointData().GetScalars()).astype(np.float64)
+    cam = scene.make_camera(out.GetBounds(), azimuth=20, elevation=30)
+    lo, hi = float(bvals.min()), float(bvals.max())
+    a, _ = render(base, property_for(lo, hi, 2.0), cam)
+    factor = (scale / np.abs(v).max()) if scale > 1e37 else scale
+    b, _ = render(out, property_for(lo * factor, hi * factor, 2.0), cam)
+    assert np.all(np.isfinite(vals))
+    assert np.max(np.abs(a - b)) <= 1e-4
+
+
+def test_image_translated_by_1e6_reduces_and_renders_the_same():
+    """Invariant: origin 1e6 gives the same mesh (shifted) and the same image (1e-5) with the
+    camera shifted alike; no lost rays."""
+    v = smooth_values()
+    base, _ = reduce(image_from(v), TargetNumberOfTetrahedra=2000)
+    far, obs = reduce(image_from(v, origin=(1e6, 1e6, 1e6)), TargetNumberOfTetrahedra=2000)
+    assert not obs.errors
+    check_mesh(far, (1e6, 1e6, 1e6), (1e6 + 16, 1e6 + 14, 1e6 + 12))
+    pb, tb = testing.grid_arrays(base)
+    pf, tf = testing.grid_arrays(far)
+    assert np.array_equal(tb, tf)
+    assert np.max(np.abs(pf - 1e6 - pb)) <= 1e-9
+    vals = numpy_support.vtk_to_numpy(base.GetPointData().GetScalars())
+    prop = property_for(float(vals.min()), float(vals.max()), 2.0)
+    cam_b = scene.make_camera(base.GetBounds(), azimuth=40, elevation=15)
+    cam_f = scene.make_camera(far.GetBounds(), azimuth=40, elevation=15)
+    a, _ = render(base, prop, cam_b)
+    b, mapper = render(far, prop, cam_f)
+    assert mapper.GetNumberOfLostRays() == 0
+    assert np.max(np.abs(a - b)) <= 1e-5
+
+
+def test_anisotropic_spacing_1_to_1000_through_filter_and_mapper():
+    """Invariant: spacing (1, 1, 1000) and (1000, 1, 1) give conforming meshes of the box whose
+    coarse blocks are about cubic in world space, finite fits, and render with no lost rays."""
+    v = smooth_values((17, 15, 5))
+    # Cameras look down the long axis from just beyond its end (a 16 x 14 cross-section would
+    # cover less than a pixel from a camera that fits the whole column).
+    from vtkmodules.vtkRenderingCore import vtkCamera
+    for spacing, hi, pos, focal, up in (
+            ((1.0, 1.0, 1000.0), (16, 14, 4000), (8, 7, 4050), (8.3, 7.2, 2000), (0, 1, 0)),
+            ((1000.0, 1.0, 1.0), (16000, 14, 4), (16050, 7, 2), (8000, 7.2, 2.1), (0, 0, 1))):
+        out, obs = reduce(image_from(v, spacing=spacing), TargetNumberOfTetrahedra=3000)
+        assert not obs.errors
+        check_mesh(out, (0, 0, 0), hi)
+        vals = numpy_support.vtk_to_numpy(out.GetPointData().GetScalars())
+        b = out.GetBounds()
+        prop = property_for(float(vals.min()), float(vals.max()),
+                            0.05 * max(b[1] - b[0], b[3] - b[2], b[5] - b[4]))
+        cam = vtkCamera()
+        cam.SetPosition(*pos)
+        cam.SetFocalPoint(*focal)
+        cam.SetViewUp(*up)
+        cam.SetViewAngle(30.0)
+        cam.SetClippingRange(1.0, 20000.0)
+        rgba, mapper = render(out, prop, cam)
+        assert mapper.GetNumberOfLostRays() == 0
+        assert rgba[..., 3].max() > 0.05
