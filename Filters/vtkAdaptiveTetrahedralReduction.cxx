@@ -141,13 +141,22 @@ int vtkAdaptiveTetrahedralReduction::RequestData(vtkInformation*,
     // The core works in the image's axis frame; a direction matrix rotates the result below.
     grid.Origin[a] = 0.0;
   }
-  std::vector<float> values(static_cast<std::size_t>(scalars->GetNumberOfTuples()));
-  ToFloatWorker worker;
-  if (!vtkArrayDispatch::Dispatch::Execute(scalars, worker, values.data()))
+  // Float data is used in place (a 256^3 volume is 64 MB); other types are converted.
+  std::vector<float> values;
+  if (auto* floats = vtkFloatArray::FastDownCast(scalars))
   {
-    worker(scalars, values.data()); // generic vtkDataArray fallback
+    grid.Values = floats->GetPointer(0);
   }
-  grid.Values = values.data();
+  else
+  {
+    values.resize(static_cast<std::size_t>(scalars->GetNumberOfTuples()));
+    ToFloatWorker worker;
+    if (!vtkArrayDispatch::Dispatch::Execute(scalars, worker, values.data()))
+    {
+      worker(scalars, values.data()); // generic vtkDataArray fallback
+    }
+    grid.Values = values.data();
+  }
 
   tetracast::ReductionOptions options;
   options.TargetNumberOfTetrahedra = this->TargetNumberOfTetrahedra;
