@@ -94,3 +94,17 @@ def test_quick_report_structure_and_sanity(tmp_path):
     assert [r["smp_estimated_threads"] for r in s["threads"]["subprocess"]] == [1, 2]
     assert all(r["seconds"] > 0.0 and r["tets"] > 0 for r in s["reduction"]["rows"])
     assert s["reduction"]["exponent"] is not None
+
+    # Blend modes on one mesh (issue 5): every mode timed, gradients cost memory only where
+    # used (shaded composite, smooth iso-surfaces).
+    bm = {r["mode"]: r for r in res["blend_modes"]}
+    assert set(bm) >= {"composite", "composite shaded", "maximum intensity",
+                       "iso-surfaces, smooth gradients", "iso-surfaces, flat gradients"}
+    assert all(r["render_s"] > 0.0 and r["lost_rays"] == 0 for r in bm.values())
+    assert bm["composite shaded"]["memory_mb"] > bm["composite"]["memory_mb"]
+    assert bm["iso-surfaces, smooth gradients"]["memory_mb"] > bm["composite"]["memory_mb"]
+
+    # The stability suite's summary (issue 7) comes from the build tree's TestStability.
+    st = res["stability"]
+    assert st and st["cases"]
+    assert all(c["pass"] for c in st["cases"])

@@ -605,6 +605,90 @@ class Report:
 
     # -- analysis and output -------------------------------------------------------------------
 
+    def blend_modes(self):
+        """Issue 5: iso-surface rendering (smooth and flat gradients), shaded and unshaded
+        direct volume rendering and MIP on the same (largest) mesh, same camera and size."""
+        from vtkmodules.vtkCommonDataModel import vtkPiecewiseFunction
+        from vtkmodules.vtkRenderingCore import vtkColorTransferFunction, vtkVolumeProperty
+
+        from . import scene
+
+        if not getattr(self, "meshes", None):
+            return
+        target = max(self.meshes)
+        grid = self.meshes[target]
+        lo, hi = self.range
+        iso = vtkVolumeProperty()
+        ctf, pwf = vtkColorTransferFunction(), vtkPiecewiseFunction()
+        for frac, alpha, rgb in ((0.3, 0.4, (0.9, 0.6, 0.5)), (0.55, 1.0, (1.0, 1.0, 0.9))):
+            v = lo + frac * (hi - lo)
+            ctf.AddRGBPoint(v, *rgb)
+            pwf.AddPoint(v, alpha)
+        for k, frac in enumerate((0.3, 0.55)):
+            iso.GetIsoSurfaceValues().SetValue(k, lo + frac * (hi - lo))
+        iso.SetColor(ctf)
+        iso.SetScalarOpacity(pwf)
+        iso.SetAmbient(0.15)
+        iso.SetDiffuse(0.85)
+        iso.SetSpecular(0.2)
+        shaded = scene.make_property(self.range, self.preset, bounds=self.image.GetBounds(),
+                                     shade=True)
+        cases = [("composite", self.prop, "composite", True),
+                 ("composite shaded", shaded, "composite", True),
+                 ("maximum intensity", self.prop, "mip", True),
+                 ("iso-surfaces, smooth gradients", iso, "iso", True),
+                 ("iso-surfaces, flat gradients", iso, "iso", False)]
+        rows = []
+        for label, prop, blend, smooth in cases:
+            mapper = make_tetracast(grid, "stiff", 0.99, "exponential")
+            if blend == "mip":
+                mapper.SetBlendModeToMaximumIntensity()
+            elif blend == "iso":
+                mapper.SetBlendModeToIsoSurface()
+            mapper.SetSmoothGradients(smooth)
+            rgb, t, pre = time_tetracast(mapper, prop, self.camera, self.size,
+                                         self.cfg["repeats"])
+            rows.append({"mode": label, "tets": grid.GetNumberOfCells(), "render_s": t,
+                         "preprocess_s": pre,
+                         "memory_mb": mapper.GetPreprocessedMemory() / 1e6,
+                         "cell_steps_per_ray": mapper.GetNumberOfCellSteps()
+                         / max(1, mapper.GetNumberOfRaysHit()),
+                         "lost_rays": mapper.GetNumberOfLostRays()})
+            self.progress("blend mode %-32s render %.3f s, preprocessing %.3f s, %.1f MB"
+                          % (label, t, pre, rows[-1]["memory_mb"]))
+            if blend == "iso" and smooth:
+                self.images["iso-surfaces %d" % grid.GetNumberOfCells()] = rgb
+        self.blend_result = rows
+
+    def stability(self):
+        """Issue 7: the stability suite's per-case summary (Testing/Stability/TestStability),
+        run from the build tree that holds this package; --quick runs the stiff-optics cases."""
+        import subprocess
+        import tempfile
+
+        here = os.path.dirname(os.path.abspath(__file__))
+        candidates = [os.environ.get("TETRACAST_STABILITY_BIN", ""),
+                      os.path.join(here, "..", "..", "..", "..", "Testing", "Stability",
+                                   "TestStability")]
+        exe = next((c for c in candidates if c and os.access(c, os.X_OK)), None)
+        if not exe:
+            self.progress("stability suite: TestStability not found (build tree only); skipped")
+            self.stability_result = None
+            return
+        with tempfile.TemporaryDirectory() as tmp:
+            out = os.path.join(tmp, "stability.json")
+            argv = [exe, "--json", out] + (["--filter", "stiff."] if self.quick else [])
+            proc = subprocess.run(argv, capture_output=True, text=True, timeout=900)
+            if not os.path.exists(out):
+                self.progress("stability suite failed to run: %s" % proc.stderr[-300:])
+                self.stability_result = None
+                return
+            with open(out) as f:
+                self.stability_result = json.load(f)
+        cases = self.stability_result.get("cases", [])
+        self.progress("stability suite: %d cases, %d failed"
+                      % (len(cases), sum(1 for c in cases if not c.get("pass"))))
+
     def table1(self):
         """The paper's Table 1: default TetraCast at each level, then the full resolution."""
         rows = []
@@ -741,7 +825,9 @@ class Report:
         result = {"meta": self.meta(), "reference": self.reference, "table1": self.table1(),
                   "runs": self.rows, "ratios": self.ratios(),
                   "early_termination_factor": self.early_termination(),
-                  "scaling": getattr(self, "scaling_result", None)}
+                  "scaling": getattr(self, "scaling_result", None),
+                  "blend_modes": getattr(self, "blend_result", None),
+                  "stability": getattr(self, "stability_result", None)}
         with open(os.path.join(self.output, "results.json"), "w") as f:
             json.dump(result, f, indent=1, default=float)
         write_csv(os.path.join(self.output, "results.csv"), self.rows)
@@ -880,6 +966,25 @@ def write_markdown(result, path):
             lines.append("| %d | %s | %s | %s |" % (
                 tets, _f(by[tets].get("stiff/1"), "%.1f"), _f(by[tets].get("stiff/0.99"), "%.1f"),
                 _f(by[tets].get("stiff/0.8"), "%.1f")))
+    bm = result.get("blend_modes") or []
+    if bm:
+        lines += ["", "## Blend modes on the same mesh (%d tetrahedra)" % bm[0]["tets"], "",
+                  "| mode | render s | preprocessing s | preprocessed MB | cell steps / hit ray "
+                  "| lost rays |", "|---|---|---|---|---|---|"]
+        for r in bm:
+            lines.append("| %s | %.3f | %.3f | %.1f | %.1f | %d |" % (
+                r["mode"], r["render_s"], r["preprocess_s"], r["memory_mb"],
+                r["cell_steps_per_ray"], r["lost_rays"]))
+    st = result.get("stability")
+    if st:
+        lines += ["", "## Stability suite (Testing/Stability, docs/STABILITY.md)", "",
+                  "| case | tries | rays | lost | recovered | step limit | max error | bound "
+                  "| pass |", "|---|---|---|---|---|---|---|---|---|"]
+        for c in st.get("cases", []):
+            lines.append("| %s | %s | %s | %s | %s | %s | %s | %s | %s |" % (
+                c.get("name"), c.get("tries"), c.get("rays"), c.get("lost_rays"),
+                c.get("recovered_rays"), c.get("step_limit_rays"), _f(c.get("max_error"), "%.3g"),
+                _f(c.get("bound"), "%.3g"), "yes" if c.get("pass") else "**no**"))
     with open(path, "w") as f:
         f.write("\n".join(lines) + "\n")
 
@@ -898,6 +1003,8 @@ def run(args):
     rep.full_mesh()
     rep.adaptive_levels()
     rep.uniform_levels()
+    rep.blend_modes()
+    rep.stability()
     if rep.scaling:
         rep.scaling_runs()
     result = rep.write()
