@@ -79,3 +79,25 @@ def test_window_and_offscreen_paths_draw_the_same_image(head_reduced):
 
     # The window path draws the same pixels, quantized to 8 bits: within one level.
     assert np.abs(window - offscreen).max() <= 1.0 / 255
+
+
+def test_image_sample_distance_casts_fewer_rays_and_fills_the_window(head_reduced):
+    import numpy as np
+
+    img, grid = head_reduced
+    prop = scene.make_property(img.GetScalarRange(), "ct", bounds=grid.GetBounds())
+    cam = scene.make_camera(grid.GetBounds(), azimuth=-90, elevation=10, view_up=(0, 0, -1))
+    full = tetracast.vtkTetraRayCastMapper()
+    full.SetInputData(grid)
+    fine, _ = scene.render_window(full, prop, cam, (200, 200))
+    coarse_mapper = tetracast.vtkTetraRayCastMapper()
+    coarse_mapper.SetInputData(grid)
+    coarse_mapper.SetImageSampleDistance(2.0)
+    coarse, _ = scene.render_window(coarse_mapper, prop, cam, (200, 200))
+    assert full.GetNumberOfRays() == 200 * 200
+    assert coarse_mapper.GetNumberOfRays() == 100 * 100
+    # The coarse image is the fine one at half resolution, magnified: close, not equal.
+    err = 255.0 * np.sqrt(((coarse - fine) ** 2).mean())
+    assert 0.0 < err < 12.0
+    # ...and it covers the same pixels (no quadrant left empty).
+    assert (coarse.sum(axis=2) > 0.05).sum() > 0.8 * (fine.sum(axis=2) > 0.05).sum()
