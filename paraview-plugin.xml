@@ -37,13 +37,14 @@
         </ArrayListDomain>
         <Documentation>The point array to approximate.</Documentation>
       </StringVectorProperty>
-      <IdTypeVectorProperty name="TargetNumberOfTetrahedra"
-                            command="SetTargetNumberOfTetrahedra"
-                            number_of_elements="1"
-                            default_values="200000">
+      <IntVectorProperty name="TargetNumberOfTetrahedra"
+                         command="SetTargetNumberOfTetrahedra"
+                         number_of_elements="1"
+                         default_values="200000">
         <IntRangeDomain name="range" min="0"/>
-        <Documentation>Stop refining at about this many tetrahedra (0: no count target).</Documentation>
-      </IdTypeVectorProperty>
+        <Documentation>Stop refining at about this many tetrahedra (0: no count
+        target).</Documentation>
+      </IntVectorProperty>
       <DoubleVectorProperty name="TargetRelativeError"
                             command="SetTargetRelativeError"
                             number_of_elements="1"
@@ -342,14 +343,14 @@
         VTK's image ray casters and ParaView's image "Volume" (default), or tau = alpha / unit as
         VTK's unstructured ray integrators.</Documentation>
       </IntVectorProperty>
-      <IdTypeVectorProperty name="TetraCastTargetNumberOfTetrahedra"
-                            label="Target Number Of Tetrahedra"
-                            command="SetTargetNumberOfTetrahedra"
-                            number_of_elements="1" default_values="200000">
+      <IntVectorProperty name="TetraCastTargetNumberOfTetrahedra"
+                         label="Target Number Of Tetrahedra"
+                         command="SetTargetNumberOfTetrahedra"
+                         number_of_elements="1" default_values="200000">
         <IntRangeDomain name="range" min="0"/>
         <Documentation>Image data: reduce to about this many tetrahedra (for the whole image;
         each parallel piece gets its share). 0: no count target.</Documentation>
-      </IdTypeVectorProperty>
+      </IntVectorProperty>
       <DoubleVectorProperty name="TetraCastTargetRelativeError" label="Target Relative Error"
                             command="SetTargetRelativeError"
                             number_of_elements="1" default_values="0">

@@ -22,6 +22,7 @@ PACKAGES=(
   xvfb xauth libgl1-mesa-dri mesa-utils
   openmpi-bin libopenmpi-dev
   python3-pytest python3-numpy python3-matplotlib
+  imagemagick x11-apps xdotool   # docs/paraview/make_screenshots.sh (GUI screenshots)
 )
 
 say() { printf '[install-deps] %s\n' "$*"; }

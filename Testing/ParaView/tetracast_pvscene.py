@@ -47,35 +47,35 @@ def make_view():
     return view
 
 
-def set_head_camera(view, bounds):
+def set_head_camera(view, bounds, azimuth=-90.0, elevation=10.0, up=(0.0, 0.0, -1.0)):
     """The camera of the project's CT-head regression images (front view, 30 degree angle)."""
     centre = [(bounds[2 * a] + bounds[2 * a + 1]) / 2.0 for a in range(3)]
     radius = 0.5 * math.sqrt(sum((bounds[2 * a + 1] - bounds[2 * a]) ** 2 for a in range(3)))
     dist = radius / math.sin(math.radians(15.0))
-    az, el = math.radians(-90.0), math.radians(10.0)
+    az, el = math.radians(azimuth), math.radians(elevation)
     d = (math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), math.sin(el))
     view.CameraFocalPoint = centre
     view.CameraPosition = [centre[a] + dist * d[a] for a in range(3)]
-    view.CameraViewUp = [0.0, 0.0, -1.0]
+    view.CameraViewUp = list(up)
     view.CameraViewAngle = 30.0
     view.CameraParallelProjection = 0
 
 
-def show_tetracast(source, view, scalar_range, bounds):
+def show_tetracast(source, view, scalar_range, bounds, array=ARRAY):
     """Show @a source with the TetraCast Volume representation and a CT transfer function (skin
-    and bone)."""
+    and bone, relative to @a scalar_range)."""
     disp = Show(source, view)
     disp.SetRepresentationType("TetraCast Volume")
-    ColorBy(disp, ("POINTS", ARRAY))
+    ColorBy(disp, ("POINTS", array))
     lo, hi = scalar_range
     span = hi - lo
-    lut = GetColorTransferFunction(ARRAY)
+    lut = GetColorTransferFunction(array)
     lut.RGBPoints = [lo, 0.0, 0.0, 0.0,
                      lo + 0.30 * span, 0.85, 0.45, 0.30,
                      lo + 0.50 * span, 1.0, 0.95, 0.85,
                      hi, 1.0, 1.0, 1.0]
     lut.ColorSpace = "RGB"
-    pwf = GetOpacityTransferFunction(ARRAY)
+    pwf = GetOpacityTransferFunction(array)
     pwf.Points = [lo, 0.0, 0.5, 0.0,
                   lo + 0.20 * span, 0.0, 0.5, 0.0,
                   lo + 0.30 * span, 0.08, 0.5, 0.0,

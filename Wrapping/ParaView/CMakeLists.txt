@@ -16,3 +16,33 @@ paraview_add_plugin(TetraCast
   MODULE_ARGS
     TEST_DIRECTORY_NAME NONE
   SERVER_MANAGER_XML "${CMAKE_CURRENT_BINARY_DIR}/TetraCastServerManager.xml")
+
+# The same modules wrapped for ParaView's Python (pvpython/pvbatch use ParaView's VTK 9.2, so
+# the VTK-flavour package cannot be imported there): the package `tetracast` in
+# <build>/lib/python3/dist-packages, with the pure-Python part of Wrapping/Python/tetracast
+# copied beside it. In pvpython: PYTHONPATH=<build>/lib/python3/dist-packages, `import tetracast`.
+set(_tc_pv_python_destination "${CMAKE_INSTALL_LIBDIR}/python3/dist-packages")
+vtk_module_wrap_python(
+  MODULES TetraCast::Filters TetraCast::Rendering TetraCast::ParaViewRepresentation
+  TARGET TetraCast::ParaViewPython
+  PYTHON_PACKAGE tetracast
+  MODULE_DESTINATION "${_tc_pv_python_destination}"
+  LIBRARY_DESTINATION "${CMAKE_INSTALL_LIBDIR}"
+  INSTALL_HEADERS OFF
+  BUILD_STATIC OFF)
+file(GLOB _tc_pv_py_files CONFIGURE_DEPENDS RELATIVE "${PROJECT_SOURCE_DIR}/Wrapping/Python"
+  "${PROJECT_SOURCE_DIR}/Wrapping/Python/tetracast/*.py")
+set(_tc_pv_py_outputs)
+foreach (_tc_py IN LISTS _tc_pv_py_files)
+  set(_tc_out "${CMAKE_BINARY_DIR}/${_tc_pv_python_destination}/${_tc_py}")
+  add_custom_command(
+    OUTPUT "${_tc_out}"
+    DEPENDS "${PROJECT_SOURCE_DIR}/Wrapping/Python/${_tc_py}"
+    COMMAND "${CMAKE_COMMAND}" -E copy_if_different
+            "${PROJECT_SOURCE_DIR}/Wrapping/Python/${_tc_py}" "${_tc_out}"
+    COMMENT "Copying ${_tc_py} for ParaView's Python")
+  list(APPEND _tc_pv_py_outputs "${_tc_out}")
+endforeach ()
+add_custom_target(TetraCastParaViewPythonFiles ALL DEPENDS ${_tc_pv_py_outputs})
+file(WRITE "${CMAKE_BINARY_DIR}/${_tc_pv_python_destination}/tetracast/_source_dir.txt"
+  "${PROJECT_SOURCE_DIR}\n")
