@@ -178,7 +178,7 @@ bool BoundaryBVH::Hit(const BoundaryRay& ray,
   bool& entering) const
 {
   const BoundaryTriangle& tri = this->Triangles[i];
-  const double* pl = planes + 16 * (tri.Owner >> 2);
+  const double* pl = planes + TetRecordDoubles * static_cast<std::size_t>(tri.Owner >> 2);
   const int f = tri.Owner & 3;
   const double den = pl[f] * ray.D[0] + pl[4 + f] * ray.D[1] + pl[8 + f] * ray.D[2];
   if (den == 0.0 || (den > 0.0 && !allowExit))

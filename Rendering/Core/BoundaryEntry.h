@@ -25,6 +25,9 @@
 namespace tetracast
 {
 
+/// Size in doubles of PreparedMesh::Impl::TetRecord, the stride of the planes BoundaryBVH reads.
+constexpr int TetRecordDoubles = 24;
+
 /// One boundary triangle: sorted vertex ids, their local positions, and the owning tet face.
 struct BoundaryTriangle
 {
@@ -53,7 +56,8 @@ public:
 
   /// Finds the nearest triangle crossing with t in [tMin, tMax] whose id is not in
   /// exclude[0..nExclude): entering faces only (outward normal against the ray), or any face
-  /// crossed transversally when @a allowExit. @a planes is PreparedMesh::Impl::Planes.
+  /// crossed transversally when @a allowExit. @a planes is the first plane of
+  /// PreparedMesh::Impl::Cells (records of TetRecordDoubles doubles, the 16 plane values first).
   /// Returns the triangle index or -1; @a t and @a entering describe the hit.
   std::int32_t Next(const BoundaryRay& ray,
     double tMin,

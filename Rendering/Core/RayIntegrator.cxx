@@ -195,6 +195,95 @@ bool PreparedTF::Prepare(const TransferFunction& tf, std::string& error)
       iv.DC[c] = c1[c] - c0[c];
     }
   }
+
+  this->Lut.clear();
+  this->LutMixed.clear();
+  const Interval& first = this->Iv.front();
+  const Interval& last = this->Iv.back();
+  this->LoTau = this->Tau(first.A0);
+  this->HiTau = this->Tau(last.A0);
+  for (int c = 0; c < 3; ++c)
+  {
+    this->LoC[c] = first.C0[c];
+    this->HiC[c] = last.C0[c];
+  }
+  this->LutLo = this->X.front();
+  this->LutHi = this->X.back();
+  // Only for a finite bin width and finite table values (extreme node spacings or unit
+  // distances keep the exact evaluation).
+  this->LutScale = LutN / (this->LutHi - this->LutLo);
+  if (n >= 2 && this->LutHi > this->LutLo && std::isfinite(this->LutHi - this->LutLo) &&
+    std::isfinite(this->LutScale) && this->LutScale > 0.0)
+  {
+    // Per sample: tau, r, g, b, beta = 1 - min(alpha, MaxAlpha).
+    std::vector<double> v(5 * static_cast<std::size_t>(LutN + 1));
+    const double h = (this->LutHi - this->LutLo) / LutN;
+    int k = 1;
+    for (int i = 0; i <= LutN; ++i)
+    {
+      const double s = i == LutN ? this->LutHi : this->LutLo + i * h;
+      while (k < n - 1 && s > this->X[k])
+      {
+        ++k;
+      }
+      double a, c[3];
+      this->Eval(k, s, a, c);
+      v[5 * i] = this->Tau(a);
+      std::copy(c, c + 3, &v[5 * i + 1]);
+      v[5 * i + 4] = 1.0 - std::min(a, MaxAlpha);
+    }
+    bool finite = true;
+    for (double x : v)
+    {
+      finite = finite && std::isfinite(x);
+    }
+    if (!finite)
+    {
+      return true;
+    }
+    this->Lut.resize(8 * static_cast<std::size_t>(LutN));
+    this->LutMixed.assign(LutN, 0);
+    k = 1;
+    for (int i = 0; i < LutN; ++i)
+    {
+      double* e = &this->Lut[8 * static_cast<std::size_t>(i)];
+      const double* v0 = &v[5 * i];
+      const double* v1 = &v[5 * (i + 1)];
+      e[0] = v0[0];
+      for (int q = 1; q < 4; ++q)
+      {
+        e[q] = v0[q];
+        e[4 + q] = v1[q] - v0[q];
+      }
+      // Exponential: beta is linear inside a bin without a node, so tau(s) = tau_i -
+      // ln(1 + w q) / unit with q = dbeta / beta_i, evaluated by a short series (TableTau).
+      e[4] = this->Exponential ? (v1[4] - v0[4]) / v0[4] : v1[0] - v0[0];
+      // Checked at the bin centre against the exact value: bins where the table is not exact
+      // to 1e-9 relative (a node, the alpha clamp, |q| too large for the series) are
+      // evaluated exactly by LookUp.
+      const double sm = this->LutLo + (i + 0.5) * h;
+      while (k < n - 1 && sm > this->X[k])
+      {
+        ++k;
+      }
+      double a, c[3];
+      this->Eval(k, sm, a, c);
+      const double exact = this->Tau(a);
+      const double table = this->TableTau(e, 0.5);
+      const bool ok = std::isfinite(e[4]) &&
+        (!this->Exponential || std::fabs(e[4]) <= 1.0 / 64.0) &&
+        std::fabs(table - exact) <= 1e-9 * exact;
+      this->LutMixed[i] = ok ? 0 : 1;
+    }
+    for (int j = 0; j < n; ++j)
+    {
+      const int b = static_cast<int>((this->X[j] - this->LutLo) * this->LutScale);
+      for (int i = std::max(0, b - 1); i <= std::min(LutN - 1, b + 1); ++i)
+      {
+        this->LutMixed[i] = 1;
+      }
+    }
+  }
   return true;
 }
 

@@ -8,14 +8,18 @@
  * model C = int c(x) tau(x) exp(-int_0^x tau) dx, alpha = 1 - exp(-int_0^L tau):
  *
  * - Trapezoid (paper section 2.3): transfer function at the two face values only, extinction
- *   averaged, colour averaged. Fastest; wrong when the transfer function has features inside
- *   the scalar interval of a cell.
+ *   averaged, colour averaged. Fastest: face values come from a table of extinction and colour
+ *   (PreparedTF::LookUp, exact in the bins that hold a node), no logarithm per face. Wrong when
+ *   the transfer function has features inside the scalar interval of a cell.
  * - StiffAware: the segment is split where the scalar crosses a transfer-function node, so
  *   colour and opacity are linear in distance on each piece; the optical depth of a piece is
  *   exact (closed form for both conventions), and the emission uses a rule that is exact for
  *   constant extinction with linear colour, applied on sub-pieces of bounded optical depth.
  *   Opaque pieces (unit distance 1e-4 of a cell) therefore keep their front colour, and the
- *   accumulated opacity is exact Beer-Lambert whatever the step.
+ *   accumulated opacity is exact Beer-Lambert whatever the step. A segment that crosses no node,
+ *   is shallow (T <= FastEmissionDepth) and nearly homogeneous (change of -ln(1 - alpha) at most
+ *   0.1) takes a fast path: table face values, the mean extinction to second order, the emission
+ *   from its moment series and one polynomial exponential (see StiffPolicy::Segment).
  * - Reference: uniform fine midpoint sub-steps, the converged reference for error figures.
  *
  * Transmittance is accumulated multiplicatively, so opacity stays in [0,1] by construction.
@@ -173,6 +177,24 @@ TETRACAST_INLINE double Exp(double x)
   return scale * p;
 }
 
+/// exp(-T) for 0 <= T <= 1/8 (shallow pieces): degree-8 Taylor, relative error below 4e-14,
+/// without the range reduction of Exp().
+TETRACAST_INLINE double ExpNegSmall(double T)
+{
+  return 1.0 -
+    T *
+    (1.0 -
+      T *
+        (1.0 / 2.0 -
+          T *
+            (1.0 / 6.0 -
+              T *
+                (1.0 / 24.0 -
+                  T *
+                    (1.0 / 120.0 -
+                      T * (1.0 / 720.0 - T * (1.0 / 5040.0 - T * (1.0 / 40320.0))))))));
+}
+
 /// log(x) for finite x > 0 (normal numbers): table of 128 mantissa intervals, log1p series of
 /// degree 7 on |r| < 2^-8. Non-positive, denormal or non-finite input falls back to libm.
 TETRACAST_INLINE double Log(double x)
@@ -210,6 +232,10 @@ TETRACAST_INLINE double Log(double x)
 /// over one unit distance becomes an optical depth of about 20.7 per unit.
 constexpr double MaxAlpha = 1.0 - 1e-9;
 
+/// Optical depth up to which EmissionE() uses its second-order series (no exponential).
+constexpr double FastEmissionDepth = 0.125;
+static_assert(FastEmissionDepth <= 0.125, "the fast path uses fastmath::ExpNegSmall()");
+
 /// E for constant extinction: (1 - e^-T) / T, written so that 1 - E keeps its precision.
 inline double ConstantE(double T, double e)
 {
@@ -246,7 +272,82 @@ struct PreparedTF
   double MinSpacing = 0.0; ///< smallest node spacing (Reference sub-stepping)
   bool Exponential = true;
 
+  /// Lookup table: extinction and colour sampled at LutN + 1 equidistant scalars over
+  /// [X.front(), X.back()], each entry {tau, r, g, b, d, dr, dg, db} (value and difference to
+  /// the next sample; d is dtau for the linear convention, dbeta / beta for the exponential
+  /// one, see TableTau) so that one lookup touches one cache line. Outside the
+  /// node range the end intervals' constants are used directly. Empty for a single node.
+  static constexpr int LutN = 2048;
+  std::vector<double> Lut;
+  /// 1 for the bins that hold a node (or touch one within rounding): there the lookup is
+  /// exact (node search, Eval, Tau) instead of blending two intervals.
+  std::vector<std::uint8_t> LutMixed;
+  double LutLo = 0.0, LutHi = 0.0, LutScale = 0.0;
+  double LoTau = 0.0, HiTau = 0.0, LoC[3] = { 0.0, 0.0, 0.0 }, HiC[3] = { 0.0, 0.0, 0.0 };
+
   bool Prepare(const TransferFunction& tf, std::string& error);
+
+  /// Extinction at fraction @a w of the table bin @a e: linear for the linear convention;
+  /// for the exponential one -ln(beta) with beta linear, i.e. tau_i - ln(1 + w q) / unit,
+  /// the logarithm by its series (|w q| <= 1/64: relative error below 1e-12).
+  /// Not @a Accurate (the trapezoid rule): first order in w q, off by about (w q)^2 / 2 / unit
+  /// (|q| <= 1/64), far below the rule's own error.
+  template<bool Accurate = true>
+  TETRACAST_INLINE double TableTau(const double* e, double w) const
+  {
+    if (!this->Exponential)
+    {
+      return e[0] + w * e[4];
+    }
+    const double z = w * e[4];
+    if (!Accurate)
+    {
+      return std::max(0.0, e[0] - z * this->InvUnit);
+    }
+    const double l1p =
+      z * (1.0 - z * (1.0 / 2.0 - z * (1.0 / 3.0 - z * (1.0 / 4.0 - z * (1.0 / 5.0 - z / 6.0)))));
+    return std::max(0.0, e[0] - l1p * this->InvUnit);
+  }
+
+  /// Extinction and colour at @a s from the table (linear between samples): the paper's
+  /// trapezoid rule needs only these at the faces, without a logarithm per face.
+  template<bool Accurate = true>
+  TETRACAST_INLINE void LookUp(double s, double& tau, double c[3]) const
+  {
+    if (this->Lut.empty())
+    {
+      double a;
+      this->Eval(s, a, c);
+      tau = this->Tau(a);
+      return;
+    }
+    if (s < this->LutLo || s > this->LutHi)
+    {
+      const bool lo = s < this->LutLo;
+      tau = lo ? this->LoTau : this->HiTau;
+      const double* cc = lo ? this->LoC : this->HiC;
+      c[0] = cc[0];
+      c[1] = cc[1];
+      c[2] = cc[2];
+      return;
+    }
+    const double u = (s - this->LutLo) * this->LutScale;
+    int i = static_cast<int>(u);
+    i = i < LutN - 1 ? i : LutN - 1;
+    if (this->LutMixed[i])
+    {
+      double a;
+      this->Eval(s, a, c);
+      tau = this->Tau(a);
+      return;
+    }
+    const double w = u - i;
+    const double* e = this->Lut.data() + 8 * static_cast<std::size_t>(i);
+    tau = this->TableTau<Accurate>(e, w);
+    c[0] = e[1] + w * e[5];
+    c[1] = e[2] + w * e[6];
+    c[2] = e[3] + w * e[7];
+  }
 
   int Locate(double s) const
   {
@@ -376,6 +477,18 @@ struct PreparedTF
       const double T1 = len * g1 * this->MeanTau(aa, aa + da * g1);
       return 0.5 * (fastmath::Exp(-T0) + fastmath::Exp(-T1));
     }
+    if (T <= FastEmissionDepth)
+    {
+      // Shallow piece: the moments of the depth profile to second order instead of two
+      // exponentials. With d = tb - ta, E - ConstantE(T) = len d / 12 - len^2 (ta d / 24 +
+      // d^2 / 60) + O(T^2 len |d|) for a linear extinction profile; the quadratic part k of
+      // the profile (below) cancels to first order. For T <= 1/8 the neglected term is
+      // estimated below 1e-3 of the piece's emission.
+      const double dt = tb - ta;
+      const double L = len;
+      return ConstantE(T, e) + L * dt * (1.0 / 12.0) -
+        L * L * (ta * dt * (1.0 / 24.0) + dt * dt * (1.0 / 60.0));
+    }
     const double k = 6.0 * (tm - 0.5 * (ta + tb));
     auto depth = [&](double u)
     { return len * u * (ta + 0.5 * (tb - ta) * u + k * (0.5 * u - u * u / 3.0)); };
@@ -413,7 +526,7 @@ TETRACAST_INLINE void EmitLinear(
 /// Emission of a homogeneous step of optical depth @a T and colour @a c.
 TETRACAST_INLINE void EmitConstant(RayAccum& acc, double T, const double c[3])
 {
-  const double e = fastmath::Exp(-T);
+  const double e = T <= 0.125 ? fastmath::ExpNegSmall(T) : fastmath::Exp(-T);
   const double W = OpacityOf(T, e) * acc.Transmittance;
   acc.R += W * c[0];
   acc.G += W * c[1];

@@ -167,9 +167,8 @@ void PreparedMesh::GetBounds(double bounds[6]) const
 std::size_t PreparedMesh::GetMemoryBytes() const
 {
   const Impl& m = *this->Internal;
-  return m.Planes.capacity() * sizeof(double) + m.Coeffs.capacity() * sizeof(double) +
-    m.Range.capacity() * sizeof(double) + m.Neighbors.capacity() * sizeof(std::int32_t) +
-    m.Flags.capacity() + m.GradientCoeffs.capacity() * sizeof(float) + m.Boundary.GetMemoryBytes();
+  return m.Cells.capacity() * sizeof(Impl::TetRecord) + m.Flags.capacity() +
+    m.GradientCoeffs.capacity() * sizeof(float) + m.Boundary.GetMemoryBytes();
 }
 
 bool PreparedMesh::Build(const TetMeshInput& mesh,
@@ -237,6 +236,9 @@ bool PreparedMesh::Build(const TetMeshInput& mesh,
     return false;
   }
   m.NumberOfTets = nt;
+  // Built as separate arrays, packed into m.Cells at the end.
+  std::vector<double> planes, coeffs, range;
+  std::vector<std::int32_t> neighbors;
 
   // Local frame: differences to the box centre are exact to the cells' own precision.
   std::vector<double> lp(3 * static_cast<std::size_t>(np));
@@ -248,8 +250,8 @@ bool PreparedMesh::Build(const TetMeshInput& mesh,
     }
   }
 
-  m.Coeffs.assign(4 * nt, 0.0);
-  m.Range.assign(2 * nt, 0.0);
+  coeffs.assign(4 * nt, 0.0);
+  range.assign(2 * nt, 0.0);
   m.Flags.assign(nt, 0);
   std::vector<double> volume(nt, 0.0);
   RunFor(parallelFor,
@@ -283,8 +285,8 @@ bool PreparedMesh::Build(const TetMeshInput& mesh,
         {
           const double fmin = std::min(std::min(f[0], f[1]), std::min(f[2], f[3]));
           const double fmax = std::max(std::max(f[0], f[1]), std::max(f[2], f[3]));
-          m.Range[2 * t] = fmin;
-          m.Range[2 * t + 1] = fmax;
+          range[2 * t] = fmin;
+          range[2 * t + 1] = fmax;
           if (!solved)
           {
             // A flat cell has no well-defined gradient; its mean value stands for it.
@@ -295,10 +297,10 @@ bool PreparedMesh::Build(const TetMeshInput& mesh,
               a = 0.5 * fmin + 0.5 * fmax;
             }
           }
-          m.Coeffs[4 * t] = a;
-          m.Coeffs[4 * t + 1] = g[0];
-          m.Coeffs[4 * t + 2] = g[1];
-          m.Coeffs[4 * t + 3] = g[2];
+          coeffs[4 * t] = a;
+          coeffs[4 * t + 1] = g[0];
+          coeffs[4 * t + 2] = g[1];
+          coeffs[4 * t + 3] = g[2];
         }
         m.Flags[t] = flags;
       }
@@ -315,8 +317,8 @@ bool PreparedMesh::Build(const TetMeshInput& mesh,
     }
     if (!(m.Flags[t] & TetNoData))
     {
-      srange[0] = std::min(srange[0], m.Range[2 * t]);
-      srange[1] = std::max(srange[1], m.Range[2 * t + 1]);
+      srange[0] = std::min(srange[0], range[2 * t]);
+      srange[1] = std::max(srange[1], range[2 * t + 1]);
     }
     edgeSum += std::cbrt(6.0 * volume[t]);
   }
@@ -362,8 +364,8 @@ bool PreparedMesh::Build(const TetMeshInput& mesh,
     });
   std::sort(faces.begin(), faces.end(), FaceLess);
 
-  m.Planes.assign(16 * nt, 0.0);
-  m.Neighbors.assign(4 * nt, -1);
+  planes.assign(16 * nt, 0.0);
+  neighbors.assign(4 * nt, -1);
   std::vector<BoundaryTriangle> boundary;
   // Signed plane of one face for one tet; returns the orientation sign that was applied.
   auto setPlane = [&](const FaceRecord& r, const double n[3], double w) -> int
@@ -374,7 +376,7 @@ bool PreparedMesh::Build(const TetMeshInput& mesh,
     const double side = Dot(n, opp) - w;
     // Outward: the opposite vertex lies on the negative side.
     const double s = side > 0.0 ? -1.0 : 1.0;
-    double* pl = m.Planes.data() + 16 * t;
+    double* pl = planes.data() + 16 * t;
     pl[f] = s * n[0];
     pl[4 + f] = s * n[1];
     pl[8 + f] = s * n[2];
@@ -435,15 +437,15 @@ bool PreparedMesh::Build(const TetMeshInput& mesh,
     // overlapping or hanging faces) is boundary, and the walk re-enters through it.
     if (j - i == 2 && sides[0] * sides[1] <= 0)
     {
-      m.Neighbors[faces[i].Slot] = faces[i + 1].Slot;
-      m.Neighbors[faces[i + 1].Slot] = faces[i].Slot;
+      neighbors[faces[i].Slot] = faces[i + 1].Slot;
+      neighbors[faces[i + 1].Slot] = faces[i].Slot;
       // Store exact negations, taking the sign from a cell that is not flat at this face, so
       // that crossing the face stays consistent even next to a degenerate cell.
       const bool firstKeeps = sides[0] != 0;
       const std::int32_t keep = firstKeeps ? faces[i].Slot : faces[i + 1].Slot;
       const std::int32_t other = firstKeeps ? faces[i + 1].Slot : faces[i].Slot;
-      const double* q = m.Planes.data() + 16 * (keep >> 2);
-      double* pl = m.Planes.data() + 16 * (other >> 2);
+      const double* q = planes.data() + 16 * (keep >> 2);
+      double* pl = planes.data() + 16 * (other >> 2);
       const int g = keep & 3, f = other & 3;
       for (int c = 0; c < 4; ++c)
       {
@@ -483,6 +485,19 @@ bool PreparedMesh::Build(const TetMeshInput& mesh,
   }
   m.Boundary.Build(std::move(boundary), m.Diagonal);
 
+  m.Cells.resize(nt);
+  for (std::int64_t t = 0; t < nt; ++t)
+  {
+    Impl::TetRecord& rec = m.Cells[t];
+    std::copy(planes.data() + 16 * t, planes.data() + 16 * t + 16, rec.Plane);
+    std::copy(coeffs.data() + 4 * t, coeffs.data() + 4 * t + 4, rec.Coeff);
+    std::copy(range.data() + 2 * t, range.data() + 2 * t + 2, rec.Range);
+    std::copy(neighbors.data() + 4 * t, neighbors.data() + 4 * t + 4, rec.Neighbor);
+  }
+  std::vector<double>().swap(planes);
+  std::vector<double>().swap(range);
+  std::vector<std::int32_t>().swap(neighbors);
+
   if (needGradients)
   {
     m.Gradients = true;
@@ -504,7 +519,7 @@ bool PreparedMesh::Build(const TetMeshInput& mesh,
         const std::int64_t id = mesh.Tets[4 * t + v];
         for (int k = 0; k < 3; ++k)
         {
-          vg[3 * id + k] += volume[t] * m.Coeffs[4 * t + 1 + k];
+          vg[3 * id + k] += volume[t] * coeffs[4 * t + 1 + k];
         }
         vw[id] += volume[t];
       }

@@ -5,9 +5,11 @@
  *
  * Paper section 2.1: "for every tetrahedron an interpolation function is computed" (eq. 1-2) and
  * "the normal forms of the triangles" are stored, with the neighbour across each face implicit
- * in the enumeration. Everything is kept as structure of arrays in a mesh-local frame (origin at
- * the centre of the bounding box), so that a mesh translated far from the origin keeps the full
- * double precision of its cell sizes.
+ * in the enumeration. What one walk step reads (planes, coefficients, scalar range, neighbours)
+ * is packed into one 192-byte record per tetrahedron (three cache lines instead of five separate
+ * array touches); flags and the optional gradient interpolants stay separate arrays. All of it is
+ * in a mesh-local frame (origin at the centre of the bounding box), so that a mesh translated far
+ * from the origin keeps the full double precision of its cell sizes.
  *
  * Robustness rests on one invariant: each shared face's plane is computed once, from its vertex
  * ids in sorted order, and stored in both tetrahedra with opposite signs. A ray's crossing
@@ -20,6 +22,7 @@
 #include "BoundaryEntry.h"
 #include "TetraRayCaster.h"
 
+#include <cstddef>
 #include <cstdint>
 #include <vector>
 
@@ -43,16 +46,24 @@ struct PreparedMesh::Impl
   double Diagonal = 0.0; ///< bounding-box diagonal (local and world alike)
   double MeanEdge = 0.0; ///< mean edge length: the scale of relocation nudges
 
-  /// 16 per tet: nx[4], ny[4], nz[4], w[4]; face f (opposite vertex f) is {x : n.x <= w},
-  /// n outward and of unit length (zero for a zero-area face).
-  std::vector<double> Planes;
-  /// 4 per tet: f(x) = a + g.x in the local frame (eq. 1), a, gx, gy, gz.
-  std::vector<double> Coeffs;
-  /// 2 per tet: min and max vertex scalar; exit values are clamped into it, which keeps slivers
-  /// (where a + g.x amplifies rounding) within what linear interpolation can produce.
-  std::vector<double> Range;
-  /// 4 per tet: neighbour tet * 4 + its face index across face f, or -1 (boundary).
-  std::vector<std::int32_t> Neighbors;
+  /// Everything one walk step reads about a tetrahedron, in one record of three cache lines
+  /// (the separate arrays cost five line touches per step).
+  struct alignas(64) TetRecord
+  {
+    /// nx[4], ny[4], nz[4], w[4]; face f (opposite vertex f) is {x : n.x <= w}, n outward and
+    /// of unit length (zero for a zero-area face).
+    double Plane[16];
+    /// f(x) = a + g.x in the local frame (eq. 1): a, gx, gy, gz.
+    double Coeff[4];
+    /// Min and max vertex scalar; exit values are clamped into it, which keeps slivers (where
+    /// a + g.x amplifies rounding) within what linear interpolation can produce.
+    double Range[2];
+    /// Neighbour tet * 4 + its face index across face f, or -1 (boundary).
+    std::int32_t Neighbor[4];
+  };
+  std::vector<TetRecord> Cells;
+  const double* PlanesOf(std::int64_t cell) const { return this->Cells[cell].Plane; }
+  std::int32_t NeighborOf(std::int64_t cell, int f) const { return this->Cells[cell].Neighbor[f]; }
   std::vector<std::uint8_t> Flags; ///< TetFlags per tet
 
   BoundaryBVH Boundary; ///< boundary triangles for entry and re-entry (section 5)
@@ -66,6 +77,9 @@ struct PreparedMesh::Impl
   /// of the volume-weighted vertex gradients (section 3, eq. 2 per component).
   std::vector<float> GradientCoeffs;
 };
+
+static_assert(sizeof(PreparedMesh::Impl::TetRecord) == sizeof(double) * TetRecordDoubles,
+  "BoundaryBVH reads the planes with a stride of TetRecordDoubles");
 
 } // namespace tetracast
 

@@ -32,6 +32,9 @@ constexpr int MaxRelocateSteps = 1024;
 constexpr int MaxLights = 8;
 constexpr double SubPieceDepth = 0.5; ///< optical-depth bound of one emission sub-piece
 constexpr int MaxSubPieces = 64;
+/// Largest change du of -ln(1 - alpha) across a piece for the StiffAware fast path: the
+/// neglected fourth-order term of its mean extinction is about du^4 / 720 per unit distance.
+constexpr double FastPieceDTau = 0.1;
 constexpr int ReferenceStepsPerUnit = 16;
 constexpr int ReferenceMinSteps = 16;
 constexpr int ReferenceMaxSteps = 1 << 14;
@@ -45,36 +48,51 @@ using Impl = PreparedMesh::Impl;
 /// Paper 2.3 "alpha-clipping": the exit among the faces the ray leaves through (outward normal
 /// along the ray), excluding the entry face. Ties keep the lower face index. Shared faces give
 /// bit-identical parameters in both cells (TetraMeshPrep.h), so the choice is consistent.
-inline int ExitFace(const double* pl,
-  const double o[3],
-  const double d[3],
+#if defined(__SSE2__)
+/// The ray broadcast into SSE2 registers once per walk rather than once per step.
+struct RayRegs
+{
+  __m128d Dx, Dy, Dz, Ox, Oy, Oz;
+  RayRegs(const double o[3], const double d[3])
+    : Dx(_mm_set1_pd(d[0]))
+    , Dy(_mm_set1_pd(d[1]))
+    , Dz(_mm_set1_pd(d[2]))
+    , Ox(_mm_set1_pd(o[0]))
+    , Oy(_mm_set1_pd(o[1]))
+    , Oz(_mm_set1_pd(o[2]))
+  {
+  }
+};
+
+/// Two faces per SSE2 register, branch-free selection. The arithmetic is the scalar formula
+/// (ExitFace below, non-SSE2 branch) operation for operation (no FMA on baseline x86-64), so
+/// the parameters stay bit-identical to BoundaryBVH::Next() and to the neighbour's view of a
+/// shared face.
+TETRACAST_INLINE int ExitFaceRegs(const double* __restrict pl,
+  const RayRegs& r,
   int entry,
   double& tExit)
 {
-#if defined(__SSE2__)
-  // Two faces per SSE2 register, branch-free selection. The arithmetic is the scalar formula
-  // below operation for operation (no FMA on baseline x86-64), so the parameters stay
-  // bit-identical to BoundaryBVH::Next() and to the neighbour's view of a shared face.
-  const __m128d dx = _mm_set1_pd(d[0]), dy = _mm_set1_pd(d[1]), dz = _mm_set1_pd(d[2]);
-  const __m128d ox = _mm_set1_pd(o[0]), oy = _mm_set1_pd(o[1]), oz = _mm_set1_pd(o[2]);
   const __m128d nx0 = _mm_loadu_pd(pl), nx1 = _mm_loadu_pd(pl + 2);
   const __m128d ny0 = _mm_loadu_pd(pl + 4), ny1 = _mm_loadu_pd(pl + 6);
   const __m128d nz0 = _mm_loadu_pd(pl + 8), nz1 = _mm_loadu_pd(pl + 10);
   const __m128d w0 = _mm_loadu_pd(pl + 12), w1 = _mm_loadu_pd(pl + 14);
   const __m128d den0 =
-    _mm_add_pd(_mm_add_pd(_mm_mul_pd(nx0, dx), _mm_mul_pd(ny0, dy)), _mm_mul_pd(nz0, dz));
+    _mm_add_pd(_mm_add_pd(_mm_mul_pd(nx0, r.Dx), _mm_mul_pd(ny0, r.Dy)), _mm_mul_pd(nz0, r.Dz));
   const __m128d den1 =
-    _mm_add_pd(_mm_add_pd(_mm_mul_pd(nx1, dx), _mm_mul_pd(ny1, dy)), _mm_mul_pd(nz1, dz));
-  const __m128d num0 = _mm_sub_pd(
-    w0, _mm_add_pd(_mm_add_pd(_mm_mul_pd(nx0, ox), _mm_mul_pd(ny0, oy)), _mm_mul_pd(nz0, oz)));
-  const __m128d num1 = _mm_sub_pd(
-    w1, _mm_add_pd(_mm_add_pd(_mm_mul_pd(nx1, ox), _mm_mul_pd(ny1, oy)), _mm_mul_pd(nz1, oz)));
+    _mm_add_pd(_mm_add_pd(_mm_mul_pd(nx1, r.Dx), _mm_mul_pd(ny1, r.Dy)), _mm_mul_pd(nz1, r.Dz));
+  const __m128d num0 = _mm_sub_pd(w0,
+    _mm_add_pd(_mm_add_pd(_mm_mul_pd(nx0, r.Ox), _mm_mul_pd(ny0, r.Oy)), _mm_mul_pd(nz0, r.Oz)));
+  const __m128d num1 = _mm_sub_pd(w1,
+    _mm_add_pd(_mm_add_pd(_mm_mul_pd(nx1, r.Ox), _mm_mul_pd(ny1, r.Oy)), _mm_mul_pd(nz1, r.Oz)));
   const __m128d t0 = _mm_div_pd(num0, den0), t1 = _mm_div_pd(num1, den1);
   const __m128d zero = _mm_setzero_pd();
   const __m128d inf = _mm_set1_pd(std::numeric_limits<double>::infinity());
-  const __m128d ent = _mm_set1_pd(static_cast<double>(entry));
   // A face qualifies when the ray leaves through it, it is not the entry face, and its
-  // parameter is finite (t < inf also rejects NaN), exactly as the scalar rule.
+  // parameter is finite (t < inf also rejects NaN), exactly as the scalar rule. The masks
+  // stay in vector registers: the walk is latency bound, and a detour through integer masks
+  // and a table load lengthens every step's dependency chain.
+  const __m128d ent = _mm_set1_pd(static_cast<double>(entry));
   const __m128d ok0 = _mm_and_pd(_mm_and_pd(_mm_cmpgt_pd(den0, zero), _mm_cmplt_pd(t0, inf)),
     _mm_cmpneq_pd(_mm_set_pd(1.0, 0.0), ent));
   const __m128d ok1 = _mm_and_pd(_mm_and_pd(_mm_cmpgt_pd(den1, zero), _mm_cmplt_pd(t1, inf)),
@@ -84,21 +102,31 @@ inline int ExitFace(const double* pl,
   const __m128d m2 = _mm_min_pd(s0, s1);
   const __m128d m = _mm_min_pd(m2, _mm_unpackhi_pd(m2, m2));
   const __m128d bt = _mm_unpacklo_pd(m, m);
-  const int hits = (_mm_movemask_pd(_mm_cmpeq_pd(s0, bt)) |
-                     (_mm_movemask_pd(_mm_cmpeq_pd(s1, bt)) << 2)) &
+  const int hits =
+    (_mm_movemask_pd(_mm_cmpeq_pd(s0, bt)) | (_mm_movemask_pd(_mm_cmpeq_pd(s1, bt)) << 2)) &
     (_mm_movemask_pd(ok0) | (_mm_movemask_pd(ok1) << 2));
   if (hits == 0)
   {
     tExit = std::numeric_limits<double>::infinity();
     return -1;
   }
-  // Ties keep the lower face index.
-  const int best = __builtin_ctz(static_cast<unsigned>(hits));
-  alignas(16) double ts[4];
-  _mm_store_pd(ts, s0);
-  _mm_store_pd(ts + 2, s1);
-  tExit = ts[best];
-  return best;
+  // Ties keep the lower face index; its parameter is the minimum itself.
+  tExit = _mm_cvtsd_f64(m);
+  return __builtin_ctz(static_cast<unsigned>(hits));
+}
+#endif
+
+/// Paper 2.3 "alpha-clipping": the exit among the faces the ray leaves through (outward normal
+/// along the ray), excluding the entry face. Ties keep the lower face index. Shared faces give
+/// bit-identical parameters in both cells (TetraMeshPrep.h), so the choice is consistent.
+inline int ExitFace(const double* pl,
+  const double o[3],
+  const double d[3],
+  int entry,
+  double& tExit)
+{
+#if defined(__SSE2__)
+  return ExitFaceRegs(pl, RayRegs(o, d), entry, tExit);
 #else
   double den[4], num[4];
   for (int f = 0; f < 4; ++f)
@@ -128,7 +156,7 @@ inline int ExitFace(const double* pl,
 /// Largest signed distance of @a p outside the face planes of @a cell, and that face.
 inline double Outside(const Impl& m, std::int32_t cell, const double p[3], int& worst)
 {
-  const double* pl = m.Planes.data() + 16 * static_cast<std::size_t>(cell);
+  const double* pl = m.PlanesOf(cell);
   double dmax = -std::numeric_limits<double>::infinity();
   worst = 0;
   for (int f = 0; f < 4; ++f)
@@ -158,7 +186,7 @@ inline std::int32_t LeaveDegenerate(const Impl& m, const double p[3], std::int32
     const std::int32_t c = visit[head++];
     for (int f = 0; f < 4; ++f)
     {
-      const std::int32_t nb = m.Neighbors[4 * static_cast<std::size_t>(c) + f];
+      const std::int32_t nb = m.NeighborOf(c, f);
       if (nb < 0)
       {
         continue;
@@ -210,7 +238,7 @@ inline int GreedyLocate(const Impl& m, const double p[3], double tol, std::int32
     {
       return 1;
     }
-    const std::int32_t nb = m.Neighbors[4 * static_cast<std::size_t>(cell) + worst];
+    const std::int32_t nb = m.NeighborOf(cell, worst);
     if (nb < 0)
     {
       return 0;
@@ -238,7 +266,7 @@ bool LocateBackward(const Impl& m,
   for (std::int64_t s = 0; s < maxSteps; ++s)
   {
     double tx;
-    const int f = ExitFace(m.Planes.data() + 16 * cell, o, nd, entry, tx);
+    const int f = ExitFace(m.PlanesOf(cell), o, nd, entry, tx);
     if (f < 0)
     {
       return false;
@@ -247,7 +275,7 @@ bool LocateBackward(const Impl& m,
     {
       return true;
     }
-    const std::int32_t nb = m.Neighbors[4 * cell + f];
+    const std::int32_t nb = m.NeighborOf(cell, f);
     if (nb < 0)
     {
       return false;
@@ -276,7 +304,7 @@ inline void GradientAt(const Impl& m,
   }
   else
   {
-    const double* c = m.Coeffs.data() + 4 * static_cast<std::size_t>(cell);
+    const double* c = m.Cells[cell].Coeff;
     g[0] = c[1];
     g[1] = c[2];
     g[2] = c[3];
@@ -312,7 +340,6 @@ struct TrapezoidPolicy : PolicyBase
   RayAccum Acc;
   double LastS = std::numeric_limits<double>::quiet_NaN();
   double LastTau = 0.0, LastC[3] = { 0.0, 0.0, 0.0 };
-  int LastK = 0;
 
   void Reset()
   {
@@ -323,33 +350,25 @@ struct TrapezoidPolicy : PolicyBase
   bool Segment(std::int32_t cell, double t0, double t1, double s0, double s1)
   {
     const PreparedTF& tf = *this->TF;
-    double a, c0[3], c1[3], tau0, tau1;
-    // The exit value of one cell is the entry value of the next: reuse its transfer function.
-    const bool known = s0 == this->LastS;
-    const int k0 = known ? this->LastK : tf.LocateFrom(this->LastK, s0);
-    const int k1 = tf.LocateFrom(k0, s1);
-    this->LastK = k1;
-    if (tf.Iv[k0].Transparent && tf.Iv[k1].Transparent)
-    {
-      // Empty space: both face opacities are zero, so is the trapezoid.
-      this->LastS = std::numeric_limits<double>::quiet_NaN();
-      return false;
-    }
-    if (known)
+    double c0[3], c1[3], tau0, tau1;
+    // The exit value of one cell is the entry value of the next: reuse its table lookup.
+    if (s0 == this->LastS)
     {
       tau0 = this->LastTau;
-      std::copy(this->LastC, this->LastC + 3, c0);
+      c0[0] = this->LastC[0];
+      c0[1] = this->LastC[1];
+      c0[2] = this->LastC[2];
     }
     else
     {
-      tf.Eval(k0, s0, a, c0);
-      tau0 = tf.Tau(a);
+      tf.LookUp<false>(s0, tau0, c0);
     }
-    tf.Eval(k1, s1, a, c1);
-    tau1 = tf.Tau(a);
+    tf.LookUp<false>(s1, tau1, c1);
     this->LastS = s1;
     this->LastTau = tau1;
-    std::copy(c1, c1 + 3, this->LastC);
+    this->LastC[0] = c1[0];
+    this->LastC[1] = c1[1];
+    this->LastC[2] = c1[2];
     const double T = (t1 - t0) * 0.5 * (tau0 + tau1);
     if (!(T > 0.0))
     {
@@ -380,11 +399,15 @@ struct StiffPolicy : PolicyBase
   double LastS = 0.0, LastTau = 0.0;
   int SegK1 = -1;
   double SegS1 = std::numeric_limits<double>::quiet_NaN();
+  // Table values at the last exit of the fast path.
+  double FastS = std::numeric_limits<double>::quiet_NaN();
+  double FastTau = 0.0, FastC[3] = { 0.0, 0.0, 0.0 };
 
   void Reset()
   {
     this->Acc = RayAccum();
     this->FirstHit = std::numeric_limits<double>::infinity();
+    this->FastS = std::numeric_limits<double>::quiet_NaN();
     this->LastK = -1;
     this->SegK1 = -1;
     this->SegS1 = std::numeric_limits<double>::quiet_NaN();
@@ -425,7 +448,7 @@ struct StiffPolicy : PolicyBase
       std::fabs(cb[0] - ca[0]), std::max(std::fabs(cb[1] - ca[1]), std::fabs(cb[2] - ca[2])));
     if (!Shaded && T <= SubPieceDepth)
     {
-      const double e = fastmath::Exp(-T);
+      const double e = T <= FastEmissionDepth ? fastmath::ExpNegSmall(T) : fastmath::Exp(-T);
       EmitLinear(this->Acc, T, e, this->TF->EmissionE(aa, ab, ta, tb, tm, len, dc, e), ca, cb);
       return this->Acc.Transmittance <= this->StopTransmittance;
     }
@@ -485,7 +508,59 @@ struct StiffPolicy : PolicyBase
     if (k0 == k1)
     {
       // No node crossed: one piece, nothing at all in a fully transparent interval.
-      return !tf.Iv[k0].Transparent && this->Piece(k0, s0, s1, cell, t0, len);
+      if (tf.Iv[k0].Transparent)
+      {
+        return false;
+      }
+      if (!Shaded)
+      {
+        // Shallow, nearly homogeneous piece (the common case): face values from the table,
+        // the mean extinction to second order and the emission from the moment series, one
+        // exponential in all. Anything else takes the exact route below.
+        double ta, tb, ca[3], cb[3];
+        if (s0 == this->FastS)
+        {
+          ta = this->FastTau;
+          ca[0] = this->FastC[0];
+          ca[1] = this->FastC[1];
+          ca[2] = this->FastC[2];
+        }
+        else
+        {
+          tf.LookUp(s0, ta, ca);
+        }
+        tf.LookUp(s1, tb, cb);
+        this->FastS = s1;
+        this->FastTau = tb;
+        this->FastC[0] = cb[0];
+        this->FastC[1] = cb[1];
+        this->FastC[2] = cb[2];
+        const double dt = tb - ta;
+        // Exponential convention: -ln(1 - alpha) is convex in alpha, its mean over a linear
+        // alpha is the trapezoid value minus (dt u)^2 / 12 / u + O(dt^4) (u = unit distance).
+        const double du = dt * tf.UnitDistance;
+        if (std::fabs(du) <= FastPieceDTau)
+        {
+          const double tm = tf.Exponential
+            ? std::max(0.0, 0.5 * (ta + tb) - du * du * (1.0 / 12.0) * tf.InvUnit)
+            : 0.5 * (ta + tb);
+          const double T = len * tm;
+          if (T <= FastEmissionDepth)
+          {
+            if (!(T > 0.0))
+            {
+              return false;
+            }
+            this->FirstHit = std::min(this->FirstHit, t0);
+            const double e = fastmath::ExpNegSmall(T);
+            const double E = ConstantE(T, e) + len * dt * (1.0 / 12.0) -
+              len * len * (ta * dt * (1.0 / 24.0) + dt * dt * (1.0 / 60.0));
+            EmitLinear(this->Acc, T, e, E, ca, cb);
+            return this->Acc.Transmittance <= this->StopTransmittance;
+          }
+        }
+      }
+      return this->Piece(k0, s0, s1, cell, t0, len);
     }
     // The scalar is linear along the segment: split where it crosses transfer-function nodes.
     const int dir = k1 > k0 ? 1 : -1;
@@ -694,14 +769,29 @@ WalkEnd Walk(const Impl& m,
   const RayFrame& ray,
   std::int32_t cell,
   int entry,
-  double& t,
+  double& tRef,
   double tEnd,
-  Policy& pol,
+  Policy& polRef,
   RayCounters& rc,
-  std::int64_t& cellSteps)
+  std::int64_t& cellStepsRef)
 {
-  const double* o = ray.O;
-  const double* d = ray.D;
+  // A local copy of the policy lets the compiler keep its running state in registers.
+  Policy pol = polRef;
+  // Everything the loop touches is a local: the ray in registers, the arrays as restrict
+  // pointers, the counters written back on exit, so that the policy's stores cannot force
+  // reloads.
+  const double o[3] = { ray.O[0], ray.O[1], ray.O[2] };
+  const double d[3] = { ray.D[0], ray.D[1], ray.D[2] };
+#if defined(__SSE2__)
+  const RayRegs regs(o, d);
+#endif
+  const Impl::TetRecord* __restrict cells = m.Cells.data();
+  const std::uint8_t* __restrict flags = m.Flags.data();
+  const std::int64_t maxSteps = ray.MaxSteps;
+  std::int64_t steps = rc.Steps;
+  std::int64_t cellSteps = cellStepsRef;
+  double t = tRef;
+  WalkEnd result;
   int zeroSteps = 0;
   // The linear interpolants of face neighbours agree on the shared face, so the exit value of
   // one cell is used as the entry value of the next: no rounding jump between cells.
@@ -709,14 +799,19 @@ WalkEnd Walk(const Impl& m,
   double sPrev = 0.0;
   for (;;)
   {
-    if (++rc.Steps > ray.MaxSteps)
+    if (++steps > maxSteps)
     {
-      return WalkEnd::StepLimit;
+      result = WalkEnd::StepLimit;
+      break;
     }
     double tx;
-    const bool flat = (m.Flags[cell] & TetDegenerate) != 0;
-    const int f =
-      flat ? -1 : ExitFace(m.Planes.data() + 16 * static_cast<std::size_t>(cell), o, d, entry, tx);
+    const std::uint8_t fl = flags[cell];
+    const bool flat = (fl & TetDegenerate) != 0;
+#if defined(__SSE2__)
+    const int f = flat ? -1 : ExitFaceRegs(cells[cell].Plane, regs, entry, tx);
+#else
+    const int f = flat ? -1 : ExitFace(cells[cell].Plane, o, d, entry, tx);
+#endif
     if (f < 0 || zeroSteps > MaxZeroSteps)
     {
       // A flat cell (its planes carry no orientation), no face to leave through, or no
@@ -726,7 +821,8 @@ WalkEnd Walk(const Impl& m,
       t += ray.Nudge;
       if (t >= tEnd)
       {
-        return WalkEnd::Done;
+        result = WalkEnd::Done;
+        break;
       }
       const double p[3] = { o[0] + t * d[0], o[1] + t * d[1], o[2] + t * d[2] };
       havePrev = false;
@@ -736,7 +832,8 @@ WalkEnd Walk(const Impl& m,
         zeroSteps = 0;
         continue;
       }
-      return WalkEnd::Relocate;
+      result = WalkEnd::Relocate;
+      break;
     }
     tx = tx < t ? t : tx;
     const bool last = tx >= tEnd;
@@ -744,26 +841,28 @@ WalkEnd Walk(const Impl& m,
     if (tx > t)
     {
       zeroSteps = 0;
-      if (m.Flags[cell] & TetNoData)
+      if (fl & TetNoData)
       {
         havePrev = false;
       }
       else
       {
-        const double* c = m.Coeffs.data() + 4 * static_cast<std::size_t>(cell);
-        const double* r = m.Range.data() + 2 * static_cast<std::size_t>(cell);
+        const double* c = cells[cell].Coeff;
+        const double* r = cells[cell].Range;
+        const double lo = r[0], hi = r[1];
         // Eq. 1 along the ray: f(o + t d) = (a + g.o) + t (g.d).
         const double A = c[0] + c[1] * o[0] + c[2] * o[1] + c[3] * o[2];
         const double B = c[1] * d[0] + c[2] * d[1] + c[3] * d[2];
-        const double s0 = havePrev ? sPrev : std::min(r[1], std::max(r[0], A + t * B));
-        const double s1 = std::min(r[1], std::max(r[0], A + tx * B));
+        const double s0 = havePrev ? sPrev : std::min(hi, std::max(lo, A + t * B));
+        const double s1 = std::min(hi, std::max(lo, A + tx * B));
         sPrev = s1;
         havePrev = true;
         ++cellSteps;
         if (pol.Segment(cell, t, tx, s0, s1))
         {
           t = tx;
-          return WalkEnd::Stopped;
+          result = WalkEnd::Stopped;
+          break;
         }
       }
     }
@@ -774,16 +873,23 @@ WalkEnd Walk(const Impl& m,
     t = tx;
     if (last)
     {
-      return WalkEnd::Done;
+      result = WalkEnd::Done;
+      break;
     }
-    const std::int32_t nb = m.Neighbors[4 * static_cast<std::size_t>(cell) + f];
+    const std::int32_t nb = cells[cell].Neighbor[f];
     if (nb < 0)
     {
-      return WalkEnd::Exited;
+      result = WalkEnd::Exited;
+      break;
     }
     cell = nb >> 2;
     entry = nb & 3;
   }
+  polRef = pol;
+  rc.Steps = steps;
+  cellStepsRef = cellSteps;
+  tRef = t;
+  return result;
 }
 
 /// One ray from t = 0 to @a tEnd: entries through the boundary (section 5), the walk (2.3),
@@ -854,20 +960,20 @@ void TraceRay(const Impl& m,
       boxFast = false;
       const double lo = boxIn - ray.BoxTol, hi = std::min(tEnd, boxIn + ray.BoxTol);
       if (entryHint >= 0 &&
-        m.Boundary.Hit(br, entryHint, lo, hi, false, m.Planes.data(), tHit, entering))
+        m.Boundary.Hit(br, entryHint, lo, hi, false, m.Cells.front().Plane, tHit, entering))
       {
         bf = entryHint;
       }
       else
       {
-        bf = m.Boundary.Next(br, lo, hi, excluded, 0, false, m.Planes.data(), tHit, entering);
+        bf = m.Boundary.Next(br, lo, hi, excluded, 0, false, m.Cells.front().Plane, tHit, entering);
         entryHint = bf >= 0 ? bf : entryHint;
       }
     }
     if (bf < 0)
     {
       bf = m.Boundary.Next(
-        br, t - ray.Tol, tEnd, excluded, nExcluded, inside, m.Planes.data(), tHit, entering);
+        br, t - ray.Tol, tEnd, excluded, nExcluded, inside, m.Cells.front().Plane, tHit, entering);
     }
     if (bf < 0)
     {

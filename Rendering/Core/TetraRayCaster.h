@@ -139,8 +139,9 @@ struct RenderStats
 };
 
 /**
- * Everything a ray needs, precomputed once per mesh (structure of arrays): interpolation
- * coefficients, face planes, the neighbour across each face, boundary faces for entry, and,
+ * Everything a ray needs, precomputed once per mesh (one compact record per tetrahedron):
+ * interpolation coefficients, face planes, the neighbour across each face, boundary faces for
+ * entry, and,
  * only when asked for, the gradient interpolants used for shading.
  */
 class PreparedMesh

@@ -171,7 +171,7 @@ def time_window(mapper, prop, camera, size, repeats, background=(0.0, 0.0, 0.0))
     The window is opened (OpenGL context) before the volume is added, so the first volume render
     holds only the mapper's own setup (Bunyk/PT: mesh preprocessing; fixed point: tables). Returns
     (rgb, render seconds = fastest of the renders after the first, first-render seconds)."""
-    from vtkmodules.vtkRenderingCore import vtkCamera, vtkRenderer, vtkRenderWindow
+    from vtkmodules.vtkRenderingCore import vtkCamera, vtkRenderer
     from vtkmodules.vtkRenderingCore import vtkWindowToImageFilter
     import vtkmodules.vtkRenderingOpenGL2  # noqa: F401  (factory overrides)
     import vtkmodules.vtkRenderingVolumeOpenGL2  # noqa: F401
@@ -180,15 +180,14 @@ def time_window(mapper, prop, camera, size, repeats, background=(0.0, 0.0, 0.0))
 
     ren = vtkRenderer()
     ren.SetBackground(*background)
-    win = vtkRenderWindow()
-    win.SetOffScreenRendering(1)
-    win.SetSize(int(size[0]), int(size[1]))
+    win = scene._shared_window(size)  # one window per process (see scene._shared_window)
     win.AddRenderer(ren)
     cam = vtkCamera()
     cam.DeepCopy(camera)
     ren.SetActiveCamera(cam)
     win.Render()
-    ren.AddVolume(scene.make_volume(mapper, prop))
+    volume = scene.make_volume(mapper, prop)
+    ren.AddVolume(volume)
     t0 = time.perf_counter()
     win.Render()
     first = time.perf_counter() - t0
@@ -202,7 +201,9 @@ def time_window(mapper, prop, camera, size, repeats, background=(0.0, 0.0, 0.0))
     grab.ReadFrontBufferOff()
     grab.Update()
     rgb = scene.image_to_numpy(grab.GetOutput())[..., :3] / 255.0
-    win.Finalize()
+    ren.RemoveVolume(volume)
+    mapper.ReleaseGraphicsResources(win)
+    win.RemoveRenderer(ren)
     return rgb, min(times), first
 
 

@@ -156,25 +156,45 @@ def render_tetracast(mapper, prop, camera, size, background=BACKGROUND):
     return rgba_to_rgb(image_to_numpy(out), background), mapper.GetTimeToDraw()
 
 
+# One offscreen window per process, reused by render_window(): creating and destroying many
+# GLX windows in one process under Xvfb occasionally loses the X connection (seen here about
+# once in 60-window runs: "bad X server connection"), which aborts the process.
+_WINDOW = None
+
+
+def _shared_window(size):
+    global _WINDOW
+    from vtkmodules.vtkRenderingCore import vtkRenderWindow
+
+    if _WINDOW is None:
+        _WINDOW = vtkRenderWindow()
+        _WINDOW.SetOffScreenRendering(1)
+    renderers = _WINDOW.GetRenderers()
+    for ren in [renderers.GetItemAsObject(i) for i in range(renderers.GetNumberOfItems())]:
+        _WINDOW.RemoveRenderer(ren)
+    _WINDOW.SetSize(int(size[0]), int(size[1]))
+    return _WINDOW
+
+
 def render_window(mapper, prop, camera, size, background=BACKGROUND, repeats=1):
     """Render in a real (offscreen) vtkRenderWindow with any volume mapper -> (rgb, seconds).
 
     The time is that of the last of @a repeats renders, so the first render's setup (mesh
-    preprocessing, texture upload) can be excluded with repeats=2.
+    preprocessing, texture upload) can be excluded with repeats=2. The window is shared by all
+    calls in a process (see _shared_window).
     """
     import time
 
-    from vtkmodules.vtkRenderingCore import vtkRenderer, vtkRenderWindow, vtkWindowToImageFilter
+    from vtkmodules.vtkRenderingCore import vtkRenderer, vtkWindowToImageFilter
     import vtkmodules.vtkRenderingOpenGL2  # noqa: F401  (factory overrides)
     import vtkmodules.vtkRenderingVolumeOpenGL2  # noqa: F401
 
     ren = vtkRenderer()
     ren.SetBackground(*background)
-    win = vtkRenderWindow()
-    win.SetOffScreenRendering(1)
-    win.SetSize(int(size[0]), int(size[1]))
+    win = _shared_window(size)
     win.AddRenderer(ren)
-    ren.AddVolume(make_volume(mapper, prop))
+    volume = make_volume(mapper, prop)
+    ren.AddVolume(volume)
     cam = vtkCamera()
     cam.DeepCopy(camera)
     ren.SetActiveCamera(cam)
@@ -188,5 +208,7 @@ def render_window(mapper, prop, camera, size, background=BACKGROUND, repeats=1):
     grab.ReadFrontBufferOff()
     grab.Update()
     rgb = image_to_numpy(grab.GetOutput())[..., :3] / 255.0
-    win.Finalize()
+    ren.RemoveVolume(volume)
+    mapper.ReleaseGraphicsResources(win)
+    win.RemoveRenderer(ren)
     return rgb, seconds
