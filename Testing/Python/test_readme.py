@@ -33,3 +33,19 @@ def test_readme_python_examples_run(tmp_path, monkeypatch):
     for block in python_blocks()[1:]:
         exec(compile(block, README, "exec"), namespace)
     assert namespace["mapper"].GetNumberOfLostRays() == 0
+
+
+def test_readme_cpp_example_is_the_tested_one():
+    """The README's C++ block is, line for line (comments aside), the example that
+    Testing/Cxx/TestTetraCastPipeline.cxx builds and runs as cxx.TestTetraCastPipeline."""
+    with open(README) as f:
+        block = re.findall(r"```cpp\n(.*?)```", f.read(), re.S)[0]
+    test = os.path.join(os.environ.get("TETRACAST_SOURCE_DIR", ""), "Testing", "Cxx",
+                        "TestTetraCastPipeline.cxx")
+    with open(test) as f:
+        tested = {line.split("//")[0].strip() for line in f}
+    lines = [line.split("//")[0].strip() for line in block.splitlines()]
+    lines = [line for line in lines if line]
+    assert len(lines) >= 6
+    missing = [line for line in lines if line not in tested]
+    assert not missing, missing
