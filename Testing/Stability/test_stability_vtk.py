@@ -13,17 +13,7 @@ import tetracast
 from tetracast import scene, testing
 
 
-def image_from(values, spacing=(1.0, 1.0, 1.0), origin=(0.0, 0.0, 0.0), name="f"):
-    """vtkImageData from a numpy array indexed [z, y, x] (dtype kept)."""
-    nz, ny, nx = values.shape
-    img = vtkImageData()
-    img.SetDimensions(nx, ny, nz)
-    img.SetSpacing(*spacing)
-    img.SetOrigin(*origin)
-    arr = numpy_support.numpy_to_vtk(np.ascontiguousarray(values).ravel(), deep=1)
-    arr.SetName(name)
-    img.GetPointData().SetScalars(arr)
-    return img
+image_from = testing.image_from_array
 
 
 def smooth_values(n=(17, 15, 13)):

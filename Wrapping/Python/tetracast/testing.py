@@ -12,7 +12,8 @@ as ``<name>.actual.png`` / ``<name>.diff.png``. With ``TETRACAST_UPDATE_BASELINE
 or different baseline is (re)written instead, for review and commit.
 
 Also: ``ErrorObserver`` (collects VTK error/warning messages of an object), mesh checks
-(``mesh_faces``, ``tet_volumes``) and small synthetic meshes (``kuhn_grid``).
+(``mesh_faces``, ``tet_volumes``), small synthetic meshes (``kuhn_grid``) and images
+(``image_from_array``).
 """
 
 import os
@@ -109,6 +110,21 @@ def mesh_faces(tets):
                             tets[:, [0, 1, 2]]])
     faces.sort(axis=1)
     return np.unique(faces, axis=0, return_counts=True)
+
+
+def image_from_array(values, spacing=(1.0, 1.0, 1.0), origin=(0.0, 0.0, 0.0), name="f"):
+    """vtkImageData from a numpy array indexed [z, y, x] (x fastest, dtype kept)."""
+    from vtkmodules.vtkCommonDataModel import vtkImageData
+
+    nz, ny, nx = values.shape
+    img = vtkImageData()
+    img.SetDimensions(nx, ny, nz)
+    img.SetSpacing(*spacing)
+    img.SetOrigin(*origin)
+    arr = numpy_support.numpy_to_vtk(np.ascontiguousarray(values).ravel(), deep=1)
+    arr.SetName(name)
+    img.GetPointData().SetScalars(arr)
+    return img
 
 
 def make_grid(points, tets, scalars=None, name="scalars"):
