@@ -947,8 +947,15 @@ void TraceRay(const Impl& m,
     boxIn = t0;
     boxFast = t0 > ray.Tol;
   }
-  while (t < tEnd && rc.Entries < MaxEntries && queries++ < 2 * MaxEntries)
+  while (t < tEnd)
   {
+    if (rc.Entries >= MaxEntries || queries++ >= 2 * MaxEntries)
+    {
+      // The per-ray bounds on mesh entries and boundary queries cut the ray short: count it
+      // like the per-walk step bound, never return a silently truncated ray.
+      rc.StepLimit = true;
+      break;
+    }
     double tHit;
     bool entering = false;
     std::int32_t bf = -1;

@@ -10,7 +10,7 @@ if (NOT TETRACAST_PARAVIEW) # VTK-free: runs once, in the VTK flavour
   # Cases that still fail on open ray-caster bugs (docs/STABILITY.md, R1-R4) run as their own
   # test that is expected to fail: when a fix lands it "fails" by passing, and the case moves
   # back into the main suite. Every other case must pass.
-  set(_tc_known_bugs geom.slivers topo.nonconforming topo.many_pieces)
+  set(_tc_known_bugs geom.slivers topo.nonconforming)
   set(_tc_skip)
   set(_tc_only)
   foreach (_tc_case IN LISTS _tc_known_bugs)

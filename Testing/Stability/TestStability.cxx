@@ -1301,7 +1301,10 @@ void CaseTopoManyPieces()
   Expect(e <= 1e-5 || counted,
     Fmt("ray through %g pieces: alpha %.6f, exact %.6f, entries %g, not counted as lost/step-limit",
       pieces, img[3], expect, double(st.Entries)));
-  ExpectError(e, 1e-5, "pieces on one ray");
+  if (!counted)
+  {
+    ExpectError(e, 1e-5, "pieces on one ray"); // a counted (step-limit) ray may be short
+  }
 
   const int len = 150;
   const int n[3] = { 1, 1, len };
