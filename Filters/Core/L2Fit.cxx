@@ -333,7 +333,26 @@ FitStats SolveL2(const LeafMesh& mesh,
     }
   }
 
-  // CSR pattern: row v holds v and every vertex sharing a cell with it, sorted.
+  // CSR pattern: row v holds v and every vertex sharing a cell with it, sorted (an unused
+  // vertex gets an identity row). Two passes over the same rows: count, then fill.
+  auto rowVertices = [&](std::int64_t v, std::vector<std::int32_t>& buf)
+  {
+    buf.clear();
+    for (std::int64_t q = vtStart[v]; q < vtStart[v + 1]; ++q)
+    {
+      const std::int64_t t = vtList[q] / 4;
+      for (int i = 0; i < 4; ++i)
+      {
+        buf.push_back(mesh.Tets[4 * t + i]);
+      }
+    }
+    if (buf.empty())
+    {
+      buf.push_back(static_cast<std::int32_t>(v));
+    }
+    std::sort(buf.begin(), buf.end());
+    buf.erase(std::unique(buf.begin(), buf.end()), buf.end());
+  };
   std::vector<std::int64_t> rowStart(nv + 1, 0);
   std::vector<std::int32_t> rowLen(nv, 0);
   RunFor(pf,
@@ -344,22 +363,13 @@ FitStats SolveL2(const LeafMesh& mesh,
       std::vector<std::int32_t> buf;
       for (std::int64_t v = b; v < e; ++v)
       {
-        buf.clear();
-        for (std::int64_t q = vtStart[v]; q < vtStart[v + 1]; ++q)
-        {
-          const std::int64_t t = vtList[q] / 4;
-          for (int i = 0; i < 4; ++i)
-          {
-            buf.push_back(mesh.Tets[4 * t + i]);
-          }
-        }
-        std::sort(buf.begin(), buf.end());
-        rowLen[v] = static_cast<std::int32_t>(std::unique(buf.begin(), buf.end()) - buf.begin());
+        rowVertices(v, buf);
+        rowLen[v] = static_cast<std::int32_t>(buf.size());
       }
     });
   for (std::int64_t v = 0; v < nv; ++v)
   {
-    rowStart[v + 1] = rowStart[v] + std::max<std::int32_t>(1, rowLen[v]);
+    rowStart[v + 1] = rowStart[v] + rowLen[v];
   }
   const std::int64_t nnz = rowStart[nv];
   std::vector<std::int32_t> col(nnz);
@@ -374,21 +384,7 @@ FitStats SolveL2(const LeafMesh& mesh,
       std::vector<std::int32_t> buf;
       for (std::int64_t v = b; v < e; ++v)
       {
-        buf.clear();
-        for (std::int64_t q = vtStart[v]; q < vtStart[v + 1]; ++q)
-        {
-          const std::int64_t t = vtList[q] / 4;
-          for (int i = 0; i < 4; ++i)
-          {
-            buf.push_back(mesh.Tets[4 * t + i]);
-          }
-        }
-        if (buf.empty())
-        {
-          buf.push_back(static_cast<std::int32_t>(v)); // unused vertex: identity row
-        }
-        std::sort(buf.begin(), buf.end());
-        buf.erase(std::unique(buf.begin(), buf.end()), buf.end());
+        rowVertices(v, buf);
         std::copy(buf.begin(), buf.end(), col.begin() + rowStart[v]);
         double* rv = &val[rowStart[v]];
         const std::int32_t* rc = &col[rowStart[v]];

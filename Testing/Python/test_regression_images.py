@@ -50,7 +50,7 @@ def test_reduced_ct_head_composite(head_reduced):
     prop = scene.make_property(img.GetScalarRange(), "ct", bounds=grid.GetBounds())
     mapper = tetracast.vtkTetraRayCastMapper()
     mapper.SetInputData(grid)
-    cam = scene.make_camera(grid.GetBounds(), azimuth=-90, elevation=10, view_up=(0, 0, -1))
+    cam = scene.make_camera(grid.GetBounds(), **scene.VIEWS["headsq"])
     rgb, _ = scene.render_window(mapper, prop, cam, (300, 300))
     assert mapper.GetNumberOfLostRays() == 0
     testing.assert_image_matches(rgb, baseline("headsq_reduced_composite"), TOLERANCE)
@@ -62,7 +62,7 @@ def test_reduced_ct_head_maximum_intensity(head_reduced):
     mapper = tetracast.vtkTetraRayCastMapper()
     mapper.SetInputData(grid)
     mapper.SetBlendModeToMaximumIntensity()
-    cam = scene.make_camera(grid.GetBounds(), azimuth=-90, elevation=10, view_up=(0, 0, -1))
+    cam = scene.make_camera(grid.GetBounds(), **scene.VIEWS["headsq"])
     rgb, _ = scene.render_window(mapper, prop, cam, (300, 300))
     testing.assert_image_matches(rgb, baseline("headsq_reduced_mip"), TOLERANCE)
 
@@ -72,7 +72,7 @@ def test_window_and_offscreen_paths_draw_the_same_image(head_reduced):
     prop = scene.make_property(img.GetScalarRange(), "ct", bounds=grid.GetBounds())
     mapper = tetracast.vtkTetraRayCastMapper()
     mapper.SetInputData(grid)
-    cam = scene.make_camera(grid.GetBounds(), azimuth=-90, elevation=10, view_up=(0, 0, -1))
+    cam = scene.make_camera(grid.GetBounds(), **scene.VIEWS["headsq"])
     window, _ = scene.render_window(mapper, prop, cam, (200, 160))
     offscreen, _ = scene.render_tetracast(mapper, prop, cam, (200, 160))
     import numpy as np
@@ -86,7 +86,7 @@ def test_image_sample_distance_casts_fewer_rays_and_fills_the_window(head_reduce
 
     img, grid = head_reduced
     prop = scene.make_property(img.GetScalarRange(), "ct", bounds=grid.GetBounds())
-    cam = scene.make_camera(grid.GetBounds(), azimuth=-90, elevation=10, view_up=(0, 0, -1))
+    cam = scene.make_camera(grid.GetBounds(), **scene.VIEWS["headsq"])
     full = tetracast.vtkTetraRayCastMapper()
     full.SetInputData(grid)
     fine, _ = scene.render_window(full, prop, cam, (200, 200))

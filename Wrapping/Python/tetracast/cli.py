@@ -143,10 +143,6 @@ def _make_mapper(grid, args):
     return mapper
 
 
-# Cameras that show a data set the way its users know it (headsq: face to the front).
-_VIEWS = {"headsq": {"azimuth": -90.0, "elevation": 10.0, "view_up": (0.0, 0.0, -1.0)}}
-
-
 def _render(grid, args, preset, scalar_range=None, view=None):
     from . import scene
 
@@ -159,7 +155,7 @@ def _render(grid, args, preset, scalar_range=None, view=None):
         for k, v in enumerate(values):
             prop.GetIsoSurfaceValues().SetValue(k, v)
     mapper = _make_mapper(grid, args)
-    v = dict(_VIEWS.get(view, {}))
+    v = dict(scene.VIEWS.get(view, {}))
     if args.azimuth is not None:
         v["azimuth"] = args.azimuth
     if args.elevation is not None:

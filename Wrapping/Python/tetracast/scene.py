@@ -19,6 +19,9 @@ from vtkmodules.vtkRenderingCore import (
 
 BACKGROUND = (0.0, 0.0, 0.0)
 
+# Cameras (make_camera keywords) that show a bundled data set the way its users know it.
+VIEWS = {"headsq": {"azimuth": -90.0, "elevation": 10.0, "view_up": (0.0, 0.0, -1.0)}}
+
 
 def make_property(scalar_range, preset="ramp", unit_distance=None, bounds=None, shade=False):
     """A vtkVolumeProperty for a data range.
