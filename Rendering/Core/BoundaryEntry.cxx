@@ -211,6 +211,32 @@ bool BoundaryBVH::Hit(const BoundaryRay& ray,
   {
     return false;
   }
+  // The edge test and the plane parameter must describe the same point. For a ray that lies
+  // (within rounding) in the triangle's plane, the projected triangle is a sliver whose edge
+  // signs are rounding noise and t = num / den is arbitrary: the "hit" can be anywhere along
+  // the line (found by the stability suite: a tetrahedron soup seen along the Kuhn diagonal
+  // entered cells 1.5 cell sizes early). So the point at t must also lie in the triangle by a
+  // test in the triangle's own plane (edge normals n x e), which does not depend on the ray
+  // direction and holds for the faces of flat cells as well.
+  const double p[3] = { ray.O[0] + t * ray.D[0], ray.O[1] + t * ray.D[1], ray.O[2] + t * ray.D[2] };
+  const double n[3] = { pl[f], pl[4 + f], pl[8 + f] };
+  for (int v = 0; v < 3; ++v)
+  {
+    const double* a = tri.P + 3 * v;
+    const double* b = tri.P + 3 * ((v + 1) % 3);
+    const double* c = tri.P + 3 * ((v + 2) % 3);
+    const double e[3] = { b[0] - a[0], b[1] - a[1], b[2] - a[2] };
+    const double mx = n[1] * e[2] - n[2] * e[1];
+    const double my = n[2] * e[0] - n[0] * e[2];
+    const double mz = n[0] * e[1] - n[1] * e[0];
+    const double side = mx * (c[0] - a[0]) + my * (c[1] - a[1]) + mz * (c[2] - a[2]);
+    const double at = mx * (p[0] - a[0]) + my * (p[1] - a[1]) + mz * (p[2] - a[2]);
+    const double len = std::sqrt(mx * mx + my * my + mz * mz);
+    if ((side >= 0.0 ? at : -at) < -this->Pad * len)
+    {
+      return false;
+    }
+  }
   entering = den < 0.0;
   return true;
 }

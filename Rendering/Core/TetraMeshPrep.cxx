@@ -381,6 +381,12 @@ bool PreparedMesh::Build(const TetMeshInput& mesh,
     pl[4 + f] = s * n[1];
     pl[8 + f] = s * n[2];
     pl[12 + f] = s * w;
+    // A flat cell's opposite vertex lies in the face plane up to rounding: it has no side,
+    // and must not make a shared face look like two cells on the same side.
+    if (m.Flags[t] & TetDegenerate)
+    {
+      return 0;
+    }
     return side > 0.0 ? -1 : (side < 0.0 ? 1 : 0);
   };
   auto addBoundary = [&](const FaceRecord& r)
@@ -462,6 +468,65 @@ bool PreparedMesh::Build(const TetMeshInput& mesh,
     i = j;
   }
   std::vector<FaceRecord>().swap(faces);
+  // A boundary face owned by a flat cell got an arbitrary orientation (its opposite vertex lies
+  // in its plane), so entry would mistake it for an exit half of the time. Its outside is the
+  // side away from the regular cells next to the flat cells: orient it by the regular vertex
+  // farthest from its plane (bounded search through the connected flat cells).
+  if (m.NumberOfDegenerate > 0)
+  {
+    for (const BoundaryTriangle& tri : boundary)
+    {
+      const std::int32_t owner = tri.Owner >> 2;
+      const int f = tri.Owner & 3;
+      if (!(m.Flags[owner] & TetDegenerate))
+      {
+        continue;
+      }
+      double* pl = planes.data() + 16 * owner;
+      constexpr int MaxVisit = 64;
+      std::int32_t visit[MaxVisit];
+      int nv = 0, head = 0;
+      visit[nv++] = owner;
+      double farSide = 0.0;
+      while (head < nv)
+      {
+        const std::int32_t c = visit[head++];
+        for (int g = 0; g < 4; ++g)
+        {
+          const std::int32_t nb = neighbors[4 * c + g];
+          if (nb < 0)
+          {
+            continue;
+          }
+          const std::int32_t n = nb >> 2;
+          if (m.Flags[n] & TetDegenerate)
+          {
+            if (nv < MaxVisit && std::find(visit, visit + nv, n) == visit + nv)
+            {
+              visit[nv++] = n;
+            }
+            continue;
+          }
+          for (int v = 0; v < 4; ++v)
+          {
+            const double* p = lp.data() + 3 * mesh.Tets[4 * n + v];
+            const double side = pl[f] * p[0] + pl[4 + f] * p[1] + pl[8 + f] * p[2] - pl[12 + f];
+            if (std::fabs(side) > std::fabs(farSide))
+            {
+              farSide = side;
+            }
+          }
+        }
+      }
+      if (farSide > 0.0)
+      {
+        for (int c = 0; c < 4; ++c)
+        {
+          pl[4 * c + f] = -pl[4 * c + f];
+        }
+      }
+    }
+  }
   // Box domain test: each boundary triangle has all three vertices on one bounding-box plane.
   m.BoxDomain = !boundary.empty();
   const double boxTol = 1e-12 * m.Diagonal;

@@ -39,6 +39,10 @@ constexpr int ReferenceStepsPerUnit = 16;
 constexpr int ReferenceMinSteps = 16;
 constexpr int ReferenceMaxSteps = 1 << 14;
 constexpr double NegligibleTransmittance = 1e-12;
+/// |n.d| of an exit face below which its crossing parameter is checked against the next cell
+/// (Walk): the parameter's rounding error is about 1e-16 / |n.d| of the ray's scale, and the
+/// walk's tolerances are 1e-10 of it.
+constexpr double IllConditioned = 1e-6;
 
 using Impl = PreparedMesh::Impl;
 
@@ -71,7 +75,8 @@ struct RayRegs
 TETRACAST_INLINE int ExitFaceRegs(const double* __restrict pl,
   const RayRegs& r,
   int entry,
-  double& tExit)
+  double& tExit,
+  int& illMask)
 {
   const __m128d nx0 = _mm_loadu_pd(pl), nx1 = _mm_loadu_pd(pl + 2);
   const __m128d ny0 = _mm_loadu_pd(pl + 4), ny1 = _mm_loadu_pd(pl + 6);
@@ -105,6 +110,9 @@ TETRACAST_INLINE int ExitFaceRegs(const double* __restrict pl,
   const int hits =
     (_mm_movemask_pd(_mm_cmpeq_pd(s0, bt)) | (_mm_movemask_pd(_mm_cmpeq_pd(s1, bt)) << 2)) &
     (_mm_movemask_pd(ok0) | (_mm_movemask_pd(ok1) << 2));
+  // Faces nearly parallel to the ray (bit f set): their parameters are ill-conditioned.
+  const __m128d ill = _mm_set1_pd(IllConditioned);
+  illMask = _mm_movemask_pd(_mm_cmplt_pd(den0, ill)) | (_mm_movemask_pd(_mm_cmplt_pd(den1, ill)) << 2);
   if (hits == 0)
   {
     tExit = std::numeric_limits<double>::infinity();
@@ -126,7 +134,8 @@ inline int ExitFace(const double* pl,
   double& tExit)
 {
 #if defined(__SSE2__)
-  return ExitFaceRegs(pl, RayRegs(o, d), entry, tExit);
+  int illMask;
+  return ExitFaceRegs(pl, RayRegs(o, d), entry, tExit, illMask);
 #else
   double den[4], num[4];
   for (int f = 0; f < 4; ++f)
@@ -215,6 +224,184 @@ inline std::int32_t LeaveDegenerate(const Impl& m, const double p[3], std::int32
     }
   }
   return best;
+}
+
+/// Walk helper for an exit parameter @a tx from a face nearly parallel to the ray: the
+/// neighbour across it (slot @a nb) gives its own exit; when that one is well conditioned and
+/// lies before @a tx (but not before @a t), it is the better estimate of where the ray leaves.
+#if defined(__GNUC__)
+__attribute__((noinline))
+#endif
+double CheckIllConditionedExit(const Impl& m,
+  const double o[3],
+  const double d[3],
+  std::int32_t nb,
+  double t,
+  double tx)
+{
+  if (nb < 0 || (m.Flags[nb >> 2] & TetDegenerate))
+  {
+    return tx;
+  }
+  const double* pl = m.PlanesOf(nb >> 2);
+  double tn;
+  const int g = ExitFace(pl, o, d, nb & 3, tn);
+  if (g < 0 || !(tn < tx))
+  {
+    return tx;
+  }
+  const double den = pl[g] * d[0] + pl[4 + g] * d[1] + pl[8 + g] * d[2];
+  return den >= IllConditioned ? std::max(t, tn) : tx;
+}
+
+/// The ray's parameter interval [tIn, tOut] inside the half-spaces of @a cell (the same
+/// face arithmetic as the walk). False when the ray misses the cell: a face (nearly) parallel
+/// to the ray with the ray point at @a t outside it by more than @a tol.
+inline bool CellInterval(const Impl& m,
+  std::int32_t cell,
+  const double o[3],
+  const double d[3],
+  double t,
+  double tol,
+  double& tIn,
+  double& tOut)
+{
+  const double* pl = m.PlanesOf(cell);
+  tIn = -std::numeric_limits<double>::infinity();
+  tOut = std::numeric_limits<double>::infinity();
+  for (int f = 0; f < 4; ++f)
+  {
+    const double den = pl[f] * d[0] + pl[4 + f] * d[1] + pl[8 + f] * d[2];
+    const double num = pl[12 + f] - (pl[f] * o[0] + pl[4 + f] * o[1] + pl[8 + f] * o[2]);
+    // A face (nearly) parallel to the ray gives an arbitrary parameter: only its side counts.
+    if (den >= IllConditioned)
+    {
+      tOut = std::min(tOut, num / den);
+    }
+    else if (den <= -IllConditioned)
+    {
+      tIn = std::max(tIn, num / den);
+    }
+    else if (num - den * t < -tol)
+    {
+      return false;
+    }
+  }
+  return tIn <= tOut + tol;
+}
+
+/// Result of CrossFlat().
+enum class FlatCrossing
+{
+  Cell,     ///< continue in the returned cell
+  Boundary, ///< the ray leaves the mesh here (the flat cells carry the boundary)
+  Failed    ///< nothing consistent found: fall back to nudge and relocation
+};
+
+/// A zero-volume cell has no inside, and its planes say nothing about where the ray goes. The
+/// ray that reaches it at parameter @a t (from @a prev through @a prevFace, or from the
+/// boundary when @a prev < 0) continues in one of the regular cells around the connected flat
+/// cells: the one whose ray interval contains t (within @a tol) and reaches furthest beyond
+/// it. The previous cell is the last resort (continue in it without the face that led into the flat cell), for
+/// a ray that lies in that face's plane and only seemed to cross it. Bounded search.
+inline FlatCrossing CrossFlat(const Impl& m,
+  const double o[3],
+  const double d[3],
+  double t,
+  double tol,
+  std::int32_t flat,
+  std::int32_t prev,
+  int prevFace,
+  std::int32_t& cell,
+  int& entry)
+{
+  // Breadth-first through the flat cells and through the regular cells that contain the ray
+  // point at t: where the ray passes an edge or a vertex, the cell it continues in may be
+  // several face steps away from the flat cell, around that edge or vertex.
+  constexpr int MaxVisit = 384;
+  std::int32_t visit[MaxVisit];
+  int nv = 0, head = 0;
+  visit[nv++] = flat;
+  bool boundary = false;
+  std::int32_t best = -1;
+  double bestOut = -std::numeric_limits<double>::infinity();
+  const double p[3] = { o[0] + t * d[0], o[1] + t * d[1], o[2] + t * d[2] };
+  while (head < nv)
+  {
+    const std::int32_t c = visit[head++];
+    for (int f = 0; f < 4; ++f)
+    {
+      const std::int32_t nb = m.NeighborOf(c, f);
+      if (nb < 0)
+      {
+        // A boundary face through the point: the ray may leave the mesh here.
+        const double* pl = m.PlanesOf(c);
+        boundary = boundary ||
+          std::fabs(pl[f] * p[0] + pl[4 + f] * p[1] + pl[8 + f] * p[2] - pl[12 + f]) <= tol;
+        continue;
+      }
+      const std::int32_t n = nb >> 2;
+      bool seen = false;
+      for (int i = 0; i < nv && !seen; ++i)
+      {
+        seen = visit[i] == n;
+      }
+      if (seen || nv >= MaxVisit)
+      {
+        continue;
+      }
+      if (m.Flags[n] & TetDegenerate)
+      {
+        // Only flat cells whose plane holds the point (the plane of any face with an area).
+        const double* pl = m.PlanesOf(n);
+        bool near = true;
+        for (int g = 0; g < 4 && near; ++g)
+        {
+          near = std::fabs(pl[g] * p[0] + pl[4 + g] * p[1] + pl[8 + g] * p[2] - pl[12 + g]) <= tol;
+        }
+        if (near)
+        {
+          visit[nv++] = n;
+        }
+        continue;
+      }
+      double tIn, tOut;
+      // Regular cells: only those whose closure holds the point at t (ray interval around t).
+      if (!CellInterval(m, n, o, d, t, tol, tIn, tOut) || !(tIn <= t + tol && tOut >= t - tol))
+      {
+        continue;
+      }
+      visit[nv++] = n;
+      if (n != prev && (tOut > bestOut || (tOut == bestOut && n < best)))
+      {
+        best = n;
+        bestOut = tOut;
+      }
+    }
+  }
+  // A cell the ray only touches here (zero length) is a valid continuation, as at edges and
+  // vertices of regular cells; but where the ray also touches the boundary it may be leaving.
+  if (best >= 0 && (bestOut > t + tol || !boundary))
+  {
+    cell = best;
+    entry = -1;
+    return FlatCrossing::Cell;
+  }
+  if (prev >= 0 && prevFace >= 0)
+  {
+    // Only a face nearly parallel to the ray can be a false crossing; without it, the walk
+    // still has the cell's well-conditioned exit (the outward normals span all directions).
+    const double* pl = m.PlanesOf(prev);
+    const double den = pl[prevFace] * d[0] + pl[4 + prevFace] * d[1] + pl[8 + prevFace] * d[2];
+    double tx;
+    if (den < IllConditioned && ExitFace(pl, o, d, prevFace, tx) >= 0 && tx > t + tol)
+    {
+      cell = prev;
+      entry = prevFace;
+      return FlatCrossing::Cell;
+    }
+  }
+  return boundary ? FlatCrossing::Boundary : FlatCrossing::Failed;
 }
 
 /// Paper 2.2 search: move to the neighbour across the face whose plane the point violates
@@ -797,6 +984,9 @@ WalkEnd Walk(const Impl& m,
   // one cell is used as the entry value of the next: no rounding jump between cells.
   bool havePrev = false;
   double sPrev = 0.0;
+  // The cell the walk came from and the face it left through (for flat cells).
+  std::int32_t prev = -1;
+  int prevFace = -1;
   for (;;)
   {
     if (++steps > maxSteps)
@@ -807,17 +997,49 @@ WalkEnd Walk(const Impl& m,
     double tx;
     const std::uint8_t fl = flags[cell];
     const bool flat = (fl & TetDegenerate) != 0;
+    int f = -1, illMask = 0;
+    if (flat)
+    {
+      std::int32_t next = -1;
+      int nextEntry = -1;
+      const FlatCrossing fc = zeroSteps > MaxZeroSteps
+        ? FlatCrossing::Failed
+        : CrossFlat(m, o, d, t, ray.Tol, cell, prev, prevFace, next, nextEntry);
+      if (fc == FlatCrossing::Cell)
+      {
+        // Zero-length moves: the step bound and the zero-step guard bound them.
+        ++zeroSteps;
+        havePrev = false;
+        prev = -1;
+        cell = next;
+        entry = nextEntry;
+        continue;
+      }
+      if (fc == FlatCrossing::Boundary)
+      {
+        result = WalkEnd::Exited;
+        break;
+      }
+    }
+    else
+    {
 #if defined(__SSE2__)
-    const int f = flat ? -1 : ExitFaceRegs(cells[cell].Plane, regs, entry, tx);
+      f = ExitFaceRegs(cells[cell].Plane, regs, entry, tx, illMask);
 #else
-    const int f = flat ? -1 : ExitFace(cells[cell].Plane, o, d, entry, tx);
+      f = ExitFace(cells[cell].Plane, o, d, entry, tx);
+      if (f >= 0)
+      {
+        const double* pl = cells[cell].Plane;
+        illMask = (pl[f] * d[0] + pl[4 + f] * d[1] + pl[8 + f] * d[2] < IllConditioned) << f;
+      }
 #endif
+    }
     if (f < 0 || zeroSteps > MaxZeroSteps)
     {
-      // A flat cell (its planes carry no orientation), no face to leave through, or no
-      // progress: move the point a little along the ray (the paper's correction, section 2.3)
-      // and find its cell again. Only the latter two are inconsistencies worth counting.
-      rc.Recovered = rc.Recovered || !flat;
+      // No face to leave through, no progress, or flat cells that could not be crossed: move
+      // the point a little along the ray (the paper's correction, section 2.3) and find its
+      // cell again. These are inconsistencies, counted as recovered rays.
+      rc.Recovered = true;
       t += ray.Nudge;
       if (t >= tEnd)
       {
@@ -826,6 +1048,7 @@ WalkEnd Walk(const Impl& m,
       }
       const double p[3] = { o[0] + t * d[0], o[1] + t * d[1], o[2] + t * d[2] };
       havePrev = false;
+      prev = -1;
       if (GreedyLocate(m, p, ray.Tol, cell) == 1)
       {
         entry = -1;
@@ -834,6 +1057,14 @@ WalkEnd Walk(const Impl& m,
       }
       result = WalkEnd::Relocate;
       break;
+    }
+    // An exit face nearly parallel to the ray has a parameter good only to about eps / |n.d|
+    // (1e-4 of a cell next to 1e-12 caps). The neighbour sees the same crossing (shared
+    // planes), but when its own well-conditioned exit lies before it, the ray has left both
+    // cells there: the walk must not run past it.
+    if (((illMask >> f) & 1) && tx > t)
+    {
+      tx = CheckIllConditionedExit(m, o, d, cells[cell].Neighbor[f], t, tx);
     }
     tx = tx < t ? t : tx;
     const bool last = tx >= tEnd;
@@ -882,6 +1113,8 @@ WalkEnd Walk(const Impl& m,
       result = WalkEnd::Exited;
       break;
     }
+    prev = cell;
+    prevFace = f;
     cell = nb >> 2;
     entry = nb & 3;
   }
@@ -916,7 +1149,7 @@ void TraceRay(const Impl& m,
   int queries = 0;
   // Box domain (section 2.2): the ray is clipped with the box first; the entry query then only
   // searches around the entry point, and a ray that leaves the box cannot come back.
-  double boxIn = 0.0;
+  double boxIn = 0.0, boxOut = tEnd;
   bool boxFast = false;
   if (m.BoxDomain)
   {
@@ -945,6 +1178,7 @@ void TraceRay(const Impl& m,
       return;
     }
     boxIn = t0;
+    boxOut = t1;
     boxFast = t0 > ray.Tol;
   }
   while (t < tEnd)
@@ -1037,7 +1271,9 @@ void TraceRay(const Impl& m,
       rc.StepLimit = true;
       break;
     }
-    if (end == WalkEnd::Exited && m.BoxDomain)
+    // A ray that leaves a box domain cannot come back, unless it only touched the boundary
+    // (entered at an edge or vertex, or through flat cells): then the next entry follows.
+    if (end == WalkEnd::Exited && m.BoxDomain && t >= boxOut - ray.BoxTol)
     {
       break;
     }

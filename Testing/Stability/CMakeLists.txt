@@ -7,25 +7,13 @@ if (NOT TETRACAST_PARAVIEW) # VTK-free: runs once, in the VTK flavour
   target_link_libraries(TestStability PRIVATE TetraCastFiltersCore TetraCastRenderingCore)
   target_include_directories(TestStability PRIVATE
     "${CMAKE_CURRENT_SOURCE_DIR}" "${PROJECT_SOURCE_DIR}/Rendering/Testing/Cxx")
-  # Cases that still fail on open ray-caster bugs (docs/STABILITY.md, R1-R4) run as their own
-  # test that is expected to fail: when a fix lands it "fails" by passing, and the case moves
-  # back into the main suite. Every other case must pass.
-  set(_tc_known_bugs geom.slivers topo.nonconforming)
-  set(_tc_skip)
-  set(_tc_only)
-  foreach (_tc_case IN LISTS _tc_known_bugs)
-    list(APPEND _tc_skip --skip ${_tc_case})
-    list(APPEND _tc_only --only ${_tc_case})
-  endforeach ()
+  # Every case must pass. (Until the ray-caster bugs R2-R4 of docs/STABILITY.md were fixed,
+  # their cases ran as an expected-failure test; a case that finds a new bug goes into its own
+  # WILL_FAIL test the same way, with --only NAME, and moves back here with the fix.)
   add_test(NAME stability.TestStability
-    COMMAND ${TETRACAST_TIMEOUT} 300 $<TARGET_FILE:TestStability> ${_tc_skip}
+    COMMAND ${TETRACAST_TIMEOUT} 300 $<TARGET_FILE:TestStability>
             --json "${TETRACAST_TEST_OUTPUT}/stability.json"
     WORKING_DIRECTORY "${TETRACAST_TEST_OUTPUT}")
-  add_test(NAME stability.KnownRayCasterBugs
-    COMMAND ${TETRACAST_TIMEOUT} 300 $<TARGET_FILE:TestStability> ${_tc_only}
-            --json "${TETRACAST_TEST_OUTPUT}/stability-known-bugs.json"
-    WORKING_DIRECTORY "${TETRACAST_TEST_OUTPUT}")
-  set_tests_properties(stability.KnownRayCasterBugs PROPERTIES WILL_FAIL TRUE)
 endif ()
 
 # libFuzzer targets: only with Clang (TETRACAST_FUZZ=ON). CI builds with g++, so the short

@@ -746,9 +746,11 @@ void CaseGeomSlivers()
         Render(pm, tf, s, img, &st);
         ExpectError(AnalyticError(s, img, tf, ConstHalf, lo, hi), 1e-6,
           std::string(v.Name) + " " + lv.Name);
-        Expect(st.LostRays == 0 && st.StepLimitRays == 0,
-          std::string(v.Name) + " " + lv.Name + Fmt(": lost %g step-limit %g",
-            double(st.LostRays), double(st.StepLimitRays)));
+        // Flat cells are crossed through the cells around them, slivers' ill-conditioned
+        // exits checked against the next cell: no ray needs the nudge-and-relocate fallback.
+        Expect(st.LostRays == 0 && st.StepLimitRays == 0 && st.RecoveredRays == 0,
+          std::string(v.Name) + " " + lv.Name + Fmt(": lost %g step-limit %g recovered %g",
+            double(st.LostRays), double(st.StepLimitRays), double(st.RecoveredRays)));
       }
     }
     RenderSettings s;
