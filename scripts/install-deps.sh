@@ -10,6 +10,9 @@
 #    symlinks, so ParaView's CMake package finds its hierarchy files there and both the VTK and
 #    the ParaView flavour of TetraCast build on one machine. scripts/pvenv.sh runs a command
 #    with that prefix's Python path.
+#  * With --report-data (or TETRACAST_REPORT_DATA=1) also mricron-data (16 MB download), whose
+#    Colin27 MRI template is the report's large real input (`report --input colin27`); nothing
+#    else needs it.
 set -euo pipefail
 
 PV_PREFIX="${TETRACAST_PV_PREFIX:-/opt/tetracast-paraview}"
@@ -24,6 +27,9 @@ PACKAGES=(
   python3-pytest python3-numpy python3-matplotlib
   imagemagick x11-apps xdotool   # docs/paraview/make_screenshots.sh (GUI screenshots)
 )
+if [ "${1:-}" = "--report-data" ] || [ "${TETRACAST_REPORT_DATA:-0}" = 1 ]; then
+  PACKAGES+=(mricron-data)   # /usr/share/mricron/templates/ch2.nii.gz: report --input colin27
+fi
 
 say() { printf '[install-deps] %s\n' "$*"; }
 

@@ -296,9 +296,12 @@ def cmd_info(args):
 
 
 def cmd_report(args):
-    from . import report
+    from . import data, report
 
-    return report.run(args)
+    try:
+        return report.run(args)
+    except data.DataError as e:
+        raise CliError(str(e))
 
 
 def build_parser():
@@ -340,7 +343,8 @@ def build_parser():
 
     p = sub.add_parser("report", help="error against run time, beside VTK's mappers")
     p.add_argument("--input", default=None,
-                   help="volume (default: brainsmall; --quick: headsq)")
+                   help="volume: bundled name, colin27 (Debian package mricron-data) or a "
+                        "file (default: brainsmall; --quick: headsq)")
     p.add_argument("--output", default="tetracast-report", help="output folder")
     p.add_argument("--quick", action="store_true", help="small and fast (for CI)")
     p.add_argument("--size", type=_positive_int, default=None, help="image size (square)")
@@ -350,6 +354,12 @@ def build_parser():
                    help="renders per measurement (the fastest counts)")
     p.add_argument("--no-scaling", action="store_true",
                    help="skip the image-size, thread and volume-size scaling runs")
+    p.add_argument("--reference-max-tets", type=_positive_int, default=None,
+                   help="largest mesh rendered whole for the reference; a larger volume's "
+                        "reference is rendered in slabs of at most this many tetrahedra "
+                        "(default 8000000)")
+    p.add_argument("--reference-slabs", type=_positive_int, default=None,
+                   help="render the reference in (about) this many slabs whatever the size")
     p.set_defaults(func=cmd_report)
     return parser
 

@@ -4,6 +4,9 @@
 (meshes). Bundled names: ``headsq`` (CT head, 64x64x93), ``ironProt`` (68^3), ``brainsmall``
 (MRI, 128x128x84), ``combustion`` (PLOT3D combustion chamber, tetrahedralized), ``fire``
 (unstructured CFD of a fire, tetrahedralized). Provenance: ``Testing/Data/README.md``.
+
+System inputs (installed by a Debian package, not bundled): ``colin27``, the Colin27 MRI (see
+``SYSTEM``). A missing one raises DataError naming the package to install.
 """
 
 import os
@@ -18,6 +21,17 @@ BUNDLED = {
     "brainsmall": "brainsmall.den",
     "combustion": "combxyz.bin",
     "fire": "fire_ug.vtu",
+}
+
+
+# Named inputs that come from a Debian package rather than Testing/Data: name -> (path, package,
+# description). colin27: MRIcron's "ch2" template, the Colin27 single-subject T1 MRI average
+# (27 scans of one subject, Holmes et al., J Comput Assist Tomogr 22(2), 1998), 181x217x181
+# voxels of 1 mm in MNI space, unsigned char 0..254, shipped in Debian's mricron-data package
+# (upstream MRIcron by Chris Rorden; debian/copyright: BSD-3-clause).
+SYSTEM = {
+    "colin27": ("/usr/share/mricron/templates/ch2.nii.gz", "mricron-data",
+                "Colin27 T1 MRI, 181x217x181, 1 mm"),
 }
 
 
@@ -50,6 +64,8 @@ def resolve(name_or_path):
     """Path of a bundled data set name, or the path itself."""
     if name_or_path in BUNDLED:
         return os.path.join(data_directory(), BUNDLED[name_or_path])
+    if name_or_path in SYSTEM:
+        return SYSTEM[name_or_path][0]
     return name_or_path
 
 
@@ -90,6 +106,11 @@ def load(name_or_path, tetrahedralize=True):
     Raises DataError with a clear message for a missing or unreadable file.
     """
     path = resolve(name_or_path)
+    if name_or_path in SYSTEM and not os.path.exists(path):
+        raise DataError("the %s input (%s) is not installed: %s is missing; install the Debian "
+                        "package %s (apt-get install %s)"
+                        % (name_or_path, SYSTEM[name_or_path][2], path, SYSTEM[name_or_path][1],
+                           SYSTEM[name_or_path][1]))
     if not os.path.exists(path):
         raise DataError("no such data set or file: %r" % name_or_path)
     lower = path.lower()

@@ -63,6 +63,7 @@ FULL = {
     "volume_sizes": [64, 96, 128, 192, 256],
     "volume_target": 200000,
     "thread_counts": [1, 2],
+    "reference_max_tets": 8000000,
 }
 QUICK = {
     "size": 128,
@@ -75,12 +76,15 @@ QUICK = {
     "volume_sizes": [24, 48],
     "volume_target": 8000,
     "thread_counts": [1, 2],
+    "reference_max_tets": 8000000,
 }
 
 # Cameras and transfer functions per data set (headsq: face to the front, as the CLI shows it).
 VIEWS = {
     "headsq": {"azimuth": -90.0, "elevation": 10.0, "view_up": (0.0, 0.0, -1.0)},
     "brainsmall": {"azimuth": 0.0, "elevation": 90.0, "view_up": (0.0, 1.0, 0.0), "zoom": 1.5},
+    # MNI axes: x left-right, y posterior-anterior, z inferior-superior; from the front left.
+    "colin27": {"azimuth": 60.0, "elevation": 15.0, "view_up": (0.0, 0.0, 1.0), "zoom": 1.3},
 }
 PRESETS = {"headsq": "ct"}
 
@@ -94,8 +98,14 @@ class Progress:
 
     def __init__(self):
         self.t0 = time.perf_counter()
+        self.loads = []  # 1-minute load average at every progress line
+
+
+    def elapsed(self):
+        return time.perf_counter() - self.t0
 
     def __call__(self, text):
+        self.loads.append(os.getloadavg()[0])
         sys.stderr.write("[report %7.1f s] %s\n" % (time.perf_counter() - self.t0, text))
         sys.stderr.flush()
 
@@ -226,6 +236,141 @@ def tetrahedralize(image):
     return grid, time.perf_counter() - t0
 
 
+def render_rgba(mapper, prop, camera, size):
+    """Offscreen render -> (premultiplied float RGBA (h, w, 4) over a transparent background,
+    seconds)."""
+    from vtkmodules.vtkCommonDataModel import vtkImageData
+
+    from . import scene
+
+    out = vtkImageData()
+    if not mapper.RenderToImage(camera, scene.make_volume(mapper, prop), int(size[0]),
+                                int(size[1]), out):
+        raise RuntimeError("vtkTetraRayCastMapper.RenderToImage failed")
+    return scene.image_to_numpy(out), mapper.GetTimeToDraw()
+
+
+def over(front, back):
+    """Premultiplied RGBA 'over': @a front composited in front of @a back."""
+    return front + (1.0 - front[..., 3:4]) * back
+
+
+def slab_extents(dims, max_tets, slabs=None, axis=None):
+    """Split a volume's point extent into slabs along one axis -> (axis, [(k0, k1), ...]).
+
+    Neighbouring slabs share one voxel plane (k1 of one is k0 of the next) and every k0 is even:
+    vtkDataSetTriangleFilter picks each voxel's 5-tetrahedra pattern from the parity of its
+    local (i + j + k), so with even offsets the slabs' tetrahedra are exactly those of the whole
+    volume. @a slabs forces the count; otherwise it is the smallest keeping every slab at or
+    below @a max_tets tetrahedra. The axis defaults to the one with the most cells."""
+    cells = [d - 1 for d in dims]
+    if axis is None:
+        axis = int(np.argmax(cells))
+    per_layer = 5 * cells[0] * cells[1] * cells[2] // max(1, cells[axis])
+    n = cells[axis]
+    if slabs is None:
+        layers = max(2, int(max_tets // max(1, per_layer)))
+        slabs = int(math.ceil(n / float(layers)))
+    slabs = max(1, min(int(slabs), n // 2 if n >= 2 else 1))
+    step = int(math.ceil(n / float(slabs)))
+    step += step % 2  # even offsets
+    out = []
+    k0 = 0
+    while k0 < n:
+        k1 = min(n, k0 + step)
+        out.append((k0, k1))
+        k0 = k1
+    return axis, out
+
+
+def slab_reference(image, prop, camera, size, max_tets=8000000, slabs=None, axis=None,
+                   conventions=("exponential",), progress=None):
+    """The reference image of the tetrahedralized @a image, rendered slab by slab.
+
+    The volume is cut into parallel slabs (slab_extents), each is tetrahedralized and rendered
+    by TetraCast in Reference integration mode with early termination off into premultiplied
+    float RGBA over a transparent background, and the slab images are composited front to back
+    ('over') in visibility order. For parallel slabs a ray's coordinate along the slab axis is
+    monotone, so every ray meets the slabs in the order of their distance (along that axis)
+    from the camera, the slab holding the camera's coordinate first; with a parallel
+    projection, in the order of the view direction. Only one slab's mesh and mapper live at a
+    time. Returns ({convention: premultiplied RGBA}, info) with the tetrahedra, vertices (shared
+    planes counted once), times and per-slab records."""
+    from vtkmodules.vtkCommonDataModel import vtkImageData
+    from vtkmodules.vtkImagingCore import vtkExtractVOI
+
+    dims = image.GetDimensions()
+    direction = image.GetDirectionMatrix()
+    if any(abs(direction.GetElement(i, j) - (1.0 if i == j else 0.0)) > 1e-12
+           for i in range(3) for j in range(3)):
+        raise ValueError("slab_reference needs an axis-aligned volume (identity direction)")
+    axis, ranges = slab_extents(dims, max_tets, slabs, axis)
+    origin, spacing = image.GetOrigin(), image.GetSpacing()
+    ext0 = image.GetExtent()
+    pos, fp = camera.GetPosition(), camera.GetFocalPoint()
+
+    def key(r):
+        lo = origin[axis] + spacing[axis] * (ext0[2 * axis] + r[0])
+        hi = origin[axis] + spacing[axis] * (ext0[2 * axis] + r[1])
+        lo, hi = min(lo, hi), max(lo, hi)
+        if camera.GetParallelProjection():
+            return (0.5 * (lo + hi)) * (1.0 if fp[axis] >= pos[axis] else -1.0)
+        c = pos[axis]
+        return 0.0 if lo <= c <= hi else min(abs(c - lo), abs(c - hi))
+
+    order = sorted(ranges, key=key)
+    acc = {c: None for c in conventions}
+    info = {"axis": "xyz"[axis], "slabs": [], "tets": 0, "tetrahedralize_s": 0.0,
+            "preprocess_s": 0.0, "render_s": 0.0, "render_linear_s": 0.0, "memory_mb": 0.0,
+            "lost_rays": 0}
+    for r in order:
+        voi = [ext0[0], ext0[1], ext0[2], ext0[3], ext0[4], ext0[5]]
+        voi[2 * axis] = ext0[2 * axis] + r[0]
+        voi[2 * axis + 1] = ext0[2 * axis] + r[1]
+        ex = vtkExtractVOI()
+        ex.SetInputData(image)
+        ex.SetVOI(*voi)
+        ex.Update()
+        part = vtkImageData()
+        part.ShallowCopy(ex.GetOutput())
+        del ex
+        grid, t_tri = tetrahedralize(part)
+        del part
+        n = grid.GetNumberOfCells()
+        rec = {"range": list(r), "tets": n, "tetrahedralize_s": t_tri}
+        mapper = make_tetracast(grid, "reference", 1.0, conventions[0])
+        for i, conv in enumerate(conventions):
+            configure_tetracast(mapper, "reference", 1.0, conv)
+            before = mapper.GetPreprocessingTime()
+            rgba, t = render_rgba(mapper, prop, camera, size)
+            pre = mapper.GetPreprocessingTime()
+            pre = pre if pre != before else 0.0
+            if i == 0:
+                t -= pre
+                rec.update(preprocess_s=pre, render_s=t,
+                           memory_mb=mapper.GetPreprocessedMemory() / 1e6)
+            else:
+                rec["render_%s_s" % conv] = t
+            rec["lost_rays"] = rec.get("lost_rays", 0) + mapper.GetNumberOfLostRays()
+            acc[conv] = rgba if acc[conv] is None else over(acc[conv], rgba)
+        del mapper, grid
+        info["slabs"].append(rec)
+        info["tets"] += n
+        info["tetrahedralize_s"] += t_tri
+        info["preprocess_s"] += rec["preprocess_s"]
+        info["render_s"] += rec["render_s"]
+        info["render_linear_s"] += rec.get("render_linear_s", 0.0)
+        info["memory_mb"] = max(info["memory_mb"], rec["memory_mb"])
+        info["lost_rays"] += rec["lost_rays"]
+        if progress:
+            progress("  reference slab %s %d..%d: %d tetrahedra, tetrahedralized %.1f s, "
+                     "preprocessed %.1f s (%.0f MB), rendered %.1f s"
+                     % ("xyz"[axis], r[0], r[1], n, t_tri, rec["preprocess_s"],
+                        rec["memory_mb"], rec["render_s"]))
+    info["vertices"] = dims[0] * dims[1] * dims[2]
+    return acc, info
+
+
 def uniform_dimensions(dims, target):
     """Grid dimensions, in proportion to @a dims, whose 5 tetrahedra per cell come closest to
     @a target."""
@@ -293,6 +438,10 @@ class Report:
         self.rows = []
         self.images = {}
         self.ref_trilinear = None  # the finest fixed-point image, a second opinion
+        self.reference_slabs = getattr(args, "reference_slabs", None)
+        if getattr(args, "reference_max_tets", None):
+            self.cfg["reference_max_tets"] = args.reference_max_tets
+        self.skipped = []  # {"part", "reason"}: measurements left out, and why
         self.size = (self.cfg["size"], self.cfg["size"])
 
     # -- set-up -------------------------------------------------------------------------------
@@ -360,7 +509,31 @@ class Report:
     # -- measurements --------------------------------------------------------------------------
 
     def references(self):
-        """The converged reference images, from the full-resolution tetrahedralized volume."""
+        """The converged reference images, from the full-resolution tetrahedralized volume:
+        one mesh when its 5 tetrahedra per voxel cell stay at or below reference_max_tets,
+        otherwise slab by slab (slab_reference) so that memory stays bounded."""
+        full_tets = 5 * self.cells
+        if self.reference_slabs or full_tets > self.cfg["reference_max_tets"]:
+            self.progress("reference of %d tetrahedra, tiled: slabs of at most %d tetrahedra "
+                          "(Reference integration, no early termination, composited front to "
+                          "back)" % (full_tets, self.cfg["reference_max_tets"]))
+            imgs, info = slab_reference(self.image, self.prop, self.camera, self.size,
+                                        self.cfg["reference_max_tets"], self.reference_slabs,
+                                        conventions=("exponential", "linear"),
+                                        progress=self.progress)
+            from . import scene
+
+            self.ref_exp = scene.rgba_to_rgb(imgs["exponential"])
+            self.ref_lin = scene.rgba_to_rgb(imgs["linear"])
+            self.reference = dict(info, tiled=True)
+            self.images["reference"] = self.ref_exp
+            self.progress("reference: %d slabs along %s, %d tetrahedra, render %.1f s "
+                          "(preprocessing %.1f s, at most %.0f MB per slab), linear-convention "
+                          "reference %.1f s" % (len(info["slabs"]), info["axis"], info["tets"],
+                                                 info["render_s"], info["preprocess_s"],
+                                                 info["memory_mb"], info["render_linear_s"]))
+            self._full = None
+            return
         grid, t_tri = tetrahedralize(self.image)
         n = grid.GetNumberOfCells()
         self.progress("tetrahedralized the full volume: %d tetrahedra in %.2f s; rendering the "
@@ -370,7 +543,7 @@ class Report:
         self.reference = {"tets": n, "vertices": grid.GetNumberOfPoints(),
                           "tetrahedralize_s": t_tri, "preprocess_s": pre, "render_s": t_ref,
                           "memory_mb": mapper.GetPreprocessedMemory() / 1e6,
-                          "lost_rays": mapper.GetNumberOfLostRays()}
+                          "lost_rays": mapper.GetNumberOfLostRays(), "tiled": False}
         configure_tetracast(mapper, "reference", 1.0, "linear")
         self.ref_lin, t_lin, _ = time_tetracast(mapper, self.prop, self.camera, self.size, 1)
         self.reference["render_linear_s"] = t_lin
@@ -383,12 +556,31 @@ class Report:
 
     def full_mesh(self):
         """TetraCast's options on the full-resolution tetrahedralized volume (the paper's
-        full-resolution ray cast, and the reference's distance to itself)."""
+        full-resolution ray cast, and the reference's distance to itself). Skipped, with the
+        reason recorded, when the reference had to be tiled: the whole mesh does not fit the
+        report's memory bound, and early termination does not carry across slabs."""
+        ref = self.reference
+        self.add_row({"method": "reference",
+                      "variant": "reference/1" + (" (%d slabs)" % len(ref["slabs"])
+                                                  if ref.get("tiled") else ""),
+                      "tets": ref["tets"], "vertices": ref["vertices"],
+                      "render_s": ref["render_s"], "preprocess_s": ref["preprocess_s"],
+                      "reduction_s": ref["tetrahedralize_s"]}, self.ref_exp)
+        if self._full is None:
+            per_tet = ref["memory_mb"] / max(1, max(r["tets"] for r in ref["slabs"]))
+            why = ("exceeds reference_max_tets = %d" % self.cfg["reference_max_tets"]
+                   if ref["tets"] > self.cfg["reference_max_tets"] else
+                   "was asked for in slabs (--reference-slabs)")
+            reason = ("the full mesh (%d tetrahedra, about %.0f MB of mapper data at the "
+                      "reference slabs' rate) %s, so the reference was rendered in slabs and "
+                      "the whole mesh is never built; TetraCast's early-termination options "
+                      "cannot be measured slab by slab" % (ref["tets"], per_tet * ref["tets"],
+                                                           why))
+            self.skipped.append({"part": "tetracast full mesh", "reason": reason})
+            self.progress("tetracast full mesh skipped: " + reason)
+            return
         grid, mapper, t_tri, pre = self._full
         n = grid.GetNumberOfCells()
-        self.add_row({"method": "reference", "variant": "reference/1", "tets": n,
-                      "vertices": grid.GetNumberOfPoints(), "render_s": self.reference["render_s"],
-                      "preprocess_s": pre, "reduction_s": t_tri}, self.ref_exp)
         variants = [("stiff", 0.99), ("stiff", 1.0), ("stiff", 0.8), ("trapezoid", 0.99),
                     ("trapezoid", 0.8)]
         for integration, ert in variants:
@@ -805,6 +997,12 @@ class Report:
                 "load_average": list(os.getloadavg()),
                 "python": platform.python_version(), "vtk": vtkVersion.GetVTKVersion(),
                 "smp_backend": vtkSMPTools.GetBackend(), "git_commit": commit,
+                "load_average_during": {"min": min(self.progress.loads or [0.0]),
+                                        "mean": float(np.mean(self.progress.loads or [0.0])),
+                                        "max": max(self.progress.loads or [0.0]),
+                                        "samples": len(self.progress.loads)},
+                "wall_s": self.progress.elapsed(), "peak_rss_mb": peak_rss_mb(),
+                "peak_rss_children_mb": peak_rss_mb(children=True),
                 "timing": "render_s: fastest of %d renders after preprocessing "
                           "(window mappers: after a first render that holds their setup)"
                           % self.cfg["repeats"]}
@@ -814,11 +1012,16 @@ class Report:
 
         os.makedirs(self.output, exist_ok=True)
         self.reference["self_error"] = image_error(self.ref_exp, self.ref_exp)
-        self.reference["how"] = ("full-resolution volume tetrahedralized with "
-                                 "vtkDataSetTriangleFilter (5 tetrahedra per voxel cell) and "
-                                 "rendered with vtkTetraRayCastMapper in Reference integration "
-                                 "mode, early termination off; a second one with the linear "
-                                 "opacity convention for VTK's unstructured mappers")
+        how = ("full-resolution volume tetrahedralized with vtkDataSetTriangleFilter (5 "
+               "tetrahedra per voxel cell) and rendered with vtkTetraRayCastMapper in Reference "
+               "integration mode, early termination off; a second one with the linear opacity "
+               "convention for VTK's unstructured mappers")
+        if self.reference.get("tiled"):
+            how += ("; tiled: %d slabs along %s sharing one voxel plane, each tetrahedralized "
+                    "and rendered to premultiplied float RGBA over a transparent background, "
+                    "composited front to back in visibility order, then over the background"
+                    % (len(self.reference["slabs"]), self.reference["axis"]))
+        self.reference["how"] = how
         fine = [r for r in self.rows if r["method"] == "fixed-point fine"]
         if fine:
             self.reference["fixed_point_fine_distance"] = {
@@ -828,7 +1031,8 @@ class Report:
                   "early_termination_factor": self.early_termination(),
                   "scaling": getattr(self, "scaling_result", None),
                   "blend_modes": getattr(self, "blend_result", None),
-                  "stability": getattr(self, "stability_result", None)}
+                  "stability": getattr(self, "stability_result", None),
+                  "skipped": self.skipped}
         with open(os.path.join(self.output, "results.json"), "w") as f:
             json.dump(result, f, indent=1, default=float)
         write_csv(os.path.join(self.output, "results.csv"), self.rows)
@@ -842,6 +1046,14 @@ class Report:
         write_markdown(result, os.path.join(self.output, "summary.md"))
         self.progress("wrote %s" % os.path.abspath(self.output))
         return result
+
+
+def peak_rss_mb(children=False):
+    """Peak resident memory of this process (or the largest of its finished children), MB."""
+    import resource
+
+    who = resource.RUSAGE_CHILDREN if children else resource.RUSAGE_SELF
+    return resource.getrusage(who).ru_maxrss / 1024.0  # Linux: kilobytes
 
 
 def fit_power(x, y):
@@ -883,12 +1095,22 @@ def write_markdown(result, path):
                 m["image_size"][0], m["image_size"][1], m["preset"], m["date"], m["cpu"],
                 m["nproc"], m.get("load_average_start", [float("nan")])[0],
                 m["load_average"][0], m["vtk"], m["smp_backend"], m["git_commit"]),
+             "", "Report run time %s s, peak memory %s MB (report process; largest worker %s MB); "
+             "1-minute load average during the run %s..%s (mean %s, at every progress line)."
+             % (_f(m.get("wall_s"), "%.0f"), _f(m.get("peak_rss_mb"), "%.0f"),
+                _f(m.get("peak_rss_children_mb"), "%.0f"),
+                _f(m.get("load_average_during", {}).get("min"), "%.1f"),
+                _f(m.get("load_average_during", {}).get("max"), "%.1f"),
+                _f(m.get("load_average_during", {}).get("mean"), "%.1f")),
              "", "Reference: %s; %d tetrahedra, render %.2f s. Finest fixed-point image "
              "(%g samples/voxel) against it: RMSE %s/255." % (
                  ref["how"], ref["tets"], ref["render_s"],
                  ref.get("fixed_point_fine_distance", {}).get("samples_per_voxel", float("nan")),
                  _f(ref.get("fixed_point_fine_distance", {}).get("rmse255"), "%.2f")),
-             "", "## Table 1 (TetraCast stiff-aware, early termination 0.99)", "",
+             ""] + (["## Skipped", ""] + ["- %s: %s" % (k["part"], k["reason"])
+                                          for k in result.get("skipped") or []] + [""]
+                    if result.get("skipped") else []) + [
+             "## Table 1 (TetraCast stiff-aware, early termination 0.99)", "",
              "| plate | method | cells | vertices | % vertices | reduction s | preprocessing s "
              "| render s | RMSE/255 | PSNR dB | SSIM | RMSE/255 vs same mesh | approximation "
              "RMSE/255 |", "|" + "---|" * 13]

@@ -176,8 +176,9 @@ def _caption(result, key):
 
     if key == "reference":
         ref = result["reference"]
-        return "converged reference\n%d tets (full volume)\nReference mode, %.2f s" % (
-            ref["tets"], ref["render_s"])
+        return "converged reference\n%d tets (full volume%s)\nReference mode, %.2f s" % (
+            ref["tets"], ", %d slabs" % len(ref["slabs"]) if ref.get("tiled") else "",
+            ref["render_s"])
     if key.startswith("level "):
         target = int(key.split()[1])
         r = row("tetracast adaptive", "stiff/0.99", lambda r: r["target"] == target)
