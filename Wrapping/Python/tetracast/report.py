@@ -1002,7 +1002,6 @@ class Report:
                                         "max": max(self.progress.loads or [0.0]),
                                         "samples": len(self.progress.loads)},
                 "wall_s": self.progress.elapsed(), "peak_rss_mb": peak_rss_mb(),
-                "peak_rss_children_mb": peak_rss_mb(children=True),
                 "timing": "render_s: fastest of %d renders after preprocessing "
                           "(window mappers: after a first render that holds their setup)"
                           % self.cfg["repeats"]}
@@ -1048,12 +1047,13 @@ class Report:
         return result
 
 
-def peak_rss_mb(children=False):
-    """Peak resident memory of this process (or the largest of its finished children), MB."""
+def peak_rss_mb():
+    """Peak resident memory of this process, MB. (Not RUSAGE_CHILDREN: on Linux a child's
+    maximum starts from its parent's size at fork, so it would repeat this figure; the workers
+    report their own VmHWM.)"""
     import resource
 
-    who = resource.RUSAGE_CHILDREN if children else resource.RUSAGE_SELF
-    return resource.getrusage(who).ru_maxrss / 1024.0  # Linux: kilobytes
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux: kilobytes
 
 
 def fit_power(x, y):
@@ -1095,16 +1095,18 @@ def write_markdown(result, path):
                 m["image_size"][0], m["image_size"][1], m["preset"], m["date"], m["cpu"],
                 m["nproc"], m.get("load_average_start", [float("nan")])[0],
                 m["load_average"][0], m["vtk"], m["smp_backend"], m["git_commit"]),
-             "", "Report run time %s s, peak memory %s MB (report process; largest worker %s MB); "
-             "1-minute load average during the run %s..%s (mean %s, at every progress line)."
+             "", "Report run time %s s, peak memory of the report process %s MB (the scaling "
+             "workers' own peaks are in their table); 1-minute load average during the run "
+             "%s..%s (mean %s, sampled at every progress line)."
              % (_f(m.get("wall_s"), "%.0f"), _f(m.get("peak_rss_mb"), "%.0f"),
-                _f(m.get("peak_rss_children_mb"), "%.0f"),
                 _f(m.get("load_average_during", {}).get("min"), "%.1f"),
                 _f(m.get("load_average_during", {}).get("max"), "%.1f"),
                 _f(m.get("load_average_during", {}).get("mean"), "%.1f")),
-             "", "Reference: %s; %d tetrahedra, render %.2f s. Finest fixed-point image "
-             "(%g samples/voxel) against it: RMSE %s/255." % (
-                 ref["how"], ref["tets"], ref["render_s"],
+             "", "Reference: %s; %d tetrahedra, render %.2f s, preprocessing %.1f s, %.0f MB of "
+             "mapper data%s. Finest fixed-point image (%g samples/voxel) against it: RMSE "
+             "%s/255." % (
+                 ref["how"], ref["tets"], ref["render_s"], ref["preprocess_s"], ref["memory_mb"],
+                 " at most per slab" if ref.get("tiled") else "",
                  ref.get("fixed_point_fine_distance", {}).get("samples_per_voxel", float("nan")),
                  _f(ref.get("fixed_point_fine_distance", {}).get("rmse255"), "%.2f")),
              ""] + (["## Skipped", ""] + ["- %s: %s" % (k["part"], k["reason"])

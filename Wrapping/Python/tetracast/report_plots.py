@@ -36,7 +36,7 @@ def _floor(v):
 def error_vs_time(result, path):
     """RMSE against frame time for every method: exponential convention on the left, VTK's
     linear convention (Bunyk, projected tetrahedra) on the right."""
-    fig, axes = plt.subplots(1, 2, figsize=(12, 5))
+    fig, axes = plt.subplots(1, 2, figsize=(12, 6.4))
     ax = axes[0]
     variants = sorted({r["variant"] for r in _rows(result, "tetracast adaptive")})
     for k, v in enumerate(variants):
@@ -66,7 +66,8 @@ def error_vs_time(result, path):
         ax.set_xlabel("frame time [s] (render only)")
         ax.set_ylabel("RMSE against the converged reference [1/255]")
         ax.grid(True, which="both", alpha=0.3)
-        ax.legend(fontsize=7)
+        # Below the axes: inside, the legend hid points (the fixed-point fine one on colin27).
+        ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.13), ncol=2)
     m = result["meta"]
     fig.suptitle("Error against run time: %s %s, %dx%d images, %s" % (
         m["dataset"], "x".join(str(d) for d in m["dimensions"]), m["image_size"][0],
