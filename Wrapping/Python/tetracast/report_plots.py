@@ -36,7 +36,7 @@ def _floor(v):
 def error_vs_time(result, path):
     """RMSE against frame time for every method: exponential convention on the left, VTK's
     linear convention (Bunyk, projected tetrahedra) on the right."""
-    fig, axes = plt.subplots(1, 2, figsize=(12, 5))
+    fig, axes = plt.subplots(1, 2, figsize=(12, 6.4))
     ax = axes[0]
     variants = sorted({r["variant"] for r in _rows(result, "tetracast adaptive")})
     for k, v in enumerate(variants):
@@ -66,7 +66,8 @@ def error_vs_time(result, path):
         ax.set_xlabel("frame time [s] (render only)")
         ax.set_ylabel("RMSE against the converged reference [1/255]")
         ax.grid(True, which="both", alpha=0.3)
-        ax.legend(fontsize=7)
+        # Below the axes: inside, the legend hid points (the fixed-point fine one on colin27).
+        ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.13), ncol=2)
     m = result["meta"]
     fig.suptitle("Error against run time: %s %s, %dx%d images, %s" % (
         m["dataset"], "x".join(str(d) for d in m["dimensions"]), m["image_size"][0],
@@ -176,8 +177,9 @@ def _caption(result, key):
 
     if key == "reference":
         ref = result["reference"]
-        return "converged reference\n%d tets (full volume)\nReference mode, %.2f s" % (
-            ref["tets"], ref["render_s"])
+        return "converged reference\n%d tets (full volume%s)\nReference mode, %.2f s" % (
+            ref["tets"], ", %d slabs" % len(ref["slabs"]) if ref.get("tiled") else "",
+            ref["render_s"])
     if key.startswith("level "):
         target = int(key.split()[1])
         r = row("tetracast adaptive", "stiff/0.99", lambda r: r["target"] == target)
