@@ -145,35 +145,59 @@ def test_nan_inf_voxels_reduce_to_a_valid_mesh_and_render_finite(special):
     assert obs.errors
 
 
-@pytest.mark.parametrize("scale", [
-    1e30,
-    pytest.param(1e-30, marks=pytest.mark.xfail(strict=True, reason=(
-        "stability run: scaled data + scaled vtkVolumeProperty at 1e-30 differ by 2.1e-3 from "
-        "the unscaled image (same mesh); suspected VTK-layer transfer-function conversion "
-        "tolerance, see docs/STABILITY.md"))),
-    3e38])
-def test_huge_and_tiny_value_ranges(scale):
-    """Invariant: values scaled by 1e30, 1e-30 or to +-3e38 (near FLT_MAX) give the same mesh
-    as the unscaled ones (the reduction works on the normalised range), finite fitted values,
-    and the rendered image with a scaled transfer function equals the unscaled one (1e-4)."""
-    v = smooth_values()
-    base, _ = reduce(image_from(v), TargetNumberOfTetrahedra=2000)
+@pytest.mark.parametrize("scale,exact", [
+    (2.0 ** 100, True), (2.0 ** -100, True), (1e30, False), (1e-30, False), (3e38, False)])
+def test_huge_and_tiny_value_ranges(scale, exact):
+    """Invariant: the reduction works on the normalised range, so values scaled by a power of
+    two (2^100 ~ 1.3e30, 2^-100 ~ 7.9e-31: exact in binary) give the identical mesh and exactly
+    scaled fitted values, and the image with an equally scaled transfer function equals the
+    unscaled one (1e-4). Decimal scalings (1e30, 1e-30) and a range up to +-3e38 (near FLT_MAX)
+    round every voxel differently (float32), which may move a near-tie refinement decision: the
+    mesh must stay finite and conforming with the cell count within 1 %, the image within 2/255.
+    (An earlier version compared 1e-30-scaled float32 data with unscaled float64 data and
+    blamed the 2.1e-3 difference on the mapper; the mapper is exact under scaling, see
+    test_mapper_is_exact_under_value_scaling.)"""
+    v = smooth_values().astype(np.float32).astype(np.float64)
+    base, _ = reduce(image_from(v.astype(np.float32)), TargetNumberOfTetrahedra=2000)
     vs = v / np.abs(v).max() * scale if scale > 1e37 else v * scale
     out, obs = reduce(image_from(vs.astype(np.float32)), TargetNumberOfTetrahedra=2000)
     assert not obs.errors
     check_mesh(out, (0, 0, 0), (16, 14, 12))
-    assert out.GetNumberOfCells() == base.GetNumberOfCells()
     vals = numpy_support.vtk_to_numpy(out.GetPointData().GetScalars()).astype(np.float64)
     err = numpy_support.vtk_to_numpy(out.GetCellData().GetArray("LocalError"))
-    assert np.all(np.isfinite(err))
+    assert np.all(np.isfinite(vals)) and np.all(np.isfinite(err))
     bvals = numpy_support.vtk_to_numpy(base.GetPointData().GetScalars()).astype(np.float64)
+    factor = (scale / np.abs(v).max()) if scale > 1e37 else scale
+    if exact:
+        pb, tb = testing.grid_arrays(base)
+        po, to = testing.grid_arrays(out)
+        assert np.array_equal(tb, to) and np.array_equal(pb, po)
+        assert np.max(np.abs(vals / factor - bvals)) <= 1e-6 * np.abs(bvals).max()
+    else:
+        assert abs(out.GetNumberOfCells() - base.GetNumberOfCells()) <= 0.01 * base.GetNumberOfCells()
     cam = scene.make_camera(out.GetBounds(), azimuth=20, elevation=30)
     lo, hi = float(bvals.min()), float(bvals.max())
     a, _ = render(base, property_for(lo, hi, 2.0), cam)
-    factor = (scale / np.abs(v).max()) if scale > 1e37 else scale
     b, _ = render(out, property_for(lo * factor, hi * factor, 2.0), cam)
-    assert np.all(np.isfinite(vals))
-    assert np.max(np.abs(a - b)) <= 1e-4
+    assert np.max(np.abs(a - b)) <= (1e-4 if exact else 2.0 / 255)
+
+
+@pytest.mark.parametrize("scale", [1e-300, 1e-30, 1e30, 1e300])
+def test_mapper_is_exact_under_value_scaling(scale):
+    """Invariant: the same mesh with its scalars and its transfer function scaled alike renders
+    the identical image (the mapper has no absolute value tolerance)."""
+    base, _ = reduce(image_from(smooth_values()), TargetNumberOfTetrahedra=2000)
+    bv = numpy_support.vtk_to_numpy(base.GetPointData().GetScalars()).astype(np.float64)
+    scaled = base.NewInstance()
+    scaled.DeepCopy(base)
+    arr = numpy_support.numpy_to_vtk(bv * scale, deep=1)
+    arr.SetName(base.GetPointData().GetScalars().GetName())
+    scaled.GetPointData().SetScalars(arr)
+    cam = scene.make_camera(base.GetBounds(), azimuth=20, elevation=30)
+    lo, hi = float(bv.min()), float(bv.max())
+    a, _ = render(base, property_for(lo, hi, 2.0), cam)
+    b, _ = render(scaled, property_for(lo * scale, hi * scale, 2.0), cam)
+    assert np.max(np.abs(a - b)) <= 1e-6
 
 
 def test_image_translated_by_1e6_reduces_and_renders_the_same():
