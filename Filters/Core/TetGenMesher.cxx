@@ -87,11 +87,22 @@ bool TetGenDelaunay(const std::vector<double>& X,
   in.firstnumber = 0;
   in.numberofpoints = static_cast<int>(count);
   in.pointlist = new REAL[3 * count]; // owned (and freed) by tetgenio
+  // Delaunay in physical space, where the cells are meant to be well shaped. For extreme
+  // anisotropy (the fuzzer: spacing 1e5 : 1e-4 : 1e-6) TetGen's predicates see nearly coplanar
+  // points everywhere and return flat tetrahedra; beyond a spacing ratio of 1e3 the axes are
+  // compressed to that ratio (a monotone rescaling of each axis keeps the points' order and the
+  // box, and the tetrahedralization stays valid in the true coordinates).
+  double smin = std::min(std::min(spacing[0], spacing[1]), spacing[2]);
+  double scale[3];
+  for (int a = 0; a < 3; ++a)
+  {
+    scale[a] = std::min(spacing[a] / smin, 1e3);
+  }
   for (std::size_t i = 0; i < count; ++i)
   {
     for (int a = 0; a < 3; ++a)
     {
-      in.pointlist[3 * i + a] = X[3 * i + a] * spacing[a];
+      in.pointlist[3 * i + a] = X[3 * i + a] * scale[a];
     }
   }
   // z: zero-based ids, n: neighbours, Q: quiet. No quality switch: Steiner points would break
@@ -130,7 +141,7 @@ bool TetGenDelaunay(const std::vector<double>& X,
     {
       // Input points come back unchanged; map TetGen's copy back to index space only for any
       // point it may have added.
-      mesh.X[3 * i + a] = i < count ? X[3 * i + a] : out.pointlist[3 * i + a] / spacing[a];
+      mesh.X[3 * i + a] = i < count ? X[3 * i + a] : out.pointlist[3 * i + a] / scale[a];
     }
   }
   const std::size_t nt = static_cast<std::size_t>(out.numberoftetrahedra);
@@ -156,6 +167,11 @@ bool TetGenDelaunay(const std::vector<double>& X,
     const double c[3] = { P[3][0] - P[0][0], P[3][1] - P[0][1], P[3][2] - P[0][2] };
     const double det = a[0] * (b[1] * c[2] - b[2] * c[1]) - a[1] * (b[0] * c[2] - b[2] * c[0]) +
       a[2] * (b[0] * c[1] - b[1] * c[0]);
+    if (det == 0.0 || !std::isfinite(det))
+    {
+      error = "TetGen strategy: TetGen returned a flat tetrahedron (degenerate vertex set)";
+      return false;
+    }
     if (det < 0.0)
     {
       std::swap(v[2], v[3]);

@@ -10,9 +10,14 @@
  * when asked), a transfer function, blend/integration modes and a camera. Asserts: no crash
  * (ASan/UBSan), every pixel finite with alpha in [0,1] and premultiplied colour <= alpha,
  * bounded work (StepLimitRays counted, never a hang), and LostRays == 0 on conforming meshes.
+ * Mode bit 16 star-splits random Kuhn cells at barycentric points with exact zeros or 1e-12
+ * coordinates (flat cells, caps, needles: still conforming); bit 32 makes the field constant
+ * and the transfer function one node, so every non-grazing pixel must equal Beer-Lambert
+ * through the box exactly (the stability suite's R2-R4 class of bugs).
  */
 #include "TetraRayCaster.h"
 
+#include <algorithm>
 #include <cmath>
 #include <cstdint>
 #include <cstdio>
@@ -66,13 +71,18 @@ extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size
   const bool specials = (mode & 2) != 0;
   std::vector<double> pts, sc;
   std::vector<std::int64_t> tets;
+  int n[3] = { 0, 0, 0 };
+  double scale = 1.0, offset = 0.0;
   if (conforming)
   {
     // Kuhn grid of up to 3x3x3 cubes, vertices jittered by < 1/5 of the cell (keeps every
     // tetrahedron positively oriented and the mesh conforming), optional scale/offset.
-    const int n[3] = { 1 + r.Byte() % 3, 1 + r.Byte() % 3, 1 + r.Byte() % 3 };
-    const double scale = std::pow(10.0, r.Range(-6, 6));
-    const double offset = (r.Byte() & 1) ? std::pow(10.0, r.Range(0, 7)) : 0.0;
+    for (int& v : n)
+    {
+      v = 1 + r.Byte() % 3;
+    }
+    scale = std::pow(10.0, r.Range(-6, 6));
+    offset = (r.Byte() & 1) ? std::pow(10.0, r.Range(0, 7)) : 0.0;
     for (int k = 0; k <= n[2]; ++k)
       for (int j = 0; j <= n[1]; ++j)
         for (int i = 0; i <= n[0]; ++i)
@@ -100,6 +110,54 @@ extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size
               tets.push_back(id(c[0], c[1], c[2]));
             }
           }
+    if (mode & 16)
+    {
+      // Star splits (1 -> 4) keep the mesh conforming; degenerate barycentric points give flat
+      // cells (exact zeros) and slivers (1e-12).
+      const std::size_t nt0 = tets.size() / 4;
+      for (std::size_t t = 0; t < nt0; ++t)
+      {
+        if ((r.Byte() & 3) != 0)
+        {
+          continue;
+        }
+        double bc[4], sum = 0.0;
+        for (double& v : bc)
+        {
+          const std::uint8_t q = r.Byte() % 4;
+          v = q == 0 ? 0.0 : (q == 1 ? 1e-12 : r.Range(0.01, 1.0));
+          sum += v;
+        }
+        if (!(sum > 0.0))
+        {
+          bc[0] = sum = 1.0;
+        }
+        const std::int64_t v[4] = { tets[4 * t], tets[4 * t + 1], tets[4 * t + 2], tets[4 * t + 3] };
+        const std::int64_t id = static_cast<std::int64_t>(pts.size() / 3);
+        for (int k = 0; k < 3; ++k)
+        {
+          double x = 0.0;
+          for (int q = 0; q < 4; ++q)
+          {
+            x += bc[q] / sum * pts[3 * v[q] + k];
+          }
+          pts.push_back(x);
+        }
+        for (int q = 0; q < 4; ++q)
+        {
+          std::int64_t w[4] = { v[0], v[1], v[2], v[3] };
+          w[q] = id;
+          if (q == 0)
+          {
+            std::copy(w, w + 4, &tets[4 * t]);
+          }
+          else
+          {
+            tets.insert(tets.end(), w, w + 4);
+          }
+        }
+      }
+    }
   }
   else
   {
@@ -120,6 +178,13 @@ extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size
   {
     const std::uint8_t b = r.Byte();
     sc.push_back(specials && b < 24 ? r.Raw() : r.Range(-1, 2));
+  }
+  // Exact mode: constant field, one opacity node, composite without early termination, and a
+  // box whose coordinates keep ~1e-9 relative precision of a cell.
+  const bool exact = conforming && (mode & 32) != 0 && offset <= 1e3 * scale;
+  if (exact)
+  {
+    std::fill(sc.begin(), sc.end(), 0.5);
   }
   TetMeshInput in;
   in.NumberOfPoints = static_cast<std::int64_t>(np);
@@ -152,6 +217,13 @@ extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size
   tf.UnitDistance = std::pow(10.0, r.Range(-7, 2));
   tf.Convention = (r.Byte() & 1) ? OpacityConvention::Linear : OpacityConvention::Exponential;
 
+  if (exact)
+  {
+    tf.OpacityX = { 0.0 };
+    tf.OpacityY = { static_cast<float>(r.Range(0.05, 0.9)) };
+    tf.UnitDistance = scale * r.Range(0.3, 3.0);
+    tf.Convention = OpacityConvention::Exponential;
+  }
   RenderSettings s;
   s.Width = 1 + r.Byte() % 8;
   s.Height = 1 + r.Byte() % 8;
@@ -159,6 +231,12 @@ extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size
   s.Integration = static_cast<IntegrationMode>(r.Byte() % 3);
   s.EarlyRayTerminationThreshold = r.Range(0.5, 1.0);
   s.Shade.Enabled = grad && (r.Byte() & 1);
+  if (exact)
+  {
+    s.Blend = BlendMode::Composite;
+    s.EarlyRayTerminationThreshold = 1.0;
+    s.Shade.Enabled = false;
+  }
   if (s.Blend == BlendMode::IsoSurface)
   {
     s.IsoValues = { r.Range(-1, 2) };
@@ -231,5 +309,69 @@ extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size
     Fail("ray count");
   if (conforming && st.LostRays != 0 && std::getenv("FUZZ_ALLOW_LOST") == nullptr)
     Fail("lost rays on a conforming mesh");
+  if (exact)
+  {
+    // Beer-Lambert through the box [offset, offset + scale * n] along each pixel's ray (the
+    // renderer's own pixel-to-ray mapping); rays within rounding of a box face plane and
+    // parallel to it ("grazing") may have any length between 0 and the chord.
+    const double* M = s.InverseViewProjection;
+    double lo[3], hi[3], diag2 = 0.0;
+    for (int k = 0; k < 3; ++k)
+    {
+      lo[k] = offset;
+      hi[k] = offset + scale * n[k];
+      diag2 += (hi[k] - lo[k]) * (hi[k] - lo[k]);
+    }
+    const double alpha = std::min<double>(tf.OpacityY[0], 1.0 - 1e-9);
+    for (int j = 0; j < s.Height; ++j)
+      for (int i = 0; i < s.Width; ++i)
+      {
+        const double xn = 2.0 * (i + 0.5) / s.Width - 1.0, yn = 2.0 * (j + 0.5) / s.Height - 1.0;
+        double pn[3], pf[3];
+        for (int k = 0; k < 3; ++k)
+        {
+          pn[k] = M[4 * k] * xn + M[4 * k + 1] * yn - M[4 * k + 2] + M[4 * k + 3];
+          pf[k] = M[4 * k] * xn + M[4 * k + 1] * yn + M[4 * k + 2] + M[4 * k + 3];
+        }
+        double t0 = 0.0, t1 = 1.0;
+        bool grazing = false;
+        for (int k = 0; k < 3; ++k)
+        {
+          const double dk = pf[k] - pn[k];
+          const double tolk = 1e-9 * std::sqrt(diag2) + 1e-12 * std::fabs(offset);
+          if (std::fabs(dk) < 1e-6 * std::sqrt(diag2))
+          {
+            grazing = grazing || std::fabs(pn[k] - lo[k]) <= tolk + std::fabs(dk) ||
+              std::fabs(pn[k] - hi[k]) <= tolk + std::fabs(dk);
+          }
+          if (dk == 0.0)
+          {
+            if (pn[k] < lo[k] || pn[k] > hi[k])
+              t1 = -1.0;
+            continue;
+          }
+          double a = (lo[k] - pn[k]) / dk, b2 = (hi[k] - pn[k]) / dk;
+          if (a > b2)
+            std::swap(a, b2);
+          t0 = std::max(t0, a);
+          t1 = std::min(t1, b2);
+        }
+        double len = 0.0;
+        if (t1 > t0)
+        {
+          const double dd[3] = { pf[0] - pn[0], pf[1] - pn[1], pf[2] - pn[2] };
+          len = (t1 - t0) * std::sqrt(dd[0] * dd[0] + dd[1] * dd[1] + dd[2] * dd[2]);
+        }
+        const double want = -std::expm1(std::log1p(-alpha) * len / tf.UnitDistance);
+        const double got = img[4 * (static_cast<std::size_t>(j) * s.Width + i) + 3];
+        const double full = -std::expm1(std::log1p(-alpha) * std::sqrt(diag2) / tf.UnitDistance);
+        if (grazing ? (got > full + 1e-5) : std::fabs(got - want) > 1e-5)
+        {
+          std::fprintf(stderr, "pixel %d %d: alpha %.9g, Beer-Lambert %.9g (length %.9g)\n", i, j,
+            got, want, len);
+          Fail("constant field through a conforming box differs from Beer-Lambert");
+        }
+      }
+  }
   return 0;
 }

@@ -1759,6 +1759,24 @@ void CaseReductionExtremeValues()
     v.Spacing[2] = 1e-3;
     Reduce(v, o, r, err, "spacing 1:1:1e-3");
   }
+  {
+    // Found by FuzzAdaptiveReduction: the TetGen strategy on spacing 1e5 : 1e-4 : 1e-6 (origin
+    // z = 10), one corner spike, returned flat tetrahedra (Delaunay in physical space with an
+    // 1e11 aspect ratio).
+    Vol v = MakeVol(5, 3, 5, [](int i, int j, int k) { return i + j + k == 0 ? 190.0 / 255 : 0.0; });
+    v.Spacing[0] = 1e5;
+    v.Spacing[1] = 1e-4;
+    v.Spacing[2] = 1e-6;
+    v.Origin[2] = 10.0;
+    for (int fit = 0; fit < 2; ++fit)
+    {
+      ReductionOptions q;
+      q.Strategy = MeshStrategy::TetGenDelaunay;
+      q.Fit = fit ? FitMethod::Sampling : FitMethod::LeastSquares;
+      q.MaximumLevel = 5;
+      Reduce(v, q, r, err, Fmt("TetGen, spacing 1e5:1e-4:1e-6, fit %g", fit));
+    }
+  }
 }
 
 // =============================================================================================
