@@ -257,19 +257,19 @@ std::int32_t BoundaryBVH::Next(const BoundaryRay& ray,
   }
   std::int32_t best = -1;
   double bestT = tMax;
-  std::int32_t stack[2 * MaxDepth + 8];
-  int top = 0;
-  stack[top++] = 0;
-  while (top > 0)
+  // Slab test of a node's box against [tMin, bestT]; the entry parameter orders the children.
+  auto slab = [&](const Node& node, double& tn) -> bool
   {
-    const Node& node = this->Nodes[stack[--top]];
-    double tn = tMin, tf = bestT;
-    bool miss = false;
-    for (int k = 0; k < 3 && !miss; ++k)
+    tn = tMin;
+    double tf = bestT;
+    for (int k = 0; k < 3; ++k)
     {
       if (ray.D[k] == 0.0)
       {
-        miss = ray.O[k] < node.Min[k] || ray.O[k] > node.Max[k];
+        if (ray.O[k] < node.Min[k] || ray.O[k] > node.Max[k])
+        {
+          return false;
+        }
         continue;
       }
       double t1 = (node.Min[k] - ray.O[k]) * ray.InvD[k];
@@ -280,16 +280,52 @@ std::int32_t BoundaryBVH::Next(const BoundaryRay& ray,
       }
       tn = std::max(tn, t1);
       tf = std::min(tf, t2);
-      miss = tn > tf;
+      if (tn > tf)
+      {
+        return false;
+      }
     }
-    if (miss)
+    return true;
+  };
+  // Nodes on the stack carry their entry parameter: a node is skipped on pop when the best hit
+  // found meanwhile lies before it.
+  std::int32_t stack[2 * MaxDepth + 8];
+  double stackT[2 * MaxDepth + 8];
+  int top = 0;
+  double tRoot;
+  if (slab(this->Nodes[0], tRoot))
+  {
+    stackT[top] = tRoot;
+    stack[top++] = 0;
+  }
+  while (top > 0)
+  {
+    --top;
+    if (stackT[top] > bestT)
     {
       continue;
     }
+    const Node& node = this->Nodes[stack[top]];
     if (node.Count == 0)
     {
-      stack[top++] = node.First + 1;
-      stack[top++] = node.First;
+      // Nearer child on top of the stack: the first hits found bound the rest of the search
+      // (rays crossing thousands of boundary faces, docs/STABILITY.md R5).
+      double ta, tb;
+      const bool ha = slab(this->Nodes[node.First], ta);
+      const bool hb = slab(this->Nodes[node.First + 1], tb);
+      if (ha && hb)
+      {
+        const bool aFirst = ta <= tb;
+        stackT[top] = aFirst ? tb : ta;
+        stack[top++] = aFirst ? node.First + 1 : node.First;
+        stackT[top] = aFirst ? ta : tb;
+        stack[top++] = aFirst ? node.First : node.First + 1;
+      }
+      else if (ha || hb)
+      {
+        stackT[top] = ha ? ta : tb;
+        stack[top++] = ha ? node.First : node.First + 1;
+      }
       continue;
     }
     for (std::int32_t i = node.First; i < node.First + node.Count; ++i)

@@ -25,7 +25,9 @@ namespace
 {
 
 constexpr int TileSize = 16;
-constexpr int MaxEntries = 4096;  ///< boundary entries per ray
+/// Boundary entries per ray: at least this, and at least the mesh's number of boundary
+/// triangles (a ray can enter each piece of a soup once), so that only a ray that cycles is cut.
+constexpr int MaxEntries = 4096;
 constexpr int MaxExcluded = 32;   ///< recently used entry faces remembered per ray
 constexpr int MaxZeroSteps = 256; ///< consecutive zero-length steps before relocating
 constexpr int MaxRelocateSteps = 1024;
@@ -1146,7 +1148,9 @@ void TraceRay(const Impl& m,
   // inside the mesh (it is then an exit). Needed at the ray start and after an inconsistency.
   bool inside = true;
   bool recovering = false;
-  int queries = 0;
+  std::int64_t queries = 0;
+  const std::int64_t maxEntries =
+    std::max<std::int64_t>(MaxEntries, m.Boundary.GetNumberOfTriangles());
   // Box domain (section 2.2): the ray is clipped with the box first; the entry query then only
   // searches around the entry point, and a ray that leaves the box cannot come back.
   double boxIn = 0.0, boxOut = tEnd;
@@ -1183,7 +1187,7 @@ void TraceRay(const Impl& m,
   }
   while (t < tEnd)
   {
-    if (rc.Entries >= MaxEntries || queries++ >= 2 * MaxEntries)
+    if (rc.Entries >= maxEntries || queries++ >= 2 * maxEntries)
     {
       // The per-ray bounds on mesh entries and boundary queries cut the ray short: count it
       // like the per-walk step bound, never return a silently truncated ray.

@@ -1266,10 +1266,11 @@ void CaseTopoManyPieces()
 {
   // 5000 separate tetrahedra strung along the z axis, each with its apex exactly on the axis
   // (the ray leaves every piece through a vertex), seen by a one-pixel orthographic camera
-  // along the axis: 5000 entries on one ray, more than any fixed per-ray entry budget should
-  // silently absorb. Plus a 1 x 1 x 150 column of a tetrahedron soup (every tet its own
-  // points) seen along its length. Invariant: the full optical depth is integrated, or the
-  // ray is counted (lost or step-limit) - never silently truncated.
+  // along the axis: 5000 entries on one ray, more than the fixed per-ray entry budget of
+  // 4096 (which once truncated such rays silently, R1; the budget now grows with the mesh's
+  // boundary). Plus a 1 x 1 x 150 column of a tetrahedron soup (every tet its own points)
+  // seen along its length. Invariant: the full optical depth is integrated (exact within
+  // 1e-5), nothing lost or cut.
   const int pieces = 5000;
   Mesh a;
   for (int p = 0; p < pieces; ++p)
@@ -1300,13 +1301,10 @@ void CaseTopoManyPieces()
   const bool counted = st.LostRays + st.StepLimitRays > 0;
   Cur->Note = Fmt("%g pieces on one ray: %g entries, alpha %.6f (exact %.6f)", pieces,
     double(st.Entries), img[3], expect);
-  Expect(e <= 1e-5 || counted,
-    Fmt("ray through %g pieces: alpha %.6f, exact %.6f, entries %g, not counted as lost/step-limit",
-      pieces, img[3], expect, double(st.Entries)));
-  if (!counted)
-  {
-    ExpectError(e, 1e-5, "pieces on one ray"); // a counted (step-limit) ray may be short
-  }
+  Expect(!counted && st.Entries == pieces,
+    Fmt("ray through %g pieces: %g entries, lost/step-limit %g", pieces, double(st.Entries),
+      double(st.LostRays + st.StepLimitRays)));
+  ExpectError(e, 1e-5, "pieces on one ray");
 
   const int len = 150;
   const int n[3] = { 1, 1, len };
@@ -1881,7 +1879,7 @@ const CaseDef Cases[] = {
   { "extreme.values", "scalars 1e30/1e300/denormal/NaN/Inf: defined; scaled data = base image", CaseExtremeValues },
   { "extreme.anisotropic_spacing", "spacing 1:1:1e-3, 1:1:1e3, 1e-3:1e-3:1: analytic within 1e-6", CaseExtremeAnisotropicSpacing },
   { "topo.nonconforming", "hanging vertices, duplicated points, soup: Beer-Lambert within 1e-6", CaseTopoNonConforming },
-  { "topo.many_pieces", "ray through >2400 separate pieces: integrated fully or counted", CaseTopoManyPieces },
+  { "topo.many_pieces", "ray through 5000 separate pieces and a 150-cube soup: integrated fully", CaseTopoManyPieces },
   { "topo.small", "single/inverted tet, disconnected blocks, degenerate-only, empty: exact or clear error", CaseTopoSmall },
   { "reduction.constant", "constant volumes: fit = constant, conforming", CaseReductionConstant },
   { "reduction.spike_noise", "spike/checkerboard/noise x targets x strategies: conforming, finite", CaseReductionSpikeNoise },
