@@ -48,6 +48,178 @@ inline void FaceOf(const std::int32_t* v, int i, std::uint32_t k[3])
   }
   Sort3(k[0], k[1], k[2]);
 }
+
+/// Voxel count of a star above which its bisections run through the threading seam (partitions
+/// one task per cell, then moments one task per child); below it, dispatch costs more than it
+/// saves. Either way the arithmetic is the same, so the result does not depend on it.
+constexpr std::uint64_t ParallelStarVoxels = 1u << 16;
+
+/// Moments of the voxels [b, e) relative to org, summed in index order (forward) or in reverse
+/// index order (backward). Every sum is accumulated voxel by voxel in that order with exactly the
+/// operations of Moments::Add, so the result is bit-identical to adding the voxels one at a time;
+/// the accumulators just live in registers (pairs of lanes where the compiler supports vectors:
+/// lane-wise IEEE adds and multiplies round exactly like the scalar ones).
+void AccumulateMoments(const VoxelSet& vox,
+  std::uint32_t b,
+  std::uint32_t e,
+  bool backward,
+  const double org[3],
+  Moments& out)
+{
+  Moments m;
+  m.N = static_cast<double>(e - b); // N += 1.0 per voxel is exact up to 2^53
+  const std::uint32_t* pos = vox.Pos.data();
+  const float* val = vox.Val.data();
+  const std::uint32_t mx = vox.MaskX, my = vox.MaskY;
+  const int sy = vox.ShiftY, sz = vox.ShiftZ;
+  const double ox = org[0], oy = org[1], oz = org[2];
+  float fmin = m.FMin, fmax = m.FMax;
+#if defined(__GNUC__) || defined(__clang__)
+  typedef double V2 __attribute__((vector_size(16)));
+  V2 aS01 = { 0.0, 0.0 }, aS2F = { 0.0, 0.0 }, aXX = { 0.0, 0.0 }, aXZ = { 0.0, 0.0 },
+     aYZ = { 0.0, 0.0 }, aFX01 = { 0.0, 0.0 }, aFX2FF = { 0.0, 0.0 };
+  auto step = [&](std::uint32_t q)
+  {
+    const std::uint32_t p = pos[q];
+    const double x = static_cast<int>(p & mx) - ox;
+    const double y = static_cast<int>((p >> sy) & my) - oy;
+    const double z = static_cast<int>(p >> sz) - oz;
+    const float v = val[q];
+    const double f = v;
+    const V2 xy = { x, y };
+    aS01 += xy;
+    aS2F += V2{ z, f };
+    aXX += V2{ x, x } * xy;           // xx xy
+    aXZ += V2{ x, y } * V2{ z, y };   // xz yy
+    aYZ += V2{ y, z } * V2{ z, z };   // yz zz
+    aFX01 += V2{ f, f } * xy;         // fx fy
+    aFX2FF += V2{ f, f } * V2{ z, f }; // fz ff
+    fmin = std::min(fmin, v);
+    fmax = std::max(fmax, v);
+  };
+  if (backward)
+  {
+    for (std::uint32_t q = e; q > b; --q)
+    {
+      step(q - 1);
+    }
+  }
+  else
+  {
+    for (std::uint32_t q = b; q < e; ++q)
+    {
+      step(q);
+    }
+  }
+  m.S[0] = aS01[0];
+  m.S[1] = aS01[1];
+  m.S[2] = aS2F[0];
+  m.F = aS2F[1];
+  m.Sxx[0] = aXX[0];
+  m.Sxx[1] = aXX[1];
+  m.Sxx[2] = aXZ[0];
+  m.Sxx[3] = aXZ[1];
+  m.Sxx[4] = aYZ[0];
+  m.Sxx[5] = aYZ[1];
+  m.FX[0] = aFX01[0];
+  m.FX[1] = aFX01[1];
+  m.FX[2] = aFX2FF[0];
+  m.FF = aFX2FF[1];
+#else
+  double s0 = 0, s1 = 0, s2 = 0, xx = 0, xy = 0, xz = 0, yy = 0, yz = 0, zz = 0, F = 0, fx = 0,
+         fy = 0, fz = 0, ff = 0;
+  auto step = [&](std::uint32_t q)
+  {
+    const std::uint32_t p = pos[q];
+    const double x = static_cast<int>(p & mx) - ox;
+    const double y = static_cast<int>((p >> sy) & my) - oy;
+    const double z = static_cast<int>(p >> sz) - oz;
+    const float v = val[q];
+    const double f = v;
+    s0 += x;
+    s1 += y;
+    s2 += z;
+    xx += x * x;
+    xy += x * y;
+    xz += x * z;
+    yy += y * y;
+    yz += y * z;
+    zz += z * z;
+    F += f;
+    fx += f * x;
+    fy += f * y;
+    fz += f * z;
+    ff += f * f;
+    fmin = std::min(fmin, v);
+    fmax = std::max(fmax, v);
+  };
+  if (backward)
+  {
+    for (std::uint32_t q = e; q > b; --q)
+    {
+      step(q - 1);
+    }
+  }
+  else
+  {
+    for (std::uint32_t q = b; q < e; ++q)
+    {
+      step(q);
+    }
+  }
+  m.S[0] = s0;
+  m.S[1] = s1;
+  m.S[2] = s2;
+  m.Sxx[0] = xx;
+  m.Sxx[1] = xy;
+  m.Sxx[2] = xz;
+  m.Sxx[3] = yy;
+  m.Sxx[4] = yz;
+  m.Sxx[5] = zz;
+  m.F = F;
+  m.FX[0] = fx;
+  m.FX[1] = fy;
+  m.FX[2] = fz;
+  m.FF = ff;
+#endif
+  m.FMin = fmin;
+  m.FMax = fmax;
+  out = m;
+}
+
+/// Partitions the voxels [b, e) in place by the plane n.x >= off (those first) with the scan of
+/// the original single-pass bisection (left cursor keeps, right cursor receives), so the voxel
+/// order is unchanged. Returns the first index of the other side. The kept side ends up in the
+/// order the scan visited it, the other side in reverse visiting order: summing [b, mid) forward
+/// and [mid, e) backward reproduces the single pass's sums exactly.
+std::uint32_t PartitionRange(
+  VoxelSet& vox, std::uint32_t b, std::uint32_t e, const double n[3], double off)
+{
+  std::uint32_t* pos = vox.Pos.data();
+  float* val = vox.Val.data();
+  const std::uint32_t mx = vox.MaskX, my = vox.MaskY;
+  const int sy = vox.ShiftY, sz = vox.ShiftZ;
+  std::uint32_t i = b;
+  std::uint32_t j = e;
+  while (i < j)
+  {
+    const std::uint32_t p = pos[i];
+    const int x = static_cast<int>(p & mx);
+    const int y = static_cast<int>((p >> sy) & my);
+    const int z = static_cast<int>(p >> sz);
+    if (n[0] * x + n[1] * y + n[2] * z >= off)
+    {
+      ++i;
+    }
+    else
+    {
+      --j;
+      std::swap(pos[i], pos[j]);
+      std::swap(val[i], val[j]);
+    }
+  }
+  return i;
+}
 } // namespace
 
 //------------------------------------------------------------------------------------------------
@@ -214,6 +386,7 @@ bool BisectionMesh::Build(const VolumeGrid& grid,
   const ParallelFor& pf)
 {
   this->Vox = &vox;
+  this->PF = pf ? &pf : nullptr;
   const int* d = grid.Dims;
   double h[3];
   for (int a = 0; a < 3; ++a)
@@ -371,19 +544,8 @@ bool BisectionMesh::Build(const VolumeGrid& grid,
       for (std::int64_t c = b; c < e; ++c)
       {
         Cell& cell = this->Cells[c];
-        const double* o = &this->X[3 * cell.V[0]];
-        Moments m;
-        for (std::uint32_t q = cell.Begin; q < cell.End; ++q)
-        {
-          int i, j, k;
-          vox.Decode(vox.Pos[q], i, j, k);
-          const float v = vox.Val[q];
-          m.Add(i - o[0], j - o[1], k - o[2], v);
-          m.FMin = std::min(m.FMin, v);
-          m.FMax = std::max(m.FMax, v);
-        }
-        cell.M = m;
-        cell.Est = LocalBestFitSSE(m);
+        AccumulateMoments(vox, cell.Begin, cell.End, false, &this->X[3 * cell.V[0]], cell.M);
+        cell.Est = LocalBestFitSSE(cell.M);
       }
     });
 
@@ -707,7 +869,7 @@ void BisectionMesh::RefineCell(std::int32_t t, int depth)
       this->X.push_back(0.5 * (this->X[3 * a + ax] + this->X[3 * b + ax]));
     }
     this->Value.push_back(0.5 * (this->Value[a] + this->Value[b]));
-    // Copy: BisectCell appends cells, and the star buffer of this depth is reused below us.
+    // Copy: BisectStar appends cells, and the star buffer of this depth is reused below us.
     const std::size_t ns = star.size();
     std::int32_t local[64];
     const std::size_t nl = std::min<std::size_t>(ns, 64);
@@ -717,20 +879,19 @@ void BisectionMesh::RefineCell(std::int32_t t, int depth)
       this->Broken = true;
       return;
     }
-    for (std::size_t s = 0; s < nl; ++s)
-    {
-      this->BisectCell(local[s], m);
-    }
+    this->BisectStar(local, nl, m);
   }
 }
 
-void BisectionMesh::BisectCell(std::int32_t t, std::int32_t m)
+void BisectionMesh::PrepareSplit(std::int32_t t, std::int32_t m, Split& sp) const
 {
-  this->RemoveFaces(t);
-  const Cell p = this->Cells[t];
+  const Cell& p = this->Cells[t];
   const int k = p.Tag;
-  Cell c1 = p;
-  Cell c2 = p;
+  sp.T = t;
+  Cell& c1 = sp.C1;
+  Cell& c2 = sp.C2;
+  c1 = p;
+  c2 = p;
   c1.V[k] = m;
   for (int i = 0; i < k; ++i)
   {
@@ -741,73 +902,95 @@ void BisectionMesh::BisectCell(std::int32_t t, std::int32_t m)
   c1.Level = c2.Level = static_cast<std::uint8_t>(p.Level + 1);
   c1.Version = p.Version + 1;
   c2.Version = 0;
-
-  // Voxels on x0's side of the bisecting plane go to T1 (which keeps x0), the others to T2;
-  // points on the plane go to T1 (both children contain them, any choice is valid). Moments are
-  // accumulated in each child's frame (its vertex 0) in the same pass.
-  const double* Z = &this->X[3 * m];
-  double nrm[3], off;
-  this->Plane(p, Z, nrm, off);
-  double org[2][3];
+  this->Plane(p, &this->X[3 * m], sp.Nrm, sp.Off);
   for (int a = 0; a < 3; ++a)
   {
-    org[0][a] = this->X[3 * c1.V[0] + a];
-    org[1][a] = this->X[3 * c2.V[0] + a];
+    sp.Org[0][a] = this->X[3 * c1.V[0] + a];
+    sp.Org[1][a] = this->X[3 * c2.V[0] + a];
   }
+}
 
+void BisectionMesh::BisectStar(const std::int32_t* star, std::size_t n, std::int32_t m)
+{
+  // Voxels on x0's side of the bisecting plane go to T1 (which keeps x0), the others to T2;
+  // points on the plane go to T1 (both children contain them, any choice is valid). Moments are
+  // accumulated in each child's frame (its vertex 0). The star's cells own disjoint voxel
+  // ranges, so their partitions, and then the moments of their children, are independent tasks;
+  // the mesh bookkeeping (faces, queue, running error) follows serially in star order.
+  this->Splits.resize(n);
+  std::uint64_t voxels = 0;
+  for (std::size_t s = 0; s < n; ++s)
+  {
+    this->PrepareSplit(star[s], m, this->Splits[s]);
+    voxels += this->Splits[s].C1.End - this->Splits[s].C1.Begin;
+  }
   VoxelSet& vox = *this->Vox;
-  std::uint32_t* pos = vox.Pos.data();
-  float* val = vox.Val.data();
-  Moments acc[2];
-  std::uint32_t i = p.Begin;
-  std::uint32_t j = p.End;
-  while (i < j)
+  auto partition = [&](std::int64_t b, std::int64_t e)
   {
-    int x, y, z;
-    vox.Decode(pos[i], x, y, z);
-    const float v = val[i];
-    const int side = (nrm[0] * x + nrm[1] * y + nrm[2] * z >= off) ? 0 : 1;
-    Moments& a = acc[side];
-    a.Add(x - org[side][0], y - org[side][1], z - org[side][2], v);
-    a.FMin = std::min(a.FMin, v);
-    a.FMax = std::max(a.FMax, v);
-    if (side == 0)
+    for (std::int64_t s = b; s < e; ++s)
     {
-      ++i;
+      Split& sp = this->Splits[s];
+      sp.Mid = PartitionRange(vox, sp.C1.Begin, sp.C1.End, sp.Nrm, sp.Off);
     }
-    else
-    {
-      --j;
-      std::swap(pos[i], pos[j]);
-      std::swap(val[i], val[j]);
-    }
-  }
-  c1.Begin = p.Begin;
-  c1.End = i;
-  c2.Begin = i;
-  c2.End = p.End;
-  c1.M = acc[0];
-  c2.M = acc[1];
-  c1.Est = LocalBestFitSSE(c1.M);
-  c2.Est = LocalBestFitSSE(c2.M);
-  if (this->Ctl && this->Ctl->FitDriven)
+  };
+  auto moments = [&](std::int64_t b, std::int64_t e)
   {
-    // The midpoint's value is its edge average, so the children carry the parent's linear
-    // function until the next fit: their error under it is the parent's error, split.
-    c1.Fit = this->InheritedSSE(c1);
-    c2.Fit = this->InheritedSSE(c2);
+    for (std::int64_t q = b; q < e; ++q)
+    {
+      Split& sp = this->Splits[q / 2];
+      if (q % 2 == 0)
+      {
+        AccumulateMoments(vox, sp.C1.Begin, sp.Mid, false, sp.Org[0], sp.C1.M);
+      }
+      else
+      {
+        AccumulateMoments(vox, sp.Mid, sp.C2.End, true, sp.Org[1], sp.C2.M);
+      }
+    }
+  };
+  const std::int64_t ns = static_cast<std::int64_t>(n);
+  if (this->PF && voxels >= ParallelStarVoxels)
+  {
+    (*this->PF)(ns, 1, partition);
+    (*this->PF)(2 * ns, 1, moments);
   }
-  this->TotalEstAcc += this->Eff(c1) + this->Eff(c2) - this->Eff(p);
+  else
+  {
+    partition(0, ns);
+    moments(0, 2 * ns);
+  }
 
-  const std::int32_t t2 = static_cast<std::int32_t>(this->Cells.size());
-  this->Cells[t] = c1;
-  this->Cells.push_back(c2);
-  this->AddFaces(t);
-  this->AddFaces(t2);
-  if (this->Ctl)
+  for (std::size_t s = 0; s < n; ++s)
   {
-    this->Push(t);
-    this->Push(t2);
+    Split& sp = this->Splits[s];
+    const std::int32_t t = sp.T;
+    this->RemoveFaces(t);
+    const Cell& p = this->Cells[t];
+    Cell& c1 = sp.C1;
+    Cell& c2 = sp.C2;
+    c1.End = sp.Mid;
+    c2.Begin = sp.Mid;
+    c1.Est = LocalBestFitSSE(c1.M);
+    c2.Est = LocalBestFitSSE(c2.M);
+    if (this->Ctl && this->Ctl->FitDriven)
+    {
+      // The midpoint's value is its edge average, so the children carry the parent's linear
+      // function until the next fit: their error under it is the parent's error, split.
+      c1.Fit = this->InheritedSSE(c1);
+      c2.Fit = this->InheritedSSE(c2);
+    }
+    this->TotalEstAcc += this->Eff(c1) + this->Eff(c2) - this->Eff(p);
+
+    const std::int32_t t2 = static_cast<std::int32_t>(this->Cells.size());
+    this->Cells[t] = c1;
+    this->Cells.push_back(c2);
+    this->AddFaces(t);
+    this->AddFaces(t2);
+    if (this->Ctl)
+    {
+      this->Push(t);
+      this->Push(t2);
+    }
   }
 }
 

@@ -152,7 +152,18 @@ private:
   void Push(std::int32_t t);
   void RefineCell(std::int32_t t, int depth);
   bool CollectStar(std::int32_t t, std::int32_t a, std::int32_t b, std::vector<std::int32_t>& star);
-  void BisectCell(std::int32_t t, std::int32_t m);
+  /// One pending bisection of a star member: the children, the plane and the child frames.
+  struct Split
+  {
+    std::int32_t T;
+    std::uint32_t Mid;
+    Cell C1, C2;
+    double Nrm[3], Off;
+    double Org[2][3];
+  };
+  void PrepareSplit(std::int32_t t, std::int32_t m, Split& sp) const;
+  /// Bisects the @a n cells of a star at the new midpoint @a m (in star order).
+  void BisectStar(const std::int32_t* star, std::size_t n, std::int32_t m);
   /// Bisecting plane n.x >= off of cell @a c (x0's side), from its vertices.
   void Plane(const Cell& c, const double* z, double n[3], double& off) const;
   double Priority(const Cell& c) const;
@@ -162,6 +173,8 @@ private:
   void RemoveFaces(std::int32_t t);
 
   VoxelSet* Vox = nullptr;
+  const ParallelFor* PF = nullptr;  ///< the seam passed to Build (outlives the mesh's use)
+  std::vector<Split> Splits;        ///< buffer of BisectStar
   FaceTable Faces;
   std::priority_queue<QItem> Queue;
   std::vector<std::vector<std::int32_t>> Stars; ///< one buffer per recursion depth
