@@ -282,17 +282,49 @@ bool ReduceVolume(const VolumeGrid& grid,
 
   // --- Range of the finite data -----------------------------------------------------------------
   const std::size_t nvox = static_cast<std::size_t>(d[0]) * d[1] * d[2];
+  // Min, max and count are exact in any order: fixed blocks in parallel, combined serially.
   double fmin = std::numeric_limits<double>::max();
   double fmax = -std::numeric_limits<double>::max();
   std::size_t nfinite = 0;
-  for (std::size_t i = 0; i < nvox; ++i)
   {
-    const float v = grid.Values[i];
-    if (std::isfinite(v))
+    constexpr std::size_t rangeBlock = std::size_t(1) << 18;
+    const std::int64_t nblk = static_cast<std::int64_t>((nvox + rangeBlock - 1) / rangeBlock);
+    std::vector<float> bmin(nblk), bmax(nblk);
+    std::vector<std::size_t> bcount(nblk);
+    RunFor(options.For,
+      nblk,
+      1,
+      [&](std::int64_t b0, std::int64_t b1)
+      {
+        for (std::int64_t blk = b0; blk < b1; ++blk)
+        {
+          const std::size_t i1 = std::min(nvox, (blk + 1) * rangeBlock);
+          float lo = std::numeric_limits<float>::infinity();
+          float hi = -std::numeric_limits<float>::infinity();
+          std::size_t n = 0;
+          for (std::size_t i = blk * rangeBlock; i < i1; ++i)
+          {
+            const float v = grid.Values[i];
+            if (std::isfinite(v))
+            {
+              lo = std::min(lo, v);
+              hi = std::max(hi, v);
+              ++n;
+            }
+          }
+          bmin[blk] = lo;
+          bmax[blk] = hi;
+          bcount[blk] = n;
+        }
+      });
+    for (std::int64_t blk = 0; blk < nblk; ++blk)
     {
-      fmin = std::min(fmin, static_cast<double>(v));
-      fmax = std::max(fmax, static_cast<double>(v));
-      ++nfinite;
+      if (bcount[blk] > 0)
+      {
+        fmin = std::min(fmin, static_cast<double>(bmin[blk]));
+        fmax = std::max(fmax, static_cast<double>(bmax[blk]));
+        nfinite += bcount[blk];
+      }
     }
   }
   if (nfinite == 0)

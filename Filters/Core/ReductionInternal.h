@@ -19,12 +19,42 @@
 
 #include <cstdint>
 #include <functional>
+#include <memory>
+#include <new>
+#include <utility>
 #include <vector>
 
 namespace tetracast
 {
 namespace detail
 {
+
+/// std::allocator that default-initialises (leaves trivial elements uninitialised) on resize:
+/// the voxel arrays are filled right after sizing, a zero fill first would be a wasted pass.
+template <typename T>
+struct NoInitAllocator : std::allocator<T>
+{
+  template <typename U>
+  struct rebind
+  {
+    using other = NoInitAllocator<U>;
+  };
+  NoInitAllocator() = default;
+  template <typename U>
+  NoInitAllocator(const NoInitAllocator<U>&) noexcept
+  {
+  }
+  template <typename U>
+  void construct(U* p) noexcept
+  {
+    ::new (static_cast<void*>(p)) U;
+  }
+  template <typename U, typename... A>
+  void construct(U* p, A&&... a)
+  {
+    ::new (static_cast<void*>(p)) U(std::forward<A>(a)...);
+  }
+};
 
 /// Finite voxels, partitioned by cell. Positions are in voxel index space: voxel (i,j,k) sits at
 /// the point (i,j,k); the mesh lives in the same space and is mapped to world coordinates at the
@@ -34,8 +64,8 @@ struct VoxelSet
   int Dims[3] = { 0, 0, 0 };
   int ShiftY = 0, ShiftZ = 0;
   std::uint32_t MaskX = 0, MaskY = 0;
-  std::vector<std::uint32_t> Pos; ///< packed i | j << ShiftY | k << ShiftZ
-  std::vector<float> Val;         ///< (f - min) / range, in [0,1]
+  std::vector<std::uint32_t, NoInitAllocator<std::uint32_t>> Pos; ///< i | j << ShiftY | k << ShiftZ
+  std::vector<float, NoInitAllocator<float>> Val;                   ///< (f - min) / range, in [0,1]
 
   void Decode(std::uint32_t p, int& i, int& j, int& k) const
   {

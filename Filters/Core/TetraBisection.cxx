@@ -52,48 +52,148 @@ inline void FaceOf(const std::int32_t* v, int i, std::uint32_t k[3])
 /// Voxel count of a star above which its bisections run through the threading seam (partitions
 /// one task per cell, then moments one task per child); below it, dispatch costs more than it
 /// saves. Either way the arithmetic is the same, so the result does not depend on it.
-constexpr std::uint64_t ParallelStarVoxels = 1u << 16;
+constexpr std::uint64_t ParallelStarVoxels = 1u << 14;
+
+/// Ranges at least this many times longer than the grid's axes sum use per-axis tables for the
+/// voxel coordinates' doubles (a load instead of convert and subtract/multiply); both give the
+/// same values, the tables are just cheaper once built.
+constexpr std::uint32_t TableFactor = 4;
+
+/// Per-thread scratch for the coordinate tables.
+std::vector<double>& AxisTable()
+{
+  thread_local std::vector<double> t;
+  return t;
+}
+
+/// Voxel coordinate decoding: direct (convert, then combine with the per-axis constants) or by
+/// table lookups of exactly those values.
+struct DirectCoords
+{
+  std::uint32_t MX, MY;
+  int SY, SZ;
+  double C[3];
+  void Sub(std::uint32_t p, double& x, double& y, double& z) const
+  {
+    x = static_cast<int>(p & this->MX) - this->C[0];
+    y = static_cast<int>((p >> this->SY) & this->MY) - this->C[1];
+    z = static_cast<int>(p >> this->SZ) - this->C[2];
+  }
+  double Dot(std::uint32_t p) const
+  {
+    return this->C[0] * static_cast<int>(p & this->MX) +
+      this->C[1] * static_cast<int>((p >> this->SY) & this->MY) +
+      this->C[2] * static_cast<int>(p >> this->SZ);
+  }
+};
+struct TableCoords
+{
+  std::uint32_t MX, MY;
+  int SY, SZ;
+  const double *TX, *TY, *TZ;
+  void Sub(std::uint32_t p, double& x, double& y, double& z) const
+  {
+    x = this->TX[p & this->MX];
+    y = this->TY[(p >> this->SY) & this->MY];
+    z = this->TZ[p >> this->SZ];
+  }
+  double Dot(std::uint32_t p) const
+  {
+    return this->TX[p & this->MX] + this->TY[(p >> this->SY) & this->MY] +
+      this->TZ[p >> this->SZ];
+  }
+};
+
+/// Tables of sub ? i - c[a] : c[a] * i for every index i of every axis.
+TableCoords MakeTables(const VoxelSet& vox, const double c[3], bool sub)
+{
+  std::vector<double>& t = AxisTable();
+  const std::size_t n = static_cast<std::size_t>(vox.Dims[0]) + vox.Dims[1] + vox.Dims[2];
+  if (t.size() < n)
+  {
+    t.resize(n);
+  }
+  double* out = t.data();
+  TableCoords tc;
+  tc.MX = vox.MaskX;
+  tc.MY = vox.MaskY;
+  tc.SY = vox.ShiftY;
+  tc.SZ = vox.ShiftZ;
+  const double* axes[3];
+  for (int a = 0; a < 3; ++a)
+  {
+    axes[a] = out;
+    for (int i = 0; i < vox.Dims[a]; ++i)
+    {
+      out[i] = sub ? i - c[a] : c[a] * i;
+    }
+    out += vox.Dims[a];
+  }
+  tc.TX = axes[0];
+  tc.TY = axes[1];
+  tc.TZ = axes[2];
+  return tc;
+}
+
+DirectCoords MakeDirect(const VoxelSet& vox, const double c[3])
+{
+  DirectCoords dc;
+  dc.MX = vox.MaskX;
+  dc.MY = vox.MaskY;
+  dc.SY = vox.ShiftY;
+  dc.SZ = vox.ShiftZ;
+  for (int a = 0; a < 3; ++a)
+  {
+    dc.C[a] = c[a];
+  }
+  return dc;
+}
+
+bool UseTables(const VoxelSet& vox, std::uint32_t b, std::uint32_t e)
+{
+  return e - b >=
+    TableFactor * (static_cast<std::uint64_t>(vox.Dims[0]) + vox.Dims[1] + vox.Dims[2]);
+}
 
 /// Moments of the voxels [b, e) relative to org, summed in index order (forward) or in reverse
 /// index order (backward). Every sum is accumulated voxel by voxel in that order with exactly the
 /// operations of Moments::Add, so the result is bit-identical to adding the voxels one at a time;
 /// the accumulators just live in registers (pairs of lanes where the compiler supports vectors:
 /// lane-wise IEEE adds and multiplies round exactly like the scalar ones).
-void AccumulateMoments(const VoxelSet& vox,
+template <typename Coords>
+void AccumulateKernel(const VoxelSet& vox,
   std::uint32_t b,
   std::uint32_t e,
   bool backward,
-  const double org[3],
+  const Coords& cc,
   Moments& out)
 {
   Moments m;
   m.N = static_cast<double>(e - b); // N += 1.0 per voxel is exact up to 2^53
   const std::uint32_t* pos = vox.Pos.data();
   const float* val = vox.Val.data();
-  const std::uint32_t mx = vox.MaskX, my = vox.MaskY;
-  const int sy = vox.ShiftY, sz = vox.ShiftZ;
-  const double ox = org[0], oy = org[1], oz = org[2];
   float fmin = m.FMin, fmax = m.FMax;
-#if defined(__GNUC__) || defined(__clang__)
+#if (defined(__GNUC__) || defined(__clang__)) && !defined(TC_SCALAR)
   typedef double V2 __attribute__((vector_size(16)));
-  V2 aS01 = { 0.0, 0.0 }, aS2F = { 0.0, 0.0 }, aXX = { 0.0, 0.0 }, aXZ = { 0.0, 0.0 },
-     aYZ = { 0.0, 0.0 }, aFX01 = { 0.0, 0.0 }, aFX2FF = { 0.0, 0.0 };
+  // A = (x, y), B = (z, f) and the products A*A = (xx, yy), B*B = (zz, ff), A*B = (xz, yf),
+  // A*(f, z) = (xf, yz), (x, z)*(y, f) = (xy, zf): every product of Moments::Add once.
+  V2 aA = { 0.0, 0.0 }, aB = { 0.0, 0.0 }, aAA = { 0.0, 0.0 }, aBB = { 0.0, 0.0 },
+     aAB = { 0.0, 0.0 }, aABs = { 0.0, 0.0 }, aCD = { 0.0, 0.0 };
   auto step = [&](std::uint32_t q)
   {
-    const std::uint32_t p = pos[q];
-    const double x = static_cast<int>(p & mx) - ox;
-    const double y = static_cast<int>((p >> sy) & my) - oy;
-    const double z = static_cast<int>(p >> sz) - oz;
+    double x, y, z;
+    cc.Sub(pos[q], x, y, z);
     const float v = val[q];
     const double f = v;
-    const V2 xy = { x, y };
-    aS01 += xy;
-    aS2F += V2{ z, f };
-    aXX += V2{ x, x } * xy;           // xx xy
-    aXZ += V2{ x, y } * V2{ z, y };   // xz yy
-    aYZ += V2{ y, z } * V2{ z, z };   // yz zz
-    aFX01 += V2{ f, f } * xy;         // fx fy
-    aFX2FF += V2{ f, f } * V2{ z, f }; // fz ff
+    const V2 A = { x, y };
+    const V2 B = { z, f };
+    aA += A;
+    aB += B;
+    aAA += A * A;
+    aBB += B * B;
+    aAB += A * B;
+    aABs += A * V2{ f, z };
+    aCD += V2{ x, z } * V2{ y, f };
     fmin = std::min(fmin, v);
     fmax = std::max(fmax, v);
   };
@@ -111,29 +211,27 @@ void AccumulateMoments(const VoxelSet& vox,
       step(q);
     }
   }
-  m.S[0] = aS01[0];
-  m.S[1] = aS01[1];
-  m.S[2] = aS2F[0];
-  m.F = aS2F[1];
-  m.Sxx[0] = aXX[0];
-  m.Sxx[1] = aXX[1];
-  m.Sxx[2] = aXZ[0];
-  m.Sxx[3] = aXZ[1];
-  m.Sxx[4] = aYZ[0];
-  m.Sxx[5] = aYZ[1];
-  m.FX[0] = aFX01[0];
-  m.FX[1] = aFX01[1];
-  m.FX[2] = aFX2FF[0];
-  m.FF = aFX2FF[1];
+  m.S[0] = aA[0];
+  m.S[1] = aA[1];
+  m.S[2] = aB[0];
+  m.F = aB[1];
+  m.Sxx[0] = aAA[0];
+  m.Sxx[1] = aCD[0];
+  m.Sxx[2] = aAB[0];
+  m.Sxx[3] = aAA[1];
+  m.Sxx[4] = aABs[1];
+  m.Sxx[5] = aBB[0];
+  m.FX[0] = aABs[0];
+  m.FX[1] = aAB[1];
+  m.FX[2] = aCD[1];
+  m.FF = aBB[1];
 #else
   double s0 = 0, s1 = 0, s2 = 0, xx = 0, xy = 0, xz = 0, yy = 0, yz = 0, zz = 0, F = 0, fx = 0,
          fy = 0, fz = 0, ff = 0;
   auto step = [&](std::uint32_t q)
   {
-    const std::uint32_t p = pos[q];
-    const double x = static_cast<int>(p & mx) - ox;
-    const double y = static_cast<int>((p >> sy) & my) - oy;
-    const double z = static_cast<int>(p >> sz) - oz;
+    double x, y, z;
+    cc.Sub(pos[q], x, y, z);
     const float v = val[q];
     const double f = v;
     s0 += x;
@@ -187,27 +285,39 @@ void AccumulateMoments(const VoxelSet& vox,
   out = m;
 }
 
+void AccumulateMoments(const VoxelSet& vox,
+  std::uint32_t b,
+  std::uint32_t e,
+  bool backward,
+  const double org[3],
+  Moments& out)
+{
+  if (UseTables(vox, b, e))
+  {
+    AccumulateKernel(vox, b, e, backward, MakeTables(vox, org, true), out);
+  }
+  else
+  {
+    AccumulateKernel(vox, b, e, backward, MakeDirect(vox, org), out);
+  }
+}
+
 /// Partitions the voxels [b, e) in place by the plane n.x >= off (those first) with the scan of
 /// the original single-pass bisection (left cursor keeps, right cursor receives), so the voxel
 /// order is unchanged. Returns the first index of the other side. The kept side ends up in the
 /// order the scan visited it, the other side in reverse visiting order: summing [b, mid) forward
 /// and [mid, e) backward reproduces the single pass's sums exactly.
-std::uint32_t PartitionRange(
-  VoxelSet& vox, std::uint32_t b, std::uint32_t e, const double n[3], double off)
+template <typename Coords>
+std::uint32_t PartitionKernel(
+  VoxelSet& vox, std::uint32_t b, std::uint32_t e, const Coords& cc, double off)
 {
   std::uint32_t* pos = vox.Pos.data();
   float* val = vox.Val.data();
-  const std::uint32_t mx = vox.MaskX, my = vox.MaskY;
-  const int sy = vox.ShiftY, sz = vox.ShiftZ;
   std::uint32_t i = b;
   std::uint32_t j = e;
   while (i < j)
   {
-    const std::uint32_t p = pos[i];
-    const int x = static_cast<int>(p & mx);
-    const int y = static_cast<int>((p >> sy) & my);
-    const int z = static_cast<int>(p >> sz);
-    if (n[0] * x + n[1] * y + n[2] * z >= off)
+    if (cc.Dot(pos[i]) >= off)
     {
       ++i;
     }
@@ -219,6 +329,14 @@ std::uint32_t PartitionRange(
     }
   }
   return i;
+}
+
+std::uint32_t PartitionRange(
+  VoxelSet& vox, std::uint32_t b, std::uint32_t e, const double n[3], double off)
+{
+  // n0 x + n1 y + n2 z, evaluated left to right from the same products either way.
+  return UseTables(vox, b, e) ? PartitionKernel(vox, b, e, MakeTables(vox, n, false), off)
+                              : PartitionKernel(vox, b, e, MakeDirect(vox, n), off);
 }
 } // namespace
 
@@ -453,17 +571,24 @@ bool BisectionMesh::Build(const VolumeGrid& grid,
 
   // Voxel ownership: the Kuhn cell containing u (local block coordinates in [0,1]^3) is the one
   // whose permutation sorts u in decreasing order; ties lie on shared faces, any choice is valid.
+  // The per-axis block index and local coordinate only depend on the index along that axis:
+  // tabulate them once (the same divisions, so the same values as computing them per voxel).
+  std::vector<int> blkTab[3];
+  std::vector<double> uTab[3];
+  for (int a = 0; a < 3; ++a)
+  {
+    blkTab[a].resize(d[a]);
+    uTab[a].resize(d[a]);
+    for (int i = 0; i < d[a]; ++i)
+    {
+      const double t = i / h[a];
+      blkTab[a][i] = std::min(nb[a] - 1, static_cast<int>(t));
+      uTab[a][i] = t - blkTab[a][i];
+    }
+  }
   auto cellOf = [&](int i, int j, int k) -> std::int64_t
   {
-    const int ijk[3] = { i, j, k };
-    double u[3];
-    int blk[3];
-    for (int a = 0; a < 3; ++a)
-    {
-      const double t = ijk[a] / h[a];
-      blk[a] = std::min(nb[a] - 1, static_cast<int>(t));
-      u[a] = t - blk[a];
-    }
+    const double u[3] = { uTab[0][i], uTab[1][j], uTab[2][k] };
     int o[3] = { 0, 1, 2 };
     auto before = [&](int x, int y) { return u[x] > u[y] || (u[x] == u[y] && x < y); };
     if (before(o[1], o[0]))
@@ -479,61 +604,101 @@ bool BisectionMesh::Build(const VolumeGrid& grid,
       std::swap(o[0], o[1]);
     }
     const int pidx = o[0] * 2 + (o[1] > o[2] ? 1 : 0);
-    return 6 * (blk[0] + static_cast<std::int64_t>(nb[0]) * (blk[1] + nb[1] * blk[2])) + pidx;
+    return 6 * (blkTab[0][i] + static_cast<std::int64_t>(nb[0]) * (blkTab[1][j] + nb[1] * blkTab[2][k])) +
+      pidx;
   };
 
-  // Two passes (count, fill) over the grid, serial to keep the order fixed; values are normalised
-  // once here so that all sums below work on [0,1] data regardless of the input's range.
-  std::vector<std::uint32_t> count(this->Cells.size() + 1, 0);
+  // Counting sort of the finite voxels by cell, stable in grid order: count per slab chunk (in
+  // parallel), prefix over (cell, chunk) in that order, fill every chunk from its own offsets (in
+  // parallel). Integer counts and disjoint writes: the order is the serial one for any split.
+  // Values are normalised once here so that all sums below work on [0,1] data regardless of the
+  // input's range.
+  const std::size_t ncells = this->Cells.size();
+  const std::int64_t nchunks = std::min<std::int64_t>(d[2], 64);
+  std::vector<std::uint32_t> count(static_cast<std::size_t>(nchunks) * ncells, 0);
   const float* f = grid.Values;
-  for (int k = 0; k < d[2]; ++k)
+  auto slabs = [&](std::int64_t c, int& k0, int& k1)
   {
-    for (int j = 0; j < d[1]; ++j)
+    k0 = static_cast<int>(d[2] * c / nchunks);
+    k1 = static_cast<int>(d[2] * (c + 1) / nchunks);
+  };
+  RunFor(pf,
+    nchunks,
+    1,
+    [&](std::int64_t c0, std::int64_t c1)
     {
-      const float* row =
-        f + static_cast<std::size_t>(d[0]) * (j + static_cast<std::size_t>(d[1]) * k);
-      for (int i = 0; i < d[0]; ++i)
+      for (std::int64_t c = c0; c < c1; ++c)
       {
-        if (std::isfinite(row[i]))
+        std::uint32_t* cnt = &count[c * ncells];
+        int k0, k1;
+        slabs(c, k0, k1);
+        for (int k = k0; k < k1; ++k)
         {
-          ++count[cellOf(i, j, k) + 1];
+          for (int j = 0; j < d[1]; ++j)
+          {
+            const float* row =
+              f + static_cast<std::size_t>(d[0]) * (j + static_cast<std::size_t>(d[1]) * k);
+            for (int i = 0; i < d[0]; ++i)
+            {
+              if (std::isfinite(row[i]))
+              {
+                ++cnt[cellOf(i, j, k)];
+              }
+            }
+          }
         }
       }
-    }
-  }
-  for (std::size_t c = 0; c < this->Cells.size(); ++c)
+    });
+  std::uint32_t nfinite = 0;
+  for (std::size_t cell = 0; cell < ncells; ++cell)
   {
-    count[c + 1] += count[c];
-    this->Cells[c].Begin = count[c];
-    this->Cells[c].End = count[c + 1];
+    this->Cells[cell].Begin = nfinite;
+    for (std::int64_t c = 0; c < nchunks; ++c)
+    {
+      const std::uint32_t n = count[c * ncells + cell];
+      count[c * ncells + cell] = nfinite; // becomes the chunk's fill offset
+      nfinite += n;
+    }
+    this->Cells[cell].End = nfinite;
   }
-  const std::uint32_t nfinite = count.back();
   if (nfinite == 0)
   {
     return false;
   }
   vox.Pos.resize(nfinite);
   vox.Val.resize(nfinite);
-  for (int k = 0; k < d[2]; ++k)
-  {
-    for (int j = 0; j < d[1]; ++j)
+  RunFor(pf,
+    nchunks,
+    1,
+    [&](std::int64_t c0, std::int64_t c1)
     {
-      const float* row =
-        f + static_cast<std::size_t>(d[0]) * (j + static_cast<std::size_t>(d[1]) * k);
-      for (int i = 0; i < d[0]; ++i)
+      for (std::int64_t c = c0; c < c1; ++c)
       {
-        if (std::isfinite(row[i]))
+        std::uint32_t* at = &count[c * ncells];
+        int k0, k1;
+        slabs(c, k0, k1);
+        for (int k = k0; k < k1; ++k)
         {
-          const std::uint32_t at = count[cellOf(i, j, k)]++;
-          vox.Pos[at] = static_cast<std::uint32_t>(i) |
-            (static_cast<std::uint32_t>(j) << vox.ShiftY) |
-            (static_cast<std::uint32_t>(k) << vox.ShiftZ);
-          double v = (static_cast<double>(row[i]) - fmin) * invRange;
-          vox.Val[at] = static_cast<float>(std::min(1.0, std::max(0.0, v)));
+          for (int j = 0; j < d[1]; ++j)
+          {
+            const float* row =
+              f + static_cast<std::size_t>(d[0]) * (j + static_cast<std::size_t>(d[1]) * k);
+            for (int i = 0; i < d[0]; ++i)
+            {
+              if (std::isfinite(row[i]))
+              {
+                const std::uint32_t q = at[cellOf(i, j, k)]++;
+                vox.Pos[q] = static_cast<std::uint32_t>(i) |
+                  (static_cast<std::uint32_t>(j) << vox.ShiftY) |
+                  (static_cast<std::uint32_t>(k) << vox.ShiftZ);
+                double v = (static_cast<double>(row[i]) - fmin) * invRange;
+                vox.Val[q] = static_cast<float>(std::min(1.0, std::max(0.0, v)));
+              }
+            }
+          }
         }
       }
-    }
-  }
+    });
 
   // Moments of the coarse cells (independent per cell, so any split gives the same sums).
   RunFor(pf,
