@@ -334,24 +334,39 @@ FitStats SolveL2(const LeafMesh& mesh,
   }
 
   // CSR pattern: row v holds v and every vertex sharing a cell with it, sorted (an unused
-  // vertex gets an identity row). Two passes over the same rows: count, then fill.
-  auto rowVertices = [&](std::int64_t v, std::vector<std::int32_t>& buf)
+  // vertex gets an identity row). Two passes over the same rows: count, then fill. Duplicates
+  // are dropped through a per-thread marker array (all -1 between rows), which in the fill pass
+  // also maps a column to its slot; the entries are summed in the same order as ever.
+  auto markers = [&]() -> std::vector<std::int32_t>&
+  {
+    thread_local std::vector<std::int32_t> mark;
+    if (mark.size() < static_cast<std::size_t>(nv))
+    {
+      mark.resize(static_cast<std::size_t>(nv), -1);
+    }
+    return mark;
+  };
+  auto rowVertices = [&](std::int64_t v, std::vector<std::int32_t>& buf, std::int32_t* mark)
   {
     buf.clear();
     for (std::int64_t q = vtStart[v]; q < vtStart[v + 1]; ++q)
     {
-      const std::int64_t t = vtList[q] / 4;
+      const std::int32_t* tv = &mesh.Tets[4 * (vtList[q] / 4)];
       for (int i = 0; i < 4; ++i)
       {
-        buf.push_back(mesh.Tets[4 * t + i]);
+        if (mark[tv[i]] < 0)
+        {
+          mark[tv[i]] = 0;
+          buf.push_back(tv[i]);
+        }
       }
     }
     if (buf.empty())
     {
       buf.push_back(static_cast<std::int32_t>(v));
+      mark[v] = 0;
     }
     std::sort(buf.begin(), buf.end());
-    buf.erase(std::unique(buf.begin(), buf.end()), buf.end());
   };
   std::vector<std::int64_t> rowStart(nv + 1, 0);
   std::vector<std::int32_t> rowLen(nv, 0);
@@ -361,10 +376,15 @@ FitStats SolveL2(const LeafMesh& mesh,
     [&](std::int64_t b, std::int64_t e)
     {
       std::vector<std::int32_t> buf;
+      std::int32_t* mark = markers().data();
       for (std::int64_t v = b; v < e; ++v)
       {
-        rowVertices(v, buf);
+        rowVertices(v, buf, mark);
         rowLen[v] = static_cast<std::int32_t>(buf.size());
+        for (std::int32_t w : buf)
+        {
+          mark[w] = -1;
+        }
       }
     });
   for (std::int64_t v = 0; v < nv; ++v)
@@ -382,13 +402,17 @@ FitStats SolveL2(const LeafMesh& mesh,
     [&](std::int64_t b, std::int64_t e)
     {
       std::vector<std::int32_t> buf;
+      std::int32_t* mark = markers().data();
       for (std::int64_t v = b; v < e; ++v)
       {
-        rowVertices(v, buf);
+        rowVertices(v, buf, mark);
         std::copy(buf.begin(), buf.end(), col.begin() + rowStart[v]);
+        const std::int32_t len = static_cast<std::int32_t>(buf.size());
+        for (std::int32_t q = 0; q < len; ++q)
+        {
+          mark[buf[q]] = q;
+        }
         double* rv = &val[rowStart[v]];
-        const std::int32_t* rc = &col[rowStart[v]];
-        const std::int64_t len = static_cast<std::int64_t>(buf.size());
         double bsum = 0.0;
         for (std::int64_t q = vtStart[v]; q < vtStart[v + 1]; ++q)
         {
@@ -396,13 +420,15 @@ FitStats SolveL2(const LeafMesh& mesh,
           const int a = vtList[q] % 4;
           for (int i = 0; i < 4; ++i)
           {
-            const std::int32_t w = mesh.Tets[4 * t + i];
-            const std::int64_t at = std::lower_bound(rc, rc + len, w) - rc;
-            rv[at] += em[10 * t + PackedIndex(a, i)];
+            rv[mark[mesh.Tets[4 * t + i]]] += em[10 * t + PackedIndex(a, i)];
           }
           bsum += eb[4 * t + a];
         }
         rhs[v] = bsum;
+        for (std::int32_t w : buf)
+        {
+          mark[w] = -1;
+        }
       }
     });
 
