@@ -586,26 +586,30 @@ bool BisectionMesh::Build(const VolumeGrid& grid,
       uTab[a][i] = t - blkTab[a][i];
     }
   }
-  auto cellOf = [&](int i, int j, int k) -> std::int64_t
+  // With j and k fixed along a row only u[0] varies: the block base and the order of u[1], u[2]
+  // are per row. The position of axis 0 in the order (u decreasing, lower axis first on ties)
+  // then gives the permutation's index o[0] * 2 + (o[1] > o[2]) directly.
+  struct Row
   {
-    const double u[3] = { uTab[0][i], uTab[1][j], uTab[2][k] };
-    int o[3] = { 0, 1, 2 };
-    auto before = [&](int x, int y) { return u[x] > u[y] || (u[x] == u[y] && x < y); };
-    if (before(o[1], o[0]))
-    {
-      std::swap(o[0], o[1]);
-    }
-    if (before(o[2], o[1]))
-    {
-      std::swap(o[1], o[2]);
-    }
-    if (before(o[1], o[0]))
-    {
-      std::swap(o[0], o[1]);
-    }
-    const int pidx = o[0] * 2 + (o[1] > o[2] ? 1 : 0);
-    return 6 * (blkTab[0][i] + static_cast<std::int64_t>(nb[0]) * (blkTab[1][j] + nb[1] * blkTab[2][k])) +
-      pidx;
+    std::int64_t Base;
+    double U1, U2;
+    bool R12;
+  };
+  auto rowOf = [&](int j, int k) -> Row
+  {
+    Row r;
+    r.Base = 6 * static_cast<std::int64_t>(nb[0]) * (blkTab[1][j] + nb[1] * blkTab[2][k]);
+    r.U1 = uTab[1][j];
+    r.U2 = uTab[2][k];
+    r.R12 = r.U1 >= r.U2;
+    return r;
+  };
+  auto cellOf = [&](const Row& r, int i) -> std::int64_t
+  {
+    const double u0 = uTab[0][i];
+    const bool b01 = u0 >= r.U1, b02 = u0 >= r.U2;
+    const int pidx = b01 && b02 ? (r.R12 ? 0 : 1) : (!b01 && !b02 ? (r.R12 ? 3 : 5) : (b01 ? 4 : 2));
+    return r.Base + 6 * blkTab[0][i] + pidx;
   };
 
   // Counting sort of the finite voxels by cell, stable in grid order: count per slab chunk (in
@@ -638,11 +642,12 @@ bool BisectionMesh::Build(const VolumeGrid& grid,
           {
             const float* row =
               f + static_cast<std::size_t>(d[0]) * (j + static_cast<std::size_t>(d[1]) * k);
+            const Row r = rowOf(j, k);
             for (int i = 0; i < d[0]; ++i)
             {
               if (std::isfinite(row[i]))
               {
-                ++cnt[cellOf(i, j, k)];
+                ++cnt[cellOf(r, i)];
               }
             }
           }
@@ -683,11 +688,12 @@ bool BisectionMesh::Build(const VolumeGrid& grid,
           {
             const float* row =
               f + static_cast<std::size_t>(d[0]) * (j + static_cast<std::size_t>(d[1]) * k);
+            const Row r = rowOf(j, k);
             for (int i = 0; i < d[0]; ++i)
             {
               if (std::isfinite(row[i]))
               {
-                const std::uint32_t q = at[cellOf(i, j, k)]++;
+                const std::uint32_t q = at[cellOf(r, i)]++;
                 vox.Pos[q] = static_cast<std::uint32_t>(i) |
                   (static_cast<std::uint32_t>(j) << vox.ShiftY) |
                   (static_cast<std::uint32_t>(k) << vox.ShiftZ);
