@@ -132,8 +132,13 @@ void FitMesh(const VolumeGrid& g,
   std::vector<double>& ec,
   FitOutcome& out)
 {
-  ComputeElementSystems(mesh, pf, em, eb, ec);
-  mesh.CompactMoments();
+  // A mesh exported from the bisection comes without moments, its element systems already
+  // computed by the caller (BisectionMesh::ElementSystems); TetGen's cells carry moments.
+  if (!mesh.Mom.empty() || em.size() != static_cast<std::size_t>(10 * mesh.NumberOfTets()))
+  {
+    ComputeElementSystems(mesh, pf, em, eb, ec);
+    mesh.CompactMoments();
+  }
   SampleVertices(g, mesh, fmin, invRange, nullptr, pf, out.Sampled);
   if (method == FitMethod::LeastSquares)
   {
@@ -507,6 +512,7 @@ bool ReduceVolume(const VolumeGrid& grid,
     // Check the target with the actual fitted function (from the element systems: no voxel
     // pass needed).
     mesh.Export(leaves);
+    mesh.ElementSystems(options.For, em, eb, ec);
     const std::vector<double>* warm = pass > 0 ? &mesh.Value : nullptr;
     FitMesh(grid, leaves, options.Fit, options.FitRegularization, fmin, invRange, warm,
       options.For, mon, em, eb, ec, fit);
@@ -533,6 +539,7 @@ bool ReduceVolume(const VolumeGrid& grid,
     for (int round = 0; round < 200; ++round)
     {
       mesh.Export(leaves);
+      mesh.ElementSystems(options.For, em, eb, ec);
       FitMesh(grid,
         leaves,
         FitMethod::LeastSquares,
@@ -656,6 +663,10 @@ bool ReduceVolume(const VolumeGrid& grid,
   if (!fitCurrent)
   {
     mesh.Export(leaves);
+    if (options.Strategy != MeshStrategy::TetGenDelaunay)
+    {
+      mesh.ElementSystems(options.For, em, eb, ec);
+    }
   }
   const bool haveWarm = fitCurrent || !fit.U.empty();
   std::vector<double> warmValues = mesh.Value;

@@ -266,13 +266,15 @@ double CellSSE(const double* M, const double* B, double C, const double u[4])
   return std::max(0.0, s);
 }
 
-void ComputeElementSystems(const LeafMesh& mesh,
+void ComputeElementSystems(std::int64_t nt,
+  const std::vector<double>& X,
+  const std::function<const std::int32_t*(std::int64_t)>& cellVertices,
+  const std::function<const Moments&(std::int64_t)>& cellMoments,
   const ParallelFor& pf,
   std::vector<double>& em,
   std::vector<double>& eb,
   std::vector<double>& ec)
 {
-  const std::int64_t nt = mesh.NumberOfTets();
   em.assign(10 * nt, 0.0);
   eb.assign(4 * nt, 0.0);
   ec.assign(nt, 0.0);
@@ -283,18 +285,36 @@ void ComputeElementSystems(const LeafMesh& mesh,
     {
       for (std::int64_t t = b; t < e; ++t)
       {
+        const std::int32_t* v = cellVertices(t);
         const double* P[4];
         for (int i = 0; i < 4; ++i)
         {
-          P[i] = &mesh.X[3 * static_cast<std::size_t>(mesh.Tets[4 * t + i])];
+          P[i] = &X[3 * static_cast<std::size_t>(v[i])];
         }
-        if (!ElementSystem(mesh.Mom[t], P, &em[10 * t], &eb[4 * t], ec[t]))
+        if (!ElementSystem(cellMoments(t), P, &em[10 * t], &eb[4 * t], ec[t]))
         {
           std::fill(&em[10 * t], &em[10 * t] + 10, 0.0);
           std::fill(&eb[4 * t], &eb[4 * t] + 4, 0.0);
         }
       }
     });
+}
+
+void ComputeElementSystems(const LeafMesh& mesh,
+  const ParallelFor& pf,
+  std::vector<double>& em,
+  std::vector<double>& eb,
+  std::vector<double>& ec)
+{
+  ComputeElementSystems(
+    mesh.NumberOfTets(),
+    mesh.X,
+    [&mesh](std::int64_t t) -> const std::int32_t* { return &mesh.Tets[4 * t]; },
+    [&mesh](std::int64_t t) -> const Moments& { return mesh.Mom[t]; },
+    pf,
+    em,
+    eb,
+    ec);
 }
 
 //------------------------------------------------------------------------------------------------

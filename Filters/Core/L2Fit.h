@@ -20,6 +20,7 @@
 #include "ReductionInternal.h"
 
 #include <cstdint>
+#include <functional>
 #include <vector>
 
 namespace tetracast
@@ -29,6 +30,15 @@ namespace detail
 
 /// Element systems of all cells (10 + 4 + 1 doubles per cell). Degenerate cells get zeros.
 void ComputeElementSystems(const LeafMesh& mesh,
+  const ParallelFor& pf,
+  std::vector<double>& em,
+  std::vector<double>& eb,
+  std::vector<double>& ec);
+/// Same for @a nt cells given by their vertex ids and moments (no LeafMesh::Mom copy needed).
+void ComputeElementSystems(std::int64_t nt,
+  const std::vector<double>& X,
+  const std::function<const std::int32_t*(std::int64_t)>& cellVertices,
+  const std::function<const Moments&(std::int64_t)>& cellMoments,
   const ParallelFor& pf,
   std::vector<double>& em,
   std::vector<double>& eb,

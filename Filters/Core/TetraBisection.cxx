@@ -1212,13 +1212,17 @@ void BisectionMesh::ReleaseTopology()
 
 void BisectionMesh::Export(LeafMesh& out) const
 {
+  // Moments are not copied: the element systems come from the cells directly
+  // (ElementSystems()), the value range is all the rest of the pipeline needs of them.
   out.X = this->X;
   const std::size_t n = this->Cells.size();
   out.Tets.resize(4 * n);
   out.Begin.resize(n);
   out.End.resize(n);
-  out.Mom.resize(n);
+  std::vector<Moments>().swap(out.Mom);
   out.Level.resize(n);
+  out.FLo.resize(n);
+  out.FHi.resize(n);
   for (std::size_t t = 0; t < n; ++t)
   {
     const Cell& c = this->Cells[t];
@@ -1228,9 +1232,26 @@ void BisectionMesh::Export(LeafMesh& out) const
     }
     out.Begin[t] = c.Begin;
     out.End[t] = c.End;
-    out.Mom[t] = c.M;
     out.Level[t] = c.Level;
+    out.FLo[t] = c.M.FMin;
+    out.FHi[t] = c.M.FMax;
   }
+}
+
+void BisectionMesh::ElementSystems(const ParallelFor& pf,
+  std::vector<double>& em,
+  std::vector<double>& eb,
+  std::vector<double>& ec) const
+{
+  ComputeElementSystems(
+    this->NumberOfCells(),
+    this->X,
+    [this](std::int64_t t) -> const std::int32_t* { return this->Cells[t].V; },
+    [this](std::int64_t t) -> const Moments& { return this->Cells[t].M; },
+    pf,
+    em,
+    eb,
+    ec);
 }
 
 } // namespace detail

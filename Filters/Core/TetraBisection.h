@@ -113,7 +113,13 @@ public:
   /// (the queue is kept).
   Stop Refine(const Control& c);
 
+  /// The leaves without their moments (FLo/FHi filled instead); their element systems follow
+  /// from ElementSystems(), in the same order.
   void Export(LeafMesh& out) const;
+  void ElementSystems(const ParallelFor& pf,
+    std::vector<double>& em,
+    std::vector<double>& eb,
+    std::vector<double>& ec) const;
 
   /// Capacity for @a cells cells (and their faces), so that refinement does not reallocate.
   void Reserve(std::int64_t cells);
