@@ -3,11 +3,48 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstdlib>
+#include <new>
+
+#if defined(__linux__)
+#include <sys/mman.h>
+#endif
 
 namespace tetracast
 {
 namespace detail
 {
+
+//------------------------------------------------------------------------------------------------
+void* AllocateLarge(std::size_t bytes)
+{
+#if defined(__linux__)
+  if (bytes >= HugeBlockBytes)
+  {
+    constexpr std::size_t huge = std::size_t(2) << 20;
+    void* p = nullptr;
+    if (posix_memalign(&p, huge, bytes) != 0 || !p)
+    {
+      throw std::bad_alloc();
+    }
+    madvise(p, (bytes + huge - 1) / huge * huge, MADV_HUGEPAGE); // advice only: errors ignored
+    return p;
+  }
+#endif
+  return ::operator new(bytes);
+}
+
+void FreeLarge(void* p, std::size_t bytes)
+{
+#if defined(__linux__)
+  if (bytes >= HugeBlockBytes)
+  {
+    std::free(p);
+    return;
+  }
+#endif
+  ::operator delete(p);
+}
 
 //------------------------------------------------------------------------------------------------
 void RunFor(const ParallelFor& pf,

@@ -29,11 +29,38 @@ namespace tetracast
 namespace detail
 {
 
-/// std::allocator that default-initialises (leaves trivial elements uninitialised) on resize:
+/// Large blocks on Linux: 2 MB aligned and advised for transparent huge pages, so that first
+/// touching the voxel arrays (134 MB at 256^3) costs a few hundred page faults instead of tens
+/// of thousands. Elsewhere (or for small blocks) plain operator new.
+constexpr std::size_t HugeBlockBytes = std::size_t(8) << 20;
+void* AllocateLarge(std::size_t bytes);
+void FreeLarge(void* p, std::size_t bytes);
+
+/// std::allocator whose large blocks come from AllocateLarge (the big refinement arrays).
+template <typename T>
+struct LargeAllocator : std::allocator<T>
+{
+  using value_type = T;
+  template <typename U>
+  struct rebind
+  {
+    using other = LargeAllocator<U>;
+  };
+  LargeAllocator() = default;
+  template <typename U>
+  LargeAllocator(const LargeAllocator<U>&) noexcept
+  {
+  }
+  T* allocate(std::size_t n) { return static_cast<T*>(AllocateLarge(n * sizeof(T))); }
+  void deallocate(T* p, std::size_t n) noexcept { FreeLarge(p, n * sizeof(T)); }
+};
+
+/// LargeAllocator that default-initialises (leaves trivial elements uninitialised) on resize:
 /// the voxel arrays are filled right after sizing, a zero fill first would be a wasted pass.
 template <typename T>
-struct NoInitAllocator : std::allocator<T>
+struct NoInitAllocator : LargeAllocator<T>
 {
+  using value_type = T;
   template <typename U>
   struct rebind
   {

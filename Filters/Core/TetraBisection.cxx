@@ -365,7 +365,7 @@ void FaceTable::Reserve(std::size_t faces)
   {
     return;
   }
-  std::vector<Slot> old;
+  std::vector<Slot, LargeAllocator<Slot>> old;
   old.swap(this->Slots);
   Slot empty;
   empty.K[0] = empty.K[1] = empty.K[2] = EmptyKey;
@@ -1203,7 +1203,7 @@ void BisectionMesh::Reserve(std::int64_t cells)
 
 void BisectionMesh::ReleaseTopology()
 {
-  std::vector<Cell>().swap(this->Cells);
+  std::vector<Cell, LargeAllocator<Cell>>().swap(this->Cells);
   std::vector<std::int32_t>().swap(this->L);
   this->Faces = FaceTable();
   this->Queue = std::priority_queue<QItem>();

@@ -59,7 +59,7 @@ private:
   static std::uint64_t Hash(std::uint32_t a, std::uint32_t b, std::uint32_t c);
   std::size_t Find(const std::uint32_t k[3]) const; // slot index; empty slot if absent
   void Grow();
-  std::vector<Slot> Slots;
+  std::vector<Slot, LargeAllocator<Slot>> Slots;
   std::size_t Mask = 0;
   std::size_t Count = 0;
 };
@@ -136,7 +136,7 @@ public:
   std::vector<std::int32_t> L; ///< integer lattice coordinates, 3 per vertex
   std::vector<double> X;       ///< index-space coordinates, 3 per vertex
   std::vector<double> Value;   ///< per-vertex warm start (midpoints get the edge average)
-  std::vector<Cell> Cells;
+  std::vector<Cell, LargeAllocator<Cell>> Cells;
   bool Consistent() const { return this->Faces.Consistent && !this->Broken; }
 
 private:
