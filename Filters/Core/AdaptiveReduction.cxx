@@ -385,7 +385,8 @@ bool ReduceVolume(const VolumeGrid& grid,
   vox.MaskX = bx > 0 ? (1u << bx) - 1u : 0u;
   vox.MaskY = by > 0 ? (1u << by) - 1u : 0u;
   BisectionMesh mesh;
-  if (!mesh.Build(grid, nb, fmin, invRange, vox, options.For))
+  // Only the omission of empty cells looks at the cells' value ranges.
+  if (!mesh.Build(grid, nb, fmin, invRange, vox, options.For, options.OmitEmptyCells))
   {
     error = "the image has no finite values";
     return false;

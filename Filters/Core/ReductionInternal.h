@@ -184,7 +184,9 @@ struct LeafMesh
   std::vector<std::uint32_t> Begin, End;
   std::vector<Moments> Mom; ///< freed by CompactMoments() once the element systems exist
   std::vector<int> Level;
-  std::vector<float> FLo, FHi; ///< per-cell voxel value range (from CompactMoments())
+  /// Per-cell voxel value range (from CompactMoments(), or the bisection's export: there exact
+  /// only with OmitEmptyCells, else the bound [0, 1]).
+  std::vector<float> FLo, FHi;
   std::int64_t NumberOfTets() const { return static_cast<std::int64_t>(this->Tets.size() / 4); }
   void Swap(LeafMesh& o)
   {

@@ -160,7 +160,7 @@ bool UseTables(const VoxelSet& vox, std::uint32_t b, std::uint32_t e)
 /// operations of Moments::Add, so the result is bit-identical to adding the voxels one at a time;
 /// the accumulators just live in registers (pairs of lanes where the compiler supports vectors:
 /// lane-wise IEEE adds and multiplies round exactly like the scalar ones).
-template <typename Coords>
+template <bool Range, typename Coords>
 void AccumulateKernel(const VoxelSet& vox,
   std::uint32_t b,
   std::uint32_t e,
@@ -194,8 +194,11 @@ void AccumulateKernel(const VoxelSet& vox,
     aAB += A * B;
     aABs += A * V2{ f, z };
     aCD += V2{ x, z } * V2{ y, f };
-    fmin = std::min(fmin, v);
-    fmax = std::max(fmax, v);
+    if (Range)
+    {
+      fmin = std::min(fmin, v);
+      fmax = std::max(fmax, v);
+    }
   };
   if (backward)
   {
@@ -248,8 +251,11 @@ void AccumulateKernel(const VoxelSet& vox,
     fy += f * y;
     fz += f * z;
     ff += f * f;
-    fmin = std::min(fmin, v);
-    fmax = std::max(fmax, v);
+    if (Range)
+    {
+      fmin = std::min(fmin, v);
+      fmax = std::max(fmax, v);
+    }
   };
   if (backward)
   {
@@ -280,25 +286,32 @@ void AccumulateKernel(const VoxelSet& vox,
   m.FX[2] = fz;
   m.FF = ff;
 #endif
-  m.FMin = fmin;
-  m.FMax = fmax;
+  // Without the range (only the omission of empty cells uses it) the bound of all values.
+  m.FMin = Range ? fmin : 0.0f;
+  m.FMax = Range ? fmax : 1.0f;
   out = m;
 }
 
+/// With @a range, also the voxels' value range (FMin, FMax); without, [0, 1].
 void AccumulateMoments(const VoxelSet& vox,
   std::uint32_t b,
   std::uint32_t e,
   bool backward,
   const double org[3],
+  bool range,
   Moments& out)
 {
   if (UseTables(vox, b, e))
   {
-    AccumulateKernel(vox, b, e, backward, MakeTables(vox, org, true), out);
+    const TableCoords tc = MakeTables(vox, org, true);
+    range ? AccumulateKernel<true>(vox, b, e, backward, tc, out)
+          : AccumulateKernel<false>(vox, b, e, backward, tc, out);
   }
   else
   {
-    AccumulateKernel(vox, b, e, backward, MakeDirect(vox, org), out);
+    const DirectCoords dc = MakeDirect(vox, org);
+    range ? AccumulateKernel<true>(vox, b, e, backward, dc, out)
+          : AccumulateKernel<false>(vox, b, e, backward, dc, out);
   }
 }
 
@@ -501,9 +514,11 @@ bool BisectionMesh::Build(const VolumeGrid& grid,
   double fmin,
   double invRange,
   VoxelSet& vox,
-  const ParallelFor& pf)
+  const ParallelFor& pf,
+  bool valueRanges)
 {
   this->Vox = &vox;
+  this->Ranges = valueRanges;
   this->PF = pf ? &pf : nullptr;
   const int* d = grid.Dims;
   double h[3];
@@ -715,7 +730,8 @@ bool BisectionMesh::Build(const VolumeGrid& grid,
       for (std::int64_t c = b; c < e; ++c)
       {
         Cell& cell = this->Cells[c];
-        AccumulateMoments(vox, cell.Begin, cell.End, false, &this->X[3 * cell.V[0]], cell.M);
+        AccumulateMoments(
+          vox, cell.Begin, cell.End, false, &this->X[3 * cell.V[0]], this->Ranges, cell.M);
         cell.Est = LocalBestFitSSE(cell.M);
       }
     });
@@ -854,6 +870,10 @@ int BisectionMesh::DeepestLevel() const
 
 BisectionMesh::Stop BisectionMesh::Refine(const Control& ctl)
 {
+  if (ctl.OmitEmpty && !this->Ranges)
+  {
+    return Stop::Failed; // the emptiness test needs the value ranges (see Build)
+  }
   this->Ctl = &ctl;
   // Rebuild the queue: MaxLevel and the emptiness rule may differ from the previous call.
   this->Queue = std::priority_queue<QItem>();
@@ -1111,11 +1131,11 @@ void BisectionMesh::BisectStar(const std::int32_t* star, std::size_t n, std::int
       Split& sp = this->Splits[q / 2];
       if (q % 2 == 0)
       {
-        AccumulateMoments(vox, sp.C1.Begin, sp.Mid, false, sp.Org[0], sp.C1.M);
+        AccumulateMoments(vox, sp.C1.Begin, sp.Mid, false, sp.Org[0], this->Ranges, sp.C1.M);
       }
       else
       {
-        AccumulateMoments(vox, sp.Mid, sp.C2.End, true, sp.Org[1], sp.C2.M);
+        AccumulateMoments(vox, sp.Mid, sp.C2.End, true, sp.Org[1], this->Ranges, sp.C2.M);
       }
     }
   };

@@ -80,13 +80,16 @@ public:
 
   /// Builds the coarse Kuhn mesh of nb[0] x nb[1] x nb[2] blocks over the box [0, dims-1] (index
   /// space) and fills @a voxels (finite voxels only, values normalised with fmin and invRange),
-  /// ordered by coarse cell. Returns false if no voxel is finite.
+  /// ordered by coarse cell. Returns false if no voxel is finite. Cells track their voxels'
+  /// value range (Moments::FMin/FMax) only with @a valueRanges, which Control::OmitEmpty needs;
+  /// without, the range is [0, 1] (a bound of all normalised values), one step less per voxel.
   bool Build(const VolumeGrid& grid,
     const int nb[3],
     double fmin,
     double invRange,
     VoxelSet& voxels,
-    const ParallelFor& pf);
+    const ParallelFor& pf,
+    bool valueRanges = true);
 
   struct Control
   {
@@ -179,6 +182,7 @@ private:
   void RemoveFaces(std::int32_t t);
 
   VoxelSet* Vox = nullptr;
+  bool Ranges = true;               ///< cells track their voxels' value range (Build)
   const ParallelFor* PF = nullptr;  ///< the seam passed to Build (outlives the mesh's use)
   std::vector<Split> Splits;        ///< buffer of BisectStar
   FaceTable Faces;
