@@ -27,7 +27,7 @@ void* AllocateLarge(std::size_t bytes)
     {
       throw std::bad_alloc();
     }
-    madvise(p, (bytes + huge - 1) / huge * huge, MADV_HUGEPAGE); // advice only: errors ignored
+    madvise(p, bytes, MADV_HUGEPAGE); // advice only: errors ignored
     return p;
   }
 #endif
