@@ -127,9 +127,9 @@ void FitMesh(const VolumeGrid& g,
   const std::vector<double>* warm,
   const ParallelFor& pf,
   Monitor& mon,
-  std::vector<double>& em,
-  std::vector<double>& eb,
-  std::vector<double>& ec,
+  SystemArray& em,
+  SystemArray& eb,
+  SystemArray& ec,
   FitOutcome& out)
 {
   // A mesh exported from the bisection comes without moments, its element systems already
@@ -170,9 +170,9 @@ void FitMesh(const VolumeGrid& g,
 /// SSE of the vertex values over the cells that will be kept (with OmitEmptyCells, cells whose
 /// voxels all lie on one side outside the keep range are dropped and do not count).
 double KeptSSE(const LeafMesh& mesh,
-  const std::vector<double>& em,
-  const std::vector<double>& eb,
-  const std::vector<double>& ec,
+  const SystemArray& em,
+  const SystemArray& eb,
+  const SystemArray& ec,
   const std::vector<double>& u,
   const BisectionMesh::Control& ctl,
   const ParallelFor& pf)
@@ -484,7 +484,7 @@ bool ReduceVolume(const VolumeGrid& grid,
       static_cast<std::int64_t>(FitDrivenStart * static_cast<double>(finalMaxTets)));
   }
 
-  std::vector<double> em, eb, ec;
+  SystemArray em, eb, ec;
   FitOutcome fit;
   LeafMesh leaves;
   bool fitCurrent = false; // fit matches the current mesh
@@ -611,9 +611,9 @@ bool ReduceVolume(const VolumeGrid& grid,
       // The exported mesh and its element systems are rebuilt after refining: free them now so
       // that they do not add to the refinement's peak memory.
       LeafMesh().Swap(leaves);
-      std::vector<double>().swap(em);
-      std::vector<double>().swap(eb);
-      std::vector<double>().swap(ec);
+      SystemArray().swap(em);
+      SystemArray().swap(eb);
+      SystemArray().swap(ec);
       const BisectionMesh::Stop s = mesh.Refine(fc);
       if (s == BisectionMesh::Stop::Failed || !mesh.Consistent())
       {

@@ -308,13 +308,14 @@ void ComputeElementSystems(std::int64_t nt,
   const std::function<const std::int32_t*(std::int64_t)>& cellVertices,
   const std::function<const Moments&(std::int64_t)>& cellMoments,
   const ParallelFor& pf,
-  std::vector<double>& em,
-  std::vector<double>& eb,
-  std::vector<double>& ec)
+  SystemArray& em,
+  SystemArray& eb,
+  SystemArray& ec)
 {
-  em.assign(10 * nt, 0.0);
-  eb.assign(4 * nt, 0.0);
-  ec.assign(nt, 0.0);
+  // ElementSystem writes all of M, B and C (zeros for a degenerate cell, C always).
+  em.resize(10 * nt);
+  eb.resize(4 * nt);
+  ec.resize(nt);
   RunFor(pf,
     nt,
     256,
@@ -339,9 +340,9 @@ void ComputeElementSystems(std::int64_t nt,
 
 void ComputeElementSystems(const LeafMesh& mesh,
   const ParallelFor& pf,
-  std::vector<double>& em,
-  std::vector<double>& eb,
-  std::vector<double>& ec)
+  SystemArray& em,
+  SystemArray& eb,
+  SystemArray& ec)
 {
   ComputeElementSystems(
     mesh.NumberOfTets(),
@@ -356,8 +357,8 @@ void ComputeElementSystems(const LeafMesh& mesh,
 
 //------------------------------------------------------------------------------------------------
 FitStats SolveL2(const LeafMesh& mesh,
-  const std::vector<double>& em,
-  const std::vector<double>& eb,
+  const SystemArray& em,
+  const SystemArray& eb,
   const ParallelFor& pf,
   Monitor* mon,
   std::vector<double>& u,

@@ -31,18 +31,18 @@ namespace detail
 /// Element systems of all cells (10 + 4 + 1 doubles per cell). Degenerate cells get zeros.
 void ComputeElementSystems(const LeafMesh& mesh,
   const ParallelFor& pf,
-  std::vector<double>& em,
-  std::vector<double>& eb,
-  std::vector<double>& ec);
+  SystemArray& em,
+  SystemArray& eb,
+  SystemArray& ec);
 /// Same for @a nt cells given by their vertex ids and moments (no LeafMesh::Mom copy needed).
 void ComputeElementSystems(std::int64_t nt,
   const std::vector<double>& X,
   const std::function<const std::int32_t*(std::int64_t)>& cellVertices,
   const std::function<const Moments&(std::int64_t)>& cellMoments,
   const ParallelFor& pf,
-  std::vector<double>& em,
-  std::vector<double>& eb,
-  std::vector<double>& ec);
+  SystemArray& em,
+  SystemArray& eb,
+  SystemArray& ec);
 
 struct FitStats
 {
@@ -63,8 +63,8 @@ struct FitStats
  * determined ones by about priorWeight relative.
  */
 FitStats SolveL2(const LeafMesh& mesh,
-  const std::vector<double>& em,
-  const std::vector<double>& eb,
+  const SystemArray& em,
+  const SystemArray& eb,
   const ParallelFor& pf,
   Monitor* mon,
   std::vector<double>& u,

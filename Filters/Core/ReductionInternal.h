@@ -83,6 +83,10 @@ struct NoInitAllocator : LargeAllocator<T>
   }
 };
 
+/// Element system arrays of the L2 fit (10 + 4 + 1 doubles per cell): every entry is written
+/// when they are computed, so sizing them does not zero them first.
+using SystemArray = std::vector<double, NoInitAllocator<double>>;
+
 /// Finite voxels, partitioned by cell. Positions are in voxel index space: voxel (i,j,k) sits at
 /// the point (i,j,k); the mesh lives in the same space and is mapped to world coordinates at the
 /// very end (origin + spacing * x), which keeps all geometric predicates scale free.

@@ -1259,9 +1259,9 @@ void BisectionMesh::Export(LeafMesh& out) const
 }
 
 void BisectionMesh::ElementSystems(const ParallelFor& pf,
-  std::vector<double>& em,
-  std::vector<double>& eb,
-  std::vector<double>& ec) const
+  SystemArray& em,
+  SystemArray& eb,
+  SystemArray& ec) const
 {
   ComputeElementSystems(
     this->NumberOfCells(),

@@ -120,9 +120,9 @@ public:
   /// from ElementSystems(), in the same order.
   void Export(LeafMesh& out) const;
   void ElementSystems(const ParallelFor& pf,
-    std::vector<double>& em,
-    std::vector<double>& eb,
-    std::vector<double>& ec) const;
+    SystemArray& em,
+    SystemArray& eb,
+    SystemArray& ec) const;
 
   /// Capacity for @a cells cells (and their faces), so that refinement does not reallocate.
   void Reserve(std::int64_t cells);
