@@ -493,6 +493,29 @@ void FaceTable::Remove(std::uint32_t a, std::uint32_t b, std::uint32_t c, std::i
   this->Slots[i].T[0] = this->Slots[i].T[1] = -1;
 }
 
+void FaceTable::Replace(
+  std::uint32_t a, std::uint32_t b, std::uint32_t c, std::int32_t from, std::int32_t to)
+{
+  const std::uint32_t k[3] = { a, b, c };
+  Slot& s = this->Slots[this->Find(k)];
+  if (s.K[0] == EmptyKey)
+  {
+    this->Consistent = false;
+  }
+  else if (s.T[0] == from)
+  {
+    s.T[0] = to;
+  }
+  else if (s.T[1] == from)
+  {
+    s.T[1] = to;
+  }
+  else
+  {
+    this->Consistent = false;
+  }
+}
+
 std::int32_t FaceTable::Other(std::uint32_t a,
   std::uint32_t b,
   std::uint32_t c,
@@ -755,16 +778,6 @@ void BisectionMesh::AddFaces(std::int32_t t)
     std::uint32_t k[3];
     FaceOf(this->Cells[t].V, i, k);
     this->Faces.Add(k[0], k[1], k[2], t);
-  }
-}
-
-void BisectionMesh::RemoveFaces(std::int32_t t)
-{
-  for (int i = 0; i < 4; ++i)
-  {
-    std::uint32_t k[3];
-    FaceOf(this->Cells[t].V, i, k);
-    this->Faces.Remove(k[0], k[1], k[2], t);
   }
 }
 
@@ -1155,7 +1168,6 @@ void BisectionMesh::BisectStar(const std::int32_t* star, std::size_t n, std::int
   {
     Split& sp = this->Splits[s];
     const std::int32_t t = sp.T;
-    this->RemoveFaces(t);
     const Cell& p = this->Cells[t];
     Cell& c1 = sp.C1;
     Cell& c2 = sp.C2;
@@ -1172,11 +1184,38 @@ void BisectionMesh::BisectStar(const std::int32_t* star, std::size_t n, std::int
     }
     this->TotalEstAcc += this->Eff(c1) + this->Eff(c2) - this->Eff(p);
 
+    // Faces: T1's face opposite m is the parent's face opposite xk (kept by t), T2's is the
+    // parent's face opposite x0 (passes to t2); the parent's two faces containing the
+    // refinement edge are split. Only these change in the face table.
+    const int k = p.Tag;
     const std::int32_t t2 = static_cast<std::int32_t>(this->Cells.size());
+    for (int i = 1; i < 4; ++i)
+    {
+      if (i != k)
+      {
+        std::uint32_t f[3];
+        FaceOf(p.V, i, f);
+        this->Faces.Remove(f[0], f[1], f[2], t);
+      }
+    }
+    {
+      std::uint32_t f[3];
+      FaceOf(p.V, 0, f);
+      this->Faces.Replace(f[0], f[1], f[2], t, t2);
+    }
     this->Cells[t] = c1;
     this->Cells.push_back(c2);
-    this->AddFaces(t);
-    this->AddFaces(t2);
+    for (int i = 0; i < 4; ++i)
+    {
+      if (i != k)
+      {
+        std::uint32_t f[3];
+        FaceOf(c1.V, i, f);
+        this->Faces.Add(f[0], f[1], f[2], t);
+        FaceOf(c2.V, i, f);
+        this->Faces.Add(f[0], f[1], f[2], t2);
+      }
+    }
     if (this->Ctl)
     {
       this->Push(t);

@@ -45,6 +45,8 @@ public:
   void Reserve(std::size_t faces);
   void Add(std::uint32_t a, std::uint32_t b, std::uint32_t c, std::int32_t t);
   void Remove(std::uint32_t a, std::uint32_t b, std::uint32_t c, std::int32_t t);
+  /// Hands the face over from cell @a from to cell @a to.
+  void Replace(std::uint32_t a, std::uint32_t b, std::uint32_t c, std::int32_t from, std::int32_t to);
   /// The cell other than t sharing the face, -1 on the boundary.
   std::int32_t Other(std::uint32_t a, std::uint32_t b, std::uint32_t c, std::int32_t t) const;
   /// False when a face was ever claimed by a third cell (a conformity bug; checked by tests).
@@ -179,7 +181,6 @@ private:
   /// SSE of the current vertex values (Value) on cell @a c, from its moments.
   double InheritedSSE(const Cell& c) const;
   void AddFaces(std::int32_t t);
-  void RemoveFaces(std::int32_t t);
 
   VoxelSet* Vox = nullptr;
   bool Ranges = true;               ///< cells track their voxels' value range (Build)
