@@ -17,9 +17,12 @@
  * the few similarity classes of the Kuhn simplex (Arnold, Mukherjee, Pouly 2000). Stars are
  * found through a face hash (sorted vertex triple -> the two cells sharing it).
  *
- * Every cell owns a contiguous range of the VoxelSet; a bisection partitions that range by the
- * bisecting plane (lambda_0 = lambda_k) and accumulates both children's moments in the same pass,
- * so voxel ownership is maintained incrementally at the cost of one streaming pass per level.
+ * Every cell owns a contiguous range of the VoxelSet; a bisection partitions that range in place by
+ * the bisecting plane (lambda_0 = lambda_k), then sums each child's moments over its part (the
+ * kept part forward, the other backward: the order of a single combined scan, so the sums do not
+ * depend on how the work is split). Voxel ownership is maintained incrementally at the cost of
+ * about two streaming passes per level; the cells of one star are independent and run as tasks
+ * through the threading seam when the star holds many voxels.
  *
  * Greedy refinement pops the leaf with the largest local best-fit error (LocalBestFitSSE) from a
  * priority queue, as in greedy tree approximation (Binev, DeVore 2004).
