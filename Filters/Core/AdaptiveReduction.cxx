@@ -127,13 +127,18 @@ void FitMesh(const VolumeGrid& g,
   const std::vector<double>* warm,
   const ParallelFor& pf,
   Monitor& mon,
-  std::vector<double>& em,
-  std::vector<double>& eb,
-  std::vector<double>& ec,
+  SystemArray& em,
+  SystemArray& eb,
+  SystemArray& ec,
   FitOutcome& out)
 {
-  ComputeElementSystems(mesh, pf, em, eb, ec);
-  mesh.CompactMoments();
+  // A mesh exported from the bisection comes without moments, its element systems already
+  // computed by the caller (BisectionMesh::ElementSystems); TetGen's cells carry moments.
+  if (!mesh.Mom.empty() || em.size() != static_cast<std::size_t>(10 * mesh.NumberOfTets()))
+  {
+    ComputeElementSystems(mesh, pf, em, eb, ec);
+    mesh.CompactMoments();
+  }
   SampleVertices(g, mesh, fmin, invRange, nullptr, pf, out.Sampled);
   if (method == FitMethod::LeastSquares)
   {
@@ -165,9 +170,9 @@ void FitMesh(const VolumeGrid& g,
 /// SSE of the vertex values over the cells that will be kept (with OmitEmptyCells, cells whose
 /// voxels all lie on one side outside the keep range are dropped and do not count).
 double KeptSSE(const LeafMesh& mesh,
-  const std::vector<double>& em,
-  const std::vector<double>& eb,
-  const std::vector<double>& ec,
+  const SystemArray& em,
+  const SystemArray& eb,
+  const SystemArray& ec,
   const std::vector<double>& u,
   const BisectionMesh::Control& ctl,
   const ParallelFor& pf)
@@ -282,17 +287,49 @@ bool ReduceVolume(const VolumeGrid& grid,
 
   // --- Range of the finite data -----------------------------------------------------------------
   const std::size_t nvox = static_cast<std::size_t>(d[0]) * d[1] * d[2];
+  // Min, max and count are exact in any order: fixed blocks in parallel, combined serially.
   double fmin = std::numeric_limits<double>::max();
   double fmax = -std::numeric_limits<double>::max();
   std::size_t nfinite = 0;
-  for (std::size_t i = 0; i < nvox; ++i)
   {
-    const float v = grid.Values[i];
-    if (std::isfinite(v))
+    constexpr std::size_t rangeBlock = std::size_t(1) << 18;
+    const std::int64_t nblk = static_cast<std::int64_t>((nvox + rangeBlock - 1) / rangeBlock);
+    std::vector<float> bmin(nblk), bmax(nblk);
+    std::vector<std::size_t> bcount(nblk);
+    RunFor(options.For,
+      nblk,
+      1,
+      [&](std::int64_t b0, std::int64_t b1)
+      {
+        for (std::int64_t blk = b0; blk < b1; ++blk)
+        {
+          const std::size_t i1 = std::min(nvox, (blk + 1) * rangeBlock);
+          float lo = std::numeric_limits<float>::infinity();
+          float hi = -std::numeric_limits<float>::infinity();
+          std::size_t n = 0;
+          for (std::size_t i = blk * rangeBlock; i < i1; ++i)
+          {
+            const float v = grid.Values[i];
+            if (std::isfinite(v))
+            {
+              lo = std::min(lo, v);
+              hi = std::max(hi, v);
+              ++n;
+            }
+          }
+          bmin[blk] = lo;
+          bmax[blk] = hi;
+          bcount[blk] = n;
+        }
+      });
+    for (std::int64_t blk = 0; blk < nblk; ++blk)
     {
-      fmin = std::min(fmin, static_cast<double>(v));
-      fmax = std::max(fmax, static_cast<double>(v));
-      ++nfinite;
+      if (bcount[blk] > 0)
+      {
+        fmin = std::min(fmin, static_cast<double>(bmin[blk]));
+        fmax = std::max(fmax, static_cast<double>(bmax[blk]));
+        nfinite += bcount[blk];
+      }
     }
   }
   if (nfinite == 0)
@@ -348,7 +385,8 @@ bool ReduceVolume(const VolumeGrid& grid,
   vox.MaskX = bx > 0 ? (1u << bx) - 1u : 0u;
   vox.MaskY = by > 0 ? (1u << by) - 1u : 0u;
   BisectionMesh mesh;
-  if (!mesh.Build(grid, nb, fmin, invRange, vox, options.For))
+  // Only the omission of empty cells looks at the cells' value ranges.
+  if (!mesh.Build(grid, nb, fmin, invRange, vox, options.For, options.OmitEmptyCells))
   {
     error = "the image has no finite values";
     return false;
@@ -446,7 +484,7 @@ bool ReduceVolume(const VolumeGrid& grid,
       static_cast<std::int64_t>(FitDrivenStart * static_cast<double>(finalMaxTets)));
   }
 
-  std::vector<double> em, eb, ec;
+  SystemArray em, eb, ec;
   FitOutcome fit;
   LeafMesh leaves;
   bool fitCurrent = false; // fit matches the current mesh
@@ -475,6 +513,7 @@ bool ReduceVolume(const VolumeGrid& grid,
     // Check the target with the actual fitted function (from the element systems: no voxel
     // pass needed).
     mesh.Export(leaves);
+    mesh.ElementSystems(options.For, em, eb, ec);
     const std::vector<double>* warm = pass > 0 ? &mesh.Value : nullptr;
     FitMesh(grid, leaves, options.Fit, options.FitRegularization, fmin, invRange, warm,
       options.For, mon, em, eb, ec, fit);
@@ -501,6 +540,7 @@ bool ReduceVolume(const VolumeGrid& grid,
     for (int round = 0; round < 200; ++round)
     {
       mesh.Export(leaves);
+      mesh.ElementSystems(options.For, em, eb, ec);
       FitMesh(grid,
         leaves,
         FitMethod::LeastSquares,
@@ -571,9 +611,9 @@ bool ReduceVolume(const VolumeGrid& grid,
       // The exported mesh and its element systems are rebuilt after refining: free them now so
       // that they do not add to the refinement's peak memory.
       LeafMesh().Swap(leaves);
-      std::vector<double>().swap(em);
-      std::vector<double>().swap(eb);
-      std::vector<double>().swap(ec);
+      SystemArray().swap(em);
+      SystemArray().swap(eb);
+      SystemArray().swap(ec);
       const BisectionMesh::Stop s = mesh.Refine(fc);
       if (s == BisectionMesh::Stop::Failed || !mesh.Consistent())
       {
@@ -624,6 +664,10 @@ bool ReduceVolume(const VolumeGrid& grid,
   if (!fitCurrent)
   {
     mesh.Export(leaves);
+    if (options.Strategy != MeshStrategy::TetGenDelaunay)
+    {
+      mesh.ElementSystems(options.For, em, eb, ec);
+    }
   }
   const bool haveWarm = fitCurrent || !fit.U.empty();
   std::vector<double> warmValues = mesh.Value;

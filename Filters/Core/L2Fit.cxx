@@ -3,11 +3,48 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstdlib>
+#include <new>
+
+#if defined(__linux__)
+#include <sys/mman.h>
+#endif
 
 namespace tetracast
 {
 namespace detail
 {
+
+//------------------------------------------------------------------------------------------------
+void* AllocateLarge(std::size_t bytes)
+{
+#if defined(__linux__)
+  if (bytes >= HugeBlockBytes)
+  {
+    constexpr std::size_t huge = std::size_t(2) << 20;
+    void* p = nullptr;
+    if (posix_memalign(&p, huge, bytes) != 0 || !p)
+    {
+      throw std::bad_alloc();
+    }
+    madvise(p, bytes, MADV_HUGEPAGE); // advice only: errors ignored
+    return p;
+  }
+#endif
+  return ::operator new(bytes);
+}
+
+void FreeLarge(void* p, std::size_t bytes)
+{
+#if defined(__linux__)
+  if (bytes >= HugeBlockBytes)
+  {
+    std::free(p);
+    return;
+  }
+#endif
+  ::operator delete(p);
+}
 
 //------------------------------------------------------------------------------------------------
 void RunFor(const ParallelFor& pf,
@@ -266,16 +303,19 @@ double CellSSE(const double* M, const double* B, double C, const double u[4])
   return std::max(0.0, s);
 }
 
-void ComputeElementSystems(const LeafMesh& mesh,
+void ComputeElementSystems(std::int64_t nt,
+  const std::vector<double>& X,
+  const std::function<const std::int32_t*(std::int64_t)>& cellVertices,
+  const std::function<const Moments&(std::int64_t)>& cellMoments,
   const ParallelFor& pf,
-  std::vector<double>& em,
-  std::vector<double>& eb,
-  std::vector<double>& ec)
+  SystemArray& em,
+  SystemArray& eb,
+  SystemArray& ec)
 {
-  const std::int64_t nt = mesh.NumberOfTets();
-  em.assign(10 * nt, 0.0);
-  eb.assign(4 * nt, 0.0);
-  ec.assign(nt, 0.0);
+  // ElementSystem writes all of M, B and C (zeros for a degenerate cell, C always).
+  em.resize(10 * nt);
+  eb.resize(4 * nt);
+  ec.resize(nt);
   RunFor(pf,
     nt,
     256,
@@ -283,12 +323,13 @@ void ComputeElementSystems(const LeafMesh& mesh,
     {
       for (std::int64_t t = b; t < e; ++t)
       {
+        const std::int32_t* v = cellVertices(t);
         const double* P[4];
         for (int i = 0; i < 4; ++i)
         {
-          P[i] = &mesh.X[3 * static_cast<std::size_t>(mesh.Tets[4 * t + i])];
+          P[i] = &X[3 * static_cast<std::size_t>(v[i])];
         }
-        if (!ElementSystem(mesh.Mom[t], P, &em[10 * t], &eb[4 * t], ec[t]))
+        if (!ElementSystem(cellMoments(t), P, &em[10 * t], &eb[4 * t], ec[t]))
         {
           std::fill(&em[10 * t], &em[10 * t] + 10, 0.0);
           std::fill(&eb[4 * t], &eb[4 * t] + 4, 0.0);
@@ -297,10 +338,27 @@ void ComputeElementSystems(const LeafMesh& mesh,
     });
 }
 
+void ComputeElementSystems(const LeafMesh& mesh,
+  const ParallelFor& pf,
+  SystemArray& em,
+  SystemArray& eb,
+  SystemArray& ec)
+{
+  ComputeElementSystems(
+    mesh.NumberOfTets(),
+    mesh.X,
+    [&mesh](std::int64_t t) -> const std::int32_t* { return &mesh.Tets[4 * t]; },
+    [&mesh](std::int64_t t) -> const Moments& { return mesh.Mom[t]; },
+    pf,
+    em,
+    eb,
+    ec);
+}
+
 //------------------------------------------------------------------------------------------------
 FitStats SolveL2(const LeafMesh& mesh,
-  const std::vector<double>& em,
-  const std::vector<double>& eb,
+  const SystemArray& em,
+  const SystemArray& eb,
   const ParallelFor& pf,
   Monitor* mon,
   std::vector<double>& u,
@@ -334,24 +392,39 @@ FitStats SolveL2(const LeafMesh& mesh,
   }
 
   // CSR pattern: row v holds v and every vertex sharing a cell with it, sorted (an unused
-  // vertex gets an identity row). Two passes over the same rows: count, then fill.
-  auto rowVertices = [&](std::int64_t v, std::vector<std::int32_t>& buf)
+  // vertex gets an identity row). Two passes over the same rows: count, then fill. Duplicates
+  // are dropped through a per-thread marker array (all -1 between rows), which in the fill pass
+  // also maps a column to its slot; the entries are summed in the same order as ever.
+  auto markers = [&]() -> std::vector<std::int32_t>&
+  {
+    thread_local std::vector<std::int32_t> mark;
+    if (mark.size() < static_cast<std::size_t>(nv))
+    {
+      mark.resize(static_cast<std::size_t>(nv), -1);
+    }
+    return mark;
+  };
+  auto rowVertices = [&](std::int64_t v, std::vector<std::int32_t>& buf, std::int32_t* mark)
   {
     buf.clear();
     for (std::int64_t q = vtStart[v]; q < vtStart[v + 1]; ++q)
     {
-      const std::int64_t t = vtList[q] / 4;
+      const std::int32_t* tv = &mesh.Tets[4 * (vtList[q] / 4)];
       for (int i = 0; i < 4; ++i)
       {
-        buf.push_back(mesh.Tets[4 * t + i]);
+        if (mark[tv[i]] < 0)
+        {
+          mark[tv[i]] = 0;
+          buf.push_back(tv[i]);
+        }
       }
     }
     if (buf.empty())
     {
       buf.push_back(static_cast<std::int32_t>(v));
+      mark[v] = 0;
     }
     std::sort(buf.begin(), buf.end());
-    buf.erase(std::unique(buf.begin(), buf.end()), buf.end());
   };
   std::vector<std::int64_t> rowStart(nv + 1, 0);
   std::vector<std::int32_t> rowLen(nv, 0);
@@ -361,10 +434,15 @@ FitStats SolveL2(const LeafMesh& mesh,
     [&](std::int64_t b, std::int64_t e)
     {
       std::vector<std::int32_t> buf;
+      std::int32_t* mark = markers().data();
       for (std::int64_t v = b; v < e; ++v)
       {
-        rowVertices(v, buf);
+        rowVertices(v, buf, mark);
         rowLen[v] = static_cast<std::int32_t>(buf.size());
+        for (std::int32_t w : buf)
+        {
+          mark[w] = -1;
+        }
       }
     });
   for (std::int64_t v = 0; v < nv; ++v)
@@ -382,13 +460,17 @@ FitStats SolveL2(const LeafMesh& mesh,
     [&](std::int64_t b, std::int64_t e)
     {
       std::vector<std::int32_t> buf;
+      std::int32_t* mark = markers().data();
       for (std::int64_t v = b; v < e; ++v)
       {
-        rowVertices(v, buf);
+        rowVertices(v, buf, mark);
         std::copy(buf.begin(), buf.end(), col.begin() + rowStart[v]);
+        const std::int32_t len = static_cast<std::int32_t>(buf.size());
+        for (std::int32_t q = 0; q < len; ++q)
+        {
+          mark[buf[q]] = q;
+        }
         double* rv = &val[rowStart[v]];
-        const std::int32_t* rc = &col[rowStart[v]];
-        const std::int64_t len = static_cast<std::int64_t>(buf.size());
         double bsum = 0.0;
         for (std::int64_t q = vtStart[v]; q < vtStart[v + 1]; ++q)
         {
@@ -396,13 +478,15 @@ FitStats SolveL2(const LeafMesh& mesh,
           const int a = vtList[q] % 4;
           for (int i = 0; i < 4; ++i)
           {
-            const std::int32_t w = mesh.Tets[4 * t + i];
-            const std::int64_t at = std::lower_bound(rc, rc + len, w) - rc;
-            rv[at] += em[10 * t + PackedIndex(a, i)];
+            rv[mark[mesh.Tets[4 * t + i]]] += em[10 * t + PackedIndex(a, i)];
           }
           bsum += eb[4 * t + a];
         }
         rhs[v] = bsum;
+        for (std::int32_t w : buf)
+        {
+          mark[w] = -1;
+        }
       }
     });
 

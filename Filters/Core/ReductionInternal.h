@@ -19,12 +19,73 @@
 
 #include <cstdint>
 #include <functional>
+#include <memory>
+#include <new>
+#include <utility>
 #include <vector>
 
 namespace tetracast
 {
 namespace detail
 {
+
+/// Large blocks on Linux: 2 MB aligned and advised for transparent huge pages, so that first
+/// touching the voxel arrays (134 MB at 256^3) costs a few hundred page faults instead of tens
+/// of thousands. Elsewhere (or for small blocks) plain operator new.
+constexpr std::size_t HugeBlockBytes = std::size_t(8) << 20;
+void* AllocateLarge(std::size_t bytes);
+void FreeLarge(void* p, std::size_t bytes);
+
+/// std::allocator whose large blocks come from AllocateLarge (the big refinement arrays).
+template <typename T>
+struct LargeAllocator : std::allocator<T>
+{
+  using value_type = T;
+  template <typename U>
+  struct rebind
+  {
+    using other = LargeAllocator<U>;
+  };
+  LargeAllocator() = default;
+  template <typename U>
+  LargeAllocator(const LargeAllocator<U>&) noexcept
+  {
+  }
+  T* allocate(std::size_t n) { return static_cast<T*>(AllocateLarge(n * sizeof(T))); }
+  void deallocate(T* p, std::size_t n) noexcept { FreeLarge(p, n * sizeof(T)); }
+};
+
+/// LargeAllocator that default-initialises (leaves trivial elements uninitialised) on resize:
+/// the voxel arrays are filled right after sizing, a zero fill first would be a wasted pass.
+template <typename T>
+struct NoInitAllocator : LargeAllocator<T>
+{
+  using value_type = T;
+  template <typename U>
+  struct rebind
+  {
+    using other = NoInitAllocator<U>;
+  };
+  NoInitAllocator() = default;
+  template <typename U>
+  NoInitAllocator(const NoInitAllocator<U>&) noexcept
+  {
+  }
+  template <typename U>
+  void construct(U* p) noexcept
+  {
+    ::new (static_cast<void*>(p)) U;
+  }
+  template <typename U, typename... A>
+  void construct(U* p, A&&... a)
+  {
+    ::new (static_cast<void*>(p)) U(std::forward<A>(a)...);
+  }
+};
+
+/// Element system arrays of the L2 fit (10 + 4 + 1 doubles per cell): every entry is written
+/// when they are computed, so sizing them does not zero them first.
+using SystemArray = std::vector<double, NoInitAllocator<double>>;
 
 /// Finite voxels, partitioned by cell. Positions are in voxel index space: voxel (i,j,k) sits at
 /// the point (i,j,k); the mesh lives in the same space and is mapped to world coordinates at the
@@ -34,8 +95,8 @@ struct VoxelSet
   int Dims[3] = { 0, 0, 0 };
   int ShiftY = 0, ShiftZ = 0;
   std::uint32_t MaskX = 0, MaskY = 0;
-  std::vector<std::uint32_t> Pos; ///< packed i | j << ShiftY | k << ShiftZ
-  std::vector<float> Val;         ///< (f - min) / range, in [0,1]
+  std::vector<std::uint32_t, NoInitAllocator<std::uint32_t>> Pos; ///< i | j << ShiftY | k << ShiftZ
+  std::vector<float, NoInitAllocator<float>> Val;                   ///< (f - min) / range, in [0,1]
 
   void Decode(std::uint32_t p, int& i, int& j, int& k) const
   {
@@ -127,7 +188,9 @@ struct LeafMesh
   std::vector<std::uint32_t> Begin, End;
   std::vector<Moments> Mom; ///< freed by CompactMoments() once the element systems exist
   std::vector<int> Level;
-  std::vector<float> FLo, FHi; ///< per-cell voxel value range (from CompactMoments())
+  /// Per-cell voxel value range (from CompactMoments(), or the bisection's export: there exact
+  /// only with OmitEmptyCells, else the bound [0, 1]).
+  std::vector<float> FLo, FHi;
   std::int64_t NumberOfTets() const { return static_cast<std::int64_t>(this->Tets.size() / 4); }
   void Swap(LeafMesh& o)
   {

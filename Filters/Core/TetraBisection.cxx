@@ -48,6 +48,309 @@ inline void FaceOf(const std::int32_t* v, int i, std::uint32_t k[3])
   }
   Sort3(k[0], k[1], k[2]);
 }
+
+/// Voxel count of a star above which its bisections run through the threading seam (partitions
+/// one task per cell, then moments one task per child); below it, dispatch costs more than it
+/// saves. Either way the arithmetic is the same, so the result does not depend on it.
+constexpr std::uint64_t ParallelStarVoxels = 1u << 14;
+
+/// Ranges at least this many times longer than the grid's axes sum use per-axis tables for the
+/// voxel coordinates' doubles (a load instead of convert and subtract/multiply); both give the
+/// same values, the tables are just cheaper once built.
+constexpr std::uint32_t TableFactor = 4;
+
+/// Per-thread scratch for the coordinate tables.
+std::vector<double>& AxisTable()
+{
+  thread_local std::vector<double> t;
+  return t;
+}
+
+/// Voxel coordinate decoding: direct (convert, then combine with the per-axis constants) or by
+/// table lookups of exactly those values.
+struct DirectCoords
+{
+  std::uint32_t MX, MY;
+  int SY, SZ;
+  double C[3];
+  void Sub(std::uint32_t p, double& x, double& y, double& z) const
+  {
+    x = static_cast<int>(p & this->MX) - this->C[0];
+    y = static_cast<int>((p >> this->SY) & this->MY) - this->C[1];
+    z = static_cast<int>(p >> this->SZ) - this->C[2];
+  }
+  double Dot(std::uint32_t p) const
+  {
+    return this->C[0] * static_cast<int>(p & this->MX) +
+      this->C[1] * static_cast<int>((p >> this->SY) & this->MY) +
+      this->C[2] * static_cast<int>(p >> this->SZ);
+  }
+};
+struct TableCoords
+{
+  std::uint32_t MX, MY;
+  int SY, SZ;
+  const double *TX, *TY, *TZ;
+  void Sub(std::uint32_t p, double& x, double& y, double& z) const
+  {
+    x = this->TX[p & this->MX];
+    y = this->TY[(p >> this->SY) & this->MY];
+    z = this->TZ[p >> this->SZ];
+  }
+  double Dot(std::uint32_t p) const
+  {
+    return this->TX[p & this->MX] + this->TY[(p >> this->SY) & this->MY] +
+      this->TZ[p >> this->SZ];
+  }
+};
+
+/// Tables of sub ? i - c[a] : c[a] * i for every index i of every axis.
+TableCoords MakeTables(const VoxelSet& vox, const double c[3], bool sub)
+{
+  std::vector<double>& t = AxisTable();
+  const std::size_t n = static_cast<std::size_t>(vox.Dims[0]) + vox.Dims[1] + vox.Dims[2];
+  if (t.size() < n)
+  {
+    t.resize(n);
+  }
+  double* out = t.data();
+  TableCoords tc;
+  tc.MX = vox.MaskX;
+  tc.MY = vox.MaskY;
+  tc.SY = vox.ShiftY;
+  tc.SZ = vox.ShiftZ;
+  const double* axes[3];
+  for (int a = 0; a < 3; ++a)
+  {
+    axes[a] = out;
+    for (int i = 0; i < vox.Dims[a]; ++i)
+    {
+      out[i] = sub ? i - c[a] : c[a] * i;
+    }
+    out += vox.Dims[a];
+  }
+  tc.TX = axes[0];
+  tc.TY = axes[1];
+  tc.TZ = axes[2];
+  return tc;
+}
+
+DirectCoords MakeDirect(const VoxelSet& vox, const double c[3])
+{
+  DirectCoords dc;
+  dc.MX = vox.MaskX;
+  dc.MY = vox.MaskY;
+  dc.SY = vox.ShiftY;
+  dc.SZ = vox.ShiftZ;
+  for (int a = 0; a < 3; ++a)
+  {
+    dc.C[a] = c[a];
+  }
+  return dc;
+}
+
+bool UseTables(const VoxelSet& vox, std::uint32_t b, std::uint32_t e)
+{
+  return e - b >=
+    TableFactor * (static_cast<std::uint64_t>(vox.Dims[0]) + vox.Dims[1] + vox.Dims[2]);
+}
+
+/// Moments of the voxels [b, e) relative to org, summed in index order (forward) or in reverse
+/// index order (backward). Every sum is accumulated voxel by voxel in that order with exactly the
+/// operations of Moments::Add, so the result is bit-identical to adding the voxels one at a time;
+/// the accumulators just live in registers (pairs of lanes where the compiler supports vectors:
+/// lane-wise IEEE adds and multiplies round exactly like the scalar ones).
+template <bool Range, typename Coords>
+void AccumulateKernel(const VoxelSet& vox,
+  std::uint32_t b,
+  std::uint32_t e,
+  bool backward,
+  const Coords& cc,
+  Moments& out)
+{
+  Moments m;
+  m.N = static_cast<double>(e - b); // N += 1.0 per voxel is exact up to 2^53
+  const std::uint32_t* pos = vox.Pos.data();
+  const float* val = vox.Val.data();
+  float fmin = m.FMin, fmax = m.FMax;
+#if (defined(__GNUC__) || defined(__clang__)) && !defined(TC_SCALAR)
+  typedef double V2 __attribute__((vector_size(16)));
+  // A = (x, y), B = (z, f) and the products A*A = (xx, yy), B*B = (zz, ff), A*B = (xz, yf),
+  // A*(f, z) = (xf, yz), (x, z)*(y, f) = (xy, zf): every product of Moments::Add once.
+  V2 aA = { 0.0, 0.0 }, aB = { 0.0, 0.0 }, aAA = { 0.0, 0.0 }, aBB = { 0.0, 0.0 },
+     aAB = { 0.0, 0.0 }, aABs = { 0.0, 0.0 }, aCD = { 0.0, 0.0 };
+  auto step = [&](std::uint32_t q)
+  {
+    double x, y, z;
+    cc.Sub(pos[q], x, y, z);
+    const float v = val[q];
+    const double f = v;
+    const V2 A = { x, y };
+    const V2 B = { z, f };
+    aA += A;
+    aB += B;
+    aAA += A * A;
+    aBB += B * B;
+    aAB += A * B;
+    aABs += A * V2{ f, z };
+    aCD += V2{ x, z } * V2{ y, f };
+    if (Range)
+    {
+      fmin = std::min(fmin, v);
+      fmax = std::max(fmax, v);
+    }
+  };
+  if (backward)
+  {
+    for (std::uint32_t q = e; q > b; --q)
+    {
+      step(q - 1);
+    }
+  }
+  else
+  {
+    for (std::uint32_t q = b; q < e; ++q)
+    {
+      step(q);
+    }
+  }
+  m.S[0] = aA[0];
+  m.S[1] = aA[1];
+  m.S[2] = aB[0];
+  m.F = aB[1];
+  m.Sxx[0] = aAA[0];
+  m.Sxx[1] = aCD[0];
+  m.Sxx[2] = aAB[0];
+  m.Sxx[3] = aAA[1];
+  m.Sxx[4] = aABs[1];
+  m.Sxx[5] = aBB[0];
+  m.FX[0] = aABs[0];
+  m.FX[1] = aAB[1];
+  m.FX[2] = aCD[1];
+  m.FF = aBB[1];
+#else
+  double s0 = 0, s1 = 0, s2 = 0, xx = 0, xy = 0, xz = 0, yy = 0, yz = 0, zz = 0, F = 0, fx = 0,
+         fy = 0, fz = 0, ff = 0;
+  auto step = [&](std::uint32_t q)
+  {
+    double x, y, z;
+    cc.Sub(pos[q], x, y, z);
+    const float v = val[q];
+    const double f = v;
+    s0 += x;
+    s1 += y;
+    s2 += z;
+    xx += x * x;
+    xy += x * y;
+    xz += x * z;
+    yy += y * y;
+    yz += y * z;
+    zz += z * z;
+    F += f;
+    fx += f * x;
+    fy += f * y;
+    fz += f * z;
+    ff += f * f;
+    if (Range)
+    {
+      fmin = std::min(fmin, v);
+      fmax = std::max(fmax, v);
+    }
+  };
+  if (backward)
+  {
+    for (std::uint32_t q = e; q > b; --q)
+    {
+      step(q - 1);
+    }
+  }
+  else
+  {
+    for (std::uint32_t q = b; q < e; ++q)
+    {
+      step(q);
+    }
+  }
+  m.S[0] = s0;
+  m.S[1] = s1;
+  m.S[2] = s2;
+  m.Sxx[0] = xx;
+  m.Sxx[1] = xy;
+  m.Sxx[2] = xz;
+  m.Sxx[3] = yy;
+  m.Sxx[4] = yz;
+  m.Sxx[5] = zz;
+  m.F = F;
+  m.FX[0] = fx;
+  m.FX[1] = fy;
+  m.FX[2] = fz;
+  m.FF = ff;
+#endif
+  // Without the range (only the omission of empty cells uses it) the bound of all values.
+  m.FMin = Range ? fmin : 0.0f;
+  m.FMax = Range ? fmax : 1.0f;
+  out = m;
+}
+
+/// With @a range, also the voxels' value range (FMin, FMax); without, [0, 1].
+void AccumulateMoments(const VoxelSet& vox,
+  std::uint32_t b,
+  std::uint32_t e,
+  bool backward,
+  const double org[3],
+  bool range,
+  Moments& out)
+{
+  if (UseTables(vox, b, e))
+  {
+    const TableCoords tc = MakeTables(vox, org, true);
+    range ? AccumulateKernel<true>(vox, b, e, backward, tc, out)
+          : AccumulateKernel<false>(vox, b, e, backward, tc, out);
+  }
+  else
+  {
+    const DirectCoords dc = MakeDirect(vox, org);
+    range ? AccumulateKernel<true>(vox, b, e, backward, dc, out)
+          : AccumulateKernel<false>(vox, b, e, backward, dc, out);
+  }
+}
+
+/// Partitions the voxels [b, e) in place by the plane n.x >= off (those first) with the scan of
+/// the original single-pass bisection (left cursor keeps, right cursor receives), so the voxel
+/// order is unchanged. Returns the first index of the other side. The kept side ends up in the
+/// order the scan visited it, the other side in reverse visiting order: summing [b, mid) forward
+/// and [mid, e) backward reproduces the single pass's sums exactly.
+template <typename Coords>
+std::uint32_t PartitionKernel(
+  VoxelSet& vox, std::uint32_t b, std::uint32_t e, const Coords& cc, double off)
+{
+  std::uint32_t* pos = vox.Pos.data();
+  float* val = vox.Val.data();
+  std::uint32_t i = b;
+  std::uint32_t j = e;
+  while (i < j)
+  {
+    if (cc.Dot(pos[i]) >= off)
+    {
+      ++i;
+    }
+    else
+    {
+      --j;
+      std::swap(pos[i], pos[j]);
+      std::swap(val[i], val[j]);
+    }
+  }
+  return i;
+}
+
+std::uint32_t PartitionRange(
+  VoxelSet& vox, std::uint32_t b, std::uint32_t e, const double n[3], double off)
+{
+  // n0 x + n1 y + n2 z, evaluated left to right from the same products either way.
+  return UseTables(vox, b, e) ? PartitionKernel(vox, b, e, MakeTables(vox, n, false), off)
+                              : PartitionKernel(vox, b, e, MakeDirect(vox, n), off);
+}
 } // namespace
 
 //------------------------------------------------------------------------------------------------
@@ -75,7 +378,7 @@ void FaceTable::Reserve(std::size_t faces)
   {
     return;
   }
-  std::vector<Slot> old;
+  std::vector<Slot, LargeAllocator<Slot>> old;
   old.swap(this->Slots);
   Slot empty;
   empty.K[0] = empty.K[1] = empty.K[2] = EmptyKey;
@@ -190,6 +493,29 @@ void FaceTable::Remove(std::uint32_t a, std::uint32_t b, std::uint32_t c, std::i
   this->Slots[i].T[0] = this->Slots[i].T[1] = -1;
 }
 
+void FaceTable::Replace(
+  std::uint32_t a, std::uint32_t b, std::uint32_t c, std::int32_t from, std::int32_t to)
+{
+  const std::uint32_t k[3] = { a, b, c };
+  Slot& s = this->Slots[this->Find(k)];
+  if (s.K[0] == EmptyKey)
+  {
+    this->Consistent = false;
+  }
+  else if (s.T[0] == from)
+  {
+    s.T[0] = to;
+  }
+  else if (s.T[1] == from)
+  {
+    s.T[1] = to;
+  }
+  else
+  {
+    this->Consistent = false;
+  }
+}
+
 std::int32_t FaceTable::Other(std::uint32_t a,
   std::uint32_t b,
   std::uint32_t c,
@@ -211,9 +537,12 @@ bool BisectionMesh::Build(const VolumeGrid& grid,
   double fmin,
   double invRange,
   VoxelSet& vox,
-  const ParallelFor& pf)
+  const ParallelFor& pf,
+  bool valueRanges)
 {
   this->Vox = &vox;
+  this->Ranges = valueRanges;
+  this->PF = pf ? &pf : nullptr;
   const int* d = grid.Dims;
   double h[3];
   for (int a = 0; a < 3; ++a)
@@ -280,87 +609,140 @@ bool BisectionMesh::Build(const VolumeGrid& grid,
 
   // Voxel ownership: the Kuhn cell containing u (local block coordinates in [0,1]^3) is the one
   // whose permutation sorts u in decreasing order; ties lie on shared faces, any choice is valid.
-  auto cellOf = [&](int i, int j, int k) -> std::int64_t
+  // The per-axis block index and local coordinate only depend on the index along that axis:
+  // tabulate them once (the same divisions, so the same values as computing them per voxel).
+  std::vector<int> blkTab[3];
+  std::vector<double> uTab[3];
+  for (int a = 0; a < 3; ++a)
   {
-    const int ijk[3] = { i, j, k };
-    double u[3];
-    int blk[3];
-    for (int a = 0; a < 3; ++a)
+    blkTab[a].resize(d[a]);
+    uTab[a].resize(d[a]);
+    for (int i = 0; i < d[a]; ++i)
     {
-      const double t = ijk[a] / h[a];
-      blk[a] = std::min(nb[a] - 1, static_cast<int>(t));
-      u[a] = t - blk[a];
+      const double t = i / h[a];
+      blkTab[a][i] = std::min(nb[a] - 1, static_cast<int>(t));
+      uTab[a][i] = t - blkTab[a][i];
     }
-    int o[3] = { 0, 1, 2 };
-    auto before = [&](int x, int y) { return u[x] > u[y] || (u[x] == u[y] && x < y); };
-    if (before(o[1], o[0]))
-    {
-      std::swap(o[0], o[1]);
-    }
-    if (before(o[2], o[1]))
-    {
-      std::swap(o[1], o[2]);
-    }
-    if (before(o[1], o[0]))
-    {
-      std::swap(o[0], o[1]);
-    }
-    const int pidx = o[0] * 2 + (o[1] > o[2] ? 1 : 0);
-    return 6 * (blk[0] + static_cast<std::int64_t>(nb[0]) * (blk[1] + nb[1] * blk[2])) + pidx;
+  }
+  // With j and k fixed along a row only u[0] varies: the block base and the order of u[1], u[2]
+  // are per row. The position of axis 0 in the order (u decreasing, lower axis first on ties)
+  // then gives the permutation's index o[0] * 2 + (o[1] > o[2]) directly.
+  struct Row
+  {
+    std::int64_t Base;
+    double U1, U2;
+    bool R12;
+  };
+  auto rowOf = [&](int j, int k) -> Row
+  {
+    Row r;
+    r.Base = 6 * static_cast<std::int64_t>(nb[0]) * (blkTab[1][j] + nb[1] * blkTab[2][k]);
+    r.U1 = uTab[1][j];
+    r.U2 = uTab[2][k];
+    r.R12 = r.U1 >= r.U2;
+    return r;
+  };
+  auto cellOf = [&](const Row& r, int i) -> std::int64_t
+  {
+    const double u0 = uTab[0][i];
+    const bool b01 = u0 >= r.U1, b02 = u0 >= r.U2;
+    const int pidx = b01 && b02 ? (r.R12 ? 0 : 1) : (!b01 && !b02 ? (r.R12 ? 3 : 5) : (b01 ? 4 : 2));
+    return r.Base + 6 * blkTab[0][i] + pidx;
   };
 
-  // Two passes (count, fill) over the grid, serial to keep the order fixed; values are normalised
-  // once here so that all sums below work on [0,1] data regardless of the input's range.
-  std::vector<std::uint32_t> count(this->Cells.size() + 1, 0);
+  // Counting sort of the finite voxels by cell, stable in grid order: count per slab chunk (in
+  // parallel), prefix over (cell, chunk) in that order, fill every chunk from its own offsets (in
+  // parallel). Integer counts and disjoint writes: the order is the serial one for any split.
+  // Values are normalised once here so that all sums below work on [0,1] data regardless of the
+  // input's range.
+  const std::size_t ncells = this->Cells.size();
+  const std::int64_t nchunks = std::min<std::int64_t>(d[2], 64);
+  std::vector<std::uint32_t> count(static_cast<std::size_t>(nchunks) * ncells, 0);
   const float* f = grid.Values;
-  for (int k = 0; k < d[2]; ++k)
+  auto slabs = [&](std::int64_t c, int& k0, int& k1)
   {
-    for (int j = 0; j < d[1]; ++j)
+    k0 = static_cast<int>(d[2] * c / nchunks);
+    k1 = static_cast<int>(d[2] * (c + 1) / nchunks);
+  };
+  RunFor(pf,
+    nchunks,
+    1,
+    [&](std::int64_t c0, std::int64_t c1)
     {
-      const float* row =
-        f + static_cast<std::size_t>(d[0]) * (j + static_cast<std::size_t>(d[1]) * k);
-      for (int i = 0; i < d[0]; ++i)
+      for (std::int64_t c = c0; c < c1; ++c)
       {
-        if (std::isfinite(row[i]))
+        std::uint32_t* cnt = &count[c * ncells];
+        int k0, k1;
+        slabs(c, k0, k1);
+        for (int k = k0; k < k1; ++k)
         {
-          ++count[cellOf(i, j, k) + 1];
+          for (int j = 0; j < d[1]; ++j)
+          {
+            const float* row =
+              f + static_cast<std::size_t>(d[0]) * (j + static_cast<std::size_t>(d[1]) * k);
+            const Row r = rowOf(j, k);
+            for (int i = 0; i < d[0]; ++i)
+            {
+              if (std::isfinite(row[i]))
+              {
+                ++cnt[cellOf(r, i)];
+              }
+            }
+          }
         }
       }
-    }
-  }
-  for (std::size_t c = 0; c < this->Cells.size(); ++c)
+    });
+  std::uint32_t nfinite = 0;
+  for (std::size_t cell = 0; cell < ncells; ++cell)
   {
-    count[c + 1] += count[c];
-    this->Cells[c].Begin = count[c];
-    this->Cells[c].End = count[c + 1];
+    this->Cells[cell].Begin = nfinite;
+    for (std::int64_t c = 0; c < nchunks; ++c)
+    {
+      const std::uint32_t n = count[c * ncells + cell];
+      count[c * ncells + cell] = nfinite; // becomes the chunk's fill offset
+      nfinite += n;
+    }
+    this->Cells[cell].End = nfinite;
   }
-  const std::uint32_t nfinite = count.back();
   if (nfinite == 0)
   {
     return false;
   }
   vox.Pos.resize(nfinite);
   vox.Val.resize(nfinite);
-  for (int k = 0; k < d[2]; ++k)
-  {
-    for (int j = 0; j < d[1]; ++j)
+  RunFor(pf,
+    nchunks,
+    1,
+    [&](std::int64_t c0, std::int64_t c1)
     {
-      const float* row =
-        f + static_cast<std::size_t>(d[0]) * (j + static_cast<std::size_t>(d[1]) * k);
-      for (int i = 0; i < d[0]; ++i)
+      for (std::int64_t c = c0; c < c1; ++c)
       {
-        if (std::isfinite(row[i]))
+        std::uint32_t* at = &count[c * ncells];
+        int k0, k1;
+        slabs(c, k0, k1);
+        for (int k = k0; k < k1; ++k)
         {
-          const std::uint32_t at = count[cellOf(i, j, k)]++;
-          vox.Pos[at] = static_cast<std::uint32_t>(i) |
-            (static_cast<std::uint32_t>(j) << vox.ShiftY) |
-            (static_cast<std::uint32_t>(k) << vox.ShiftZ);
-          double v = (static_cast<double>(row[i]) - fmin) * invRange;
-          vox.Val[at] = static_cast<float>(std::min(1.0, std::max(0.0, v)));
+          for (int j = 0; j < d[1]; ++j)
+          {
+            const float* row =
+              f + static_cast<std::size_t>(d[0]) * (j + static_cast<std::size_t>(d[1]) * k);
+            const Row r = rowOf(j, k);
+            for (int i = 0; i < d[0]; ++i)
+            {
+              if (std::isfinite(row[i]))
+              {
+                const std::uint32_t q = at[cellOf(r, i)]++;
+                vox.Pos[q] = static_cast<std::uint32_t>(i) |
+                  (static_cast<std::uint32_t>(j) << vox.ShiftY) |
+                  (static_cast<std::uint32_t>(k) << vox.ShiftZ);
+                double v = (static_cast<double>(row[i]) - fmin) * invRange;
+                vox.Val[q] = static_cast<float>(std::min(1.0, std::max(0.0, v)));
+              }
+            }
+          }
         }
       }
-    }
-  }
+    });
 
   // Moments of the coarse cells (independent per cell, so any split gives the same sums).
   RunFor(pf,
@@ -371,19 +753,9 @@ bool BisectionMesh::Build(const VolumeGrid& grid,
       for (std::int64_t c = b; c < e; ++c)
       {
         Cell& cell = this->Cells[c];
-        const double* o = &this->X[3 * cell.V[0]];
-        Moments m;
-        for (std::uint32_t q = cell.Begin; q < cell.End; ++q)
-        {
-          int i, j, k;
-          vox.Decode(vox.Pos[q], i, j, k);
-          const float v = vox.Val[q];
-          m.Add(i - o[0], j - o[1], k - o[2], v);
-          m.FMin = std::min(m.FMin, v);
-          m.FMax = std::max(m.FMax, v);
-        }
-        cell.M = m;
-        cell.Est = LocalBestFitSSE(m);
+        AccumulateMoments(
+          vox, cell.Begin, cell.End, false, &this->X[3 * cell.V[0]], this->Ranges, cell.M);
+        cell.Est = LocalBestFitSSE(cell.M);
       }
     });
 
@@ -406,16 +778,6 @@ void BisectionMesh::AddFaces(std::int32_t t)
     std::uint32_t k[3];
     FaceOf(this->Cells[t].V, i, k);
     this->Faces.Add(k[0], k[1], k[2], t);
-  }
-}
-
-void BisectionMesh::RemoveFaces(std::int32_t t)
-{
-  for (int i = 0; i < 4; ++i)
-  {
-    std::uint32_t k[3];
-    FaceOf(this->Cells[t].V, i, k);
-    this->Faces.Remove(k[0], k[1], k[2], t);
   }
 }
 
@@ -521,6 +883,10 @@ int BisectionMesh::DeepestLevel() const
 
 BisectionMesh::Stop BisectionMesh::Refine(const Control& ctl)
 {
+  if (ctl.OmitEmpty && !this->Ranges)
+  {
+    return Stop::Failed; // the emptiness test needs the value ranges (see Build)
+  }
   this->Ctl = &ctl;
   // Rebuild the queue: MaxLevel and the emptiness rule may differ from the previous call.
   this->Queue = std::priority_queue<QItem>();
@@ -707,7 +1073,7 @@ void BisectionMesh::RefineCell(std::int32_t t, int depth)
       this->X.push_back(0.5 * (this->X[3 * a + ax] + this->X[3 * b + ax]));
     }
     this->Value.push_back(0.5 * (this->Value[a] + this->Value[b]));
-    // Copy: BisectCell appends cells, and the star buffer of this depth is reused below us.
+    // Copy: BisectStar appends cells, and the star buffer of this depth is reused below us.
     const std::size_t ns = star.size();
     std::int32_t local[64];
     const std::size_t nl = std::min<std::size_t>(ns, 64);
@@ -717,20 +1083,19 @@ void BisectionMesh::RefineCell(std::int32_t t, int depth)
       this->Broken = true;
       return;
     }
-    for (std::size_t s = 0; s < nl; ++s)
-    {
-      this->BisectCell(local[s], m);
-    }
+    this->BisectStar(local, nl, m);
   }
 }
 
-void BisectionMesh::BisectCell(std::int32_t t, std::int32_t m)
+void BisectionMesh::PrepareSplit(std::int32_t t, std::int32_t m, Split& sp) const
 {
-  this->RemoveFaces(t);
-  const Cell p = this->Cells[t];
+  const Cell& p = this->Cells[t];
   const int k = p.Tag;
-  Cell c1 = p;
-  Cell c2 = p;
+  sp.T = t;
+  Cell& c1 = sp.C1;
+  Cell& c2 = sp.C2;
+  c1 = p;
+  c2 = p;
   c1.V[k] = m;
   for (int i = 0; i < k; ++i)
   {
@@ -741,73 +1106,121 @@ void BisectionMesh::BisectCell(std::int32_t t, std::int32_t m)
   c1.Level = c2.Level = static_cast<std::uint8_t>(p.Level + 1);
   c1.Version = p.Version + 1;
   c2.Version = 0;
-
-  // Voxels on x0's side of the bisecting plane go to T1 (which keeps x0), the others to T2;
-  // points on the plane go to T1 (both children contain them, any choice is valid). Moments are
-  // accumulated in each child's frame (its vertex 0) in the same pass.
-  const double* Z = &this->X[3 * m];
-  double nrm[3], off;
-  this->Plane(p, Z, nrm, off);
-  double org[2][3];
+  this->Plane(p, &this->X[3 * m], sp.Nrm, sp.Off);
   for (int a = 0; a < 3; ++a)
   {
-    org[0][a] = this->X[3 * c1.V[0] + a];
-    org[1][a] = this->X[3 * c2.V[0] + a];
+    sp.Org[0][a] = this->X[3 * c1.V[0] + a];
+    sp.Org[1][a] = this->X[3 * c2.V[0] + a];
   }
+}
 
+void BisectionMesh::BisectStar(const std::int32_t* star, std::size_t n, std::int32_t m)
+{
+  // Voxels on x0's side of the bisecting plane go to T1 (which keeps x0), the others to T2;
+  // points on the plane go to T1 (both children contain them, any choice is valid). Moments are
+  // accumulated in each child's frame (its vertex 0). The star's cells own disjoint voxel
+  // ranges, so their partitions, and then the moments of their children, are independent tasks;
+  // the mesh bookkeeping (faces, queue, running error) follows serially in star order.
+  this->Splits.resize(n);
+  std::uint64_t voxels = 0;
+  for (std::size_t s = 0; s < n; ++s)
+  {
+    this->PrepareSplit(star[s], m, this->Splits[s]);
+    voxels += this->Splits[s].C1.End - this->Splits[s].C1.Begin;
+  }
   VoxelSet& vox = *this->Vox;
-  std::uint32_t* pos = vox.Pos.data();
-  float* val = vox.Val.data();
-  Moments acc[2];
-  std::uint32_t i = p.Begin;
-  std::uint32_t j = p.End;
-  while (i < j)
+  auto partition = [&](std::int64_t b, std::int64_t e)
   {
-    int x, y, z;
-    vox.Decode(pos[i], x, y, z);
-    const float v = val[i];
-    const int side = (nrm[0] * x + nrm[1] * y + nrm[2] * z >= off) ? 0 : 1;
-    Moments& a = acc[side];
-    a.Add(x - org[side][0], y - org[side][1], z - org[side][2], v);
-    a.FMin = std::min(a.FMin, v);
-    a.FMax = std::max(a.FMax, v);
-    if (side == 0)
+    for (std::int64_t s = b; s < e; ++s)
     {
-      ++i;
+      Split& sp = this->Splits[s];
+      sp.Mid = PartitionRange(vox, sp.C1.Begin, sp.C1.End, sp.Nrm, sp.Off);
     }
-    else
-    {
-      --j;
-      std::swap(pos[i], pos[j]);
-      std::swap(val[i], val[j]);
-    }
-  }
-  c1.Begin = p.Begin;
-  c1.End = i;
-  c2.Begin = i;
-  c2.End = p.End;
-  c1.M = acc[0];
-  c2.M = acc[1];
-  c1.Est = LocalBestFitSSE(c1.M);
-  c2.Est = LocalBestFitSSE(c2.M);
-  if (this->Ctl && this->Ctl->FitDriven)
+  };
+  auto moments = [&](std::int64_t b, std::int64_t e)
   {
-    // The midpoint's value is its edge average, so the children carry the parent's linear
-    // function until the next fit: their error under it is the parent's error, split.
-    c1.Fit = this->InheritedSSE(c1);
-    c2.Fit = this->InheritedSSE(c2);
+    for (std::int64_t q = b; q < e; ++q)
+    {
+      Split& sp = this->Splits[q / 2];
+      if (q % 2 == 0)
+      {
+        AccumulateMoments(vox, sp.C1.Begin, sp.Mid, false, sp.Org[0], this->Ranges, sp.C1.M);
+      }
+      else
+      {
+        AccumulateMoments(vox, sp.Mid, sp.C2.End, true, sp.Org[1], this->Ranges, sp.C2.M);
+      }
+    }
+  };
+  const std::int64_t ns = static_cast<std::int64_t>(n);
+  if (this->PF && voxels >= ParallelStarVoxels)
+  {
+    (*this->PF)(ns, 1, partition);
+    (*this->PF)(2 * ns, 1, moments);
   }
-  this->TotalEstAcc += this->Eff(c1) + this->Eff(c2) - this->Eff(p);
+  else
+  {
+    partition(0, ns);
+    moments(0, 2 * ns);
+  }
 
-  const std::int32_t t2 = static_cast<std::int32_t>(this->Cells.size());
-  this->Cells[t] = c1;
-  this->Cells.push_back(c2);
-  this->AddFaces(t);
-  this->AddFaces(t2);
-  if (this->Ctl)
+  for (std::size_t s = 0; s < n; ++s)
   {
-    this->Push(t);
-    this->Push(t2);
+    Split& sp = this->Splits[s];
+    const std::int32_t t = sp.T;
+    const Cell& p = this->Cells[t];
+    Cell& c1 = sp.C1;
+    Cell& c2 = sp.C2;
+    c1.End = sp.Mid;
+    c2.Begin = sp.Mid;
+    c1.Est = LocalBestFitSSE(c1.M);
+    c2.Est = LocalBestFitSSE(c2.M);
+    if (this->Ctl && this->Ctl->FitDriven)
+    {
+      // The midpoint's value is its edge average, so the children carry the parent's linear
+      // function until the next fit: their error under it is the parent's error, split.
+      c1.Fit = this->InheritedSSE(c1);
+      c2.Fit = this->InheritedSSE(c2);
+    }
+    this->TotalEstAcc += this->Eff(c1) + this->Eff(c2) - this->Eff(p);
+
+    // Faces: T1's face opposite m is the parent's face opposite xk (kept by t), T2's is the
+    // parent's face opposite x0 (passes to t2); the parent's two faces containing the
+    // refinement edge are split. Only these change in the face table.
+    const int k = p.Tag;
+    const std::int32_t t2 = static_cast<std::int32_t>(this->Cells.size());
+    for (int i = 1; i < 4; ++i)
+    {
+      if (i != k)
+      {
+        std::uint32_t f[3];
+        FaceOf(p.V, i, f);
+        this->Faces.Remove(f[0], f[1], f[2], t);
+      }
+    }
+    {
+      std::uint32_t f[3];
+      FaceOf(p.V, 0, f);
+      this->Faces.Replace(f[0], f[1], f[2], t, t2);
+    }
+    this->Cells[t] = c1;
+    this->Cells.push_back(c2);
+    for (int i = 0; i < 4; ++i)
+    {
+      if (i != k)
+      {
+        std::uint32_t f[3];
+        FaceOf(c1.V, i, f);
+        this->Faces.Add(f[0], f[1], f[2], t);
+        FaceOf(c2.V, i, f);
+        this->Faces.Add(f[0], f[1], f[2], t2);
+      }
+    }
+    if (this->Ctl)
+    {
+      this->Push(t);
+      this->Push(t2);
+    }
   }
 }
 
@@ -849,7 +1262,7 @@ void BisectionMesh::Reserve(std::int64_t cells)
 
 void BisectionMesh::ReleaseTopology()
 {
-  std::vector<Cell>().swap(this->Cells);
+  std::vector<Cell, LargeAllocator<Cell>>().swap(this->Cells);
   std::vector<std::int32_t>().swap(this->L);
   this->Faces = FaceTable();
   this->Queue = std::priority_queue<QItem>();
@@ -858,13 +1271,17 @@ void BisectionMesh::ReleaseTopology()
 
 void BisectionMesh::Export(LeafMesh& out) const
 {
+  // Moments are not copied: the element systems come from the cells directly
+  // (ElementSystems()), the value range is all the rest of the pipeline needs of them.
   out.X = this->X;
   const std::size_t n = this->Cells.size();
   out.Tets.resize(4 * n);
   out.Begin.resize(n);
   out.End.resize(n);
-  out.Mom.resize(n);
+  std::vector<Moments>().swap(out.Mom);
   out.Level.resize(n);
+  out.FLo.resize(n);
+  out.FHi.resize(n);
   for (std::size_t t = 0; t < n; ++t)
   {
     const Cell& c = this->Cells[t];
@@ -874,9 +1291,26 @@ void BisectionMesh::Export(LeafMesh& out) const
     }
     out.Begin[t] = c.Begin;
     out.End[t] = c.End;
-    out.Mom[t] = c.M;
     out.Level[t] = c.Level;
+    out.FLo[t] = c.M.FMin;
+    out.FHi[t] = c.M.FMax;
   }
+}
+
+void BisectionMesh::ElementSystems(const ParallelFor& pf,
+  SystemArray& em,
+  SystemArray& eb,
+  SystemArray& ec) const
+{
+  ComputeElementSystems(
+    this->NumberOfCells(),
+    this->X,
+    [this](std::int64_t t) -> const std::int32_t* { return this->Cells[t].V; },
+    [this](std::int64_t t) -> const Moments& { return this->Cells[t].M; },
+    pf,
+    em,
+    eb,
+    ec);
 }
 
 } // namespace detail

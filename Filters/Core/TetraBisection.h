@@ -17,9 +17,12 @@
  * the few similarity classes of the Kuhn simplex (Arnold, Mukherjee, Pouly 2000). Stars are
  * found through a face hash (sorted vertex triple -> the two cells sharing it).
  *
- * Every cell owns a contiguous range of the VoxelSet; a bisection partitions that range by the
- * bisecting plane (lambda_0 = lambda_k) and accumulates both children's moments in the same pass,
- * so voxel ownership is maintained incrementally at the cost of one streaming pass per level.
+ * Every cell owns a contiguous range of the VoxelSet; a bisection partitions that range in place by
+ * the bisecting plane (lambda_0 = lambda_k), then sums each child's moments over its part (the
+ * kept part forward, the other backward: the order of a single combined scan, so the sums do not
+ * depend on how the work is split). Voxel ownership is maintained incrementally at the cost of
+ * about two streaming passes per level; the cells of one star are independent and run as tasks
+ * through the threading seam when the star holds many voxels.
  *
  * Greedy refinement pops the leaf with the largest local best-fit error (LocalBestFitSSE) from a
  * priority queue, as in greedy tree approximation (Binev, DeVore 2004).
@@ -45,6 +48,8 @@ public:
   void Reserve(std::size_t faces);
   void Add(std::uint32_t a, std::uint32_t b, std::uint32_t c, std::int32_t t);
   void Remove(std::uint32_t a, std::uint32_t b, std::uint32_t c, std::int32_t t);
+  /// Hands the face over from cell @a from to cell @a to.
+  void Replace(std::uint32_t a, std::uint32_t b, std::uint32_t c, std::int32_t from, std::int32_t to);
   /// The cell other than t sharing the face, -1 on the boundary.
   std::int32_t Other(std::uint32_t a, std::uint32_t b, std::uint32_t c, std::int32_t t) const;
   /// False when a face was ever claimed by a third cell (a conformity bug; checked by tests).
@@ -59,7 +64,7 @@ private:
   static std::uint64_t Hash(std::uint32_t a, std::uint32_t b, std::uint32_t c);
   std::size_t Find(const std::uint32_t k[3]) const; // slot index; empty slot if absent
   void Grow();
-  std::vector<Slot> Slots;
+  std::vector<Slot, LargeAllocator<Slot>> Slots;
   std::size_t Mask = 0;
   std::size_t Count = 0;
 };
@@ -80,13 +85,16 @@ public:
 
   /// Builds the coarse Kuhn mesh of nb[0] x nb[1] x nb[2] blocks over the box [0, dims-1] (index
   /// space) and fills @a voxels (finite voxels only, values normalised with fmin and invRange),
-  /// ordered by coarse cell. Returns false if no voxel is finite.
+  /// ordered by coarse cell. Returns false if no voxel is finite. Cells track their voxels'
+  /// value range (Moments::FMin/FMax) only with @a valueRanges, which Control::OmitEmpty needs;
+  /// without, the range is [0, 1] (a bound of all normalised values), one step less per voxel.
   bool Build(const VolumeGrid& grid,
     const int nb[3],
     double fmin,
     double invRange,
     VoxelSet& voxels,
-    const ParallelFor& pf);
+    const ParallelFor& pf,
+    bool valueRanges = true);
 
   struct Control
   {
@@ -113,7 +121,13 @@ public:
   /// (the queue is kept).
   Stop Refine(const Control& c);
 
+  /// The leaves without their moments (FLo/FHi filled instead); their element systems follow
+  /// from ElementSystems(), in the same order.
   void Export(LeafMesh& out) const;
+  void ElementSystems(const ParallelFor& pf,
+    SystemArray& em,
+    SystemArray& eb,
+    SystemArray& ec) const;
 
   /// Capacity for @a cells cells (and their faces), so that refinement does not reallocate.
   void Reserve(std::int64_t cells);
@@ -130,7 +144,7 @@ public:
   std::vector<std::int32_t> L; ///< integer lattice coordinates, 3 per vertex
   std::vector<double> X;       ///< index-space coordinates, 3 per vertex
   std::vector<double> Value;   ///< per-vertex warm start (midpoints get the edge average)
-  std::vector<Cell> Cells;
+  std::vector<Cell, LargeAllocator<Cell>> Cells;
   bool Consistent() const { return this->Faces.Consistent && !this->Broken; }
 
 private:
@@ -152,16 +166,29 @@ private:
   void Push(std::int32_t t);
   void RefineCell(std::int32_t t, int depth);
   bool CollectStar(std::int32_t t, std::int32_t a, std::int32_t b, std::vector<std::int32_t>& star);
-  void BisectCell(std::int32_t t, std::int32_t m);
+  /// One pending bisection of a star member: the children, the plane and the child frames.
+  struct Split
+  {
+    std::int32_t T;
+    std::uint32_t Mid;
+    Cell C1, C2;
+    double Nrm[3], Off;
+    double Org[2][3];
+  };
+  void PrepareSplit(std::int32_t t, std::int32_t m, Split& sp) const;
+  /// Bisects the @a n cells of a star at the new midpoint @a m (in star order).
+  void BisectStar(const std::int32_t* star, std::size_t n, std::int32_t m);
   /// Bisecting plane n.x >= off of cell @a c (x0's side), from its vertices.
   void Plane(const Cell& c, const double* z, double n[3], double& off) const;
   double Priority(const Cell& c) const;
   /// SSE of the current vertex values (Value) on cell @a c, from its moments.
   double InheritedSSE(const Cell& c) const;
   void AddFaces(std::int32_t t);
-  void RemoveFaces(std::int32_t t);
 
   VoxelSet* Vox = nullptr;
+  bool Ranges = true;               ///< cells track their voxels' value range (Build)
+  const ParallelFor* PF = nullptr;  ///< the seam passed to Build (outlives the mesh's use)
+  std::vector<Split> Splits;        ///< buffer of BisectStar
   FaceTable Faces;
   std::priority_queue<QItem> Queue;
   std::vector<std::vector<std::int32_t>> Stars; ///< one buffer per recursion depth
