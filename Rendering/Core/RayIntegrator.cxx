@@ -177,6 +177,7 @@ bool PreparedTF::Prepare(const TransferFunction& tf, std::string& error)
       a1 = a0;
       std::copy(c0, c0 + 3, c1);
       iv.X0 = s;
+      iv.Pre = 1.0;
       iv.InvDX = 0.0;
     }
     else
@@ -184,7 +185,9 @@ bool PreparedTF::Prepare(const TransferFunction& tf, std::string& error)
       sample(this->X[k - 1], 1, a0, c0);
       sample(this->X[k], -1, a1, c1);
       iv.X0 = this->X[k - 1];
-      iv.InvDX = 1.0 / (this->X[k] - this->X[k - 1]);
+      const double dx = this->X[k] - this->X[k - 1];
+      iv.Pre = std::isfinite(1.0 / dx) ? 1.0 : std::ldexp(1.0, 600);
+      iv.InvDX = 1.0 / (dx * iv.Pre);
     }
     iv.A0 = a0;
     iv.DA = a1 - a0;

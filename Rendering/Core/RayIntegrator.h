@@ -260,8 +260,10 @@ struct PreparedTF
 {
   struct Interval
   {
-    double X0, InvDX;
-    double A0, DA; ///< alpha(s) = A0 + DA * (s - X0) * InvDX
+    /// u = ((s - X0) * Pre) * InvDX. Pre is 1, or 2^600 for node spacings so small (below
+    /// ~5.6e-309, denormal) that 1 / spacing overflows: the power of two keeps u exact.
+    double X0, Pre, InvDX;
+    double A0, DA; ///< alpha(s) = A0 + DA * u
     double C0[3], DC[3];
     bool Transparent; ///< alpha is 0 over the whole interval: nothing to integrate
   };
@@ -380,7 +382,7 @@ struct PreparedTF
   TETRACAST_INLINE void Eval(int k, double s, double& a, double c[3]) const
   {
     const Interval& iv = this->Iv[k];
-    double u = (s - iv.X0) * iv.InvDX;
+    double u = ((s - iv.X0) * iv.Pre) * iv.InvDX;
     u = u < 0.0 ? 0.0 : (u > 1.0 ? 1.0 : u);
     a = iv.A0 + iv.DA * u;
     c[0] = iv.C0[0] + iv.DC[0] * u;

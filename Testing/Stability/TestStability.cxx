@@ -1060,10 +1060,11 @@ void CaseExtremeValues()
     {
       if (scale < 1e-307)
       {
-        // Denormal data: defined (finite, [0,1], checked by Render) is the invariant; the
-        // difference to the base image is reported.
-        Cur->Note += Fmt("denormal scalars (1e-310): max difference to base image %.3g; ",
-          MaxDifference(base, img));
+        // Denormal data carry fewer digits (1e-310: ~44 bits). Node spacings below ~5.6e-309
+        // once made 1 / spacing overflow (R6: 0.666 off); now within 1e-4.
+        const double dd = MaxDifference(base, img);
+        Cur->Note += Fmt("denormal scalars (1e-310): max difference to base image %.3g; ", dd);
+        ExpectError(dd, 1e-4, "denormal scale 1e-310");
       }
       else
       {
