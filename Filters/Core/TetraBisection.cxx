@@ -659,10 +659,27 @@ bool BisectionMesh::Build(const VolumeGrid& grid,
   const std::int64_t nchunks = std::min<std::int64_t>(d[2], 64);
   std::vector<std::uint32_t> count(static_cast<std::size_t>(nchunks) * ncells, 0);
   const float* f = grid.Values;
-  auto slabs = [&](std::int64_t c, int& k0, int& k1)
+  // Both passes visit the finite voxels of one z-slab chunk in the same (serial) order.
+  auto forFiniteVoxels = [&](std::int64_t c, auto&& visit)
   {
-    k0 = static_cast<int>(d[2] * c / nchunks);
-    k1 = static_cast<int>(d[2] * (c + 1) / nchunks);
+    const int k0 = static_cast<int>(d[2] * c / nchunks);
+    const int k1 = static_cast<int>(d[2] * (c + 1) / nchunks);
+    for (int k = k0; k < k1; ++k)
+    {
+      for (int j = 0; j < d[1]; ++j)
+      {
+        const float* row =
+          f + static_cast<std::size_t>(d[0]) * (j + static_cast<std::size_t>(d[1]) * k);
+        const Row r = rowOf(j, k);
+        for (int i = 0; i < d[0]; ++i)
+        {
+          if (std::isfinite(row[i]))
+          {
+            visit(i, j, k, cellOf(r, i), row[i]);
+          }
+        }
+      }
+    }
   };
   RunFor(pf,
     nchunks,
@@ -672,24 +689,7 @@ bool BisectionMesh::Build(const VolumeGrid& grid,
       for (std::int64_t c = c0; c < c1; ++c)
       {
         std::uint32_t* cnt = &count[c * ncells];
-        int k0, k1;
-        slabs(c, k0, k1);
-        for (int k = k0; k < k1; ++k)
-        {
-          for (int j = 0; j < d[1]; ++j)
-          {
-            const float* row =
-              f + static_cast<std::size_t>(d[0]) * (j + static_cast<std::size_t>(d[1]) * k);
-            const Row r = rowOf(j, k);
-            for (int i = 0; i < d[0]; ++i)
-            {
-              if (std::isfinite(row[i]))
-              {
-                ++cnt[cellOf(r, i)];
-              }
-            }
-          }
-        }
+        forFiniteVoxels(c, [&](int, int, int, std::size_t cell, float) { ++cnt[cell]; });
       }
     });
   std::uint32_t nfinite = 0;
@@ -718,29 +718,16 @@ bool BisectionMesh::Build(const VolumeGrid& grid,
       for (std::int64_t c = c0; c < c1; ++c)
       {
         std::uint32_t* at = &count[c * ncells];
-        int k0, k1;
-        slabs(c, k0, k1);
-        for (int k = k0; k < k1; ++k)
-        {
-          for (int j = 0; j < d[1]; ++j)
+        forFiniteVoxels(c,
+          [&](int i, int j, int k, std::size_t cell, float value)
           {
-            const float* row =
-              f + static_cast<std::size_t>(d[0]) * (j + static_cast<std::size_t>(d[1]) * k);
-            const Row r = rowOf(j, k);
-            for (int i = 0; i < d[0]; ++i)
-            {
-              if (std::isfinite(row[i]))
-              {
-                const std::uint32_t q = at[cellOf(r, i)]++;
-                vox.Pos[q] = static_cast<std::uint32_t>(i) |
-                  (static_cast<std::uint32_t>(j) << vox.ShiftY) |
-                  (static_cast<std::uint32_t>(k) << vox.ShiftZ);
-                double v = (static_cast<double>(row[i]) - fmin) * invRange;
-                vox.Val[q] = static_cast<float>(std::min(1.0, std::max(0.0, v)));
-              }
-            }
-          }
-        }
+            const std::uint32_t q = at[cell]++;
+            vox.Pos[q] = static_cast<std::uint32_t>(i) |
+              (static_cast<std::uint32_t>(j) << vox.ShiftY) |
+              (static_cast<std::uint32_t>(k) << vox.ShiftZ);
+            const double v = (static_cast<double>(value) - fmin) * invRange;
+            vox.Val[q] = static_cast<float>(std::min(1.0, std::max(0.0, v)));
+          });
       }
     });
 
