@@ -114,7 +114,8 @@ TETRACAST_INLINE int ExitFaceRegs(const double* __restrict pl,
     (_mm_movemask_pd(ok0) | (_mm_movemask_pd(ok1) << 2));
   // Faces nearly parallel to the ray (bit f set): their parameters are ill-conditioned.
   const __m128d ill = _mm_set1_pd(IllConditioned);
-  illMask = _mm_movemask_pd(_mm_cmplt_pd(den0, ill)) | (_mm_movemask_pd(_mm_cmplt_pd(den1, ill)) << 2);
+  illMask =
+    _mm_movemask_pd(_mm_cmplt_pd(den0, ill)) | (_mm_movemask_pd(_mm_cmplt_pd(den1, ill)) << 2);
   if (hits == 0)
   {
     tExit = std::numeric_limits<double>::infinity();
@@ -304,8 +305,9 @@ enum class FlatCrossing
 /// ray that reaches it at parameter @a t (from @a prev through @a prevFace, or from the
 /// boundary when @a prev < 0) continues in one of the regular cells around the connected flat
 /// cells: the one whose ray interval contains t (within @a tol) and reaches furthest beyond
-/// it. The previous cell is the last resort (continue in it without the face that led into the flat cell), for
-/// a ray that lies in that face's plane and only seemed to cross it. Bounded search.
+/// it. The previous cell is the last resort (continue in it without the face that led into the
+/// flat cell), for a ray that lies in that face's plane and only seemed to cross it. Bounded
+/// search.
 inline FlatCrossing CrossFlat(const Impl& m,
   const double o[3],
   const double d[3],

@@ -132,7 +132,8 @@ extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size
         {
           bc[0] = sum = 1.0;
         }
-        const std::int64_t v[4] = { tets[4 * t], tets[4 * t + 1], tets[4 * t + 2], tets[4 * t + 3] };
+        const std::int64_t v[4] = { tets[4 * t], tets[4 * t + 1], tets[4 * t + 2],
+          tets[4 * t + 3] };
         const std::int64_t id = static_cast<std::int64_t>(pts.size() / 3);
         for (int k = 0; k < 3; ++k)
         {
