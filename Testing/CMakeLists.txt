@@ -31,7 +31,8 @@ foreach (_tc_test IN ITEMS
     get_filename_component(_tc_name "${_tc_src}" NAME_WE)
     add_executable(${_tc_name} "${PROJECT_SOURCE_DIR}/${_tc_src}")
     target_link_libraries(${_tc_name} PRIVATE ${_tc_lib})
-    target_include_directories(${_tc_name} PRIVATE "${PROJECT_SOURCE_DIR}/Rendering/Testing/Cxx")
+    target_include_directories(${_tc_name} PRIVATE "${PROJECT_SOURCE_DIR}/Rendering/Testing/Cxx"
+      "${PROJECT_SOURCE_DIR}/Filters/Testing/Cxx")
     add_test(NAME core.${_tc_name}
       COMMAND ${TETRACAST_TIMEOUT} 900 $<TARGET_FILE:${_tc_name}> "${PROJECT_SOURCE_DIR}/Testing/Data"
       WORKING_DIRECTORY "${TETRACAST_TEST_OUTPUT}")
@@ -57,7 +58,8 @@ foreach (_tc_bench IN ITEMS
     get_filename_component(_tc_name "${_tc_src}" NAME_WE)
     add_executable(${_tc_name} "${PROJECT_SOURCE_DIR}/${_tc_src}")
     target_link_libraries(${_tc_name} PRIVATE ${_tc_lib})
-    target_include_directories(${_tc_name} PRIVATE "${PROJECT_SOURCE_DIR}/Rendering/Testing/Cxx")
+    target_include_directories(${_tc_name} PRIVATE "${PROJECT_SOURCE_DIR}/Rendering/Testing/Cxx"
+      "${PROJECT_SOURCE_DIR}/Filters/Testing/Cxx")
   endif ()
 endforeach ()
 

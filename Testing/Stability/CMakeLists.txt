@@ -6,7 +6,8 @@ if (NOT TETRACAST_PARAVIEW) # VTK-free: runs once, in the VTK flavour
   add_executable(TestStability TestStability.cxx)
   target_link_libraries(TestStability PRIVATE TetraCastFiltersCore TetraCastRenderingCore)
   target_include_directories(TestStability PRIVATE
-    "${CMAKE_CURRENT_SOURCE_DIR}" "${PROJECT_SOURCE_DIR}/Rendering/Testing/Cxx")
+    "${CMAKE_CURRENT_SOURCE_DIR}" "${PROJECT_SOURCE_DIR}/Rendering/Testing/Cxx"
+    "${PROJECT_SOURCE_DIR}/Filters/Testing/Cxx")
   # Every case must pass. (Until the ray-caster bugs R2-R4 of docs/STABILITY.md were fixed,
   # their cases ran as an expected-failure test; a case that finds a new bug goes into its own
   # WILL_FAIL test the same way, with --only NAME, and moves back here with the fix.)

@@ -6,10 +6,13 @@
  * (positive volumes, conformity, boundary on the box) that works on raw arrays only.
  *
  * VTK-free. The ray-caster helpers (Kuhn meshes, cameras, thread pool) come from
- * Rendering/Testing/Cxx/TetraCoreTestUtilities.h.
+ * Rendering/Testing/Cxx/TetraCoreTestUtilities.h, the reduction's (volumes, Orient6) from
+ * Filters/Testing/Cxx/ReductionTestUtilities.h.
  */
 #ifndef tetracast_StabilityHelpers_h
 #define tetracast_StabilityHelpers_h
+
+#include "ReductionTestUtilities.h"
 
 #include <algorithm>
 #include <array>
@@ -146,14 +149,7 @@ double SegmentOpticalDepth(const std::vector<double>& x, const std::vector<Y>& y
 
 // ----- mesh checks on raw arrays ----------------------------------------------------------
 
-inline double Orient6(const double* a, const double* b, const double* c, const double* d)
-{
-  const double u[3] = { b[0] - a[0], b[1] - a[1], b[2] - a[2] };
-  const double v[3] = { c[0] - a[0], c[1] - a[1], c[2] - a[2] };
-  const double w[3] = { d[0] - a[0], d[1] - a[1], d[2] - a[2] };
-  return u[0] * (v[1] * w[2] - v[2] * w[1]) - u[1] * (v[0] * w[2] - v[2] * w[0]) +
-    u[2] * (v[0] * w[1] - v[1] * w[0]);
-}
+using rtest::Orient6;
 
 struct MeshCheck
 {

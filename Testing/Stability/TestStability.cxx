@@ -1477,43 +1477,9 @@ void CaseTopoSmall()
 // Reduction
 // =============================================================================================
 
-struct Vol
-{
-  int Dims[3] = { 0, 0, 0 };
-  double Spacing[3] = { 1, 1, 1 };
-  double Origin[3] = { 0, 0, 0 };
-  std::vector<float> V;
-  VolumeGrid Grid() const
-  {
-    VolumeGrid g;
-    for (int a = 0; a < 3; ++a)
-    {
-      g.Dims[a] = this->Dims[a];
-      g.Spacing[a] = this->Spacing[a];
-      g.Origin[a] = this->Origin[a];
-    }
-    g.Values = this->V.empty() ? nullptr : this->V.data();
-    return g;
-  }
-};
+using Vol = rtest::TestVolume;
+constexpr auto MakeVol = &rtest::MakeVolume;
 
-Vol MakeVol(int nx, int ny, int nz, const std::function<double(int, int, int)>& f)
-{
-  Vol v;
-  v.Dims[0] = nx;
-  v.Dims[1] = ny;
-  v.Dims[2] = nz;
-  v.V.resize(static_cast<std::size_t>(nx) * ny * nz);
-  for (int k = 0; k < nz; ++k)
-    for (int j = 0; j < ny; ++j)
-      for (int i = 0; i < nx; ++i)
-        v.V[i + static_cast<std::size_t>(nx) * (j + static_cast<std::size_t>(ny) * k)] =
-          static_cast<float>(f(i, j, k));
-  return v;
-}
-
-/// Reduces and checks the result: fit finite, errors finite, mesh conforming and positively
-/// oriented (own checker), per-cell arrays sized. Returns the success flag of ReduceVolume.
 bool Reduce(const Vol& v, const ReductionOptions& o, ReductionResult& r, std::string& err,
   const std::string& what, bool expectOk = true)
 {

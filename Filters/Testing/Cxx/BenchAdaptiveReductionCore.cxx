@@ -7,6 +7,7 @@
  * Usage: BenchAdaptiveReductionCore [data-dir] [--quick] [--curves-only] [--no-tetgen]
  */
 #include "AdaptiveReduction.h"
+#include "ReductionTestUtilities.h"
 
 #include <sys/resource.h>
 
@@ -24,90 +25,11 @@ using namespace tetracast;
 
 namespace
 {
-struct Volume
-{
-  std::string Name;
-  int Dims[3] = { 0, 0, 0 };
-  double Spacing[3] = { 1, 1, 1 };
-  std::vector<float> V;
-  VolumeGrid Grid() const
-  {
-    VolumeGrid g;
-    for (int a = 0; a < 3; ++a)
-    {
-      g.Dims[a] = this->Dims[a];
-      g.Spacing[a] = this->Spacing[a];
-    }
-    g.Values = this->V.data();
-    return g;
-  }
-};
-
-std::vector<unsigned char> ReadFile(const std::string& path)
-{
-  std::ifstream in(path, std::ios::binary);
-  return std::vector<unsigned char>(
-    (std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
-}
-
-bool LoadBrain(const std::string& dir, Volume& v)
-{
-  const auto buf = ReadFile(dir + "/brainsmall.den");
-  const std::size_t n = 128 * 128 * 84;
-  if (buf.size() < 62 + n)
-  {
-    return false;
-  }
-  v.Name = "brainsmall 128x128x84";
-  v.Dims[0] = v.Dims[1] = 128;
-  v.Dims[2] = 84;
-  v.V.assign(buf.begin() + 62, buf.begin() + 62 + n);
-  return true;
-}
-
-bool LoadHead(const std::string& dir, Volume& v)
-{
-  v.Name = "headsq 64x64x93";
-  v.Dims[0] = v.Dims[1] = 64;
-  v.Dims[2] = 93;
-  v.Spacing[0] = v.Spacing[1] = 3.2;
-  v.Spacing[2] = 1.5;
-  v.V.resize(64 * 64 * 93);
-  for (int k = 0; k < 93; ++k)
-  {
-    const auto buf = ReadFile(dir + "/headsq/quarter." + std::to_string(k + 1));
-    if (buf.size() < 64 * 64 * 2)
-    {
-      return false;
-    }
-    for (int i = 0; i < 64 * 64; ++i)
-    {
-      v.V[64 * 64 * k + i] = static_cast<float>(buf[2 * i] | (buf[2 * i + 1] << 8));
-    }
-  }
-  return true;
-}
-
-bool LoadIron(const std::string& dir, Volume& v)
-{
-  const auto buf = ReadFile(dir + "/ironProt.vtk");
-  const std::string s(buf.begin(), buf.end());
-  const std::size_t p = s.find("LOOKUP_TABLE");
-  if (p == std::string::npos)
-  {
-    return false;
-  }
-  const std::size_t start = s.find('\n', p) + 1;
-  const std::size_t n = 68 * 68 * 68;
-  if (buf.size() < start + n)
-  {
-    return false;
-  }
-  v.Name = "ironProt 68^3";
-  v.Dims[0] = v.Dims[1] = v.Dims[2] = 68;
-  v.V.assign(buf.begin() + start, buf.begin() + start + n);
-  return true;
-}
+using rtest::LoadBrain;
+using rtest::LoadHead;
+using rtest::LoadIron;
+using rtest::ThreadedFor;
+using Volume = rtest::TestVolume;
 
 /// Uniform baseline, as a VTK user builds it: vtkImageResample (linear interpolation) to an
 /// m[0] x m[1] x m[2] lattice spanning the box, then vtkDataSetTriangleFilter, which splits every
@@ -254,31 +176,6 @@ double PeakRssMB()
   return ru.ru_maxrss / 1024.0;
 }
 
-ParallelFor ThreadedFor(int threads)
-{
-  return
-    [threads](
-      std::int64_t n, std::int64_t, const std::function<void(std::int64_t, std::int64_t)>& body)
-  {
-    std::vector<std::thread> th;
-    for (int c = 1; c < threads; ++c)
-    {
-      const std::int64_t b = n * c / threads, e = n * (c + 1) / threads;
-      if (e > b)
-      {
-        th.emplace_back([&body, b, e]() { body(b, e); });
-      }
-    }
-    if (n / threads > 0)
-    {
-      body(0, n / threads);
-    }
-    for (auto& t : th)
-    {
-      t.join();
-    }
-  };
-}
 
 double Seconds(std::chrono::steady_clock::time_point t0)
 {

@@ -7,6 +7,7 @@
  * (default ../shared/data relative to the repository, i.e. /work/shared/data).
  */
 #include "AdaptiveReduction.h"
+#include "ReductionTestUtilities.h"
 
 #include <algorithm>
 #include <array>
@@ -42,128 +43,9 @@ std::string Num(double v)
   return b;
 }
 
-struct Volume
-{
-  int Dims[3] = { 0, 0, 0 };
-  double Spacing[3] = { 1, 1, 1 };
-  double Origin[3] = { 0, 0, 0 };
-  std::vector<float> V;
-  VolumeGrid Grid() const
-  {
-    VolumeGrid g;
-    for (int a = 0; a < 3; ++a)
-    {
-      g.Dims[a] = this->Dims[a];
-      g.Spacing[a] = this->Spacing[a];
-      g.Origin[a] = this->Origin[a];
-    }
-    g.Values = this->V.empty() ? nullptr : this->V.data();
-    return g;
-  }
-};
-
-template<class F>
-Volume Make(int nx, int ny, int nz, F f)
-{
-  Volume v;
-  v.Dims[0] = nx;
-  v.Dims[1] = ny;
-  v.Dims[2] = nz;
-  v.V.resize(static_cast<std::size_t>(nx) * ny * nz);
-  for (int k = 0; k < nz; ++k)
-  {
-    for (int j = 0; j < ny; ++j)
-    {
-      for (int i = 0; i < nx; ++i)
-      {
-        v.V[i + static_cast<std::size_t>(nx) * (j + static_cast<std::size_t>(ny) * k)] =
-          static_cast<float>(f(i, j, k));
-      }
-    }
-  }
-  return v;
-}
-
-bool LoadBrain(const std::string& dir, Volume& v)
-{
-  std::ifstream in(dir + "/brainsmall.den", std::ios::binary);
-  if (!in)
-  {
-    return false;
-  }
-  std::vector<unsigned char> buf(
-    (std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
-  const std::size_t n = 128 * 128 * 84;
-  if (buf.size() < 62 + n)
-  {
-    return false;
-  }
-  v.Dims[0] = 128;
-  v.Dims[1] = 128;
-  v.Dims[2] = 84;
-  v.V.resize(n);
-  for (std::size_t i = 0; i < n; ++i)
-  {
-    v.V[i] = buf[62 + i];
-  }
-  return true;
-}
-
-bool LoadIron(const std::string& dir, Volume& v)
-{
-  std::ifstream in(dir + "/ironProt.vtk", std::ios::binary);
-  const std::string s((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
-  const std::size_t p = s.find("LOOKUP_TABLE");
-  if (p == std::string::npos)
-  {
-    return false;
-  }
-  const std::size_t start = s.find('\n', p) + 1;
-  const std::size_t n = 68 * 68 * 68;
-  if (s.size() < start + n)
-  {
-    return false;
-  }
-  v.Dims[0] = v.Dims[1] = v.Dims[2] = 68;
-  v.V.resize(n);
-  for (std::size_t i = 0; i < n; ++i)
-  {
-    v.V[i] = static_cast<float>(static_cast<unsigned char>(s[start + i]));
-  }
-  return true;
-}
-
-/// A std::thread ParallelFor that cuts [0,n) into exactly `chunks` pieces.
-ParallelFor ThreadedFor(int chunks)
-{
-  return
-    [chunks](
-      std::int64_t n, std::int64_t, const std::function<void(std::int64_t, std::int64_t)>& body)
-  {
-    std::vector<std::thread> th;
-    for (int c = 0; c < chunks; ++c)
-    {
-      const std::int64_t b = n * c / chunks, e = n * (c + 1) / chunks;
-      if (e > b)
-      {
-        th.emplace_back([&body, b, e]() { body(b, e); });
-      }
-    }
-    for (auto& t : th)
-    {
-      t.join();
-    }
-  };
-}
-
-double Orient(const double* a, const double* b, const double* c, const double* d)
-{
-  const double u[3] = { b[0] - a[0], b[1] - a[1], b[2] - a[2] };
-  const double v[3] = { c[0] - a[0], c[1] - a[1], c[2] - a[2] };
-  const double w[3] = { d[0] - a[0], d[1] - a[1], d[2] - a[2] };
-  return u[0] * (v[1] * w[2] - v[2] * w[1]) - u[1] * (v[0] * w[2] - v[2] * w[0]) +
-    u[2] * (v[0] * w[1] - v[1] * w[0]);
-}
+using rtest::Orient6;
+using rtest::ThreadedFor;
+using Volume = rtest::TestVolume;
 
 struct MeshReport
 {
@@ -197,7 +79,7 @@ MeshReport Validate(const ReductionResult& r, const Volume& vol)
       P[i] = &r.Points[3 * v[i]];
       used[v[i]] = 1;
     }
-    const double vol6 = Orient(P[0], P[1], P[2], P[3]);
+    const double vol6 = Orient6(P[0], P[1], P[2], P[3]);
     m.MinVolume = std::min(m.MinVolume, vol6 / 6.0);
     if (!(vol6 > 0.0))
     {
@@ -480,8 +362,8 @@ int main(int argc, char* argv[])
       std::cos(3.0 * z) +
       20.0 * x * y;
   };
-  const Volume sph = Make(n, n, n, sphere);
-  Volume smo = Make(48, 40, 32, smooth);
+  const Volume sph = rtest::MakeVolume(n, n, n, sphere);
+  Volume smo = rtest::MakeVolume(48, 40, 32, smooth);
   smo.Spacing[0] = 0.5;
   smo.Spacing[1] = 0.7;
   smo.Spacing[2] = 1.3;
@@ -546,7 +428,7 @@ int main(int argc, char* argv[])
       }
       const double dist = std::sqrt((c[0] - 20.3) * (c[0] - 20.3) + (c[1] - 24.1) * (c[1] - 24.1) +
         (c[2] - 23.7) * (c[2] - 23.7));
-      const double vol = Orient(P[0], P[1], P[2], P[3]) / 6.0;
+      const double vol = Orient6(P[0], P[1], P[2], P[3]) / 6.0;
       if (std::fabs(dist - R) < 1.5)
       {
         nearV += vol;
@@ -676,7 +558,7 @@ int main(int argc, char* argv[])
       {
         P[i] = &r.Points[3 * r.Tets[4 * t + i]];
       }
-      keptVol += Orient(P[0], P[1], P[2], P[3]) / 6.0;
+      keptVol += Orient6(P[0], P[1], P[2], P[3]) / 6.0;
     }
     const double sphereVol = 4.0 / 3.0 * M_PI * R * R * R;
     Check(keptVol >= 0.9 * sphereVol && keptVol < 47.0 * 47 * 47 * 0.5,
@@ -692,17 +574,17 @@ int main(int argc, char* argv[])
     std::string err;
     Volume empty;
     Check(!Run(empty, o, r, err) && !err.empty(), "empty image -> false", err);
-    const Volume flat = Make(16, 16, 1, [](int i, int, int) { return i; });
+    const Volume flat = rtest::MakeVolume(16, 16, 1, [](int i, int, int) { return i; });
     Check(!Run(flat, o, r, err) && err.find("at least 2 samples") != std::string::npos,
       "2-D image -> false",
       err);
-    const Volume line = Make(16, 1, 1, [](int i, int, int) { return i; });
+    const Volume line = rtest::MakeVolume(16, 1, 1, [](int i, int, int) { return i; });
     Check(!Run(line, o, r, err), "1-D image -> false", err);
-    const Volume one = Make(1, 1, 1, [](int, int, int) { return 1; });
+    const Volume one = rtest::MakeVolume(1, 1, 1, [](int, int, int) { return 1; });
     Check(!Run(one, o, r, err), "single voxel -> false", err);
-    const Volume nan = Make(8, 8, 8, [](int, int, int) { return std::nan(""); });
+    const Volume nan = rtest::MakeVolume(8, 8, 8, [](int, int, int) { return std::nan(""); });
     Check(!Run(nan, o, r, err) && !err.empty(), "all-NaN -> false", err);
-    Volume neg = Make(8, 8, 8, [](int i, int, int) { return i; });
+    Volume neg = rtest::MakeVolume(8, 8, 8, [](int i, int, int) { return i; });
     neg.Spacing[1] = -1.0;
     Check(!Run(neg, o, r, err), "negative spacing -> false", err);
     neg.Spacing[1] = 0.0;
@@ -725,7 +607,7 @@ int main(int argc, char* argv[])
     bad.KeepRange[1] = 1;
     Check(!Run(smo, bad, r, err), "inverted KeepRange -> false", err);
 
-    const Volume cst = Make(20, 17, 9, [](int, int, int) { return 42.5; });
+    const Volume cst = rtest::MakeVolume(20, 17, 9, [](int, int, int) { return 42.5; });
     ReductionOptions oc;
     oc.TargetNumberOfTetrahedra = 5000;
     bool ok = Run(cst, oc, r, err);
@@ -774,7 +656,7 @@ int main(int argc, char* argv[])
       r.Warning);
     ReductionOptions big;
     big.TargetNumberOfTetrahedra = 100000000;
-    const Volume noisy = Make(12,
+    const Volume noisy = rtest::MakeVolume(12,
       12,
       12,
       [](int i, int j, int k)
@@ -791,7 +673,7 @@ int main(int argc, char* argv[])
         r.RelativeRmsError <= 0.01,
       "no target -> default relative error 0.01 with a remark",
       r.Warning);
-    const Volume tiny = Make(2, 2, 2, [](int i, int j, int k) { return i + 2 * j + 4 * k; });
+    const Volume tiny = rtest::MakeVolume(2, 2, 2, [](int i, int j, int k) { return i + 2 * j + 4 * k; });
     ok = Run(tiny, o, r, err);
     Check(ok && r.RelativeRmsError < 1e-5,
       "2x2x2 linear volume is fitted exactly (up to the 1e-6 regularisation)",
@@ -828,7 +710,7 @@ int main(int argc, char* argv[])
   // --- Real data: adaptive L2 vs uniform downsampling ------------------------------------------
   {
     Volume brain;
-    if (LoadBrain(dataDir, brain))
+    if (rtest::LoadBrain(dataDir, brain))
     {
       const int m[3] = { 24, 24, 16 };
       std::int64_t count = 0;
@@ -861,7 +743,7 @@ int main(int argc, char* argv[])
       std::printf("[SKIP] brainsmall.den not found in %s\n", dataDir.c_str());
     }
     Volume iron;
-    if (LoadIron(dataDir, iron))
+    if (rtest::LoadIron(dataDir, iron))
     {
       const int m[3] = { 25, 25, 25 };
       std::int64_t count = 0;
