@@ -155,6 +155,26 @@ bool UseTables(const VoxelSet& vox, std::uint32_t b, std::uint32_t e)
     TableFactor * (static_cast<std::uint64_t>(vox.Dims[0]) + vox.Dims[1] + vox.Dims[2]);
 }
 
+/// Calls step(q) for q in [b, e), ascending or (backward) descending.
+template <typename Step>
+inline void VisitInOrder(std::uint32_t b, std::uint32_t e, bool backward, Step& step)
+{
+  if (backward)
+  {
+    for (std::uint32_t q = e; q > b; --q)
+    {
+      step(q - 1);
+    }
+  }
+  else
+  {
+    for (std::uint32_t q = b; q < e; ++q)
+    {
+      step(q);
+    }
+  }
+}
+
 /// Moments of the voxels [b, e) relative to org, summed in index order (forward) or in reverse
 /// index order (backward). Every sum is accumulated voxel by voxel in that order with exactly the
 /// operations of Moments::Add, so the result is bit-identical to adding the voxels one at a time;
@@ -200,20 +220,7 @@ void AccumulateKernel(const VoxelSet& vox,
       fmax = std::max(fmax, v);
     }
   };
-  if (backward)
-  {
-    for (std::uint32_t q = e; q > b; --q)
-    {
-      step(q - 1);
-    }
-  }
-  else
-  {
-    for (std::uint32_t q = b; q < e; ++q)
-    {
-      step(q);
-    }
-  }
+  VisitInOrder(b, e, backward, step);
   m.S[0] = aA[0];
   m.S[1] = aA[1];
   m.S[2] = aB[0];
@@ -257,20 +264,7 @@ void AccumulateKernel(const VoxelSet& vox,
       fmax = std::max(fmax, v);
     }
   };
-  if (backward)
-  {
-    for (std::uint32_t q = e; q > b; --q)
-    {
-      step(q - 1);
-    }
-  }
-  else
-  {
-    for (std::uint32_t q = b; q < e; ++q)
-    {
-      step(q);
-    }
-  }
+  VisitInOrder(b, e, backward, step);
   m.S[0] = s0;
   m.S[1] = s1;
   m.S[2] = s2;
