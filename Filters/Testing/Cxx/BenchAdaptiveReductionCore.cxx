@@ -131,32 +131,7 @@ void UniformError(const Volume& v, const int m[3], bool kuhn, std::int64_t& coun
           const bool odd = ((c[0] + c[1] + c[2]) & 1) != 0;
           const double x = odd ? 1.0 - u[0] : u[0], y = u[1], z = u[2];
           auto f = [&](int ox, int oy, int oz) { return sv(odd ? 1 - ox : ox, oy, oz); };
-          if (x - y - z > 0.0)
-          {
-            val = (x - y - z) * f(1, 0, 0) + (1.0 - x) * f(0, 0, 0) + y * f(1, 1, 0) +
-              z * f(1, 0, 1);
-          }
-          else if (y - x - z > 0.0)
-          {
-            val = (y - x - z) * f(0, 1, 0) + (1.0 - y) * f(0, 0, 0) + x * f(1, 1, 0) +
-              z * f(0, 1, 1);
-          }
-          else if (z - x - y > 0.0)
-          {
-            val = (z - x - y) * f(0, 0, 1) + (1.0 - z) * f(0, 0, 0) + x * f(1, 0, 1) +
-              y * f(0, 1, 1);
-          }
-          else if (x + y + z > 2.0)
-          {
-            val = (x + y + z - 2.0) * f(1, 1, 1) + (1.0 - x) * f(0, 1, 1) +
-              (1.0 - y) * f(1, 0, 1) + (1.0 - z) * f(1, 1, 0);
-          }
-          else
-          {
-            const double hs = 0.5 * (x + y + z);
-            val = (1.0 - hs) * f(0, 0, 0) + (hs - z) * f(1, 1, 0) + (hs - x) * f(0, 1, 1) +
-              (hs - y) * f(1, 0, 1);
-          }
+          val = rtest::FiveTetValue(x, y, z, f);
         }
         const double e = val - at(i, j, k);
         sse += e * e;

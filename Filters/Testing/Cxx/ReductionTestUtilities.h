@@ -164,6 +164,38 @@ inline ParallelFor ThreadedFor(int threads)
   };
 }
 
+/// Value at local coordinates (x, y, z) in [0,1]^3 of a cube cut into 5 tetrahedra as
+/// vtkDataSetTriangleFilter cuts image data (vtkVoxel::Triangulate): corners 100, 010, 001, 111
+/// cut off around the tetrahedron (000, 110, 011, 101). @a corner(ox, oy, oz) gives the corner
+/// values; odd cubes (the mirror image in x) are the caller's: mirror x and the corners.
+template <class Corner>
+double FiveTetValue(double x, double y, double z, const Corner& corner)
+{
+  if (x - y - z > 0.0)
+  {
+    return (x - y - z) * corner(1, 0, 0) + (1.0 - x) * corner(0, 0, 0) + y * corner(1, 1, 0) +
+      z * corner(1, 0, 1);
+  }
+  if (y - x - z > 0.0)
+  {
+    return (y - x - z) * corner(0, 1, 0) + (1.0 - y) * corner(0, 0, 0) + x * corner(1, 1, 0) +
+      z * corner(0, 1, 1);
+  }
+  if (z - x - y > 0.0)
+  {
+    return (z - x - y) * corner(0, 0, 1) + (1.0 - z) * corner(0, 0, 0) + x * corner(1, 0, 1) +
+      y * corner(0, 1, 1);
+  }
+  if (x + y + z > 2.0)
+  {
+    return (x + y + z - 2.0) * corner(1, 1, 1) + (1.0 - x) * corner(0, 1, 1) +
+      (1.0 - y) * corner(1, 0, 1) + (1.0 - z) * corner(1, 1, 0);
+  }
+  const double hs = 0.5 * (x + y + z);
+  return (1.0 - hs) * corner(0, 0, 0) + (hs - z) * corner(1, 1, 0) + (hs - x) * corner(0, 1, 1) +
+    (hs - y) * corner(1, 0, 1);
+}
+
 /// Six times the signed volume of the tetrahedron (a, b, c, d).
 inline double Orient6(const double* a, const double* b, const double* c, const double* d)
 {

@@ -296,33 +296,7 @@ double UniformVtkError(const Volume& v, const int m[3], std::int64_t& count)
         };
         const bool odd = ((c[0] + c[1] + c[2]) & 1) != 0;
         const double x = odd ? 1.0 - u[0] : u[0], y = u[1], z = u[2];
-        double val = 0.0;
-        if (x - y - z > 0.0)
-        {
-          val = (x - y - z) * sv(1, 0, 0) + (1.0 - x) * sv(0, 0, 0) + y * sv(1, 1, 0) +
-            z * sv(1, 0, 1);
-        }
-        else if (y - x - z > 0.0)
-        {
-          val = (y - x - z) * sv(0, 1, 0) + (1.0 - y) * sv(0, 0, 0) + x * sv(1, 1, 0) +
-            z * sv(0, 1, 1);
-        }
-        else if (z - x - y > 0.0)
-        {
-          val = (z - x - y) * sv(0, 0, 1) + (1.0 - z) * sv(0, 0, 0) + x * sv(1, 0, 1) +
-            y * sv(0, 1, 1);
-        }
-        else if (x + y + z > 2.0)
-        {
-          val = (x + y + z - 2.0) * sv(1, 1, 1) + (1.0 - x) * sv(0, 1, 1) +
-            (1.0 - y) * sv(1, 0, 1) + (1.0 - z) * sv(1, 1, 0);
-        }
-        else
-        {
-          const double hs = 0.5 * (x + y + z);
-          val = (1.0 - hs) * sv(0, 0, 0) + (hs - z) * sv(1, 1, 0) + (hs - x) * sv(0, 1, 1) +
-            (hs - y) * sv(1, 0, 1);
-        }
+        const double val = rtest::FiveTetValue(x, y, z, sv);
         const double e = val - at(i, j, k);
         sse += e * e;
       }
