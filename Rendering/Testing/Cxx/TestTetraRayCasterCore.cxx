@@ -166,11 +166,7 @@ void TestBeerLambert()
   Mesh m = MakeKuhnBox(n, org, 0.25, [](double, double, double) { return 0.5; });
   PreparedMesh pm;
   Check(Prepare(pm, m), "build 4^3 Kuhn block");
-  Camera cam;
-  const double eye[3] = { 2.2, 1.7, 3.1 }, foc[3] = { 0.5, 0.5, 0.5 };
-  std::copy(eye, eye + 3, cam.Eye);
-  std::copy(foc, foc + 3, cam.Focal);
-  cam.ViewAngle = 35.0;
+  Camera cam = LookAt({ 2.2, 1.7, 3.1 }, { 0.5, 0.5, 0.5 }, 35.0);
   RenderSettings s;
   SetCamera(cam, 48, 40, s);
   s.EarlyRayTerminationThreshold = 1.0;
@@ -227,11 +223,7 @@ void TestDepthBuffer()
   Mesh m = MakeKuhnBox(n, org, 0.25, [](double, double, double) { return 0.5; });
   PreparedMesh pm;
   Check(Prepare(pm, m), "build 4^3 Kuhn block");
-  Camera cam;
-  const double eye[3] = { 2.2, 1.7, 3.1 }, foc[3] = { 0.5, 0.5, 0.5 };
-  std::copy(eye, eye + 3, cam.Eye);
-  std::copy(foc, foc + 3, cam.Focal);
-  cam.ViewAngle = 35.0;
+  Camera cam = LookAt({ 2.2, 1.7, 3.1 }, { 0.5, 0.5, 0.5 }, 35.0);
   RenderSettings s;
   const int w = 48, h = 40;
   SetCamera(cam, w, h, s);
@@ -331,10 +323,7 @@ void TestStepLimit()
   Mesh m = MakeKuhnBox(n, org, 1.0 / 6.0, [](double x, double, double) { return x; });
   PreparedMesh pm;
   Check(Prepare(pm, m), "build 6^3 Kuhn block");
-  Camera cam;
-  const double eye[3] = { 2.2, 1.7, 3.1 }, foc[3] = { 0.5, 0.5, 0.5 };
-  std::copy(eye, eye + 3, cam.Eye);
-  std::copy(foc, foc + 3, cam.Focal);
+  Camera cam = LookAt({ 2.2, 1.7, 3.1 }, { 0.5, 0.5, 0.5 });
   RenderSettings s;
   SetCamera(cam, 40, 40, s);
   s.EarlyRayTerminationThreshold = 1.0;
@@ -379,10 +368,7 @@ void TestThreads()
   Mesh m = MakeKuhnBox(n, org, 0.125, SmoothField);
   PreparedMesh pm;
   Prepare(pm, m, true, true);
-  Camera cam;
-  const double eye[3] = { -1.5, 2.0, 2.5 }, foc[3] = { 0.5, 0.5, 0.5 };
-  std::copy(eye, eye + 3, cam.Eye);
-  std::copy(foc, foc + 3, cam.Focal);
+  Camera cam = LookAt({ -1.5, 2.0, 2.5 }, { 0.5, 0.5, 0.5 });
   RenderSettings s;
   SetCamera(cam, 67, 53, s);
   s.Shade.Enabled = true;
@@ -609,10 +595,7 @@ void TestNonConvex()
         }
       }
     }
-    Camera cam;
-    const double eye[3] = { 2.1, -1.3, 1.9 };
-    std::copy(eye, eye + 3, cam.Eye);
-    cam.Focal[0] = cam.Focal[1] = cam.Focal[2] = 0.5;
+    Camera cam = LookAt({ 2.1, -1.3, 1.9 }, { 0.5, 0.5, 0.5 });
     RenderSettings s;
     SetCamera(cam, 50, 50, s);
     s.EarlyRayTerminationThreshold = 1.0;
@@ -635,11 +618,7 @@ void TestNonConvex()
     m.Append(MakeKuhnBox(n2, o2, 1.0 / 3.0, one));
     PreparedMesh pm;
     Prepare(pm, m);
-    Camera cam;
-    const double eye[3] = { 0.4, 0.7, 6.0 }, foc[3] = { 0.5, 0.5, 0.0 };
-    std::copy(eye, eye + 3, cam.Eye);
-    std::copy(foc, foc + 3, cam.Focal);
-    cam.ViewAngle = 12;
+    Camera cam = LookAt({ 0.4, 0.7, 6.0 }, { 0.5, 0.5, 0.0 }, 12);
     RenderSettings s;
     SetCamera(cam, 40, 40, s);
     s.EarlyRayTerminationThreshold = 1.0;
@@ -759,10 +738,7 @@ void TestStiff()
   Mesh m = MakeKuhnBox(n, org, 0.125, SmoothField);
   PreparedMesh pm;
   Prepare(pm, m);
-  Camera cam;
-  const double eye[3] = { 2.0, -1.2, 2.4 };
-  std::copy(eye, eye + 3, cam.Eye);
-  cam.Focal[0] = cam.Focal[1] = cam.Focal[2] = 0.5;
+  Camera cam = LookAt({ 2.0, -1.2, 2.4 }, { 0.5, 0.5, 0.5 });
   RenderSettings s;
   SetCamera(cam, 64, 64, s);
   s.EarlyRayTerminationThreshold = 1.0;
@@ -841,10 +817,7 @@ void TestMaximumIntensity()
   tf.OpacityY = { 0.0f, 1.0f };
   tf.ColorX = { 0.0, 6.0 };
   tf.ColorRGB = { 0, 0, 1, 1, 0, 0 };
-  Camera cam;
-  const double eye[3] = { 2.5, -1.5, 1.0 };
-  std::copy(eye, eye + 3, cam.Eye);
-  cam.Focal[0] = cam.Focal[1] = cam.Focal[2] = 0.5;
+  Camera cam = LookAt({ 2.5, -1.5, 1.0 }, { 0.5, 0.5, 0.5 });
   RenderSettings s;
   SetCamera(cam, 48, 48, s);
   s.Blend = BlendMode::MaximumIntensity;
@@ -1110,10 +1083,7 @@ void TestDegenerate()
       std::swap(inv.Tets[t + 1], inv.Tets[t + 2]);
     }
     Prepare(pb, inv);
-    Camera cam;
-    const double eye[3] = { 2.0, 1.5, 2.5 };
-    std::copy(eye, eye + 3, cam.Eye);
-    cam.Focal[0] = cam.Focal[1] = cam.Focal[2] = 0.5;
+    Camera cam = LookAt({ 2.0, 1.5, 2.5 }, { 0.5, 0.5, 0.5 });
     RenderSettings s;
     SetCamera(cam, 40, 40, s);
     TransferFunction t2 = ConstantTF(0.2, 0.1, OpacityConvention::Exponential);

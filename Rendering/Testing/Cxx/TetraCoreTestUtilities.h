@@ -193,6 +193,17 @@ struct Camera
   double Near = 0.1, Far = 100.0;
 };
 
+/// A perspective camera at @a eye looking at @a focal (up +y).
+inline Camera LookAt(
+  const std::array<double, 3>& eye, const std::array<double, 3>& focal, double viewAngle = 30.0)
+{
+  Camera cam;
+  std::copy(eye.begin(), eye.end(), cam.Eye);
+  std::copy(focal.begin(), focal.end(), cam.Focal);
+  cam.ViewAngle = viewAngle;
+  return cam;
+}
+
 /// OpenGL-style view and projection (as vtkCamera builds them), inverted.
 inline void SetCamera(const Camera& cam, int width, int height, RenderSettings& s)
 {
