@@ -318,6 +318,15 @@
         with the exact optical depth (default), or fine sub-stepping (converged
         reference).</Documentation>
       </IntVectorProperty>
+      <IntVectorProperty name="TetraCastSkipEmptySpace" label="Skip Empty Space"
+                         command="SetSkipEmptySpace"
+                         number_of_elements="1" default_values="1">
+        <BooleanDomain name="bool"/>
+        <Documentation>Rays jump over the cells the transfer function makes invisible (opacity
+        zero over the cell's scalar range; for iso-surfaces, no iso value inside) through a
+        hierarchy over the visible region's boundary, rebuilt when the opacity function
+        changes. Same image; off walks every cell.</Documentation>
+      </IntVectorProperty>
       <IntVectorProperty name="TetraCastSmoothGradients" label="Smooth Gradients"
                          command="SetSmoothGradients"
                          number_of_elements="1" default_values="1">
@@ -414,6 +423,7 @@
           <Property name="TetraCastShade"/>
           <Property name="TetraCastEarlyRayTermination"/>
           <Property name="TetraCastIntegrationMode"/>
+          <Property name="TetraCastSkipEmptySpace"/>
           <Property name="TetraCastSmoothGradients"/>
           <Property name="TetraCastImageSampleDistance"/>
           <Property name="ScalarOpacityUnitDistance"
@@ -455,6 +465,7 @@
           <Property name="TetraCastShade"/>
           <Property name="TetraCastEarlyRayTermination"/>
           <Property name="TetraCastIntegrationMode"/>
+          <Property name="TetraCastSkipEmptySpace"/>
           <Property name="TetraCastSmoothGradients"/>
           <Property name="TetraCastImageSampleDistance"/>
           <Property name="ScalarOpacityUnitDistance"

@@ -179,6 +179,7 @@ void ForwardRenderSettings(vtkAdaptiveVolumeMapper* self, vtkTetraRayCastMapper*
   mapper->SetBlendMode(self->GetBlendMode());
   mapper->SetEarlyRayTerminationThreshold(self->GetEarlyRayTerminationThreshold());
   mapper->SetIntegrationMode(self->GetIntegrationMode());
+  mapper->SetSkipEmptySpace(self->GetSkipEmptySpace());
   mapper->SetOpacityConvention(self->GetOpacityConvention());
   mapper->SetSmoothGradients(self->GetSmoothGradients());
   mapper->SetImageSampleDistance(self->GetImageSampleDistance());
@@ -241,6 +242,7 @@ void vtkAdaptiveVolumeMapper::PrintSelf(ostream& os, vtkIndent indent)
   os << indent << "KeepRange: " << this->KeepRange[0] << " " << this->KeepRange[1] << "\n";
   os << indent << "EarlyRayTerminationThreshold: " << this->EarlyRayTerminationThreshold << "\n";
   os << indent << "IntegrationMode: " << this->IntegrationMode << "\n";
+  os << indent << "SkipEmptySpace: " << this->SkipEmptySpace << "\n";
   os << indent << "OpacityConvention: " << this->OpacityConvention << "\n";
   os << indent << "SmoothGradients: " << this->SmoothGradients << "\n";
   os << indent << "ImageSampleDistance: " << this->ImageSampleDistance << "\n";

@@ -96,7 +96,7 @@ public:
    * ray termination threshold in [0, 1] (default 0.99), integration mode (0 trapezoid,
    * 1 stiff-aware, 2 reference; default 1), opacity convention (0 exponential as VTK's image
    * mappers, 1 linear; default 0), smooth vertex gradients (default true), image sample
-   * distance in pixels (default 1).
+   * distance in pixels (default 1), empty-space skipping (default true).
    */
   vtkSetClampMacro(EarlyRayTerminationThreshold, double, 0.0, 1.0);
   vtkGetMacro(EarlyRayTerminationThreshold, double);
@@ -109,6 +109,9 @@ public:
   vtkBooleanMacro(SmoothGradients, bool);
   vtkSetClampMacro(ImageSampleDistance, double, 0.1, 32.0);
   vtkGetMacro(ImageSampleDistance, double);
+  vtkSetMacro(SkipEmptySpace, bool);
+  vtkGetMacro(SkipEmptySpace, bool);
+  vtkBooleanMacro(SkipEmptySpace, bool);
   ///@}
 
   /**
@@ -162,6 +165,7 @@ protected:
 
   double EarlyRayTerminationThreshold = 0.99;
   int IntegrationMode = 1;
+  bool SkipEmptySpace = true;
   int OpacityConvention = 0;
   bool SmoothGradients = true;
   double ImageSampleDistance = 1.0;

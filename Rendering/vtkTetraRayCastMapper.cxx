@@ -266,6 +266,7 @@ struct vtkTetraRayCastMapper::Internals
   ImageDrawer Drawer;
 
   tetracast::PreparedMesh Mesh;
+  tetracast::ActiveRegion Region; ///< empty-space skipping for the current transfer function
   bool Valid = false;
   vtkMTimeType InputTime = 0;
   vtkDataArray* ScalarArray = nullptr;
@@ -534,7 +535,6 @@ bool vtkTetraRayCastMapper::Internals::SetupFrame(
   {
     self->PreprocessingTime = prepSeconds;
   }
-  self->PreprocessedMemory = static_cast<vtkIdType>(in.Mesh.GetMemoryBytes());
 
   tetracast::TransferFunction& tf = frame.TF;
   if (prop->GetColorChannels(0) == 1)
@@ -588,6 +588,32 @@ bool vtkTetraRayCastMapper::Internals::SetupFrame(
   s.Shade.Specular = prop->GetSpecular(0);
   s.Shade.SpecularPower = prop->GetSpecularPower(0);
   s.For = MakeSMPParallelFor();
+
+  // Empty-space skipping: the visible region is rebuilt when the mesh, the blend mode, the
+  // opacity function or the iso values changed.
+  s.Skip = nullptr;
+  self->NumberOfVisibleTetrahedra = in.Mesh.GetNumberOfTets();
+  if (self->SkipEmptySpace)
+  {
+    if (!in.Region.Matches(in.Mesh, tf, s))
+    {
+      vtkNew<vtkTimerLog> timer;
+      timer->StartTimer();
+      if (!in.Region.Build(in.Mesh, tf, s, error))
+      {
+        return false;
+      }
+      timer->StopTimer();
+      self->PreprocessingTime = prepSeconds + timer->GetElapsedTime();
+    }
+    s.Skip = &in.Region;
+    if (in.Region.IsActive())
+    {
+      self->NumberOfVisibleTetrahedra = in.Region.GetNumberOfVisibleTets();
+    }
+  }
+  self->PreprocessedMemory =
+    static_cast<vtkIdType>(in.Mesh.GetMemoryBytes() + (s.Skip ? in.Region.GetMemoryBytes() : 0));
   return true;
 }
 
@@ -624,6 +650,7 @@ void vtkTetraRayCastMapper::Internals::StoreStats(
   self->NumberOfRecoveredRays = st.RecoveredRays;
   self->NumberOfLostRays = st.LostRays;
   self->NumberOfStepLimitRays = st.StepLimitRays;
+  self->LastRenderSkippedEmptySpace = st.SkippedEmptySpace;
 }
 
 //------------------------------------------------------------------------------
@@ -844,6 +871,8 @@ void vtkTetraRayCastMapper::PrintSelf(ostream& os, vtkIndent indent)
   os << indent << "SmoothGradients: " << this->SmoothGradients << "\n";
   os << indent << "ImageSampleDistance: " << this->ImageSampleDistance << "\n";
   os << indent << "IntermixIntersectingGeometry: " << this->IntermixIntersectingGeometry << "\n";
+  os << indent << "SkipEmptySpace: " << this->SkipEmptySpace << "\n";
+  os << indent << "NumberOfVisibleTetrahedra: " << this->NumberOfVisibleTetrahedra << "\n";
   os << indent << "NumberOfRays: " << this->NumberOfRays << "\n";
   os << indent << "NumberOfCellSteps: " << this->NumberOfCellSteps << "\n";
   os << indent << "NumberOfEntries: " << this->NumberOfEntries << "\n";

@@ -136,6 +136,22 @@ public:
   vtkBooleanMacro(IntermixIntersectingGeometry, bool);
   ///@}
 
+  ///@{
+  /**
+   * Empty-space skipping (default true): cells that the transfer function makes invisible
+   * (opacity zero over the cell's whole scalar range; for iso-surfaces, no iso value in it;
+   * always cells without data) are not walked. Rays leave the visible cells where they meet an
+   * invisible one and re-enter through a hierarchy over the visible region's boundary faces,
+   * rebuilt (and counted as preprocessing) when the opacity function, the iso values, the
+   * blend mode or the mesh change. The image is the same up to rounding; the statistics then
+   * count entries into the visible region. Not used for maximum intensity projection or on
+   * meshes with zero-volume cells.
+   */
+  vtkSetMacro(SkipEmptySpace, bool);
+  vtkGetMacro(SkipEmptySpace, bool);
+  vtkBooleanMacro(SkipEmptySpace, bool);
+  ///@}
+
   /**
    * Render @a volume (its property and matrix, this mapper's input) seen by @a camera into
    * @a output: a width x height image with a float RGBA point array "RGBA" (premultiplied
@@ -164,10 +180,20 @@ public:
 
   ///@{
   /**
-   * Time of the last preprocessing (seconds) and the bytes the preprocessed mesh holds.
+   * Time of the last preprocessing (seconds: the mesh, and the empty-space structure when it
+   * was rebuilt) and the bytes the preprocessed mesh and the empty-space structure hold.
    */
   vtkGetMacro(PreprocessingTime, double);
   vtkGetMacro(PreprocessedMemory, vtkIdType);
+  ///@}
+
+  ///@{
+  /**
+   * Whether the last render skipped empty space, and how many tetrahedra were visible then
+   * (all of them when it did not skip).
+   */
+  vtkGetMacro(LastRenderSkippedEmptySpace, bool);
+  vtkGetMacro(NumberOfVisibleTetrahedra, vtkIdType);
   ///@}
 
   /**
@@ -196,6 +222,7 @@ protected:
   bool SmoothGradients = true;
   double ImageSampleDistance = 1.0;
   bool IntermixIntersectingGeometry = true;
+  bool SkipEmptySpace = true;
 
   vtkIdType NumberOfRays = 0;
   vtkIdType NumberOfRaysHit = 0;
@@ -207,6 +234,8 @@ protected:
   vtkIdType NumberOfStepLimitRays = 0;
   double PreprocessingTime = 0.0;
   vtkIdType PreprocessedMemory = 0;
+  bool LastRenderSkippedEmptySpace = false;
+  vtkIdType NumberOfVisibleTetrahedra = 0;
 
 private:
   vtkTetraRayCastMapper(const vtkTetraRayCastMapper&) = delete;

@@ -27,7 +27,10 @@ void BoundaryRay::Set(const double o[3], const double d[3])
   {
     this->O[k] = o[k];
     this->D[k] = d[k];
-    this->InvD[k] = d[k] != 0.0 ? 1.0 / d[k] : 0.0;
+    // Finite for every direction (also 0 and denormal components), so that the branch-free
+    // slab test of BoundaryBVH::Next() never forms 0 * inf.
+    const double inv = 1.0 / d[k];
+    this->InvD[k] = std::isfinite(inv) ? inv : std::copysign(1e300, d[k]);
   }
   // Woop et al.: project along the dominant axis; swapping x and y for a negative dominant
   // component keeps the winding, so edge-function signs keep their meaning.
@@ -258,34 +261,21 @@ std::int32_t BoundaryBVH::Next(const BoundaryRay& ray,
   std::int32_t best = -1;
   double bestT = tMax;
   // Slab test of a node's box against [tMin, bestT]; the entry parameter orders the children.
+  // Branch-free: InvD is finite, so an axis the ray runs parallel to gives a huge interval of
+  // the right sign (outside the slab: empty; inside: unbounded). The boxes are padded, so a
+  // ray exactly on a box plane cannot hit the triangles inside.
   auto slab = [&](const Node& node, double& tn) -> bool
   {
-    tn = tMin;
-    double tf = bestT;
+    double lo = tMin, hi = bestT;
     for (int k = 0; k < 3; ++k)
     {
-      if (ray.D[k] == 0.0)
-      {
-        if (ray.O[k] < node.Min[k] || ray.O[k] > node.Max[k])
-        {
-          return false;
-        }
-        continue;
-      }
-      double t1 = (node.Min[k] - ray.O[k]) * ray.InvD[k];
-      double t2 = (node.Max[k] - ray.O[k]) * ray.InvD[k];
-      if (t1 > t2)
-      {
-        std::swap(t1, t2);
-      }
-      tn = std::max(tn, t1);
-      tf = std::min(tf, t2);
-      if (tn > tf)
-      {
-        return false;
-      }
+      const double a = (node.Min[k] - ray.O[k]) * ray.InvD[k];
+      const double b = (node.Max[k] - ray.O[k]) * ray.InvD[k];
+      lo = std::max(lo, std::min(a, b));
+      hi = std::min(hi, std::max(a, b));
     }
-    return true;
+    tn = lo;
+    return lo <= hi;
   };
   // Nodes on the stack carry their entry parameter: a node is skipped on pop when the best hit
   // found meanwhile lies before it.

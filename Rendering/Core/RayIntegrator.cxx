@@ -91,6 +91,16 @@ bool CheckNodes(const std::vector<double>& xs,
 
 } // namespace
 
+std::vector<int> PreparedTF::OpaquePrefix() const
+{
+  std::vector<int> prefix(this->Iv.size() + 1, 0);
+  for (std::size_t k = 0; k < this->Iv.size(); ++k)
+  {
+    prefix[k + 1] = prefix[k] + (this->Iv[k].Transparent ? 0 : 1);
+  }
+  return prefix;
+}
+
 bool PreparedTF::Prepare(const TransferFunction& tf, std::string& error)
 {
   if (tf.OpacityX.empty())

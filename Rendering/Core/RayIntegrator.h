@@ -289,6 +289,18 @@ struct PreparedTF
 
   bool Prepare(const TransferFunction& tf, std::string& error);
 
+  /// Number of intervals Iv[0..k) that are not Transparent, for k = 0..Iv.size(): with it
+  /// TransparentOver() is two binary searches.
+  std::vector<int> OpaquePrefix() const;
+  /// True when the opacity is zero over the whole closed scalar range [lo, hi] (conservative at
+  /// nodes: both intervals next to a node that lo or hi hits must be transparent).
+  bool TransparentOver(double lo, double hi, const std::vector<int>& prefix) const
+  {
+    const int k0 = static_cast<int>(std::lower_bound(this->X.begin(), this->X.end(), lo) - this->X.begin());
+    const int k1 = static_cast<int>(std::upper_bound(this->X.begin(), this->X.end(), hi) - this->X.begin());
+    return prefix[k1 + 1] - prefix[k0] == 0;
+  }
+
   /// Extinction at fraction @a w of the table bin @a e: linear for the linear convention;
   /// for the exponential one -ln(beta) with beta linear, i.e. tau_i - ln(1 + w q) / unit,
   /// the logarithm by its series (|w q| <= 1/64: relative error below 1e-12).

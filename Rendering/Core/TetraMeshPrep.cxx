@@ -5,6 +5,7 @@
 
 #include <algorithm>
 #include <array>
+#include <atomic>
 #include <cmath>
 #include <limits>
 
@@ -168,7 +169,8 @@ std::size_t PreparedMesh::GetMemoryBytes() const
 {
   const Impl& m = *this->Internal;
   return m.Cells.capacity() * sizeof(Impl::TetRecord) + m.Flags.capacity() +
-    m.GradientCoeffs.capacity() * sizeof(float) + m.Boundary.GetMemoryBytes();
+    m.GradientCoeffs.capacity() * sizeof(float) + m.Boundary.GetMemoryBytes() +
+    m.LocalPoints.capacity() * sizeof(double) + m.TetIds.capacity() * sizeof(std::int32_t);
 }
 
 bool PreparedMesh::Build(const TetMeshInput& mesh,
@@ -562,6 +564,16 @@ bool PreparedMesh::Build(const TetMeshInput& mesh,
   std::vector<double>().swap(planes);
   std::vector<double>().swap(range);
   std::vector<std::int32_t>().swap(neighbors);
+  static std::atomic<std::uint64_t> generations{ 0 };
+  m.Generation = ++generations;
+  if (np <= std::numeric_limits<std::int32_t>::max())
+  {
+    m.TetIds.resize(4 * nt);
+    for (std::int64_t i = 0; i < 4 * nt; ++i)
+    {
+      m.TetIds[i] = static_cast<std::int32_t>(mesh.Tets[i]);
+    }
+  }
 
   if (needGradients)
   {
@@ -636,6 +648,10 @@ bool PreparedMesh::Build(const TetMeshInput& mesh,
           }
         }
       });
+  }
+  if (!m.TetIds.empty())
+  {
+    m.LocalPoints = std::move(lp);
   }
   return true;
 }

@@ -33,7 +33,8 @@ namespace tetracast
 enum TetFlags : std::uint8_t
 {
   TetDegenerate = 1, ///< (near) zero volume: traversed with zero length, never integrated
-  TetNoData = 2      ///< a vertex scalar is NaN/Inf: transparent, ignored by MIP and iso
+  TetNoData = 2,     ///< a vertex scalar is NaN/Inf: transparent, ignored by MIP and iso
+  TetSkip = 4        ///< ActiveRegion only: invisible for this render, the walk leaves it
 };
 
 struct PreparedMesh::Impl
@@ -70,6 +71,13 @@ struct PreparedMesh::Impl
   /// Every boundary triangle lies on a face of the bounding box: the domain is the box (the
   /// paper's case), so it is convex and a ray enters it at most once.
   bool BoxDomain = false;
+
+  /// Kept for ActiveRegion, whose boundary triangles run between cells: the local vertex
+  /// positions and each tetrahedron's vertex ids (empty above 2^31 points).
+  std::vector<double> LocalPoints;
+  std::vector<std::int32_t> TetIds;
+  /// Unique per Build() in the process: an ActiveRegion recognises the mesh it was made for.
+  std::uint64_t Generation = 0;
 
   bool Gradients = false;
   bool SmoothGradients = false;

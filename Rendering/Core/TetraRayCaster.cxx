@@ -947,6 +947,7 @@ enum class WalkEnd
 
 struct RayFrame
 {
+  const std::uint8_t* Flags; ///< TetFlags per tet (with TetSkip when skipping empty space)
   double O[3];
   double D[3];
   double Nudge;
@@ -977,7 +978,7 @@ WalkEnd Walk(const Impl& m,
   const RayRegs regs(o, d);
 #endif
   const Impl::TetRecord* __restrict cells = m.Cells.data();
-  const std::uint8_t* __restrict flags = m.Flags.data();
+  const std::uint8_t* __restrict flags = ray.Flags;
   const std::int64_t maxSteps = ray.MaxSteps;
   std::int64_t steps = rc.Steps;
   std::int64_t cellSteps = cellStepsRef;
@@ -1000,6 +1001,13 @@ WalkEnd Walk(const Impl& m,
     }
     double tx;
     const std::uint8_t fl = flags[cell];
+    if (fl & TetSkip)
+    {
+      // An invisible cell (ActiveRegion): the ray leaves the visible region here and the
+      // boundary hierarchy finds where it comes back.
+      result = WalkEnd::Exited;
+      break;
+    }
     const bool flat = (fl & TetDegenerate) != 0;
     int f = -1, illMask = 0;
     if (flat)
@@ -1134,6 +1142,8 @@ WalkEnd Walk(const Impl& m,
 /// after an inconsistency.
 template<class Policy>
 void TraceRay(const Impl& m,
+  const BoundaryBVH& boundary,
+  bool boxDomain,
   const RayFrame& ray,
   double tEnd,
   Policy& pol,
@@ -1152,12 +1162,12 @@ void TraceRay(const Impl& m,
   bool recovering = false;
   std::int64_t queries = 0;
   const std::int64_t maxEntries =
-    std::max<std::int64_t>(MaxEntries, m.Boundary.GetNumberOfTriangles());
+    std::max<std::int64_t>(MaxEntries, boundary.GetNumberOfTriangles());
   // Box domain (section 2.2): the ray is clipped with the box first; the entry query then only
   // searches around the entry point, and a ray that leaves the box cannot come back.
   double boxIn = 0.0, boxOut = tEnd;
   bool boxFast = false;
-  if (m.BoxDomain)
+  if (boxDomain)
   {
     double t0 = 0.0, t1 = tEnd;
     for (int k = 0; k < 3; ++k)
@@ -1207,26 +1217,26 @@ void TraceRay(const Impl& m,
       boxFast = false;
       const double lo = boxIn - ray.BoxTol, hi = std::min(tEnd, boxIn + ray.BoxTol);
       if (entryHint >= 0 &&
-        m.Boundary.Hit(br, entryHint, lo, hi, false, m.Cells.front().Plane, tHit, entering))
+        boundary.Hit(br, entryHint, lo, hi, false, m.Cells.front().Plane, tHit, entering))
       {
         bf = entryHint;
       }
       else
       {
-        bf = m.Boundary.Next(br, lo, hi, excluded, 0, false, m.Cells.front().Plane, tHit, entering);
+        bf = boundary.Next(br, lo, hi, excluded, 0, false, m.Cells.front().Plane, tHit, entering);
         entryHint = bf >= 0 ? bf : entryHint;
       }
     }
     if (bf < 0)
     {
-      bf = m.Boundary.Next(
+      bf = boundary.Next(
         br, t - ray.Tol, tEnd, excluded, nExcluded, inside, m.Cells.front().Plane, tHit, entering);
     }
     if (bf < 0)
     {
       break;
     }
-    const std::int32_t slot = m.Boundary.GetTriangle(bf).Owner;
+    const std::int32_t slot = boundary.GetTriangle(bf).Owner;
     std::int32_t cell;
     int entry;
     if (!entering)
@@ -1279,7 +1289,7 @@ void TraceRay(const Impl& m,
     }
     // A ray that leaves a box domain cannot come back, unless it only touched the boundary
     // (entered at an edge or vertex, or through flat cells): then the next entry follows.
-    if (end == WalkEnd::Exited && m.BoxDomain && t >= boxOut - ray.BoxTol)
+    if (end == WalkEnd::Exited && boxDomain && t >= boxOut - ray.BoxTol)
     {
       break;
     }
@@ -1318,6 +1328,9 @@ inline bool Unproject(const double* M, double x, double y, double z, double out[
 struct RenderJob
 {
   const Impl* M;
+  const std::uint8_t* Flags;    ///< m.Flags, or the ActiveRegion's flags
+  const BoundaryBVH* Boundary;  ///< m.Boundary, or the ActiveRegion's boundary
+  bool BoxDomain;
   const PreparedTF* TF;
   const RenderSettings* S;
   float* RGBA;
@@ -1357,6 +1370,7 @@ void RenderTiles(const RenderJob& job, std::int64_t begin, std::int64_t end, Til
     pol.Count = static_cast<int>(job.IsoValues.size());
   }
   RayFrame ray;
+  ray.Flags = job.Flags;
   pol.O = ray.O;
   pol.D = ray.D;
   ray.MaxSteps = 2 * m.NumberOfTets + 4096;
@@ -1431,7 +1445,7 @@ void RenderTiles(const RenderJob& job, std::int64_t begin, std::int64_t end, Til
         pol.Reset();
         RayCounters rc;
         std::int64_t cellSteps = 0;
-        TraceRay(m, ray, tEnd, pol, rc, cellSteps, entryHint);
+        TraceRay(m, *job.Boundary, job.BoxDomain, ray, tEnd, pol, rc, cellSteps, entryHint);
         pol.Finish(px);
         if (s.FirstHitDistance)
         {
@@ -1459,6 +1473,188 @@ TileFunction PickShaded(bool shaded)
 }
 
 } // namespace
+
+// ---------------------------------------------------------------------------------------------
+// Empty-space skipping.
+
+struct ActiveRegion::Impl
+{
+  // What it was built for.
+  std::uint64_t Generation = 0;
+  BlendMode Blend = BlendMode::Composite;
+  std::vector<double> OpacityX;
+  std::vector<float> OpacityY;
+  bool ClampOpacity = true;
+  std::vector<double> IsoValues;
+
+  bool Active = false;
+  std::int64_t Visible = 0;
+  std::vector<std::uint8_t> Flags; ///< the mesh's flags, TetSkip on invisible cells
+  BoundaryBVH Boundary;            ///< faces of visible cells next to invisible cells or outside
+};
+
+ActiveRegion::ActiveRegion() = default;
+ActiveRegion::~ActiveRegion() = default;
+
+bool ActiveRegion::IsActive() const
+{
+  return this->Internal && this->Internal->Active;
+}
+
+std::int64_t ActiveRegion::GetNumberOfVisibleTets() const
+{
+  return this->Internal ? this->Internal->Visible : 0;
+}
+
+std::int64_t ActiveRegion::GetNumberOfBoundaryFaces() const
+{
+  return this->Internal ? this->Internal->Boundary.GetNumberOfTriangles() : 0;
+}
+
+std::size_t ActiveRegion::GetMemoryBytes() const
+{
+  return this->Internal
+    ? this->Internal->Flags.capacity() + this->Internal->Boundary.GetMemoryBytes()
+    : 0;
+}
+
+bool ActiveRegion::Matches(
+  const PreparedMesh& mesh, const TransferFunction& tf, const RenderSettings& settings) const
+{
+  const Impl* r = this->Internal.get();
+  const PreparedMesh::Impl* m = mesh.GetImpl();
+  if (!r || !m || r->Generation != m->Generation || r->Blend != settings.Blend)
+  {
+    return false;
+  }
+  if (settings.Blend == BlendMode::IsoSurface)
+  {
+    return r->IsoValues == settings.IsoValues;
+  }
+  return settings.Blend != BlendMode::Composite ||
+    (r->OpacityX == tf.OpacityX && r->OpacityY == tf.OpacityY &&
+      r->ClampOpacity == tf.ClampOpacity);
+}
+
+bool ActiveRegion::Build(const PreparedMesh& mesh,
+  const TransferFunction& tf,
+  const RenderSettings& settings,
+  std::string& error)
+{
+  this->Internal.reset(new Impl);
+  Impl& r = *this->Internal;
+  const PreparedMesh::Impl* m = mesh.GetImpl();
+  if (!m || m->NumberOfTets <= 0)
+  {
+    error = "ActiveRegion: the mesh is empty or was not built";
+    return false;
+  }
+  r.Generation = m->Generation;
+  r.Blend = settings.Blend;
+  r.OpacityX = tf.OpacityX;
+  r.OpacityY = tf.OpacityY;
+  r.ClampOpacity = tf.ClampOpacity;
+  r.IsoValues = settings.IsoValues;
+  // Maximum intensity can take its value from any cell; flat cells carry their own crossing
+  // rules (CrossFlat) that a region boundary through them would bypass.
+  if (settings.Blend == BlendMode::MaximumIntensity || m->NumberOfDegenerate > 0 ||
+    m->TetIds.empty())
+  {
+    return true;
+  }
+  PreparedTF ptf;
+  std::vector<int> prefix;
+  std::vector<double> iso;
+  if (settings.Blend == BlendMode::Composite)
+  {
+    if (!ptf.Prepare(tf, error))
+    {
+      return false;
+    }
+    prefix = ptf.OpaquePrefix();
+  }
+  else
+  {
+    for (double v : settings.IsoValues)
+    {
+      if (std::isfinite(v))
+      {
+        iso.push_back(v);
+      }
+    }
+    std::sort(iso.begin(), iso.end());
+  }
+  const std::int64_t nt = m->NumberOfTets;
+  r.Flags = m->Flags;
+  std::int64_t visible = 0;
+  for (std::int64_t t = 0; t < nt; ++t)
+  {
+    const double lo = m->Cells[t].Range[0], hi = m->Cells[t].Range[1];
+    bool invisible = (m->Flags[t] & TetNoData) != 0;
+    if (!invisible)
+    {
+      // Closed [lo, hi]: an iso value on a vertex keeps the cell (conservative).
+      invisible = settings.Blend == BlendMode::Composite
+        ? ptf.TransparentOver(lo, hi, prefix)
+        : std::lower_bound(iso.begin(), iso.end(), lo) == std::upper_bound(iso.begin(), iso.end(), hi);
+    }
+    if (invisible)
+    {
+      r.Flags[t] |= TetSkip;
+    }
+    else
+    {
+      ++visible;
+    }
+  }
+  r.Visible = visible;
+  if (visible == nt)
+  {
+    return true; // nothing to skip: the mesh's own boundary is the region's
+  }
+  // The region's boundary: faces of visible cells whose neighbour is invisible or missing,
+  // oriented outward from the visible cell (its plane, the number the walk computes), with the
+  // same vertex order and positions as the mesh's own boundary triangles so that shared edges
+  // stay watertight.
+  std::vector<BoundaryTriangle> tris;
+  for (std::int64_t t = 0; t < nt; ++t)
+  {
+    if (r.Flags[t] & TetSkip)
+    {
+      continue;
+    }
+    for (int f = 0; f < 4; ++f)
+    {
+      const std::int32_t nb = m->Cells[t].Neighbor[f];
+      if (nb >= 0 && !(r.Flags[nb >> 2] & TetSkip))
+      {
+        continue;
+      }
+      BoundaryTriangle tri;
+      int n = 0;
+      for (int v = 0; v < 4; ++v)
+      {
+        if (v != f)
+        {
+          tri.Ids[n++] = m->TetIds[4 * t + v];
+        }
+      }
+      std::sort(tri.Ids, tri.Ids + 3);
+      for (int v = 0; v < 3; ++v)
+      {
+        for (int k = 0; k < 3; ++k)
+        {
+          tri.P[3 * v + k] = m->LocalPoints[3 * tri.Ids[v] + k];
+        }
+      }
+      tri.Owner = static_cast<std::int32_t>(4 * t + f);
+      tris.push_back(tri);
+    }
+  }
+  r.Boundary.Build(std::move(tris), m->Diagonal);
+  r.Active = true;
+  return true;
+}
 
 bool RenderImage(const PreparedMesh& mesh,
   const TransferFunction& tf,
@@ -1505,8 +1701,18 @@ bool RenderImage(const PreparedMesh& mesh,
     return false;
   }
 
+  const ActiveRegion::Impl* skip = nullptr;
+  if (settings.Skip && settings.Skip->IsActive() && settings.Skip->Matches(mesh, tf, settings))
+  {
+    skip = settings.Skip->GetImpl();
+  }
+  stats.SkippedEmptySpace = skip != nullptr;
+
   RenderJob job;
   job.M = m;
+  job.Flags = skip ? skip->Flags.data() : m->Flags.data();
+  job.BoxDomain = skip ? false : m->BoxDomain;
+  job.Boundary = skip ? &skip->Boundary : &m->Boundary;
   job.TF = &ptf;
   job.S = &settings;
   job.RGBA = rgba;

@@ -94,6 +94,8 @@ struct Shading
   std::vector<Light> Lights; ///< empty: a headlight along the view direction
 };
 
+class ActiveRegion;
+
 struct RenderSettings
 {
   int Width = 0;
@@ -122,6 +124,12 @@ struct RenderSettings
   std::vector<double> IsoOpacities; ///< one per iso value (constant surface opacity)
   Shading Shade;
 
+  /// Optional empty-space skipping: the cells this render can see and the boundary between
+  /// them and the rest (ActiveRegion). Used only when it was built for this mesh, blend mode,
+  /// opacity function and iso values (otherwise ignored: RenderStats::SkippedEmptySpace says
+  /// which). The image is the same as without it, up to rounding. May be null.
+  const ActiveRegion* Skip = nullptr;
+
   ParallelFor For; ///< threads over image tiles
 };
 
@@ -135,6 +143,7 @@ struct RenderStats
   std::int64_t RecoveredRays = 0; ///< rays that lost the mesh and were recovered
   std::int64_t TerminatedRays = 0; ///< rays stopped by early ray termination
   std::int64_t StepLimitRays = 0; ///< rays stopped by the hard step bound
+  bool SkippedEmptySpace = false; ///< RenderSettings::Skip was used (entries: visible region)
   double Seconds = 0.0;
 };
 
@@ -171,6 +180,46 @@ public:
   /// Axis-aligned bounds xmin,xmax,ymin,ymax,zmin,zmax.
   void GetBounds(double bounds[6]) const;
   /// Bytes held by the precomputed arrays.
+  std::size_t GetMemoryBytes() const;
+
+  struct Impl;
+  const Impl* GetImpl() const { return this->Internal.get(); }
+
+private:
+  std::unique_ptr<Impl> Internal;
+};
+
+/**
+ * Empty-space skipping for one mesh and one "what is visible" setting: a cell is invisible when
+ * the opacity transfer function is zero over its whole scalar range (composite, shaded or not)
+ * or when no iso value lies in that range (iso-surfaces), and always when it has no data. The
+ * walk leaves the visible region where it meets an invisible cell and the ray re-enters through
+ * a boundary hierarchy over the visible region's faces, so the invisible cells cost nothing.
+ * This generalises the paper's entry (section 2.2) and its omitted empty cells (section 5) to a
+ * region chosen per transfer function, without touching the mesh. Not used for maximum
+ * intensity (every cell can hold the maximum) nor on meshes with flat cells.
+ */
+class ActiveRegion
+{
+public:
+  ActiveRegion();
+  ~ActiveRegion();
+  ActiveRegion(const ActiveRegion&) = delete;
+  ActiveRegion& operator=(const ActiveRegion&) = delete;
+
+  /// Classifies the cells of @a mesh for @a tf and @a settings (Blend, IsoValues) and builds
+  /// the visible region's boundary. Returns false and sets @a error for a bad transfer
+  /// function; a setting that cannot be skipped gives an inactive region (IsActive() false).
+  bool Build(const PreparedMesh& mesh, const TransferFunction& tf, const RenderSettings& settings,
+    std::string& error);
+  /// True when it was built for this mesh (the same PreparedMesh::Build()) and the same
+  /// blend mode, opacity function and iso values.
+  bool Matches(
+    const PreparedMesh& mesh, const TransferFunction& tf, const RenderSettings& settings) const;
+  /// Some cells are skipped (false also when nothing was built).
+  bool IsActive() const;
+  std::int64_t GetNumberOfVisibleTets() const;
+  std::int64_t GetNumberOfBoundaryFaces() const;
   std::size_t GetMemoryBytes() const;
 
   struct Impl;

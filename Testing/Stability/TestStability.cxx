@@ -43,6 +43,8 @@ struct CaseRecord
   std::string Invariant;
   std::int64_t Rays = 0, Lost = 0, Recovered = 0, StepLimit = 0, Entries = 0, CellSteps = 0;
   std::int64_t Tries = 0; ///< renders or reductions performed
+  std::int64_t SkipChecks = 0;    ///< renders repeated with empty-space skipping (CheckSkipping)
+  double SkipMaxDifference = 0.0; ///< their largest difference to the plain render
   double MaxError = 0.0;  ///< largest measured error (units stated by the case)
   double Bound = 0.0;     ///< the bound that error was held to
   double WorstRatio = 0.0;
@@ -132,6 +134,65 @@ bool Build(PreparedMesh& pm, const Mesh& m, bool grad = false)
   return ok;
 }
 
+/// Every render of every case also checks empty-space skipping on the same mesh and camera:
+/// with the opacity made zero below the middle of the scalar range (composite) or with the
+/// case's iso values, the image with the ActiveRegion equals the one without (1e-5), and
+/// skipping loses no ray the plain walk keeps. Composite is compared with the stiff-aware
+/// (exact) integration: on rays through lattice edges and faces the two walks may split a ray
+/// into different cell segments, which the trapezoid rule integrates differently (both are
+/// valid; seen on geom.lattice_inexact, up to 0.018).
+void CheckSkipping(const PreparedMesh& pm, const TransferFunction& tf, const RenderSettings& s)
+{
+  double range[2];
+  pm.GetScalarRange(range);
+  TransferFunction half = tf;
+  if (s.Blend == BlendMode::Composite)
+  {
+    if (!(range[1] > range[0]) || !std::isfinite(range[1] - range[0]))
+    {
+      return;
+    }
+    const double mid = 0.5 * range[0] + 0.5 * range[1];
+    float top = 0.0f;
+    for (float y : tf.OpacityY)
+    {
+      top = std::max(top, y);
+    }
+    half.OpacityX = { range[0], mid, range[1] };
+    half.OpacityY = { 0.0f, 0.0f, std::max(top, 0.05f) };
+    half.ClampOpacity = true;
+  }
+  ActiveRegion region;
+  std::string err;
+  if (!region.Build(pm, half, s, err) || !region.IsActive())
+  {
+    return;
+  }
+  const std::size_t n = 4 * static_cast<std::size_t>(s.Width) * s.Height;
+  std::vector<float> plain(n), skipped(n);
+  RenderStats a, b;
+  RenderSettings without = s;
+  if (without.Integration == IntegrationMode::Trapezoid)
+  {
+    without.Integration = IntegrationMode::StiffAware;
+  }
+  RenderSettings with = without;
+  with.Skip = &region;
+  const bool ok = RenderImage(pm, half, without, plain.data(), a, err) &&
+    RenderImage(pm, half, with, skipped.data(), b, err);
+  Expect(ok && b.SkippedEmptySpace, "skipping render failed: " + err);
+  if (!ok)
+  {
+    return;
+  }
+  ++Cur->SkipChecks;
+  const double diff = MaxDifference(plain, skipped);
+  Expect(diff <= 1e-5 && b.LostRays <= a.LostRays && b.StepLimitRays <= a.StepLimitRays,
+    Fmt("empty-space skipping changed the image by %.3g (lost %g vs %g)", diff,
+      double(b.LostRays), double(a.LostRays)));
+  Cur->SkipMaxDifference = std::max(Cur->SkipMaxDifference, diff);
+}
+
 /// Renders and folds the statistics into the current case; checks finite, [0,1], premultiplied
 /// colour <= alpha (colours are in [0,1]) for every render.
 bool Render(const PreparedMesh& pm, const TransferFunction& tf, const RenderSettings& s,
@@ -165,6 +226,10 @@ bool Render(const PreparedMesh& pm, const TransferFunction& tf, const RenderSett
   if (out)
   {
     *out = st;
+  }
+  if (ok && !s.Skip)
+  {
+    CheckSkipping(pm, tf, s);
   }
   return ok;
 }
@@ -1919,11 +1984,12 @@ int main(int argc, char** argv)
     c.Fn();
     Cur->Seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - c0).count();
     std::printf("[%s] %-28s | %s | tries %lld rays %lld lost %lld recovered %lld step-limit %lld | "
-                "max error %.3g (bound %.3g) | %.2f s%s%s\n",
+                "max error %.3g (bound %.3g) | skip checks %lld (max diff %.2g) | %.2f s%s%s\n",
       Cur->Pass ? "PASS" : "FAIL", Cur->Name.c_str(), Cur->Invariant.c_str(),
       static_cast<long long>(Cur->Tries), static_cast<long long>(Cur->Rays),
       static_cast<long long>(Cur->Lost), static_cast<long long>(Cur->Recovered),
-      static_cast<long long>(Cur->StepLimit), Cur->MaxError, Cur->Bound, Cur->Seconds,
+      static_cast<long long>(Cur->StepLimit), Cur->MaxError, Cur->Bound,
+      static_cast<long long>(Cur->SkipChecks), Cur->SkipMaxDifference, Cur->Seconds,
       Cur->Note.empty() ? "" : " | ", Cur->Note.c_str());
     const std::size_t shown = std::min<std::size_t>(Cur->Failures.size(), 12);
     for (std::size_t k = 0; k < shown; ++k)
@@ -1948,7 +2014,9 @@ int main(int argc, char** argv)
           << ", \"lost_rays\": " << r.Lost << ", \"recovered_rays\": " << r.Recovered
           << ", \"step_limit_rays\": " << r.StepLimit << ", \"entries\": " << r.Entries
           << ", \"cell_steps\": " << r.CellSteps << ", \"max_error\": " << JsonNum(r.MaxError)
-          << ", \"bound\": " << JsonNum(r.Bound) << ", \"seconds\": " << JsonNum(r.Seconds)
+          << ", \"bound\": " << JsonNum(r.Bound) << ", \"skip_checks\": " << r.SkipChecks
+          << ", \"skip_max_difference\": " << JsonNum(r.SkipMaxDifference)
+          << ", \"seconds\": " << JsonNum(r.Seconds)
           << ", \"pass\": " << (r.Pass ? "true" : "false") << ", \"failures\": " << r.Failures.size()
           << ", \"note\": \"" << JsonEscape(r.Note) << "\"}" << (i + 1 < Records.size() ? "," : "")
           << "\n";

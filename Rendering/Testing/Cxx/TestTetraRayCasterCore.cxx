@@ -669,6 +669,214 @@ void TestNonConvex()
   }
 }
 
+/// Renders with and without @a region (built here for @a tf and @a s); returns the largest
+/// difference and fills the statistics of both.
+double SkipDifference(const PreparedMesh& pm,
+  const TransferFunction& tf,
+  RenderSettings s,
+  ActiveRegion& region,
+  RenderStats& full,
+  RenderStats& skipped)
+{
+  std::string err;
+  if (!region.Build(pm, tf, s, err))
+  {
+    std::printf("       region error: %s\n", err.c_str());
+    return 1e9;
+  }
+  std::vector<float> a, b;
+  s.Skip = nullptr;
+  Render(pm, tf, s, a, full);
+  s.Skip = &region;
+  Render(pm, tf, s, b, skipped);
+  return AllFinite(a) && AllFinite(b) ? MaxDifference(a, b) : 1e9;
+}
+
+void TestEmptySpaceSkipping()
+{
+  std::printf("== empty-space skipping: same image, fewer cell steps\n");
+  // A radial field with a hollow: opacity only between two shells, so the visible region is
+  // non-convex (a thick spherical shell) and rays leave and re-enter it.
+  const int n[3] = { 12, 12, 12 };
+  const double org[3] = { 0.0, 0.0, 0.0 };
+  auto radial = [](double x, double y, double z)
+  {
+    return std::sqrt((x - 0.5) * (x - 0.5) + (y - 0.45) * (y - 0.45) + (z - 0.55) * (z - 0.55)) +
+      0.05 * std::sin(6.0 * x);
+  };
+  Mesh m = MakeKuhnBox(n, org, 1.0 / 12, radial);
+  PreparedMesh pm;
+  Prepare(pm, m, true, true);
+  TransferFunction tf;
+  tf.OpacityX = { 0.0, 0.2, 0.25, 0.35, 0.4, 1.0 };
+  tf.OpacityY = { 0.0f, 0.0f, 0.7f, 0.3f, 0.0f, 0.0f };
+  tf.ColorX = { 0.0, 0.3, 1.0 };
+  tf.ColorRGB = { 0, 0, 1, 1, 1, 0, 1, 0, 0 };
+  tf.UnitDistance = 0.05;
+  struct Case
+  {
+    const char* Name;
+    Camera Cam;
+  };
+  Camera inside = LookAt({ 0.5, 0.45, 0.55 }, { 2.0, 1.0, 0.0 }, 90);
+  inside.Near = 0.01;
+  Camera inShell = LookAt({ 0.5, 0.45, 0.85 }, { 0.5, 3.0, 0.85 }, 90);
+  inShell.Up[1] = 0.0;
+  inShell.Up[2] = 1.0;
+  inShell.Near = 0.01;
+  const Case cases[] = { { "oblique", LookAt({ 2.2, -1.4, 1.8 }, { 0.5, 0.5, 0.5 }) },
+    { "camera in the invisible core", inside },
+    { "camera in the visible shell", inShell } };
+  for (const Case& c : cases)
+  {
+    RenderSettings s;
+    SetCamera(c.Cam, 48, 40, s);
+    for (int variant = 0; variant < 5; ++variant)
+    {
+      s.Integration = variant == 1 ? IntegrationMode::Trapezoid : IntegrationMode::StiffAware;
+      s.EarlyRayTerminationThreshold = variant == 2 ? 1.0 : 0.99;
+      s.Shade.Enabled = variant == 3;
+      s.Blend = variant == 4 ? BlendMode::IsoSurface : BlendMode::Composite;
+      s.IsoValues = { 0.3 };
+      static const char* names[] = { "stiff", "trapezoid", "stiff ERT off", "shaded",
+        "iso 0.3" };
+      ActiveRegion region;
+      RenderStats full, skipped;
+      const double diff = SkipDifference(pm, tf, s, region, full, skipped);
+      Check(diff <= 1e-6 && skipped.SkippedEmptySpace && skipped.LostRays == 0 &&
+          skipped.CellSteps < full.CellSteps && region.GetNumberOfVisibleTets() < pm.GetNumberOfTets(),
+        std::string(c.Name) + ", " + names[variant] +
+          Fmt(": max difference %.2g, cell steps %g -> %g, visible tets %g",
+            diff,
+            double(full.CellSteps),
+            double(skipped.CellSteps),
+            double(region.GetNumberOfVisibleTets())));
+    }
+  }
+
+  // Lattice-aligned rays through the vertices and edges of a region boundary that lies on
+  // lattice planes: x + 2y + 3z = 18 with opacity zero below 18.
+  {
+    const int n6[3] = { 6, 6, 6 };
+    Mesh lin =
+      MakeKuhnBox(n6, org, 1.0, [](double x, double y, double z) { return x + 2 * y + 3 * z; });
+    PreparedMesh pl;
+    Prepare(pl, lin);
+    TransferFunction ramp;
+    ramp.OpacityX = { 0.0, 18.0, 36.0 };
+    ramp.OpacityY = { 0.0f, 0.0f, 0.5f };
+    ramp.UnitDistance = 2.0;
+    const double s2 = std::sqrt(2.0), s3 = std::sqrt(3.0), s6 = std::sqrt(6.0);
+    const double views[][8] = { { 0, 0, -1, 0, 1, 0, 1.0, 1.0 },
+      { -1 / s2, -1 / s2, 0, 0, 0, 1, 1 / s2, 0.5 },
+      { -1 / s3, -1 / s3, -1 / s3, 0, 0, 1, 1 / s2, 1 / s6 },
+      { 1 / s3, -1 / s3, 1 / s3, 0, 0, 1, 1 / s2, 1 / s6 } };
+    const double focal[3] = { 3.0, 3.0, 3.0 };
+    double worst = 0.0;
+    std::int64_t lost = 0, fullSteps = 0, skipSteps = 0;
+    for (const auto& v : views)
+    {
+      RenderSettings s;
+      LatticeCamera(v, v + 3, v[6], v[7], 31, 29, focal, s);
+      s.EarlyRayTerminationThreshold = 1.0;
+      ActiveRegion region;
+      RenderStats full, skipped;
+      worst = std::max(worst, SkipDifference(pl, ramp, s, region, full, skipped));
+      lost += skipped.LostRays + skipped.RecoveredRays;
+      fullSteps += full.CellSteps;
+      skipSteps += skipped.CellSteps;
+    }
+    Check(worst <= 1e-6 && lost == 0 && skipSteps < fullSteps,
+      Fmt("lattice rays on a region boundary along lattice planes: max difference %.2g, lost or "
+          "recovered %g, cell steps %g -> %g",
+        worst,
+        double(lost),
+        double(fullSteps),
+        double(skipSteps)));
+  }
+
+  // Threads: the skipping image does not depend on the thread count.
+  {
+    RenderSettings s;
+    SetCamera(LookAt({ 2.2, -1.4, 1.8 }, { 0.5, 0.5, 0.5 }), 67, 53, s);
+    ActiveRegion region;
+    std::string err;
+    region.Build(pm, tf, s, err);
+    s.Skip = &region;
+    std::vector<float> ref, img;
+    RenderStats st0, st;
+    Render(pm, tf, s, ref, st0);
+    bool same = st0.SkippedEmptySpace;
+    for (int threads : { 1, 2, 3 })
+    {
+      s.For = ThreadFor(threads);
+      Render(pm, tf, s, img, st);
+      same = same && std::memcmp(ref.data(), img.data(), ref.size() * sizeof(float)) == 0 &&
+        st.CellSteps == st0.CellSteps && st.Entries == st0.Entries;
+    }
+    Check(same, "skipping: serial and 1/2/3 threads bit-identical");
+  }
+
+  // What the region is built for: a changed opacity function or blend mode is not skipped with
+  // a stale region; colour changes keep it; maximum intensity, an all-visible transfer function
+  // and meshes with flat cells give an inactive region; an all-invisible one draws nothing.
+  {
+    RenderSettings s;
+    SetCamera(LookAt({ 2.2, -1.4, 1.8 }, { 0.5, 0.5, 0.5 }), 32, 32, s);
+    ActiveRegion region;
+    std::string err;
+    region.Build(pm, tf, s, err);
+    s.Skip = &region;
+    TransferFunction recolored = tf;
+    recolored.ColorRGB[0] = 0.5f;
+    TransferFunction reshaped = tf;
+    reshaped.OpacityY[1] = 0.2f;
+    std::vector<float> img, plain;
+    RenderStats st, st2;
+    Render(pm, recolored, s, img, st);
+    const bool keepsColour = st.SkippedEmptySpace;
+    Render(pm, reshaped, s, img, st);
+    RenderSettings noSkip = s;
+    noSkip.Skip = nullptr;
+    Render(pm, reshaped, noSkip, plain, st2);
+    const bool staleIgnored = !st.SkippedEmptySpace && MaxDifference(img, plain) == 0.0;
+    RenderSettings mip = s;
+    mip.Blend = BlendMode::MaximumIntensity;
+    Render(pm, tf, mip, img, st);
+    const bool otherBlend = !st.SkippedEmptySpace;
+    ActiveRegion mipRegion, allVisible, allInvisible, flat;
+    mipRegion.Build(pm, tf, mip, err);
+    allVisible.Build(pm, ConstantTF(0.3, 1.0, OpacityConvention::Exponential), s, err);
+    allInvisible.Build(pm, ConstantTF(0.0, 1.0, OpacityConvention::Exponential), s, err);
+    RenderSettings dark = s;
+    dark.Skip = &allInvisible;
+    Render(pm, ConstantTF(0.0, 1.0, OpacityConvention::Exponential), dark, img, st);
+    double amax = 0.0;
+    for (float v : img)
+    {
+      amax = std::max(amax, double(v));
+    }
+    const bool darkOk = allInvisible.IsActive() && allInvisible.GetNumberOfVisibleTets() == 0 &&
+      st.SkippedEmptySpace && amax == 0.0 && st.CellSteps == 0;
+    Mesh withFlat = m;
+    for (int k = 0; k < 3; ++k)
+    {
+      withFlat.Points[3 * withFlat.Tets[0] + k] = withFlat.Points[3 * withFlat.Tets[1] + k];
+    }
+    PreparedMesh pf;
+    Prepare(pf, withFlat);
+    flat.Build(pf, tf, s, err);
+    Check(keepsColour && staleIgnored && otherBlend && !mipRegion.IsActive() &&
+        !allVisible.IsActive() && darkOk && pf.GetNumberOfDegenerateTets() > 0 && !flat.IsActive(),
+      "region used only for its mesh, opacity and blend mode; inactive for MIP, all-visible "
+      "and flat-cell meshes; all-invisible draws nothing");
+    TransferFunction bad = tf;
+    bad.OpacityY.clear();
+    const bool rejected = !region.Build(pm, bad, s, err) && !region.IsActive();
+    Check(rejected, "region: bad transfer function rejected: " + err);
+  }
+}
+
 void TestExtremeCoordinates()
 {
   std::printf("== translated by 1e6, scaled by 1e-6 and 1e6\n");
@@ -1239,6 +1447,7 @@ int main()
     { "Threads", TestThreads },
     { "LatticeRays", TestLatticeRays },
     { "NonConvex", TestNonConvex },
+    { "EmptySpaceSkipping", TestEmptySpaceSkipping },
     { "ExtremeCoordinates", TestExtremeCoordinates },
     { "Stiff", TestStiff },
     { "MaximumIntensity", TestMaximumIntensity },

@@ -214,3 +214,71 @@ def test_nan_scalars_are_transparent_and_finite():
     assert ok
     assert np.isfinite(rgba).all()
     assert mapper.GetNumberOfLostRays() == 0
+
+
+def _shell_scene():
+    """A radial field whose transfer function is zero except between two shells."""
+    grid = testing.kuhn_grid(10, field=lambda x, y, z: np.sqrt(
+        (x - 0.5) ** 2 + (y - 0.45) ** 2 + (z - 0.55) ** 2))
+    prop = vtkVolumeProperty()
+    pwf = vtkPiecewiseFunction()
+    for x, a in ((0.0, 0.0), (0.2, 0.0), (0.25, 0.8), (0.35, 0.3), (0.4, 0.0), (1.0, 0.0)):
+        pwf.AddPoint(x, a)
+    ctf = vtkColorTransferFunction()
+    ctf.AddRGBPoint(0.0, 0.0, 0.0, 1.0)
+    ctf.AddRGBPoint(1.0, 1.0, 0.5, 0.0)
+    prop.SetColor(ctf)
+    prop.SetScalarOpacity(pwf)
+    prop.SetScalarOpacityUnitDistance(0.05)
+    return grid, prop, pwf
+
+
+@pytest.mark.parametrize("mode", ["composite", "trapezoid", "shaded", "iso"])
+def test_empty_space_skipping_gives_the_same_image_with_fewer_steps(mode):
+    grid, prop, _ = _shell_scene()
+    cam = scene.make_camera(grid.GetBounds(), azimuth=35.0, elevation=25.0)
+    settings = {}
+    if mode == "trapezoid":
+        settings["IntegrationMode"] = tetracast.vtkTetraRayCastMapper.TRAPEZOID
+    if mode == "shaded":
+        prop.ShadeOn()
+    if mode == "iso":
+        settings["BlendMode"] = 5  # vtkVolumeMapper::ISOSURFACE_BLEND
+        prop.GetIsoSurfaceValues().SetValue(0, 0.3)
+    ok0, plain, m0, _ = render(grid, prop, cam, (48, 48), SkipEmptySpace=False, **settings)
+    ok1, skipped, m1, obs = render(grid, prop, cam, (48, 48), **settings)
+    assert ok0 and ok1 and not obs.errors
+    assert m1.GetSkipEmptySpace() and m1.GetLastRenderSkippedEmptySpace()
+    assert not m0.GetLastRenderSkippedEmptySpace()
+    assert 0 < m1.GetNumberOfVisibleTetrahedra() < m1.GetNumberOfTetrahedra()
+    assert m0.GetNumberOfVisibleTetrahedra() == m0.GetNumberOfTetrahedra()
+    assert m1.GetNumberOfCellSteps() < 0.8 * m0.GetNumberOfCellSteps()
+    assert m1.GetNumberOfLostRays() == 0 and m1.GetNumberOfRecoveredRays() == 0
+    assert np.abs(plain).max() > 0.05
+    np.testing.assert_allclose(skipped, plain, atol=1e-6, rtol=0)
+
+
+def test_empty_space_structure_follows_the_opacity_function():
+    grid, prop, pwf = _shell_scene()
+    cam = scene.make_camera(grid.GetBounds(), azimuth=35.0, elevation=25.0)
+    mapper = tetracast.vtkTetraRayCastMapper()
+    mapper.SetInputData(grid)
+    vol = scene.make_volume(mapper, prop)
+    out = vtkImageData()
+    assert mapper.RenderToImage(cam, vol, 24, 24, out)
+    visible = mapper.GetNumberOfVisibleTetrahedra()
+    memory = mapper.GetPreprocessedMemory()
+    pre = mapper.GetPreprocessingTime()
+    assert mapper.RenderToImage(cam, vol, 24, 24, out)  # cached: nothing rebuilt
+    assert mapper.GetPreprocessingTime() == pre
+    pwf.AddPoint(0.6, 0.5)  # more of the mesh becomes visible: rebuilt, same as no skipping
+    assert mapper.RenderToImage(cam, vol, 24, 24, out)
+    assert mapper.GetNumberOfVisibleTetrahedra() > visible
+    skipped = scene.image_to_numpy(out)
+    ok, plain, _, _ = render(grid, prop, cam, (24, 24), SkipEmptySpace=False)
+    np.testing.assert_allclose(skipped, plain, atol=1e-6, rtol=0)
+    mapper.SetBlendModeToMaximumIntensity()  # every cell can hold the maximum: no skipping
+    assert mapper.RenderToImage(cam, vol, 24, 24, out)
+    assert not mapper.GetLastRenderSkippedEmptySpace()
+    assert mapper.GetNumberOfVisibleTetrahedra() == mapper.GetNumberOfTetrahedra()
+    assert memory > 0

@@ -389,6 +389,11 @@ void vtkTetraCastVolumeRepresentation::SetIntegrationMode(int mode)
   this->Internal->Mapper->SetIntegrationMode(mode);
 }
 
+void vtkTetraCastVolumeRepresentation::SetSkipEmptySpace(bool skip)
+{
+  this->Internal->Mapper->SetSkipEmptySpace(skip);
+}
+
 void vtkTetraCastVolumeRepresentation::SetOpacityConvention(int convention)
 {
   this->Internal->Mapper->SetOpacityConvention(convention);

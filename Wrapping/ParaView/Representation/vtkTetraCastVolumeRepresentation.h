@@ -62,10 +62,11 @@ public:
    * Forwarded to vtkTetraRayCastMapper: early ray termination threshold, integration mode
    * (0 trapezoid, 1 stiff-aware, 2 reference), opacity convention (0 exponential, 1 linear),
    * smooth vertex gradients, image sample distance, blend mode (0 composite, 1 maximum
-   * intensity, 5 iso-surface).
+   * intensity, 5 iso-surface), empty-space skipping.
    */
   void SetEarlyRayTerminationThreshold(double value);
   void SetIntegrationMode(int mode);
+  void SetSkipEmptySpace(bool skip);
   void SetOpacityConvention(int convention);
   void SetSmoothGradients(bool smooth);
   void SetImageSampleDistance(double distance);
