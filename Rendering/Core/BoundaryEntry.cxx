@@ -14,11 +14,108 @@ namespace
 constexpr int LeafSize = 4;
 constexpr int MaxDepth = 60;
 
+constexpr int SahBins = 16;
+
 struct BuildItem
 {
   double Centroid[3];
+  double Min[3], Max[3];
   std::int32_t Index;
 };
+
+double HalfArea(const double lo[3], const double hi[3])
+{
+  const double dx = hi[0] - lo[0], dy = hi[1] - lo[1], dz = hi[2] - lo[2];
+  return dx * dy + dy * dz + dz * dx;
+}
+
+/// Binned surface-area heuristic (Wald, "On fast construction of SAH-based bounding volume
+/// hierarchies", 2007): the split plane among SahBins - 1 per axis with the least expected
+/// cost of the two children (area times triangle count). Returns false when no split beats a
+/// leaf or every plane leaves one side empty.
+bool SahSplit(const std::vector<BuildItem>& items, std::int32_t begin, std::int32_t end,
+  const double cmin[3], const double cmax[3], int& axisOut, double& planeOut)
+{
+  double bestCost = std::numeric_limits<double>::infinity();
+  for (int axis = 0; axis < 3; ++axis)
+  {
+    const double ext = cmax[axis] - cmin[axis];
+    if (!(ext > 0.0))
+    {
+      continue;
+    }
+    const double scale = SahBins / ext;
+    int count[SahBins] = { 0 };
+    double lo[SahBins][3], hi[SahBins][3];
+    for (int b = 0; b < SahBins; ++b)
+    {
+      for (int k = 0; k < 3; ++k)
+      {
+        lo[b][k] = std::numeric_limits<double>::infinity();
+        hi[b][k] = -lo[b][k];
+      }
+    }
+    for (std::int32_t i = begin; i < end; ++i)
+    {
+      const int b = std::min(SahBins - 1, static_cast<int>((items[i].Centroid[axis] - cmin[axis]) * scale));
+      ++count[b];
+      for (int k = 0; k < 3; ++k)
+      {
+        lo[b][k] = std::min(lo[b][k], items[i].Min[k]);
+        hi[b][k] = std::max(hi[b][k], items[i].Max[k]);
+      }
+    }
+    // Sweep from the right for the right-hand areas, then from the left.
+    double rightArea[SahBins];
+    int rightCount[SahBins];
+    double rlo[3], rhi[3];
+    for (int k = 0; k < 3; ++k)
+    {
+      rlo[k] = std::numeric_limits<double>::infinity();
+      rhi[k] = -rlo[k];
+    }
+    int rc = 0;
+    for (int b = SahBins - 1; b > 0; --b)
+    {
+      rc += count[b];
+      for (int k = 0; k < 3; ++k)
+      {
+        rlo[k] = std::min(rlo[k], lo[b][k]);
+        rhi[k] = std::max(rhi[k], hi[b][k]);
+      }
+      rightCount[b] = rc;
+      rightArea[b] = rc > 0 ? HalfArea(rlo, rhi) : 0.0;
+    }
+    double llo[3], lhi[3];
+    for (int k = 0; k < 3; ++k)
+    {
+      llo[k] = std::numeric_limits<double>::infinity();
+      lhi[k] = -llo[k];
+    }
+    int lc = 0;
+    for (int b = 0; b < SahBins - 1; ++b)
+    {
+      lc += count[b];
+      for (int k = 0; k < 3; ++k)
+      {
+        llo[k] = std::min(llo[k], lo[b][k]);
+        lhi[k] = std::max(lhi[k], hi[b][k]);
+      }
+      if (lc == 0 || rightCount[b + 1] == 0)
+      {
+        continue;
+      }
+      const double cost = HalfArea(llo, lhi) * lc + rightArea[b + 1] * rightCount[b + 1];
+      if (cost < bestCost)
+      {
+        bestCost = cost;
+        axisOut = axis;
+        planeOut = cmin[axis] + (b + 1) / scale;
+      }
+    }
+  }
+  return std::isfinite(bestCost);
+}
 }
 
 void BoundaryRay::Set(const double o[3], const double d[3])
@@ -70,10 +167,12 @@ void BoundaryBVH::Build(std::vector<BoundaryTriangle>&& triangles, double diagon
   std::vector<BuildItem> items(n);
   for (std::size_t i = 0; i < n; ++i)
   {
+    const double* p = triangles[i].P;
     for (int k = 0; k < 3; ++k)
     {
-      items[i].Centroid[k] =
-        (triangles[i].P[k] + triangles[i].P[3 + k] + triangles[i].P[6 + k]) / 3.0;
+      items[i].Centroid[k] = (p[k] + p[3 + k] + p[6 + k]) / 3.0;
+      items[i].Min[k] = std::min(p[k], std::min(p[3 + k], p[6 + k]));
+      items[i].Max[k] = std::max(p[k], std::max(p[3 + k], p[6 + k]));
     }
     items[i].Index = static_cast<std::int32_t>(i);
   }
@@ -144,15 +243,35 @@ void BoundaryBVH::Build(std::vector<BoundaryTriangle>&& triangles, double diagon
       this->Nodes[task.Node] = node;
       continue;
     }
-    const std::int32_t mid = task.Begin + count / 2;
-    std::nth_element(items.begin() + task.Begin,
-      items.begin() + mid,
-      items.begin() + task.End,
-      [axis](const BuildItem& a, const BuildItem& b)
-      {
-        return a.Centroid[axis] < b.Centroid[axis] ||
-          (a.Centroid[axis] == b.Centroid[axis] && a.Index < b.Index);
-      });
+    std::int32_t mid = task.Begin + count / 2;
+    int sahAxis = axis;
+    double plane = 0.0;
+    if (SahSplit(items, task.Begin, task.End, cmin, cmax, sahAxis, plane))
+    {
+      // Same binning as SahSplit(), so both sides are non-empty.
+      const double scale = SahBins / (cmax[sahAxis] - cmin[sahAxis]);
+      const int cut = static_cast<int>(std::lround((plane - cmin[sahAxis]) * scale));
+      mid = static_cast<std::int32_t>(
+        std::stable_partition(items.begin() + task.Begin, items.begin() + task.End,
+          [&](const BuildItem& it)
+          {
+            return std::min(SahBins - 1,
+                     static_cast<int>((it.Centroid[sahAxis] - cmin[sahAxis]) * scale)) < cut;
+          }) -
+        items.begin());
+    }
+    if (mid <= task.Begin || mid >= task.End)
+    {
+      mid = task.Begin + count / 2;
+      std::nth_element(items.begin() + task.Begin,
+        items.begin() + mid,
+        items.begin() + task.End,
+        [axis](const BuildItem& a, const BuildItem& b)
+        {
+          return a.Centroid[axis] < b.Centroid[axis] ||
+            (a.Centroid[axis] == b.Centroid[axis] && a.Index < b.Index);
+        });
+    }
     node.First = static_cast<std::int32_t>(this->Nodes.size());
     node.Count = 0;
     this->Nodes[task.Node] = node;
