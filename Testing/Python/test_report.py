@@ -104,6 +104,17 @@ def test_quick_report_structure_and_sanity(tmp_path):
     assert bm["composite shaded"]["memory_mb"] > bm["composite"]["memory_mb"]
     assert bm["iso-surfaces, smooth gradients"]["memory_mb"] > bm["composite"]["memory_mb"]
 
+    # Empty-space skipping on the adaptive and the full mesh: same image (rounding), fewer
+    # cell steps, nothing lost.
+    sk = res["empty_space_skipping"]
+    assert {r["mesh"] for r in sk} == {"adaptive", "full mesh"}
+    for on in (r for r in sk if r["skip"]):
+        off = [r for r in sk if not r["skip"] and r["mesh"] == on["mesh"]
+               and r["variant"] == on["variant"]][0]
+        assert on["max_difference"] <= 1e-5, on
+        assert on["cell_steps"] < off["cell_steps"] and on["lost_rays"] == 0, on
+        assert on["visible_tets"] < off["visible_tets"] == off["tets"], on
+
     # The stability suite's summary (issue 7) comes from the build tree's TestStability.
     st = res["stability"]
     assert st and st["cases"]

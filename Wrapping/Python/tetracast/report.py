@@ -595,6 +595,7 @@ class Report:
                          mesh_reference=self.ref_exp)
             if (integration, ert) == DEFAULT_VARIANT:
                 self.images["tetracast full mesh"] = rgb
+        self.measure_skipping(grid, "full mesh", mapper)
         self._full = None
 
     def adaptive_levels(self):
@@ -798,6 +799,39 @@ class Report:
 
     # -- analysis and output -------------------------------------------------------------------
 
+    def measure_skipping(self, grid, label, mapper=None):
+        """Empty-space skipping on and off on one mesh (same camera, transfer function, size):
+        render time, the rebuild of the visible region, cell steps, entries, visible
+        tetrahedra, and the largest difference between the two images."""
+        rows = getattr(self, "skip_result", [])
+        for integration in ("stiff", "trapezoid"):
+            images = {}
+            for skip in (False, True):
+                m = mapper if mapper is not None else make_tetracast(grid)
+                configure_tetracast(m, integration, 0.99, "exponential")
+                m.SetSkipEmptySpace(skip)
+                rgb, t, pre = time_tetracast(m, self.prop, self.camera, self.size,
+                                             self.cfg["repeats"])
+                images[skip] = rgb
+                rows.append({"mesh": label, "tets": grid.GetNumberOfCells(),
+                             "variant": "%s/0.99" % integration, "skip": skip, "render_s": t,
+                             "preprocess_s": pre, "cell_steps": m.GetNumberOfCellSteps(),
+                             "entries": m.GetNumberOfEntries(),
+                             "visible_tets": m.GetNumberOfVisibleTetrahedra(),
+                             "lost_rays": m.GetNumberOfLostRays(),
+                             "memory_mb": m.GetPreprocessedMemory() / 1e6})
+            rows[-1]["max_difference"] = float(np.abs(images[True] - images[False]).max())
+            rows[-1]["speedup"] = rows[-2]["render_s"] / max(rows[-1]["render_s"], 1e-9)
+            self.progress("empty-space skipping on %s (%d tets, %s): %.3f -> %.3f s, cell steps "
+                          "%d -> %d, visible %d, max difference %.2g"
+                          % (label, grid.GetNumberOfCells(), integration, rows[-2]["render_s"],
+                             rows[-1]["render_s"], rows[-2]["cell_steps"],
+                             rows[-1]["cell_steps"], rows[-1]["visible_tets"],
+                             rows[-1]["max_difference"]))
+        if mapper is not None:
+            mapper.SetSkipEmptySpace(True)
+        self.skip_result = rows
+
     def blend_modes(self):
         """Issue 5: iso-surface rendering (smooth and flat gradients), shaded and unshaded
         direct volume rendering and MIP on the same (largest) mesh, same camera and size."""
@@ -810,6 +844,7 @@ class Report:
             return
         target = max(self.meshes)
         grid = self.meshes[target]
+        self.measure_skipping(grid, "adaptive")
         lo, hi = self.range
         iso = vtkVolumeProperty()
         ctf, pwf = vtkColorTransferFunction(), vtkPiecewiseFunction()
@@ -1030,6 +1065,7 @@ class Report:
                   "early_termination_factor": self.early_termination(),
                   "scaling": getattr(self, "scaling_result", None),
                   "blend_modes": getattr(self, "blend_result", None),
+                  "empty_space_skipping": getattr(self, "skip_result", None),
                   "stability": getattr(self, "stability_result", None),
                   "skipped": self.skipped}
         with open(os.path.join(self.output, "results.json"), "w") as f:
@@ -1200,6 +1236,19 @@ def write_markdown(result, path):
             lines.append("| %s | %.3f | %.3f | %.1f | %.1f | %d |" % (
                 r["mode"], r["render_s"], r["preprocess_s"], r["memory_mb"],
                 r["cell_steps_per_ray"], r["lost_rays"]))
+    sk = result.get("empty_space_skipping") or []
+    if sk:
+        lines += ["", "## Empty-space skipping (SkipEmptySpace, default on) against walking every "
+                  "cell", "",
+                  "| mesh | tets | variant | skipping | render s | preprocessing s | cell steps "
+                  "| entries | visible tets | lost rays | speed-up | max image difference |",
+                  "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+        for r in sk:
+            lines.append("| %s | %d | %s | %s | %.3f | %.3f | %d | %d | %d | %d | %s | %s |" % (
+                r["mesh"], r["tets"], r["variant"], "on" if r["skip"] else "off", r["render_s"],
+                r["preprocess_s"], r["cell_steps"], r["entries"], r["visible_tets"],
+                r["lost_rays"], _f(r.get("speedup"), "%.2fx"),
+                _f(r.get("max_difference"), "%.2g")))
     st = result.get("stability")
     if st:
         lines += ["", "## Stability suite (Testing/Stability, docs/STABILITY.md)", "",
