@@ -40,6 +40,13 @@ pvs.set_head_camera(view, bounds)
 Render(view)
 shot = pvs.screenshot(view, "paraview_headsq_composite")
 pvs.compare_with_baseline(shot, "paraview_headsq_composite", TOLERANCE)
+# Empty-space skipping (on by default) changes nothing visible: the same picture without it.
+assert disp.TetraCastSkipEmptySpace == 1
+disp.TetraCastSkipEmptySpace = 0
+Render(view)
+shot_noskip = pvs.screenshot(view, "paraview_headsq_composite_noskip")
+pvs.compare(shot_noskip, shot, 0.5, "no_skipping_vs_skipping")
+disp.TetraCastSkipEmptySpace = 1
 
 pvs.set_iso(disp, scalar_range)
 Render(view)
