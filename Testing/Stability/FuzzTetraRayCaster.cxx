@@ -310,6 +310,52 @@ extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size
     Fail("ray count");
   if (conforming && st.LostRays != 0 && std::getenv("FUZZ_ALLOW_LOST") == nullptr)
     Fail("lost rays on a conforming mesh");
+  // Empty-space skipping must not change the image: the same render (stiff-aware instead of
+  // trapezoid, whose result depends on how a ray is split into segments) with and without an
+  // ActiveRegion built for this transfer function and blend mode. Compared strictly on
+  // conforming meshes without no-data cells: a ray lying exactly in a face between a no-data
+  // cell and a cell with data may be integrated in either (found by this check: a diagonal
+  // ray in such a face, 0 through the no-data cell, 0.99 through the other; both valid).
+  {
+    TransferFunction opaque;
+    opaque.OpacityX = { 0.0 };
+    opaque.OpacityY = { 1.0f };
+    RenderSettings composite = s;
+    composite.Blend = BlendMode::Composite;
+    ActiveRegion noData;
+    std::string perr;
+    const bool hasNoData = noData.Build(pm, opaque, composite, perr) && noData.IsActive();
+    ActiveRegion region;
+    std::string rerr;
+    if (!region.Build(pm, tf, s, rerr))
+      Fail("ActiveRegion::Build rejected a transfer function RenderImage accepted");
+    if (region.IsActive())
+    {
+      RenderSettings plainS = s;
+      if (plainS.Integration == IntegrationMode::Trapezoid)
+        plainS.Integration = IntegrationMode::StiffAware;
+      RenderSettings skipS = plainS;
+      skipS.Skip = &region;
+      std::vector<float> a(img.size()), b(img.size());
+      RenderStats sa, sb;
+      if (!RenderImage(pm, tf, plainS, a.data(), sa, rerr) ||
+        !RenderImage(pm, tf, skipS, b.data(), sb, rerr) || !sb.SkippedEmptySpace)
+        Fail("render with empty-space skipping failed");
+      double diff = 0.0;
+      for (std::size_t p = 0; p < a.size(); ++p)
+      {
+        if (!std::isfinite(b[p]) || b[p] < 0.f || b[p] > 1.f)
+          Fail("skipping: output not finite or outside [0,1]");
+        diff = std::max(diff, static_cast<double>(std::fabs(a[p] - b[p])));
+      }
+      if (conforming && !hasNoData && (diff > 1e-5 || sb.LostRays > sa.LostRays))
+      {
+        std::fprintf(stderr, "skipping changed the image by %.3g (lost %lld vs %lld)\n", diff,
+          static_cast<long long>(sb.LostRays), static_cast<long long>(sa.LostRays));
+        Fail("empty-space skipping changed the image of a conforming mesh");
+      }
+    }
+  }
   if (exact)
   {
     // Beer-Lambert through the box [offset, offset + scale * n] along each pixel's ray (the
