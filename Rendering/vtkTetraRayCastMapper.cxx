@@ -284,7 +284,7 @@ struct vtkTetraRayCastMapper::Internals
   vtkSmartPointer<vtkDataSet> Tetrahedralized; // only for inputs with non-tetrahedral cells
 
   bool PrepareMesh(vtkDataSet* input, vtkDataArray* scalars, bool needGradients, bool smooth,
-    double& seconds, vtkDataSet* tetInput);
+    bool needVertices, double& seconds, vtkDataSet* tetInput);
   bool SetupFrame(vtkTetraRayCastMapper* self, vtkVolume* vol, FrameSetup& frame,
     std::string& error);
   static void StoreStats(vtkTetraRayCastMapper* self, const tetracast::RenderStats& st);
@@ -387,18 +387,26 @@ bool AllTetrahedra(vtkDataSet* input)
 // Brings the preprocessed mesh up to date: rebuilt only when the input, the scalars or the
 // need for gradients changed (gradients are freed when no longer needed).
 bool vtkTetraRayCastMapper::Internals::PrepareMesh(vtkDataSet* input, vtkDataArray* scalars,
-  bool needGradients, bool smooth, double& seconds, vtkDataSet* tetInput)
+  bool needGradients, bool smooth, bool needVertices, double& seconds, vtkDataSet* tetInput)
 {
   Internals& in = *this;
   seconds = 0.0;
   const bool gradientsOk =
     !needGradients || (in.Mesh.HasGradients() && in.BuiltSmooth == smooth);
+  const bool verticesOk = !needVertices || in.Mesh.HasVertices();
   if (in.Valid && in.Input == input && in.InputTime == input->GetMTime() &&
-    in.ScalarArray == scalars && in.ScalarTime == scalars->GetMTime() && gradientsOk)
+    in.ScalarArray == scalars && in.ScalarTime == scalars->GetMTime() && gradientsOk &&
+    verticesOk)
   {
+    // Only what the current rendering needs stays: gradients for shading and iso-surfaces,
+    // vertex lists for empty-space skipping.
     if (!needGradients && in.Mesh.HasGradients())
     {
       in.Mesh.ReleaseGradients();
+    }
+    if (!needVertices && in.Mesh.HasVertices())
+    {
+      in.Mesh.ReleaseVertices();
     }
     return true;
   }
@@ -436,7 +444,7 @@ bool vtkTetraRayCastMapper::Internals::PrepareMesh(vtkDataSet* input, vtkDataArr
   raw.NumberOfTets = static_cast<std::int64_t>(tets.size() / 4);
   raw.Tets = tets.data();
   raw.Scalars = values.data();
-  if (!in.Mesh.Build(raw, needGradients, smooth, in.Error, MakeSMPParallelFor()))
+  if (!in.Mesh.Build(raw, needGradients, smooth, in.Error, MakeSMPParallelFor(), needVertices))
   {
     return false;
   }
@@ -524,9 +532,13 @@ bool vtkTetraRayCastMapper::Internals::SetupFrame(
   const bool iso = blend == vtkTetraRayCastMapper::ISOSURFACE_BLEND;
   const bool shade = prop->GetShade(0) != 0;
   const bool needGradients = iso || shade;
+  // Empty-space skipping needs the vertex lists (for the visible region's boundary); maximum
+  // intensity projection never skips.
+  const bool needVertices =
+    self->SkipEmptySpace && blend != vtkTetraRayCastMapper::MAXIMUM_INTENSITY_BLEND;
   double prepSeconds = 0.0;
-  if (!in.PrepareMesh(
-        input, scalars, needGradients, self->SmoothGradients, prepSeconds, in.Tetrahedralized))
+  if (!in.PrepareMesh(input, scalars, needGradients, self->SmoothGradients, needVertices,
+        prepSeconds, in.Tetrahedralized))
   {
     error = in.Error;
     return false;

@@ -139,6 +139,17 @@ void PreparedMesh::ReleaseGradients()
   std::vector<float>().swap(this->Internal->GradientCoeffs);
 }
 
+bool PreparedMesh::HasVertices() const
+{
+  return !this->Internal->TetIds.empty();
+}
+
+void PreparedMesh::ReleaseVertices()
+{
+  std::vector<std::int32_t>().swap(this->Internal->TetIds);
+  std::vector<double>().swap(this->Internal->LocalPoints);
+}
+
 std::int64_t PreparedMesh::GetNumberOfTets() const
 {
   return this->Internal->NumberOfTets;
@@ -177,7 +188,8 @@ bool PreparedMesh::Build(const TetMeshInput& mesh,
   bool needGradients,
   bool smoothGradients,
   std::string& error,
-  const ParallelFor& parallelFor)
+  const ParallelFor& parallelFor,
+  bool keepVertices)
 {
   this->Internal.reset(new Impl);
   Impl& m = *this->Internal;
@@ -566,7 +578,7 @@ bool PreparedMesh::Build(const TetMeshInput& mesh,
   std::vector<std::int32_t>().swap(neighbors);
   static std::atomic<std::uint64_t> generations{ 0 };
   m.Generation = ++generations;
-  if (np <= std::numeric_limits<std::int32_t>::max())
+  if (keepVertices && np <= std::numeric_limits<std::int32_t>::max())
   {
     m.TetIds.resize(4 * nt);
     for (std::int64_t i = 0; i < 4 * nt; ++i)

@@ -164,13 +164,19 @@ public:
   /// Returns false and sets @a error for unusable input (no tetrahedra, ids out of range,
   /// non-finite points). Degenerate (numerically flat) cells are kept so that neighbours stay
   /// linked; the walk passes through them and they take their mean vertex value.
+  /// @a keepVertices keeps the vertex positions and ids that an ActiveRegion (empty-space
+  /// skipping) needs; without them the vertex lists are dropped after preprocessing.
   bool Build(const TetMeshInput& mesh, bool needGradients, bool smoothGradients,
-    std::string& error, const ParallelFor& parallelFor = ParallelFor());
+    std::string& error, const ParallelFor& parallelFor = ParallelFor(), bool keepVertices = true);
 
   bool HasGradients() const;
   bool HasSmoothGradients() const;
   /// Frees the gradient interpolants (e.g. when shading is turned off).
   void ReleaseGradients();
+  /// True when the vertex lists were kept (Build's keepVertices); ReleaseVertices() frees them
+  /// (an ActiveRegion built afterwards stays inactive).
+  bool HasVertices() const;
+  void ReleaseVertices();
 
   std::int64_t GetNumberOfTets() const;
   std::int64_t GetNumberOfBoundaryFaces() const;

@@ -274,6 +274,7 @@ def test_empty_space_structure_follows_the_opacity_function():
     pwf.AddPoint(0.6, 0.5)  # more of the mesh becomes visible: rebuilt, same as no skipping
     assert mapper.RenderToImage(cam, vol, 24, 24, out)
     assert mapper.GetNumberOfVisibleTetrahedra() > visible
+    memory = mapper.GetPreprocessedMemory()
     skipped = scene.image_to_numpy(out)
     ok, plain, _, _ = render(grid, prop, cam, (24, 24), SkipEmptySpace=False)
     np.testing.assert_allclose(skipped, plain, atol=1e-6, rtol=0)
@@ -281,4 +282,15 @@ def test_empty_space_structure_follows_the_opacity_function():
     assert mapper.RenderToImage(cam, vol, 24, 24, out)
     assert not mapper.GetLastRenderSkippedEmptySpace()
     assert mapper.GetNumberOfVisibleTetrahedra() == mapper.GetNumberOfTetrahedra()
-    assert memory > 0
+    # Only what the rendering needs is kept: MIP and skipping off drop the vertex lists and the
+    # visible region, composite with skipping holds them again.
+    assert 0 < mapper.GetPreprocessedMemory() < memory
+    mapper.SetBlendModeToComposite()
+    mapper.SetSkipEmptySpace(False)
+    assert mapper.RenderToImage(cam, vol, 24, 24, out)
+    assert not mapper.GetLastRenderSkippedEmptySpace()
+    assert mapper.GetPreprocessedMemory() < memory
+    mapper.SetSkipEmptySpace(True)
+    assert mapper.RenderToImage(cam, vol, 24, 24, out)
+    assert mapper.GetLastRenderSkippedEmptySpace()
+    assert mapper.GetPreprocessedMemory() == memory
