@@ -57,7 +57,8 @@ bool SahSplit(const std::vector<BuildItem>& items, std::int32_t begin, std::int3
     }
     for (std::int32_t i = begin; i < end; ++i)
     {
-      const int b = std::min(SahBins - 1, static_cast<int>((items[i].Centroid[axis] - cmin[axis]) * scale));
+      const int b =
+        std::min(SahBins - 1, static_cast<int>((items[i].Centroid[axis] - cmin[axis]) * scale));
       ++count[b];
       for (int k = 0; k < 3; ++k)
       {

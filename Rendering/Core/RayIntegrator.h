@@ -296,8 +296,9 @@ struct PreparedTF
   /// nodes: both intervals next to a node that lo or hi hits must be transparent).
   bool TransparentOver(double lo, double hi, const std::vector<int>& prefix) const
   {
-    const int k0 = static_cast<int>(std::lower_bound(this->X.begin(), this->X.end(), lo) - this->X.begin());
-    const int k1 = static_cast<int>(std::upper_bound(this->X.begin(), this->X.end(), hi) - this->X.begin());
+    const auto first = this->X.begin(), last = this->X.end();
+    const int k0 = static_cast<int>(std::lower_bound(first, last, lo) - first);
+    const int k1 = static_cast<int>(std::upper_bound(first, last, hi) - first);
     return prefix[k1 + 1] - prefix[k0] == 0;
   }
 

@@ -1596,7 +1596,8 @@ bool ActiveRegion::Build(const PreparedMesh& mesh,
       // Closed [lo, hi]: an iso value on a vertex keeps the cell (conservative).
       invisible = settings.Blend == BlendMode::Composite
         ? ptf.TransparentOver(lo, hi, prefix)
-        : std::lower_bound(iso.begin(), iso.end(), lo) == std::upper_bound(iso.begin(), iso.end(), hi);
+        : std::lower_bound(iso.begin(), iso.end(), lo) ==
+          std::upper_bound(iso.begin(), iso.end(), hi);
     }
     if (invisible)
     {

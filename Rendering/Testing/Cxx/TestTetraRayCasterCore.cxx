@@ -744,7 +744,8 @@ void TestEmptySpaceSkipping()
       RenderStats full, skipped;
       const double diff = SkipDifference(pm, tf, s, region, full, skipped);
       Check(diff <= 1e-6 && skipped.SkippedEmptySpace && skipped.LostRays == 0 &&
-          skipped.CellSteps < full.CellSteps && region.GetNumberOfVisibleTets() < pm.GetNumberOfTets(),
+          skipped.CellSteps < full.CellSteps &&
+          region.GetNumberOfVisibleTets() < pm.GetNumberOfTets(),
         std::string(c.Name) + ", " + names[variant] +
           Fmt(": max difference %.2g, cell steps %g -> %g, visible tets %g",
             diff,
