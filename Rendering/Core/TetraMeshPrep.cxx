@@ -477,6 +477,11 @@ bool PreparedMesh::Build(const TetMeshInput& mesh,
       for (std::size_t r = i; r < j; ++r)
       {
         addBoundary(faces[r]);
+        if (j - i >= 2)
+        {
+          m.Flags[faces[r].Slot >> 2] |=
+            static_cast<std::uint8_t>(TetUnmatchedFace0 << (faces[r].Slot & 3));
+        }
       }
     }
     i = j;

@@ -34,7 +34,11 @@ enum TetFlags : std::uint8_t
 {
   TetDegenerate = 1, ///< (near) zero volume: traversed with zero length, never integrated
   TetNoData = 2,     ///< a vertex scalar is NaN/Inf: transparent, ignored by MIP and iso
-  TetSkip = 4        ///< ActiveRegion only: invisible for this render, the walk leaves it
+  TetSkip = 4,       ///< ActiveRegion only: invisible for this render, the walk leaves it
+  /// Bit (TetUnmatchedFace0 << f): face f is a boundary face although another cell has the same
+  /// face, on the same side (folded or inverted cells) or beside two or more others. A ray
+  /// leaving there may still be inside the mesh.
+  TetUnmatchedFace0 = 16
 };
 
 struct PreparedMesh::Impl

@@ -934,6 +934,7 @@ struct RayCounters
   bool Lost = false;
   bool StepLimit = false;
   bool Terminated = false;
+  bool UnmatchedExit = false; ///< the last walk left through a face with TetUnmatchedFace0
 };
 
 enum class WalkEnd
@@ -1122,6 +1123,7 @@ WalkEnd Walk(const Impl& m,
     const std::int32_t nb = cells[cell].Neighbor[f];
     if (nb < 0)
     {
+      rc.UnmatchedExit = (fl & (TetUnmatchedFace0 << f)) != 0;
       result = WalkEnd::Exited;
       break;
     }
@@ -1160,6 +1162,7 @@ void TraceRay(const Impl& m,
   // inside the mesh (it is then an exit). Needed at the ray start and after an inconsistency.
   bool inside = true;
   bool recovering = false;
+  bool afterExit = false; ///< the last walk left through an unmatched shared face
   std::int64_t queries = 0;
   const std::int64_t maxEntries =
     std::max<std::int64_t>(MaxEntries, boundary.GetNumberOfTriangles());
@@ -1232,6 +1235,33 @@ void TraceRay(const Impl& m,
       bf = boundary.Next(
         br, t - ray.Tol, tEnd, excluded, nExcluded, inside, m.Cells.front().Plane, tHit, entering);
     }
+    if (afterExit)
+    {
+      // The walk left through a face that another cell shares on the same side (folded or
+      // inverted cells, as in the tetrahedralized combustion chamber): the ray may still be
+      // inside the mesh. A consistent boundary is entered again before it is left again; a
+      // nearer exit crossing means the ray is inside cells it reached without crossing the
+      // boundary. It is located there and walked on, and counted as recovered, instead of
+      // skipping to the next entry (which lost segments silently).
+      afterExit = false;
+      // An exit at the next entry's point is a touch (the ray grazes an edge or vertex of the
+      // boundary), not a sign of being inside.
+      const double lo = t + ray.Tol, hi = bf >= 0 ? tHit - ray.Tol : tEnd;
+      double tx;
+      bool enters;
+      const std::int32_t bx = hi > lo
+        ? boundary.Next(br, lo, hi, nullptr, 0, true, m.Cells.front().Plane, tx, enters)
+        : -1;
+      if (bx >= 0 && !enters)
+      {
+        bf = bx;
+        tHit = tx;
+        entering = false;
+        t = lo;
+        rc.Recovered = true;
+        recovering = true;
+      }
+    }
     if (bf < 0)
     {
       break;
@@ -1298,6 +1328,8 @@ void TraceRay(const Impl& m,
       inside = true;
       recovering = true;
     }
+    afterExit = end == WalkEnd::Exited && rc.UnmatchedExit;
+    rc.UnmatchedExit = false;
   }
 }
 

@@ -45,6 +45,28 @@ def test_combustion_chamber_composite(combustion):
     testing.assert_image_matches(rgb, baseline("combustion_composite"), TOLERANCE)
 
 
+def test_combustion_chamber_rays_through_folded_cells(combustion):
+    """The tetrahedralized combustion chamber has folded cells: faces that two tetrahedra
+    share on the same side, so they are boundary faces inside the mesh. From this view six rays
+    left the mesh through one and skipped 13 units of chamber (dark holes of 0.02-0.26 amid
+    0.77, uncounted); they are now located again and counted as recovered. Skipping empty
+    space reaches those cells another way, so the two images must agree."""
+    rng = combustion.GetPointData().GetScalars().GetRange()
+    prop = scene.make_property(rng, "ramp", bounds=combustion.GetBounds())
+    cam = scene.make_camera(combustion.GetBounds(), azimuth=40, elevation=25)
+    images, recovered = [], []
+    for skip in (False, True):
+        mapper = tetracast.vtkTetraRayCastMapper()
+        mapper.SetInputData(combustion)
+        mapper.SetSkipEmptySpace(skip)
+        rgb, _ = scene.render_tetracast(mapper, prop, cam, (400, 400))
+        assert mapper.GetNumberOfLostRays() == 0
+        images.append(rgb)
+        recovered.append(mapper.GetNumberOfRecoveredRays())
+    assert recovered[0] >= 6
+    assert abs(images[0] - images[1]).max() < 1e-5
+
+
 def test_reduced_ct_head_composite(head_reduced):
     img, grid = head_reduced
     prop = scene.make_property(img.GetScalarRange(), "ct", bounds=grid.GetBounds())
