@@ -26,6 +26,7 @@
 #include "ReductionInternal.h"
 #include "TetGenMesher.h"
 #include "TetraBisection.h"
+#include "VertexRelocation.h"
 
 #include <algorithm>
 #include <cmath>
@@ -264,6 +265,11 @@ bool ReduceVolume(const VolumeGrid& grid,
   if (options.MaximumLevel < 0)
   {
     error = "MaximumLevel must not be negative";
+    return false;
+  }
+  if (options.OptimizationSweeps < 0)
+  {
+    error = "OptimizationSweeps must not be negative (0 disables the vertex relocation)";
     return false;
   }
   if (!(options.FitRegularization >= 0.0) || !std::isfinite(options.FitRegularization))
@@ -669,9 +675,44 @@ bool ReduceVolume(const VolumeGrid& grid,
       mesh.ElementSystems(options.For, em, eb, ec);
     }
   }
-  const bool haveWarm = fitCurrent || !fit.U.empty();
+  bool haveWarm = fitCurrent || !fit.U.empty();
   std::vector<double> warmValues = mesh.Value;
   int levels = mesh.DeepestLevel();
+  if (options.Strategy == MeshStrategy::Bisection && options.OptimizationSweeps > 0)
+  {
+    // Vertex relocation needs the L2 values of the final topology (whatever options.Fit says,
+    // so that the mesh does not depend on it); the final fit below then refits the moved mesh.
+    const std::size_t nvLeaves = leaves.X.size() / 3;
+    if (!fitCurrent || fit.U.size() != nvLeaves)
+    {
+      FitMesh(grid, leaves, FitMethod::LeastSquares, options.FitRegularization, fmin, invRange,
+        haveWarm ? &warmValues : nullptr, options.For, mon, em, eb, ec, fit);
+      if (fit.Aborted || mon.Aborted())
+      {
+        result = ReductionResult();
+        result.Aborted = true;
+        return true;
+      }
+    }
+    RelocationControl rc;
+    rc.Sweeps = options.OptimizationSweeps;
+    rc.Regularization = options.FitRegularization;
+    rc.Prior = [&](const double* x) { return SampleTrilinear(grid, x, fmin, invRange); };
+    rc.Mon = &mon;
+    rc.Progress0 = 0.7;
+    rc.Progress1 = 0.8;
+    warmValues = fit.U;
+    const RelocationStats rs =
+      RelocateVertices(leaves, vox, warmValues, em, rc, options.For);
+    if (rs.Aborted)
+    {
+      result = ReductionResult();
+      result.Aborted = true;
+      return true;
+    }
+    haveWarm = true;
+    fitCurrent = false;
+  }
   if (options.Strategy == MeshStrategy::TetGenDelaunay)
   {
     // Error-driven vertex set: the bisection's vertices in creation order. Delaunay meshes of

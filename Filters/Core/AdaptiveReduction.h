@@ -64,6 +64,11 @@ struct ReductionOptions
   /// vertex (0: the pure discrete L2 fit). Holds vertices of cells smaller than a voxel, which
   /// the voxels barely constrain, inside the data's range (see L2Fit.h).
   double FitRegularization = 2e-2;
+  /// Sweeps of data-driven vertex relocation after refinement (Bisection strategy only; see
+  /// VertexRelocation.h): vertices move so that faces follow the data's edges, each move
+  /// accepted only when it lowers the L2 error of the vertex star and keeps the cells' quality.
+  /// 0: off. The mesh topology and cell count are unchanged.
+  int OptimizationSweeps = 0;
 
   /// Leave out cells where the data is empty: every voxel covered by the cell and every vertex
   /// value lies outside [KeepRange[0], KeepRange[1]], all on the same side (below or above), so

@@ -5,6 +5,7 @@
  * downsampling (vtkImageResample + vtkDataSetTriangleFilter, 5 tetrahedra per cube, sampled
  * values, emulated exactly) on the real data sets.
  * Usage: BenchAdaptiveReductionCore [data-dir] [--quick] [--curves-only] [--no-tetgen]
+ *        [--sweeps=N] (ReductionOptions::OptimizationSweeps; default: the option's default)
  */
 #include "AdaptiveReduction.h"
 #include "ReductionTestUtilities.h"
@@ -15,6 +16,7 @@
 #include <chrono>
 #include <cmath>
 #include <cstdio>
+#include <cstdlib>
 #include <cstring>
 #include <fstream>
 #include <string>
@@ -164,9 +166,14 @@ int main(int argc, char* argv[])
   bool quick = false;
   bool timing = true;
   bool tetgen = true;
+  int sweeps = ReductionOptions().OptimizationSweeps;
   for (int i = 1; i < argc; ++i)
   {
-    if (std::strcmp(argv[i], "--quick") == 0)
+    if (std::strncmp(argv[i], "--sweeps=", 9) == 0)
+    {
+      sweeps = std::atoi(argv[i] + 9);
+    }
+    else if (std::strcmp(argv[i], "--quick") == 0)
     {
       quick = true;
     }
@@ -224,6 +231,7 @@ int main(int argc, char* argv[])
     {
       ReductionOptions o;
       o.TargetNumberOfTetrahedra = quick ? 50000 : 200000;
+      o.OptimizationSweeps = sweeps;
       if (threads > 1)
       {
         o.For = ThreadedFor(threads);
@@ -251,6 +259,7 @@ int main(int argc, char* argv[])
     {
       ReductionOptions o;
       o.TargetNumberOfTetrahedra = quick ? 50000 : 200000;
+      o.OptimizationSweeps = sweeps;
       o.Strategy = MeshStrategy::TetGenDelaunay;
       ReductionResult r;
       std::string err;
@@ -305,6 +314,7 @@ int main(int argc, char* argv[])
       UniformError(v, m, true, countK, krms, kmax);
       ReductionOptions o;
       o.TargetNumberOfTetrahedra = count;
+      o.OptimizationSweeps = sweeps;
       ReductionResult rb, rt;
       std::string err;
       auto t0 = std::chrono::steady_clock::now();

@@ -1,0 +1,75 @@
+// SPDX-License-Identifier: BSD-3-Clause
+/**
+ * @file VertexRelocation.h
+ * @brief Data-driven vertex relocation (r-adaptivity) of a conforming tetrahedral mesh.
+ *
+ * Isotropic refinement resolves a step-like feature only by shrinking cells (error ~ sqrt(h));
+ * moving the vertices so that faces line up with the feature lowers the error at a fixed cell
+ * count. A sweep visits the vertices one at a time and tries a pattern search of moves (steps
+ * along the coordinate axes, of a quarter of the shortest incident edge and then halved); a move
+ * is evaluated by the exact L2 error of the vertex star over its voxels with the vertex value
+ * re-fitted (the link vertices keep their values), including the fit's pull towards the sampled
+ * value, and accepted only when that error drops and every star cell keeps the orientation and at
+ * least a fraction of its mean-ratio quality of the start (no slivers). The star's union stays the
+ * same region, so voxels only move between the cells of the star. Boundary vertices move only
+ * within their box face or edge; box corners stay.
+ *
+ * Vertices that share no cell are independent: the sweep runs over a greedy colouring (by vertex
+ * id) of the edge graph, one colour after the other, the vertices of one colour in parallel, so
+ * the result does not depend on the thread count. The topology is not changed.
+ */
+#ifndef tetracast_VertexRelocation_h
+#define tetracast_VertexRelocation_h
+
+#include "ReductionInternal.h"
+
+#include <cstdint>
+#include <functional>
+#include <vector>
+
+namespace tetracast
+{
+namespace detail
+{
+
+struct RelocationControl
+{
+  int Sweeps = 1;
+  /// A star cell must keep at least this fraction of its mean-ratio quality of the start.
+  double QualityFraction = 0.5;
+  /// Pull of a vertex value towards Prior(x), as in SolveL2 (relative to the mean diagonal).
+  double Regularization = 0.0;
+  /// Normalised data sampled at index-space point x (NaN: no pull); may be empty.
+  std::function<double(const double* x)> Prior;
+  Monitor* Mon = nullptr;
+  double Progress0 = 0.0, Progress1 = 1.0;
+};
+
+struct RelocationStats
+{
+  std::int64_t Moves = 0;       ///< accepted moves
+  std::int64_t Evaluations = 0; ///< star evaluations
+  double StarSSEDrop = 0.0;     ///< sum of the accepted local error drops
+  bool Aborted = false;
+};
+
+/**
+ * Relocates the vertices of @a mesh (X, Tets, Begin/End into @a vox) given fitted values @a u
+ * (updated for moved vertices). The element systems @a em give the regularisation scale. On
+ * return @a vox is re-partitioned by the new cells, Begin/End are updated and Mom holds every
+ * cell's moments (relative to its vertex 0, with the exact value range), ready for the fit.
+ */
+RelocationStats RelocateVertices(LeafMesh& mesh,
+  VoxelSet& vox,
+  std::vector<double>& u,
+  const SystemArray& em,
+  const RelocationControl& ctl,
+  const ParallelFor& pf);
+
+/// Mean-ratio quality 12 (3V)^(2/3) / sum of squared edge lengths (1: regular, 0: flat).
+double MeanRatio(const double* const P[4]);
+
+} // namespace detail
+} // namespace tetracast
+
+#endif
