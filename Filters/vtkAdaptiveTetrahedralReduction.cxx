@@ -169,6 +169,7 @@ int vtkAdaptiveTetrahedralReduction::RequestData(vtkInformation*,
     : tetracast::MeshStrategy::Bisection;
   options.FitDrivenRefinement = this->FitDrivenRefinement;
   options.FitRegularization = this->FitRegularization;
+  options.OptimizationSweeps = this->OptimizationSweeps;
   options.OmitEmptyCells = this->OmitEmptyCells;
   options.KeepRange[0] = this->KeepRange[0];
   options.KeepRange[1] = this->KeepRange[1];
@@ -287,6 +288,7 @@ void vtkAdaptiveTetrahedralReduction::PrintSelf(ostream& os, vtkIndent indent)
      << (this->MeshingStrategy == TETGEN_DELAUNAY ? "TetGenDelaunay" : "Bisection") << "\n";
   os << indent << "FitDrivenRefinement: " << (this->FitDrivenRefinement ? "On" : "Off") << "\n";
   os << indent << "FitRegularization: " << this->FitRegularization << "\n";
+  os << indent << "OptimizationSweeps: " << this->OptimizationSweeps << "\n";
   os << indent << "OmitEmptyCells: " << this->OmitEmptyCells << "\n";
   os << indent << "KeepRange: " << this->KeepRange[0] << ", " << this->KeepRange[1] << "\n";
   os << indent << "RelativeRMSError: " << this->RelativeRMSError << "\n";

@@ -13,7 +13,9 @@
  * 2. a local error estimator marks the cells where the current fit is worst, and those are
  *    refined by conforming newest-vertex bisection (no hanging vertices), level by level;
  * 3. the vertex values are fitted in the L2 sense (a sparse SPD system solved by
- *    preconditioned conjugate gradients, warm-started from the previous level).
+ *    preconditioned conjugate gradients, warm-started from the previous level);
+ * 4. optionally (OptimizationSweeps) the vertices move so that faces follow edges in the data
+ *    (r-adaptivity at a fixed cell count), and the values are refitted.
  *
  * Refinement stops at whichever comes first: TargetNumberOfTetrahedra, TargetRelativeError
  * (RMS error divided by the data range) or MaximumLevel. Fine cells end up where the data
@@ -135,6 +137,20 @@ public:
 
   ///@{
   /**
+   * Sweeps of data-driven vertex relocation after the refinement (BISECTION only; 0: off).
+   * Isotropic refinement resolves an edge in the data only by shrinking cells; a sweep moves
+   * every vertex whose cells hold more than the mean error per voxel by steepest descent of the
+   * L2 error of its cells (value re-fitted, each cell keeping at least half its mean-ratio
+   * quality, boundary vertices within their box face), so that faces follow the data's edges;
+   * a global fit follows each sweep. Cells and count are unchanged, the output is independent
+   * of the thread count. @OPTIMIZATION_NUMBERS@
+   */
+  vtkSetClampMacro(OptimizationSweeps, int, 0, 100);
+  vtkGetMacro(OptimizationSweeps, int);
+  ///@}
+
+  ///@{
+  /**
    * Leave out cells where the data is empty: all voxels they cover and all their vertex values
    * lie outside KeepRange. Default off.
    */
@@ -180,6 +196,7 @@ protected:
   int MeshingStrategy = BISECTION;
   bool FitDrivenRefinement = true;
   double FitRegularization = 0.02;
+  int OptimizationSweeps = 1;
   bool OmitEmptyCells = false;
   double KeepRange[2] = { 1.0, VTK_DOUBLE_MAX };
 

@@ -678,41 +678,6 @@ bool ReduceVolume(const VolumeGrid& grid,
   bool haveWarm = fitCurrent || !fit.U.empty();
   std::vector<double> warmValues = mesh.Value;
   int levels = mesh.DeepestLevel();
-  if (options.Strategy == MeshStrategy::Bisection && options.OptimizationSweeps > 0)
-  {
-    // Vertex relocation needs the L2 values of the final topology (whatever options.Fit says,
-    // so that the mesh does not depend on it); the final fit below then refits the moved mesh.
-    const std::size_t nvLeaves = leaves.X.size() / 3;
-    if (!fitCurrent || fit.U.size() != nvLeaves)
-    {
-      FitMesh(grid, leaves, FitMethod::LeastSquares, options.FitRegularization, fmin, invRange,
-        haveWarm ? &warmValues : nullptr, options.For, mon, em, eb, ec, fit);
-      if (fit.Aborted || mon.Aborted())
-      {
-        result = ReductionResult();
-        result.Aborted = true;
-        return true;
-      }
-    }
-    RelocationControl rc;
-    rc.Sweeps = options.OptimizationSweeps;
-    rc.Regularization = options.FitRegularization;
-    rc.Prior = [&](const double* x) { return SampleTrilinear(grid, x, fmin, invRange); };
-    rc.Mon = &mon;
-    rc.Progress0 = 0.7;
-    rc.Progress1 = 0.8;
-    warmValues = fit.U;
-    const RelocationStats rs =
-      RelocateVertices(leaves, vox, warmValues, em, rc, options.For);
-    if (rs.Aborted)
-    {
-      result = ReductionResult();
-      result.Aborted = true;
-      return true;
-    }
-    haveWarm = true;
-    fitCurrent = false;
-  }
   if (options.Strategy == MeshStrategy::TetGenDelaunay)
   {
     // Error-driven vertex set: the bisection's vertices in creation order. Delaunay meshes of
@@ -776,6 +741,55 @@ bool ReduceVolume(const VolumeGrid& grid,
   // before the fit and the output arrays are allocated (about 70 MB at 200k cells).
   const int deepestBisectionLevel = mesh.DeepestLevel();
   mesh.ReleaseTopology();
+
+  if (options.Strategy == MeshStrategy::Bisection && options.OptimizationSweeps > 0)
+  {
+    // Vertex relocation needs the L2 values of the final topology (whatever options.Fit says,
+    // so that the mesh does not depend on it); the final fit below then refits the moved mesh.
+    const std::size_t nvLeaves = leaves.X.size() / 3;
+    if (!fitCurrent || fit.U.size() != nvLeaves)
+    {
+      FitMesh(grid, leaves, FitMethod::LeastSquares, options.FitRegularization, fmin, invRange,
+        haveWarm ? &warmValues : nullptr, options.For, mon, em, eb, ec, fit);
+      if (fit.Aborted || mon.Aborted())
+      {
+        result = ReductionResult();
+        result.Aborted = true;
+        return true;
+      }
+    }
+    RelocationControl rc;
+    rc.Sweeps = options.OptimizationSweeps;
+    rc.Regularization = options.FitRegularization;
+    rc.Prior = [&](const double* x) { return SampleTrilinear(grid, x, fmin, invRange); };
+    rc.Mon = &mon;
+    rc.Progress0 = 0.7;
+    rc.Progress1 = 0.8;
+    warmValues = fit.U;
+    // Between sweeps a global refit, so that each sweep works from values consistent with the
+    // moved mesh (measured: 3 sweeps with refits lower the error clearly more than without).
+    rc.Refit = [&](LeafMesh& m, std::vector<double>& values)
+    {
+      FitMesh(grid, m, FitMethod::LeastSquares, options.FitRegularization, fmin, invRange,
+        &values, options.For, mon, em, eb, ec, fit);
+      if (fit.Aborted || mon.Aborted())
+      {
+        return false;
+      }
+      values = fit.U;
+      return true;
+    };
+    const RelocationStats rs =
+      RelocateVertices(leaves, vox, warmValues, em, eb, ec, rc, options.For);
+    if (rs.Aborted)
+    {
+      result = ReductionResult();
+      result.Aborted = true;
+      return true;
+    }
+    haveWarm = true;
+    fitCurrent = false;
+  }
 
   if (!fitCurrent)
   {

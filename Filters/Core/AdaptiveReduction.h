@@ -68,7 +68,7 @@ struct ReductionOptions
   /// VertexRelocation.h): vertices move so that faces follow the data's edges, each move
   /// accepted only when it lowers the L2 error of the vertex star and keeps the cells' quality.
   /// 0: off. The mesh topology and cell count are unchanged.
-  int OptimizationSweeps = 0;
+  int OptimizationSweeps = 1;
 
   /// Leave out cells where the data is empty: every voxel covered by the cell and every vertex
   /// value lies outside [KeepRange[0], KeepRange[1]], all on the same side (below or above), so

@@ -5,6 +5,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstring>
 #include <limits>
 
 namespace tetracast
@@ -47,6 +48,9 @@ double MeanRatio(const double* const P[4])
 
 namespace
 {
+/// Descent steps per vertex and sweep.
+constexpr int RelocationIterations = 3;
+
 double Det(const double* const P[4])
 {
   const double a[3] = { P[1][0] - P[0][0], P[1][1] - P[0][1], P[1][2] - P[0][2] };
@@ -56,7 +60,8 @@ double Det(const double* const P[4])
     a[2] * (b[0] * c[1] - b[1] * c[0]);
 }
 
-/// Per-thread work space of one vertex star.
+/// Per-thread work space of one vertex star. The star's voxels are kept grouped by cell
+/// (Start), so that a candidate position is evaluated cell by cell with the cell's map at hand.
 struct Star
 {
   std::vector<std::int32_t> Cells; ///< star cells
@@ -64,9 +69,19 @@ struct Star
   std::vector<double> Sign;        ///< orientation sign of each at the start of the visit
   std::vector<double> R;           ///< barycentric maps, 12 per cell
   std::vector<double> UU;          ///< the cells' vertex values, the moving vertex's set to 0
-  std::vector<double> Px, Py, Pz, F; ///< the star's voxels
+  std::vector<std::size_t> Start;  ///< voxels of cell k: [Start[k], Start[k+1])
+  std::vector<double> Px, Py, Pz, F, Mn; ///< the star's voxels; Mn: min lambda in its cell
   std::vector<std::uint32_t> Ids;
-  std::vector<std::int32_t> Own, Tmp; ///< local cell of each voxel (current, candidate)
+  std::vector<std::int32_t> Own;       ///< local cell of each voxel
+  std::vector<std::size_t> EscJ;       ///< voxels that left their cell at the candidate
+  std::vector<std::int32_t> EscK;      ///< and the cell they moved to
+  std::vector<std::int32_t> Nbr;       ///< 4 per cell: star cell across the face opposite i
+  std::vector<std::int64_t> Grow;      ///< change of each cell's voxel count at the candidate
+  std::vector<double> Ak, Bk;          ///< per cell: sum a lambda_v, sum lambda_v^2
+  // Regrouping buffers.
+  std::vector<double> Bx, By, Bz, BF;
+  std::vector<std::uint32_t> BIds;
+  std::vector<std::size_t> Fill;
 };
 
 struct Context
@@ -75,10 +90,19 @@ struct Context
   const VoxelSet& Vox;
   std::vector<double>& U;
   const RelocationControl& Ctl;
-  std::vector<std::vector<std::uint32_t>> CellVox;
+  /// Voxel ids of cell t: Slots[Off[t] .. Off[t] + Cnt[t]), at most Cap(t) of them (a move
+  /// that would overfill a cell is not made: the capacity bounds how much a cell may grow).
+  std::vector<std::uint32_t, LargeAllocator<std::uint32_t>> Slots;
+  std::vector<std::uint64_t> Off;
+  std::vector<std::uint32_t> Cnt;
+  std::uint32_t Cap(std::int32_t t) const
+  {
+    return static_cast<std::uint32_t>(this->Off[t + 1] - this->Off[t]);
+  }
   std::vector<std::int64_t> VtStart;
   std::vector<std::int32_t> VtList; ///< 4*t + local index
   std::vector<double> Q0;           ///< start quality per cell
+  std::vector<double> Floor3;       ///< cube of the quality floor per cell
   double Mu = 0.0;
 
   Context(LeafMesh& m, const VoxelSet& v, std::vector<double>& u, const RelocationControl& c)
@@ -89,12 +113,16 @@ struct Context
   {
   }
 
+  const double* Vertex(std::int32_t t, int i) const
+  {
+    return &this->Mesh.X[3 * static_cast<std::size_t>(this->Mesh.Tets[4 * t + i])];
+  }
+
   void Load(std::int64_t v, Star& s) const
   {
     s.Cells.clear();
     s.Loc.clear();
     s.Sign.clear();
-    s.Ids.clear();
     for (std::int64_t q = this->VtStart[v]; q < this->VtStart[v + 1]; ++q)
     {
       const std::int32_t t = this->VtList[q] / 4;
@@ -103,14 +131,65 @@ struct Context
       const double* P[4];
       for (int i = 0; i < 4; ++i)
       {
-        P[i] = &this->Mesh.X[3 * static_cast<std::size_t>(this->Mesh.Tets[4 * t + i])];
+        P[i] = this->Vertex(t, i);
       }
       s.Sign.push_back(Det(P) > 0.0 ? 1.0 : -1.0);
     }
     const std::size_t n = s.Cells.size();
+    // Star-local adjacency across the faces through the vertex (the link faces have none).
+    s.Nbr.assign(4 * n, -1);
+    for (std::size_t k = 0; k < n; ++k)
+    {
+      const std::int32_t* tk = &this->Mesh.Tets[4 * s.Cells[k]];
+      for (int i = 0; i < 4; ++i)
+      {
+        if (i == s.Loc[k] || s.Nbr[4 * k + i] >= 0)
+        {
+          continue;
+        }
+        // The face opposite i of k holds v and two others; find the other star cell with both.
+        std::int32_t f[2];
+        int nf = 0;
+        for (int j = 0; j < 4; ++j)
+        {
+          if (j != i && j != s.Loc[k])
+          {
+            f[nf++] = tk[j];
+          }
+        }
+        for (std::size_t c = 0; c < n && s.Nbr[4 * k + i] < 0; ++c)
+        {
+          if (c == k)
+          {
+            continue;
+          }
+          const std::int32_t* tc = &this->Mesh.Tets[4 * s.Cells[c]];
+          int hit = 0, other = -1;
+          for (int j = 0; j < 4; ++j)
+          {
+            if (tc[j] == f[0] || tc[j] == f[1])
+            {
+              ++hit;
+            }
+            else if (j != s.Loc[c])
+            {
+              other = j;
+            }
+          }
+          if (hit == 2)
+          {
+            s.Nbr[4 * k + i] = static_cast<std::int32_t>(c);
+            s.Nbr[4 * c + other] = static_cast<std::int32_t>(k);
+          }
+        }
+      }
+    }
     s.R.resize(12 * n);
     s.UU.resize(4 * n);
-    s.Own.clear();
+    s.Start.resize(n + 1);
+    s.Ak.resize(n);
+    s.Bk.resize(n);
+    std::size_t nv = 0;
     for (std::size_t k = 0; k < n; ++k)
     {
       const std::int32_t t = s.Cells[k];
@@ -119,32 +198,43 @@ struct Context
         s.UU[4 * k + i] =
           i == s.Loc[k] ? 0.0 : this->U[static_cast<std::size_t>(this->Mesh.Tets[4 * t + i])];
       }
-      for (std::uint32_t id : this->CellVox[t])
-      {
-        s.Ids.push_back(id);
-        s.Own.push_back(static_cast<std::int32_t>(k));
-      }
+      s.Start[k] = nv;
+      nv += this->Cnt[t];
     }
-    const std::size_t nv = s.Ids.size();
+    s.Start[n] = nv;
+    s.Ids.resize(nv);
+    s.Own.resize(nv);
     s.Px.resize(nv);
     s.Py.resize(nv);
     s.Pz.resize(nv);
     s.F.resize(nv);
-    s.Tmp.resize(nv);
-    for (std::size_t j = 0; j < nv; ++j)
+    s.Mn.resize(nv);
+    for (std::size_t k = 0; k < n; ++k)
     {
-      int x, y, z;
-      this->Vox.Decode(this->Vox.Pos[s.Ids[j]], x, y, z);
-      s.Px[j] = x;
-      s.Py[j] = y;
-      s.Pz[j] = z;
-      s.F[j] = this->Vox.Val[s.Ids[j]];
+      std::size_t j = s.Start[k];
+      const std::int32_t t = s.Cells[k];
+      const std::uint32_t* ids = &this->Slots[this->Off[t]];
+      for (std::uint32_t c = 0; c < this->Cnt[t]; ++c)
+      {
+        const std::uint32_t id = ids[c];
+        int x, y, z;
+        this->Vox.Decode(this->Vox.Pos[id], x, y, z);
+        s.Ids[j] = id;
+        s.Own[j] = static_cast<std::int32_t>(k);
+        s.Px[j] = x;
+        s.Py[j] = y;
+        s.Pz[j] = z;
+        s.F[j] = this->Vox.Val[id];
+        ++j;
+      }
     }
   }
 
-  /// Star error with the vertex at p and its value re-fitted; false if a cell would be invalid.
-  /// The voxels' cells go to s.Tmp.
-  bool Evaluate(std::int64_t v, const double p[3], Star& s, double& err, double& uStar) const
+  /// Star error with the vertex at p and its value re-fitted (and, with @a grad, its gradient
+  /// with respect to p); false if a cell would be invalid. Voxels that change cell are listed
+  /// in EscJ/EscK.
+  bool Evaluate(
+    std::int64_t v, const double p[3], Star& s, double& err, double& uStar, double* grad) const
   {
     const std::size_t n = s.Cells.size();
     for (std::size_t k = 0; k < n; ++k)
@@ -153,59 +243,150 @@ struct Context
       const double* P[4];
       for (int i = 0; i < 4; ++i)
       {
-        P[i] = i == s.Loc[k]
-          ? p
-          : &this->Mesh.X[3 * static_cast<std::size_t>(this->Mesh.Tets[4 * t + i])];
+        P[i] = i == s.Loc[k] ? p : this->Vertex(t, i);
       }
-      if (!(Det(P) * s.Sign[k] > 0.0) ||
-        MeanRatio(P) < this->Ctl.QualityFraction * this->Q0[t])
+      // Orientation, then the mean ratio 12 (3V)^(2/3) / L against its floor, cubed (no cbrt).
+      const double det = Det(P) * s.Sign[k];
+      if (!(det > 0.0))
+      {
+        return false;
+      }
+      double l2 = 0.0;
+      for (int i = 0; i < 4; ++i)
+      {
+        for (int j = i + 1; j < 4; ++j)
+        {
+          const double dx = P[i][0] - P[j][0], dy = P[i][1] - P[j][1], dz = P[i][2] - P[j][2];
+          l2 += dx * dx + dy * dy + dz * dz;
+        }
+      }
+      const double v3 = 0.5 * det;
+      if (1728.0 * v3 * v3 < this->Floor3[t] * l2 * l2 * l2)
       {
         return false;
       }
       BarycentricMap(P, &s.R[12 * k]);
     }
-    double sll = 0.0, sla = 0.0, saa = 0.0;
-    const std::size_t nv = s.Ids.size();
-    for (std::size_t j = 0; j < nv; ++j)
+    double saa = 0.0;
+    for (std::size_t k = 0; k < n; ++k)
     {
-      const double x = s.Px[j], y = s.Py[j], z = s.Pz[j];
-      auto lambdas = [&](std::size_t k, double l[4])
+      const double* R = &s.R[12 * k];
+      const double* uu = &s.UU[4 * k];
+      double w[4] = { 0.0, 0.0, 0.0, 0.0 };
+      w[s.Loc[k]] = 1.0;
+      double ak = 0.0, bk = 0.0, aa = 0.0;
+      for (std::size_t j = s.Start[k]; j < s.Start[k + 1]; ++j)
       {
-        const double* R = &s.R[12 * k];
-        const double qx = x - R[9], qy = y - R[10], qz = z - R[11];
-        l[1] = R[0] * qx + R[1] * qy + R[2] * qz;
-        l[2] = R[3] * qx + R[4] * qy + R[5] * qz;
-        l[3] = R[6] * qx + R[7] * qy + R[8] * qz;
-        l[0] = 1.0 - l[1] - l[2] - l[3];
-        return std::min(std::min(l[0], l[1]), std::min(l[2], l[3]));
-      };
-      double l[4];
-      std::size_t k = static_cast<std::size_t>(s.Own[j]);
-      if (lambdas(k, l) < -1e-9)
+        const double qx = s.Px[j] - R[9], qy = s.Py[j] - R[10], qz = s.Pz[j] - R[11];
+        const double l1 = R[0] * qx + R[1] * qy + R[2] * qz;
+        const double l2 = R[3] * qx + R[4] * qy + R[5] * qz;
+        const double l3 = R[6] * qx + R[7] * qy + R[8] * qz;
+        const double l0 = 1.0 - l1 - l2 - l3;
+        const double m = std::min(std::min(l0, l1), std::min(l2, l3));
+        s.Mn[j] = m;
+        const double in = m >= -1e-9 ? 1.0 : 0.0;
+        const double a = (l0 * uu[0] + l1 * uu[1] + l2 * uu[2] + l3 * uu[3] - s.F[j]) * in;
+        const double lv = (w[0] * l0 + w[1] * l1 + w[2] * l2 + w[3] * l3) * in;
+        ak += lv * a;
+        bk += lv * lv;
+        aa += a * a;
+      }
+      s.Ak[k] = ak;
+      s.Bk[k] = bk;
+      saa += aa;
+    }
+    // Voxels that left their cell: the star cell they lie deepest in (ties to the first).
+    s.EscJ.clear();
+    s.EscK.clear();
+    for (std::size_t j = 0; j < s.Mn.size(); ++j)
+    {
+      if (s.Mn[j] < -1e-9)
       {
-        // Left its cell: the star cell it lies deepest in (ties to the first).
+        s.EscJ.push_back(j);
+      }
+    }
+    auto lambdas = [&s](std::size_t c, std::size_t j, double l[4])
+    {
+      const double* R = &s.R[12 * c];
+      const double qx = s.Px[j] - R[9], qy = s.Py[j] - R[10], qz = s.Pz[j] - R[11];
+      l[1] = R[0] * qx + R[1] * qy + R[2] * qz;
+      l[2] = R[3] * qx + R[4] * qy + R[5] * qz;
+      l[3] = R[6] * qx + R[7] * qy + R[8] * qz;
+      l[0] = 1.0 - l[1] - l[2] - l[3];
+      int im = 0;
+      for (int i = 1; i < 4; ++i)
+      {
+        im = l[i] < l[im] ? i : im;
+      }
+      return im;
+    };
+    for (std::size_t j : s.EscJ)
+    {
+      // Walk across the most violated face (a few steps: the vertex moved by a fraction of its
+      // shortest edge); if the walk fails, the cell the voxel lies deepest in.
+      std::size_t kb = static_cast<std::size_t>(s.Own[j]);
+      double lb[4];
+      bool found = false;
+      for (int step = 0; step < 8; ++step)
+      {
+        const int im = lambdas(kb, j, lb);
+        if (lb[im] >= -1e-9)
+        {
+          found = true;
+          break;
+        }
+        const std::int32_t nb = s.Nbr[4 * kb + im];
+        if (nb < 0)
+        {
+          break;
+        }
+        kb = static_cast<std::size_t>(nb);
+      }
+      if (!found)
+      {
         double best = -std::numeric_limits<double>::infinity();
-        std::size_t kb = k;
         for (std::size_t c = 0; c < n; ++c)
         {
-          double lc[4];
-          const double m = lambdas(c, lc);
+          double l[4];
+          const double m = l[lambdas(c, j, l)];
           if (m > best)
           {
             best = m;
             kb = c;
+            std::copy(l, l + 4, lb);
           }
         }
-        k = kb;
-        lambdas(k, l);
       }
-      s.Tmp[j] = static_cast<std::int32_t>(k);
-      const double* uu = &s.UU[4 * k];
-      const double a = l[0] * uu[0] + l[1] * uu[1] + l[2] * uu[2] + l[3] * uu[3] - s.F[j];
-      const double lv = l[s.Loc[k]];
-      sll += lv * lv;
-      sla += lv * a;
+      s.EscK.push_back(static_cast<std::int32_t>(kb));
+      const double* uu = &s.UU[4 * kb];
+      const double a = lb[0] * uu[0] + lb[1] * uu[1] + lb[2] * uu[2] + lb[3] * uu[3] - s.F[j];
+      const double lv = lb[s.Loc[kb]];
+      s.Ak[kb] += lv * a;
+      s.Bk[kb] += lv * lv;
       saa += a * a;
+    }
+    if (!s.EscJ.empty())
+    {
+      s.Grow.assign(n, 0);
+      for (std::size_t e = 0; e < s.EscJ.size(); ++e)
+      {
+        --s.Grow[s.Own[s.EscJ[e]]];
+        ++s.Grow[s.EscK[e]];
+      }
+      for (std::size_t k = 0; k < n; ++k)
+      {
+        const std::int64_t cnt = static_cast<std::int64_t>(s.Start[k + 1] - s.Start[k]);
+        if (cnt + s.Grow[k] > static_cast<std::int64_t>(this->Cap(s.Cells[k])))
+        {
+          return false;
+        }
+      }
+    }
+    double sll = 0.0, sla = 0.0;
+    for (std::size_t k = 0; k < n; ++k)
+    {
+      sla += s.Ak[k];
+      sll += s.Bk[k];
     }
     const double pv = this->Mu > 0.0 && this->Ctl.Prior
       ? this->Ctl.Prior(p)
@@ -227,10 +408,88 @@ struct Context
       uStar = this->U[v];
       err = saa;
     }
+    if (grad)
+    {
+      // Moving the vertex by d changes the interpolant at x by -lambda_v(x) grad f_h . d (values
+      // fixed); with the value at its optimum that is the whole first-order change of the error:
+      // dE/dp = -2 sum_k (sum_j r_j lambda_v) grad f_h|k, r_j = a_j + lambda_v u*.
+      grad[0] = grad[1] = grad[2] = 0.0;
+      for (std::size_t k = 0; k < n; ++k)
+      {
+        const double w = s.Ak[k] + uStar * s.Bk[k];
+        if (w == 0.0)
+        {
+          continue;
+        }
+        const double* R = &s.R[12 * k];
+        double uu[4];
+        for (int i = 0; i < 4; ++i)
+        {
+          uu[i] = i == s.Loc[k] ? uStar : s.UU[4 * k + i];
+        }
+        for (int a = 0; a < 3; ++a)
+        {
+          // grad lambda_i = column a of row i-1 of R (i = 1..3), grad lambda_0 = -their sum
+          const double g = (uu[1] - uu[0]) * R[a] + (uu[2] - uu[0]) * R[3 + a] +
+            (uu[3] - uu[0]) * R[6 + a];
+          grad[a] -= 2.0 * w * g;
+        }
+      }
+    }
     return true;
   }
 
-  /// Pattern search for vertex v; returns the accepted drop of the star error.
+  /// Moves the escaped voxels of the last evaluation to their new cells and regroups.
+  static void Accept(Star& s)
+  {
+    if (s.EscJ.empty())
+    {
+      return;
+    }
+    for (std::size_t e = 0; e < s.EscJ.size(); ++e)
+    {
+      s.Own[s.EscJ[e]] = s.EscK[e];
+    }
+    const std::size_t n = s.Cells.size();
+    const std::size_t nv = s.Ids.size();
+    s.Fill.assign(n + 1, 0);
+    for (std::size_t j = 0; j < nv; ++j)
+    {
+      ++s.Fill[s.Own[j] + 1];
+    }
+    for (std::size_t k = 0; k < n; ++k)
+    {
+      s.Fill[k + 1] += s.Fill[k];
+    }
+    std::copy(s.Fill.begin(), s.Fill.end(), s.Start.begin());
+    s.Bx.resize(nv);
+    s.By.resize(nv);
+    s.Bz.resize(nv);
+    s.BF.resize(nv);
+    s.BIds.resize(nv);
+    for (std::size_t j = 0; j < nv; ++j)
+    {
+      const std::size_t q = s.Fill[s.Own[j]]++;
+      s.Bx[q] = s.Px[j];
+      s.By[q] = s.Py[j];
+      s.Bz[q] = s.Pz[j];
+      s.BF[q] = s.F[j];
+      s.BIds[q] = s.Ids[j];
+    }
+    s.Px.swap(s.Bx);
+    s.Py.swap(s.By);
+    s.Pz.swap(s.Bz);
+    s.F.swap(s.BF);
+    s.Ids.swap(s.BIds);
+    for (std::size_t k = 0; k < n; ++k)
+    {
+      std::fill(s.Own.begin() + s.Start[k], s.Own.begin() + s.Start[k + 1],
+        static_cast<std::int32_t>(k));
+    }
+  }
+
+  /// Steepest descent of the star error for vertex v (steps along -grad of a quarter of the
+  /// shortest incident edge, halved up to 3 times until the error drops); returns the drop.
   double Visit(std::int64_t v, int freeAxes, Star& s, std::int64_t& evals, std::int64_t& moves)
   {
     this->Load(v, s);
@@ -239,111 +498,139 @@ struct Context
       return 0.0;
     }
     double p[3] = { this->Mesh.X[3 * v], this->Mesh.X[3 * v + 1], this->Mesh.X[3 * v + 2] };
-    double e0 = 0.0, u0 = 0.0;
-    if (!this->Evaluate(v, p, s, e0, u0))
+    double e0 = 0.0, u0 = 0.0, g[3];
+    ++evals;
+    if (!this->Evaluate(v, p, s, e0, u0, g))
     {
       return 0.0;
     }
-    ++evals;
-    s.Own.swap(s.Tmp);
-    const double eStart = e0;
+    Accept(s);
     if (!(e0 > 1e-12 * static_cast<double>(s.Ids.size())))
     {
       return 0.0;
     }
-    // Step: a quarter of the shortest incident edge.
     double hmin = std::numeric_limits<double>::max();
     for (std::size_t k = 0; k < s.Cells.size(); ++k)
     {
       for (int i = 0; i < 4; ++i)
       {
-        if (i == s.Loc[k])
+        if (i != s.Loc[k])
         {
-          continue;
+          const double* w = this->Vertex(s.Cells[k], i);
+          const double d2 = (w[0] - p[0]) * (w[0] - p[0]) + (w[1] - p[1]) * (w[1] - p[1]) +
+            (w[2] - p[2]) * (w[2] - p[2]);
+          hmin = std::min(hmin, d2);
         }
-        const double* w =
-          &this->Mesh.X[3 * static_cast<std::size_t>(this->Mesh.Tets[4 * s.Cells[k] + i])];
-        const double d2 =
-          (w[0] - p[0]) * (w[0] - p[0]) + (w[1] - p[1]) * (w[1] - p[1]) + (w[2] - p[2]) * (w[2] - p[2]);
-        hmin = std::min(hmin, d2);
       }
     }
-    double h = 0.25 * std::sqrt(hmin);
+    const double h0 = 0.25 * std::sqrt(hmin);
+    double h = h0;
     double best = e0, bestU = u0;
     bool moved = false;
-    for (int stage = 0; stage < 3; ++stage, h *= 0.5)
+    for (int it = 0; it < RelocationIterations; ++it)
     {
-      for (int step = 0; step < 2; ++step)
+      double gn = 0.0;
+      for (int a = 0; a < 3; ++a)
       {
-        double cand[3], bc[3] = { p[0], p[1], p[2] };
-        double be = best, bu = bestU;
+        if (!(freeAxes & (1 << a)))
+        {
+          g[a] = 0.0;
+        }
+        gn += g[a] * g[a];
+      }
+      if (!(gn > 0.0))
+      {
+        break;
+      }
+      gn = std::sqrt(gn);
+      bool accepted = false;
+      for (int bt = 0; bt < 4 && !accepted; ++bt)
+      {
+        double cand[3], gc[3], e, uc;
         for (int a = 0; a < 3; ++a)
         {
-          if (!(freeAxes & (1 << a)))
-          {
-            continue;
-          }
-          for (int sg = -1; sg <= 1; sg += 2)
-          {
-            cand[0] = p[0];
-            cand[1] = p[1];
-            cand[2] = p[2];
-            cand[a] += sg * h;
-            double e, uc;
-            ++evals;
-            if (this->Evaluate(v, cand, s, e, uc) && e < be)
-            {
-              be = e;
-              bu = uc;
-              bc[0] = cand[0];
-              bc[1] = cand[1];
-              bc[2] = cand[2];
-            }
-          }
+          cand[a] = p[a] - h * g[a] / gn;
         }
-        if (!(be < best * (1.0 - 1e-6)))
-        {
-          break;
-        }
-        best = be;
-        bestU = bu;
-        p[0] = bc[0];
-        p[1] = bc[1];
-        p[2] = bc[2];
-        moved = true;
-        double e, uc;
-        this->Evaluate(v, p, s, e, uc); // the voxels' cells at the new position
         ++evals;
-        s.Own.swap(s.Tmp);
+        if (this->Evaluate(v, cand, s, e, uc, gc) && e < best * (1.0 - 1e-6))
+        {
+          accepted = true;
+          best = e;
+          bestU = uc;
+          std::copy(cand, cand + 3, p);
+          std::copy(gc, gc + 3, g);
+          Accept(s);
+          moved = true;
+        }
+        else
+        {
+          h *= 0.5;
+        }
       }
+      if (!accepted)
+      {
+        break;
+      }
+      h = std::min(h0, 2.0 * h);
     }
     if (!moved)
     {
       return 0.0;
     }
     ++moves;
-    for (int a = 0; a < 3; ++a)
-    {
-      this->Mesh.X[3 * v + a] = p[a];
-    }
+    std::copy(p, p + 3, &this->Mesh.X[3 * v]);
     this->U[v] = bestU;
-    for (std::int32_t t : s.Cells)
+    for (std::size_t k = 0; k < s.Cells.size(); ++k)
     {
-      this->CellVox[t].clear();
+      const std::int32_t t = s.Cells[k];
+      this->Cnt[t] = static_cast<std::uint32_t>(s.Start[k + 1] - s.Start[k]);
+      std::copy(s.Ids.begin() + s.Start[k], s.Ids.begin() + s.Start[k + 1],
+        this->Slots.begin() + this->Off[t]);
     }
-    for (std::size_t j = 0; j < s.Ids.size(); ++j)
-    {
-      this->CellVox[s.Cells[s.Own[j]]].push_back(s.Ids[j]);
-    }
-    return eStart - best;
+    return e0 - best;
   }
 };
+} // namespace
+
+namespace
+{
+/// Moments of every cell over its current voxels (relative to its vertex 0, exact range).
+void CellMoments(const Context& cx, const ParallelFor& pf, std::vector<Moments>& mom)
+{
+  const LeafMesh& mesh = cx.Mesh;
+  const std::int64_t nt = mesh.NumberOfTets();
+  mom.assign(static_cast<std::size_t>(nt), Moments());
+  RunFor(pf,
+    nt,
+    256,
+    [&](std::int64_t b, std::int64_t e)
+    {
+      for (std::int64_t t = b; t < e; ++t)
+      {
+        const double* p0 = &mesh.X[3 * static_cast<std::size_t>(mesh.Tets[4 * t])];
+        Moments m;
+        const std::uint32_t* ids = &cx.Slots[cx.Off[t]];
+        for (std::uint32_t c = 0; c < cx.Cnt[t]; ++c)
+        {
+          int x, y, z;
+          cx.Vox.Decode(cx.Vox.Pos[ids[c]], x, y, z);
+          const float f = cx.Vox.Val[ids[c]];
+          m.Add(x - p0[0], y - p0[1], z - p0[2], f);
+          m.FMin = std::min(m.FMin, f);
+          m.FMax = std::max(m.FMax, f);
+        }
+        mom[t] = m;
+      }
+    });
+}
 } // namespace
 
 RelocationStats RelocateVertices(LeafMesh& mesh,
   VoxelSet& vox,
   std::vector<double>& u,
-  const SystemArray& em,
+  SystemArray& em,
+  SystemArray& eb,
+  SystemArray& ec,
   const RelocationControl& ctl,
   const ParallelFor& pf)
 {
@@ -370,8 +657,18 @@ RelocationStats RelocateVertices(LeafMesh& mesh,
       cx.VtList[fill[mesh.Tets[i]]++] = static_cast<std::int32_t>(i);
     }
   }
-  cx.CellVox.resize(nt);
+  // Slots: every cell may grow to twice its voxels (plus a few, for cells with none).
+  cx.Off.resize(nt + 1);
+  cx.Cnt.resize(nt);
+  cx.Off[0] = 0;
+  for (std::int64_t t = 0; t < nt; ++t)
+  {
+    cx.Cnt[t] = mesh.End[t] - mesh.Begin[t];
+    cx.Off[t + 1] = cx.Off[t] + 2 * static_cast<std::uint64_t>(cx.Cnt[t]) + 8;
+  }
+  cx.Slots.resize(cx.Off[nt]);
   cx.Q0.resize(nt);
+  cx.Floor3.resize(nt);
   RunFor(pf,
     nt,
     256,
@@ -379,10 +676,9 @@ RelocationStats RelocateVertices(LeafMesh& mesh,
     {
       for (std::int64_t t = b; t < e; ++t)
       {
-        cx.CellVox[t].resize(mesh.End[t] - mesh.Begin[t]);
         for (std::uint32_t q = mesh.Begin[t]; q < mesh.End[t]; ++q)
         {
-          cx.CellVox[t][q - mesh.Begin[t]] = q;
+          cx.Slots[cx.Off[t] + (q - mesh.Begin[t])] = q;
         }
         const double* P[4];
         for (int i = 0; i < 4; ++i)
@@ -390,18 +686,10 @@ RelocationStats RelocateVertices(LeafMesh& mesh,
           P[i] = &mesh.X[3 * static_cast<std::size_t>(mesh.Tets[4 * t + i])];
         }
         cx.Q0[t] = MeanRatio(P);
+        const double f = ctl.QualityFraction * cx.Q0[t];
+        cx.Floor3[t] = f * f * f;
       }
     });
-  // The fit's regularisation weight (SolveL2: priorWeight * mean diagonal).
-  if (ctl.Regularization > 0.0 && nv > 0)
-  {
-    const double diag = DeterministicSum(pf,
-      nt,
-      [&](std::int64_t t)
-      { return em[10 * t] + em[10 * t + 4] + em[10 * t + 7] + em[10 * t + 9]; });
-    const double meanDiag = diag / static_cast<double>(nv);
-    cx.Mu = ctl.Regularization * (meanDiag > 0.0 ? meanDiag : 1.0);
-  }
 
   // Free axes (box faces fix a coordinate) and a greedy colouring of the edge graph.
   std::vector<int> freeAxes(nv, 0);
@@ -443,19 +731,94 @@ RelocationStats RelocateVertices(LeafMesh& mesh,
       ncolors = std::max(ncolors, c + 1);
     }
   }
-  std::vector<std::vector<std::int32_t>> byColor(ncolors);
-  for (std::int64_t v = 0; v < nv; ++v)
-  {
-    if (freeAxes[v])
-    {
-      byColor[color[v]].push_back(static_cast<std::int32_t>(v));
-    }
-  }
 
   std::vector<double> drop(nv, 0.0);
   std::vector<std::int64_t> evals(nv, 0), moves(nv, 0);
+  std::vector<double> cellSSE(nt);
+  std::vector<std::vector<std::int32_t>> byColor(ncolors);
   for (int sweep = 0; sweep < ctl.Sweeps && !stats.Aborted; ++sweep)
   {
+    if (sweep > 0)
+    {
+      // Refit the moved mesh, so that the next sweep starts from consistent values.
+      CellMoments(cx, pf, mesh.Mom);
+      if (!ctl.Refit || !ctl.Refit(mesh, u))
+      {
+        stats.Aborted = static_cast<bool>(ctl.Refit);
+        break;
+      }
+    }
+    // The fit's regularisation weight (SolveL2: priorWeight * mean diagonal).
+    cx.Mu = 0.0;
+    if (ctl.Regularization > 0.0 && nv > 0)
+    {
+      const double diag = DeterministicSum(pf,
+        nt,
+        [&](std::int64_t t)
+        { return em[10 * t] + em[10 * t + 4] + em[10 * t + 7] + em[10 * t + 9]; });
+      const double meanDiag = diag / static_cast<double>(nv);
+      cx.Mu = ctl.Regularization * (meanDiag > 0.0 ? meanDiag : 1.0);
+    }
+    // Visit the vertices whose star has an error density (SSE per voxel) of at least the mean:
+    // relocation pays where the data has features the cells do not follow; stars in smooth
+    // data, large and with many voxels, cost most and gain least.
+    RunFor(pf,
+      nt,
+      1024,
+      [&](std::int64_t b, std::int64_t e)
+      {
+        for (std::int64_t t = b; t < e; ++t)
+        {
+          double ut[4];
+          for (int i = 0; i < 4; ++i)
+          {
+            ut[i] = u[mesh.Tets[4 * t + i]];
+          }
+          cellSSE[t] = CellSSE(&em[10 * t], &eb[4 * t], ec[t], ut);
+        }
+      });
+    double totalSSE = 0.0, totalVox = 0.0;
+    for (std::int64_t t = 0; t < nt; ++t)
+    {
+      totalSSE += cellSSE[t];
+      totalVox += static_cast<double>(cx.Cnt[t]);
+    }
+    const double meanDensity = totalVox > 0.0 ? totalSSE / totalVox : 0.0;
+    for (auto& list : byColor)
+    {
+      list.clear();
+    }
+    for (std::int64_t v = 0; v < nv; ++v)
+    {
+      if (!freeAxes[v])
+      {
+        continue;
+      }
+      double sse = 0.0, n = 0.0;
+      for (std::int64_t q = cx.VtStart[v]; q < cx.VtStart[v + 1]; ++q)
+      {
+        const std::int32_t t = cx.VtList[q] / 4;
+        sse += cellSSE[t];
+        n += static_cast<double>(cx.Cnt[t]);
+      }
+      if (n > 0.0 && sse >= meanDensity * n)
+      {
+        byColor[color[v]].push_back(static_cast<std::int32_t>(v));
+      }
+    }
+    // Any order within a colour gives the same result; a scrambled one balances static splits
+    // (neighbouring ids have similar star sizes).
+    for (auto& list : byColor)
+    {
+      std::sort(list.begin(),
+        list.end(),
+        [](std::int32_t a, std::int32_t b)
+        {
+          const std::uint32_t ha = static_cast<std::uint32_t>(a) * 2654435761u;
+          const std::uint32_t hb = static_cast<std::uint32_t>(b) * 2654435761u;
+          return ha < hb || (ha == hb && a < b);
+        });
+    }
     for (int c = 0; c < ncolors; ++c)
     {
       if (ctl.Mon)
@@ -495,45 +858,63 @@ RelocationStats RelocateVertices(LeafMesh& mesh,
     return stats;
   }
 
-  // Re-partition the voxels by the new cells and sum their moments.
+  // Re-partition the voxels by the new cells, and their moments for the final fit.
+  CellMoments(cx, pf, mesh.Mom);
   std::vector<std::uint32_t> begin(nt), end(nt);
   std::uint32_t at = 0;
   for (std::int64_t t = 0; t < nt; ++t)
   {
     begin[t] = at;
-    at += static_cast<std::uint32_t>(cx.CellVox[t].size());
+    at += cx.Cnt[t];
     end[t] = at;
   }
-  decltype(vox.Pos) pos(vox.Pos.size());
-  decltype(vox.Val) val(vox.Val.size());
-  mesh.Mom.assign(nt, Moments());
-  RunFor(pf,
-    nt,
-    256,
-    [&](std::int64_t b, std::int64_t e)
-    {
-      for (std::int64_t t = b; t < e; ++t)
+  // In place, without new voxel arrays: compact the cells' id lists to the front of Slots (in
+  // cell order every list moves down or stays: begin[t] <= Off[t]), which leaves at least nvox
+  // free slots behind them to stage the gathered positions and value bits.
+  const std::size_t nvox = vox.Pos.size();
+  for (std::int64_t t = 0; t < nt; ++t)
+  {
+    std::copy(cx.Slots.begin() + cx.Off[t], cx.Slots.begin() + cx.Off[t] + cx.Cnt[t],
+      cx.Slots.begin() + begin[t]);
+  }
+  std::uint32_t* perm = cx.Slots.data();
+  std::uint32_t* stage = cx.Slots.data() + nvox;
+  const std::int64_t blocks = static_cast<std::int64_t>((nvox + 65535) / 65536);
+  auto gather = [&](auto read, auto write)
+  {
+    RunFor(pf,
+      blocks,
+      1,
+      [&](std::int64_t b, std::int64_t e)
       {
-        const double* p0 = &mesh.X[3 * static_cast<std::size_t>(mesh.Tets[4 * t])];
-        Moments m;
-        std::uint32_t q = begin[t];
-        for (std::uint32_t id : cx.CellVox[t])
+        const std::size_t q1 = std::min(nvox, static_cast<std::size_t>(e) * 65536);
+        for (std::size_t q = static_cast<std::size_t>(b) * 65536; q < q1; ++q)
         {
-          pos[q] = vox.Pos[id];
-          val[q] = vox.Val[id];
-          ++q;
-          int x, y, z;
-          vox.Decode(vox.Pos[id], x, y, z);
-          const float f = vox.Val[id];
-          m.Add(x - p0[0], y - p0[1], z - p0[2], f);
-          m.FMin = std::min(m.FMin, f);
-          m.FMax = std::max(m.FMax, f);
+          stage[q] = read(perm[q]);
         }
-        mesh.Mom[t] = m;
-      }
-    });
-  vox.Pos.swap(pos);
-  vox.Val.swap(val);
+      });
+    RunFor(pf,
+      blocks,
+      1,
+      [&](std::int64_t b, std::int64_t e)
+      {
+        const std::size_t q1 = std::min(nvox, static_cast<std::size_t>(e) * 65536);
+        for (std::size_t q = static_cast<std::size_t>(b) * 65536; q < q1; ++q)
+        {
+          write(q, stage[q]);
+        }
+      });
+  };
+  gather([&](std::uint32_t id) { return vox.Pos[id]; },
+    [&](std::size_t q, std::uint32_t x) { vox.Pos[q] = x; });
+  gather(
+    [&](std::uint32_t id)
+    {
+      std::uint32_t bits;
+      std::memcpy(&bits, &vox.Val[id], sizeof(bits));
+      return bits;
+    },
+    [&](std::size_t q, std::uint32_t x) { std::memcpy(&vox.Val[q], &x, sizeof(x)); });
   mesh.Begin.swap(begin);
   mesh.End.swap(end);
   return stats;

@@ -43,6 +43,9 @@ struct RelocationControl
   std::function<double(const double* x)> Prior;
   Monitor* Mon = nullptr;
   double Progress0 = 0.0, Progress1 = 1.0;
+  /// Called between sweeps with LeafMesh::Mom filled: refits the vertex values (and the element
+  /// systems passed to RelocateVertices); returns false to abort. Empty: a single sweep.
+  std::function<bool(LeafMesh& mesh, std::vector<double>& u)> Refit;
 };
 
 struct RelocationStats
@@ -55,14 +58,17 @@ struct RelocationStats
 
 /**
  * Relocates the vertices of @a mesh (X, Tets, Begin/End into @a vox) given fitted values @a u
- * (updated for moved vertices). The element systems @a em give the regularisation scale. On
+ * (updated for moved vertices) and the element systems @a em, @a eb, @a ec of the mesh (they
+ * pick the vertices worth visiting and give the regularisation scale; Refit updates them). On
  * return @a vox is re-partitioned by the new cells, Begin/End are updated and Mom holds every
  * cell's moments (relative to its vertex 0, with the exact value range), ready for the fit.
  */
 RelocationStats RelocateVertices(LeafMesh& mesh,
   VoxelSet& vox,
   std::vector<double>& u,
-  const SystemArray& em,
+  SystemArray& em,
+  SystemArray& eb,
+  SystemArray& ec,
   const RelocationControl& ctl,
   const ParallelFor& pf);
 

@@ -6,6 +6,7 @@
  * values, emulated exactly) on the real data sets.
  * Usage: BenchAdaptiveReductionCore [data-dir] [--quick] [--curves-only] [--no-tetgen]
  *        [--sweeps=N] (ReductionOptions::OptimizationSweeps; default: the option's default)
+ *        [--threads=N] (time only the 1- or the 2-thread run; --no-tetgen also skips TetGen's)
  */
 #include "AdaptiveReduction.h"
 #include "ReductionTestUtilities.h"
@@ -167,9 +168,14 @@ int main(int argc, char* argv[])
   bool timing = true;
   bool tetgen = true;
   int sweeps = ReductionOptions().OptimizationSweeps;
+  int onlyThreads = 0;
   for (int i = 1; i < argc; ++i)
   {
-    if (std::strncmp(argv[i], "--sweeps=", 9) == 0)
+    if (std::strncmp(argv[i], "--threads=", 10) == 0)
+    {
+      onlyThreads = std::atoi(argv[i] + 10);
+    }
+    else if (std::strncmp(argv[i], "--sweeps=", 9) == 0)
     {
       sweeps = std::atoi(argv[i] + 9);
     }
@@ -229,6 +235,10 @@ int main(int argc, char* argv[])
       PeakRssMB());
     for (int threads : { 1, 2 })
     {
+      if (onlyThreads > 0 && threads != onlyThreads)
+      {
+        continue;
+      }
       ReductionOptions o;
       o.TargetNumberOfTetrahedra = quick ? 50000 : 200000;
       o.OptimizationSweeps = sweeps;
@@ -256,10 +266,10 @@ int main(int argc, char* argv[])
         PeakRssMB(),
         err.c_str());
     }
+    if (tetgen)
     {
       ReductionOptions o;
       o.TargetNumberOfTetrahedra = quick ? 50000 : 200000;
-      o.OptimizationSweeps = sweeps;
       o.Strategy = MeshStrategy::TetGenDelaunay;
       ReductionResult r;
       std::string err;

@@ -305,6 +305,9 @@ double UniformVtkError(const Volume& v, const int m[3], std::int64_t& count)
   return std::sqrt(sse / v.V.size()) / (fmax - fmin);
 }
 
+/// One relocation sweep must lower the error on the synthetic steps at least by this factor.
+constexpr double RelocGain1 = 0.75; // measured 0.58 (sphere), 0.54 (plane)
+
 bool SameResult(const ReductionResult& a, const ReductionResult& b)
 {
   return a.Points == b.Points && a.Tets == b.Tets && a.PointValues == b.PointValues &&
@@ -472,6 +475,105 @@ int main(int argc, char* argv[])
     Check(r4.Levels <= 4 && !r4.Warning.empty(),
       "MaximumLevel stops refinement (with a remark)",
       "levels " + std::to_string(r4.Levels) + ": " + r4.Warning);
+  }
+
+  // --- Vertex relocation (OptimizationSweeps) ----------------------------------------------------
+  {
+    // A sphere and an oblique planar step: features no axis-aligned refinement follows.
+    const Volume plane = rtest::MakeVolume(40, 36, 32,
+      [](int i, int j, int k) { return i + 0.6 * j + 0.3 * k > 30.7 ? 150.0 : 20.0; });
+    auto minMeanRatio = [](const ReductionResult& r)
+    {
+      double q = 1.0;
+      for (std::size_t t = 0; t < r.Tets.size() / 4; ++t)
+      {
+        const double* P[4];
+        for (int i = 0; i < 4; ++i)
+        {
+          P[i] = &r.Points[3 * r.Tets[4 * t + i]];
+        }
+        double l2 = 0.0;
+        for (int i = 0; i < 4; ++i)
+        {
+          for (int j = i + 1; j < 4; ++j)
+          {
+            for (int a = 0; a < 3; ++a)
+            {
+              l2 += (P[i][a] - P[j][a]) * (P[i][a] - P[j][a]);
+            }
+          }
+        }
+        const double v3 = 0.5 * std::fabs(Orient6(P[0], P[1], P[2], P[3]));
+        q = std::min(q, 12.0 * std::cbrt(v3 * v3) / l2);
+      }
+      return q;
+    };
+    const Volume* vols[2] = { &sph, &plane };
+    const char* names[2] = { "sphere", "oblique plane" };
+    for (int s = 0; s < 2; ++s)
+    {
+      const Volume& vol = *vols[s];
+      const std::string nm = names[s];
+      ReductionOptions o;
+      o.TargetNumberOfTetrahedra = 15000;
+      std::string err;
+      ReductionResult r0, r1, r3;
+      o.OptimizationSweeps = 0;
+      Run(vol, o, r0, err);
+      o.OptimizationSweeps = 1;
+      Run(vol, o, r1, err);
+      o.OptimizationSweeps = 3;
+      const bool ok = Run(vol, o, r3, err);
+      Check(ok && r1.Tets.size() == r0.Tets.size() && r3.Tets.size() == r0.Tets.size() &&
+          r1.CellLevel == r0.CellLevel,
+        (nm + ": relocation keeps the cells (same count and levels)").c_str(),
+        std::to_string(r0.Tets.size() / 4) + " / " + std::to_string(r1.Tets.size() / 4) + " / " +
+          std::to_string(r3.Tets.size() / 4) + " " + err);
+      CheckValidMesh((nm + "/relocated x1").c_str(), r1, vol, true);
+      CheckValidMesh((nm + "/relocated x3").c_str(), r3, vol, true);
+      Check(r1.RelativeRmsError < RelocGain1 * r0.RelativeRmsError &&
+          r3.RelativeRmsError < r1.RelativeRmsError,
+        (nm + ": one relocation sweep lowers the L2 RMS error by a margin, three lower it "
+              "further").c_str(),
+        "0 / 1 / 3 sweeps: " + Num(r0.RelativeRmsError) + " / " + Num(r1.RelativeRmsError) +
+          " / " + Num(r3.RelativeRmsError));
+      const double q0 = minMeanRatio(r0), q3 = minMeanRatio(r3);
+      Check(q3 >= 0.5 * q0 * (1.0 - 1e-9),
+        (nm + ": relocated cells keep at least half the smallest mean-ratio quality").c_str(),
+        "min mean ratio " + Num(q0) + " -> " + Num(q3));
+      bool same = true;
+      for (int chunks = 2; chunks <= 3; ++chunks)
+      {
+        ReductionOptions ot = o;
+        ot.For = ThreadedFor(chunks);
+        ReductionResult rt;
+        Run(vol, ot, rt, err);
+        same = same && SameResult(r3, rt);
+      }
+      Check(same, (nm + ": 3 relocation sweeps bit-identical serial vs 2/3 threads").c_str());
+    }
+    // Abort inside the relocation (its progress runs from 0.7 to 0.8).
+    ReductionOptions oa;
+    oa.TargetNumberOfTetrahedra = 15000;
+    oa.OptimizationSweeps = 3;
+    double last = 0.0;
+    bool sawRelocation = false;
+    oa.Progress = [&](double f)
+    {
+      last = f;
+      sawRelocation = sawRelocation || (f > 0.7 && f < 0.8);
+    };
+    oa.Abort = [&]() { return last > 0.7 && last < 0.8; };
+    ReductionResult ra;
+    std::string err;
+    const bool ok = Run(sph, oa, ra, err);
+    Check(ok && sawRelocation && ra.Aborted && ra.Tets.empty(),
+      "abort during the relocation returns Aborted and no mesh",
+      "last progress " + Num(last));
+    ReductionOptions bad;
+    bad.TargetNumberOfTetrahedra = 1000;
+    bad.OptimizationSweeps = -1;
+    Check(!Run(sph, bad, ra, err) && !err.empty(), "negative OptimizationSweeps -> false", err);
   }
 
   // --- Determinism across thread splits --------------------------------------------------------
