@@ -143,7 +143,13 @@ public:
    * L2 error of its cells (value re-fitted, each cell keeping at least half its mean-ratio
    * quality, boundary vertices within their box face), so that faces follow the data's edges;
    * a global fit follows each sweep. Cells and count are unchanged, the output is independent
-   * of the thread count. @OPTIMIZATION_NUMBERS@
+   * of the thread count. Measured ratio of the RMS error to uniform downsampling at equal count
+   * (vtkImageResample + vtkDataSetTriangleFilter) for 0 / 1 / 2 sweeps: CT head 112k 0.61 /
+   * 0.43 / 0.39, 46k 0.71 / 0.58 / 0.54; MRI 107k 0.67 / 0.52 / 0.50; ironProt 164k 0.31 /
+   * 0.14 / 0.12. Rendered (250x250, against the full-resolution reference) the CT head at 200k
+   * goes from RMSE 4.31 to 3.56 / 3.45 8-bit levels. Cost, 256^3 to 200k tetrahedra on two
+   * cores: about +0.5-1 s for one sweep, +0.5 s per further sweep (about 1.5x / 1.9x the
+   * reduction's instructions without). Default 1.
    */
   vtkSetClampMacro(OptimizationSweeps, int, 0, 100);
   vtkGetMacro(OptimizationSweeps, int);

@@ -347,6 +347,15 @@ std::uint32_t PartitionRange(
 }
 } // namespace
 
+void RangeMoments(const VoxelSet& vox,
+  std::uint32_t b,
+  std::uint32_t e,
+  const double org[3],
+  Moments& out)
+{
+  AccumulateMoments(vox, b, e, false, org, true, out);
+}
+
 //------------------------------------------------------------------------------------------------
 // FaceTable: linear probing with backward-shift deletion (no tombstones, so the table does not
 // fill up with the faces of cells that were bisected long ago).

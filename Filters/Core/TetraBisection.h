@@ -69,6 +69,14 @@ private:
   std::size_t Count = 0;
 };
 
+/// Moments of the voxels [b, e) relative to @a org, in index order, with their value range
+/// (the kernel of the bisection's own moment sums).
+void RangeMoments(const VoxelSet& vox,
+  std::uint32_t b,
+  std::uint32_t e,
+  const double org[3],
+  Moments& out);
+
 class BisectionMesh
 {
 public:

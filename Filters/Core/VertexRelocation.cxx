@@ -2,11 +2,13 @@
 #include "VertexRelocation.h"
 
 #include "L2Fit.h"
+#include "TetraBisection.h"
 
 #include <algorithm>
 #include <cmath>
 #include <cstring>
 #include <limits>
+#include <utility>
 
 namespace tetracast
 {
@@ -77,6 +79,7 @@ struct Star
   std::vector<std::int32_t> EscK;      ///< and the cell they moved to
   std::vector<std::int32_t> Nbr;       ///< 4 per cell: star cell across the face opposite i
   std::vector<std::int64_t> Grow;      ///< change of each cell's voxel count at the candidate
+  std::vector<std::pair<std::uint64_t, std::int32_t>> Keys; ///< adjacency work space
   std::vector<double> Ak, Bk;          ///< per cell: sum a lambda_v, sum lambda_v^2
   // Regrouping buffers.
   std::vector<double> Bx, By, Bz, BF;
@@ -136,18 +139,20 @@ struct Context
       s.Sign.push_back(Det(P) > 0.0 ? 1.0 : -1.0);
     }
     const std::size_t n = s.Cells.size();
-    // Star-local adjacency across the faces through the vertex (the link faces have none).
+    // Star-local adjacency across the faces through the vertex (the link faces have none): the
+    // face of cell k opposite its vertex i holds v and the other two, keyed by that pair; sorted,
+    // the two cells sharing a face are neighbours.
     s.Nbr.assign(4 * n, -1);
+    s.Keys.clear();
     for (std::size_t k = 0; k < n; ++k)
     {
       const std::int32_t* tk = &this->Mesh.Tets[4 * s.Cells[k]];
       for (int i = 0; i < 4; ++i)
       {
-        if (i == s.Loc[k] || s.Nbr[4 * k + i] >= 0)
+        if (i == s.Loc[k])
         {
           continue;
         }
-        // The face opposite i of k holds v and two others; find the other star cell with both.
         std::int32_t f[2];
         int nf = 0;
         for (int j = 0; j < 4; ++j)
@@ -157,31 +162,19 @@ struct Context
             f[nf++] = tk[j];
           }
         }
-        for (std::size_t c = 0; c < n && s.Nbr[4 * k + i] < 0; ++c)
-        {
-          if (c == k)
-          {
-            continue;
-          }
-          const std::int32_t* tc = &this->Mesh.Tets[4 * s.Cells[c]];
-          int hit = 0, other = -1;
-          for (int j = 0; j < 4; ++j)
-          {
-            if (tc[j] == f[0] || tc[j] == f[1])
-            {
-              ++hit;
-            }
-            else if (j != s.Loc[c])
-            {
-              other = j;
-            }
-          }
-          if (hit == 2)
-          {
-            s.Nbr[4 * k + i] = static_cast<std::int32_t>(c);
-            s.Nbr[4 * c + other] = static_cast<std::int32_t>(k);
-          }
-        }
+        const std::uint64_t key = (static_cast<std::uint64_t>(std::min(f[0], f[1])) << 32) |
+          static_cast<std::uint32_t>(std::max(f[0], f[1]));
+        s.Keys.push_back({ key, static_cast<std::int32_t>(4 * k + i) });
+      }
+    }
+    std::sort(s.Keys.begin(), s.Keys.end());
+    for (std::size_t q = 0; q + 1 < s.Keys.size(); ++q)
+    {
+      if (s.Keys[q].first == s.Keys[q + 1].first)
+      {
+        s.Nbr[s.Keys[q].second] = s.Keys[q + 1].second / 4;
+        s.Nbr[s.Keys[q + 1].second] = s.Keys[q].second / 4;
+        ++q;
       }
     }
     s.R.resize(12 * n);
@@ -594,12 +587,67 @@ struct Context
 
 namespace
 {
-/// Moments of every cell over its current voxels (relative to its vertex 0, exact range).
-void CellMoments(const Context& cx, const ParallelFor& pf, std::vector<Moments>& mom)
+/// Re-partitions the voxels by the cells' current lists (contiguous again, cell order), resets
+/// the lists to the new positions and sums every cell's moments (relative to its vertex 0).
+void Repartition(Context& cx, VoxelSet& vox, const ParallelFor& pf)
 {
-  const LeafMesh& mesh = cx.Mesh;
+  LeafMesh& mesh = cx.Mesh;
   const std::int64_t nt = mesh.NumberOfTets();
-  mom.assign(static_cast<std::size_t>(nt), Moments());
+  std::uint32_t at = 0;
+  for (std::int64_t t = 0; t < nt; ++t)
+  {
+    mesh.Begin[t] = at;
+    at += cx.Cnt[t];
+    mesh.End[t] = at;
+  }
+  // In place, without new voxel arrays: compact the cells' id lists to the front of Slots (in
+  // cell order every list moves down or stays: Begin[t] <= Off[t]), which leaves at least nvox
+  // free slots behind them to stage the gathered positions and value bits.
+  const std::size_t nvox = vox.Pos.size();
+  for (std::int64_t t = 0; t < nt; ++t)
+  {
+    std::copy(cx.Slots.begin() + cx.Off[t], cx.Slots.begin() + cx.Off[t] + cx.Cnt[t],
+      cx.Slots.begin() + mesh.Begin[t]);
+  }
+  std::uint32_t* perm = cx.Slots.data();
+  std::uint32_t* stage = cx.Slots.data() + nvox;
+  const std::int64_t blocks = static_cast<std::int64_t>((nvox + 65535) / 65536);
+  auto gather = [&](auto read, auto write)
+  {
+    RunFor(pf,
+      blocks,
+      1,
+      [&](std::int64_t b, std::int64_t e)
+      {
+        const std::size_t q1 = std::min(nvox, static_cast<std::size_t>(e) * 65536);
+        for (std::size_t q = static_cast<std::size_t>(b) * 65536; q < q1; ++q)
+        {
+          stage[q] = read(perm[q]);
+        }
+      });
+    RunFor(pf,
+      blocks,
+      1,
+      [&](std::int64_t b, std::int64_t e)
+      {
+        const std::size_t q1 = std::min(nvox, static_cast<std::size_t>(e) * 65536);
+        for (std::size_t q = static_cast<std::size_t>(b) * 65536; q < q1; ++q)
+        {
+          write(q, stage[q]);
+        }
+      });
+  };
+  gather([&](std::uint32_t id) { return vox.Pos[id]; },
+    [&](std::size_t q, std::uint32_t x) { vox.Pos[q] = x; });
+  gather(
+    [&](std::uint32_t id)
+    {
+      std::uint32_t bits;
+      std::memcpy(&bits, &vox.Val[id], sizeof(bits));
+      return bits;
+    },
+    [&](std::size_t q, std::uint32_t x) { std::memcpy(&vox.Val[q], &x, sizeof(x)); });
+  mesh.Mom.resize(static_cast<std::size_t>(nt));
   RunFor(pf,
     nt,
     256,
@@ -607,19 +655,12 @@ void CellMoments(const Context& cx, const ParallelFor& pf, std::vector<Moments>&
     {
       for (std::int64_t t = b; t < e; ++t)
       {
-        const double* p0 = &mesh.X[3 * static_cast<std::size_t>(mesh.Tets[4 * t])];
-        Moments m;
-        const std::uint32_t* ids = &cx.Slots[cx.Off[t]];
         for (std::uint32_t c = 0; c < cx.Cnt[t]; ++c)
         {
-          int x, y, z;
-          cx.Vox.Decode(cx.Vox.Pos[ids[c]], x, y, z);
-          const float f = cx.Vox.Val[ids[c]];
-          m.Add(x - p0[0], y - p0[1], z - p0[2], f);
-          m.FMin = std::min(m.FMin, f);
-          m.FMax = std::max(m.FMax, f);
+          cx.Slots[cx.Off[t] + c] = mesh.Begin[t] + c;
         }
-        mom[t] = m;
+        RangeMoments(vox, mesh.Begin[t], mesh.End[t],
+          &mesh.X[3 * static_cast<std::size_t>(mesh.Tets[4 * t])], mesh.Mom[t]);
       }
     });
 }
@@ -741,7 +782,7 @@ RelocationStats RelocateVertices(LeafMesh& mesh,
     if (sweep > 0)
     {
       // Refit the moved mesh, so that the next sweep starts from consistent values.
-      CellMoments(cx, pf, mesh.Mom);
+      Repartition(cx, vox, pf);
       if (!ctl.Refit || !ctl.Refit(mesh, u))
       {
         stats.Aborted = static_cast<bool>(ctl.Refit);
@@ -858,65 +899,8 @@ RelocationStats RelocateVertices(LeafMesh& mesh,
     return stats;
   }
 
-  // Re-partition the voxels by the new cells, and their moments for the final fit.
-  CellMoments(cx, pf, mesh.Mom);
-  std::vector<std::uint32_t> begin(nt), end(nt);
-  std::uint32_t at = 0;
-  for (std::int64_t t = 0; t < nt; ++t)
-  {
-    begin[t] = at;
-    at += cx.Cnt[t];
-    end[t] = at;
-  }
-  // In place, without new voxel arrays: compact the cells' id lists to the front of Slots (in
-  // cell order every list moves down or stays: begin[t] <= Off[t]), which leaves at least nvox
-  // free slots behind them to stage the gathered positions and value bits.
-  const std::size_t nvox = vox.Pos.size();
-  for (std::int64_t t = 0; t < nt; ++t)
-  {
-    std::copy(cx.Slots.begin() + cx.Off[t], cx.Slots.begin() + cx.Off[t] + cx.Cnt[t],
-      cx.Slots.begin() + begin[t]);
-  }
-  std::uint32_t* perm = cx.Slots.data();
-  std::uint32_t* stage = cx.Slots.data() + nvox;
-  const std::int64_t blocks = static_cast<std::int64_t>((nvox + 65535) / 65536);
-  auto gather = [&](auto read, auto write)
-  {
-    RunFor(pf,
-      blocks,
-      1,
-      [&](std::int64_t b, std::int64_t e)
-      {
-        const std::size_t q1 = std::min(nvox, static_cast<std::size_t>(e) * 65536);
-        for (std::size_t q = static_cast<std::size_t>(b) * 65536; q < q1; ++q)
-        {
-          stage[q] = read(perm[q]);
-        }
-      });
-    RunFor(pf,
-      blocks,
-      1,
-      [&](std::int64_t b, std::int64_t e)
-      {
-        const std::size_t q1 = std::min(nvox, static_cast<std::size_t>(e) * 65536);
-        for (std::size_t q = static_cast<std::size_t>(b) * 65536; q < q1; ++q)
-        {
-          write(q, stage[q]);
-        }
-      });
-  };
-  gather([&](std::uint32_t id) { return vox.Pos[id]; },
-    [&](std::size_t q, std::uint32_t x) { vox.Pos[q] = x; });
-  gather(
-    [&](std::uint32_t id)
-    {
-      std::uint32_t bits;
-      std::memcpy(&bits, &vox.Val[id], sizeof(bits));
-      return bits;
-    },
-    [&](std::size_t q, std::uint32_t x) { std::memcpy(&vox.Val[q], &x, sizeof(x)); });
-  mesh.Begin.swap(begin);
-  mesh.End.swap(end);
+  // Contiguous voxels per cell again, and their moments for the final fit.
+  Repartition(cx, vox, pf);
   return stats;
 }
 

@@ -797,11 +797,12 @@ int main(int argc, char* argv[])
       std::string err;
       Run(brain, o, r, err);
       CheckValidMesh("brain/bisection", r, brain, true);
-      // The project's goal is a ratio of 0.5; this MRI volume reaches about 0.69 at this count
-      // (its error curves are flat: texture and noise everywhere, see the benchmark), so the test
-      // guards the measured level of improvement against regressions.
-      Check(r.RelativeRmsError <= 0.72 * uni,
-        "brainsmall: adaptive L2 RMS error at most 0.72x uniform vtkImageResample + "
+      // The project's goal is a ratio of 0.5; this MRI volume reaches about 0.58 at this count
+      // with the default vertex relocation (0.69 without; its error curves are flat: texture and
+      // noise everywhere, see the benchmark), so the test guards the measured level of
+      // improvement against regressions.
+      Check(r.RelativeRmsError <= 0.62 * uni,
+        "brainsmall: adaptive L2 RMS error at most 0.62x uniform vtkImageResample + "
         "vtkDataSetTriangleFilter at equal count",
         "ratio " + Num(r.RelativeRmsError / uni) + " (goal 0.5): adaptive " +
           Num(r.RelativeRmsError) + " (" + std::to_string(r.Tets.size() / 4) + " tets), uniform " +
@@ -830,9 +831,10 @@ int main(int argc, char* argv[])
       std::string err;
       Run(iron, o, r, err);
       CheckValidMesh("iron/bisection", r, iron, true);
-      // Sharp data at a high count: here the goal of 0.5 is met (measured 0.33).
-      Check(r.RelativeRmsError <= 0.4 * uni,
-        "ironProt: adaptive L2 RMS error at most 0.4x uniform vtkImageResample + "
+      // Sharp data at a high count: here the goal of 0.5 is met (measured 0.23 with the default
+      // vertex relocation, 0.38 without).
+      Check(r.RelativeRmsError <= 0.26 * uni,
+        "ironProt: adaptive L2 RMS error at most 0.26x uniform vtkImageResample + "
         "vtkDataSetTriangleFilter at equal count",
         "ratio " + Num(r.RelativeRmsError / uni) + ": adaptive " + Num(r.RelativeRmsError) +
           " (" + std::to_string(r.Tets.size() / 4) + " tets), uniform " + Num(uni) + " (" +

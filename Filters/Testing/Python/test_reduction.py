@@ -227,3 +227,18 @@ def test_progress_events_reach_one():
     red.Update()
     assert len(seen) >= 3
     assert seen == sorted(seen) and seen[-1] == pytest.approx(1.0)
+
+
+def test_vertex_relocation_lowers_the_error_at_the_same_cells():
+    img = sphere_image(33)
+    red0, out0, _ = reduce(img, TargetNumberOfTetrahedra=6000, OptimizationSweeps=0)
+    red2, out2, obs = reduce(img, TargetNumberOfTetrahedra=6000, OptimizationSweeps=2)
+    assert not obs.errors
+    assert tetracast.vtkAdaptiveTetrahedralReduction().GetOptimizationSweeps() == 1
+    assert "OptimizationSweeps: 2" in str(red2)
+    assert out2.GetNumberOfCells() == out0.GetNumberOfCells()
+    assert red2.GetRelativeRMSError() < 0.8 * red0.GetRelativeRMSError()
+    pts, tets = testing.grid_arrays(out2)
+    assert testing.tet_volumes(pts, tets).min() > 0.0
+    moved = testing.grid_arrays(out0)[0]
+    assert not np.array_equal(np.sort(moved, axis=0), np.sort(pts, axis=0))
