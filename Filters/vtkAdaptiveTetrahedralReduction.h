@@ -137,7 +137,7 @@ public:
 
   ///@{
   /**
-   * Sweeps of data-driven vertex relocation after the refinement (BISECTION only; 0: off).
+   * Sweeps of data-driven vertex relocation of the final mesh (either strategy; 0: off).
    * Isotropic refinement resolves an edge in the data only by shrinking cells; a sweep moves
    * every vertex whose cells hold more than the mean error per voxel by steepest descent of the
    * L2 error of its cells (value re-fitted, each cell keeping at least half its mean-ratio
@@ -146,7 +146,7 @@ public:
    * of the thread count. Measured ratio of the RMS error to uniform downsampling at equal count
    * (vtkImageResample + vtkDataSetTriangleFilter) for 0 / 1 / 2 sweeps: CT head 112k 0.61 /
    * 0.43 / 0.39, 46k 0.71 / 0.58 / 0.54; MRI 107k 0.67 / 0.52 / 0.50; ironProt 164k 0.31 /
-   * 0.14 / 0.12. Rendered (250x250, against the full-resolution reference) the CT head at 200k
+   * 0.14 / 0.12 (TETGEN_DELAUNAY, 1 sweep: about the same). Rendered (250x250, against the full-resolution reference) the CT head at 200k
    * goes from RMSE 4.31 to 3.56 / 3.45 8-bit levels. Cost, 256^3 to 200k tetrahedra on two
    * cores: about +0.5-1 s for one sweep, +0.5 s per further sweep (about 1.5x / 1.9x the
    * reduction's instructions without). Default 1.

@@ -17,6 +17,8 @@
  *     Without it (or with sampling), error targets alternate local refinement and fit checks;
  *  3. optionally replace the mesh by TetGen's Delaunay tetrahedralization of the refinement's
  *     vertices (an error-driven selection);
+ *  3b. optionally (OptimizationSweeps) relocate the vertices so that faces follow the data's
+ *     edges (VertexRelocation), refitting after each sweep;
  *  4. L2 fit (or sampling) of the vertex values, then one exact pass over all voxels for the
  *     reported errors (L2 and sampled), per-cell errors, omission of empty cells, output.
  */
@@ -742,7 +744,7 @@ bool ReduceVolume(const VolumeGrid& grid,
   const int deepestBisectionLevel = mesh.DeepestLevel();
   mesh.ReleaseTopology();
 
-  if (options.Strategy == MeshStrategy::Bisection && options.OptimizationSweeps > 0)
+  if (options.OptimizationSweeps > 0)
   {
     // Vertex relocation needs the L2 values of the final topology (whatever options.Fit says,
     // so that the mesh does not depend on it); the final fit below then refits the moved mesh.

@@ -64,10 +64,11 @@ struct ReductionOptions
   /// vertex (0: the pure discrete L2 fit). Holds vertices of cells smaller than a voxel, which
   /// the voxels barely constrain, inside the data's range (see L2Fit.h).
   double FitRegularization = 2e-2;
-  /// Sweeps of data-driven vertex relocation after refinement (Bisection strategy only; see
+  /// Sweeps of data-driven vertex relocation of the final mesh (either strategy; see
   /// VertexRelocation.h): vertices move so that faces follow the data's edges, each move
-  /// accepted only when it lowers the L2 error of the vertex star and keeps the cells' quality.
-  /// 0: off. The mesh topology and cell count are unchanged.
+  /// accepted only when it lowers the L2 error of the vertex star and keeps the cells' quality,
+  /// with a global refit after each sweep. 0: off. The topology and cell count are unchanged.
+  /// See the VTK class for the measured gains and cost.
   int OptimizationSweeps = 1;
 
   /// Leave out cells where the data is empty: every voxel covered by the cell and every vertex
