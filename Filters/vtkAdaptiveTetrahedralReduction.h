@@ -140,16 +140,18 @@ public:
    * Sweeps of data-driven vertex relocation of the final mesh (either strategy; 0: off).
    * Isotropic refinement resolves an edge in the data only by shrinking cells; a sweep moves
    * every vertex whose cells hold more than the mean error per voxel by steepest descent of the
-   * L2 error of its cells (value re-fitted, each cell keeping at least half its mean-ratio
-   * quality, boundary vertices within their box face), so that faces follow the data's edges;
-   * a global fit follows each sweep. Cells and count are unchanged, the output is independent
-   * of the thread count. Measured ratio of the RMS error to uniform downsampling at equal count
-   * (vtkImageResample + vtkDataSetTriangleFilter) for 0 / 1 / 2 sweeps: CT head 112k 0.61 /
-   * 0.43 / 0.39, 46k 0.71 / 0.58 / 0.54; MRI 107k 0.67 / 0.52 / 0.50; ironProt 164k 0.31 /
-   * 0.14 / 0.12 (TETGEN_DELAUNAY, 1 sweep: about the same). Rendered (250x250, against the full-resolution reference) the CT head at 200k
-   * goes from RMSE 4.31 to 3.56 / 3.45 8-bit levels. Cost, 256^3 to 200k tetrahedra on two
-   * cores: about +0.5-1 s for one sweep, +0.5 s per further sweep (about 1.5x / 1.9x the
-   * reduction's instructions without). Default 1.
+   * L2 error of its cells (value re-fitted; boundary vertices within their box face), so that
+   * faces follow the data's edges; a global fit follows each sweep. Every cell keeps at least
+   * half its mean-ratio quality and half the sine of its smallest dihedral angle (CT head, 112k:
+   * dihedral angles 36-144 degrees become 17-163). Cells and count are unchanged, the output is
+   * independent of the thread count. Measured ratio of the RMS error to uniform downsampling at
+   * equal count (vtkImageResample + vtkDataSetTriangleFilter) for 0 / 1 / 2 sweeps: CT head 112k
+   * 0.61 / 0.44 / 0.41, 46k 0.71 / 0.58 / 0.56; MRI 107k 0.67 / 0.53 / 0.51; ironProt 164k
+   * 0.31 / 0.15 / 0.13 (TETGEN_DELAUNAY, 1 sweep: about the same). Rendered (250x250, against
+   * the full-resolution reference) the CT head at 200k goes from RMSE 4.31 to 3.60 / 3.52 8-bit
+   * levels. Cost: 1.54x / 1.95x the reduction's instructions without (callgrind, 128^3 to 50k);
+   * 256^3 to 200k took 2.9-3.1 s on one thread, 2.5-2.7 s on two (2.1-2.4 / 1.4-2.1 s without)
+   * on a shared 2-core machine. Default 1.
    */
   vtkSetClampMacro(OptimizationSweeps, int, 0, 100);
   vtkGetMacro(OptimizationSweeps, int);

@@ -763,6 +763,10 @@ bool ReduceVolume(const VolumeGrid& grid,
     RelocationControl rc;
     rc.Sweeps = options.OptimizationSweeps;
     rc.Regularization = options.FitRegularization;
+    for (int a = 0; a < 3; ++a)
+    {
+      rc.Spacing[a] = grid.Spacing[a];
+    }
     rc.Prior = [&](const double* x) { return SampleTrilinear(grid, x, fmin, invRange); };
     rc.Mon = &mon;
     rc.Progress0 = 0.7;

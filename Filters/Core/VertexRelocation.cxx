@@ -62,6 +62,45 @@ double Det(const double* const P[4])
     a[2] * (b[0] * c[1] - b[1] * c[0]);
 }
 
+/// Smallest sine of the cell's dihedral angles, |det| l_ij / (|n_k| |n_l|) over its edges.
+double MinDihedralSine(const double* const P[4])
+{
+  double n[4];
+  for (int k = 0; k < 4; ++k)
+  {
+    const double* a = P[(k + 1) % 4];
+    const double* b = P[(k + 2) % 4];
+    const double* c = P[(k + 3) % 4];
+    const double u[3] = { b[0] - a[0], b[1] - a[1], b[2] - a[2] };
+    const double w[3] = { c[0] - a[0], c[1] - a[1], c[2] - a[2] };
+    const double x = u[1] * w[2] - u[2] * w[1];
+    const double y = u[2] * w[0] - u[0] * w[2];
+    const double z = u[0] * w[1] - u[1] * w[0];
+    n[k] = std::sqrt(x * x + y * y + z * z);
+  }
+  const double det = std::fabs(Det(P));
+  double lo = 1.0;
+  for (int i = 0; i < 4; ++i)
+  {
+    for (int j = i + 1; j < 4; ++j)
+    {
+      int k = -1, l = -1;
+      for (int m = 0; m < 4; ++m)
+      {
+        if (m != i && m != j)
+        {
+          (k < 0 ? k : l) = m;
+        }
+      }
+      const double e = std::sqrt((P[i][0] - P[j][0]) * (P[i][0] - P[j][0]) +
+        (P[i][1] - P[j][1]) * (P[i][1] - P[j][1]) + (P[i][2] - P[j][2]) * (P[i][2] - P[j][2]));
+      const double den = n[k] * n[l];
+      lo = std::min(lo, den > 0.0 ? det * e / den : 0.0);
+    }
+  }
+  return lo;
+}
+
 /// Per-thread work space of one vertex star. The star's voxels are kept grouped by cell
 /// (Start), so that a candidate position is evaluated cell by cell with the cell's map at hand.
 struct Star
@@ -80,6 +119,9 @@ struct Star
   std::vector<std::int32_t> Nbr;       ///< 4 per cell: star cell across the face opposite i
   std::vector<std::int64_t> Grow;      ///< change of each cell's voxel count at the candidate
   std::vector<std::pair<std::uint64_t, std::int32_t>> Keys; ///< adjacency work space
+  /// Per cell, in world space: the three other vertices a, b, c (9), then |ab|^2, |bc|^2, |ca|^2,
+  /// the squared normal of the fixed face abc and the sum of the three (13 per cell).
+  std::vector<double> Fixed;
   std::vector<double> Ak, Bk;          ///< per cell: sum a lambda_v, sum lambda_v^2
   // Regrouping buffers.
   std::vector<double> Bx, By, Bz, BF;
@@ -106,6 +148,7 @@ struct Context
   std::vector<std::int32_t> VtList; ///< 4*t + local index
   std::vector<double> Q0;           ///< start quality per cell
   std::vector<double> Floor3;       ///< cube of the quality floor per cell
+  std::vector<double> SineFloor2;   ///< square of the dihedral-sine floor per cell
   double Mu = 0.0;
 
   Context(LeafMesh& m, const VoxelSet& v, std::vector<double>& u, const RelocationControl& c)
@@ -195,6 +238,37 @@ struct Context
       nv += this->Cnt[t];
     }
     s.Start[n] = nv;
+    s.Fixed.resize(13 * n);
+    for (std::size_t k = 0; k < n; ++k)
+    {
+      double* fx = &s.Fixed[13 * k];
+      int q = 0;
+      for (int i = 0; i < 4; ++i)
+      {
+        if (i != s.Loc[k])
+        {
+          const double* x = this->Vertex(s.Cells[k], i);
+          for (int a = 0; a < 3; ++a)
+          {
+            fx[3 * q + a] = x[a] * this->Ctl.Spacing[a];
+          }
+          ++q;
+        }
+      }
+      auto d2 = [](const double* x, const double* y)
+      {
+        return (x[0] - y[0]) * (x[0] - y[0]) + (x[1] - y[1]) * (x[1] - y[1]) +
+          (x[2] - y[2]) * (x[2] - y[2]);
+      };
+      fx[9] = d2(fx, fx + 3);
+      fx[10] = d2(fx + 3, fx + 6);
+      fx[11] = d2(fx + 6, fx);
+      const double u[3] = { fx[3] - fx[0], fx[4] - fx[1], fx[5] - fx[2] };
+      const double w[3] = { fx[6] - fx[0], fx[7] - fx[1], fx[8] - fx[2] };
+      const double nx = u[1] * w[2] - u[2] * w[1], ny = u[2] * w[0] - u[0] * w[2],
+                   nz = u[0] * w[1] - u[1] * w[0];
+      fx[12] = nx * nx + ny * ny + nz * nz;
+    }
     s.Ids.resize(nv);
     s.Own.resize(nv);
     s.Px.resize(nv);
@@ -238,23 +312,43 @@ struct Context
       {
         P[i] = i == s.Loc[k] ? p : this->Vertex(t, i);
       }
-      // Orientation, then the mean ratio 12 (3V)^(2/3) / L against its floor, cubed (no cbrt).
-      const double det = Det(P) * s.Sign[k];
-      if (!(det > 0.0))
+      // Orientation, then in world space (the spacing may differ per axis) the mean ratio
+      // 12 (3V)^(2/3) / L against its floor, cubed (no cbrt), and the dihedral angles.
+      if (!(Det(P) * s.Sign[k] > 0.0))
       {
         return false;
       }
-      double l2 = 0.0;
-      for (int i = 0; i < 4; ++i)
+      // With e_a, e_b, e_c the edges from p to the fixed vertices: det = e_a . (e_b x e_c), the
+      // faces through p have the normals e_a x e_b, e_b x e_c, e_c x e_a; the rest is fixed.
+      const double* fx = &s.Fixed[13 * k];
+      double ea[3], eb[3], ec[3];
+      for (int a = 0; a < 3; ++a)
       {
-        for (int j = i + 1; j < 4; ++j)
-        {
-          const double dx = P[i][0] - P[j][0], dy = P[i][1] - P[j][1], dz = P[i][2] - P[j][2];
-          l2 += dx * dx + dy * dy + dz * dz;
-        }
+        const double pw = p[a] * this->Ctl.Spacing[a];
+        ea[a] = fx[a] - pw;
+        eb[a] = fx[3 + a] - pw;
+        ec[a] = fx[6 + a] - pw;
       }
+      auto cross2 = [](const double* x, const double* y, double* c)
+      {
+        c[0] = x[1] * y[2] - x[2] * y[1];
+        c[1] = x[2] * y[0] - x[0] * y[2];
+        c[2] = x[0] * y[1] - x[1] * y[0];
+        return c[0] * c[0] + c[1] * c[1] + c[2] * c[2];
+      };
+      double nab[3], nbc[3], nca[3];
+      const double qab = cross2(ea, eb, nab), qbc = cross2(eb, ec, nbc), qca = cross2(ec, ea, nca);
+      const double det = std::fabs(ea[0] * nbc[0] + ea[1] * nbc[1] + ea[2] * nbc[2]);
+      const double la = ea[0] * ea[0] + ea[1] * ea[1] + ea[2] * ea[2];
+      const double lb = eb[0] * eb[0] + eb[1] * eb[1] + eb[2] * eb[2];
+      const double lc = ec[0] * ec[0] + ec[1] * ec[1] + ec[2] * ec[2];
+      const double l2 = la + lb + lc + fx[9] + fx[10] + fx[11];
       const double v3 = 0.5 * det;
-      if (1728.0 * v3 * v3 < this->Floor3[t] * l2 * l2 * l2)
+      const double d2 = det * det, f2 = this->SineFloor2[t];
+      // Dihedral sine at an edge: |det| l / (|n1| |n2|) for the two faces through it.
+      if (1728.0 * v3 * v3 < this->Floor3[t] * l2 * l2 * l2 || d2 * la < f2 * qab * qca ||
+        d2 * lb < f2 * qab * qbc || d2 * lc < f2 * qbc * qca || d2 * fx[9] < f2 * qab * fx[12] ||
+        d2 * fx[10] < f2 * qbc * fx[12] || d2 * fx[11] < f2 * qca * fx[12])
       {
         return false;
       }
@@ -710,6 +804,7 @@ RelocationStats RelocateVertices(LeafMesh& mesh,
   cx.Slots.resize(cx.Off[nt]);
   cx.Q0.resize(nt);
   cx.Floor3.resize(nt);
+  cx.SineFloor2.resize(nt);
   RunFor(pf,
     nt,
     256,
@@ -721,12 +816,19 @@ RelocationStats RelocateVertices(LeafMesh& mesh,
         {
           cx.Slots[cx.Off[t] + (q - mesh.Begin[t])] = q;
         }
-        const double* P[4];
+        double W[4][3];
+        const double* P[4] = { W[0], W[1], W[2], W[3] };
         for (int i = 0; i < 4; ++i)
         {
-          P[i] = &mesh.X[3 * static_cast<std::size_t>(mesh.Tets[4 * t + i])];
+          for (int a = 0; a < 3; ++a)
+          {
+            W[i][a] = mesh.X[3 * static_cast<std::size_t>(mesh.Tets[4 * t + i]) + a] *
+              ctl.Spacing[a];
+          }
         }
         cx.Q0[t] = MeanRatio(P);
+        const double sf = ctl.QualityFraction * MinDihedralSine(P);
+        cx.SineFloor2[t] = sf * sf;
         const double f = ctl.QualityFraction * cx.Q0[t];
         cx.Floor3[t] = f * f * f;
       }

@@ -5,14 +5,18 @@
  *
  * Isotropic refinement resolves a step-like feature only by shrinking cells (error ~ sqrt(h));
  * moving the vertices so that faces line up with the feature lowers the error at a fixed cell
- * count. A sweep visits the vertices one at a time and tries a pattern search of moves (steps
- * along the coordinate axes, of a quarter of the shortest incident edge and then halved); a move
- * is evaluated by the exact L2 error of the vertex star over its voxels with the vertex value
- * re-fitted (the link vertices keep their values), including the fit's pull towards the sampled
- * value, and accepted only when that error drops and every star cell keeps the orientation and at
- * least a fraction of its mean-ratio quality of the start (no slivers). The star's union stays the
- * same region, so voxels only move between the cells of the star. Boundary vertices move only
- * within their box face or edge; box corners stay.
+ * count (r-adaptivity). A sweep visits every vertex whose star has an error density (SSE per
+ * voxel, from the element systems) of at least the mean, and descends the exact L2 error of the
+ * star over its voxels, with the vertex value re-fitted (the link vertices keep theirs) and the
+ * fit's pull towards the sampled value included. The gradient comes from the same voxel pass:
+ * moving the vertex by d changes the interpolant at x by -lambda_v(x) grad f_h . d. Steps of a
+ * quarter of the shortest incident edge along -grad, halved up to three times, at most three
+ * steps per sweep. A step is taken only when the star error drops and every star cell keeps its
+ * orientation and at least a fraction of its mean-ratio quality and of the sine of its smallest
+ * dihedral angle of the start, in world space (no slivers or caps), and no cell grows beyond
+ * twice its voxels (the storage bound). The star's union stays the same region, so voxels only
+ * move between the cells of the star. Boundary vertices move only within their box face or edge;
+ * box corners stay. Between sweeps the caller refits all values (RelocationControl::Refit).
  *
  * Vertices that share no cell are independent: the sweep runs over a greedy colouring (by vertex
  * id) of the edge graph, one colour after the other, the vertices of one colour in parallel, so
@@ -35,8 +39,11 @@ namespace detail
 struct RelocationControl
 {
   int Sweeps = 1;
-  /// A star cell must keep at least this fraction of its mean-ratio quality of the start.
+  /// A star cell must keep at least this fraction of its mean-ratio quality of the start and of
+  /// the smallest sine of its dihedral angles (no slivers, caps or needles), in world space.
   double QualityFraction = 0.5;
+  double Spacing[3] = { 1.0, 1.0, 1.0 }; ///< world units per index unit
+
   /// Pull of a vertex value towards Prior(x), as in SolveL2 (relative to the mean diagonal).
   double Regularization = 0.0;
   /// Normalised data sampled at index-space point x (NaN: no pull); may be empty.

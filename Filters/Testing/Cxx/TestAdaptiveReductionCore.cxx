@@ -306,7 +306,7 @@ double UniformVtkError(const Volume& v, const int m[3], std::int64_t& count)
 }
 
 /// One relocation sweep must lower the error on the synthetic steps at least by this factor.
-constexpr double RelocGain1 = 0.75; // measured 0.58 (sphere), 0.54 (plane)
+constexpr double RelocGain1 = 0.75; // measured 0.62 (sphere), 0.58 (plane)
 
 bool SameResult(const ReductionResult& a, const ReductionResult& b)
 {
@@ -508,6 +508,53 @@ int main(int argc, char* argv[])
       }
       return q;
     };
+    // Smallest sine of all dihedral angles: sin at edge ij = 6 V l_ij / (4 A_k A_l).
+    auto minDihedralSine = [](const ReductionResult& r)
+    {
+      double lo = 1.0;
+      for (std::size_t t = 0; t < r.Tets.size() / 4; ++t)
+      {
+        const double* P[4];
+        for (int i = 0; i < 4; ++i)
+        {
+          P[i] = &r.Points[3 * r.Tets[4 * t + i]];
+        }
+        double area2[4]; // |doubled-area normal| of the face opposite k
+        for (int k = 0; k < 4; ++k)
+        {
+          const double* a = P[(k + 1) % 4];
+          const double* b = P[(k + 2) % 4];
+          const double* c = P[(k + 3) % 4];
+          const double u[3] = { b[0] - a[0], b[1] - a[1], b[2] - a[2] };
+          const double w[3] = { c[0] - a[0], c[1] - a[1], c[2] - a[2] };
+          const double n[3] = { u[1] * w[2] - u[2] * w[1], u[2] * w[0] - u[0] * w[2],
+            u[0] * w[1] - u[1] * w[0] };
+          area2[k] = std::sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2]);
+        }
+        const double det = std::fabs(Orient6(P[0], P[1], P[2], P[3]));
+        for (int i = 0; i < 4; ++i)
+        {
+          for (int j = i + 1; j < 4; ++j)
+          {
+            int k = -1, l = -1;
+            for (int m = 0; m < 4; ++m)
+            {
+              if (m != i && m != j)
+              {
+                (k < 0 ? k : l) = m;
+              }
+            }
+            double e2 = 0.0;
+            for (int a = 0; a < 3; ++a)
+            {
+              e2 += (P[i][a] - P[j][a]) * (P[i][a] - P[j][a]);
+            }
+            lo = std::min(lo, det * std::sqrt(e2) / (area2[k] * area2[l]));
+          }
+        }
+      }
+      return lo;
+    };
     const Volume* vols[2] = { &sph, &plane };
     const char* names[2] = { "sphere", "oblique plane" };
     for (int s = 0; s < 2; ++s)
@@ -541,6 +588,11 @@ int main(int argc, char* argv[])
       Check(q3 >= 0.5 * q0 * (1.0 - 1e-9),
         (nm + ": relocated cells keep at least half the smallest mean-ratio quality").c_str(),
         "min mean ratio " + Num(q0) + " -> " + Num(q3));
+      const double s0 = minDihedralSine(r0), s3 = minDihedralSine(r3);
+      Check(s3 >= 0.5 * s0 * (1.0 - 1e-9) && s3 > 0.2,
+        (nm + ": relocated cells keep at least half the smallest dihedral-angle sine").c_str(),
+        "min sine " + Num(s0) + " -> " + Num(s3) + " (" +
+          Num(std::asin(s3) * 180.0 / M_PI) + " deg)");
       bool same = true;
       for (int chunks = 2; chunks <= 3; ++chunks)
       {
@@ -797,7 +849,7 @@ int main(int argc, char* argv[])
       std::string err;
       Run(brain, o, r, err);
       CheckValidMesh("brain/bisection", r, brain, true);
-      // The project's goal is a ratio of 0.5; this MRI volume reaches about 0.58 at this count
+      // The project's goal is a ratio of 0.5; this MRI volume reaches about 0.59 at this count
       // with the default vertex relocation (0.69 without; its error curves are flat: texture and
       // noise everywhere, see the benchmark), so the test guards the measured level of
       // improvement against regressions.
@@ -831,7 +883,7 @@ int main(int argc, char* argv[])
       std::string err;
       Run(iron, o, r, err);
       CheckValidMesh("iron/bisection", r, iron, true);
-      // Sharp data at a high count: here the goal of 0.5 is met (measured 0.23 with the default
+      // Sharp data at a high count: here the goal of 0.5 is met (measured 0.233 with the default
       // vertex relocation, 0.38 without).
       Check(r.RelativeRmsError <= 0.26 * uni,
         "ironProt: adaptive L2 RMS error at most 0.26x uniform vtkImageResample + "
