@@ -105,24 +105,24 @@ double MinDihedralSine(const double* const P[4])
 /// (Start), so that a candidate position is evaluated cell by cell with the cell's map at hand.
 struct Star
 {
-  std::vector<std::int32_t> Cells; ///< star cells
-  std::vector<int> Loc;            ///< local index of the vertex in each
-  std::vector<double> Sign;        ///< orientation sign of each at the start of the visit
-  std::vector<double> R;           ///< barycentric maps, 12 per cell
-  std::vector<double> UU;          ///< the cells' vertex values, the moving vertex's set to 0
-  std::vector<std::size_t> Start;  ///< voxels of cell k: [Start[k], Start[k+1])
+  std::vector<std::int32_t> Cells;       ///< star cells
+  std::vector<int> Loc;                  ///< local index of the vertex in each
+  std::vector<double> Sign;              ///< orientation sign of each at the start of the visit
+  std::vector<double> R;                 ///< barycentric maps, 12 per cell
+  std::vector<double> UU;                ///< the cells' vertex values, the moving vertex's set to 0
+  std::vector<std::size_t> Start;        ///< voxels of cell k: [Start[k], Start[k+1])
   std::vector<double> Px, Py, Pz, F, Mn; ///< the star's voxels; Mn: min lambda in its cell
   std::vector<std::uint32_t> Ids;
-  std::vector<std::int32_t> Own;       ///< local cell of each voxel
-  std::vector<std::size_t> EscJ;       ///< voxels that left their cell at the candidate
-  std::vector<std::int32_t> EscK;      ///< and the cell they moved to
-  std::vector<std::int32_t> Nbr;       ///< 4 per cell: star cell across the face opposite i
-  std::vector<std::int64_t> Grow;      ///< change of each cell's voxel count at the candidate
+  std::vector<std::int32_t> Own;  ///< local cell of each voxel
+  std::vector<std::size_t> EscJ;  ///< voxels that left their cell at the candidate
+  std::vector<std::int32_t> EscK; ///< and the cell they moved to
+  std::vector<std::int32_t> Nbr;  ///< 4 per cell: star cell across the face opposite i
+  std::vector<std::int64_t> Grow; ///< change of each cell's voxel count at the candidate
   std::vector<std::pair<std::uint64_t, std::int32_t>> Keys; ///< adjacency work space
   /// Per cell, in world space: the three other vertices a, b, c (9), then |ab|^2, |bc|^2, |ca|^2,
   /// the squared normal of the fixed face abc and the sum of the three (13 per cell).
   std::vector<double> Fixed;
-  std::vector<double> Ak, Bk;          ///< per cell: sum a lambda_v, sum lambda_v^2
+  std::vector<double> Ak, Bk; ///< per cell: sum a lambda_v, sum lambda_v^2
   // Regrouping buffers.
   std::vector<double> Bx, By, Bz, BF;
   std::vector<std::uint32_t> BIds;
@@ -300,8 +300,12 @@ struct Context
   /// Star error with the vertex at p and its value re-fitted (and, with @a grad, its gradient
   /// with respect to p); false if a cell would be invalid. Voxels that change cell are listed
   /// in EscJ/EscK.
-  bool Evaluate(
-    std::int64_t v, const double p[3], Star& s, double& err, double& uStar, double* grad) const
+  bool Evaluate(std::int64_t v,
+    const double p[3],
+    Star& s,
+    double& err,
+    double& uStar,
+    double* grad) const
   {
     const std::size_t n = s.Cells.size();
     for (std::size_t k = 0; k < n; ++k)
@@ -475,9 +479,8 @@ struct Context
       sla += s.Ak[k];
       sll += s.Bk[k];
     }
-    const double pv = this->Mu > 0.0 && this->Ctl.Prior
-      ? this->Ctl.Prior(p)
-      : std::numeric_limits<double>::quiet_NaN();
+    const double pv = this->Mu > 0.0 && this->Ctl.Prior ? this->Ctl.Prior(p)
+                                                        : std::numeric_limits<double>::quiet_NaN();
     if (std::isfinite(pv))
     {
       const double den = sll + this->Mu;
@@ -517,8 +520,8 @@ struct Context
         for (int a = 0; a < 3; ++a)
         {
           // grad lambda_i = column a of row i-1 of R (i = 1..3), grad lambda_0 = -their sum
-          const double g = (uu[1] - uu[0]) * R[a] + (uu[2] - uu[0]) * R[3 + a] +
-            (uu[3] - uu[0]) * R[6 + a];
+          const double g =
+            (uu[1] - uu[0]) * R[a] + (uu[2] - uu[0]) * R[3 + a] + (uu[3] - uu[0]) * R[6 + a];
           grad[a] -= 2.0 * w * g;
         }
       }
@@ -570,8 +573,8 @@ struct Context
     s.Ids.swap(s.BIds);
     for (std::size_t k = 0; k < n; ++k)
     {
-      std::fill(s.Own.begin() + s.Start[k], s.Own.begin() + s.Start[k + 1],
-        static_cast<std::int32_t>(k));
+      std::fill(
+        s.Own.begin() + s.Start[k], s.Own.begin() + s.Start[k + 1], static_cast<std::int32_t>(k));
     }
   }
 
@@ -671,7 +674,8 @@ struct Context
     {
       const std::int32_t t = s.Cells[k];
       this->Cnt[t] = static_cast<std::uint32_t>(s.Start[k + 1] - s.Start[k]);
-      std::copy(s.Ids.begin() + s.Start[k], s.Ids.begin() + s.Start[k + 1],
+      std::copy(s.Ids.begin() + s.Start[k],
+        s.Ids.begin() + s.Start[k + 1],
         this->Slots.begin() + this->Off[t]);
     }
     return e0 - best;
@@ -700,7 +704,8 @@ void Repartition(Context& cx, VoxelSet& vox, const ParallelFor& pf)
   const std::size_t nvox = vox.Pos.size();
   for (std::int64_t t = 0; t < nt; ++t)
   {
-    std::copy(cx.Slots.begin() + cx.Off[t], cx.Slots.begin() + cx.Off[t] + cx.Cnt[t],
+    std::copy(cx.Slots.begin() + cx.Off[t],
+      cx.Slots.begin() + cx.Off[t] + cx.Cnt[t],
       cx.Slots.begin() + mesh.Begin[t]);
   }
   std::uint32_t* perm = cx.Slots.data();
@@ -753,8 +758,11 @@ void Repartition(Context& cx, VoxelSet& vox, const ParallelFor& pf)
         {
           cx.Slots[cx.Off[t] + c] = mesh.Begin[t] + c;
         }
-        RangeMoments(vox, mesh.Begin[t], mesh.End[t],
-          &mesh.X[3 * static_cast<std::size_t>(mesh.Tets[4 * t])], mesh.Mom[t]);
+        RangeMoments(vox,
+          mesh.Begin[t],
+          mesh.End[t],
+          &mesh.X[3 * static_cast<std::size_t>(mesh.Tets[4 * t])],
+          mesh.Mom[t]);
       }
     });
 }
@@ -822,8 +830,8 @@ RelocationStats RelocateVertices(LeafMesh& mesh,
         {
           for (int a = 0; a < 3; ++a)
           {
-            W[i][a] = mesh.X[3 * static_cast<std::size_t>(mesh.Tets[4 * t + i]) + a] *
-              ctl.Spacing[a];
+            W[i][a] =
+              mesh.X[3 * static_cast<std::size_t>(mesh.Tets[4 * t + i]) + a] * ctl.Spacing[a];
           }
         }
         cx.Q0[t] = MeanRatio(P);
