@@ -13,7 +13,9 @@
  * 2. a local error estimator marks the cells where the current fit is worst, and those are
  *    refined by conforming newest-vertex bisection (no hanging vertices), level by level;
  * 3. the vertex values are fitted in the L2 sense (a sparse SPD system solved by
- *    preconditioned conjugate gradients, warm-started from the previous level).
+ *    preconditioned conjugate gradients, warm-started from the previous level);
+ * 4. optionally (OptimizationSweeps) the vertices move so that faces follow edges in the data
+ *    (r-adaptivity at a fixed cell count), and the values are refitted.
  *
  * Refinement stops at whichever comes first: TargetNumberOfTetrahedra, TargetRelativeError
  * (RMS error divided by the data range) or MaximumLevel. Fine cells end up where the data
@@ -135,6 +137,28 @@ public:
 
   ///@{
   /**
+   * Sweeps of data-driven vertex relocation of the final mesh (either strategy; 0: off).
+   * Isotropic refinement resolves an edge in the data only by shrinking cells; a sweep moves
+   * every vertex whose cells hold more than the mean error per voxel by steepest descent of the
+   * L2 error of its cells (value re-fitted; boundary vertices within their box face), so that
+   * faces follow the data's edges; a global fit follows each sweep. Every cell keeps at least
+   * half its mean-ratio quality and half the sine of its smallest dihedral angle (CT head, 112k:
+   * dihedral angles 36-144 degrees become 17-163). Cells and count are unchanged, the output is
+   * independent of the thread count. Measured ratio of the RMS error to uniform downsampling at
+   * equal count (vtkImageResample + vtkDataSetTriangleFilter) for 0 / 1 / 2 sweeps: CT head 112k
+   * 0.61 / 0.44 / 0.41, 46k 0.71 / 0.58 / 0.56; MRI 107k 0.67 / 0.53 / 0.51; ironProt 164k
+   * 0.31 / 0.15 / 0.13 (TETGEN_DELAUNAY, 1 sweep: about the same). Rendered (250x250, against
+   * the full-resolution reference) the CT head at 200k goes from RMSE 4.31 to 3.60 / 3.52 8-bit
+   * levels. Cost: 1.54x / 1.95x the reduction's instructions without (callgrind, 128^3 to 50k);
+   * 256^3 to 200k took 2.9-3.1 s on one thread, 2.5-2.7 s on two (2.1-2.4 / 1.4-2.1 s without)
+   * on a shared 2-core machine. Default 1.
+   */
+  vtkSetClampMacro(OptimizationSweeps, int, 0, 100);
+  vtkGetMacro(OptimizationSweeps, int);
+  ///@}
+
+  ///@{
+  /**
    * Leave out cells where the data is empty: all voxels they cover and all their vertex values
    * lie outside KeepRange. Default off.
    */
@@ -180,6 +204,7 @@ protected:
   int MeshingStrategy = BISECTION;
   bool FitDrivenRefinement = true;
   double FitRegularization = 0.02;
+  int OptimizationSweeps = 1;
   bool OmitEmptyCells = false;
   double KeepRange[2] = { 1.0, VTK_DOUBLE_MAX };
 

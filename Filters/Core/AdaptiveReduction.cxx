@@ -17,6 +17,8 @@
  *     Without it (or with sampling), error targets alternate local refinement and fit checks;
  *  3. optionally replace the mesh by TetGen's Delaunay tetrahedralization of the refinement's
  *     vertices (an error-driven selection);
+ *  3b. optionally (OptimizationSweeps) relocate the vertices so that faces follow the data's
+ *     edges (VertexRelocation), refitting after each sweep;
  *  4. L2 fit (or sampling) of the vertex values, then one exact pass over all voxels for the
  *     reported errors (L2 and sampled), per-cell errors, omission of empty cells, output.
  */
@@ -26,6 +28,7 @@
 #include "ReductionInternal.h"
 #include "TetGenMesher.h"
 #include "TetraBisection.h"
+#include "VertexRelocation.h"
 
 #include <algorithm>
 #include <cmath>
@@ -264,6 +267,11 @@ bool ReduceVolume(const VolumeGrid& grid,
   if (options.MaximumLevel < 0)
   {
     error = "MaximumLevel must not be negative";
+    return false;
+  }
+  if (options.OptimizationSweeps < 0)
+  {
+    error = "OptimizationSweeps must not be negative (0 disables the vertex relocation)";
     return false;
   }
   if (!(options.FitRegularization >= 0.0) || !std::isfinite(options.FitRegularization))
@@ -669,7 +677,7 @@ bool ReduceVolume(const VolumeGrid& grid,
       mesh.ElementSystems(options.For, em, eb, ec);
     }
   }
-  const bool haveWarm = fitCurrent || !fit.U.empty();
+  bool haveWarm = fitCurrent || !fit.U.empty();
   std::vector<double> warmValues = mesh.Value;
   int levels = mesh.DeepestLevel();
   if (options.Strategy == MeshStrategy::TetGenDelaunay)
@@ -735,6 +743,59 @@ bool ReduceVolume(const VolumeGrid& grid,
   // before the fit and the output arrays are allocated (about 70 MB at 200k cells).
   const int deepestBisectionLevel = mesh.DeepestLevel();
   mesh.ReleaseTopology();
+
+  if (options.OptimizationSweeps > 0)
+  {
+    // Vertex relocation needs the L2 values of the final topology (whatever options.Fit says,
+    // so that the mesh does not depend on it); the final fit below then refits the moved mesh.
+    const std::size_t nvLeaves = leaves.X.size() / 3;
+    if (!fitCurrent || fit.U.size() != nvLeaves)
+    {
+      FitMesh(grid, leaves, FitMethod::LeastSquares, options.FitRegularization, fmin, invRange,
+        haveWarm ? &warmValues : nullptr, options.For, mon, em, eb, ec, fit);
+      if (fit.Aborted || mon.Aborted())
+      {
+        result = ReductionResult();
+        result.Aborted = true;
+        return true;
+      }
+    }
+    RelocationControl rc;
+    rc.Sweeps = options.OptimizationSweeps;
+    rc.Regularization = options.FitRegularization;
+    for (int a = 0; a < 3; ++a)
+    {
+      rc.Spacing[a] = grid.Spacing[a];
+    }
+    rc.Prior = [&](const double* x) { return SampleTrilinear(grid, x, fmin, invRange); };
+    rc.Mon = &mon;
+    rc.Progress0 = 0.7;
+    rc.Progress1 = 0.8;
+    warmValues = fit.U;
+    // Between sweeps a global refit, so that each sweep works from values consistent with the
+    // moved mesh (measured: 3 sweeps with refits lower the error clearly more than without).
+    rc.Refit = [&](LeafMesh& m, std::vector<double>& values)
+    {
+      FitMesh(grid, m, FitMethod::LeastSquares, options.FitRegularization, fmin, invRange,
+        &values, options.For, mon, em, eb, ec, fit);
+      if (fit.Aborted || mon.Aborted())
+      {
+        return false;
+      }
+      values = fit.U;
+      return true;
+    };
+    const RelocationStats rs =
+      RelocateVertices(leaves, vox, warmValues, em, eb, ec, rc, options.For);
+    if (rs.Aborted)
+    {
+      result = ReductionResult();
+      result.Aborted = true;
+      return true;
+    }
+    haveWarm = true;
+    fitCurrent = false;
+  }
 
   if (!fitCurrent)
   {

@@ -5,6 +5,8 @@
  * downsampling (vtkImageResample + vtkDataSetTriangleFilter, 5 tetrahedra per cube, sampled
  * values, emulated exactly) on the real data sets.
  * Usage: BenchAdaptiveReductionCore [data-dir] [--quick] [--curves-only] [--no-tetgen]
+ *        [--sweeps=N] (ReductionOptions::OptimizationSweeps; default: the option's default)
+ *        [--threads=N] (time only the 1- or the 2-thread run; --no-tetgen also skips TetGen's)
  */
 #include "AdaptiveReduction.h"
 #include "ReductionTestUtilities.h"
@@ -15,6 +17,7 @@
 #include <chrono>
 #include <cmath>
 #include <cstdio>
+#include <cstdlib>
 #include <cstring>
 #include <fstream>
 #include <string>
@@ -164,9 +167,19 @@ int main(int argc, char* argv[])
   bool quick = false;
   bool timing = true;
   bool tetgen = true;
+  int sweeps = ReductionOptions().OptimizationSweeps;
+  int onlyThreads = 0;
   for (int i = 1; i < argc; ++i)
   {
-    if (std::strcmp(argv[i], "--quick") == 0)
+    if (std::strncmp(argv[i], "--threads=", 10) == 0)
+    {
+      onlyThreads = std::atoi(argv[i] + 10);
+    }
+    else if (std::strncmp(argv[i], "--sweeps=", 9) == 0)
+    {
+      sweeps = std::atoi(argv[i] + 9);
+    }
+    else if (std::strcmp(argv[i], "--quick") == 0)
     {
       quick = true;
     }
@@ -222,8 +235,13 @@ int main(int argc, char* argv[])
       PeakRssMB());
     for (int threads : { 1, 2 })
     {
+      if (onlyThreads > 0 && threads != onlyThreads)
+      {
+        continue;
+      }
       ReductionOptions o;
       o.TargetNumberOfTetrahedra = quick ? 50000 : 200000;
+      o.OptimizationSweeps = sweeps;
       if (threads > 1)
       {
         o.For = ThreadedFor(threads);
@@ -248,6 +266,7 @@ int main(int argc, char* argv[])
         PeakRssMB(),
         err.c_str());
     }
+    if (tetgen)
     {
       ReductionOptions o;
       o.TargetNumberOfTetrahedra = quick ? 50000 : 200000;
@@ -305,6 +324,7 @@ int main(int argc, char* argv[])
       UniformError(v, m, true, countK, krms, kmax);
       ReductionOptions o;
       o.TargetNumberOfTetrahedra = count;
+      o.OptimizationSweeps = sweeps;
       ReductionResult rb, rt;
       std::string err;
       auto t0 = std::chrono::steady_clock::now();

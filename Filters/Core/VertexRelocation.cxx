@@ -1,0 +1,1018 @@
+// SPDX-License-Identifier: BSD-3-Clause
+#include "VertexRelocation.h"
+
+#include "L2Fit.h"
+#include "TetraBisection.h"
+
+#include <algorithm>
+#include <cmath>
+#include <cstring>
+#include <limits>
+#include <utility>
+
+namespace tetracast
+{
+namespace detail
+{
+
+double MeanRatio(const double* const P[4])
+{
+  double e[3][3];
+  for (int c = 0; c < 3; ++c)
+  {
+    for (int r = 0; r < 3; ++r)
+    {
+      e[c][r] = P[c + 1][r] - P[0][r];
+    }
+  }
+  const double det = e[0][0] * (e[1][1] * e[2][2] - e[1][2] * e[2][1]) -
+    e[0][1] * (e[1][0] * e[2][2] - e[1][2] * e[2][0]) +
+    e[0][2] * (e[1][0] * e[2][1] - e[1][1] * e[2][0]);
+  double l2 = 0.0;
+  for (int i = 0; i < 4; ++i)
+  {
+    for (int j = i + 1; j < 4; ++j)
+    {
+      for (int a = 0; a < 3; ++a)
+      {
+        const double d = P[i][a] - P[j][a];
+        l2 += d * d;
+      }
+    }
+  }
+  if (!(l2 > 0.0))
+  {
+    return 0.0;
+  }
+  const double v3 = 0.5 * std::fabs(det); // 3 V
+  return 12.0 * std::cbrt(v3 * v3) / l2;
+}
+
+namespace
+{
+/// Descent steps per vertex and sweep.
+constexpr int RelocationIterations = 3;
+
+double Det(const double* const P[4])
+{
+  const double a[3] = { P[1][0] - P[0][0], P[1][1] - P[0][1], P[1][2] - P[0][2] };
+  const double b[3] = { P[2][0] - P[0][0], P[2][1] - P[0][1], P[2][2] - P[0][2] };
+  const double c[3] = { P[3][0] - P[0][0], P[3][1] - P[0][1], P[3][2] - P[0][2] };
+  return a[0] * (b[1] * c[2] - b[2] * c[1]) - a[1] * (b[0] * c[2] - b[2] * c[0]) +
+    a[2] * (b[0] * c[1] - b[1] * c[0]);
+}
+
+/// Smallest sine of the cell's dihedral angles, |det| l_ij / (|n_k| |n_l|) over its edges.
+double MinDihedralSine(const double* const P[4])
+{
+  double n[4];
+  for (int k = 0; k < 4; ++k)
+  {
+    const double* a = P[(k + 1) % 4];
+    const double* b = P[(k + 2) % 4];
+    const double* c = P[(k + 3) % 4];
+    const double u[3] = { b[0] - a[0], b[1] - a[1], b[2] - a[2] };
+    const double w[3] = { c[0] - a[0], c[1] - a[1], c[2] - a[2] };
+    const double x = u[1] * w[2] - u[2] * w[1];
+    const double y = u[2] * w[0] - u[0] * w[2];
+    const double z = u[0] * w[1] - u[1] * w[0];
+    n[k] = std::sqrt(x * x + y * y + z * z);
+  }
+  const double det = std::fabs(Det(P));
+  double lo = 1.0;
+  for (int i = 0; i < 4; ++i)
+  {
+    for (int j = i + 1; j < 4; ++j)
+    {
+      int k = -1, l = -1;
+      for (int m = 0; m < 4; ++m)
+      {
+        if (m != i && m != j)
+        {
+          (k < 0 ? k : l) = m;
+        }
+      }
+      const double e = std::sqrt((P[i][0] - P[j][0]) * (P[i][0] - P[j][0]) +
+        (P[i][1] - P[j][1]) * (P[i][1] - P[j][1]) + (P[i][2] - P[j][2]) * (P[i][2] - P[j][2]));
+      const double den = n[k] * n[l];
+      lo = std::min(lo, den > 0.0 ? det * e / den : 0.0);
+    }
+  }
+  return lo;
+}
+
+/// Per-thread work space of one vertex star. The star's voxels are kept grouped by cell
+/// (Start), so that a candidate position is evaluated cell by cell with the cell's map at hand.
+struct Star
+{
+  std::vector<std::int32_t> Cells;       ///< star cells
+  std::vector<int> Loc;                  ///< local index of the vertex in each
+  std::vector<double> Sign;              ///< orientation sign of each at the start of the visit
+  std::vector<double> R;                 ///< barycentric maps, 12 per cell
+  std::vector<double> UU;                ///< the cells' vertex values, the moving vertex's set to 0
+  std::vector<std::size_t> Start;        ///< voxels of cell k: [Start[k], Start[k+1])
+  std::vector<double> Px, Py, Pz, F, Mn; ///< the star's voxels; Mn: min lambda in its cell
+  std::vector<std::uint32_t> Ids;
+  std::vector<std::int32_t> Own;  ///< local cell of each voxel
+  std::vector<std::size_t> EscJ;  ///< voxels that left their cell at the candidate
+  std::vector<std::int32_t> EscK; ///< and the cell they moved to
+  std::vector<std::int32_t> Nbr;  ///< 4 per cell: star cell across the face opposite i
+  std::vector<std::int64_t> Grow; ///< change of each cell's voxel count at the candidate
+  std::vector<std::pair<std::uint64_t, std::int32_t>> Keys; ///< adjacency work space
+  /// Per cell, in world space: the three other vertices a, b, c (9), then |ab|^2, |bc|^2, |ca|^2,
+  /// the squared normal of the fixed face abc and the sum of the three (13 per cell).
+  std::vector<double> Fixed;
+  std::vector<double> Ak, Bk; ///< per cell: sum a lambda_v, sum lambda_v^2
+  // Regrouping buffers.
+  std::vector<double> Bx, By, Bz, BF;
+  std::vector<std::uint32_t> BIds;
+  std::vector<std::size_t> Fill;
+};
+
+struct Context
+{
+  LeafMesh& Mesh;
+  const VoxelSet& Vox;
+  std::vector<double>& U;
+  const RelocationControl& Ctl;
+  /// Voxel ids of cell t: Slots[Off[t] .. Off[t] + Cnt[t]), at most Cap(t) of them (a move
+  /// that would overfill a cell is not made: the capacity bounds how much a cell may grow).
+  std::vector<std::uint32_t, LargeAllocator<std::uint32_t>> Slots;
+  std::vector<std::uint64_t> Off;
+  std::vector<std::uint32_t> Cnt;
+  std::uint32_t Cap(std::int32_t t) const
+  {
+    return static_cast<std::uint32_t>(this->Off[t + 1] - this->Off[t]);
+  }
+  std::vector<std::int64_t> VtStart;
+  std::vector<std::int32_t> VtList; ///< 4*t + local index
+  std::vector<double> Q0;           ///< start quality per cell
+  std::vector<double> Floor3;       ///< cube of the quality floor per cell
+  std::vector<double> SineFloor2;   ///< square of the dihedral-sine floor per cell
+  double Mu = 0.0;
+
+  Context(LeafMesh& m, const VoxelSet& v, std::vector<double>& u, const RelocationControl& c)
+    : Mesh(m)
+    , Vox(v)
+    , U(u)
+    , Ctl(c)
+  {
+  }
+
+  const double* Vertex(std::int32_t t, int i) const
+  {
+    return &this->Mesh.X[3 * static_cast<std::size_t>(this->Mesh.Tets[4 * t + i])];
+  }
+
+  void Load(std::int64_t v, Star& s) const
+  {
+    s.Cells.clear();
+    s.Loc.clear();
+    s.Sign.clear();
+    for (std::int64_t q = this->VtStart[v]; q < this->VtStart[v + 1]; ++q)
+    {
+      const std::int32_t t = this->VtList[q] / 4;
+      s.Cells.push_back(t);
+      s.Loc.push_back(this->VtList[q] % 4);
+      const double* P[4];
+      for (int i = 0; i < 4; ++i)
+      {
+        P[i] = this->Vertex(t, i);
+      }
+      s.Sign.push_back(Det(P) > 0.0 ? 1.0 : -1.0);
+    }
+    const std::size_t n = s.Cells.size();
+    // Star-local adjacency across the faces through the vertex (the link faces have none): the
+    // face of cell k opposite its vertex i holds v and the other two, keyed by that pair; sorted,
+    // the two cells sharing a face are neighbours.
+    s.Nbr.assign(4 * n, -1);
+    s.Keys.clear();
+    for (std::size_t k = 0; k < n; ++k)
+    {
+      const std::int32_t* tk = &this->Mesh.Tets[4 * s.Cells[k]];
+      for (int i = 0; i < 4; ++i)
+      {
+        if (i == s.Loc[k])
+        {
+          continue;
+        }
+        std::int32_t f[2];
+        int nf = 0;
+        for (int j = 0; j < 4; ++j)
+        {
+          if (j != i && j != s.Loc[k])
+          {
+            f[nf++] = tk[j];
+          }
+        }
+        const std::uint64_t key = (static_cast<std::uint64_t>(std::min(f[0], f[1])) << 32) |
+          static_cast<std::uint32_t>(std::max(f[0], f[1]));
+        s.Keys.push_back({ key, static_cast<std::int32_t>(4 * k + i) });
+      }
+    }
+    std::sort(s.Keys.begin(), s.Keys.end());
+    for (std::size_t q = 0; q + 1 < s.Keys.size(); ++q)
+    {
+      if (s.Keys[q].first == s.Keys[q + 1].first)
+      {
+        s.Nbr[s.Keys[q].second] = s.Keys[q + 1].second / 4;
+        s.Nbr[s.Keys[q + 1].second] = s.Keys[q].second / 4;
+        ++q;
+      }
+    }
+    s.R.resize(12 * n);
+    s.UU.resize(4 * n);
+    s.Start.resize(n + 1);
+    s.Ak.resize(n);
+    s.Bk.resize(n);
+    std::size_t nv = 0;
+    for (std::size_t k = 0; k < n; ++k)
+    {
+      const std::int32_t t = s.Cells[k];
+      for (int i = 0; i < 4; ++i)
+      {
+        s.UU[4 * k + i] =
+          i == s.Loc[k] ? 0.0 : this->U[static_cast<std::size_t>(this->Mesh.Tets[4 * t + i])];
+      }
+      s.Start[k] = nv;
+      nv += this->Cnt[t];
+    }
+    s.Start[n] = nv;
+    s.Fixed.resize(13 * n);
+    for (std::size_t k = 0; k < n; ++k)
+    {
+      double* fx = &s.Fixed[13 * k];
+      int q = 0;
+      for (int i = 0; i < 4; ++i)
+      {
+        if (i != s.Loc[k])
+        {
+          const double* x = this->Vertex(s.Cells[k], i);
+          for (int a = 0; a < 3; ++a)
+          {
+            fx[3 * q + a] = x[a] * this->Ctl.Spacing[a];
+          }
+          ++q;
+        }
+      }
+      auto d2 = [](const double* x, const double* y)
+      {
+        return (x[0] - y[0]) * (x[0] - y[0]) + (x[1] - y[1]) * (x[1] - y[1]) +
+          (x[2] - y[2]) * (x[2] - y[2]);
+      };
+      fx[9] = d2(fx, fx + 3);
+      fx[10] = d2(fx + 3, fx + 6);
+      fx[11] = d2(fx + 6, fx);
+      const double u[3] = { fx[3] - fx[0], fx[4] - fx[1], fx[5] - fx[2] };
+      const double w[3] = { fx[6] - fx[0], fx[7] - fx[1], fx[8] - fx[2] };
+      const double nx = u[1] * w[2] - u[2] * w[1], ny = u[2] * w[0] - u[0] * w[2],
+                   nz = u[0] * w[1] - u[1] * w[0];
+      fx[12] = nx * nx + ny * ny + nz * nz;
+    }
+    s.Ids.resize(nv);
+    s.Own.resize(nv);
+    s.Px.resize(nv);
+    s.Py.resize(nv);
+    s.Pz.resize(nv);
+    s.F.resize(nv);
+    s.Mn.resize(nv);
+    for (std::size_t k = 0; k < n; ++k)
+    {
+      std::size_t j = s.Start[k];
+      const std::int32_t t = s.Cells[k];
+      const std::uint32_t* ids = &this->Slots[this->Off[t]];
+      for (std::uint32_t c = 0; c < this->Cnt[t]; ++c)
+      {
+        const std::uint32_t id = ids[c];
+        int x, y, z;
+        this->Vox.Decode(this->Vox.Pos[id], x, y, z);
+        s.Ids[j] = id;
+        s.Own[j] = static_cast<std::int32_t>(k);
+        s.Px[j] = x;
+        s.Py[j] = y;
+        s.Pz[j] = z;
+        s.F[j] = this->Vox.Val[id];
+        ++j;
+      }
+    }
+  }
+
+  /// Star error with the vertex at p and its value re-fitted (and, with @a grad, its gradient
+  /// with respect to p); false if a cell would be invalid. Voxels that change cell are listed
+  /// in EscJ/EscK.
+  bool Evaluate(std::int64_t v,
+    const double p[3],
+    Star& s,
+    double& err,
+    double& uStar,
+    double* grad) const
+  {
+    const std::size_t n = s.Cells.size();
+    for (std::size_t k = 0; k < n; ++k)
+    {
+      const std::int32_t t = s.Cells[k];
+      const double* P[4];
+      for (int i = 0; i < 4; ++i)
+      {
+        P[i] = i == s.Loc[k] ? p : this->Vertex(t, i);
+      }
+      // Orientation, then in world space (the spacing may differ per axis) the mean ratio
+      // 12 (3V)^(2/3) / L against its floor, cubed (no cbrt), and the dihedral angles.
+      if (!(Det(P) * s.Sign[k] > 0.0))
+      {
+        return false;
+      }
+      // With e_a, e_b, e_c the edges from p to the fixed vertices: det = e_a . (e_b x e_c), the
+      // faces through p have the normals e_a x e_b, e_b x e_c, e_c x e_a; the rest is fixed.
+      const double* fx = &s.Fixed[13 * k];
+      double ea[3], eb[3], ec[3];
+      for (int a = 0; a < 3; ++a)
+      {
+        const double pw = p[a] * this->Ctl.Spacing[a];
+        ea[a] = fx[a] - pw;
+        eb[a] = fx[3 + a] - pw;
+        ec[a] = fx[6 + a] - pw;
+      }
+      auto cross2 = [](const double* x, const double* y, double* c)
+      {
+        c[0] = x[1] * y[2] - x[2] * y[1];
+        c[1] = x[2] * y[0] - x[0] * y[2];
+        c[2] = x[0] * y[1] - x[1] * y[0];
+        return c[0] * c[0] + c[1] * c[1] + c[2] * c[2];
+      };
+      double nab[3], nbc[3], nca[3];
+      const double qab = cross2(ea, eb, nab), qbc = cross2(eb, ec, nbc), qca = cross2(ec, ea, nca);
+      const double det = std::fabs(ea[0] * nbc[0] + ea[1] * nbc[1] + ea[2] * nbc[2]);
+      const double la = ea[0] * ea[0] + ea[1] * ea[1] + ea[2] * ea[2];
+      const double lb = eb[0] * eb[0] + eb[1] * eb[1] + eb[2] * eb[2];
+      const double lc = ec[0] * ec[0] + ec[1] * ec[1] + ec[2] * ec[2];
+      const double l2 = la + lb + lc + fx[9] + fx[10] + fx[11];
+      const double v3 = 0.5 * det;
+      const double d2 = det * det, f2 = this->SineFloor2[t];
+      // Dihedral sine at an edge: |det| l / (|n1| |n2|) for the two faces through it.
+      if (1728.0 * v3 * v3 < this->Floor3[t] * l2 * l2 * l2 || d2 * la < f2 * qab * qca ||
+        d2 * lb < f2 * qab * qbc || d2 * lc < f2 * qbc * qca || d2 * fx[9] < f2 * qab * fx[12] ||
+        d2 * fx[10] < f2 * qbc * fx[12] || d2 * fx[11] < f2 * qca * fx[12])
+      {
+        return false;
+      }
+      BarycentricMap(P, &s.R[12 * k]);
+    }
+    double saa = 0.0;
+    for (std::size_t k = 0; k < n; ++k)
+    {
+      const double* R = &s.R[12 * k];
+      const double* uu = &s.UU[4 * k];
+      double w[4] = { 0.0, 0.0, 0.0, 0.0 };
+      w[s.Loc[k]] = 1.0;
+      double ak = 0.0, bk = 0.0, aa = 0.0;
+      for (std::size_t j = s.Start[k]; j < s.Start[k + 1]; ++j)
+      {
+        const double qx = s.Px[j] - R[9], qy = s.Py[j] - R[10], qz = s.Pz[j] - R[11];
+        const double l1 = R[0] * qx + R[1] * qy + R[2] * qz;
+        const double l2 = R[3] * qx + R[4] * qy + R[5] * qz;
+        const double l3 = R[6] * qx + R[7] * qy + R[8] * qz;
+        const double l0 = 1.0 - l1 - l2 - l3;
+        const double m = std::min(std::min(l0, l1), std::min(l2, l3));
+        s.Mn[j] = m;
+        const double in = m >= -1e-9 ? 1.0 : 0.0;
+        const double a = (l0 * uu[0] + l1 * uu[1] + l2 * uu[2] + l3 * uu[3] - s.F[j]) * in;
+        const double lv = (w[0] * l0 + w[1] * l1 + w[2] * l2 + w[3] * l3) * in;
+        ak += lv * a;
+        bk += lv * lv;
+        aa += a * a;
+      }
+      s.Ak[k] = ak;
+      s.Bk[k] = bk;
+      saa += aa;
+    }
+    // Voxels that left their cell: the star cell they lie deepest in (ties to the first).
+    s.EscJ.clear();
+    s.EscK.clear();
+    for (std::size_t j = 0; j < s.Mn.size(); ++j)
+    {
+      if (s.Mn[j] < -1e-9)
+      {
+        s.EscJ.push_back(j);
+      }
+    }
+    auto lambdas = [&s](std::size_t c, std::size_t j, double l[4])
+    {
+      const double* R = &s.R[12 * c];
+      const double qx = s.Px[j] - R[9], qy = s.Py[j] - R[10], qz = s.Pz[j] - R[11];
+      l[1] = R[0] * qx + R[1] * qy + R[2] * qz;
+      l[2] = R[3] * qx + R[4] * qy + R[5] * qz;
+      l[3] = R[6] * qx + R[7] * qy + R[8] * qz;
+      l[0] = 1.0 - l[1] - l[2] - l[3];
+      int im = 0;
+      for (int i = 1; i < 4; ++i)
+      {
+        im = l[i] < l[im] ? i : im;
+      }
+      return im;
+    };
+    for (std::size_t j : s.EscJ)
+    {
+      // Walk across the most violated face (a few steps: the vertex moved by a fraction of its
+      // shortest edge); if the walk fails, the cell the voxel lies deepest in.
+      std::size_t kb = static_cast<std::size_t>(s.Own[j]);
+      double lb[4];
+      bool found = false;
+      for (int step = 0; step < 8; ++step)
+      {
+        const int im = lambdas(kb, j, lb);
+        if (lb[im] >= -1e-9)
+        {
+          found = true;
+          break;
+        }
+        const std::int32_t nb = s.Nbr[4 * kb + im];
+        if (nb < 0)
+        {
+          break;
+        }
+        kb = static_cast<std::size_t>(nb);
+      }
+      if (!found)
+      {
+        double best = -std::numeric_limits<double>::infinity();
+        for (std::size_t c = 0; c < n; ++c)
+        {
+          double l[4];
+          const double m = l[lambdas(c, j, l)];
+          if (m > best)
+          {
+            best = m;
+            kb = c;
+            std::copy(l, l + 4, lb);
+          }
+        }
+      }
+      s.EscK.push_back(static_cast<std::int32_t>(kb));
+      const double* uu = &s.UU[4 * kb];
+      const double a = lb[0] * uu[0] + lb[1] * uu[1] + lb[2] * uu[2] + lb[3] * uu[3] - s.F[j];
+      const double lv = lb[s.Loc[kb]];
+      s.Ak[kb] += lv * a;
+      s.Bk[kb] += lv * lv;
+      saa += a * a;
+    }
+    if (!s.EscJ.empty())
+    {
+      s.Grow.assign(n, 0);
+      for (std::size_t e = 0; e < s.EscJ.size(); ++e)
+      {
+        --s.Grow[s.Own[s.EscJ[e]]];
+        ++s.Grow[s.EscK[e]];
+      }
+      for (std::size_t k = 0; k < n; ++k)
+      {
+        const std::int64_t cnt = static_cast<std::int64_t>(s.Start[k + 1] - s.Start[k]);
+        if (cnt + s.Grow[k] > static_cast<std::int64_t>(this->Cap(s.Cells[k])))
+        {
+          return false;
+        }
+      }
+    }
+    double sll = 0.0, sla = 0.0;
+    for (std::size_t k = 0; k < n; ++k)
+    {
+      sla += s.Ak[k];
+      sll += s.Bk[k];
+    }
+    const double pv = this->Mu > 0.0 && this->Ctl.Prior ? this->Ctl.Prior(p)
+                                                        : std::numeric_limits<double>::quiet_NaN();
+    if (std::isfinite(pv))
+    {
+      const double den = sll + this->Mu;
+      const double num = this->Mu * pv - sla;
+      uStar = num / den;
+      err = saa + this->Mu * pv * pv - num * num / den;
+    }
+    else if (sll > 0.0)
+    {
+      uStar = -sla / sll;
+      err = saa - sla * sla / sll;
+    }
+    else
+    {
+      uStar = this->U[v];
+      err = saa;
+    }
+    if (grad)
+    {
+      // Moving the vertex by d changes the interpolant at x by -lambda_v(x) grad f_h . d (values
+      // fixed); with the value at its optimum that is the whole first-order change of the error:
+      // dE/dp = -2 sum_k (sum_j r_j lambda_v) grad f_h|k, r_j = a_j + lambda_v u*.
+      grad[0] = grad[1] = grad[2] = 0.0;
+      for (std::size_t k = 0; k < n; ++k)
+      {
+        const double w = s.Ak[k] + uStar * s.Bk[k];
+        if (w == 0.0)
+        {
+          continue;
+        }
+        const double* R = &s.R[12 * k];
+        double uu[4];
+        for (int i = 0; i < 4; ++i)
+        {
+          uu[i] = i == s.Loc[k] ? uStar : s.UU[4 * k + i];
+        }
+        for (int a = 0; a < 3; ++a)
+        {
+          // grad lambda_i = column a of row i-1 of R (i = 1..3), grad lambda_0 = -their sum
+          const double g =
+            (uu[1] - uu[0]) * R[a] + (uu[2] - uu[0]) * R[3 + a] + (uu[3] - uu[0]) * R[6 + a];
+          grad[a] -= 2.0 * w * g;
+        }
+      }
+    }
+    return true;
+  }
+
+  /// Moves the escaped voxels of the last evaluation to their new cells and regroups.
+  static void Accept(Star& s)
+  {
+    if (s.EscJ.empty())
+    {
+      return;
+    }
+    for (std::size_t e = 0; e < s.EscJ.size(); ++e)
+    {
+      s.Own[s.EscJ[e]] = s.EscK[e];
+    }
+    const std::size_t n = s.Cells.size();
+    const std::size_t nv = s.Ids.size();
+    s.Fill.assign(n + 1, 0);
+    for (std::size_t j = 0; j < nv; ++j)
+    {
+      ++s.Fill[s.Own[j] + 1];
+    }
+    for (std::size_t k = 0; k < n; ++k)
+    {
+      s.Fill[k + 1] += s.Fill[k];
+    }
+    std::copy(s.Fill.begin(), s.Fill.end(), s.Start.begin());
+    s.Bx.resize(nv);
+    s.By.resize(nv);
+    s.Bz.resize(nv);
+    s.BF.resize(nv);
+    s.BIds.resize(nv);
+    for (std::size_t j = 0; j < nv; ++j)
+    {
+      const std::size_t q = s.Fill[s.Own[j]]++;
+      s.Bx[q] = s.Px[j];
+      s.By[q] = s.Py[j];
+      s.Bz[q] = s.Pz[j];
+      s.BF[q] = s.F[j];
+      s.BIds[q] = s.Ids[j];
+    }
+    s.Px.swap(s.Bx);
+    s.Py.swap(s.By);
+    s.Pz.swap(s.Bz);
+    s.F.swap(s.BF);
+    s.Ids.swap(s.BIds);
+    for (std::size_t k = 0; k < n; ++k)
+    {
+      std::fill(
+        s.Own.begin() + s.Start[k], s.Own.begin() + s.Start[k + 1], static_cast<std::int32_t>(k));
+    }
+  }
+
+  /// Steepest descent of the star error for vertex v (steps along -grad of a quarter of the
+  /// shortest incident edge, halved up to 3 times until the error drops); returns the drop.
+  double Visit(std::int64_t v, int freeAxes, Star& s, std::int64_t& evals, std::int64_t& moves)
+  {
+    this->Load(v, s);
+    if (s.Ids.empty())
+    {
+      return 0.0;
+    }
+    double p[3] = { this->Mesh.X[3 * v], this->Mesh.X[3 * v + 1], this->Mesh.X[3 * v + 2] };
+    double e0 = 0.0, u0 = 0.0, g[3];
+    ++evals;
+    if (!this->Evaluate(v, p, s, e0, u0, g))
+    {
+      return 0.0;
+    }
+    Accept(s);
+    if (!(e0 > 1e-12 * static_cast<double>(s.Ids.size())))
+    {
+      return 0.0;
+    }
+    double hmin = std::numeric_limits<double>::max();
+    for (std::size_t k = 0; k < s.Cells.size(); ++k)
+    {
+      for (int i = 0; i < 4; ++i)
+      {
+        if (i != s.Loc[k])
+        {
+          const double* w = this->Vertex(s.Cells[k], i);
+          const double d2 = (w[0] - p[0]) * (w[0] - p[0]) + (w[1] - p[1]) * (w[1] - p[1]) +
+            (w[2] - p[2]) * (w[2] - p[2]);
+          hmin = std::min(hmin, d2);
+        }
+      }
+    }
+    const double h0 = 0.25 * std::sqrt(hmin);
+    double h = h0;
+    double best = e0, bestU = u0;
+    bool moved = false;
+    for (int it = 0; it < RelocationIterations; ++it)
+    {
+      double gn = 0.0;
+      for (int a = 0; a < 3; ++a)
+      {
+        if (!(freeAxes & (1 << a)))
+        {
+          g[a] = 0.0;
+        }
+        gn += g[a] * g[a];
+      }
+      if (!(gn > 0.0))
+      {
+        break;
+      }
+      gn = std::sqrt(gn);
+      bool accepted = false;
+      for (int bt = 0; bt < 4 && !accepted; ++bt)
+      {
+        double cand[3], gc[3], e, uc;
+        for (int a = 0; a < 3; ++a)
+        {
+          cand[a] = p[a] - h * g[a] / gn;
+        }
+        ++evals;
+        if (this->Evaluate(v, cand, s, e, uc, gc) && e < best * (1.0 - 1e-6))
+        {
+          accepted = true;
+          best = e;
+          bestU = uc;
+          std::copy(cand, cand + 3, p);
+          std::copy(gc, gc + 3, g);
+          Accept(s);
+          moved = true;
+        }
+        else
+        {
+          h *= 0.5;
+        }
+      }
+      if (!accepted)
+      {
+        break;
+      }
+      h = std::min(h0, 2.0 * h);
+    }
+    if (!moved)
+    {
+      return 0.0;
+    }
+    ++moves;
+    std::copy(p, p + 3, &this->Mesh.X[3 * v]);
+    this->U[v] = bestU;
+    for (std::size_t k = 0; k < s.Cells.size(); ++k)
+    {
+      const std::int32_t t = s.Cells[k];
+      this->Cnt[t] = static_cast<std::uint32_t>(s.Start[k + 1] - s.Start[k]);
+      std::copy(s.Ids.begin() + s.Start[k],
+        s.Ids.begin() + s.Start[k + 1],
+        this->Slots.begin() + this->Off[t]);
+    }
+    return e0 - best;
+  }
+};
+} // namespace
+
+namespace
+{
+/// Re-partitions the voxels by the cells' current lists (contiguous again, cell order), resets
+/// the lists to the new positions and sums every cell's moments (relative to its vertex 0).
+void Repartition(Context& cx, VoxelSet& vox, const ParallelFor& pf)
+{
+  LeafMesh& mesh = cx.Mesh;
+  const std::int64_t nt = mesh.NumberOfTets();
+  std::uint32_t at = 0;
+  for (std::int64_t t = 0; t < nt; ++t)
+  {
+    mesh.Begin[t] = at;
+    at += cx.Cnt[t];
+    mesh.End[t] = at;
+  }
+  // In place, without new voxel arrays: compact the cells' id lists to the front of Slots (in
+  // cell order every list moves down or stays: Begin[t] <= Off[t]), which leaves at least nvox
+  // free slots behind them to stage the gathered positions and value bits.
+  const std::size_t nvox = vox.Pos.size();
+  for (std::int64_t t = 0; t < nt; ++t)
+  {
+    std::copy(cx.Slots.begin() + cx.Off[t],
+      cx.Slots.begin() + cx.Off[t] + cx.Cnt[t],
+      cx.Slots.begin() + mesh.Begin[t]);
+  }
+  std::uint32_t* perm = cx.Slots.data();
+  std::uint32_t* stage = cx.Slots.data() + nvox;
+  const std::int64_t blocks = static_cast<std::int64_t>((nvox + 65535) / 65536);
+  auto gather = [&](auto read, auto write)
+  {
+    RunFor(pf,
+      blocks,
+      1,
+      [&](std::int64_t b, std::int64_t e)
+      {
+        const std::size_t q1 = std::min(nvox, static_cast<std::size_t>(e) * 65536);
+        for (std::size_t q = static_cast<std::size_t>(b) * 65536; q < q1; ++q)
+        {
+          stage[q] = read(perm[q]);
+        }
+      });
+    RunFor(pf,
+      blocks,
+      1,
+      [&](std::int64_t b, std::int64_t e)
+      {
+        const std::size_t q1 = std::min(nvox, static_cast<std::size_t>(e) * 65536);
+        for (std::size_t q = static_cast<std::size_t>(b) * 65536; q < q1; ++q)
+        {
+          write(q, stage[q]);
+        }
+      });
+  };
+  gather([&](std::uint32_t id) { return vox.Pos[id]; },
+    [&](std::size_t q, std::uint32_t x) { vox.Pos[q] = x; });
+  gather(
+    [&](std::uint32_t id)
+    {
+      std::uint32_t bits;
+      std::memcpy(&bits, &vox.Val[id], sizeof(bits));
+      return bits;
+    },
+    [&](std::size_t q, std::uint32_t x) { std::memcpy(&vox.Val[q], &x, sizeof(x)); });
+  mesh.Mom.resize(static_cast<std::size_t>(nt));
+  RunFor(pf,
+    nt,
+    256,
+    [&](std::int64_t b, std::int64_t e)
+    {
+      for (std::int64_t t = b; t < e; ++t)
+      {
+        for (std::uint32_t c = 0; c < cx.Cnt[t]; ++c)
+        {
+          cx.Slots[cx.Off[t] + c] = mesh.Begin[t] + c;
+        }
+        RangeMoments(vox,
+          mesh.Begin[t],
+          mesh.End[t],
+          &mesh.X[3 * static_cast<std::size_t>(mesh.Tets[4 * t])],
+          mesh.Mom[t]);
+      }
+    });
+}
+} // namespace
+
+RelocationStats RelocateVertices(LeafMesh& mesh,
+  VoxelSet& vox,
+  std::vector<double>& u,
+  SystemArray& em,
+  SystemArray& eb,
+  SystemArray& ec,
+  const RelocationControl& ctl,
+  const ParallelFor& pf)
+{
+  RelocationStats stats;
+  const std::int64_t nt = mesh.NumberOfTets();
+  const std::int64_t nv = static_cast<std::int64_t>(mesh.X.size() / 3);
+  Context cx(mesh, vox, u, ctl);
+
+  // Vertex -> cells, in cell order.
+  cx.VtStart.assign(nv + 1, 0);
+  for (std::int64_t i = 0; i < 4 * nt; ++i)
+  {
+    ++cx.VtStart[mesh.Tets[i] + 1];
+  }
+  for (std::int64_t v = 0; v < nv; ++v)
+  {
+    cx.VtStart[v + 1] += cx.VtStart[v];
+  }
+  cx.VtList.resize(4 * nt);
+  {
+    std::vector<std::int64_t> fill(cx.VtStart.begin(), cx.VtStart.end() - 1);
+    for (std::int64_t i = 0; i < 4 * nt; ++i)
+    {
+      cx.VtList[fill[mesh.Tets[i]]++] = static_cast<std::int32_t>(i);
+    }
+  }
+  // Slots: every cell may grow to twice its voxels (plus a few, for cells with none).
+  cx.Off.resize(nt + 1);
+  cx.Cnt.resize(nt);
+  cx.Off[0] = 0;
+  for (std::int64_t t = 0; t < nt; ++t)
+  {
+    cx.Cnt[t] = mesh.End[t] - mesh.Begin[t];
+    cx.Off[t + 1] = cx.Off[t] + 2 * static_cast<std::uint64_t>(cx.Cnt[t]) + 8;
+  }
+  cx.Slots.resize(cx.Off[nt]);
+  cx.Q0.resize(nt);
+  cx.Floor3.resize(nt);
+  cx.SineFloor2.resize(nt);
+  RunFor(pf,
+    nt,
+    256,
+    [&](std::int64_t b, std::int64_t e)
+    {
+      for (std::int64_t t = b; t < e; ++t)
+      {
+        for (std::uint32_t q = mesh.Begin[t]; q < mesh.End[t]; ++q)
+        {
+          cx.Slots[cx.Off[t] + (q - mesh.Begin[t])] = q;
+        }
+        double W[4][3];
+        const double* P[4] = { W[0], W[1], W[2], W[3] };
+        for (int i = 0; i < 4; ++i)
+        {
+          for (int a = 0; a < 3; ++a)
+          {
+            W[i][a] =
+              mesh.X[3 * static_cast<std::size_t>(mesh.Tets[4 * t + i]) + a] * ctl.Spacing[a];
+          }
+        }
+        cx.Q0[t] = MeanRatio(P);
+        const double sf = ctl.QualityFraction * MinDihedralSine(P);
+        cx.SineFloor2[t] = sf * sf;
+        const double f = ctl.QualityFraction * cx.Q0[t];
+        cx.Floor3[t] = f * f * f;
+      }
+    });
+
+  // Free axes (box faces fix a coordinate) and a greedy colouring of the edge graph.
+  std::vector<int> freeAxes(nv, 0);
+  std::vector<int> color(nv, -1);
+  int ncolors = 0;
+  {
+    std::vector<char> used;
+    for (std::int64_t v = 0; v < nv; ++v)
+    {
+      int fa = 0;
+      for (int a = 0; a < 3; ++a)
+      {
+        const double x = mesh.X[3 * v + a];
+        if (x > 0.0 && x < static_cast<double>(vox.Dims[a] - 1))
+        {
+          fa |= 1 << a;
+        }
+      }
+      freeAxes[v] = fa;
+      used.assign(static_cast<std::size_t>(ncolors) + 1, 0);
+      for (std::int64_t q = cx.VtStart[v]; q < cx.VtStart[v + 1]; ++q)
+      {
+        const std::int32_t t = cx.VtList[q] / 4;
+        for (int i = 0; i < 4; ++i)
+        {
+          const int c = color[mesh.Tets[4 * t + i]];
+          if (c >= 0)
+          {
+            used[c] = 1;
+          }
+        }
+      }
+      int c = 0;
+      while (used[c])
+      {
+        ++c;
+      }
+      color[v] = c;
+      ncolors = std::max(ncolors, c + 1);
+    }
+  }
+
+  std::vector<double> drop(nv, 0.0);
+  std::vector<std::int64_t> evals(nv, 0), moves(nv, 0);
+  std::vector<double> cellSSE(nt);
+  std::vector<std::vector<std::int32_t>> byColor(ncolors);
+  for (int sweep = 0; sweep < ctl.Sweeps && !stats.Aborted; ++sweep)
+  {
+    if (sweep > 0)
+    {
+      // Refit the moved mesh, so that the next sweep starts from consistent values.
+      Repartition(cx, vox, pf);
+      if (!ctl.Refit || !ctl.Refit(mesh, u))
+      {
+        stats.Aborted = static_cast<bool>(ctl.Refit);
+        break;
+      }
+    }
+    // The fit's regularisation weight (SolveL2: priorWeight * mean diagonal).
+    cx.Mu = 0.0;
+    if (ctl.Regularization > 0.0 && nv > 0)
+    {
+      const double diag = DeterministicSum(pf,
+        nt,
+        [&](std::int64_t t)
+        { return em[10 * t] + em[10 * t + 4] + em[10 * t + 7] + em[10 * t + 9]; });
+      const double meanDiag = diag / static_cast<double>(nv);
+      cx.Mu = ctl.Regularization * (meanDiag > 0.0 ? meanDiag : 1.0);
+    }
+    // Visit the vertices whose star has an error density (SSE per voxel) of at least the mean:
+    // relocation pays where the data has features the cells do not follow; stars in smooth
+    // data, large and with many voxels, cost most and gain least.
+    RunFor(pf,
+      nt,
+      1024,
+      [&](std::int64_t b, std::int64_t e)
+      {
+        for (std::int64_t t = b; t < e; ++t)
+        {
+          double ut[4];
+          for (int i = 0; i < 4; ++i)
+          {
+            ut[i] = u[mesh.Tets[4 * t + i]];
+          }
+          cellSSE[t] = CellSSE(&em[10 * t], &eb[4 * t], ec[t], ut);
+        }
+      });
+    double totalSSE = 0.0, totalVox = 0.0;
+    for (std::int64_t t = 0; t < nt; ++t)
+    {
+      totalSSE += cellSSE[t];
+      totalVox += static_cast<double>(cx.Cnt[t]);
+    }
+    const double meanDensity = totalVox > 0.0 ? totalSSE / totalVox : 0.0;
+    for (auto& list : byColor)
+    {
+      list.clear();
+    }
+    for (std::int64_t v = 0; v < nv; ++v)
+    {
+      if (!freeAxes[v])
+      {
+        continue;
+      }
+      double sse = 0.0, n = 0.0;
+      for (std::int64_t q = cx.VtStart[v]; q < cx.VtStart[v + 1]; ++q)
+      {
+        const std::int32_t t = cx.VtList[q] / 4;
+        sse += cellSSE[t];
+        n += static_cast<double>(cx.Cnt[t]);
+      }
+      if (n > 0.0 && sse >= meanDensity * n)
+      {
+        byColor[color[v]].push_back(static_cast<std::int32_t>(v));
+      }
+    }
+    // Any order within a colour gives the same result; a scrambled one balances static splits
+    // (neighbouring ids have similar star sizes).
+    for (auto& list : byColor)
+    {
+      std::sort(list.begin(),
+        list.end(),
+        [](std::int32_t a, std::int32_t b)
+        {
+          const std::uint32_t ha = static_cast<std::uint32_t>(a) * 2654435761u;
+          const std::uint32_t hb = static_cast<std::uint32_t>(b) * 2654435761u;
+          return ha < hb || (ha == hb && a < b);
+        });
+    }
+    for (int c = 0; c < ncolors; ++c)
+    {
+      if (ctl.Mon)
+      {
+        if (ctl.Mon->Aborted())
+        {
+          stats.Aborted = true;
+          break;
+        }
+        ctl.Mon->Progress(ctl.Progress0 +
+          (ctl.Progress1 - ctl.Progress0) * (sweep * ncolors + c) /
+            (static_cast<double>(ctl.Sweeps) * ncolors));
+      }
+      const std::vector<std::int32_t>& list = byColor[c];
+      RunFor(pf,
+        static_cast<std::int64_t>(list.size()),
+        8,
+        [&](std::int64_t b, std::int64_t e)
+        {
+          thread_local Star s;
+          for (std::int64_t i = b; i < e; ++i)
+          {
+            const std::int32_t v = list[i];
+            drop[v] += cx.Visit(v, freeAxes[v], s, evals[v], moves[v]);
+          }
+        });
+    }
+  }
+  for (std::int64_t v = 0; v < nv; ++v)
+  {
+    stats.StarSSEDrop += drop[v];
+    stats.Evaluations += evals[v];
+    stats.Moves += moves[v];
+  }
+  if (stats.Aborted)
+  {
+    return stats;
+  }
+
+  // Contiguous voxels per cell again, and their moments for the final fit.
+  Repartition(cx, vox, pf);
+  return stats;
+}
+
+} // namespace detail
+} // namespace tetracast
