@@ -81,6 +81,16 @@
         <Documentation>How the mesh is built: conforming bisection of a Kuhn mesh, or
         error-driven vertices tetrahedralized by TetGen.</Documentation>
       </IntVectorProperty>
+      <IntVectorProperty name="OptimizationSweeps"
+                         command="SetOptimizationSweeps"
+                         number_of_elements="1"
+                         default_values="1">
+        <IntRangeDomain name="range" min="0" max="10"/>
+        <Documentation>Sweeps of data-driven vertex relocation of the final mesh (0: off):
+        vertices move so that faces follow edges in the data, each cell keeping at least half
+        its shape quality; about 0.5-1 s per sweep for 200,000 tetrahedra of a 256^3
+        volume.</Documentation>
+      </IntVectorProperty>
       <IntVectorProperty name="FitDrivenRefinement"
                          command="SetFitDrivenRefinement"
                          number_of_elements="1"

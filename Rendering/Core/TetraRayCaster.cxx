@@ -1004,8 +1004,31 @@ WalkEnd Walk(const Impl& m,
     const std::uint8_t fl = flags[cell];
     if (fl & TetSkip)
     {
-      // An invisible cell (ActiveRegion): the ray leaves the visible region here and the
-      // boundary hierarchy finds where it comes back.
+      // An invisible cell (ActiveRegion). If the ray only touches it (passes through an edge
+      // or a vertex it shares with visible cells: no length inside), the walk goes on through
+      // it like through any cell, without integrating: the ray has not left the visible region
+      // (found on brainsmall's full mesh seen along a voxel-diagonal plane, where the walk
+      // stopped at such a touch and the hierarchy, rightly, had no entry to offer). Otherwise
+      // the ray leaves the visible region here and the boundary hierarchy finds where it comes
+      // back.
+      double tz;
+#if defined(__SSE2__)
+      int illz = 0;
+      const int fz = ExitFaceRegs(cells[cell].Plane, regs, entry, tz, illz);
+#else
+      const int fz = ExitFace(cells[cell].Plane, o, d, entry, tz);
+#endif
+      const std::int32_t nz = fz >= 0 ? cells[cell].Neighbor[fz] : -1;
+      if (nz >= 0 && tz <= t + ray.Tol && zeroSteps <= MaxZeroSteps)
+      {
+        ++zeroSteps;
+        havePrev = false;
+        prev = cell;
+        prevFace = fz;
+        cell = nz >> 2;
+        entry = nz & 3;
+        continue;
+      }
       result = WalkEnd::Exited;
       break;
     }

@@ -27,5 +27,11 @@ assert grid.IsA("vtkUnstructuredGrid")
 assert grid.IsHomogeneous() and grid.GetCellType(0) == 10  # VTK_TETRA
 assert grid.GetPointData().GetScalars() is not None
 assert grid.GetCellData().GetArray("RefinementLevel") is not None
+
+# Vertex relocation (default one sweep) is a filter property: off gives the same cell count.
+assert reduction.OptimizationSweeps == 1
+reduction.OptimizationSweeps = 0
+reduction.UpdatePipeline()
+assert reduction.GetDataInformation().GetNumberOfCells() == cells
 print("ok")
 sys.exit(0)

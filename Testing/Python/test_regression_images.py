@@ -67,6 +67,39 @@ def test_combustion_chamber_rays_through_folded_cells(combustion):
     assert abs(images[0] - images[1]).max() < 1e-5
 
 
+def test_skipping_walks_through_invisible_cells_it_only_touches():
+    """brainsmall, 5 tetrahedra per voxel, seen straight down with the camera over the volume's
+    diagonal: the rays of the image diagonal lie in the plane x = y of voxel diagonals and pass
+    through edges where an invisible cell touches visible ones. Skipping used to leave the
+    walk at such a touch, and no boundary face followed: pixel (340, 340) came out 0.03
+    instead of 0.67. A column of the volume around that ray reproduces it."""
+    from vtkmodules.vtkFiltersGeneral import vtkDataSetTriangleFilter
+    from vtkmodules.vtkImagingCore import vtkExtractVOI
+
+    img = data.load("brainsmall")
+    voi = vtkExtractVOI()
+    voi.SetInputData(img)
+    voi.SetVOI(80, 96, 80, 96, 0, 83)
+    tets = vtkDataSetTriangleFilter()
+    tets.SetInputConnection(voi.GetOutputPort())
+    tets.Update()
+    grid = tets.GetOutput()
+    prop = scene.make_property(img.GetScalarRange(), "ramp", bounds=img.GetBounds())
+    cam = scene.make_camera(img.GetBounds(), azimuth=0.0, elevation=90.0, view_up=(0, 1, 0),
+                            zoom=1.5)
+    images = []
+    for skip in (False, True):
+        mapper = tetracast.vtkTetraRayCastMapper()
+        mapper.SetInputData(grid)
+        mapper.SetSkipEmptySpace(skip)
+        rgb, _ = scene.render_tetracast(mapper, prop, cam, (500, 500))
+        assert mapper.GetNumberOfLostRays() == 0
+        assert mapper.GetLastRenderSkippedEmptySpace() == skip
+        images.append(rgb)
+    assert images[0][340, 340].max() > 0.5
+    assert abs(images[0] - images[1]).max() < 1e-5
+
+
 def test_reduced_ct_head_composite(head_reduced):
     img, grid = head_reduced
     prop = scene.make_property(img.GetScalarRange(), "ct", bounds=grid.GetBounds())
