@@ -1238,6 +1238,80 @@ void CaseExtremeAnisotropicSpacing()
 // Topology
 // =============================================================================================
 
+void CaseGeomFiveTetLattice()
+{
+  // The subdivision of vtkDataSetTriangleFilter (5 tetrahedra per cube, the two mirror patterns
+  // alternating with the parity of i + j + k) with a textured field, seen along lattice
+  // directions and in perspective from above the box's diagonal, so that rays lie in the
+  // planes of voxel diagonals and pass through edges where cells of different visibility
+  // meet (the brainsmall touch case of empty-space skipping). Every render goes through
+  // CheckSkipping. Invariant: no lost or step-limit rays, finite images, skipping = plain walk.
+  const int n = 10;
+  const double h = 1.0;
+  Mesh m;
+  auto id = [&](int i, int j, int k) { return static_cast<std::int64_t>(i + (n + 1) * (j + (n + 1) * k)); };
+  for (int k = 0; k <= n; ++k)
+    for (int j = 0; j <= n; ++j)
+      for (int i = 0; i <= n; ++i)
+      {
+        const double x = i * h, y = j * h, z = k * h;
+        m.Points.insert(m.Points.end(), { x, y, z });
+        m.Scalars.push_back(std::sin(1.3 * x + 0.4 * y) + std::cos(0.9 * y - 0.5 * z) +
+          0.3 * std::sin(2.1 * x * z / n) + 0.05 * ((i * 7 + j * 3 + k * 5) % 4));
+      }
+  // Corner c = bit 0: +x, bit 1: +y, bit 2: +z.
+  static const int even[5][4] = { { 1, 2, 4, 7 }, { 0, 1, 2, 4 }, { 3, 1, 2, 7 }, { 5, 1, 4, 7 },
+    { 6, 2, 4, 7 } };
+  static const int odd[5][4] = { { 0, 3, 5, 6 }, { 1, 0, 3, 5 }, { 2, 0, 3, 6 }, { 4, 0, 5, 6 },
+    { 7, 3, 5, 6 } };
+  for (int k = 0; k < n; ++k)
+    for (int j = 0; j < n; ++j)
+      for (int i = 0; i < n; ++i)
+      {
+        const int(*pat)[4] = ((i + j + k) & 1) ? odd : even;
+        for (int t = 0; t < 5; ++t)
+          for (int v = 0; v < 4; ++v)
+          {
+            const int c = pat[t][v];
+            m.Tets.push_back(id(i + (c & 1), j + ((c >> 1) & 1), k + ((c >> 2) & 1)));
+          }
+      }
+  PreparedMesh pm;
+  if (!Build(pm, m))
+    return;
+  Expect(pm.GetNumberOfBoundaryFaces() == 6 * 2 * n * n,
+    Fmt("5-tet lattice is not conforming: %g boundary faces", double(pm.GetNumberOfBoundaryFaces())));
+  double range[2];
+  pm.GetScalarRange(range);
+  const TransferFunction tf = OpacityTF({ range[0], range[1] }, { 0.1f, 0.6f }, 2.0);
+  const double c[3] = { 0.5 * n * h, 0.5 * n * h, 0.5 * n * h };
+  std::vector<float> img;
+  RenderStats st;
+  for (const LatticeView& lv : LatticeViews)
+  {
+    RenderSettings s;
+    OrthoCamera(lv.Dir, lv.Up, lv.Du * h, lv.Dv * h, 2 * n + 5, 2 * n + 3, c, 2.0 * n * h,
+      2.0 * n * h, s, 3.0 * n * h);
+    Render(pm, tf, s, img, &st);
+    Expect(st.LostRays == 0 && st.StepLimitRays == 0,
+      Fmt("lost %g step-limit %g ", double(st.LostRays), double(st.StepLimitRays)) + lv.Name);
+  }
+  // Perspective from above the diagonal x = y, looking down: the image diagonal's rays lie in
+  // the voxel-diagonal plane x = y.
+  for (double lift : { 2.0, 3.7 })
+  {
+    Camera cam = LookAt({ c[0], c[1], lift * n * h }, { c[0], c[1], 0.0 }, 40.0);
+    cam.Up[0] = 0.0;
+    cam.Up[1] = 1.0;
+    cam.Up[2] = 0.0;
+    RenderSettings s;
+    SetCamera(cam, 41, 41, s);
+    Render(pm, tf, s, img, &st);
+    Expect(st.LostRays == 0 && st.StepLimitRays == 0,
+      Fmt("perspective lift %g: lost %g", lift, double(st.LostRays)));
+  }
+}
+
 void CaseTopoNonConforming()
 {
   // Hanging vertices: a 3^3 Kuhn block next to a 6^3 block of half the cell size (shared face
@@ -1906,6 +1980,7 @@ const CaseDef Cases[] = {
   { "geom.anisotropic_cells", "needles/caps by z-scaling 1e-6..1e6: Beer-Lambert within 1e-6", CaseGeomAnisotropic },
   { "geom.lattice_inexact", "rays through vertices/edges/faces, inexact coordinates: analytic within 1e-6", CaseGeomLatticeInexact },
   { "geom.grazing_jitter", "near-parallel rays (tilt 1e-3..1e-15): analytic within 1e-6, jitter 1e-9 changes <= 2e-6 + min(1e-3, 1e-8/tilt)", CaseGeomGrazingJitter },
+  { "geom.five_tet_lattice", "5-tet voxel split, textured field, lattice and voxel-diagonal views: no lost rays, skipping = plain walk", CaseGeomFiveTetLattice },
   { "geom.boundary_start", "rays starting on boundary/interior faces/vertices: analytic within 2e-6", CaseGeomBoundaryStart },
   { "extreme.transform", "translate 1e6/1e8, scale 1e-300..1e300, camera 1e8 away: image unchanged", CaseExtremeTransform },
   { "extreme.values", "scalars 1e30/1e300/denormal/NaN/Inf: defined; scaled data = base image", CaseExtremeValues },
