@@ -569,22 +569,7 @@ bool ReduceVolume(const VolumeGrid& grid,
       }
       fitCurrent = true;
       const std::int64_t nt = leaves.NumberOfTets();
-      cellErr.resize(nt);
-      RunFor(options.For,
-        nt,
-        1024,
-        [&](std::int64_t b, std::int64_t e)
-        {
-          for (std::int64_t t = b; t < e; ++t)
-          {
-            double ut[4];
-            for (int i = 0; i < 4; ++i)
-            {
-              ut[i] = fit.U[leaves.Tets[4 * t + i]];
-            }
-            cellErr[t] = CellSSE(&em[10 * t], &eb[4 * t], ec[t], ut);
-          }
-        });
+      CellErrors(leaves, em, eb, ec, fit.U, options.For, cellErr);
       mesh.SetFit(cellErr, fit.U);
       BisectionMesh::Control fc = ctl;
       fc.FitDriven = true;

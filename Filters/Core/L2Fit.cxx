@@ -303,6 +303,33 @@ double CellSSE(const double* M, const double* B, double C, const double u[4])
   return std::max(0.0, s);
 }
 
+void CellErrors(const LeafMesh& mesh,
+  const SystemArray& em,
+  const SystemArray& eb,
+  const SystemArray& ec,
+  const std::vector<double>& u,
+  const ParallelFor& pf,
+  std::vector<double>& out)
+{
+  const std::int64_t nt = mesh.NumberOfTets();
+  out.resize(nt);
+  RunFor(pf,
+    nt,
+    1024,
+    [&](std::int64_t b, std::int64_t e)
+    {
+      for (std::int64_t t = b; t < e; ++t)
+      {
+        double ut[4];
+        for (int i = 0; i < 4; ++i)
+        {
+          ut[i] = u[mesh.Tets[4 * t + i]];
+        }
+        out[t] = CellSSE(&em[10 * t], &eb[4 * t], ec[t], ut);
+      }
+    });
+}
+
 void ComputeElementSystems(std::int64_t nt,
   const std::vector<double>& X,
   const std::function<const std::int32_t*(std::int64_t)>& cellVertices,

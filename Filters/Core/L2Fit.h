@@ -76,6 +76,16 @@ FitStats SolveL2(const LeafMesh& mesh,
 /// Sum of squared errors of the vertex values u on cell t, from its element system.
 double CellSSE(const double* M, const double* B, double C, const double u[4]);
 
+/// CellSSE() of every cell of @a mesh for vertex values @a u (element systems em, eb, ec as
+/// ComputeElementSystems() gives them), in parallel; @a out is resized to the cell count.
+void CellErrors(const LeafMesh& mesh,
+  const SystemArray& em,
+  const SystemArray& eb,
+  const SystemArray& ec,
+  const std::vector<double>& u,
+  const ParallelFor& pf,
+  std::vector<double>& out);
+
 } // namespace detail
 } // namespace tetracast
 

@@ -913,21 +913,7 @@ RelocationStats RelocateVertices(LeafMesh& mesh,
     // Visit the vertices whose star has an error density (SSE per voxel) of at least the mean:
     // relocation pays where the data has features the cells do not follow; stars in smooth
     // data, large and with many voxels, cost most and gain least.
-    RunFor(pf,
-      nt,
-      1024,
-      [&](std::int64_t b, std::int64_t e)
-      {
-        for (std::int64_t t = b; t < e; ++t)
-        {
-          double ut[4];
-          for (int i = 0; i < 4; ++i)
-          {
-            ut[i] = u[mesh.Tets[4 * t + i]];
-          }
-          cellSSE[t] = CellSSE(&em[10 * t], &eb[4 * t], ec[t], ut);
-        }
-      });
+    CellErrors(mesh, em, eb, ec, u, pf, cellSSE);
     double totalSSE = 0.0, totalVox = 0.0;
     for (std::int64_t t = 0; t < nt; ++t)
     {
