@@ -306,7 +306,7 @@ int main(int argc, char* argv[])
       (v.Dims[0] - 1) * v.Spacing[0], (v.Dims[1] - 1) * v.Spacing[1], (v.Dims[2] - 1) * v.Spacing[2]
     };
     const double emax = std::max(ext[0], std::max(ext[1], ext[2]));
-    for (int res : { 8, 12, 16, 24, 32 })
+    for (int res : { 8, 12, 16, 24, 32, 40, 48 })
     {
       if (quick && res > 16)
       {
