@@ -140,11 +140,12 @@ public:
   /**
    * Empty-space skipping (default true): cells that the transfer function makes invisible
    * (opacity zero over the cell's whole scalar range; for iso-surfaces, no iso value in it;
-   * always cells without data) are not walked. Rays leave the visible cells where they meet an
-   * invisible one and re-enter through a hierarchy over the visible region's boundary faces,
-   * rebuilt (and counted as preprocessing) when the opacity function, the iso values, the
-   * blend mode or the mesh change. The image is the same up to rounding; the statistics then
-   * count entries into the visible region. Not used for maximum intensity projection or on
+   * always cells without data) are not integrated. A ray crosses a short gap of invisible
+   * cells (up to 16) by walking on; past that it leaves the walk and re-enters through a
+   * hierarchy over the visible region's boundary faces, rebuilt (and counted as
+   * preprocessing) when the opacity function, the iso values, the blend mode or the mesh
+   * change. The image is the same up to rounding; the statistics then count entries into the
+   * visible region through that hierarchy. Not used for maximum intensity projection or on
    * meshes with zero-volume cells.
    */
   vtkSetMacro(SkipEmptySpace, bool);

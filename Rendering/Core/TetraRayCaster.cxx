@@ -30,6 +30,11 @@ constexpr int TileSize = 16;
 constexpr int MaxEntries = 4096;
 constexpr int MaxExcluded = 32;   ///< recently used entry faces remembered per ray
 constexpr int MaxZeroSteps = 256; ///< consecutive zero-length steps before relocating
+/// Invisible cells walked through in one run before the boundary hierarchy is asked (skipping).
+/// Render instructions on the reports' 200k meshes (callgrind, 250x250, trapezoid) for budgets
+/// 0 / 4 / 8 / 16 / 32 / 64 on the MRI: 777M / 590M / 572M / 568M / 571M / 572M; at 16 the CT
+/// head 472M -> 453M, Colin27 975M -> 811M (855M without skipping).
+constexpr int SkipWalkBudget = 16;
 constexpr int MaxRelocateSteps = 1024;
 constexpr int MaxLights = 8;
 constexpr double SubPieceDepth = 0.5; ///< optical-depth bound of one emission sub-piece
@@ -986,6 +991,7 @@ WalkEnd Walk(const Impl& m,
   double t = tRef;
   WalkEnd result;
   int zeroSteps = 0;
+  int skipBudget = SkipWalkBudget;
   // The linear interpolants of face neighbours agree on the shared face, so the exit value of
   // one cell is used as the entry value of the next: no rounding jump between cells.
   bool havePrev = false;
@@ -1012,11 +1018,16 @@ WalkEnd Walk(const Impl& m,
       // the ray leaves the visible region here and the boundary hierarchy finds where it comes
       // back.
       double tz;
-#if defined(__SSE2__)
       int illz = 0;
+#if defined(__SSE2__)
       const int fz = ExitFaceRegs(cells[cell].Plane, regs, entry, tz, illz);
 #else
       const int fz = ExitFace(cells[cell].Plane, o, d, entry, tz);
+      if (fz >= 0)
+      {
+        const double* pl = cells[cell].Plane;
+        illz = (pl[fz] * d[0] + pl[4 + fz] * d[1] + pl[8 + fz] * d[2] < IllConditioned) << fz;
+      }
 #endif
       const std::int32_t nz = fz >= 0 ? cells[cell].Neighbor[fz] : -1;
       if (nz >= 0 && tz <= t + ray.Tol && zeroSteps <= MaxZeroSteps)
@@ -1029,9 +1040,34 @@ WalkEnd Walk(const Impl& m,
         entry = nz & 3;
         continue;
       }
+      // Short runs of invisible cells are walked through without integrating: a boundary
+      // query costs about as much as SkipWalkBudget such steps (callgrind), and adaptive
+      // meshes mesh their empty space coarsely, so many gaps end within a few cells. Once the
+      // budget of a run is spent, or at an ill-conditioned exit, the boundary hierarchy takes
+      // over. Exact either way: shared faces give bit-identical parameters (TetraMeshPrep.h),
+      // so the visible cell is entered at the same point as through the hierarchy.
+      if (nz >= 0 && skipBudget > 0 && zeroSteps <= MaxZeroSteps && !((illz >> fz) & 1))
+      {
+        --skipBudget;
+        if (tz >= tEnd)
+        {
+          t = tEnd;
+          result = WalkEnd::Done;
+          break;
+        }
+        zeroSteps = tz > t ? 0 : zeroSteps + 1;
+        t = tz > t ? tz : t;
+        havePrev = false;
+        prev = cell;
+        prevFace = fz;
+        cell = nz >> 2;
+        entry = nz & 3;
+        continue;
+      }
       result = WalkEnd::Exited;
       break;
     }
+    skipBudget = SkipWalkBudget;
     const bool flat = (fl & TetDegenerate) != 0;
     int f = -1, illMask = 0;
     if (flat)

@@ -138,7 +138,10 @@ struct RenderStats
   std::int64_t Rays = 0;          ///< rays cast (one per pixel)
   std::int64_t RaysHit = 0;       ///< rays that entered the mesh at least once
   std::int64_t CellSteps = 0;     ///< cell segments integrated
-  std::int64_t Entries = 0;       ///< mesh entries (several per ray for non-convex meshes)
+  /// Mesh entries through the boundary (several per ray for non-convex meshes); with skipping,
+  /// entries into the visible region through its boundary (gaps of a few invisible cells that
+  /// the walk crosses on its own are not entries).
+  std::int64_t Entries = 0;
   std::int64_t LostRays = 0;      ///< rays that lost the mesh and could not be recovered
   std::int64_t RecoveredRays = 0; ///< rays that lost the mesh and were recovered
   std::int64_t TerminatedRays = 0; ///< rays stopped by early ray termination

@@ -796,6 +796,41 @@ void TestEmptySpaceSkipping()
         double(skipSteps)));
   }
 
+  // Gaps of invisible cells along the ray: a narrow one (one cube layer, a few cells) is walked
+  // through without a boundary query, a wide one (24 layers, far more cells than the walk's
+  // budget) is jumped over through the hierarchy. Both give the image without skipping.
+  {
+    const int nx[3] = { 40, 4, 4 };
+    Mesh bar = MakeKuhnBox(nx, org, 1.0 / 40, [](double x, double, double) { return x; });
+    PreparedMesh pb;
+    Prepare(pb, bar);
+    TransferFunction gaps;
+    gaps.OpacityX = { 0.0, 0.09, 0.095, 0.13, 0.135, 0.19, 0.195, 0.805, 0.81, 1.0 };
+    gaps.OpacityY = { 0.3f, 0.3f, 0.0f, 0.0f, 0.3f, 0.3f, 0.0f, 0.0f, 0.3f, 0.3f };
+    gaps.UnitDistance = 0.5;
+    RenderSettings s;
+    Camera along = LookAt({ -1.0, 0.051, 0.049 }, { 0.5, 0.05, 0.05 }, 2.5);
+    along.Up[1] = 0.0;
+    along.Up[2] = 1.0;
+    SetCamera(along, 24, 20, s);
+    s.EarlyRayTerminationThreshold = 1.0;
+    ActiveRegion region;
+    RenderStats full, skipped;
+    const double diff = SkipDifference(pb, gaps, s, region, full, skipped);
+    // Each ray meets three visible slabs: entered once from outside, the narrow gap walked
+    // through, the wide one re-entered through the hierarchy: two entries per ray.
+    Check(diff <= 1e-12 && skipped.RaysHit > 0 && skipped.RaysHit == full.RaysHit &&
+        skipped.Entries == 2 * skipped.RaysHit && skipped.LostRays == 0 &&
+        skipped.CellSteps < full.CellSteps,
+      Fmt("narrow and wide invisible gaps: max difference %.2g, entries %g for %g rays hit "
+          "(2 per ray expected), cell steps without skipping %g",
+        diff,
+        double(skipped.Entries),
+        double(skipped.RaysHit),
+        double(full.CellSteps)) +
+        Fmt(", with %g", double(skipped.CellSteps)));
+  }
+
   // Threads: the skipping image does not depend on the thread count.
   {
     RenderSettings s;
