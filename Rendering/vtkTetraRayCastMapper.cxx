@@ -310,6 +310,14 @@ vtkIdType vtkTetraRayCastMapper::GetNumberOfTetrahedra()
 }
 
 //------------------------------------------------------------------------------
+vtkIdType vtkTetraRayCastMapper::GetNumberOfUnmatchedFaces()
+{
+  return this->Internal->Valid
+    ? static_cast<vtkIdType>(this->Internal->Mesh.GetNumberOfUnmatchedFaces())
+    : 0;
+}
+
+//------------------------------------------------------------------------------
 void vtkTetraRayCastMapper::ReleaseGraphicsResources(vtkWindow* win)
 {
   this->Internal->Drawer.Release(win);
@@ -546,6 +554,17 @@ bool vtkTetraRayCastMapper::Internals::SetupFrame(
   if (prepSeconds > 0.0)
   {
     self->PreprocessingTime = prepSeconds;
+    const std::int64_t unmatched = in.Mesh.GetNumberOfUnmatchedFaces();
+    if (unmatched > 0)
+    {
+      vtkWarningWithObjectMacro(self,
+        "The mesh has " << unmatched
+                        << " faces shared by cells that are not a conforming pair (folded or "
+                           "overlapping cells, or more than two cells at a face): it does not "
+                           "partition space, and the image is defined only where cells do not "
+                           "overlap. Rays are checked after every exit (GetNumberOfUnmatchedFaces, "
+                           "GetNumberOfRecoveredRays).");
+    }
   }
 
   tetracast::TransferFunction& tf = frame.TF;

@@ -203,6 +203,16 @@ public:
   vtkIdType GetNumberOfTetrahedra();
 
   /**
+   * Faces of the preprocessed mesh shared by cells that are not a conforming pair: folded or
+   * overlapping cells on the same side of the face, or more than two cells at one face. Such a
+   * mesh does not partition space (a warning says so when it is prepared); the walk treats
+   * these faces as boundary and checks after each exit whether the ray is still inside other
+   * cells (counted as recovered rays). Cells folded out of the mesh's hull can still lose
+   * parts of a few rays (docs/STABILITY.md, R9). 0 for a valid mesh.
+   */
+  vtkIdType GetNumberOfUnmatchedFaces();
+
+  /**
    * WARNING: INTERNAL METHOD - NOT INTENDED FOR GENERAL USE
    * Render the volume into the renderer.
    */

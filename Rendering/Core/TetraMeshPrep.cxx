@@ -160,6 +160,11 @@ std::int64_t PreparedMesh::GetNumberOfBoundaryFaces() const
   return this->Internal->Boundary.GetNumberOfTriangles();
 }
 
+std::int64_t PreparedMesh::GetNumberOfUnmatchedFaces() const
+{
+  return this->Internal->NumberOfUnmatchedFaces;
+}
+
 std::int64_t PreparedMesh::GetNumberOfDegenerateTets() const
 {
   return this->Internal->NumberOfDegenerate;
@@ -479,6 +484,7 @@ bool PreparedMesh::Build(const TetMeshInput& mesh,
         addBoundary(faces[r]);
         if (j - i >= 2)
         {
+          ++m.NumberOfUnmatchedFaces;
           m.Flags[faces[r].Slot >> 2] |=
             static_cast<std::uint8_t>(TetUnmatchedFace0 << (faces[r].Slot & 3));
         }

@@ -45,6 +45,9 @@ struct PreparedMesh::Impl
 {
   std::int64_t NumberOfTets = 0;
   std::int64_t NumberOfDegenerate = 0;
+  /// Faces shared by cells that do not form a conforming pair (folded or overlapping cells on
+  /// the same side, or more than two cells): boundary faces inside the mesh.
+  std::int64_t NumberOfUnmatchedFaces = 0;
   double Origin[3] = { 0.0, 0.0, 0.0 }; ///< world position of the local frame's origin
   double Bounds[6] = { 0.0, 0.0, 0.0, 0.0, 0.0, 0.0 }; ///< world bounds
   double ScalarRange[2] = { 0.0, 0.0 };

@@ -1387,7 +1387,10 @@ void TraceRay(const Impl& m,
       inside = true;
       recovering = true;
     }
-    afterExit = end == WalkEnd::Exited && rc.UnmatchedExit;
+    // On a mesh with unmatched faces every exit is checked, not only exits through such a face:
+    // folded cells that stick out of the mesh cover ordinary boundary faces from outside, so
+    // a ray leaving through one of those may be inside the folded cells already.
+    afterExit = end == WalkEnd::Exited && (rc.UnmatchedExit || m.NumberOfUnmatchedFaces > 0);
     rc.UnmatchedExit = false;
   }
 }

@@ -184,6 +184,11 @@ public:
   std::int64_t GetNumberOfTets() const;
   std::int64_t GetNumberOfBoundaryFaces() const;
   std::int64_t GetNumberOfDegenerateTets() const;
+  /// Cell faces shared by cells that are not a conforming pair: folded or overlapping cells that
+  /// lie on the same side of the face, or faces of more than two cells. Such meshes do not
+  /// partition space; the walk treats these faces as boundary and checks after every exit
+  /// whether the ray is still inside other cells (counted as recovered rays).
+  std::int64_t GetNumberOfUnmatchedFaces() const;
   /// Finite scalar range of the mesh.
   void GetScalarRange(double range[2]) const;
   /// Axis-aligned bounds xmin,xmax,ymin,ymax,zmin,zmax.

@@ -61,10 +61,24 @@ def test_combustion_chamber_rays_through_folded_cells(combustion):
         mapper.SetSkipEmptySpace(skip)
         rgb, _ = scene.render_tetracast(mapper, prop, cam, (400, 400))
         assert mapper.GetNumberOfLostRays() == 0
+        # the folded faces are detected and reported (with a warning when the mesh is built)
+        assert mapper.GetNumberOfUnmatchedFaces() > 0
         images.append(rgb)
         recovered.append(mapper.GetNumberOfRecoveredRays())
     assert recovered[0] >= 6
     assert abs(images[0] - images[1]).max() < 1e-5
+
+
+def test_valid_meshes_report_no_unmatched_faces(head_reduced):
+    _, grid = head_reduced
+    mapper = tetracast.vtkTetraRayCastMapper()
+    mapper.SetInputData(grid)
+    prop = scene.make_property(grid.GetPointData().GetScalars().GetRange(), "ramp",
+                               bounds=grid.GetBounds())
+    cam = scene.make_camera(grid.GetBounds())
+    scene.render_tetracast(mapper, prop, cam, (40, 40))
+    assert mapper.GetNumberOfTetrahedra() == grid.GetNumberOfCells()
+    assert mapper.GetNumberOfUnmatchedFaces() == 0
 
 
 def test_skipping_walks_through_invisible_cells_it_only_touches():

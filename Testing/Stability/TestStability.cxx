@@ -1312,6 +1312,91 @@ void CaseGeomFiveTetLattice()
   }
 }
 
+void CaseTopoFolded()
+{
+  // Folded cells (R8, found on the tetrahedralized combustion chamber): interior vertices of a
+  // Kuhn box pushed past their neighbours, so that some cells turn inside out and pairs of
+  // cells share a face from the same side: boundary faces inside the mesh. Every point of the
+  // box stays covered by at least one cell (the star of a moved vertex still covers its
+  // polyhedron), so no ray may integrate less than through the unfolded box. Invariant: alpha
+  // at least the unfolded box's (Beer-Lambert, exact) on every pixel, no lost or step-limit
+  // rays, skipping = plain walk (CheckSkipping).
+  const double org[3] = { 0, 0, 0 };
+  auto one = [](double, double, double) { return 0.5; };
+  const int n = 4;
+  const Mesh box = Kuhn(n, 1.0 / n, org, one);
+  struct Fold
+  {
+    int I, J, K;
+    double Dx, Dy, Dz;
+  };
+  const Fold variants[][2] = { { { 2, 2, 2, 0.3, 0.2, 0.1 }, { 1, 1, 1, 0.0, 0.0, 0.0 } },
+    { { 1, 2, 2, -0.27, 0.31, 0.05 }, { 3, 1, 2, 0.05, -0.3, 0.28 } } };
+  for (const auto& v : variants)
+  {
+    Mesh m = box;
+    for (const Fold& f : v)
+    {
+      const std::size_t id = static_cast<std::size_t>(f.I + (n + 1) * (f.J + (n + 1) * f.K));
+      m.Points[3 * id] += f.Dx;
+      m.Points[3 * id + 1] += f.Dy;
+      m.Points[3 * id + 2] += f.Dz;
+    }
+    PreparedMesh pm, pb;
+    if (!Build(pm, m) || !Build(pb, box))
+    {
+      continue;
+    }
+    // The fold is real: faces inside the mesh without a neighbour on the other side.
+    Expect(pm.GetNumberOfBoundaryFaces() > pb.GetNumberOfBoundaryFaces(),
+      Fmt("no folded faces: %g boundary faces", double(pm.GetNumberOfBoundaryFaces())));
+    const TransferFunction tf = ConstantTF(0.3, 0.25);
+    const double foc[3] = { 0.5, 0.5, 0.5 };
+    struct Dir
+    {
+      double D[3], U[3];
+    };
+    const Dir dirs[] = { { { 0, 0, -1 }, { 0, 1, 0 } }, { { -1, 0, 0 }, { 0, 0, 1 } },
+      { { -1, -1, -1 }, { 0, 0, 1 } }, { { 0.71, -0.33, -0.52 }, { 0, 0, 1 } },
+      { { -0.2, 0.9, 0.38 }, { 0, 0, 1 } } };
+    double worst = 0.0;
+    int shortPixels = 0;
+    for (const Dir& d : dirs)
+    {
+      RenderSettings s;
+      OrthoCamera(d.D, d.U, 1.9 / 41, 1.9 / 39, 41, 39, foc, 3.0, 3.0, s);
+      s.EarlyRayTerminationThreshold = 1.0;
+      std::vector<float> img, ref;
+      RenderStats st, sb;
+      Render(pm, tf, s, img, &st);
+      Render(pb, tf, s, ref, &sb);
+      for (std::size_t p = 3; p < img.size(); p += 4)
+      {
+        const double deficit = double(ref[p]) - double(img[p]);
+        worst = std::max(worst, deficit);
+        shortPixels += deficit > 1e-6 ? 1 : 0;
+      }
+      Expect(st.LostRays == 0 && st.StepLimitRays == 0,
+        Fmt("lost %g step-limit %g", double(st.LostRays), double(st.StepLimitRays)));
+    }
+    Expect(pm.GetNumberOfUnmatchedFaces() > 0,
+      Fmt("folded faces not reported: %g unmatched", double(pm.GetNumberOfUnmatchedFaces())));
+    if (&v == variants)
+    {
+      ExpectError(worst, 1e-6, "alpha deficit against the unfolded box");
+    }
+    else
+    {
+      // Known limitation (docs/STABILITY.md R9): folds that stick out of the box cover its
+      // faces from outside; a few rays still miss part of the folded cells. Reported, bounded
+      // by the checks above (nothing lost, finite, detected), not exact.
+      std::printf("       R9 (folds sticking out of the box): %d of %d pixels short, max alpha "
+                  "deficit %.3g, %g unmatched faces\n",
+        shortPixels, 5 * 41 * 39, worst, double(pm.GetNumberOfUnmatchedFaces()));
+    }
+  }
+}
+
 void CaseTopoNonConforming()
 {
   // Hanging vertices: a 3^3 Kuhn block next to a 6^3 block of half the cell size (shared face
@@ -1985,6 +2070,7 @@ const CaseDef Cases[] = {
   { "extreme.transform", "translate 1e6/1e8, scale 1e-300..1e300, camera 1e8 away: image unchanged", CaseExtremeTransform },
   { "extreme.values", "scalars 1e30/1e300/denormal/NaN/Inf: defined; scaled data = base image", CaseExtremeValues },
   { "extreme.anisotropic_spacing", "spacing 1:1:1e-3, 1:1:1e3, 1e-3:1e-3:1: analytic within 1e-6", CaseExtremeAnisotropicSpacing },
+  { "topo.folded", "interior vertices pushed past their neighbours (inside-out cells, R8): alpha >= unfolded box, no lost; folds out of the box (R9): no lost, reported", CaseTopoFolded },
   { "topo.nonconforming", "hanging vertices, duplicated points, soup: Beer-Lambert within 1e-6", CaseTopoNonConforming },
   { "topo.many_pieces", "ray through 5000 separate pieces and a 150-cube soup: integrated fully", CaseTopoManyPieces },
   { "topo.small", "single/inverted tet, disconnected blocks, degenerate-only, empty: exact or clear error", CaseTopoSmall },
