@@ -30,6 +30,7 @@ constexpr int TileSize = 16;
 constexpr int MaxEntries = 4096;
 constexpr int MaxExcluded = 32;   ///< recently used entry faces remembered per ray
 constexpr int MaxZeroSteps = 256; ///< consecutive zero-length steps before relocating
+constexpr int MaxFoldProbes = 32; ///< boundary crossings tried after an exit on folded meshes
 /// Invisible cells walked through in one run before the boundary hierarchy is asked (skipping).
 /// Render instructions on the reports' 200k meshes (callgrind, 250x250, trapezoid) for budgets
 /// 0 / 4 / 8 / 16 / 32 / 64 on the MRI: 777M / 590M / 572M / 568M / 571M / 572M; at 16 the CT
@@ -940,6 +941,7 @@ struct RayCounters
   bool StepLimit = false;
   bool Terminated = false;
   bool UnmatchedExit = false; ///< the last walk left through a face with TetUnmatchedFace0
+  bool MeshExit = false;      ///< the last walk left through a face without neighbour
 };
 
 enum class WalkEnd
@@ -1183,6 +1185,7 @@ WalkEnd Walk(const Impl& m,
     if (nb < 0)
     {
       rc.UnmatchedExit = (fl & (TetUnmatchedFace0 << f)) != 0;
+      rc.MeshExit = true;
       result = WalkEnd::Exited;
       break;
     }
@@ -1320,6 +1323,38 @@ void TraceRay(const Impl& m,
         rc.Recovered = true;
         recovering = true;
       }
+      else if (m.NumberOfUnmatchedFaces > 0)
+      {
+        // Folded cells may also reach past the next entry (the cells entered there overlap
+        // them): an exit crossing further on whose cells lead back to here, walked backwards,
+        // shows that the ray is inside them (docs/STABILITY.md R9). A few crossings are tried.
+        // Crossings found are excluded rather than stepped over: the two faces of a fold
+        // coincide, and only one of them may lead back.
+        std::int32_t probed[MaxFoldProbes];
+        for (int k = 0; k < MaxFoldProbes; ++k)
+        {
+          const std::int32_t b =
+            boundary.Next(br, lo, tEnd, probed, k, true, m.Cells.front().Plane, tx, enters);
+          if (b < 0)
+          {
+            break;
+          }
+          probed[k] = b;
+          std::int32_t c;
+          if (!enters &&
+            LocateBackward(m, ray.O, ray.D, boundary.GetTriangle(b).Owner, lo, ray.MaxSteps, c))
+          {
+            bf = b;
+            (void)c;
+            tHit = tx;
+            entering = false;
+            t = lo;
+            rc.Recovered = true;
+            recovering = true;
+            break;
+          }
+        }
+      }
     }
     if (bf < 0)
     {
@@ -1387,11 +1422,14 @@ void TraceRay(const Impl& m,
       inside = true;
       recovering = true;
     }
-    // On a mesh with unmatched faces every exit is checked, not only exits through such a face:
-    // folded cells that stick out of the mesh cover ordinary boundary faces from outside, so
-    // a ray leaving through one of those may be inside the folded cells already.
-    afterExit = end == WalkEnd::Exited && (rc.UnmatchedExit || m.NumberOfUnmatchedFaces > 0);
+    // On a mesh with unmatched faces every exit from the mesh is checked, not only exits through
+    // such a face: folded cells that stick out of the mesh cover ordinary boundary faces from
+    // outside, so a ray leaving through one of those may be inside the folded cells already.
+    // (Leaving the visible region for invisible cells, with skipping, is no exit from the mesh.)
+    afterExit = end == WalkEnd::Exited &&
+      (rc.UnmatchedExit || (m.NumberOfUnmatchedFaces > 0 && rc.MeshExit));
     rc.UnmatchedExit = false;
+    rc.MeshExit = false;
   }
 }
 

@@ -1330,8 +1330,34 @@ void CaseTopoFolded()
     int I, J, K;
     double Dx, Dy, Dz;
   };
-  const Fold variants[][2] = { { { 2, 2, 2, 0.3, 0.2, 0.1 }, { 1, 1, 1, 0.0, 0.0, 0.0 } },
+  // One interior fold; two folds that stick out of the box (its faces then lie inside the
+  // mesh, covered from outside: R9); random folds of up to three vertices (the same vertex may
+  // be drawn twice), displacements up to 1.4 cells.
+  std::vector<std::vector<Fold>> variants = { { { 2, 2, 2, 0.3, 0.2, 0.1 } },
     { { 1, 2, 2, -0.27, 0.31, 0.05 }, { 3, 1, 2, 0.05, -0.3, 0.28 } } };
+  std::uint32_t seed = 2026;
+  auto rnd = [&seed]()
+  {
+    seed = seed * 1664525u + 1013904223u;
+    return (seed >> 8) / 16777216.0;
+  };
+  for (int r = 0; r < 6; ++r)
+  {
+    std::vector<Fold> v;
+    for (int q = 0; q < 3; ++q)
+    {
+      Fold f;
+      f.I = 1 + static_cast<int>(rnd() * 3);
+      f.J = 1 + static_cast<int>(rnd() * 3);
+      f.K = 1 + static_cast<int>(rnd() * 3);
+      f.Dx = 0.7 * (rnd() - 0.5);
+      f.Dy = 0.7 * (rnd() - 0.5);
+      f.Dz = 0.7 * (rnd() - 0.5);
+      v.push_back(f);
+    }
+    variants.push_back(v);
+  }
+  int folded = 0;
   for (const auto& v : variants)
   {
     Mesh m = box;
@@ -1347,9 +1373,12 @@ void CaseTopoFolded()
     {
       continue;
     }
-    // The fold is real: faces inside the mesh without a neighbour on the other side.
-    Expect(pm.GetNumberOfBoundaryFaces() > pb.GetNumberOfBoundaryFaces(),
-      Fmt("no folded faces: %g boundary faces", double(pm.GetNumberOfBoundaryFaces())));
+    // A fold is real when faces inside the mesh lost their neighbour on the other side (a
+    // random displacement may keep every cell positive).
+    folded += pm.GetNumberOfUnmatchedFaces() > 0 ? 1 : 0;
+    Expect(pm.GetNumberOfUnmatchedFaces() > 0 ||
+        pm.GetNumberOfBoundaryFaces() == pb.GetNumberOfBoundaryFaces(),
+      Fmt("boundary faces %g without unmatched faces", double(pm.GetNumberOfBoundaryFaces())));
     const TransferFunction tf = ConstantTF(0.3, 0.25);
     const double foc[3] = { 0.5, 0.5, 0.5 };
     struct Dir
@@ -1379,22 +1408,11 @@ void CaseTopoFolded()
       Expect(st.LostRays == 0 && st.StepLimitRays == 0,
         Fmt("lost %g step-limit %g", double(st.LostRays), double(st.StepLimitRays)));
     }
-    Expect(pm.GetNumberOfUnmatchedFaces() > 0,
-      Fmt("folded faces not reported: %g unmatched", double(pm.GetNumberOfUnmatchedFaces())));
-    if (&v == variants)
-    {
-      ExpectError(worst, 1e-6, "alpha deficit against the unfolded box");
-    }
-    else
-    {
-      // Known limitation (docs/STABILITY.md R9): folds that stick out of the box cover its
-      // faces from outside; a few rays still miss part of the folded cells. Reported, bounded
-      // by the checks above (nothing lost, finite, detected), not exact.
-      std::printf("       R9 (folds sticking out of the box): %d of %d pixels short, max alpha "
-                  "deficit %.3g, %g unmatched faces\n",
-        shortPixels, 5 * 41 * 39, worst, double(pm.GetNumberOfUnmatchedFaces()));
-    }
+    ExpectError(worst, 1e-6,
+      Fmt("alpha deficit against the unfolded box (%g pixels short, %g unmatched faces)",
+        shortPixels, double(pm.GetNumberOfUnmatchedFaces())));
   }
+  Expect(folded >= 4, Fmt("only %g of the meshes are folded", folded));
 }
 
 void CaseTopoNonConforming()
@@ -2070,7 +2088,7 @@ const CaseDef Cases[] = {
   { "extreme.transform", "translate 1e6/1e8, scale 1e-300..1e300, camera 1e8 away: image unchanged", CaseExtremeTransform },
   { "extreme.values", "scalars 1e30/1e300/denormal/NaN/Inf: defined; scaled data = base image", CaseExtremeValues },
   { "extreme.anisotropic_spacing", "spacing 1:1:1e-3, 1:1:1e3, 1e-3:1e-3:1: analytic within 1e-6", CaseExtremeAnisotropicSpacing },
-  { "topo.folded", "interior vertices pushed past their neighbours (inside-out cells, R8): alpha >= unfolded box, no lost; folds out of the box (R9): no lost, reported", CaseTopoFolded },
+  { "topo.folded", "vertices pushed past their neighbours (inside-out cells; R8, R9 folds out of the box): alpha >= unfolded box, no lost", CaseTopoFolded },
   { "topo.nonconforming", "hanging vertices, duplicated points, soup: Beer-Lambert within 1e-6", CaseTopoNonConforming },
   { "topo.many_pieces", "ray through 5000 separate pieces and a 150-cube soup: integrated fully", CaseTopoManyPieces },
   { "topo.small", "single/inverted tet, disconnected blocks, degenerate-only, empty: exact or clear error", CaseTopoSmall },
