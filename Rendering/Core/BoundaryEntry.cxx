@@ -288,7 +288,107 @@ void BoundaryBVH::Build(std::vector<BoundaryTriangle>&& triangles, double diagon
 
 std::size_t BoundaryBVH::GetMemoryBytes() const
 {
-  return this->Nodes.size() * sizeof(Node) + this->Triangles.size() * sizeof(BoundaryTriangle);
+  return this->Nodes.size() * sizeof(Node) + this->Triangles.size() * sizeof(BoundaryTriangle) +
+    this->EdgeNeighbor.size() * sizeof(std::int32_t);
+}
+
+void BoundaryBVH::BuildAdjacency()
+{
+  struct EdgeRecord
+  {
+    std::int64_t A, B; // vertex ids, A < B
+    std::int32_t Slot; // triangle * 3 + edge
+  };
+  const std::size_t n = this->Triangles.size();
+  std::vector<EdgeRecord> edges;
+  edges.reserve(3 * n);
+  for (std::size_t i = 0; i < n; ++i)
+  {
+    const std::int64_t* id = this->Triangles[i].Ids;
+    for (int v = 0; v < 3; ++v)
+    {
+      const std::int64_t a = id[v], b = id[(v + 1) % 3];
+      edges.push_back({ std::min(a, b), std::max(a, b), static_cast<std::int32_t>(3 * i + v) });
+    }
+  }
+  std::sort(edges.begin(), edges.end(),
+    [](const EdgeRecord& x, const EdgeRecord& y)
+    { return x.A < y.A || (x.A == y.A && (x.B < y.B || (x.B == y.B && x.Slot < y.Slot))); });
+  this->EdgeNeighbor.assign(3 * n, -1);
+  for (std::size_t i = 0; i < edges.size();)
+  {
+    std::size_t j = i + 1;
+    while (j < edges.size() && edges[j].A == edges[i].A && edges[j].B == edges[i].B)
+    {
+      ++j;
+    }
+    if (j - i == 2)
+    {
+      this->EdgeNeighbor[edges[i].Slot] = edges[i + 1].Slot / 3;
+      this->EdgeNeighbor[edges[i + 1].Slot] = edges[i].Slot / 3;
+    }
+    i = j;
+  }
+}
+
+std::int32_t BoundaryBVH::WalkTo(const BoundaryRay& ray,
+  std::int32_t start,
+  const double p[3],
+  double tMin,
+  double tMax,
+  const double* planes,
+  int maxSteps,
+  double& t,
+  bool& entering) const
+{
+  if (this->EdgeNeighbor.size() != 3 * this->Triangles.size() || start < 0 ||
+    static_cast<std::size_t>(start) >= this->Triangles.size())
+  {
+    return -1;
+  }
+  std::int32_t cur = start, prev = -1;
+  for (int s = 0; s < maxSteps; ++s)
+  {
+    if (this->Hit(ray, cur, tMin, tMax, false, planes, t, entering))
+    {
+      return cur;
+    }
+    // Cross the edge that p lies farthest beyond, measured in the triangle's own plane (edge
+    // normals n x e, as in Hit()), never straight back.
+    const BoundaryTriangle& tri = this->Triangles[cur];
+    const double* pl = planes + TetRecordDoubles * static_cast<std::size_t>(tri.Owner >> 2);
+    const int f = tri.Owner & 3;
+    const double nrm[3] = { pl[f], pl[4 + f], pl[8 + f] };
+    int best = -1;
+    double worst = 0.0;
+    for (int v = 0; v < 3; ++v)
+    {
+      const double* a = tri.P + 3 * v;
+      const double* b = tri.P + 3 * ((v + 1) % 3);
+      const double* c = tri.P + 3 * ((v + 2) % 3);
+      const double e[3] = { b[0] - a[0], b[1] - a[1], b[2] - a[2] };
+      const double mx = nrm[1] * e[2] - nrm[2] * e[1];
+      const double my = nrm[2] * e[0] - nrm[0] * e[2];
+      const double mz = nrm[0] * e[1] - nrm[1] * e[0];
+      const double side = mx * (c[0] - a[0]) + my * (c[1] - a[1]) + mz * (c[2] - a[2]);
+      const double at = mx * (p[0] - a[0]) + my * (p[1] - a[1]) + mz * (p[2] - a[2]);
+      const double len = std::sqrt(mx * mx + my * my + mz * mz);
+      const double beyond = len > 0.0 ? -(side >= 0.0 ? at : -at) / len : 0.0;
+      const std::int32_t nb = this->EdgeNeighbor[3 * static_cast<std::size_t>(cur) + v];
+      if (beyond > worst && nb >= 0 && nb != prev)
+      {
+        worst = beyond;
+        best = nb;
+      }
+    }
+    if (best < 0)
+    {
+      return -1; // p lies in this triangle, but the hit test disagrees: let the hierarchy decide
+    }
+    prev = cur;
+    cur = best;
+  }
+  return -1;
 }
 
 bool BoundaryBVH::Hit(const BoundaryRay& ray,

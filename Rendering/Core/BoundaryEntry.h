@@ -81,6 +81,25 @@ public:
     double& t,
     bool& entering) const;
 
+  /// Edge adjacency of the triangles (for a closed boundary such as a box's): the triangle
+  /// across each edge (edge v joins vertices v and v + 1 mod 3), -1 where the edge does not
+  /// join exactly two triangles. Needed by WalkTo().
+  void BuildAdjacency();
+
+  /// Paper 2.2's coherent entry: from triangle @a start (the previous ray's entry), walk over
+  /// the boundary towards the point @a p on it, crossing the edge that @a p lies farthest
+  /// beyond, until a triangle passes Hit() (entering, t in [tMin, tMax]). At most @a maxSteps
+  /// triangles; -1 when the walk fails (the caller then searches the hierarchy).
+  std::int32_t WalkTo(const BoundaryRay& ray,
+    std::int32_t start,
+    const double p[3],
+    double tMin,
+    double tMax,
+    const double* planes,
+    int maxSteps,
+    double& t,
+    bool& entering) const;
+
   std::int64_t GetNumberOfTriangles() const
   {
     return static_cast<std::int64_t>(this->Triangles.size());
@@ -98,6 +117,7 @@ private:
   };
   std::vector<Node> Nodes;
   std::vector<BoundaryTriangle> Triangles;
+  std::vector<std::int32_t> EdgeNeighbor; ///< 3 per triangle (BuildAdjacency)
   double Pad = 0.0;
 };
 

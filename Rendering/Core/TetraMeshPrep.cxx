@@ -574,6 +574,10 @@ bool PreparedMesh::Build(const TetMeshInput& mesh,
     }
   }
   m.Boundary.Build(std::move(boundary), m.Diagonal);
+  if (m.BoxDomain)
+  {
+    m.Boundary.BuildAdjacency(); // coherent entry: walks over the box from the previous entry
+  }
 
   m.Cells.resize(nt);
   for (std::int64_t t = 0; t < nt; ++t)

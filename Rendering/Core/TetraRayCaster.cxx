@@ -31,6 +31,7 @@ constexpr int MaxEntries = 4096;
 constexpr int MaxExcluded = 32;   ///< recently used entry faces remembered per ray
 constexpr int MaxZeroSteps = 256; ///< consecutive zero-length steps before relocating
 constexpr int MaxFoldProbes = 32; ///< boundary crossings tried after an exit on folded meshes
+constexpr int MaxEntryWalk = 16;  ///< box triangles walked from the previous ray's entry
 /// Invisible cells walked through in one run before the boundary hierarchy is asked (skipping).
 /// Render instructions on the reports' 200k meshes (callgrind, 250x250, trapezoid) for budgets
 /// 0 / 4 / 8 / 16 / 32 / 64 on the MRI: 777M / 590M / 572M / 568M / 571M / 572M; at 16 the CT
@@ -1281,6 +1282,9 @@ void TraceRay(const Impl& m,
       // entering triangle at the clip point is a valid entry.
       boxFast = false;
       const double lo = boxIn - ray.BoxTol, hi = std::min(tEnd, boxIn + ray.BoxTol);
+      // When it misses, the walk goes from it over the box's triangles towards the clip point
+      // (paper 2.2: the entry is found by walking from the previous ray's); the hierarchy is
+      // the fallback when that walk fails.
       if (entryHint >= 0 &&
         boundary.Hit(br, entryHint, lo, hi, false, m.Cells.front().Plane, tHit, entering))
       {
@@ -1288,7 +1292,15 @@ void TraceRay(const Impl& m,
       }
       else
       {
-        bf = boundary.Next(br, lo, hi, excluded, 0, false, m.Cells.front().Plane, tHit, entering);
+        const double p[3] = { ray.O[0] + boxIn * ray.D[0], ray.O[1] + boxIn * ray.D[1],
+          ray.O[2] + boxIn * ray.D[2] };
+        bf = boundary.WalkTo(
+          br, entryHint, p, lo, hi, m.Cells.front().Plane, MaxEntryWalk, tHit, entering);
+        if (bf < 0)
+        {
+          bf =
+            boundary.Next(br, lo, hi, excluded, 0, false, m.Cells.front().Plane, tHit, entering);
+        }
         entryHint = bf >= 0 ? bf : entryHint;
       }
     }
