@@ -804,30 +804,36 @@ class Report:
         render time, the rebuild of the visible region, cell steps, entries, visible
         tetrahedra, and the largest difference between the two images."""
         rows = getattr(self, "skip_result", [])
-        for integration in ("stiff", "trapezoid"):
-            images = {}
-            for skip in (False, True):
+        done, images = {}, {}
+        # Every "on" render first: a reused mapper keeps the vertex lists skipping needs, and
+        # turning skipping off drops them, so on again would rebuild the whole mesh.
+        for skip in (True, False):
+            for integration in ("stiff", "trapezoid"):
                 m = mapper if mapper is not None else make_tetracast(grid)
                 configure_tetracast(m, integration, 0.99, "exponential")
                 m.SetSkipEmptySpace(skip)
                 rgb, t, pre = time_tetracast(m, self.prop, self.camera, self.size,
                                              self.cfg["repeats"])
-                images[skip] = rgb
-                rows.append({"mesh": label, "tets": grid.GetNumberOfCells(),
-                             "variant": "%s/0.99" % integration, "skip": skip, "render_s": t,
-                             "preprocess_s": pre, "cell_steps": m.GetNumberOfCellSteps(),
-                             "entries": m.GetNumberOfEntries(),
-                             "visible_tets": m.GetNumberOfVisibleTetrahedra(),
-                             "lost_rays": m.GetNumberOfLostRays(),
-                             "memory_mb": m.GetPreprocessedMemory() / 1e6})
-            rows[-1]["max_difference"] = float(np.abs(images[True] - images[False]).max())
-            rows[-1]["speedup"] = rows[-2]["render_s"] / max(rows[-1]["render_s"], 1e-9)
+                images[integration, skip] = rgb
+                done[integration, skip] = {
+                    "mesh": label, "tets": grid.GetNumberOfCells(),
+                    "variant": "%s/0.99" % integration, "skip": skip, "render_s": t,
+                    "preprocess_s": pre, "cell_steps": m.GetNumberOfCellSteps(),
+                    "entries": m.GetNumberOfEntries(),
+                    "visible_tets": m.GetNumberOfVisibleTetrahedra(),
+                    "lost_rays": m.GetNumberOfLostRays(),
+                    "memory_mb": m.GetPreprocessedMemory() / 1e6}
+        for integration in ("stiff", "trapezoid"):
+            off, on = done[integration, False], done[integration, True]
+            on["max_difference"] = float(
+                np.abs(images[integration, True] - images[integration, False]).max())
+            on["speedup"] = off["render_s"] / max(on["render_s"], 1e-9)
+            rows += [off, on]
             self.progress("empty-space skipping on %s (%d tets, %s): %.3f -> %.3f s, cell steps "
                           "%d -> %d, visible %d, max difference %.2g"
-                          % (label, grid.GetNumberOfCells(), integration, rows[-2]["render_s"],
-                             rows[-1]["render_s"], rows[-2]["cell_steps"],
-                             rows[-1]["cell_steps"], rows[-1]["visible_tets"],
-                             rows[-1]["max_difference"]))
+                          % (label, grid.GetNumberOfCells(), integration, off["render_s"],
+                             on["render_s"], off["cell_steps"], on["cell_steps"],
+                             on["visible_tets"], on["max_difference"]))
         if mapper is not None:
             mapper.SetSkipEmptySpace(True)
         self.skip_result = rows
