@@ -87,6 +87,13 @@ def test_quick_report_structure_and_sanity(tmp_path):
         assert q["verdict"]
         if q["frame_ratio"] is not None:
             assert q["frame_ratio"] > 0.0 and q["tetracast_rmse255"] <= q["baseline_rmse255"]
+        if q.get("same_mesh_ratio"):
+            assert q["same_mesh_rmse255"] <= q["baseline_rmse255"] and q["same_mesh_ratio"] > 0
+    # The comparison (same mesh, lower error) exists for VTK's unstructured mappers,
+    # and the paper's settings (trapezoid, early termination 0.8) are among the options.
+    assert any(q.get("same_mesh_ratio") for q in res["ratios"] if q["baseline"] == "bunyk")
+    assert any(r["method"] == "tetracast adaptive (linear)" and r["variant"] == "trapezoid/0.8"
+               for r in res["runs"])
 
     s = res["scaling"]
     assert all(r["tetracast_s"] > 0.0 for r in s["image_size"]["rows"])

@@ -636,12 +636,14 @@ class Report:
                     self.images["level %d" % target] = rgb
             configure_tetracast(mapper, "reference", 1.0, "linear")
             mesh_ref_lin, _, _ = time_tetracast(mapper, self.prop, self.camera, self.size, 1)
-            for integration in ("stiff", "trapezoid"):
-                configure_tetracast(mapper, integration, 0.99, "linear")
+            # Beside VTK's unstructured mappers (their linear convention): the default, the
+            # paper's trapezoid rule, and the paper's own early termination (0.8).
+            for integration, ert in (("stiff", 0.99), ("trapezoid", 0.99), ("trapezoid", 0.8)):
+                configure_tetracast(mapper, integration, ert, "linear")
                 rgb, t, _ = time_tetracast(mapper, self.prop, self.camera, self.size, repeats)
                 self.add_row(dict(base, method="tetracast adaptive (linear)",
-                                  variant="%s/0.99" % integration, integration=integration,
-                                  ert=0.99, preprocess_s=pre, render_s=t, memory_mb=memory,
+                                  variant="%s/%g" % (integration, ert), integration=integration,
+                                  ert=ert, preprocess_s=pre, render_s=t, memory_mb=memory,
                                   lost_rays=mapper.GetNumberOfLostRays()), rgb, "linear",
                              mesh_reference=mesh_ref_lin)
             del mapper
@@ -1003,6 +1005,15 @@ class Report:
                                           else "TetraCast NOT faster") + " per frame, "
                               + ("faster" if tr > 1.0 else "NOT faster") + " including "
                               "reduction and preprocessing"})
+            # The issue's own comparison: the same mesh (tetrahedra count), transfer function
+            # and camera; the fastest TetraCast option whose error is below the baseline's.
+            same = [r for r in candidates if b.get("tets") and r.get("tets") == b["tets"]]
+            if same:
+                f = min(same, key=lambda r: r["render_s"])
+                entry.update({"same_mesh_tetracast": f["variant"],
+                              "same_mesh_rmse255": f["rmse255"],
+                              "same_mesh_render_s": f["render_s"],
+                              "same_mesh_ratio": b["render_s"] / f["render_s"]})
             out.append(entry)
         return out
 
@@ -1187,6 +1198,17 @@ def write_markdown(result, path):
             q["baseline_render_s"], q.get("tetracast") or "-",
             _f(q.get("tetracast_rmse255"), "%.2f"), _f(q.get("tetracast_render_s")),
             _f(q.get("frame_ratio"), "%.2f"), _f(q.get("total_ratio"), "%.2f"), q["verdict"]))
+    same = [q for q in result["ratios"] if q.get("same_mesh_ratio")]
+    if same:
+        lines += ["", "On the same mesh (same tetrahedra, transfer function and camera): the "
+                  "fastest TetraCast option whose error is below the baseline's.", "",
+                  "| baseline | tets | baseline RMSE/255 | baseline s | TetraCast option | "
+                  "TetraCast RMSE/255 | TetraCast s | ratio |", "|" + "---|" * 8]
+        for q in same:
+            lines.append("| %s | %s | %.2f | %.3f | %s | %.2f | %.3f | %.2f |" % (
+                q["baseline"], q["tets"], q["baseline_rmse255"], q["baseline_render_s"],
+                q["same_mesh_tetracast"], q["same_mesh_rmse255"], q["same_mesh_render_s"],
+                q["same_mesh_ratio"]))
     s = result.get("scaling")
     if s:
         lines += ["", "## Scaling", "", "Render time against image size (%d tets):" %
