@@ -292,6 +292,28 @@ std::size_t BoundaryBVH::GetMemoryBytes() const
     this->EdgeNeighbor.size() * sizeof(std::int32_t);
 }
 
+namespace
+{
+/// Where @a p lies against edge v (from vertex v to v + 1) of triangle @a P, in the plane with
+/// normal @a n, by the edge normal m = n x e: the distance along m towards the triangle's inside
+/// times |m| (negative: beyond the edge), and |m|.
+inline void EdgeSide(const double n[3], const double* P, int v, const double p[3], double& in,
+  double& len)
+{
+  const double* a = P + 3 * v;
+  const double* b = P + 3 * ((v + 1) % 3);
+  const double* c = P + 3 * ((v + 2) % 3);
+  const double e[3] = { b[0] - a[0], b[1] - a[1], b[2] - a[2] };
+  const double mx = n[1] * e[2] - n[2] * e[1];
+  const double my = n[2] * e[0] - n[0] * e[2];
+  const double mz = n[0] * e[1] - n[1] * e[0];
+  const double side = mx * (c[0] - a[0]) + my * (c[1] - a[1]) + mz * (c[2] - a[2]);
+  const double at = mx * (p[0] - a[0]) + my * (p[1] - a[1]) + mz * (p[2] - a[2]);
+  len = std::sqrt(mx * mx + my * my + mz * mz);
+  in = side >= 0.0 ? at : -at;
+}
+} // namespace
+
 void BoundaryBVH::BuildAdjacency()
 {
   struct EdgeRecord
@@ -363,17 +385,9 @@ std::int32_t BoundaryBVH::WalkTo(const BoundaryRay& ray,
     double worst = 0.0;
     for (int v = 0; v < 3; ++v)
     {
-      const double* a = tri.P + 3 * v;
-      const double* b = tri.P + 3 * ((v + 1) % 3);
-      const double* c = tri.P + 3 * ((v + 2) % 3);
-      const double e[3] = { b[0] - a[0], b[1] - a[1], b[2] - a[2] };
-      const double mx = nrm[1] * e[2] - nrm[2] * e[1];
-      const double my = nrm[2] * e[0] - nrm[0] * e[2];
-      const double mz = nrm[0] * e[1] - nrm[1] * e[0];
-      const double side = mx * (c[0] - a[0]) + my * (c[1] - a[1]) + mz * (c[2] - a[2]);
-      const double at = mx * (p[0] - a[0]) + my * (p[1] - a[1]) + mz * (p[2] - a[2]);
-      const double len = std::sqrt(mx * mx + my * my + mz * mz);
-      const double beyond = len > 0.0 ? -(side >= 0.0 ? at : -at) / len : 0.0;
+      double in, len;
+      EdgeSide(nrm, tri.P, v, p, in, len);
+      const double beyond = len > 0.0 ? -in / len : 0.0;
       const std::int32_t nb = this->EdgeNeighbor[3 * static_cast<std::size_t>(cur) + v];
       if (beyond > worst && nb >= 0 && nb != prev)
       {
@@ -445,17 +459,9 @@ bool BoundaryBVH::Hit(const BoundaryRay& ray,
   const double n[3] = { pl[f], pl[4 + f], pl[8 + f] };
   for (int v = 0; v < 3; ++v)
   {
-    const double* a = tri.P + 3 * v;
-    const double* b = tri.P + 3 * ((v + 1) % 3);
-    const double* c = tri.P + 3 * ((v + 2) % 3);
-    const double e[3] = { b[0] - a[0], b[1] - a[1], b[2] - a[2] };
-    const double mx = n[1] * e[2] - n[2] * e[1];
-    const double my = n[2] * e[0] - n[0] * e[2];
-    const double mz = n[0] * e[1] - n[1] * e[0];
-    const double side = mx * (c[0] - a[0]) + my * (c[1] - a[1]) + mz * (c[2] - a[2]);
-    const double at = mx * (p[0] - a[0]) + my * (p[1] - a[1]) + mz * (p[2] - a[2]);
-    const double len = std::sqrt(mx * mx + my * my + mz * mz);
-    if ((side >= 0.0 ? at : -at) < -this->Pad * len)
+    double in, len;
+    EdgeSide(n, tri.P, v, p, in, len);
+    if (in < -this->Pad * len)
     {
       return false;
     }

@@ -1017,9 +1017,9 @@ WalkEnd Walk(const Impl& m,
       // or a vertex it shares with visible cells: no length inside), the walk goes on through
       // it like through any cell, without integrating: the ray has not left the visible region
       // (found on brainsmall's full mesh seen along a voxel-diagonal plane, where the walk
-      // stopped at such a touch and the hierarchy, rightly, had no entry to offer). Otherwise
-      // the ray leaves the visible region here and the boundary hierarchy finds where it comes
-      // back.
+      // stopped at such a touch and the hierarchy, rightly, had no entry to offer). Otherwise,
+      // past a short gap (below), the ray leaves the visible region here and the boundary
+      // hierarchy finds where it comes back.
       double tz;
       int illz = 0;
 #if defined(__SSE2__)
@@ -1033,33 +1033,32 @@ WalkEnd Walk(const Impl& m,
       }
 #endif
       const std::int32_t nz = fz >= 0 ? cells[cell].Neighbor[fz] : -1;
-      if (nz >= 0 && tz <= t + ray.Tol && zeroSteps <= MaxZeroSteps)
-      {
-        ++zeroSteps;
-        havePrev = false;
-        prev = cell;
-        prevFace = fz;
-        cell = nz >> 2;
-        entry = nz & 3;
-        continue;
-      }
-      // Short runs of invisible cells are walked through without integrating: a boundary
+      // Short runs of invisible cells are walked through too, without integrating: a boundary
       // query costs about as much as SkipWalkBudget such steps (callgrind), and adaptive
       // meshes mesh their empty space coarsely, so many gaps end within a few cells. Once the
       // budget of a run is spent, or at an ill-conditioned exit, the boundary hierarchy takes
       // over. Exact either way: shared faces give bit-identical parameters (TetraMeshPrep.h),
       // so the visible cell is entered at the same point as through the hierarchy.
-      if (nz >= 0 && skipBudget > 0 && zeroSteps <= MaxZeroSteps && !((illz >> fz) & 1))
+      const bool touch = tz <= t + ray.Tol;
+      if (nz >= 0 && zeroSteps <= MaxZeroSteps &&
+        (touch || (skipBudget > 0 && !((illz >> fz) & 1))))
       {
-        --skipBudget;
-        if (tz >= tEnd)
+        if (touch)
         {
-          t = tEnd;
-          result = WalkEnd::Done;
-          break;
+          ++zeroSteps;
         }
-        zeroSteps = tz > t ? 0 : zeroSteps + 1;
-        t = tz > t ? tz : t;
+        else
+        {
+          --skipBudget;
+          if (tz >= tEnd)
+          {
+            t = tEnd;
+            result = WalkEnd::Done;
+            break;
+          }
+          zeroSteps = 0;
+          t = tz;
+        }
         havePrev = false;
         prev = cell;
         prevFace = fz;
