@@ -375,24 +375,49 @@ std::int32_t BoundaryBVH::WalkTo(const BoundaryRay& ray,
     {
       return cur;
     }
-    // Cross the edge that p lies farthest beyond, measured in the triangle's own plane (edge
-    // normals n x e, as in Hit()), never straight back.
+    // In the triangle's plane: cross the edge that p lies farthest beyond (edge normals n x e,
+    // as in Hit()). Off that plane (p on another face of the box): go to the neighbour whose
+    // centroid is nearest to p. Never straight back.
     const BoundaryTriangle& tri = this->Triangles[cur];
     const double* pl = planes + TetRecordDoubles * static_cast<std::size_t>(tri.Owner >> 2);
     const int f = tri.Owner & 3;
     const double nrm[3] = { pl[f], pl[4 + f], pl[8 + f] };
+    const double off = nrm[0] * p[0] + nrm[1] * p[1] + nrm[2] * p[2] - pl[12 + f];
+    const bool inPlane = std::fabs(off) <= this->Pad;
     int best = -1;
-    double worst = 0.0;
+    double worst = inPlane ? 0.0 : std::numeric_limits<double>::infinity();
     for (int v = 0; v < 3; ++v)
     {
-      double in, len;
-      EdgeSide(nrm, tri.P, v, p, in, len);
-      const double beyond = len > 0.0 ? -in / len : 0.0;
       const std::int32_t nb = this->EdgeNeighbor[3 * static_cast<std::size_t>(cur) + v];
-      if (beyond > worst && nb >= 0 && nb != prev)
+      if (nb < 0 || nb == prev)
       {
-        worst = beyond;
-        best = nb;
+        continue;
+      }
+      if (inPlane)
+      {
+        double in, len;
+        EdgeSide(nrm, tri.P, v, p, in, len);
+        const double beyond = len > 0.0 ? -in / len : 0.0;
+        if (beyond > worst)
+        {
+          worst = beyond;
+          best = nb;
+        }
+      }
+      else
+      {
+        const double* q = this->Triangles[nb].P;
+        double dist = 0.0;
+        for (int k = 0; k < 3; ++k)
+        {
+          const double c = (q[k] + q[3 + k] + q[6 + k]) / 3.0 - p[k];
+          dist += c * c;
+        }
+        if (dist < worst)
+        {
+          worst = dist;
+          best = nb;
+        }
       }
     }
     if (best < 0)

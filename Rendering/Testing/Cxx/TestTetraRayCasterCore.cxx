@@ -6,6 +6,9 @@
 // Every check prints its figures; the exit code is the number of failed checks.
 #include "TetraCoreTestUtilities.h"
 
+#include "BoundaryEntry.h"
+#include "TetraMeshPrep.h"
+
 #include <chrono>
 #include <cstdio>
 #include <cstring>
@@ -690,6 +693,103 @@ double SkipDifference(const PreparedMesh& pm,
   s.Skip = &region;
   Render(pm, tf, s, b, skipped);
   return AllFinite(a) && AllFinite(b) ? MaxDifference(a, b) : 1e9;
+}
+
+void TestBoxEntryWalk()
+{
+  std::printf("== box entry: the walk over the boundary from the previous entry (paper 2.2)\n");
+  // From a random start triangle, WalkTo must reach the triangle that a random ray enters, on a
+  // 5x4x3 Kuhn box (every boundary triangle on one of the six faces); whatever it returns must
+  // pass the hit test. Starts next to the target must always succeed, far starts nearly always
+  // within the 64 steps allowed here (it fails over to the hierarchy otherwise).
+  const int n[3] = { 5, 4, 3 };
+  const double org[3] = { 0.1, -0.2, 0.3 };
+  Mesh m = MakeKuhnBox(n, org, 0.25, [](double x, double, double) { return x; });
+  PreparedMesh pm;
+  Prepare(pm, m);
+  const PreparedMesh::Impl& in = *pm.GetImpl();
+  const BoundaryBVH& bvh = in.Boundary;
+  const double* planes = in.Cells.front().Plane;
+  std::uint32_t seed = 7;
+  auto rnd = [&seed]()
+  {
+    seed = seed * 1664525u + 1013904223u;
+    return (seed >> 8) / 16777216.0;
+  };
+  const std::int32_t nt = static_cast<std::int32_t>(bvh.GetNumberOfTriangles());
+  int tried = 0, found = 0, wrong = 0, nearFailed = 0;
+  for (int r = 0; r < 400; ++r)
+  {
+    // A ray from outside through a random point of the box (local frame of the mesh).
+    double target[3], o[3], d[3];
+    for (int k = 0; k < 3; ++k)
+    {
+      const double lo = in.Bounds[2 * k] - in.Origin[k], hi = in.Bounds[2 * k + 1] - in.Origin[k];
+      target[k] = lo + (0.05 + 0.9 * rnd()) * (hi - lo);
+      d[k] = rnd() - 0.5;
+    }
+    const double dl = std::sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2]);
+    for (int k = 0; k < 3; ++k)
+    {
+      d[k] /= dl;
+      o[k] = target[k] - 4.0 * d[k];
+    }
+    BoundaryRay br;
+    br.Set(o, d);
+    double tRef;
+    bool enters;
+    const std::int32_t want =
+      bvh.Next(br, 0.0, 10.0, nullptr, 0, false, planes, tRef, enters);
+    if (want < 0)
+    {
+      continue;
+    }
+    const double p[3] = { o[0] + tRef * d[0], o[1] + tRef * d[1], o[2] + tRef * d[2] };
+    const double tol = 1e-9;
+    for (int near = 0; near < 2; ++near)
+    {
+      std::int32_t start = static_cast<std::int32_t>(rnd() * nt) % nt;
+      if (near)
+      {
+        // a triangle sharing a vertex with the target
+        const BoundaryTriangle& w = bvh.GetTriangle(want);
+        for (std::int32_t c = 0; c < nt; ++c)
+        {
+          const BoundaryTriangle& q = bvh.GetTriangle(c);
+          bool shares = false;
+          for (int a = 0; a < 3; ++a)
+            for (int b = 0; b < 3; ++b)
+              shares = shares || q.Ids[a] == w.Ids[b];
+          if (shares && c != want)
+          {
+            start = c;
+            break;
+          }
+        }
+      }
+      ++tried;
+      double t;
+      bool e;
+      const std::int32_t got =
+        bvh.WalkTo(br, start, p, tRef - tol, tRef + tol, planes, 64, t, e);
+      if (got < 0)
+      {
+        nearFailed += near;
+        continue;
+      }
+      ++found;
+      double t2;
+      bool e2;
+      wrong += (bvh.Hit(br, got, tRef - tol, tRef + tol, false, planes, t2, e2) && e2) ? 0 : 1;
+    }
+  }
+  Check(tried > 600 && wrong == 0 && nearFailed == 0 && found >= tried * 95 / 100,
+    Fmt("walks reached the entry triangle in %g of %g tries (%g wrong, %g failures from a "
+        "neighbouring start)",
+      double(found),
+      double(tried),
+      double(wrong),
+      double(nearFailed)));
 }
 
 void TestEmptySpaceSkipping()
@@ -1483,6 +1583,7 @@ int main()
     { "Threads", TestThreads },
     { "LatticeRays", TestLatticeRays },
     { "NonConvex", TestNonConvex },
+    { "BoxEntryWalk", TestBoxEntryWalk },
     { "EmptySpaceSkipping", TestEmptySpaceSkipping },
     { "ExtremeCoordinates", TestExtremeCoordinates },
     { "Stiff", TestStiff },
