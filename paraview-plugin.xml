@@ -91,6 +91,17 @@
         its shape quality; about 0.5-1 s per sweep for 200,000 tetrahedra of a 256^3
         volume.</Documentation>
       </IntVectorProperty>
+      <IntVectorProperty name="FlipRounds"
+                         command="SetFlipRounds"
+                         number_of_elements="1"
+                         default_values="3">
+        <IntRangeDomain name="range" min="0" max="10"/>
+        <Documentation>Rounds of data-dependent edge flips of the final mesh (0: off), before
+        the vertex relocation: groups of two to four cells are re-triangulated (2-3, 3-2, 4-4
+        flips) where that lowers the L2 error, each new cell keeping at least half the shape
+        quality of the cells it comes from, without growing past the target count; about 1 s
+        for 200,000 tetrahedra of a 256^3 volume.</Documentation>
+      </IntVectorProperty>
       <IntVectorProperty name="FitDrivenRefinement"
                          command="SetFitDrivenRefinement"
                          number_of_elements="1"

@@ -170,6 +170,7 @@ int vtkAdaptiveTetrahedralReduction::RequestData(vtkInformation*,
   options.FitDrivenRefinement = this->FitDrivenRefinement;
   options.FitRegularization = this->FitRegularization;
   options.OptimizationSweeps = this->OptimizationSweeps;
+  options.FlipRounds = this->FlipRounds;
   options.OmitEmptyCells = this->OmitEmptyCells;
   options.KeepRange[0] = this->KeepRange[0];
   options.KeepRange[1] = this->KeepRange[1];
@@ -289,6 +290,7 @@ void vtkAdaptiveTetrahedralReduction::PrintSelf(ostream& os, vtkIndent indent)
   os << indent << "FitDrivenRefinement: " << (this->FitDrivenRefinement ? "On" : "Off") << "\n";
   os << indent << "FitRegularization: " << this->FitRegularization << "\n";
   os << indent << "OptimizationSweeps: " << this->OptimizationSweeps << "\n";
+  os << indent << "FlipRounds: " << this->FlipRounds << "\n";
   os << indent << "OmitEmptyCells: " << this->OmitEmptyCells << "\n";
   os << indent << "KeepRange: " << this->KeepRange[0] << ", " << this->KeepRange[1] << "\n";
   os << indent << "RelativeRMSError: " << this->RelativeRMSError << "\n";

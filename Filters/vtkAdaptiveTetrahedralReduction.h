@@ -14,7 +14,9 @@
  *    refined by conforming newest-vertex bisection (no hanging vertices), level by level;
  * 3. the vertex values are fitted in the L2 sense (a sparse SPD system solved by
  *    preconditioned conjugate gradients, warm-started from the previous level);
- * 4. optionally (OptimizationSweeps) the vertices move so that faces follow edges in the data
+ * 4. optionally (FlipRounds) groups of two to four cells are re-triangulated (2-3, 3-2 and 4-4
+ *    flips) where another triangulation of the same vertices fits the data better;
+ * 5. optionally (OptimizationSweeps) the vertices move so that faces follow edges in the data
  *    (r-adaptivity at a fixed cell count), and the values are refitted.
  *
  * Refinement stops at whichever comes first: TargetNumberOfTetrahedra, TargetRelativeError
@@ -159,6 +161,30 @@ public:
 
   ///@{
   /**
+   * Rounds of data-dependent edge flips of the final mesh, before the vertex relocation (either
+   * strategy; 0: off). Bisection splits only along the Kuhn lattice, so an oblique edge in the
+   * data is crossed by cell edges another triangulation of the same vertices would avoid. A
+   * flip re-triangulates two to four cells: 2-3 (a face becomes an edge), 3-2 (the inverse) and
+   * 4-4 (the octahedron around an edge takes another diagonal; most flips on real data). It is
+   * made only when it lowers the exact L2 error of its cells with the fitted vertex values
+   * fixed, and every new cell keeps at least half the mean-ratio quality and half the smallest
+   * dihedral-angle sine of the cells it comes from (the relocation then keeps that same bound,
+   * so both together are never worse than half the bisection's quality). Per round the best
+   * non-overlapping flips are applied, ordered by their gain; the output is independent of the
+   * thread count. With TargetNumberOfTetrahedra the count does not grow past the target (2-3
+   * flips add a cell, 3-2 flips remove one). Measured ratio of the RMS error to uniform
+   * downsampling at equal count (vtkImageResample + vtkDataSetTriangleFilter), with one
+   * relocation sweep, without / with 3 rounds: MRI 107k 0.532 / 0.488, 46k 0.580 / 0.540; CT
+   * head 112k 0.443 / 0.383; ironProt 164k 0.149 / 0.129. Cost: 256^3 to 200k took about 4.0 s
+   * on one thread, 3.2 s on two (2.9-3.6 / 2.1-2.5 s without) on a shared 2-core machine,
+   * without a higher peak memory. Default 3.
+   */
+  vtkSetClampMacro(FlipRounds, int, 0, 100);
+  vtkGetMacro(FlipRounds, int);
+  ///@}
+
+  ///@{
+  /**
    * Leave out cells where the data is empty: all voxels they cover and all their vertex values
    * lie outside KeepRange. Default off.
    */
@@ -205,6 +231,7 @@ protected:
   bool FitDrivenRefinement = true;
   double FitRegularization = 0.02;
   int OptimizationSweeps = 1;
+  int FlipRounds = 3;
   bool OmitEmptyCells = false;
   double KeepRange[2] = { 1.0, VTK_DOUBLE_MAX };
 

@@ -17,13 +17,17 @@
  *     Without it (or with sampling), error targets alternate local refinement and fit checks;
  *  3. optionally replace the mesh by TetGen's Delaunay tetrahedralization of the refinement's
  *     vertices (an error-driven selection);
- *  3b. optionally (OptimizationSweeps) relocate the vertices so that faces follow the data's
- *     edges (VertexRelocation), refitting after each sweep;
+ *  3b. optionally (FlipRounds) flip the cells of the final mesh (2-3, 3-2 and 4-4 flips,
+ *     EdgeFlips) where another triangulation of the same vertices fits the data better, with
+ *     the vertex values of the current fit fixed and without growing past the count target;
+ *  3c. optionally (OptimizationSweeps) relocate the vertices so that faces follow the data's
+ *     edges (VertexRelocation), refitting first and after each sweep;
  *  4. L2 fit (or sampling) of the vertex values, then one exact pass over all voxels for the
  *     reported errors (L2 and sampled), per-cell errors, omission of empty cells, output.
  */
 #include "AdaptiveReduction.h"
 
+#include "EdgeFlips.h"
 #include "L2Fit.h"
 #include "ReductionInternal.h"
 #include "TetGenMesher.h"
@@ -267,6 +271,11 @@ bool ReduceVolume(const VolumeGrid& grid,
   if (options.MaximumLevel < 0)
   {
     error = "MaximumLevel must not be negative";
+    return false;
+  }
+  if (options.FlipRounds < 0)
+  {
+    error = "FlipRounds must not be negative (0 disables the edge flips)";
     return false;
   }
   if (options.OptimizationSweeps < 0)
@@ -729,6 +738,59 @@ bool ReduceVolume(const VolumeGrid& grid,
   const int deepestBisectionLevel = mesh.DeepestLevel();
   mesh.ReleaseTopology();
 
+  // Quality floors of the cells after the flips (those of the bisection cells they come from),
+  // passed on to the relocation so that both together keep the relocation's bound.
+  std::vector<double> flipFloorQ, flipFloorS;
+  if (options.FlipRounds > 0)
+  {
+    // The flips are judged with the L2 values of the current topology (whatever options.Fit
+    // says, as for the relocation).
+    const std::size_t nvLeaves = leaves.X.size() / 3;
+    if (!fitCurrent || fit.U.size() != nvLeaves)
+    {
+      FitMesh(grid, leaves, FitMethod::LeastSquares, options.FitRegularization, fmin, invRange,
+        haveWarm ? &warmValues : nullptr, options.For, mon, em, eb, ec, fit);
+      if (fit.Aborted || mon.Aborted())
+      {
+        result = ReductionResult();
+        result.Aborted = true;
+        return true;
+      }
+    }
+    FlipControl fc;
+    fc.Rounds = options.FlipRounds;
+    for (int a = 0; a < 3; ++a)
+    {
+      fc.Spacing[a] = grid.Spacing[a];
+    }
+    if (targetN > 0)
+    {
+      // No growth past the target (the bisection may overshoot it by a few cells): 2-3 flips
+      // only as far as 3-2 flips or the remaining budget make room.
+      fc.MaxCellGrowth = std::max<std::int64_t>(0, targetN - leaves.NumberOfTets());
+    }
+    fc.Mon = &mon;
+    fc.Progress0 = 0.7;
+    fc.Progress1 = 0.74;
+    FlipStats fs = FlipEdges(leaves, vox, fit.U, fc, options.For, &em, &eb, &ec);
+    if (fs.Failed)
+    {
+      error = "internal error: the edge flips lost conformity";
+      return false;
+    }
+    if (fs.Aborted || mon.Aborted())
+    {
+      result = ReductionResult();
+      result.Aborted = true;
+      return true;
+    }
+    flipFloorQ.swap(fs.MeanRatioFloor);
+    flipFloorS.swap(fs.SineFloor);
+    warmValues = fit.U; // the vertices and their values are unchanged
+    haveWarm = true;
+    fitCurrent = false;
+  }
+
   if (options.OptimizationSweeps > 0)
   {
     // Vertex relocation needs the L2 values of the final topology (whatever options.Fit says,
@@ -753,8 +815,10 @@ bool ReduceVolume(const VolumeGrid& grid,
       rc.Spacing[a] = grid.Spacing[a];
     }
     rc.Prior = [&](const double* x) { return SampleTrilinear(grid, x, fmin, invRange); };
+    rc.MeanRatioFloor = &flipFloorQ; // empty without flips: QualityFraction of the start
+    rc.SineFloor = &flipFloorS;
     rc.Mon = &mon;
-    rc.Progress0 = 0.7;
+    rc.Progress0 = options.FlipRounds > 0 ? 0.74 : 0.7;
     rc.Progress1 = 0.8;
     warmValues = fit.U;
     // Between sweeps a global refit, so that each sweep works from values consistent with the

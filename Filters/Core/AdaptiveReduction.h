@@ -70,6 +70,14 @@ struct ReductionOptions
   /// with a global refit after each sweep. 0: off. The topology and cell count are unchanged.
   /// See the VTK class for the measured gains and cost.
   int OptimizationSweeps = 1;
+  /// Rounds of data-dependent flips of the final mesh before the vertex relocation (either
+  /// strategy; see EdgeFlips.h): 2-3, 3-2 and 4-4 flips replace a few cells by another
+  /// triangulation of the same vertices, each made only when it lowers the exact L2 error of its
+  /// region with the fitted vertex values fixed and keeps every new cell at half the quality of
+  /// the cells it comes from (a bound the relocation then keeps as well). With a count target
+  /// the cell count does not grow past it (2-3 flips add a cell, 3-2 flips remove one). 0: off.
+  /// See the VTK class for the measured gains and cost.
+  int FlipRounds = 3;
 
   /// Leave out cells where the data is empty: every voxel covered by the cell and every vertex
   /// value lies outside [KeepRange[0], KeepRange[1]], all on the same side (below or above), so

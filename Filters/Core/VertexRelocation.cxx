@@ -48,21 +48,6 @@ double MeanRatio(const double* const P[4])
   return 12.0 * std::cbrt(v3 * v3) / l2;
 }
 
-namespace
-{
-/// Descent steps per vertex and sweep.
-constexpr int RelocationIterations = 3;
-
-double Det(const double* const P[4])
-{
-  const double a[3] = { P[1][0] - P[0][0], P[1][1] - P[0][1], P[1][2] - P[0][2] };
-  const double b[3] = { P[2][0] - P[0][0], P[2][1] - P[0][1], P[2][2] - P[0][2] };
-  const double c[3] = { P[3][0] - P[0][0], P[3][1] - P[0][1], P[3][2] - P[0][2] };
-  return a[0] * (b[1] * c[2] - b[2] * c[1]) - a[1] * (b[0] * c[2] - b[2] * c[0]) +
-    a[2] * (b[0] * c[1] - b[1] * c[0]);
-}
-
-/// Smallest sine of the cell's dihedral angles, |det| l_ij / (|n_k| |n_l|) over its edges.
 double MinDihedralSine(const double* const P[4])
 {
   double n[4];
@@ -78,7 +63,11 @@ double MinDihedralSine(const double* const P[4])
     const double z = u[0] * w[1] - u[1] * w[0];
     n[k] = std::sqrt(x * x + y * y + z * z);
   }
-  const double det = std::fabs(Det(P));
+  const double a[3] = { P[1][0] - P[0][0], P[1][1] - P[0][1], P[1][2] - P[0][2] };
+  const double b[3] = { P[2][0] - P[0][0], P[2][1] - P[0][1], P[2][2] - P[0][2] };
+  const double c[3] = { P[3][0] - P[0][0], P[3][1] - P[0][1], P[3][2] - P[0][2] };
+  const double det = std::fabs(a[0] * (b[1] * c[2] - b[2] * c[1]) -
+    a[1] * (b[0] * c[2] - b[2] * c[0]) + a[2] * (b[0] * c[1] - b[1] * c[0]));
   double lo = 1.0;
   for (int i = 0; i < 4; ++i)
   {
@@ -99,6 +88,20 @@ double MinDihedralSine(const double* const P[4])
     }
   }
   return lo;
+}
+
+namespace
+{
+/// Descent steps per vertex and sweep.
+constexpr int RelocationIterations = 3;
+
+double Det(const double* const P[4])
+{
+  const double a[3] = { P[1][0] - P[0][0], P[1][1] - P[0][1], P[1][2] - P[0][2] };
+  const double b[3] = { P[2][0] - P[0][0], P[2][1] - P[0][1], P[2][2] - P[0][2] };
+  const double c[3] = { P[3][0] - P[0][0], P[3][1] - P[0][1], P[3][2] - P[0][2] };
+  return a[0] * (b[1] * c[2] - b[2] * c[1]) - a[1] * (b[0] * c[2] - b[2] * c[0]) +
+    a[2] * (b[0] * c[1] - b[1] * c[0]);
 }
 
 /// Per-thread work space of one vertex star. The star's voxels are kept grouped by cell
@@ -810,6 +813,9 @@ RelocationStats RelocateVertices(LeafMesh& mesh,
     cx.Off[t + 1] = cx.Off[t] + 2 * static_cast<std::uint64_t>(cx.Cnt[t]) + 8;
   }
   cx.Slots.resize(cx.Off[nt]);
+  const bool floors = ctl.MeanRatioFloor && ctl.SineFloor &&
+    ctl.MeanRatioFloor->size() == static_cast<std::size_t>(nt) &&
+    ctl.SineFloor->size() == static_cast<std::size_t>(nt);
   cx.Q0.resize(nt);
   cx.Floor3.resize(nt);
   cx.SineFloor2.resize(nt);
@@ -835,9 +841,9 @@ RelocationStats RelocateVertices(LeafMesh& mesh,
           }
         }
         cx.Q0[t] = MeanRatio(P);
-        const double sf = ctl.QualityFraction * MinDihedralSine(P);
+        const double sf = floors ? (*ctl.SineFloor)[t] : ctl.QualityFraction * MinDihedralSine(P);
         cx.SineFloor2[t] = sf * sf;
-        const double f = ctl.QualityFraction * cx.Q0[t];
+        const double f = floors ? (*ctl.MeanRatioFloor)[t] : ctl.QualityFraction * cx.Q0[t];
         cx.Floor3[t] = f * f * f;
       }
     });

@@ -43,6 +43,12 @@ struct RelocationControl
   /// the smallest sine of its dihedral angles (no slivers, caps or needles), in world space.
   double QualityFraction = 0.5;
   double Spacing[3] = { 1.0, 1.0, 1.0 }; ///< world units per index unit
+  /// Per-cell floors of the mean ratio and of the smallest dihedral sine (world space) that
+  /// replace QualityFraction times the start values when given (one per cell): the edge flips
+  /// pass those of the bisection cells the flipped cells come from, so that flips and relocation
+  /// together keep the same quality bound as the relocation alone.
+  const std::vector<double>* MeanRatioFloor = nullptr;
+  const std::vector<double>* SineFloor = nullptr;
 
   /// Pull of a vertex value towards Prior(x), as in SolveL2 (relative to the mean diagonal).
   double Regularization = 0.0;
@@ -81,6 +87,9 @@ RelocationStats RelocateVertices(LeafMesh& mesh,
 
 /// Mean-ratio quality 12 (3V)^(2/3) / sum of squared edge lengths (1: regular, 0: flat).
 double MeanRatio(const double* const P[4]);
+
+/// Smallest sine of the cell's dihedral angles, 6V l_ij / (4 A_k A_l) over its edges ij.
+double MinDihedralSine(const double* const P[4]);
 
 } // namespace detail
 } // namespace tetracast

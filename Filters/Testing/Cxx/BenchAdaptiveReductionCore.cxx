@@ -6,6 +6,7 @@
  * values, emulated exactly) on the real data sets.
  * Usage: BenchAdaptiveReductionCore [data-dir] [--quick] [--curves-only] [--no-tetgen]
  *        [--sweeps=N] (ReductionOptions::OptimizationSweeps; default: the option's default)
+ *        [--flips=N] (ReductionOptions::FlipRounds; default: the option's default)
  *        [--threads=N] (time only the 1- or the 2-thread run; --no-tetgen also skips TetGen's)
  */
 #include "AdaptiveReduction.h"
@@ -168,12 +169,17 @@ int main(int argc, char* argv[])
   bool timing = true;
   bool tetgen = true;
   int sweeps = ReductionOptions().OptimizationSweeps;
+  int flips = ReductionOptions().FlipRounds;
   int onlyThreads = 0;
   for (int i = 1; i < argc; ++i)
   {
     if (std::strncmp(argv[i], "--threads=", 10) == 0)
     {
       onlyThreads = std::atoi(argv[i] + 10);
+    }
+    else if (std::strncmp(argv[i], "--flips=", 8) == 0)
+    {
+      flips = std::atoi(argv[i] + 8);
     }
     else if (std::strncmp(argv[i], "--sweeps=", 9) == 0)
     {
@@ -242,6 +248,7 @@ int main(int argc, char* argv[])
       ReductionOptions o;
       o.TargetNumberOfTetrahedra = quick ? 50000 : 200000;
       o.OptimizationSweeps = sweeps;
+      o.FlipRounds = flips;
       if (threads > 1)
       {
         o.For = ThreadedFor(threads);
@@ -325,6 +332,7 @@ int main(int argc, char* argv[])
       ReductionOptions o;
       o.TargetNumberOfTetrahedra = count;
       o.OptimizationSweeps = sweeps;
+      o.FlipRounds = flips;
       ReductionResult rb, rt;
       std::string err;
       auto t0 = std::chrono::steady_clock::now();

@@ -307,6 +307,86 @@ double UniformVtkError(const Volume& v, const int m[3], std::int64_t& count)
 
 /// One relocation sweep must lower the error on the synthetic steps at least by this factor.
 constexpr double RelocGain1 = 0.75; // measured 0.62 (sphere), 0.58 (plane)
+/// Three rounds of edge flips must lower the error on the synthetic steps at least by this factor,
+/// without and with one relocation sweep after them.
+constexpr double FlipGain0 = 0.93; // measured 0.87 (sphere), 0.87 (plane)
+constexpr double FlipGain1 = 0.985; // measured 0.95 (sphere), 0.96 (plane)
+
+/// Smallest mean-ratio quality of the result's cells.
+double MinMeanRatio(const ReductionResult& r)
+{
+  double q = 1.0;
+  for (std::size_t t = 0; t < r.Tets.size() / 4; ++t)
+  {
+    const double* P[4];
+    for (int i = 0; i < 4; ++i)
+    {
+      P[i] = &r.Points[3 * r.Tets[4 * t + i]];
+    }
+    double l2 = 0.0;
+    for (int i = 0; i < 4; ++i)
+    {
+      for (int j = i + 1; j < 4; ++j)
+      {
+        for (int a = 0; a < 3; ++a)
+        {
+          l2 += (P[i][a] - P[j][a]) * (P[i][a] - P[j][a]);
+        }
+      }
+    }
+    const double v3 = 0.5 * std::fabs(Orient6(P[0], P[1], P[2], P[3]));
+    q = std::min(q, 12.0 * std::cbrt(v3 * v3) / l2);
+  }
+  return q;
+}
+
+/// Smallest sine of all dihedral angles: sin at edge ij = 6 V l_ij / (4 A_k A_l).
+double MinDihedralSine(const ReductionResult& r)
+{
+  double lo = 1.0;
+  for (std::size_t t = 0; t < r.Tets.size() / 4; ++t)
+  {
+    const double* P[4];
+    for (int i = 0; i < 4; ++i)
+    {
+      P[i] = &r.Points[3 * r.Tets[4 * t + i]];
+    }
+    double area2[4]; // |doubled-area normal| of the face opposite k
+    for (int k = 0; k < 4; ++k)
+    {
+      const double* a = P[(k + 1) % 4];
+      const double* b = P[(k + 2) % 4];
+      const double* c = P[(k + 3) % 4];
+      const double u[3] = { b[0] - a[0], b[1] - a[1], b[2] - a[2] };
+      const double w[3] = { c[0] - a[0], c[1] - a[1], c[2] - a[2] };
+      const double n[3] = { u[1] * w[2] - u[2] * w[1], u[2] * w[0] - u[0] * w[2],
+        u[0] * w[1] - u[1] * w[0] };
+      area2[k] = std::sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2]);
+    }
+    const double det = std::fabs(Orient6(P[0], P[1], P[2], P[3]));
+    for (int i = 0; i < 4; ++i)
+    {
+      for (int j = i + 1; j < 4; ++j)
+      {
+        int k = -1, l = -1;
+        for (int m = 0; m < 4; ++m)
+        {
+          if (m != i && m != j)
+          {
+            (k < 0 ? k : l) = m;
+          }
+        }
+        double e2 = 0.0;
+        for (int a = 0; a < 3; ++a)
+        {
+          e2 += (P[i][a] - P[j][a]) * (P[i][a] - P[j][a]);
+        }
+        lo = std::min(lo, det * std::sqrt(e2) / (area2[k] * area2[l]));
+      }
+    }
+  }
+  return lo;
+}
 
 bool SameResult(const ReductionResult& a, const ReductionResult& b)
 {
@@ -482,79 +562,6 @@ int main(int argc, char* argv[])
     // A sphere and an oblique planar step: features no axis-aligned refinement follows.
     const Volume plane = rtest::MakeVolume(40, 36, 32,
       [](int i, int j, int k) { return i + 0.6 * j + 0.3 * k > 30.7 ? 150.0 : 20.0; });
-    auto minMeanRatio = [](const ReductionResult& r)
-    {
-      double q = 1.0;
-      for (std::size_t t = 0; t < r.Tets.size() / 4; ++t)
-      {
-        const double* P[4];
-        for (int i = 0; i < 4; ++i)
-        {
-          P[i] = &r.Points[3 * r.Tets[4 * t + i]];
-        }
-        double l2 = 0.0;
-        for (int i = 0; i < 4; ++i)
-        {
-          for (int j = i + 1; j < 4; ++j)
-          {
-            for (int a = 0; a < 3; ++a)
-            {
-              l2 += (P[i][a] - P[j][a]) * (P[i][a] - P[j][a]);
-            }
-          }
-        }
-        const double v3 = 0.5 * std::fabs(Orient6(P[0], P[1], P[2], P[3]));
-        q = std::min(q, 12.0 * std::cbrt(v3 * v3) / l2);
-      }
-      return q;
-    };
-    // Smallest sine of all dihedral angles: sin at edge ij = 6 V l_ij / (4 A_k A_l).
-    auto minDihedralSine = [](const ReductionResult& r)
-    {
-      double lo = 1.0;
-      for (std::size_t t = 0; t < r.Tets.size() / 4; ++t)
-      {
-        const double* P[4];
-        for (int i = 0; i < 4; ++i)
-        {
-          P[i] = &r.Points[3 * r.Tets[4 * t + i]];
-        }
-        double area2[4]; // |doubled-area normal| of the face opposite k
-        for (int k = 0; k < 4; ++k)
-        {
-          const double* a = P[(k + 1) % 4];
-          const double* b = P[(k + 2) % 4];
-          const double* c = P[(k + 3) % 4];
-          const double u[3] = { b[0] - a[0], b[1] - a[1], b[2] - a[2] };
-          const double w[3] = { c[0] - a[0], c[1] - a[1], c[2] - a[2] };
-          const double n[3] = { u[1] * w[2] - u[2] * w[1], u[2] * w[0] - u[0] * w[2],
-            u[0] * w[1] - u[1] * w[0] };
-          area2[k] = std::sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2]);
-        }
-        const double det = std::fabs(Orient6(P[0], P[1], P[2], P[3]));
-        for (int i = 0; i < 4; ++i)
-        {
-          for (int j = i + 1; j < 4; ++j)
-          {
-            int k = -1, l = -1;
-            for (int m = 0; m < 4; ++m)
-            {
-              if (m != i && m != j)
-              {
-                (k < 0 ? k : l) = m;
-              }
-            }
-            double e2 = 0.0;
-            for (int a = 0; a < 3; ++a)
-            {
-              e2 += (P[i][a] - P[j][a]) * (P[i][a] - P[j][a]);
-            }
-            lo = std::min(lo, det * std::sqrt(e2) / (area2[k] * area2[l]));
-          }
-        }
-      }
-      return lo;
-    };
     const Volume* vols[2] = { &sph, &plane };
     const char* names[2] = { "sphere", "oblique plane" };
     for (int s = 0; s < 2; ++s)
@@ -584,11 +591,11 @@ int main(int argc, char* argv[])
               "further").c_str(),
         "0 / 1 / 3 sweeps: " + Num(r0.RelativeRmsError) + " / " + Num(r1.RelativeRmsError) +
           " / " + Num(r3.RelativeRmsError));
-      const double q0 = minMeanRatio(r0), q3 = minMeanRatio(r3);
+      const double q0 = MinMeanRatio(r0), q3 = MinMeanRatio(r3);
       Check(q3 >= 0.5 * q0 * (1.0 - 1e-9),
         (nm + ": relocated cells keep at least half the smallest mean-ratio quality").c_str(),
         "min mean ratio " + Num(q0) + " -> " + Num(q3));
-      const double s0 = minDihedralSine(r0), s3 = minDihedralSine(r3);
+      const double s0 = MinDihedralSine(r0), s3 = MinDihedralSine(r3);
       Check(s3 >= 0.5 * s0 * (1.0 - 1e-9) && s3 > 0.2,
         (nm + ": relocated cells keep at least half the smallest dihedral-angle sine").c_str(),
         "min sine " + Num(s0) + " -> " + Num(s3) + " (" +
@@ -608,6 +615,7 @@ int main(int argc, char* argv[])
     ReductionOptions oa;
     oa.TargetNumberOfTetrahedra = 15000;
     oa.OptimizationSweeps = 3;
+    oa.FlipRounds = 0; // the relocation alone (the flips' progress precedes it)
     double last = 0.0;
     bool sawRelocation = false;
     oa.Progress = [&](double f)
@@ -626,6 +634,111 @@ int main(int argc, char* argv[])
     bad.TargetNumberOfTetrahedra = 1000;
     bad.OptimizationSweeps = -1;
     Check(!Run(sph, bad, ra, err) && !err.empty(), "negative OptimizationSweeps -> false", err);
+  }
+
+  // --- Edge flips (FlipRounds) ------------------------------------------------------------------
+  {
+    // The oblique step of the relocation tests: the Kuhn lattice's edges cross it, other
+    // triangulations of the same vertices follow it better.
+    const Volume plane = rtest::MakeVolume(40, 36, 32,
+      [](int i, int j, int k) { return i + 0.6 * j + 0.3 * k > 30.7 ? 150.0 : 20.0; });
+    const Volume* vols[2] = { &sph, &plane };
+    const char* names[2] = { "sphere", "oblique plane" };
+    for (int s = 0; s < 2; ++s)
+    {
+      const Volume& vol = *vols[s];
+      const std::string nm = names[s];
+      ReductionOptions o;
+      o.TargetNumberOfTetrahedra = 15000;
+      std::string err;
+      // The bisection mesh alone: the reference of the cell count and of the quality bound.
+      ReductionResult rb;
+      o.FlipRounds = 0;
+      o.OptimizationSweeps = 0;
+      Run(vol, o, rb, err);
+      for (int sweeps = 0; sweeps <= 1; ++sweeps)
+      {
+        const std::string tag = nm + " (" + std::to_string(sweeps) + " relocation sweeps)";
+        ReductionResult r0, r4;
+        o.OptimizationSweeps = sweeps;
+        o.FlipRounds = 0;
+        Run(vol, o, r0, err);
+        o.FlipRounds = 3;
+        const bool ok = Run(vol, o, r4, err);
+        Check(ok, (tag + ": flips run").c_str(), err);
+        CheckValidMesh((nm + "/flipped, " + std::to_string(sweeps) + " sweeps").c_str(), r4, vol,
+          true);
+        Check(r4.RelativeRmsError < (sweeps ? FlipGain1 : FlipGain0) * r0.RelativeRmsError,
+          (tag + ": edge flips lower the L2 RMS error by a margin").c_str(),
+          "without / with flips: " + Num(r0.RelativeRmsError) + " / " +
+            Num(r4.RelativeRmsError));
+        const std::size_t n0 = r0.Tets.size() / 4, n4 = r4.Tets.size() / 4;
+        Check(n4 <= std::max<std::size_t>(n0, 15000) && n4 + n0 / 50 >= n0,
+          (tag + ": flips keep the cell count (no growth past the target)").c_str(),
+          std::to_string(n0) + " -> " + std::to_string(n4));
+        // Flipped cells keep half the quality of the bisection cells they come from, also
+        // after the relocation (which starts from the same floors).
+        const double qb = MinMeanRatio(rb), q4 = MinMeanRatio(r4);
+        const double sb = MinDihedralSine(rb), s4 = MinDihedralSine(r4);
+        Check(q4 >= 0.5 * qb * (1.0 - 1e-9) && s4 >= 0.5 * sb * (1.0 - 1e-9),
+          (tag + ": cells keep at least half the bisection's smallest quality").c_str(),
+          "min mean ratio " + Num(qb) + " -> " + Num(q4) + ", min dihedral sine " + Num(sb) +
+            " -> " + Num(s4));
+        ReductionOptions os = o;
+        os.Fit = FitMethod::Sampling;
+        ReductionResult rs;
+        Run(vol, os, rs, err);
+        Check(rs.Tets == r4.Tets && rs.Points == r4.Points,
+          (tag + ": the flipped mesh does not depend on the Fit method").c_str());
+      }
+      bool same = true;
+      ReductionResult ref;
+      o.FlipRounds = 3;
+      o.OptimizationSweeps = 1;
+      Run(vol, o, ref, err);
+      for (int chunks = 2; chunks <= 3; ++chunks)
+      {
+        ReductionOptions ot = o;
+        ot.For = ThreadedFor(chunks);
+        ReductionResult rt;
+        Run(vol, ot, rt, err);
+        same = same && SameResult(ref, rt);
+      }
+      Check(same, (nm + ": flips + relocation bit-identical serial vs 2/3 threads").c_str());
+    }
+    // Flips of a TetGen Delaunay mesh and with empty-cell omission stay valid.
+    {
+      ReductionOptions o;
+      o.TargetNumberOfTetrahedra = 8000;
+      o.Strategy = MeshStrategy::TetGenDelaunay;
+      o.FlipRounds = 3;
+      ReductionResult r;
+      std::string err;
+      const bool ok = Run(sph, o, r, err);
+      Check(ok, "TetGen mesh + flips runs", err);
+      CheckValidMesh("sphere/tetgen flipped", r, sph, true);
+    }
+    // Abort inside the flips (their progress runs from 0.7 to 0.74, the relocation's after).
+    ReductionOptions oa;
+    oa.TargetNumberOfTetrahedra = 15000;
+    oa.FlipRounds = 8;
+    double last = 0.0;
+    bool sawFlips = false;
+    oa.Progress = [&](double f)
+    {
+      last = f;
+      sawFlips = sawFlips || (f > 0.7 && f < 0.74);
+    };
+    oa.Abort = [&]() { return last > 0.7 && last < 0.74; };
+    ReductionResult ra;
+    std::string err;
+    const bool ok = Run(plane, oa, ra, err);
+    Check(ok && sawFlips && ra.Aborted && ra.Tets.empty(),
+      "abort during the flips returns Aborted and no mesh", "last progress " + Num(last));
+    ReductionOptions bad;
+    bad.TargetNumberOfTetrahedra = 1000;
+    bad.FlipRounds = -1;
+    Check(!Run(sph, bad, ra, err) && !err.empty(), "negative FlipRounds -> false", err);
   }
 
   // --- Determinism across thread splits --------------------------------------------------------
@@ -849,23 +962,33 @@ int main(int argc, char* argv[])
       std::string err;
       Run(brain, o, r, err);
       CheckValidMesh("brain/bisection", r, brain, true);
-      // The project's goal is a ratio of 0.5; this MRI volume reaches about 0.59 at this count
-      // with the default vertex relocation (0.69 without; its error curves are flat: texture and
-      // noise everywhere, see the benchmark), so the test guards the measured level of
-      // improvement against regressions.
-      Check(r.RelativeRmsError <= 0.62 * uni,
-        "brainsmall: adaptive L2 RMS error at most 0.62x uniform vtkImageResample + "
+      // The project's goal is a ratio of 0.5; this MRI volume reaches about 0.55 at this count
+      // with the default flips and vertex relocation (0.59 with the relocation alone, 0.69
+      // without either; its error curves are flat: texture and noise everywhere, see the
+      // benchmark), so the test guards the measured level of improvement against regressions.
+      Check(r.RelativeRmsError <= 0.57 * uni,
+        "brainsmall: adaptive L2 RMS error at most 0.57x uniform vtkImageResample + "
         "vtkDataSetTriangleFilter at equal count",
         "ratio " + Num(r.RelativeRmsError / uni) + " (goal 0.5): adaptive " +
           Num(r.RelativeRmsError) + " (" + std::to_string(r.Tets.size() / 4) + " tets), uniform " +
           Num(uni) + " (" + std::to_string(count) + " tets)");
-      ReductionOptions ol = o;
+      // The refinement itself, without the flips (after them the local estimator's mesh ends
+      // about 3% lower at this count, 2% higher at 107k cells).
+      ReductionOptions of = o;
+      of.FlipRounds = 0;
+      ReductionResult rf;
+      Run(brain, of, rf, err);
+      ReductionOptions ol = of;
       ol.FitDrivenRefinement = false;
       ReductionResult rl;
       Run(brain, ol, rl, err);
-      Check(r.RelativeRmsError < rl.RelativeRmsError,
-        "brainsmall: fit-driven refinement beats the local estimator alone at equal count",
-        Num(r.RelativeRmsError) + " vs " + Num(rl.RelativeRmsError));
+      Check(rf.RelativeRmsError < rl.RelativeRmsError,
+        "brainsmall: fit-driven refinement beats the local estimator alone at equal count "
+        "(no flips)",
+        Num(rf.RelativeRmsError) + " vs " + Num(rl.RelativeRmsError));
+      Check(r.RelativeRmsError < 0.95 * rf.RelativeRmsError,
+        "brainsmall: the default flips lower the error by at least 5%",
+        Num(rf.RelativeRmsError) + " -> " + Num(r.RelativeRmsError));
     }
     else
     {

@@ -229,6 +229,29 @@ def test_progress_events_reach_one():
     assert seen == sorted(seen) and seen[-1] == pytest.approx(1.0)
 
 
+def test_edge_flips_lower_the_error_without_more_cells():
+    img = sphere_image(33)
+    red0, out0, _ = reduce(img, TargetNumberOfTetrahedra=6000, FlipRounds=0,
+                           OptimizationSweeps=0)
+    red3, out3, obs = reduce(img, TargetNumberOfTetrahedra=6000, FlipRounds=3,
+                             OptimizationSweeps=0)
+    assert not obs.errors
+    assert tetracast.vtkAdaptiveTetrahedralReduction().GetFlipRounds() == 3
+    assert "FlipRounds: 3" in str(red3)
+    assert out3.GetNumberOfCells() <= max(6000, out0.GetNumberOfCells())
+    assert red3.GetRelativeRMSError() < 0.95 * red0.GetRelativeRMSError()
+    pts, tets = testing.grid_arrays(out3)
+    assert testing.tet_volumes(pts, tets).min() > 0.0
+    # Same vertices, other cells.
+    pts0, tets0 = testing.grid_arrays(out0)
+    assert np.array_equal(np.sort(pts0, axis=0), np.sort(pts, axis=0))
+    assert not np.array_equal(np.sort(np.sort(tets0, axis=1), axis=0),
+                              np.sort(np.sort(tets, axis=1), axis=0))
+    red = tetracast.vtkAdaptiveTetrahedralReduction()
+    red.SetFlipRounds(-2)
+    assert red.GetFlipRounds() == 0
+
+
 def test_vertex_relocation_lowers_the_error_at_the_same_cells():
     img = sphere_image(33)
     red0, out0, _ = reduce(img, TargetNumberOfTetrahedra=6000, OptimizationSweeps=0)
