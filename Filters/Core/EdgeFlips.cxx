@@ -214,6 +214,10 @@ public:
       ++n;
       // Leave cur through the face containing the edge and s (opposite r).
       const int lr = this->LocalOf(cur, r);
+      if (lr < 0)
+      {
+        return 0; // not a ring of the current mesh
+      }
       const std::int32_t nx = this->N[4 * cur + lr];
       if (nx < 0)
       {
@@ -237,6 +241,10 @@ public:
         {
           w = x;
         }
+      }
+      if (w < 0)
+      {
+        return 0;
       }
       r = s;
       s = w;
@@ -859,7 +867,7 @@ FlipStats FlipEdgesImpl(LeafMesh& mesh,
     for (const Candidate& c : good)
     {
       Region g;
-      if (!fl.Build(c, g))
+      if (touched[c.Cell] || !fl.Build(c, g))
       {
         continue;
       }
