@@ -170,6 +170,70 @@ public:
     s = MinDihedralSine(P);
   }
 
+  /// Whether the cell's mean ratio is at least fq and the sine of each of its dihedral angles
+  /// at least fs (world space), without roots: 1728 (3V)^2 >= fq^3 (sum l^2)^3 and
+  /// det^2 l_ij^2 >= fs^2 |n_k|^2 |n_l|^2 (MeanRatio() and MinDihedralSine() squared out).
+  bool AtLeast(const std::int32_t* v, double fq, double fs) const
+  {
+    double W[4][3];
+    for (int i = 0; i < 4; ++i)
+    {
+      for (int a = 0; a < 3; ++a)
+      {
+        W[i][a] = this->X(v[i])[a] * this->C.Spacing[a];
+      }
+    }
+    const double det = std::fabs(Orient(W[0], W[1], W[2], W[3]));
+    double e2[4][4], l2 = 0.0;
+    for (int i = 0; i < 4; ++i)
+    {
+      for (int j = i + 1; j < 4; ++j)
+      {
+        const double dx = W[i][0] - W[j][0], dy = W[i][1] - W[j][1], dz = W[i][2] - W[j][2];
+        e2[i][j] = e2[j][i] = dx * dx + dy * dy + dz * dz;
+        l2 += e2[i][j];
+      }
+    }
+    const double v3 = 0.5 * det;
+    if (!(1728.0 * v3 * v3 >= fq * fq * fq * l2 * l2 * l2))
+    {
+      return false;
+    }
+    double n2[4];
+    for (int k = 0; k < 4; ++k)
+    {
+      const double* a = W[(k + 1) % 4];
+      const double* b = W[(k + 2) % 4];
+      const double* c = W[(k + 3) % 4];
+      const double u[3] = { b[0] - a[0], b[1] - a[1], b[2] - a[2] };
+      const double w[3] = { c[0] - a[0], c[1] - a[1], c[2] - a[2] };
+      const double x = u[1] * w[2] - u[2] * w[1];
+      const double y = u[2] * w[0] - u[0] * w[2];
+      const double z = u[0] * w[1] - u[1] * w[0];
+      n2[k] = x * x + y * y + z * z;
+    }
+    const double d2 = det * det, f2 = fs * fs;
+    for (int i = 0; i < 4; ++i)
+    {
+      for (int j = i + 1; j < 4; ++j)
+      {
+        int k = -1, l = -1;
+        for (int m = 0; m < 4; ++m)
+        {
+          if (m != i && m != j)
+          {
+            (k < 0 ? k : l) = m;
+          }
+        }
+        if (!(d2 * e2[i][j] >= f2 * n2[k] * n2[l]))
+        {
+          return false;
+        }
+      }
+    }
+    return true;
+  }
+
   int LocalOf(std::int32_t t, std::int32_t v) const
   {
     for (int i = 0; i < 4; ++i)
@@ -365,9 +429,7 @@ public:
     }
     for (int k = 0; k < g.NNew; ++k)
     {
-      double q, s;
-      this->Quality(g.New[k], q, s);
-      if (q < fq || s < fs)
+      if (!this->AtLeast(g.New[k], fq, fs))
       {
         return false;
       }
@@ -428,6 +490,10 @@ public:
     for (int k = 0; k < g.NOld; ++k)
     {
       before += this->SSE[g.Old[k]];
+    }
+    for (int k = 0; k < g.NOld && after <= before; ++k)
+    {
+      // (Once the new error exceeds the old one the flip cannot pay: stop early.)
       this->ForVoxels(g.Old[k],
         [&](std::uint32_t id)
         {
@@ -646,59 +712,72 @@ FlipStats FlipEdgesImpl(LeafMesh& mesh,
   fl.T = mesh.Tets;
   fl.N.assign(4 * nt0, -1);
   {
-    // Face adjacency from the vertex -> cell incidence: the cell across the face of t opposite
-    // vertex i is the other cell around the face's first vertex that holds all three.
+    // Face adjacency: sort the faces by their vertex triple (packed into 63 bits when the mesh
+    // has fewer than 2^21 vertices, else compared as such); the two faces of a pair are
+    // neighbours.
     const std::int64_t nv = static_cast<std::int64_t>(mesh.X.size() / 3);
-    std::vector<std::int64_t> start(nv + 1, 0);
-    for (std::int64_t q = 0; q < 4 * nt0; ++q)
+    auto faceOf = [&](std::int64_t slot, std::int32_t k[3])
     {
-      ++start[mesh.Tets[q] + 1];
-    }
-    for (std::int64_t v = 0; v < nv; ++v)
-    {
-      start[v + 1] += start[v];
-    }
-    std::vector<std::int32_t> inc(4 * nt0);
-    {
-      std::vector<std::int64_t> fill(start.begin(), start.end() - 1);
-      for (std::int64_t q = 0; q < 4 * nt0; ++q)
+      const std::int32_t* tv = &mesh.Tets[4 * (slot / 4)];
+      const int i = static_cast<int>(slot % 4);
+      int n = 0;
+      for (int j = 0; j < 4; ++j)
       {
-        inc[fill[mesh.Tets[q]]++] = static_cast<std::int32_t>(q / 4);
+        if (j != i)
+        {
+          k[n++] = tv[j];
+        }
+      }
+      std::sort(k, k + 3);
+    };
+    if (nv < (std::int64_t(1) << 21))
+    {
+      std::vector<std::pair<std::uint64_t, std::int32_t>> keys(4 * nt0);
+      RunFor(pf,
+        4 * nt0,
+        1024,
+        [&](std::int64_t b, std::int64_t e)
+        {
+          for (std::int64_t q = b; q < e; ++q)
+          {
+            std::int32_t k[3];
+            faceOf(q, k);
+            keys[q] = { (static_cast<std::uint64_t>(k[0]) << 42) |
+                (static_cast<std::uint64_t>(k[1]) << 21) | static_cast<std::uint64_t>(k[2]),
+              static_cast<std::int32_t>(q) };
+          }
+        });
+      std::sort(keys.begin(), keys.end());
+      for (std::size_t q = 0; q + 1 < keys.size(); ++q)
+      {
+        if (keys[q].first == keys[q + 1].first)
+        {
+          fl.N[keys[q].second] = keys[q + 1].second / 4;
+          fl.N[keys[q + 1].second] = keys[q].second / 4;
+          ++q;
+        }
       }
     }
-    RunFor(pf,
-      nt0,
-      256,
-      [&](std::int64_t b, std::int64_t e)
+    else
+    {
+      std::vector<std::pair<std::array<std::int32_t, 3>, std::int32_t>> keys(4 * nt0);
+      for (std::int64_t q = 0; q < 4 * nt0; ++q)
       {
-        for (std::int64_t t = b; t < e; ++t)
+        std::int32_t k[3];
+        faceOf(q, k);
+        keys[q] = { { k[0], k[1], k[2] }, static_cast<std::int32_t>(q) };
+      }
+      std::sort(keys.begin(), keys.end());
+      for (std::size_t q = 0; q + 1 < keys.size(); ++q)
+      {
+        if (keys[q].first == keys[q + 1].first)
         {
-          const std::int32_t* tv = &mesh.Tets[4 * t];
-          for (int i = 0; i < 4; ++i)
-          {
-            const std::int32_t f0 = tv[(i + 1) % 4], f1 = tv[(i + 2) % 4], f2 = tv[(i + 3) % 4];
-            for (std::int64_t q = start[f0]; q < start[f0 + 1]; ++q)
-            {
-              const std::int32_t o = inc[q];
-              if (o == t)
-              {
-                continue;
-              }
-              const std::int32_t* ov = &mesh.Tets[4 * static_cast<std::int64_t>(o)];
-              int hits = 0;
-              for (int j = 0; j < 4; ++j)
-              {
-                hits += (ov[j] == f1) + (ov[j] == f2);
-              }
-              if (hits == 2)
-              {
-                fl.N[4 * t + i] = o;
-                break;
-              }
-            }
-          }
+          fl.N[keys[q].second] = keys[q + 1].second / 4;
+          fl.N[keys[q + 1].second] = keys[q].second / 4;
+          ++q;
         }
-      });
+      }
+    }
   }
   // The cells' errors from their element systems when given (exact up to rounding; the
   // acceptance margin below is far above it), else from their voxels.
