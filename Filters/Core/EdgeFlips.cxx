@@ -42,6 +42,7 @@ struct Candidate
   std::int8_t Kind;
   std::int8_t Local;
   double Gain;
+  double Before; ///< the region's error before the flip
 };
 
 /// The cells a flip removes and the vertex lists of the cells it creates.
@@ -472,8 +473,9 @@ public:
   }
 
   /// SSE drop of the flip (vertex values fixed); -inf if it is not valid.
-  double Gain(const Candidate& c, Region& g) const
+  double Gain(const Candidate& c, Region& g, double& before) const
   {
+    before = 0.0;
     if (!this->Build(c, g) || !this->Valid(g))
     {
       return -std::numeric_limits<double>::infinity();
@@ -486,7 +488,7 @@ public:
         uu[k][i] = this->U[g.New[k][i]];
       }
     }
-    double before = 0.0, after = 0.0;
+    double after = 0.0;
     for (int k = 0; k < g.NOld; ++k)
     {
       before += this->SSE[g.Old[k]];
@@ -835,6 +837,8 @@ FlipStats FlipEdgesImpl(LeafMesh& mesh,
   const double minDensity = totalVox > 0.0 ? ctl.DensityFactor * totalSSE / totalVox : 0.0;
   std::vector<char> active(nt0, 1);
   std::vector<Candidate> cands, good;
+  std::vector<std::vector<Candidate>> blockCands;
+  constexpr std::int64_t GenBlock = 4096;
   std::vector<char> touched;
   std::int64_t growth = 0;
   for (int round = 0; round < ctl.Rounds; ++round)
@@ -849,59 +853,78 @@ FlipStats FlipEdgesImpl(LeafMesh& mesh,
       ctl.Mon->Progress(
         ctl.Progress0 + (ctl.Progress1 - ctl.Progress0) * round / static_cast<double>(ctl.Rounds));
     }
-    // Candidates of the active cells, each once: from its smallest active cell.
+    // Candidates of the active cells, each once: from its smallest active cell. Fixed blocks
+    // of cells in parallel, concatenated in block order.
     cands.clear();
     const std::int64_t ns = static_cast<std::int64_t>(fl.Alive.size());
-    for (std::int64_t t = 0; t < ns; ++t)
+    const std::int64_t nblocks = (ns + GenBlock - 1) / GenBlock;
+    blockCands.resize(static_cast<std::size_t>(nblocks));
+    RunFor(pf,
+      nblocks,
+      1,
+      [&](std::int64_t b0, std::int64_t b1)
+      {
+        for (std::int64_t blk = b0; blk < b1; ++blk)
+        {
+          std::vector<Candidate>& out = blockCands[blk];
+          out.clear();
+          const std::int64_t t1 = std::min(ns, (blk + 1) * GenBlock);
+          for (std::int64_t t = blk * GenBlock; t < t1; ++t)
+          {
+            if (!active[t] || !fl.Alive[t])
+            {
+              continue;
+            }
+            const std::int32_t c = static_cast<std::int32_t>(t);
+            for (int i = 0; i < 4; ++i)
+            {
+              const std::int32_t n = fl.N[4 * t + i];
+              if (n < 0 || (n < c && active[n]))
+              {
+                continue;
+              }
+              if (round == 0 && fl.SSE[t] + fl.SSE[n] < minDensity * (fl.Cnt[t] + fl.Cnt[n]))
+              {
+                continue;
+              }
+              out.push_back({ c, 0, static_cast<std::int8_t>(i), 0.0, 0.0 });
+            }
+            for (int k = 0; k < 6; ++k)
+            {
+              std::int32_t cells[4], link[4];
+              const int rs = fl.Ring(c, k, cells, link, &active);
+              if (rs < 3)
+              {
+                continue;
+              }
+              bool first = true;
+              double sse = 0.0, cnt = 0.0;
+              for (int m = 0; m < rs; ++m)
+              {
+                first = first && !(cells[m] < c && active[cells[m]]);
+                sse += fl.SSE[cells[m]];
+                cnt += fl.Cnt[cells[m]];
+              }
+              if (!first || (round == 0 && sse < minDensity * cnt))
+              {
+                continue;
+              }
+              if (rs == 3)
+              {
+                out.push_back({ c, 1, static_cast<std::int8_t>(k), 0.0, 0.0 });
+              }
+              else
+              {
+                out.push_back({ c, 2, static_cast<std::int8_t>(k), 0.0, 0.0 });
+                out.push_back({ c, 3, static_cast<std::int8_t>(k), 0.0, 0.0 });
+              }
+            }
+          }
+        }
+      });
+    for (const std::vector<Candidate>& b : blockCands)
     {
-      if (!active[t] || !fl.Alive[t])
-      {
-        continue;
-      }
-      const std::int32_t c = static_cast<std::int32_t>(t);
-      for (int i = 0; i < 4; ++i)
-      {
-        const std::int32_t n = fl.N[4 * t + i];
-        if (n < 0 || (n < c && active[n]))
-        {
-          continue;
-        }
-        if (round == 0 && fl.SSE[t] + fl.SSE[n] < minDensity * (fl.Cnt[t] + fl.Cnt[n]))
-        {
-          continue;
-        }
-        cands.push_back({ c, 0, static_cast<std::int8_t>(i), 0.0 });
-      }
-      for (int k = 0; k < 6; ++k)
-      {
-        std::int32_t cells[4], link[4];
-        const int rs = fl.Ring(c, k, cells, link, &active);
-        if (rs < 3)
-        {
-          continue;
-        }
-        bool first = true;
-        double sse = 0.0, cnt = 0.0;
-        for (int m = 0; m < rs; ++m)
-        {
-          first = first && !(cells[m] < c && active[cells[m]]);
-          sse += fl.SSE[cells[m]];
-          cnt += fl.Cnt[cells[m]];
-        }
-        if (!first || (round == 0 && sse < minDensity * cnt))
-        {
-          continue;
-        }
-        if (rs == 3)
-        {
-          cands.push_back({ c, 1, static_cast<std::int8_t>(k), 0.0 });
-        }
-        else
-        {
-          cands.push_back({ c, 2, static_cast<std::int8_t>(k), 0.0 });
-          cands.push_back({ c, 3, static_cast<std::int8_t>(k), 0.0 });
-        }
-      }
+      cands.insert(cands.end(), b.begin(), b.end());
     }
     if (cands.empty())
     {
@@ -917,25 +940,16 @@ FlipStats FlipEdgesImpl(LeafMesh& mesh,
         Region g;
         for (std::int64_t i = b; i < e; ++i)
         {
-          cands[i].Gain = fl.Gain(cands[i], g);
+          cands[i].Gain = fl.Gain(cands[i], g, cands[i].Before);
         }
       });
     good.clear();
     for (const Candidate& c : cands)
     {
-      double before = 0.0;
-      Region g;
       // The drop must be clear of rounding: relative to the region's error.
-      if (c.Gain > 1e-14 && fl.Build(c, g))
+      if (c.Gain > 1e-14 && c.Gain > 1e-7 * c.Before)
       {
-        for (int k = 0; k < g.NOld; ++k)
-        {
-          before += fl.SSE[g.Old[k]];
-        }
-        if (c.Gain > 1e-7 * before)
-        {
-          good.push_back(c);
-        }
+        good.push_back(c);
       }
     }
     std::stable_sort(good.begin(),
