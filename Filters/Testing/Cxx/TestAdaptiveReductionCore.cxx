@@ -7,6 +7,7 @@
  * (default ../shared/data relative to the repository, i.e. /work/shared/data).
  */
 #include "AdaptiveReduction.h"
+#include "EdgeFlips.h"
 #include "ReductionTestUtilities.h"
 
 #include <algorithm>
@@ -15,6 +16,7 @@
 #include <cstdio>
 #include <cstring>
 #include <fstream>
+#include <functional>
 #include <map>
 #include <string>
 #include <thread>
@@ -388,6 +390,146 @@ double MinDihedralSine(const ReductionResult& r)
   return lo;
 }
 
+/// A hand-built mesh for FlipEdges(): lattice points of the cells' union as voxels (each owned
+/// by the first cell containing it), values from @a field (already in [0, 1]), vertex values
+/// @a u. Returns the SSE of the mesh against its voxels.
+struct FlipCase
+{
+  detail::LeafMesh Mesh;
+  detail::VoxelSet Vox;
+  std::vector<double> U;
+};
+
+bool InCell(const double* const P[4], const double x[3], double tol, double l[4])
+{
+  double R[12];
+  if (!detail::BarycentricMap(P, R))
+  {
+    return false;
+  }
+  const double q[3] = { x[0] - R[9], x[1] - R[10], x[2] - R[11] };
+  l[1] = R[0] * q[0] + R[1] * q[1] + R[2] * q[2];
+  l[2] = R[3] * q[0] + R[4] * q[1] + R[5] * q[2];
+  l[3] = R[6] * q[0] + R[7] * q[1] + R[8] * q[2];
+  l[0] = 1.0 - l[1] - l[2] - l[3];
+  return std::min(std::min(l[0], l[1]), std::min(l[2], l[3])) >= -tol;
+}
+
+FlipCase MakeFlipCase(const std::vector<double>& X, const std::vector<std::int32_t>& tets,
+  const std::vector<double>& u, const std::function<double(const double*)>& field)
+{
+  FlipCase fc;
+  fc.Mesh.X = X;
+  fc.Mesh.Tets = tets;
+  fc.U = u;
+  const int dim = 8; // points 0..7 along each axis
+  fc.Vox.Dims[0] = fc.Vox.Dims[1] = fc.Vox.Dims[2] = dim;
+  fc.Vox.ShiftY = 3;
+  fc.Vox.ShiftZ = 6;
+  fc.Vox.MaskX = fc.Vox.MaskY = 7;
+  const std::size_t nt = tets.size() / 4;
+  std::vector<std::vector<std::uint32_t>> pos(nt);
+  std::vector<std::vector<float>> val(nt);
+  for (int k = 0; k < dim; ++k)
+  {
+    for (int j = 0; j < dim; ++j)
+    {
+      for (int i = 0; i < dim; ++i)
+      {
+        const double x[3] = { double(i), double(j), double(k) };
+        for (std::size_t t = 0; t < nt; ++t)
+        {
+          const double* P[4];
+          for (int c = 0; c < 4; ++c)
+          {
+            P[c] = &X[3 * tets[4 * t + c]];
+          }
+          double l[4];
+          if (InCell(P, x, 1e-9, l))
+          {
+            pos[t].push_back(std::uint32_t(i) | std::uint32_t(j) << 3 | std::uint32_t(k) << 6);
+            val[t].push_back(static_cast<float>(field(x)));
+            break;
+          }
+        }
+      }
+    }
+  }
+  for (std::size_t t = 0; t < nt; ++t)
+  {
+    fc.Mesh.Begin.push_back(static_cast<std::uint32_t>(fc.Vox.Pos.size()));
+    fc.Vox.Pos.insert(fc.Vox.Pos.end(), pos[t].begin(), pos[t].end());
+    fc.Vox.Val.insert(fc.Vox.Val.end(), val[t].begin(), val[t].end());
+    fc.Mesh.End.push_back(static_cast<std::uint32_t>(fc.Vox.Pos.size()));
+    fc.Mesh.Level.push_back(0);
+  }
+  return fc;
+}
+
+/// SSE of the case's vertex values over its voxels, checking that every voxel lies in the cell
+/// whose range holds it; @a inside false if one does not.
+double FlipCaseSSE(const FlipCase& fc, bool& inside)
+{
+  inside = true;
+  double sse = 0.0;
+  for (std::size_t t = 0; t < fc.Mesh.Tets.size() / 4; ++t)
+  {
+    const double* P[4];
+    for (int c = 0; c < 4; ++c)
+    {
+      P[c] = &fc.Mesh.X[3 * fc.Mesh.Tets[4 * t + c]];
+    }
+    for (std::uint32_t q = fc.Mesh.Begin[t]; q < fc.Mesh.End[t]; ++q)
+    {
+      int i, j, k;
+      fc.Vox.Decode(fc.Vox.Pos[q], i, j, k);
+      const double x[3] = { double(i), double(j), double(k) };
+      double l[4];
+      inside = InCell(P, x, 1e-9, l) && inside;
+      double f = 0.0;
+      for (int c = 0; c < 4; ++c)
+      {
+        f += l[c] * fc.U[fc.Mesh.Tets[4 * t + c]];
+      }
+      sse += (f - fc.Vox.Val[q]) * (f - fc.Vox.Val[q]);
+    }
+  }
+  return sse;
+}
+
+/// Every interior face of the case's mesh shared by exactly two cells, at most 2 + boundary.
+bool FacesPaired(const std::vector<std::int32_t>& tets, std::size_t boundaryFaces)
+{
+  std::map<std::array<std::int32_t, 3>, int> faces;
+  for (std::size_t t = 0; t < tets.size() / 4; ++t)
+  {
+    for (int i = 0; i < 4; ++i)
+    {
+      std::array<std::int32_t, 3> f;
+      int n = 0;
+      for (int j = 0; j < 4; ++j)
+      {
+        if (j != i)
+        {
+          f[n++] = tets[4 * t + j];
+        }
+      }
+      std::sort(f.begin(), f.end());
+      ++faces[f];
+    }
+  }
+  std::size_t once = 0;
+  for (const auto& f : faces)
+  {
+    if (f.second > 2)
+    {
+      return false;
+    }
+    once += f.second == 1;
+  }
+  return once == boundaryFaces;
+}
+
 bool SameResult(const ReductionResult& a, const ReductionResult& b)
 {
   return a.Points == b.Points && a.Tets == b.Tets && a.PointValues == b.PointValues &&
@@ -634,6 +776,102 @@ int main(int argc, char* argv[])
     bad.TargetNumberOfTetrahedra = 1000;
     bad.OptimizationSweeps = -1;
     Check(!Run(sph, bad, ra, err) && !err.empty(), "negative OptimizationSweeps -> false", err);
+  }
+
+  // --- FlipEdges() on hand-built configurations ---------------------------------------------------
+  {
+    // An octahedron around the vertical edge ab (4 cells) and data that is exactly linear on the
+    // 4 cells around the horizontal diagonal ce (a ridge along it): the 4-4 flip to ce makes the
+    // fit exact with the same vertex values.
+    const std::vector<double> X = { 3, 3, 1, 3, 3, 5, 1, 3, 3, 3, 1, 3, 5, 3, 3, 3, 5, 3 };
+    //                               a        b        c        d        e        f
+    const std::vector<std::int32_t> oct = { 0, 1, 2, 3, 0, 1, 3, 4, 0, 1, 4, 5, 0, 1, 5, 2 };
+    const std::vector<double> u = { 0, 0, 1, 0, 1, 0 };
+    auto ridge = [](const double* x)
+    { return std::max(0.0, 1.0 - 0.5 * (std::fabs(x[1] - 3) + std::fabs(x[2] - 3))); };
+    FlipCase fc = MakeFlipCase(X, oct, u, ridge);
+    bool inside = true;
+    const double before = FlipCaseSSE(fc, inside);
+    const std::size_t nvox = fc.Vox.Pos.size();
+    detail::FlipControl ctl;
+    detail::FlipStats st = detail::FlipEdges(fc.Mesh, fc.Vox, fc.U, ctl, ParallelFor());
+    const double after = FlipCaseSSE(fc, inside);
+    bool diagonal = true; // every new cell holds c (2) and e (4)
+    for (std::size_t t = 0; t < fc.Mesh.Tets.size() / 4; ++t)
+    {
+      const std::int32_t* v = &fc.Mesh.Tets[4 * t];
+      diagonal = diagonal && std::count(v, v + 4, 2) == 1 && std::count(v, v + 4, 4) == 1;
+    }
+    Check(!st.Failed && !st.Aborted && st.Flips44 == 1 && st.Flips23 == 0 && st.Flips32 == 0 &&
+        fc.Mesh.Tets.size() == 16 && diagonal && before > 0.5 && after < 1e-9 && inside &&
+        fc.Vox.Pos.size() == nvox && fc.Mesh.End.back() == nvox && fc.Mesh.Mom.size() == 4 &&
+        FacesPaired(fc.Mesh.Tets, 8) && st.MeanRatioFloor.size() == 4,
+      "FlipEdges: a 4-4 flip to the octahedron's other diagonal makes a ridge exact, voxels "
+      "re-partitioned inside their new cells",
+      "SSE " + Num(before) + " -> " + Num(after) + ", flips 2-3/3-2/4-4 " +
+        std::to_string(st.Flips23) + "/" + std::to_string(st.Flips32) + "/" +
+        std::to_string(st.Flips44));
+
+    // A bipyramid: the face abc of abcd/abce against the edge de crossing it. Data linear on
+    // the 3 cells around de: a 2-3 flip; then from those 3 cells with data linear on the 2, a
+    // 3-2 flip; a growth cap of 0 (and 3-2 flips unavailable) forbids the 2-3 flip.
+    const std::vector<double> Y = { 1, 1, 3, 6, 1, 3, 1, 6, 3, 2, 2, 1, 2, 2, 5 };
+    //                               a        b        c        d        e
+    const std::vector<std::int32_t> two = { 0, 1, 2, 3, 0, 1, 2, 4 };
+    const std::vector<std::int32_t> three = { 3, 4, 0, 1, 3, 4, 1, 2, 3, 4, 2, 0 };
+    const std::vector<double> w = { 0, 0.2, 0.4, 1, 1 };
+    auto piecewise = [&](const std::vector<std::int32_t>& tets)
+    {
+      return [&, tets](const double* x)
+      {
+        for (std::size_t t = 0; t < tets.size() / 4; ++t)
+        {
+          const double* P[4];
+          for (int c = 0; c < 4; ++c)
+          {
+            P[c] = &Y[3 * tets[4 * t + c]];
+          }
+          double l[4];
+          if (InCell(P, x, 1e-9, l))
+          {
+            return l[0] * w[tets[4 * t]] + l[1] * w[tets[4 * t + 1]] + l[2] * w[tets[4 * t + 2]] +
+              l[3] * w[tets[4 * t + 3]];
+          }
+        }
+        return 0.0;
+      };
+    };
+    ctl.QualityFraction = 0.2; // the bipyramid's cells are thin; the test is about topology
+    for (int dir = 0; dir < 2; ++dir)
+    {
+      FlipCase bc = MakeFlipCase(Y, dir ? three : two, w, piecewise(dir ? two : three));
+      const double b0 = FlipCaseSSE(bc, inside);
+      FlipCase capped = bc;
+      st = detail::FlipEdges(bc.Mesh, bc.Vox, bc.U, ctl, ParallelFor());
+      const double b1 = FlipCaseSSE(bc, inside);
+      const std::size_t want = dir ? 8 : 12;
+      Check(!st.Failed && (dir ? st.Flips32 : st.Flips23) == 1 &&
+          bc.Mesh.Tets.size() == want && b0 > 1e-3 && b1 < 1e-9 && inside &&
+          FacesPaired(bc.Mesh.Tets, 6),
+        dir ? "FlipEdges: a 3-2 flip when the data is linear on the two cells of the bipyramid"
+            : "FlipEdges: a 2-3 flip when the data is linear on the three cells around de",
+        "SSE " + Num(b0) + " -> " + Num(b1) + ", cells " + std::to_string(bc.Mesh.Tets.size() / 4));
+      if (!dir)
+      {
+        detail::FlipControl cc = ctl;
+        cc.MaxCellGrowth = 0;
+        st = detail::FlipEdges(capped.Mesh, capped.Vox, capped.U, cc, ParallelFor());
+        Check(!st.Failed && st.Flips23 == 0 && capped.Mesh.Tets == two,
+          "FlipEdges: no 2-3 flip past MaxCellGrowth 0");
+        // A floor no cell can meet: no flip.
+        FlipCase strict = MakeFlipCase(Y, two, w, piecewise(three));
+        detail::FlipControl sc = ctl;
+        sc.QualityFraction = 1.5;
+        st = detail::FlipEdges(strict.Mesh, strict.Vox, strict.U, sc, ParallelFor());
+        Check(!st.Failed && st.Flips23 == 0 && strict.Mesh.Tets == two,
+          "FlipEdges: no flip below the quality floor");
+      }
+    }
   }
 
   // --- Edge flips (FlipRounds) ------------------------------------------------------------------
