@@ -178,8 +178,8 @@ public:
    * head 112k 0.443 / 0.384, 46k 0.584 / 0.518; ironProt 164k 0.149 / 0.129 (2 relocation
    * sweeps with the flips: MRI 107k 0.47). Most flips are 4-4 flips. Cost: 1.29x the
    * reduction's instructions without flips (callgrind, MRI to 107k); 256^3 to 200k took
-   * 4.0-4.4 s on one thread, 3.1-3.8 s on two (3.2-4.1 / 2.3-2.6 s without) on a shared
-   * 2-core machine, peak memory unchanged (408-413 MB). Default 3.
+   * 3.7-4.6 s on one thread, 2.6-3.8 s on two (2.8-4.1 / 1.9-2.6 s without) on a shared
+   * 2-core machine, peak memory unchanged (408-422 MB). Default 3.
    */
   vtkSetClampMacro(FlipRounds, int, 0, 100);
   vtkGetMacro(FlipRounds, int);
