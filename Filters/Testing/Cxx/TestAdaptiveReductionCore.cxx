@@ -7,6 +7,7 @@
  * (default ../shared/data relative to the repository, i.e. /work/shared/data).
  */
 #include "AdaptiveReduction.h"
+#include "EdgeFlips.h"
 #include "ReductionTestUtilities.h"
 
 #include <algorithm>
@@ -15,6 +16,7 @@
 #include <cstdio>
 #include <cstring>
 #include <fstream>
+#include <functional>
 #include <map>
 #include <string>
 #include <thread>
@@ -307,6 +309,226 @@ double UniformVtkError(const Volume& v, const int m[3], std::int64_t& count)
 
 /// One relocation sweep must lower the error on the synthetic steps at least by this factor.
 constexpr double RelocGain1 = 0.75; // measured 0.62 (sphere), 0.58 (plane)
+/// Three rounds of edge flips must lower the error on the synthetic steps at least by this factor,
+/// without and with one relocation sweep after them.
+constexpr double FlipGain0 = 0.93; // measured 0.87 (sphere), 0.87 (plane)
+constexpr double FlipGain1 = 0.985; // measured 0.95 (sphere), 0.96 (plane)
+
+/// Smallest mean-ratio quality of the result's cells.
+double MinMeanRatio(const ReductionResult& r)
+{
+  double q = 1.0;
+  for (std::size_t t = 0; t < r.Tets.size() / 4; ++t)
+  {
+    const double* P[4];
+    for (int i = 0; i < 4; ++i)
+    {
+      P[i] = &r.Points[3 * r.Tets[4 * t + i]];
+    }
+    double l2 = 0.0;
+    for (int i = 0; i < 4; ++i)
+    {
+      for (int j = i + 1; j < 4; ++j)
+      {
+        for (int a = 0; a < 3; ++a)
+        {
+          l2 += (P[i][a] - P[j][a]) * (P[i][a] - P[j][a]);
+        }
+      }
+    }
+    const double v3 = 0.5 * std::fabs(Orient6(P[0], P[1], P[2], P[3]));
+    q = std::min(q, 12.0 * std::cbrt(v3 * v3) / l2);
+  }
+  return q;
+}
+
+/// Smallest sine of all dihedral angles: sin at edge ij = 6 V l_ij / (4 A_k A_l).
+double MinDihedralSine(const ReductionResult& r)
+{
+  double lo = 1.0;
+  for (std::size_t t = 0; t < r.Tets.size() / 4; ++t)
+  {
+    const double* P[4];
+    for (int i = 0; i < 4; ++i)
+    {
+      P[i] = &r.Points[3 * r.Tets[4 * t + i]];
+    }
+    double area2[4]; // |doubled-area normal| of the face opposite k
+    for (int k = 0; k < 4; ++k)
+    {
+      const double* a = P[(k + 1) % 4];
+      const double* b = P[(k + 2) % 4];
+      const double* c = P[(k + 3) % 4];
+      const double u[3] = { b[0] - a[0], b[1] - a[1], b[2] - a[2] };
+      const double w[3] = { c[0] - a[0], c[1] - a[1], c[2] - a[2] };
+      const double n[3] = { u[1] * w[2] - u[2] * w[1], u[2] * w[0] - u[0] * w[2],
+        u[0] * w[1] - u[1] * w[0] };
+      area2[k] = std::sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2]);
+    }
+    const double det = std::fabs(Orient6(P[0], P[1], P[2], P[3]));
+    for (int i = 0; i < 4; ++i)
+    {
+      for (int j = i + 1; j < 4; ++j)
+      {
+        int k = -1, l = -1;
+        for (int m = 0; m < 4; ++m)
+        {
+          if (m != i && m != j)
+          {
+            (k < 0 ? k : l) = m;
+          }
+        }
+        double e2 = 0.0;
+        for (int a = 0; a < 3; ++a)
+        {
+          e2 += (P[i][a] - P[j][a]) * (P[i][a] - P[j][a]);
+        }
+        lo = std::min(lo, det * std::sqrt(e2) / (area2[k] * area2[l]));
+      }
+    }
+  }
+  return lo;
+}
+
+/// A hand-built mesh for FlipEdges(): lattice points of the cells' union as voxels (each owned
+/// by the first cell containing it), values from @a field (already in [0, 1]), vertex values
+/// @a u. Returns the SSE of the mesh against its voxels.
+struct FlipCase
+{
+  detail::LeafMesh Mesh;
+  detail::VoxelSet Vox;
+  std::vector<double> U;
+};
+
+bool InCell(const double* const P[4], const double x[3], double tol, double l[4])
+{
+  double R[12];
+  if (!detail::BarycentricMap(P, R))
+  {
+    return false;
+  }
+  const double q[3] = { x[0] - R[9], x[1] - R[10], x[2] - R[11] };
+  l[1] = R[0] * q[0] + R[1] * q[1] + R[2] * q[2];
+  l[2] = R[3] * q[0] + R[4] * q[1] + R[5] * q[2];
+  l[3] = R[6] * q[0] + R[7] * q[1] + R[8] * q[2];
+  l[0] = 1.0 - l[1] - l[2] - l[3];
+  return std::min(std::min(l[0], l[1]), std::min(l[2], l[3])) >= -tol;
+}
+
+FlipCase MakeFlipCase(const std::vector<double>& X, const std::vector<std::int32_t>& tets,
+  const std::vector<double>& u, const std::function<double(const double*)>& field)
+{
+  FlipCase fc;
+  fc.Mesh.X = X;
+  fc.Mesh.Tets = tets;
+  fc.U = u;
+  const int dim = 8; // points 0..7 along each axis
+  fc.Vox.Dims[0] = fc.Vox.Dims[1] = fc.Vox.Dims[2] = dim;
+  fc.Vox.ShiftY = 3;
+  fc.Vox.ShiftZ = 6;
+  fc.Vox.MaskX = fc.Vox.MaskY = 7;
+  const std::size_t nt = tets.size() / 4;
+  std::vector<std::vector<std::uint32_t>> pos(nt);
+  std::vector<std::vector<float>> val(nt);
+  for (int k = 0; k < dim; ++k)
+  {
+    for (int j = 0; j < dim; ++j)
+    {
+      for (int i = 0; i < dim; ++i)
+      {
+        const double x[3] = { double(i), double(j), double(k) };
+        for (std::size_t t = 0; t < nt; ++t)
+        {
+          const double* P[4];
+          for (int c = 0; c < 4; ++c)
+          {
+            P[c] = &X[3 * tets[4 * t + c]];
+          }
+          double l[4];
+          if (InCell(P, x, 1e-9, l))
+          {
+            pos[t].push_back(std::uint32_t(i) | std::uint32_t(j) << 3 | std::uint32_t(k) << 6);
+            val[t].push_back(static_cast<float>(field(x)));
+            break;
+          }
+        }
+      }
+    }
+  }
+  for (std::size_t t = 0; t < nt; ++t)
+  {
+    fc.Mesh.Begin.push_back(static_cast<std::uint32_t>(fc.Vox.Pos.size()));
+    fc.Vox.Pos.insert(fc.Vox.Pos.end(), pos[t].begin(), pos[t].end());
+    fc.Vox.Val.insert(fc.Vox.Val.end(), val[t].begin(), val[t].end());
+    fc.Mesh.End.push_back(static_cast<std::uint32_t>(fc.Vox.Pos.size()));
+    fc.Mesh.Level.push_back(0);
+  }
+  return fc;
+}
+
+/// SSE of the case's vertex values over its voxels, checking that every voxel lies in the cell
+/// whose range holds it; @a inside false if one does not.
+double FlipCaseSSE(const FlipCase& fc, bool& inside)
+{
+  inside = true;
+  double sse = 0.0;
+  for (std::size_t t = 0; t < fc.Mesh.Tets.size() / 4; ++t)
+  {
+    const double* P[4];
+    for (int c = 0; c < 4; ++c)
+    {
+      P[c] = &fc.Mesh.X[3 * fc.Mesh.Tets[4 * t + c]];
+    }
+    for (std::uint32_t q = fc.Mesh.Begin[t]; q < fc.Mesh.End[t]; ++q)
+    {
+      int i, j, k;
+      fc.Vox.Decode(fc.Vox.Pos[q], i, j, k);
+      const double x[3] = { double(i), double(j), double(k) };
+      double l[4];
+      inside = InCell(P, x, 1e-9, l) && inside;
+      double f = 0.0;
+      for (int c = 0; c < 4; ++c)
+      {
+        f += l[c] * fc.U[fc.Mesh.Tets[4 * t + c]];
+      }
+      sse += (f - fc.Vox.Val[q]) * (f - fc.Vox.Val[q]);
+    }
+  }
+  return sse;
+}
+
+/// Every interior face of the case's mesh shared by exactly two cells, at most 2 + boundary.
+bool FacesPaired(const std::vector<std::int32_t>& tets, std::size_t boundaryFaces)
+{
+  std::map<std::array<std::int32_t, 3>, int> faces;
+  for (std::size_t t = 0; t < tets.size() / 4; ++t)
+  {
+    for (int i = 0; i < 4; ++i)
+    {
+      std::array<std::int32_t, 3> f;
+      int n = 0;
+      for (int j = 0; j < 4; ++j)
+      {
+        if (j != i)
+        {
+          f[n++] = tets[4 * t + j];
+        }
+      }
+      std::sort(f.begin(), f.end());
+      ++faces[f];
+    }
+  }
+  std::size_t once = 0;
+  for (const auto& f : faces)
+  {
+    if (f.second > 2)
+    {
+      return false;
+    }
+    once += f.second == 1;
+  }
+  return once == boundaryFaces;
+}
 
 bool SameResult(const ReductionResult& a, const ReductionResult& b)
 {
@@ -482,79 +704,6 @@ int main(int argc, char* argv[])
     // A sphere and an oblique planar step: features no axis-aligned refinement follows.
     const Volume plane = rtest::MakeVolume(40, 36, 32,
       [](int i, int j, int k) { return i + 0.6 * j + 0.3 * k > 30.7 ? 150.0 : 20.0; });
-    auto minMeanRatio = [](const ReductionResult& r)
-    {
-      double q = 1.0;
-      for (std::size_t t = 0; t < r.Tets.size() / 4; ++t)
-      {
-        const double* P[4];
-        for (int i = 0; i < 4; ++i)
-        {
-          P[i] = &r.Points[3 * r.Tets[4 * t + i]];
-        }
-        double l2 = 0.0;
-        for (int i = 0; i < 4; ++i)
-        {
-          for (int j = i + 1; j < 4; ++j)
-          {
-            for (int a = 0; a < 3; ++a)
-            {
-              l2 += (P[i][a] - P[j][a]) * (P[i][a] - P[j][a]);
-            }
-          }
-        }
-        const double v3 = 0.5 * std::fabs(Orient6(P[0], P[1], P[2], P[3]));
-        q = std::min(q, 12.0 * std::cbrt(v3 * v3) / l2);
-      }
-      return q;
-    };
-    // Smallest sine of all dihedral angles: sin at edge ij = 6 V l_ij / (4 A_k A_l).
-    auto minDihedralSine = [](const ReductionResult& r)
-    {
-      double lo = 1.0;
-      for (std::size_t t = 0; t < r.Tets.size() / 4; ++t)
-      {
-        const double* P[4];
-        for (int i = 0; i < 4; ++i)
-        {
-          P[i] = &r.Points[3 * r.Tets[4 * t + i]];
-        }
-        double area2[4]; // |doubled-area normal| of the face opposite k
-        for (int k = 0; k < 4; ++k)
-        {
-          const double* a = P[(k + 1) % 4];
-          const double* b = P[(k + 2) % 4];
-          const double* c = P[(k + 3) % 4];
-          const double u[3] = { b[0] - a[0], b[1] - a[1], b[2] - a[2] };
-          const double w[3] = { c[0] - a[0], c[1] - a[1], c[2] - a[2] };
-          const double n[3] = { u[1] * w[2] - u[2] * w[1], u[2] * w[0] - u[0] * w[2],
-            u[0] * w[1] - u[1] * w[0] };
-          area2[k] = std::sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2]);
-        }
-        const double det = std::fabs(Orient6(P[0], P[1], P[2], P[3]));
-        for (int i = 0; i < 4; ++i)
-        {
-          for (int j = i + 1; j < 4; ++j)
-          {
-            int k = -1, l = -1;
-            for (int m = 0; m < 4; ++m)
-            {
-              if (m != i && m != j)
-              {
-                (k < 0 ? k : l) = m;
-              }
-            }
-            double e2 = 0.0;
-            for (int a = 0; a < 3; ++a)
-            {
-              e2 += (P[i][a] - P[j][a]) * (P[i][a] - P[j][a]);
-            }
-            lo = std::min(lo, det * std::sqrt(e2) / (area2[k] * area2[l]));
-          }
-        }
-      }
-      return lo;
-    };
     const Volume* vols[2] = { &sph, &plane };
     const char* names[2] = { "sphere", "oblique plane" };
     for (int s = 0; s < 2; ++s)
@@ -584,11 +733,11 @@ int main(int argc, char* argv[])
               "further").c_str(),
         "0 / 1 / 3 sweeps: " + Num(r0.RelativeRmsError) + " / " + Num(r1.RelativeRmsError) +
           " / " + Num(r3.RelativeRmsError));
-      const double q0 = minMeanRatio(r0), q3 = minMeanRatio(r3);
+      const double q0 = MinMeanRatio(r0), q3 = MinMeanRatio(r3);
       Check(q3 >= 0.5 * q0 * (1.0 - 1e-9),
         (nm + ": relocated cells keep at least half the smallest mean-ratio quality").c_str(),
         "min mean ratio " + Num(q0) + " -> " + Num(q3));
-      const double s0 = minDihedralSine(r0), s3 = minDihedralSine(r3);
+      const double s0 = MinDihedralSine(r0), s3 = MinDihedralSine(r3);
       Check(s3 >= 0.5 * s0 * (1.0 - 1e-9) && s3 > 0.2,
         (nm + ": relocated cells keep at least half the smallest dihedral-angle sine").c_str(),
         "min sine " + Num(s0) + " -> " + Num(s3) + " (" +
@@ -608,6 +757,7 @@ int main(int argc, char* argv[])
     ReductionOptions oa;
     oa.TargetNumberOfTetrahedra = 15000;
     oa.OptimizationSweeps = 3;
+    oa.FlipRounds = 0; // the relocation alone (the flips' progress precedes it)
     double last = 0.0;
     bool sawRelocation = false;
     oa.Progress = [&](double f)
@@ -626,6 +776,207 @@ int main(int argc, char* argv[])
     bad.TargetNumberOfTetrahedra = 1000;
     bad.OptimizationSweeps = -1;
     Check(!Run(sph, bad, ra, err) && !err.empty(), "negative OptimizationSweeps -> false", err);
+  }
+
+  // --- FlipEdges() on hand-built configurations ---------------------------------------------------
+  {
+    // An octahedron around the vertical edge ab (4 cells) and data that is exactly linear on the
+    // 4 cells around the horizontal diagonal ce (a ridge along it): the 4-4 flip to ce makes the
+    // fit exact with the same vertex values.
+    const std::vector<double> X = { 3, 3, 1, 3, 3, 5, 1, 3, 3, 3, 1, 3, 5, 3, 3, 3, 5, 3 };
+    //                               a        b        c        d        e        f
+    const std::vector<std::int32_t> oct = { 0, 1, 2, 3, 0, 1, 3, 4, 0, 1, 4, 5, 0, 1, 5, 2 };
+    const std::vector<double> u = { 0, 0, 1, 0, 1, 0 };
+    auto ridge = [](const double* x)
+    { return std::max(0.0, 1.0 - 0.5 * (std::fabs(x[1] - 3) + std::fabs(x[2] - 3))); };
+    FlipCase fc = MakeFlipCase(X, oct, u, ridge);
+    bool inside = true;
+    const double before = FlipCaseSSE(fc, inside);
+    const std::size_t nvox = fc.Vox.Pos.size();
+    detail::FlipControl ctl;
+    detail::FlipStats st = detail::FlipEdges(fc.Mesh, fc.Vox, fc.U, ctl, ParallelFor());
+    const double after = FlipCaseSSE(fc, inside);
+    bool diagonal = true; // every new cell holds c (2) and e (4)
+    for (std::size_t t = 0; t < fc.Mesh.Tets.size() / 4; ++t)
+    {
+      const std::int32_t* v = &fc.Mesh.Tets[4 * t];
+      diagonal = diagonal && std::count(v, v + 4, 2) == 1 && std::count(v, v + 4, 4) == 1;
+    }
+    Check(!st.Failed && !st.Aborted && st.Flips44 == 1 && st.Flips23 == 0 && st.Flips32 == 0 &&
+        fc.Mesh.Tets.size() == 16 && diagonal && before > 0.5 && after < 1e-9 && inside &&
+        fc.Vox.Pos.size() == nvox && fc.Mesh.End.back() == nvox && fc.Mesh.Mom.size() == 4 &&
+        FacesPaired(fc.Mesh.Tets, 8) && st.MeanRatioFloor.size() == 4,
+      "FlipEdges: a 4-4 flip to the octahedron's other diagonal makes a ridge exact, voxels "
+      "re-partitioned inside their new cells",
+      "SSE " + Num(before) + " -> " + Num(after) + ", flips 2-3/3-2/4-4 " +
+        std::to_string(st.Flips23) + "/" + std::to_string(st.Flips32) + "/" +
+        std::to_string(st.Flips44));
+
+    // A bipyramid: the face abc of abcd/abce against the edge de crossing it. Data linear on
+    // the 3 cells around de: a 2-3 flip; then from those 3 cells with data linear on the 2, a
+    // 3-2 flip; a growth cap of 0 (and 3-2 flips unavailable) forbids the 2-3 flip.
+    const std::vector<double> Y = { 1, 1, 3, 6, 1, 3, 1, 6, 3, 2, 2, 1, 2, 2, 5 };
+    //                               a        b        c        d        e
+    const std::vector<std::int32_t> two = { 0, 1, 2, 3, 0, 1, 2, 4 };
+    const std::vector<std::int32_t> three = { 3, 4, 0, 1, 3, 4, 1, 2, 3, 4, 2, 0 };
+    const std::vector<double> w = { 0, 0.2, 0.4, 1, 1 };
+    auto piecewise = [&](const std::vector<std::int32_t>& tets)
+    {
+      return [&, tets](const double* x)
+      {
+        for (std::size_t t = 0; t < tets.size() / 4; ++t)
+        {
+          const double* P[4];
+          for (int c = 0; c < 4; ++c)
+          {
+            P[c] = &Y[3 * tets[4 * t + c]];
+          }
+          double l[4];
+          if (InCell(P, x, 1e-9, l))
+          {
+            return l[0] * w[tets[4 * t]] + l[1] * w[tets[4 * t + 1]] + l[2] * w[tets[4 * t + 2]] +
+              l[3] * w[tets[4 * t + 3]];
+          }
+        }
+        return 0.0;
+      };
+    };
+    ctl.QualityFraction = 0.2; // the bipyramid's cells are thin; the test is about topology
+    for (int dir = 0; dir < 2; ++dir)
+    {
+      FlipCase bc = MakeFlipCase(Y, dir ? three : two, w, piecewise(dir ? two : three));
+      const double b0 = FlipCaseSSE(bc, inside);
+      FlipCase capped = bc;
+      st = detail::FlipEdges(bc.Mesh, bc.Vox, bc.U, ctl, ParallelFor());
+      const double b1 = FlipCaseSSE(bc, inside);
+      const std::size_t want = dir ? 8 : 12;
+      Check(!st.Failed && (dir ? st.Flips32 : st.Flips23) == 1 &&
+          bc.Mesh.Tets.size() == want && b0 > 1e-3 && b1 < 1e-9 && inside &&
+          FacesPaired(bc.Mesh.Tets, 6),
+        dir ? "FlipEdges: a 3-2 flip when the data is linear on the two cells of the bipyramid"
+            : "FlipEdges: a 2-3 flip when the data is linear on the three cells around de",
+        "SSE " + Num(b0) + " -> " + Num(b1) + ", cells " + std::to_string(bc.Mesh.Tets.size() / 4));
+      if (!dir)
+      {
+        detail::FlipControl cc = ctl;
+        cc.MaxCellGrowth = 0;
+        st = detail::FlipEdges(capped.Mesh, capped.Vox, capped.U, cc, ParallelFor());
+        Check(!st.Failed && st.Flips23 == 0 && capped.Mesh.Tets == two,
+          "FlipEdges: no 2-3 flip past MaxCellGrowth 0");
+        // A floor no cell can meet: no flip.
+        FlipCase strict = MakeFlipCase(Y, two, w, piecewise(three));
+        detail::FlipControl sc = ctl;
+        sc.QualityFraction = 1.5;
+        st = detail::FlipEdges(strict.Mesh, strict.Vox, strict.U, sc, ParallelFor());
+        Check(!st.Failed && st.Flips23 == 0 && strict.Mesh.Tets == two,
+          "FlipEdges: no flip below the quality floor");
+      }
+    }
+  }
+
+  // --- Edge flips (FlipRounds) ------------------------------------------------------------------
+  {
+    // The oblique step of the relocation tests: the Kuhn lattice's edges cross it, other
+    // triangulations of the same vertices follow it better.
+    const Volume plane = rtest::MakeVolume(40, 36, 32,
+      [](int i, int j, int k) { return i + 0.6 * j + 0.3 * k > 30.7 ? 150.0 : 20.0; });
+    const Volume* vols[2] = { &sph, &plane };
+    const char* names[2] = { "sphere", "oblique plane" };
+    for (int s = 0; s < 2; ++s)
+    {
+      const Volume& vol = *vols[s];
+      const std::string nm = names[s];
+      ReductionOptions o;
+      o.TargetNumberOfTetrahedra = 15000;
+      std::string err;
+      // The bisection mesh alone: the reference of the cell count and of the quality bound.
+      ReductionResult rb;
+      o.FlipRounds = 0;
+      o.OptimizationSweeps = 0;
+      Run(vol, o, rb, err);
+      for (int sweeps = 0; sweeps <= 1; ++sweeps)
+      {
+        const std::string tag = nm + " (" + std::to_string(sweeps) + " relocation sweeps)";
+        ReductionResult r0, r4;
+        o.OptimizationSweeps = sweeps;
+        o.FlipRounds = 0;
+        Run(vol, o, r0, err);
+        o.FlipRounds = 3;
+        const bool ok = Run(vol, o, r4, err);
+        Check(ok, (tag + ": flips run").c_str(), err);
+        CheckValidMesh((nm + "/flipped, " + std::to_string(sweeps) + " sweeps").c_str(), r4, vol,
+          true);
+        Check(r4.RelativeRmsError < (sweeps ? FlipGain1 : FlipGain0) * r0.RelativeRmsError,
+          (tag + ": edge flips lower the L2 RMS error by a margin").c_str(),
+          "without / with flips: " + Num(r0.RelativeRmsError) + " / " +
+            Num(r4.RelativeRmsError));
+        const std::size_t n0 = r0.Tets.size() / 4, n4 = r4.Tets.size() / 4;
+        Check(n4 <= std::max<std::size_t>(n0, 15000) && n4 + n0 / 50 >= n0,
+          (tag + ": flips keep the cell count (no growth past the target)").c_str(),
+          std::to_string(n0) + " -> " + std::to_string(n4));
+        // Flipped cells keep half the quality of the bisection cells they come from, also
+        // after the relocation (which starts from the same floors).
+        const double qb = MinMeanRatio(rb), q4 = MinMeanRatio(r4);
+        const double sb = MinDihedralSine(rb), s4 = MinDihedralSine(r4);
+        Check(q4 >= 0.5 * qb * (1.0 - 1e-9) && s4 >= 0.5 * sb * (1.0 - 1e-9),
+          (tag + ": cells keep at least half the bisection's smallest quality").c_str(),
+          "min mean ratio " + Num(qb) + " -> " + Num(q4) + ", min dihedral sine " + Num(sb) +
+            " -> " + Num(s4));
+        ReductionOptions os = o;
+        os.Fit = FitMethod::Sampling;
+        ReductionResult rs;
+        Run(vol, os, rs, err);
+        Check(rs.Tets == r4.Tets && rs.Points == r4.Points,
+          (tag + ": the flipped mesh does not depend on the Fit method").c_str());
+      }
+      bool same = true;
+      ReductionResult ref;
+      o.FlipRounds = 3;
+      o.OptimizationSweeps = 1;
+      Run(vol, o, ref, err);
+      for (int chunks = 2; chunks <= 3; ++chunks)
+      {
+        ReductionOptions ot = o;
+        ot.For = ThreadedFor(chunks);
+        ReductionResult rt;
+        Run(vol, ot, rt, err);
+        same = same && SameResult(ref, rt);
+      }
+      Check(same, (nm + ": flips + relocation bit-identical serial vs 2/3 threads").c_str());
+    }
+    // Flips of a TetGen Delaunay mesh and with empty-cell omission stay valid.
+    {
+      ReductionOptions o;
+      o.TargetNumberOfTetrahedra = 8000;
+      o.Strategy = MeshStrategy::TetGenDelaunay;
+      o.FlipRounds = 3;
+      ReductionResult r;
+      std::string err;
+      const bool ok = Run(sph, o, r, err);
+      Check(ok, "TetGen mesh + flips runs", err);
+      CheckValidMesh("sphere/tetgen flipped", r, sph, true);
+    }
+    // Abort inside the flips (their progress runs from 0.7 to 0.74, the relocation's after).
+    ReductionOptions oa;
+    oa.TargetNumberOfTetrahedra = 15000;
+    oa.FlipRounds = 8;
+    double last = 0.0;
+    bool sawFlips = false;
+    oa.Progress = [&](double f)
+    {
+      last = f;
+      sawFlips = sawFlips || (f > 0.7 && f < 0.74);
+    };
+    oa.Abort = [&]() { return last > 0.7 && last < 0.74; };
+    ReductionResult ra;
+    std::string err;
+    const bool ok = Run(plane, oa, ra, err);
+    Check(ok && sawFlips && ra.Aborted && ra.Tets.empty(),
+      "abort during the flips returns Aborted and no mesh", "last progress " + Num(last));
+    ReductionOptions bad;
+    bad.TargetNumberOfTetrahedra = 1000;
+    bad.FlipRounds = -1;
+    Check(!Run(sph, bad, ra, err) && !err.empty(), "negative FlipRounds -> false", err);
   }
 
   // --- Determinism across thread splits --------------------------------------------------------
@@ -849,23 +1200,33 @@ int main(int argc, char* argv[])
       std::string err;
       Run(brain, o, r, err);
       CheckValidMesh("brain/bisection", r, brain, true);
-      // The project's goal is a ratio of 0.5; this MRI volume reaches about 0.59 at this count
-      // with the default vertex relocation (0.69 without; its error curves are flat: texture and
-      // noise everywhere, see the benchmark), so the test guards the measured level of
-      // improvement against regressions.
-      Check(r.RelativeRmsError <= 0.62 * uni,
-        "brainsmall: adaptive L2 RMS error at most 0.62x uniform vtkImageResample + "
+      // The project's goal is a ratio of 0.5; this MRI volume reaches about 0.55 at this count
+      // with the default flips and vertex relocation (0.59 with the relocation alone, 0.69
+      // without either; its error curves are flat: texture and noise everywhere, see the
+      // benchmark), so the test guards the measured level of improvement against regressions.
+      Check(r.RelativeRmsError <= 0.57 * uni,
+        "brainsmall: adaptive L2 RMS error at most 0.57x uniform vtkImageResample + "
         "vtkDataSetTriangleFilter at equal count",
         "ratio " + Num(r.RelativeRmsError / uni) + " (goal 0.5): adaptive " +
           Num(r.RelativeRmsError) + " (" + std::to_string(r.Tets.size() / 4) + " tets), uniform " +
           Num(uni) + " (" + std::to_string(count) + " tets)");
-      ReductionOptions ol = o;
+      // The refinement itself, without the flips (after them the local estimator's mesh ends
+      // about 3% lower at this count, 2% higher at 107k cells).
+      ReductionOptions of = o;
+      of.FlipRounds = 0;
+      ReductionResult rf;
+      Run(brain, of, rf, err);
+      ReductionOptions ol = of;
       ol.FitDrivenRefinement = false;
       ReductionResult rl;
       Run(brain, ol, rl, err);
-      Check(r.RelativeRmsError < rl.RelativeRmsError,
-        "brainsmall: fit-driven refinement beats the local estimator alone at equal count",
-        Num(r.RelativeRmsError) + " vs " + Num(rl.RelativeRmsError));
+      Check(rf.RelativeRmsError < rl.RelativeRmsError,
+        "brainsmall: fit-driven refinement beats the local estimator alone at equal count "
+        "(no flips)",
+        Num(rf.RelativeRmsError) + " vs " + Num(rl.RelativeRmsError));
+      Check(r.RelativeRmsError < 0.95 * rf.RelativeRmsError,
+        "brainsmall: the default flips lower the error by at least 5%",
+        Num(rf.RelativeRmsError) + " -> " + Num(r.RelativeRmsError));
     }
     else
     {
