@@ -89,6 +89,14 @@ def test_quick_report_structure_and_sanity(tmp_path):
             assert q["frame_ratio"] > 0.0 and q["tetracast_rmse255"] <= q["baseline_rmse255"]
         if q.get("same_mesh_ratio"):
             assert q["same_mesh_rmse255"] <= q["baseline_rmse255"] and q["same_mesh_ratio"] > 0
+    # Issue 3's comparison, voxel RMS level by level: the adaptive mesh is the better one on
+    # the CT head at every level of the quick report.
+    ap = res["approximation"]
+    assert len(ap) == len(res["meta"]["config"]["levels"])
+    for a in ap:
+        assert 0.0 < a["adaptive_relative_rms"] < a["uniform_relative_rms"] <= 1.0, a
+        assert abs(a["uniform_tets"] - a["adaptive_tets"]) <= 0.2 * a["adaptive_tets"], a
+        assert a["ratio"] < 1.0, a
     # The issue's comparison (same mesh, lower error) exists for VTK's unstructured mappers,
     # and the paper's settings (trapezoid, early termination 0.8) are among the options.
     assert any(q.get("same_mesh_ratio") for q in res["ratios"] if q["baseline"] == "bunyk")
@@ -126,3 +134,48 @@ def test_quick_report_structure_and_sanity(tmp_path):
     st = res["stability"]
     assert st and st["cases"]
     assert all(c["pass"] for c in st["cases"])
+
+
+def test_uniform_voxel_error_matches_vtk_interpolation():
+    """The report's numpy evaluation of the 5-tetrahedra split equals what VTK interpolates on
+    vtkDataSetTriangleFilter's output (vtkProbeFilter at every voxel), on odd and even grid
+    sizes, so its uniform voxel errors are those of the VTK pipeline."""
+    import numpy as np
+    from vtkmodules.util.numpy_support import numpy_to_vtk, vtk_to_numpy
+    from vtkmodules.vtkCommonDataModel import vtkImageData
+    from vtkmodules.vtkFiltersCore import vtkProbeFilter
+
+    from tetracast import report
+
+    rng = np.random.default_rng(3)
+    fine = vtkImageData()
+    d = (23, 17, 12)
+    fine.SetDimensions(*d)
+    fine.SetSpacing(0.7, 1.1, 1.9)
+    fine.SetOrigin(-3.0, 2.0, 0.5)
+    vals = rng.normal(size=d[0] * d[1] * d[2])
+    arr = numpy_to_vtk(vals, deep=True)
+    arr.SetName("v")
+    fine.GetPointData().SetScalars(arr)
+    for dims in ((6, 5, 4), (7, 4, 3), (23, 17, 12)):
+        coarse = report.resample(fine, dims)
+        grid, _ = report.tetrahedralize(coarse)
+        probe = vtkProbeFilter()
+        probe.SetInputData(fine)
+        probe.SetSourceData(grid)
+        probe.Update()
+        out = probe.GetOutput().GetPointData()
+        want = vtk_to_numpy(out.GetScalars()).reshape(d[::-1])
+        # the probe finds no cell for some points on the boundary faces (its tolerance)
+        valid = vtk_to_numpy(out.GetArray("vtkValidPointMask")).reshape(d[::-1]) == 1
+        assert valid.sum() > 0.8 * valid.size, dims
+        c = vtk_to_numpy(coarse.GetPointData().GetScalars()).astype(float).reshape(dims[::-1])
+        got = report.five_tet_voxel_values(c, d)
+        # VTK's cell interpolation goes through parametric coordinates: equal to ~1e-6
+        assert np.abs(got - want)[valid].max() < 1e-5, dims
+        rms, mx = report.uniform_voxel_error(fine, coarse)
+        err = got - vals.reshape(d[::-1])
+        span = vals.max() - vals.min()
+        assert abs(rms - np.sqrt(np.mean(err * err)) / span) < 1e-12
+        assert abs(mx - np.abs(err).max() / span) < 1e-12
+        assert dims != d or rms < 1e-6  # same grid: the function interpolates the data

@@ -385,6 +385,71 @@ def uniform_dimensions(dims, target):
     return best[0]
 
 
+def five_tet_voxel_values(coarse, dims):
+    """Values at every voxel of a volume with dimensions @a dims (the same bounds) of the
+    piecewise-linear function that vtkDataSetTriangleFilter's 5-tetrahedra split of the
+    regular grid @a coarse (numpy array, shape (m2, m1, m0)) interpolates: even cells keep the
+    tetrahedron (000, 110, 011, 101) and cut off the other four corners, odd cells
+    (i + j + k odd) are its mirror image in x. Returns shape (d2, d1, d0), computed plane by
+    plane along z (bounded memory on large volumes)."""
+    m = coarse.shape[::-1]
+    d = dims
+    h = [(d[a] - 1) / (m[a] - 1) for a in range(3)]
+
+    def split(a, n):
+        t = np.arange(n, dtype=np.float64) / h[a]
+        c = np.minimum(np.floor(t).astype(np.int64), m[a] - 2)
+        return c, t - c
+
+    ci, ui = split(0, d[0])
+    cj, uj = split(1, d[1])
+    ck, uk = split(2, d[2])
+    out = np.empty((d[2], d[1], d[0]))
+    J, I = np.meshgrid(np.arange(d[1]), np.arange(d[0]), indexing="ij")
+    for k in range(d[2]):
+        c0, c1, c2 = ci[I], cj[J], ck[k]
+        odd = ((c0 + c1 + c2) & 1) == 1
+        x = np.where(odd, 1.0 - ui[I], ui[I])
+        y, z = uj[J], np.full(I.shape, uk[k])
+
+        def f(ox, oy, oz):
+            xi = np.where(odd, c0 + 1 - ox, c0 + ox)
+            return coarse[c2 + oz, c1 + oy, xi]
+
+        f000, f110, f011, f101 = f(0, 0, 0), f(1, 1, 0), f(0, 1, 1), f(1, 0, 1)
+        hs = 0.5 * (x + y + z)
+        v = (1.0 - hs) * f000 + (hs - z) * f110 + (hs - x) * f011 + (hs - y) * f101
+        a = x - y - z > 0.0
+        v = np.where(a, (x - y - z) * f(1, 0, 0) + (1.0 - x) * f000 + y * f110 + z * f101, v)
+        b = ~a & (y - x - z > 0.0)
+        v = np.where(b, (y - x - z) * f(0, 1, 0) + (1.0 - y) * f000 + x * f110 + z * f011, v)
+        c = ~a & ~b & (z - x - y > 0.0)
+        v = np.where(c, (z - x - y) * f(0, 0, 1) + (1.0 - z) * f000 + x * f101 + y * f011, v)
+        e = ~a & ~b & ~c & (x + y + z > 2.0)
+        v = np.where(e, (x + y + z - 2.0) * f(1, 1, 1) + (1.0 - x) * f011 + (1.0 - y) * f101
+                     + (1.0 - z) * f110, v)
+        out[k] = v
+    return out
+
+
+def uniform_voxel_error(image, coarse_image):
+    """Approximation error of uniform downsampling + vtkDataSetTriangleFilter at every voxel of
+    @a image: (RMS, max) over the finite voxels, relative to their range, as the reduction
+    filter reports its own (GetRelativeRMSError / GetRelativeMaximumError)."""
+    from vtkmodules.util.numpy_support import vtk_to_numpy
+
+    d = image.GetDimensions()
+    m = coarse_image.GetDimensions()
+    fine = vtk_to_numpy(image.GetPointData().GetScalars()).astype(np.float64).reshape(d[::-1])
+    coarse = vtk_to_numpy(coarse_image.GetPointData().GetScalars()).astype(
+        np.float64).reshape(m[::-1])
+    approx = five_tet_voxel_values(coarse, d)
+    ok = np.isfinite(fine)
+    err = approx[ok] - fine[ok]
+    rng = float(fine[ok].max() - fine[ok].min()) or 1.0
+    return float(np.sqrt(np.mean(err * err)) / rng), float(np.abs(err).max() / rng)
+
+
 def resample(image, dims):
     """Uniform downsampling: the volume sampled (trilinearly) on a coarser grid with the same
     bounds."""
@@ -666,6 +731,7 @@ class Report:
             coarse = resample(self.image, dims)
             grid, _ = tetrahedralize(coarse)
             t_build = time.perf_counter() - t0
+            voxel_rms, voxel_max = uniform_voxel_error(self.image, coarse)
             mapper = make_tetracast(grid, "reference", 1.0, "exponential")
             mesh_ref, _, pre = time_tetracast(mapper, self.prop, self.camera, self.size, 1)
             configure_tetracast(mapper, *DEFAULT_VARIANT, "exponential")
@@ -674,6 +740,7 @@ class Report:
             self.add_row({"method": "uniform + tetracast", "variant": "stiff/0.99",
                           "target": target, "grid": list(dims), "tets": grid.GetNumberOfCells(),
                           "vertices": grid.GetNumberOfPoints(), "reduction_s": t_build,
+                          "voxel_relative_rms": voxel_rms, "voxel_relative_max": voxel_max,
                           "preprocess_s": pre, "render_s": t,
                           "memory_mb": mapper.GetPreprocessedMemory() / 1e6,
                           "lost_rays": mapper.GetNumberOfLostRays()}, rgb,
@@ -955,6 +1022,26 @@ class Report:
                              "rmse255_vs_mesh_reference": r["rmse255_vs_mesh_reference"]})
         return rows
 
+    def approximation(self):
+        """Issue 3's target: the voxel RMS of the adaptive L2 mesh against uniform downsampling
+        + vtkDataSetTriangleFilter at about the same count, level by level."""
+        ad = [r for r in self.rows if r["method"] == "tetracast adaptive"
+              and r["variant"] == "%s/%g" % DEFAULT_VARIANT]
+        un = {r["target"]: r for r in self.rows if r["method"] == "uniform + tetracast"}
+        out = []
+        for a in ad:
+            u = un.get(a["target"])
+            if u is None:
+                continue
+            out.append({"target": a["target"], "adaptive_tets": a["tets"],
+                        "adaptive_relative_rms": a["l2_relative_rms"],
+                        "adaptive_relative_max": a.get("l2_relative_max"),
+                        "uniform_tets": u["tets"], "uniform_grid": u["grid"],
+                        "uniform_relative_rms": u["voxel_relative_rms"],
+                        "uniform_relative_max": u["voxel_relative_max"],
+                        "ratio": a["l2_relative_rms"] / max(u["voxel_relative_rms"], 1e-300)})
+        return out
+
     def early_termination(self):
         """The paper's check that the speed-up factor of early termination stays constant:
         full-mesh over reduced-mesh time, with termination off and at 0.8."""
@@ -1083,6 +1170,7 @@ class Report:
                   "scaling": getattr(self, "scaling_result", None),
                   "blend_modes": getattr(self, "blend_result", None),
                   "empty_space_skipping": getattr(self, "skip_result", None),
+                  "approximation": self.approximation(),
                   "stability": getattr(self, "stability_result", None),
                   "skipped": self.skipped}
         with open(os.path.join(self.output, "results.json"), "w") as f:
@@ -1198,6 +1286,22 @@ def write_markdown(result, path):
             q["baseline_render_s"], q.get("tetracast") or "-",
             _f(q.get("tetracast_rmse255"), "%.2f"), _f(q.get("tetracast_render_s")),
             _f(q.get("frame_ratio"), "%.2f"), _f(q.get("total_ratio"), "%.2f"), q["verdict"]))
+    ap = result.get("approximation") or []
+    if ap:
+        lines += ["", "## Approximation against uniform downsampling (voxel RMS)", "",
+                  "Error of the mesh's linear function at every voxel, RMS and maximum relative "
+                  "to the data range: the adaptive L2 mesh (reduction filter, defaults) against "
+                  "the volume resampled on a coarser grid and tetrahedralized "
+                  "(vtkDataSetTriangleFilter), at about the same count. Issue 3's target: ratio "
+                  "at most 0.5.", "",
+                  "| level | adaptive tets | adaptive RMS | adaptive max | uniform tets (grid) | "
+                  "uniform RMS | uniform max | ratio |", "|" + "---|" * 8]
+        for a in ap:
+            lines.append("| %d | %d | %.5f | %s | %d (%s) | %.5f | %.4f | %.3f |" % (
+                a["target"], a["adaptive_tets"], a["adaptive_relative_rms"],
+                _f(a.get("adaptive_relative_max"), "%.4f"), a["uniform_tets"],
+                "x".join(str(v) for v in a["uniform_grid"]), a["uniform_relative_rms"],
+                a["uniform_relative_max"], a["ratio"]))
     same = [q for q in result["ratios"] if q.get("same_mesh_ratio")]
     if same:
         lines += ["", "On the same mesh (same tetrahedra, transfer function and camera): the "
