@@ -738,6 +738,19 @@ bool ReduceVolume(const VolumeGrid& grid,
   const int deepestBisectionLevel = mesh.DeepestLevel();
   mesh.ReleaseTopology();
 
+  // The L2 values of the current topology in fit.U (kept when they are current); false when
+  // aborted.
+  auto fitL2OfCurrentTopology = [&]()
+  {
+    if (!fitCurrent || fit.U.size() != leaves.X.size() / 3)
+    {
+      FitMesh(grid, leaves, FitMethod::LeastSquares, options.FitRegularization, fmin, invRange,
+        haveWarm ? &warmValues : nullptr, options.For, mon, em, eb, ec, fit);
+      return !fit.Aborted && !mon.Aborted();
+    }
+    return true;
+  };
+
   // Quality floors of the cells after the flips (those of the bisection cells they come from),
   // passed on to the relocation so that both together keep the relocation's bound.
   std::vector<double> flipFloorQ, flipFloorS;
@@ -745,17 +758,11 @@ bool ReduceVolume(const VolumeGrid& grid,
   {
     // The flips are judged with the L2 values of the current topology (whatever options.Fit
     // says, as for the relocation).
-    const std::size_t nvLeaves = leaves.X.size() / 3;
-    if (!fitCurrent || fit.U.size() != nvLeaves)
+    if (!fitL2OfCurrentTopology())
     {
-      FitMesh(grid, leaves, FitMethod::LeastSquares, options.FitRegularization, fmin, invRange,
-        haveWarm ? &warmValues : nullptr, options.For, mon, em, eb, ec, fit);
-      if (fit.Aborted || mon.Aborted())
-      {
-        result = ReductionResult();
-        result.Aborted = true;
-        return true;
-      }
+      result = ReductionResult();
+      result.Aborted = true;
+      return true;
     }
     FlipControl fc;
     fc.Rounds = options.FlipRounds;
@@ -795,17 +802,11 @@ bool ReduceVolume(const VolumeGrid& grid,
   {
     // Vertex relocation needs the L2 values of the final topology (whatever options.Fit says,
     // so that the mesh does not depend on it); the final fit below then refits the moved mesh.
-    const std::size_t nvLeaves = leaves.X.size() / 3;
-    if (!fitCurrent || fit.U.size() != nvLeaves)
+    if (!fitL2OfCurrentTopology())
     {
-      FitMesh(grid, leaves, FitMethod::LeastSquares, options.FitRegularization, fmin, invRange,
-        haveWarm ? &warmValues : nullptr, options.For, mon, em, eb, ec, fit);
-      if (fit.Aborted || mon.Aborted())
-      {
-        result = ReductionResult();
-        result.Aborted = true;
-        return true;
-      }
+      result = ReductionResult();
+      result.Aborted = true;
+      return true;
     }
     RelocationControl rc;
     rc.Sweeps = options.OptimizationSweeps;

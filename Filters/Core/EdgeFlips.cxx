@@ -201,18 +201,8 @@ public:
       return false;
     }
     double n2[4];
-    for (int k = 0; k < 4; ++k)
-    {
-      const double* a = W[(k + 1) % 4];
-      const double* b = W[(k + 2) % 4];
-      const double* c = W[(k + 3) % 4];
-      const double u[3] = { b[0] - a[0], b[1] - a[1], b[2] - a[2] };
-      const double w[3] = { c[0] - a[0], c[1] - a[1], c[2] - a[2] };
-      const double x = u[1] * w[2] - u[2] * w[1];
-      const double y = u[2] * w[0] - u[0] * w[2];
-      const double z = u[0] * w[1] - u[1] * w[0];
-      n2[k] = x * x + y * y + z * z;
-    }
+    const double* const Wp[4] = { W[0], W[1], W[2], W[3] };
+    FaceCross2(Wp, n2);
     const double d2 = det * det, f2 = fs * fs;
     for (int i = 0; i < 4; ++i)
     {

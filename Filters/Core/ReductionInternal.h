@@ -179,6 +179,25 @@ bool ElementSystem(const Moments& m,
 /// lambda_0 = 1 - lambda_1 - lambda_2 - lambda_3. Returns false (R zero) for a degenerate cell.
 bool BarycentricMap(const double* const P[4], double R[12]);
 
+/// Squared norms of the four face cross products of tetrahedron @a P (face k is opposite vertex
+/// k): four times the squared face areas. Shared by the quality measures of the relocation and
+/// the flips.
+inline void FaceCross2(const double* const P[4], double n2[4])
+{
+  for (int k = 0; k < 4; ++k)
+  {
+    const double* a = P[(k + 1) % 4];
+    const double* b = P[(k + 2) % 4];
+    const double* c = P[(k + 3) % 4];
+    const double u[3] = { b[0] - a[0], b[1] - a[1], b[2] - a[2] };
+    const double w[3] = { c[0] - a[0], c[1] - a[1], c[2] - a[2] };
+    const double x = u[1] * w[2] - u[2] * w[1];
+    const double y = u[2] * w[0] - u[0] * w[2];
+    const double z = u[0] * w[1] - u[1] * w[0];
+    n2[k] = x * x + y * y + z * z;
+  }
+}
+
 /// The mesh handed to the fit and the output: vertices in index space, 4 ids per cell, each
 /// cell's voxel range in the VoxelSet and its moments.
 struct LeafMesh

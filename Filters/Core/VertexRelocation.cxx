@@ -51,17 +51,10 @@ double MeanRatio(const double* const P[4])
 double MinDihedralSine(const double* const P[4])
 {
   double n[4];
-  for (int k = 0; k < 4; ++k)
+  FaceCross2(P, n);
+  for (double& v : n)
   {
-    const double* a = P[(k + 1) % 4];
-    const double* b = P[(k + 2) % 4];
-    const double* c = P[(k + 3) % 4];
-    const double u[3] = { b[0] - a[0], b[1] - a[1], b[2] - a[2] };
-    const double w[3] = { c[0] - a[0], c[1] - a[1], c[2] - a[2] };
-    const double x = u[1] * w[2] - u[2] * w[1];
-    const double y = u[2] * w[0] - u[0] * w[2];
-    const double z = u[0] * w[1] - u[1] * w[0];
-    n[k] = std::sqrt(x * x + y * y + z * z);
+    v = std::sqrt(v);
   }
   const double a[3] = { P[1][0] - P[0][0], P[1][1] - P[0][1], P[1][2] - P[0][2] };
   const double b[3] = { P[2][0] - P[0][0], P[2][1] - P[0][1], P[2][2] - P[0][2] };
