@@ -37,6 +37,8 @@ def test_no_command_prints_help_and_fails():
     (["compare", "missing-a.png", "missing-b.png"], "no such image"),
     (["reduce", "combustion", "out.vtu"], "needs a volume"),
     (["demo", "--ert", "x"], "not a number"),
+    (["reduce", "headsq", "out.vtu", "--flips", "-1"], "must be in 0..100"),
+    (["reduce", "headsq", "out.vtu", "--sweeps", "x"], "not an integer"),
     (["bogus"], "invalid choice"),
 ])
 def test_bad_arguments_give_a_clear_error(args, message, tmp_path):
@@ -69,3 +71,19 @@ def test_reduce_render_compare_round_trip(tmp_path):
     assert out.returncode == 0 and os.path.exists(tmp_path / "d.png")
     out = run("info", vtu)
     assert out.returncode == 0 and "tetrahedral mesh" in out.stdout
+
+
+def test_reduce_flips_and_sweeps_options(tmp_path):
+    """--flips 0 --sweeps 0 turns off the two optimisations of the final mesh: same cell count
+    (neither changes it), larger error than the defaults."""
+    import re
+
+    errors = []
+    for extra in ([], ["--flips", "0", "--sweeps", "0"]):
+        out = run("reduce", "headsq", str(tmp_path / "h.vtu"), "--tets", "5000", *extra)
+        assert out.returncode == 0, out.stderr
+        m = re.search(r"(\d+) tetrahedra, .*relative RMS error ([0-9.]+)", out.stdout)
+        assert m, out.stdout
+        errors.append((int(m.group(1)), float(m.group(2))))
+    assert errors[0][0] == errors[1][0]
+    assert errors[0][1] < 0.95 * errors[1][1], errors

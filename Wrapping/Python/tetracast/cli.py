@@ -41,6 +41,16 @@ def _positive_int(text):
     return v
 
 
+def _count(text):
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError("%r is not an integer" % text)
+    if not 0 <= v <= 100:
+        raise argparse.ArgumentTypeError("must be in 0..100, got %d" % v)
+    return v
+
+
 def _nonnegative_float(text):
     try:
         v = float(text)
@@ -82,6 +92,10 @@ def _reduce(image, args, quiet=False):
         red.SetMeshingStrategyToTetGenDelaunay()
     if args.fit == "sampling":
         red.SetFitMethodToSampling()
+    if args.flips is not None:
+        red.SetFlipRounds(args.flips)
+    if args.sweeps is not None:
+        red.SetOptimizationSweeps(args.sweeps)
     if args.omit_below is not None:
         red.OmitEmptyCellsOn()
         red.SetKeepRange(args.omit_below, 1e300)
@@ -104,6 +118,10 @@ def _add_reduce_options(p):
     p.add_argument("--max-level", type=int, default=None, help="maximum bisection level")
     p.add_argument("--strategy", choices=["bisection", "tetgen"], default="bisection")
     p.add_argument("--fit", choices=["l2", "sampling"], default="l2")
+    p.add_argument("--flips", type=_count, default=None,
+                   help="rounds of data-dependent edge flips (default 3; 0 turns them off)")
+    p.add_argument("--sweeps", type=_count, default=None,
+                   help="sweeps of vertex relocation (default 1; 0 turns it off)")
     p.add_argument("--omit-below", type=float, default=None,
                    help="leave out cells whose data is below this value everywhere")
 
