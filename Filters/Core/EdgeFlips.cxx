@@ -208,14 +208,8 @@ public:
     {
       for (int j = i + 1; j < 4; ++j)
       {
-        int k = -1, l = -1;
-        for (int m = 0; m < 4; ++m)
-        {
-          if (m != i && m != j)
-          {
-            (k < 0 ? k : l) = m;
-          }
-        }
+        int k, l;
+        OtherTwo(i, j, k, l);
         if (!(d2 * e2[i][j] >= f2 * n2[k] * n2[l]))
         {
           return false;

@@ -179,6 +179,21 @@ bool ElementSystem(const Moments& m,
 /// lambda_0 = 1 - lambda_1 - lambda_2 - lambda_3. Returns false (R zero) for a degenerate cell.
 bool BarycentricMap(const double* const P[4], double R[12]);
 
+/// The two vertices @a k < @a l of a tetrahedron that are not on its edge (i, j): the faces
+/// opposite them meet at that edge (its dihedral angle).
+inline void OtherTwo(int i, int j, int& k, int& l)
+{
+  k = -1;
+  l = -1;
+  for (int m = 0; m < 4; ++m)
+  {
+    if (m != i && m != j)
+    {
+      (k < 0 ? k : l) = m;
+    }
+  }
+}
+
 /// Squared norms of the four face cross products of tetrahedron @a P (face k is opposite vertex
 /// k): four times the squared face areas. Shared by the quality measures of the relocation and
 /// the flips.

@@ -66,14 +66,8 @@ double MinDihedralSine(const double* const P[4])
   {
     for (int j = i + 1; j < 4; ++j)
     {
-      int k = -1, l = -1;
-      for (int m = 0; m < 4; ++m)
-      {
-        if (m != i && m != j)
-        {
-          (k < 0 ? k : l) = m;
-        }
-      }
+      int k, l;
+      OtherTwo(i, j, k, l);
       const double e = std::sqrt((P[i][0] - P[j][0]) * (P[i][0] - P[j][0]) +
         (P[i][1] - P[j][1]) * (P[i][1] - P[j][1]) + (P[i][2] - P[j][2]) * (P[i][2] - P[j][2]));
       const double den = n[k] * n[l];
