@@ -362,6 +362,16 @@
         <Documentation>One ray per this many pixels along each image axis (1: one ray per
         pixel); larger is faster and blurrier.</Documentation>
       </DoubleVectorProperty>
+      <DoubleVectorProperty name="TetraCastImageRefinement"
+                            label="Adaptive Image Refinement"
+                            command="SetImageRefinementTolerance"
+                            number_of_elements="1" default_values="0">
+        <DoubleRangeDomain name="range" min="0" max="0.1"/>
+        <Documentation>0: one ray per pixel. Otherwise rays are cast on every 4th pixel first,
+        then refined; a pixel whose neighbouring rays agree within this tolerance (RGBA,
+        premultiplied, 0-1; e.g. 0.008 = 2/255) is interpolated instead of traced. Faster where
+        the image is smooth; details narrower than 4 pixels can be missed.</Documentation>
+      </DoubleVectorProperty>
       <IntVectorProperty name="TetraCastOpacityConvention" label="Opacity Convention"
                          command="SetOpacityConvention"
                          number_of_elements="1" default_values="0">
@@ -447,6 +457,7 @@
           <Property name="TetraCastSkipEmptySpace"/>
           <Property name="TetraCastSmoothGradients"/>
           <Property name="TetraCastImageSampleDistance"/>
+          <Property name="TetraCastImageRefinement" panel_visibility="advanced"/>
           <Property name="ScalarOpacityUnitDistance"
                     exposed_name="TetraCastScalarOpacityUnitDistance"/>
           <Property name="TetraCastOpacityConvention" panel_visibility="advanced"/>
@@ -489,6 +500,7 @@
           <Property name="TetraCastSkipEmptySpace"/>
           <Property name="TetraCastSmoothGradients"/>
           <Property name="TetraCastImageSampleDistance"/>
+          <Property name="TetraCastImageRefinement" panel_visibility="advanced"/>
           <Property name="ScalarOpacityUnitDistance"
                     exposed_name="TetraCastScalarOpacityUnitDistance"/>
           <Property name="TetraCastOpacityConvention" panel_visibility="advanced"/>

@@ -601,6 +601,7 @@ bool vtkTetraRayCastMapper::Internals::SetupFrame(
   }
   s.Integration = static_cast<tetracast::IntegrationMode>(self->GetIntegrationMode());
   s.EarlyRayTerminationThreshold = self->GetEarlyRayTerminationThreshold();
+  s.ImageRefinementTolerance = self->GetImageRefinementTolerance();
   if (iso)
   {
     vtkContourValues* values = prop->GetIsoSurfaceValues();
@@ -681,6 +682,7 @@ void vtkTetraRayCastMapper::Internals::StoreStats(
   self->NumberOfRecoveredRays = st.RecoveredRays;
   self->NumberOfLostRays = st.LostRays;
   self->NumberOfStepLimitRays = st.StepLimitRays;
+  self->NumberOfInterpolatedPixels = st.InterpolatedPixels;
   self->LastRenderSkippedEmptySpace = st.SkippedEmptySpace;
 }
 
@@ -901,6 +903,7 @@ void vtkTetraRayCastMapper::PrintSelf(ostream& os, vtkIndent indent)
      << (this->OpacityConvention == LINEAR ? "Linear" : "Exponential") << "\n";
   os << indent << "SmoothGradients: " << this->SmoothGradients << "\n";
   os << indent << "ImageSampleDistance: " << this->ImageSampleDistance << "\n";
+  os << indent << "ImageRefinementTolerance: " << this->ImageRefinementTolerance << "\n";
   os << indent << "IntermixIntersectingGeometry: " << this->IntermixIntersectingGeometry << "\n";
   os << indent << "SkipEmptySpace: " << this->SkipEmptySpace << "\n";
   os << indent << "NumberOfVisibleTetrahedra: " << this->NumberOfVisibleTetrahedra << "\n";
@@ -909,6 +912,7 @@ void vtkTetraRayCastMapper::PrintSelf(ostream& os, vtkIndent indent)
   os << indent << "NumberOfEntries: " << this->NumberOfEntries << "\n";
   os << indent << "NumberOfLostRays: " << this->NumberOfLostRays << "\n";
   os << indent << "NumberOfRecoveredRays: " << this->NumberOfRecoveredRays << "\n";
+  os << indent << "NumberOfInterpolatedPixels: " << this->NumberOfInterpolatedPixels << "\n";
   os << indent << "PreprocessingTime: " << this->PreprocessingTime << "\n";
   os << indent << "PreprocessedMemory: " << this->PreprocessedMemory << "\n";
 }

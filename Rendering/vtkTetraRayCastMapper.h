@@ -129,6 +129,22 @@ public:
 
   ///@{
   /**
+   * Adaptive image refinement (after Levoy 1990). 0 (default): one ray per (sampled) pixel.
+   * A positive tolerance first casts rays on every 4th pixel of every 4th row, then refines
+   * at spacing 2 and 1: a pixel whose computed neighbours at that spacing (2 along a row or
+   * column, or 4 diagonal ones) differ by at most the tolerance in every RGBA channel
+   * (premultiplied, range [0,1]) is their mean instead of a ray. Fewer rays where the image is
+   * smooth (background included), traced rays wherever neighbours disagree. Details narrower
+   * than 4 pixels between agreeing rays can be missed; `python3 -m tetracast report` measures
+   * the time and the image error of 1/255 and 2/255 beside one ray per pixel. Independent of
+   * the thread count.
+   */
+  vtkSetClampMacro(ImageRefinementTolerance, double, 0.0, 1.0);
+  vtkGetMacro(ImageRefinementTolerance, double);
+  ///@}
+
+  ///@{
+  /**
    * Stop rays at the depth of opaque geometry rendered before the volume. Default true.
    */
   vtkSetMacro(IntermixIntersectingGeometry, bool);
@@ -177,6 +193,8 @@ public:
   vtkGetMacro(NumberOfRecoveredRays, vtkIdType);
   vtkGetMacro(NumberOfLostRays, vtkIdType);
   vtkGetMacro(NumberOfStepLimitRays, vtkIdType);
+  /// Pixels interpolated by adaptive image refinement (NumberOfRays + this = pixels rendered).
+  vtkGetMacro(NumberOfInterpolatedPixels, vtkIdType);
   ///@}
 
   ///@{
@@ -232,6 +250,7 @@ protected:
   int OpacityConvention = EXPONENTIAL;
   bool SmoothGradients = true;
   double ImageSampleDistance = 1.0;
+  double ImageRefinementTolerance = 0.0;
   bool IntermixIntersectingGeometry = true;
   bool SkipEmptySpace = true;
 
@@ -243,6 +262,7 @@ protected:
   vtkIdType NumberOfRecoveredRays = 0;
   vtkIdType NumberOfLostRays = 0;
   vtkIdType NumberOfStepLimitRays = 0;
+  vtkIdType NumberOfInterpolatedPixels = 0;
   double PreprocessingTime = 0.0;
   vtkIdType PreprocessedMemory = 0;
   bool LastRenderSkippedEmptySpace = false;

@@ -1447,8 +1447,91 @@ void TraceRay(const Impl& m,
 struct TileStats
 {
   std::int64_t Rays = 0, Hit = 0, Steps = 0, Entries = 0, Lost = 0, Recovered = 0, Terminated = 0,
-               StepLimit = 0;
+               StepLimit = 0, Interpolated = 0;
 };
+
+/// Adaptive image refinement (RenderSettings::ImageRefinementTolerance): the pass a pixel
+/// belongs to. Pass 0: both coordinates multiples of 4; pass 1: both even (not pass 0);
+/// pass 2: the rest. Each pass reads only pixels of earlier passes.
+inline int RefinementPass(int i, int j)
+{
+  if (((i | j) & 1) != 0)
+  {
+    return 2;
+  }
+  return ((i | j) & 3) != 0 ? 1 : 0;
+}
+
+/// For a pixel of pass 1 or 2: the mean of its already computed neighbours at that pass's
+/// lattice spacing when they all exist and agree within @a tol in every channel. Returns false
+/// (trace the pixel) otherwise.
+inline bool InterpolatePixel(const float* rgba, const float* firstHit, int width, int height,
+  int i, int j, int pass, float tol, float out[4], float& hit)
+{
+  const int h = pass == 1 ? 2 : 1;
+  int ni[4], nj[4], n = 0;
+  const bool oddI = (i & h) != 0 && ((i & (h - 1)) == 0);
+  const bool oddJ = (j & h) != 0 && ((j & (h - 1)) == 0);
+  if (oddI && oddJ)
+  {
+    const int di[4] = { -h, h, -h, h }, dj[4] = { -h, -h, h, h };
+    for (int k = 0; k < 4; ++k)
+    {
+      ni[n] = i + di[k];
+      nj[n++] = j + dj[k];
+    }
+  }
+  else if (oddI)
+  {
+    ni[0] = i - h;
+    nj[0] = j;
+    ni[1] = i + h;
+    nj[1] = j;
+    n = 2;
+  }
+  else
+  {
+    ni[0] = i;
+    nj[0] = j - h;
+    ni[1] = i;
+    nj[1] = j + h;
+    n = 2;
+  }
+  float lo[4], hi[4], sum[4] = { 0.0f, 0.0f, 0.0f, 0.0f };
+  hit = std::numeric_limits<float>::infinity();
+  for (int k = 0; k < n; ++k)
+  {
+    if (ni[k] < 0 || nj[k] < 0 || ni[k] >= width || nj[k] >= height)
+    {
+      return false;
+    }
+    const std::size_t idx = static_cast<std::size_t>(nj[k]) * width + ni[k];
+    const float* q = rgba + 4 * idx;
+    for (int c = 0; c < 4; ++c)
+    {
+      lo[c] = k == 0 ? q[c] : std::min(lo[c], q[c]);
+      hi[c] = k == 0 ? q[c] : std::max(hi[c], q[c]);
+      sum[c] += q[c];
+    }
+    if (firstHit)
+    {
+      hit = std::min(hit, firstHit[idx]);
+    }
+  }
+  for (int c = 0; c < 4; ++c)
+  {
+    if (!(hi[c] - lo[c] <= tol))
+    {
+      return false;
+    }
+  }
+  const float inv = 1.0f / static_cast<float>(n);
+  for (int c = 0; c < 4; ++c)
+  {
+    out[c] = sum[c] * inv;
+  }
+  return true;
+}
 
 inline bool Unproject(const double* M, double x, double y, double z, double out[3])
 {
@@ -1478,6 +1561,9 @@ struct RenderJob
   const RenderSettings* S;
   float* RGBA;
   int TilesX;
+  /// Adaptive image refinement: -1 renders every pixel (off); 0, 1, 2 render that pass only.
+  int Pass = -1;
+  float RefineTolerance = 0.0f;
   double StopTransmittance;
   bool TerminationEnabled;
   // Shading
@@ -1538,6 +1624,25 @@ void RenderTiles(const RenderJob& job, std::int64_t begin, std::int64_t end, Til
       {
         const int i = back ? i0 + i1 - 1 - ii : ii;
         float* px = job.RGBA + 4 * (static_cast<std::size_t>(j) * s.Width + i);
+        if (job.Pass >= 0)
+        {
+          if (RefinementPass(i, j) != job.Pass)
+          {
+            continue;
+          }
+          float hit;
+          if (job.Pass > 0 &&
+            InterpolatePixel(job.RGBA, s.FirstHitDistance, s.Width, s.Height, i, j, job.Pass,
+              job.RefineTolerance, px, hit))
+          {
+            if (s.FirstHitDistance)
+            {
+              s.FirstHitDistance[static_cast<std::size_t>(j) * s.Width + i] = hit;
+            }
+            ++ts.Interpolated;
+            continue;
+          }
+        }
         px[0] = px[1] = px[2] = px[3] = 0.0f;
         if (s.FirstHitDistance)
         {
@@ -1834,6 +1939,12 @@ bool RenderImage(const PreparedMesh& mesh,
       return false;
     }
   }
+  if (!(settings.ImageRefinementTolerance >= 0.0) ||
+    !std::isfinite(settings.ImageRefinementTolerance))
+  {
+    error = "RenderImage: ImageRefinementTolerance must be a finite value >= 0";
+    return false;
+  }
   if (std::isnan(settings.EarlyRayTerminationThreshold))
   {
     error = "RenderImage: EarlyRayTerminationThreshold is NaN";
@@ -1953,13 +2064,21 @@ bool RenderImage(const PreparedMesh& mesh,
   const std::int64_t nTiles = static_cast<std::int64_t>(job.TilesX) * tilesY;
   std::vector<TileStats> tileStats(nTiles);
   auto body = [&](std::int64_t b, std::int64_t e) { fn(job, b, e, tileStats.data()); };
-  if (settings.For)
+  // Adaptive image refinement: three passes over all tiles, each reading only the pixels of the
+  // passes before it, so the image does not depend on how tiles are spread over threads.
+  const bool refine = settings.ImageRefinementTolerance > 0.0;
+  job.RefineTolerance = static_cast<float>(settings.ImageRefinementTolerance);
+  for (int pass = refine ? 0 : -1; pass < (refine ? 3 : 0); ++pass)
   {
-    settings.For(nTiles, 1, body);
-  }
-  else
-  {
-    body(0, nTiles);
+    job.Pass = pass;
+    if (settings.For)
+    {
+      settings.For(nTiles, 1, body);
+    }
+    else
+    {
+      body(0, nTiles);
+    }
   }
   for (const TileStats& ts : tileStats)
   {
@@ -1971,6 +2090,7 @@ bool RenderImage(const PreparedMesh& mesh,
     stats.RecoveredRays += ts.Recovered;
     stats.TerminatedRays += ts.Terminated;
     stats.StepLimitRays += ts.StepLimit;
+    stats.InterpolatedPixels += ts.Interpolated;
   }
   stats.Seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
   return true;

@@ -119,6 +119,15 @@ struct RenderSettings
   /// reaches it stops and is counted in RenderStats::StepLimitRays). 0 = automatic
   /// (2 * tetrahedra + 4096); a smaller positive value caps it further.
   std::int64_t MaxStepsPerRay = 0;
+  /// Adaptive image refinement (after Levoy, "Volume rendering by adaptive refinement", 1990).
+  /// 0 (the default) casts one ray per pixel. A positive value casts rays on every 4th pixel of
+  /// every 4th row first, then refines in two levels (lattice spacing 2, then 1): a pixel whose
+  /// already computed neighbours at the current spacing (its 2 neighbours along a row or column,
+  /// or the 4 diagonal ones) all exist and differ by at most this value in every RGBA channel
+  /// (premultiplied, [0,1]) takes their mean instead of a ray; otherwise it is traced. Features
+  /// narrower than the lattice spacing between agreeing rays can be missed: the report measures
+  /// the error this adds. The image does not depend on the number of threads.
+  double ImageRefinementTolerance = 0.0;
 
   std::vector<double> IsoValues;    ///< for BlendMode::IsoSurface
   std::vector<double> IsoOpacities; ///< one per iso value (constant surface opacity)
@@ -135,7 +144,10 @@ struct RenderSettings
 
 struct RenderStats
 {
-  std::int64_t Rays = 0;          ///< rays cast (one per pixel)
+  std::int64_t Rays = 0;          ///< rays cast (one per pixel unless pixels were interpolated)
+  /// Pixels interpolated from their neighbours (RenderSettings::ImageRefinementTolerance);
+  /// Rays + InterpolatedPixels = Width * Height.
+  std::int64_t InterpolatedPixels = 0;
   std::int64_t RaysHit = 0;       ///< rays that entered the mesh at least once
   std::int64_t CellSteps = 0;     ///< cell segments integrated
   /// Mesh entries through the boundary (several per ray for non-convex meshes); with skipping,

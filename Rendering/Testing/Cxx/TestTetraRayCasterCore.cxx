@@ -10,6 +10,8 @@
 #include "TetraMeshPrep.h"
 
 #include <chrono>
+#include <cmath>
+#include <limits>
 #include <cstdio>
 #include <cstring>
 #include <string>
@@ -403,6 +405,134 @@ void TestThreads()
       Fmt("blend %g: serial and 1/2/3/8 threads bit-identical (%g cell steps)",
         double(int(blend)),
         double(st0.CellSteps)));
+  }
+}
+
+void TestImageRefinement()
+{
+  std::printf("== adaptive image refinement\n");
+  const int n[3] = { 8, 8, 8 };
+  const double org[3] = { 0.0, 0.0, 0.0 };
+  Mesh m = MakeKuhnBox(n, org, 0.125, SmoothField);
+  PreparedMesh pm;
+  Prepare(pm, m, true, true);
+  RenderSettings s;
+  // Odd sizes: the lattice ends off the last row and column, whose pixels must be traced.
+  SetCamera(LookAt({ -1.5, 2.0, 2.5 }, { 0.5, 0.5, 0.5 }), 97, 75, s);
+  TransferFunction tf;
+  tf.OpacityX = { 0.0, 1.0 };
+  tf.OpacityY = { 0.1, 0.6 };
+  tf.ColorX = { 0.0, 1.0 };
+  tf.ColorRGB = { 0, 0, 1, 1, 0.5f, 0 };
+  tf.UnitDistance = 0.5;
+  const std::int64_t pixels = static_cast<std::int64_t>(s.Width) * s.Height;
+  std::vector<float> full, img;
+  RenderStats st0, st;
+  Render(pm, tf, s, full, st0);
+  Check(st0.Rays == pixels && st0.InterpolatedPixels == 0, "tolerance 0: one ray per pixel");
+
+  // Every interpolated pixel lies within the tolerance of its neighbours, and the smooth field
+  // keeps the image within the tolerance of the full one; fewer rays where it is smooth (the
+  // background included).
+  for (double tol : { 1.0 / 255.0, 4.0 / 255.0 })
+  {
+    s.ImageRefinementTolerance = tol;
+    s.For = ParallelFor();
+    Render(pm, tf, s, img, st);
+    const double diff = MaxDifference(full, img);
+    // Interpolated pixels may be interpolated again one level down: the error is not bounded
+    // by the tolerance itself, but stays near it on a smooth image.
+    const double rms = RmsDifference(full, img);
+    Check(st.Rays + st.InterpolatedPixels == pixels && st.InterpolatedPixels > pixels / 3 &&
+        st.LostRays == 0 && diff <= 2.0 * tol && rms <= 0.25 * tol && AllFinite(img),
+      Fmt("tolerance %.4f: %g of %g pixels interpolated, difference to one ray per pixel max "
+          "%.2g",
+        tol, double(st.InterpolatedPixels), double(pixels), diff) + Fmt(", RMS %.2g", rms));
+    bool same = true;
+    for (int threads : { 1, 2, 3 })
+    {
+      RenderStats stt;
+      std::vector<float> other;
+      s.For = ThreadFor(threads);
+      Render(pm, tf, s, other, stt);
+      same = same && std::memcmp(other.data(), img.data(), img.size() * sizeof(float)) == 0 &&
+        stt.Rays == st.Rays && stt.InterpolatedPixels == st.InterpolatedPixels;
+    }
+    Check(same, Fmt("tolerance %.4f: serial and 1/2/3 threads bit-identical", tol));
+  }
+
+  // A sharp silhouette: the pixels next to it disagree and are traced, so the mesh's edge is
+  // not blurred (huge tolerance aside). Opaque medium, black background.
+  {
+    TransferFunction opaque = tf;
+    opaque.OpacityY = { 1.0, 1.0 };
+    opaque.UnitDistance = 0.01;
+    s.ImageRefinementTolerance = 0.0;
+    s.For = ParallelFor();
+    Render(pm, opaque, s, full, st0);
+    s.ImageRefinementTolerance = 2.0 / 255.0;
+    Render(pm, opaque, s, img, st);
+    // Silhouette pixels: alpha differs from a 4-neighbour's in the full image.
+    int edge = 0, edgeWrong = 0;
+    for (int j = 0; j < s.Height; ++j)
+    {
+      for (int i = 0; i < s.Width; ++i)
+      {
+        const std::int64_t p = static_cast<std::int64_t>(j) * s.Width + i;
+        bool onEdge = false;
+        for (int k = 0; k < 4; ++k)
+        {
+          const int ii = i + (k == 0) - (k == 1), jj = j + (k == 2) - (k == 3);
+          if (ii >= 0 && jj >= 0 && ii < s.Width && jj < s.Height)
+          {
+            const std::int64_t q = static_cast<std::int64_t>(jj) * s.Width + ii;
+            onEdge = onEdge || std::fabs(full[4 * p + 3] - full[4 * q + 3]) > 0.1;
+          }
+        }
+        edge += onEdge ? 1 : 0;
+        edgeWrong += std::fabs(full[4 * p + 3] - img[4 * p + 3]) > 2.0 / 255.0 ? 1 : 0;
+      }
+    }
+    // Where the outline turns between two agreeing lattice rays (the box's corners) a pixel or
+    // two can be interpolated across it: the method's known limit, bounded here.
+    Check(edge > 100 && edgeWrong * 50 <= edge && st.InterpolatedPixels > pixels / 3,
+      Fmt("opaque silhouette (%g pixels): %g alpha values off by more than the tolerance, %g "
+          "pixels interpolated",
+        double(edge), double(edgeWrong), double(st.InterpolatedPixels)));
+  }
+
+  // A tolerance of 1 interpolates everything that has all neighbours in the image: rays are
+  // cast only on the 4-pixel lattice and next to the image's last row and column.
+  {
+    s.ImageRefinementTolerance = 1.0;
+    Render(pm, tf, s, img, st);
+    std::int64_t expected = 0;
+    for (int j = 0; j < s.Height; ++j)
+    {
+      for (int i = 0; i < s.Width; ++i)
+      {
+        const bool lattice = i % 4 == 0 && j % 4 == 0;
+        const int h = (i % 2 == 0 && j % 2 == 0) ? 2 : 1;
+        const bool inside = i + h < s.Width && j + h < s.Height;
+        expected += lattice || !inside ? 1 : 0;
+      }
+    }
+    Check(st.Rays <= expected && st.Rays > pixels / 20,
+      Fmt("tolerance 1: %g rays for %g pixels (at most %g expected)", double(st.Rays),
+        double(pixels), double(expected)));
+  }
+
+  // Bad values are rejected.
+  for (double bad : { -1.0 / 255.0, std::numeric_limits<double>::quiet_NaN(),
+         std::numeric_limits<double>::infinity() })
+  {
+    s.ImageRefinementTolerance = bad;
+    std::string err;
+    std::vector<float> out(4 * static_cast<std::size_t>(pixels));
+    RenderStats sb;
+    const bool ok = RenderImage(pm, tf, s, out.data(), sb, err);
+    Check(!ok && !err.empty(), "ImageRefinementTolerance " + std::to_string(bad) +
+        " rejected: " + err);
   }
 }
 
@@ -1581,6 +1711,7 @@ int main()
     { "DepthBuffer", TestDepthBuffer },
     { "StepLimit", TestStepLimit },
     { "Threads", TestThreads },
+    { "ImageRefinement", TestImageRefinement },
     { "LatticeRays", TestLatticeRays },
     { "NonConvex", TestNonConvex },
     { "BoxEntryWalk", TestBoxEntryWalk },

@@ -104,6 +104,26 @@ def test_integration_modes_agree_on_smooth_transfer_function():
     assert rmse(images["TRAPEZOID"]) < 4.0 / 255
 
 
+def test_adaptive_image_refinement_casts_fewer_rays_and_stays_close():
+    grid = testing.kuhn_grid(6, field=lambda x, y, z: np.sin(3 * x) + np.cos(2 * y) + z)
+    rng = grid.GetPointData().GetScalars().GetRange()
+    prop = scene.make_property(rng, "ramp", bounds=grid.GetBounds())
+    cam = scene.make_camera(grid.GetBounds(), 30, 20)
+    ok, full, mapper, obs = render(grid, prop, cam, size=(64, 48))
+    assert ok and not obs.errors
+    assert mapper.GetImageRefinementTolerance() == 0.0
+    assert mapper.GetNumberOfRays() == 64 * 48 and mapper.GetNumberOfInterpolatedPixels() == 0
+    ok, img, mapper, obs = render(grid, prop, cam, size=(64, 48),
+                                  ImageRefinementTolerance=2.0 / 255)
+    assert ok and not obs.errors
+    rays, interp = mapper.GetNumberOfRays(), mapper.GetNumberOfInterpolatedPixels()
+    assert rays + interp == 64 * 48 and interp > 64 * 48 // 4
+    diff = np.abs(img - full)
+    assert math.sqrt((diff ** 2).mean()) < 1.0 / 255 and diff.max() < 8.0 / 255
+    mapper.SetImageRefinementTolerance(-1.0)  # clamped like every VTK setting
+    assert mapper.GetImageRefinementTolerance() == 0.0
+
+
 def test_stiff_aware_handles_a_spike_the_trapezoid_misses():
     grid = testing.kuhn_grid(3, field=lambda x, y, z: 10.0 * z)
     prop = scene.make_property((0, 10), "spike", unit_distance=0.05)

@@ -409,6 +409,11 @@ void vtkTetraCastVolumeRepresentation::SetImageSampleDistance(double distance)
   this->Internal->Mapper->SetImageSampleDistance(distance);
 }
 
+void vtkTetraCastVolumeRepresentation::SetImageRefinementTolerance(double tolerance)
+{
+  this->Internal->Mapper->SetImageRefinementTolerance(tolerance);
+}
+
 void vtkTetraCastVolumeRepresentation::SetBlendMode(int mode)
 {
   this->Internal->Mapper->SetBlendMode(mode);

@@ -61,8 +61,9 @@ public:
   /**
    * Forwarded to vtkTetraRayCastMapper: early ray termination threshold, integration mode
    * (0 trapezoid, 1 stiff-aware, 2 reference), opacity convention (0 exponential, 1 linear),
-   * smooth vertex gradients, image sample distance, blend mode (0 composite, 1 maximum
-   * intensity, 5 iso-surface), empty-space skipping.
+   * smooth vertex gradients, image sample distance, adaptive image refinement tolerance (0:
+   * one ray per pixel), blend mode (0 composite, 1 maximum intensity, 5 iso-surface),
+   * empty-space skipping.
    */
   void SetEarlyRayTerminationThreshold(double value);
   void SetIntegrationMode(int mode);
@@ -70,6 +71,7 @@ public:
   void SetOpacityConvention(int convention);
   void SetSmoothGradients(bool smooth);
   void SetImageSampleDistance(double distance);
+  void SetImageRefinementTolerance(double tolerance);
   void SetBlendMode(int mode);
   ///@}
 

@@ -144,11 +144,13 @@ def make_tetracast(grid, integration="stiff", ert=0.99, convention="exponential"
     return mapper
 
 
-def configure_tetracast(mapper, integration, ert, convention):
+def configure_tetracast(mapper, integration, ert, convention, refine=0.0):
+    """@a refine: ImageRefinementTolerance (0: one ray per pixel)."""
     {"trapezoid": mapper.SetIntegrationModeToTrapezoid,
      "stiff": mapper.SetIntegrationModeToStiffAware,
      "reference": mapper.SetIntegrationModeToReference}[integration]()
     mapper.SetEarlyRayTerminationThreshold(ert)
+    mapper.SetImageRefinementTolerance(refine)
     if convention == "linear":
         mapper.SetOpacityConventionToLinear()
     else:
@@ -702,15 +704,22 @@ class Report:
             configure_tetracast(mapper, "reference", 1.0, "linear")
             mesh_ref_lin, _, _ = time_tetracast(mapper, self.prop, self.camera, self.size, 1)
             # Beside VTK's unstructured mappers (their linear convention): the default, the
-            # paper's trapezoid rule, and the paper's own early termination (0.8).
-            for integration, ert in (("stiff", 0.99), ("trapezoid", 0.99), ("trapezoid", 0.8)):
-                configure_tetracast(mapper, integration, ert, "linear")
+            # paper's trapezoid rule, and the paper's own early termination (0.8); then adaptive
+            # image refinement (fewer rays where neighbouring rays agree within 2/255 or
+            # 8/255), which the same-mesh comparison keeps apart from one ray per pixel.
+            for integration, ert, refine in (("stiff", 0.99, 0), ("trapezoid", 0.99, 0),
+                                             ("trapezoid", 0.8, 0), ("stiff", 0.99, 2),
+                                             ("stiff", 0.99, 8), ("trapezoid", 0.99, 8)):
+                configure_tetracast(mapper, integration, ert, "linear", refine / 255.0)
                 rgb, t, _ = time_tetracast(mapper, self.prop, self.camera, self.size, repeats)
-                self.add_row(dict(base, method="tetracast adaptive (linear)",
-                                  variant="%s/%g" % (integration, ert), integration=integration,
-                                  ert=ert, preprocess_s=pre, render_s=t, memory_mb=memory,
-                                  lost_rays=mapper.GetNumberOfLostRays()), rgb, "linear",
-                             mesh_reference=mesh_ref_lin)
+                variant = "%s/%g" % (integration, ert) + ("+refine%d" % refine if refine else "")
+                self.add_row(dict(base, method="tetracast adaptive (linear)", variant=variant,
+                                  integration=integration, ert=ert,
+                                  image_refinement_255=refine, preprocess_s=pre, render_s=t,
+                                  memory_mb=memory, lost_rays=mapper.GetNumberOfLostRays(),
+                                  rays=mapper.GetNumberOfRays(),
+                                  interpolated_pixels=mapper.GetNumberOfInterpolatedPixels()),
+                             rgb, "linear", mesh_reference=mesh_ref_lin)
             del mapper
             for name, cls in (("bunyk", vtkUnstructuredGridVolumeRayCastMapper),
                               ("projected tetrahedra", vtkProjectedTetrahedraMapper)):
@@ -1069,8 +1078,11 @@ class Report:
             if b["method"] in ("reference", "tetracast adaptive", "tetracast adaptive (linear)"):
                 continue
             conv = b["convention"]
-            candidates = [r for r in self.rows if r["method"] == groups[conv]
-                          and r["rmse"] <= b["rmse"] + 1e-12]
+            # One ray per pixel here and in the matching-error ratio; adaptive image refinement
+            # only in the separate same-mesh column below.
+            below = [r for r in self.rows if r["method"] == groups[conv]
+                     and r["rmse"] <= b["rmse"] + 1e-12]
+            candidates = [r for r in below if not r.get("image_refinement_255")]
             entry = {"baseline": b["method"], "variant": b["variant"], "tets": b.get("tets"),
                      "convention": conv, "baseline_rmse255": b["rmse255"],
                      "baseline_render_s": b["render_s"], "baseline_total_s": b["total_s"]}
@@ -1101,6 +1113,13 @@ class Report:
                               "same_mesh_rmse255": f["rmse255"],
                               "same_mesh_render_s": f["render_s"],
                               "same_mesh_ratio": b["render_s"] / f["render_s"]})
+            refined = [r for r in below if b.get("tets") and r.get("tets") == b["tets"]]
+            if refined:
+                f = min(refined, key=lambda r: r["render_s"])
+                entry.update({"same_mesh_any_tetracast": f["variant"],
+                              "same_mesh_any_rmse255": f["rmse255"],
+                              "same_mesh_any_render_s": f["render_s"],
+                              "same_mesh_any_ratio": b["render_s"] / f["render_s"]})
             out.append(entry)
         return out
 
@@ -1305,14 +1324,22 @@ def write_markdown(result, path):
     same = [q for q in result["ratios"] if q.get("same_mesh_ratio")]
     if same:
         lines += ["", "On the same mesh (same tetrahedra, transfer function and camera): the "
-                  "fastest TetraCast option whose error is below the baseline's.", "",
+                  "fastest TetraCast option whose error is below the baseline's, with one ray "
+                  "per pixel, and with any option including adaptive image refinement "
+                  "(+refineN: neighbouring rays that agree within N/255 are interpolated).", "",
                   "| baseline | tets | baseline RMSE/255 | baseline s | TetraCast option | "
-                  "TetraCast RMSE/255 | TetraCast s | ratio |", "|" + "---|" * 8]
+                  "TetraCast RMSE/255 | TetraCast s | ratio | any option | RMSE/255 | s | "
+                  "ratio |", "|" + "---|" * 12]
         for q in same:
-            lines.append("| %s | %s | %.2f | %.3f | %s | %.2f | %.3f | %.2f |" % (
-                q["baseline"], q["tets"], q["baseline_rmse255"], q["baseline_render_s"],
-                q["same_mesh_tetracast"], q["same_mesh_rmse255"], q["same_mesh_render_s"],
-                q["same_mesh_ratio"]))
+            lines.append("| %s | %s | %.2f | %.3f | %s | %.2f | %.3f | %.2f | %s | %s | %s | "
+                         "%s |" % (
+                             q["baseline"], q["tets"], q["baseline_rmse255"],
+                             q["baseline_render_s"], q["same_mesh_tetracast"],
+                             q["same_mesh_rmse255"], q["same_mesh_render_s"],
+                             q["same_mesh_ratio"], q.get("same_mesh_any_tetracast", "-"),
+                             _f(q.get("same_mesh_any_rmse255"), "%.2f"),
+                             _f(q.get("same_mesh_any_render_s"), "%.3f"),
+                             _f(q.get("same_mesh_any_ratio"), "%.2f")))
     s = result.get("scaling")
     if s:
         lines += ["", "## Scaling", "", "Render time against image size (%d tets):" %
