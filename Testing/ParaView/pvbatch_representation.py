@@ -47,6 +47,13 @@ Render(view)
 shot_noskip = pvs.screenshot(view, "paraview_headsq_composite_noskip")
 pvs.compare(shot_noskip, shot, 0.5, "no_skipping_vs_skipping")
 disp.TetraCastSkipEmptySpace = 1
+# Adaptive image refinement (advanced, off by default): close to one ray per pixel.
+assert disp.TetraCastImageRefinement == 0
+disp.TetraCastImageRefinement = 2.0 / 255.0
+Render(view)
+shot_refined = pvs.screenshot(view, "paraview_headsq_composite_refined")
+pvs.compare(shot_refined, shot, 1.0, "image_refinement_vs_one_ray_per_pixel")
+disp.TetraCastImageRefinement = 0.0
 
 pvs.set_iso(disp, scalar_range)
 Render(view)
