@@ -308,6 +308,33 @@ extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size
   }
   if (st.Rays != static_cast<std::int64_t>(s.Width) * s.Height)
     Fail("ray count");
+  // Adaptive image refinement on the same scene (a larger image, so that the lattice has
+  // interior pixels): the image stays valid and every pixel is either a ray or interpolated.
+  {
+    RenderSettings refined = s;
+    refined.Width = 5 + r.Byte() % 12;
+    refined.Height = 5 + r.Byte() % 12;
+    refined.ImageRefinementTolerance = (r.Byte() & 1) ? r.Range(0.0, 0.05) : r.Range(0.0, 1.0);
+    std::vector<float> rimg(4 * static_cast<std::size_t>(refined.Width) * refined.Height, -1.0f);
+    RenderStats rst;
+    std::string rerr;
+    if (!RenderImage(pm, tf, refined, rimg.data(), rst, rerr))
+      Fail("refined render failed where the plain one worked");
+    for (std::size_t p = 0; p < rimg.size(); p += 4)
+    {
+      const float a = rimg[p + 3];
+      if (!(std::isfinite(a) && a >= 0.f && a <= 1.f))
+        Fail("refined: alpha not finite or outside [0,1]");
+      for (int k = 0; k < 3; ++k)
+      {
+        if (!(std::isfinite(rimg[p + k]) && rimg[p + k] >= 0.f && rimg[p + k] <= a + 1e-5f))
+          Fail("refined: colour not finite, negative or above alpha");
+      }
+    }
+    if (rst.Rays + rst.InterpolatedPixels !=
+      static_cast<std::int64_t>(refined.Width) * refined.Height)
+      Fail("refined: rays + interpolated pixels != pixels");
+  }
   if (conforming && st.LostRays != 0 && std::getenv("FUZZ_ALLOW_LOST") == nullptr)
     Fail("lost rays on a conforming mesh");
   // Empty-space skipping must not change the image: the same render (stiff-aware instead of
