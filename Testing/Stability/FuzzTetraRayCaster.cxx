@@ -60,6 +60,22 @@ void Fail(const char* what)
   std::abort();
 }
 
+/// Premultiplied RGBA: alpha in [0,1], colour finite, non-negative and at most alpha.
+void CheckPixels(const std::vector<float>& img)
+{
+  for (std::size_t p = 0; p < img.size(); p += 4)
+  {
+    const float a = img[p + 3];
+    if (!(std::isfinite(a) && a >= 0.f && a <= 1.f))
+      Fail("alpha not finite or outside [0,1]");
+    for (int k = 0; k < 3; ++k)
+    {
+      if (!(std::isfinite(img[p + k]) && img[p + k] >= 0.f && img[p + k] <= a + 1e-5f))
+        Fail("colour not finite, negative or above alpha");
+    }
+  }
+}
+
 } // namespace
 
 extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size)
@@ -295,17 +311,7 @@ extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size
       Fail("RenderImage failed without a message");
     return 0;
   }
-  for (std::size_t p = 0; p < img.size(); p += 4)
-  {
-    const float a = img[p + 3];
-    if (!(std::isfinite(a) && a >= 0.f && a <= 1.f))
-      Fail("alpha not finite or outside [0,1]");
-    for (int k = 0; k < 3; ++k)
-    {
-      if (!(std::isfinite(img[p + k]) && img[p + k] >= 0.f && img[p + k] <= a + 1e-5f))
-        Fail("colour not finite, negative or above alpha");
-    }
-  }
+  CheckPixels(img);
   if (st.Rays != static_cast<std::int64_t>(s.Width) * s.Height)
     Fail("ray count");
   // Adaptive image refinement on the same scene (a larger image, so that the lattice has
@@ -320,17 +326,7 @@ extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size
     std::string rerr;
     if (!RenderImage(pm, tf, refined, rimg.data(), rst, rerr))
       Fail("refined render failed where the plain one worked");
-    for (std::size_t p = 0; p < rimg.size(); p += 4)
-    {
-      const float a = rimg[p + 3];
-      if (!(std::isfinite(a) && a >= 0.f && a <= 1.f))
-        Fail("refined: alpha not finite or outside [0,1]");
-      for (int k = 0; k < 3; ++k)
-      {
-        if (!(std::isfinite(rimg[p + k]) && rimg[p + k] >= 0.f && rimg[p + k] <= a + 1e-5f))
-          Fail("refined: colour not finite, negative or above alpha");
-      }
-    }
+    CheckPixels(rimg);
     if (rst.Rays + rst.InterpolatedPixels !=
       static_cast<std::int64_t>(refined.Width) * refined.Height)
       Fail("refined: rays + interpolated pixels != pixels");

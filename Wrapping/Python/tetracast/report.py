@@ -1106,20 +1106,15 @@ class Report:
                               "reduction and preprocessing"})
             # The issue's own comparison: the same mesh (tetrahedra count), transfer function
             # and camera; the fastest TetraCast option whose error is below the baseline's.
-            same = [r for r in candidates if b.get("tets") and r.get("tets") == b["tets"]]
-            if same:
-                f = min(same, key=lambda r: r["render_s"])
-                entry.update({"same_mesh_tetracast": f["variant"],
-                              "same_mesh_rmse255": f["rmse255"],
-                              "same_mesh_render_s": f["render_s"],
-                              "same_mesh_ratio": b["render_s"] / f["render_s"]})
-            refined = [r for r in below if b.get("tets") and r.get("tets") == b["tets"]]
-            if refined:
-                f = min(refined, key=lambda r: r["render_s"])
-                entry.update({"same_mesh_any_tetracast": f["variant"],
-                              "same_mesh_any_rmse255": f["rmse255"],
-                              "same_mesh_any_render_s": f["render_s"],
-                              "same_mesh_any_ratio": b["render_s"] / f["render_s"]})
+            # "same_mesh_": one ray per pixel; "same_mesh_any_": adaptive image refinement too.
+            for prefix, pool in (("same_mesh_", candidates), ("same_mesh_any_", below)):
+                same = [r for r in pool if b.get("tets") and r.get("tets") == b["tets"]]
+                if same:
+                    f = min(same, key=lambda r: r["render_s"])
+                    entry.update({prefix + "tetracast": f["variant"],
+                                  prefix + "rmse255": f["rmse255"],
+                                  prefix + "render_s": f["render_s"],
+                                  prefix + "ratio": b["render_s"] / f["render_s"]})
             out.append(entry)
         return out
 
