@@ -132,11 +132,12 @@ public:
    * Adaptive image refinement (after Levoy 1990). 0 (default): one ray per (sampled) pixel.
    * A positive tolerance first casts rays on every 4th pixel of every 4th row, then refines
    * at spacing 2 and 1: a pixel whose computed neighbours at that spacing (2 along a row or
-   * column, or 4 diagonal ones) differ by at most the tolerance in every RGBA channel
+   * column, or 4 diagonal ones) differ by at most the tolerance (a quarter of it at spacing 2)
+   * in every RGBA channel
    * (premultiplied, range [0,1]) is their mean instead of a ray. Fewer rays where the image is
    * smooth (background included), traced rays wherever neighbours disagree. Details narrower
    * than 4 pixels between agreeing rays can be missed; `python3 -m tetracast report` measures
-   * the time and the image error of 1/255 and 2/255 beside one ray per pixel. Independent of
+   * the time and the image error of 4/255 and 16/255 beside one ray per pixel. Independent of
    * the thread count.
    */
   vtkSetClampMacro(ImageRefinementTolerance, double, 0.0, 1.0);

@@ -1450,28 +1450,34 @@ struct TileStats
                StepLimit = 0, Interpolated = 0;
 };
 
-/// Adaptive image refinement (RenderSettings::ImageRefinementTolerance): the pass a pixel
-/// belongs to. Pass 0: both coordinates multiples of 4; pass 1: both even (not pass 0);
-/// pass 2: the rest. Each pass reads only pixels of earlier passes.
+/// Adaptive image refinement (RenderSettings::ImageRefinementTolerance): rays first on a
+/// lattice of spacing 2^RefinementLevels, then one pass per halving of the spacing. Measured
+/// on the report's three 200k-cell scenes at 500x500 (rays saved against the RMS difference to
+/// one ray per pixel): spacing 4 with the coarse pass held to a quarter of the tolerance beats
+/// spacing 2 (which cannot save more than 3/4 of the rays), spacing 8 and 16 (misses up to
+/// 69/255 for 6 % fewer cell steps) and spacing 4 with one tolerance for both passes.
+constexpr int RefinementLevels = 2;
+/// Tolerance factor of the passes before the last: they interpolate over twice the distance or
+/// more, and what they interpolate is interpolated from again.
+constexpr float CoarseToleranceFactor = 0.25f;
+
+/// The pass a pixel belongs to: 0 on the coarsest lattice, k when its coordinates are both
+/// multiples of 2^(levels - k) but not both of 2^(levels - k + 1). Each pass reads only pixels
+/// of earlier passes.
 inline int RefinementPass(int i, int j)
 {
-  if (((i | j) & 1) != 0)
-  {
-    return 2;
-  }
-  return ((i | j) & 3) != 0 ? 1 : 0;
+  const unsigned bits = static_cast<unsigned>(i | j) | (1u << RefinementLevels);
+  return RefinementLevels - __builtin_ctz(bits);
 }
 
-/// For a pixel of pass 1 or 2: the mean of its already computed neighbours at that pass's
-/// lattice spacing when they all exist and agree within @a tol in every channel. Returns false
-/// (trace the pixel) otherwise.
 inline bool InterpolatePixel(const float* rgba, const float* firstHit, int width, int height,
   int i, int j, int pass, float tol, float out[4], float& hit)
 {
-  const int h = pass == 1 ? 2 : 1;
+  // Spacing of this pass: both coordinates are multiples of h, at least one is an odd one.
+  const int h = 1 << (RefinementLevels - pass);
   int ni[4], nj[4], n = 0;
-  const bool oddI = (i & h) != 0 && ((i & (h - 1)) == 0);
-  const bool oddJ = (j & h) != 0 && ((j & (h - 1)) == 0);
+  const bool oddI = (i & h) != 0;
+  const bool oddJ = (j & h) != 0;
   if (oddI && oddJ)
   {
     const int di[4] = { -h, h, -h, h }, dj[4] = { -h, -h, h, h };
@@ -1633,7 +1639,8 @@ void RenderTiles(const RenderJob& job, std::int64_t begin, std::int64_t end, Til
           float hit;
           if (job.Pass > 0 &&
             InterpolatePixel(job.RGBA, s.FirstHitDistance, s.Width, s.Height, i, j, job.Pass,
-              job.RefineTolerance, px, hit))
+              job.RefineTolerance * (job.Pass < RefinementLevels ? CoarseToleranceFactor : 1.0f), px,
+              hit))
           {
             if (s.FirstHitDistance)
             {
@@ -2068,7 +2075,7 @@ bool RenderImage(const PreparedMesh& mesh,
   // passes before it, so the image does not depend on how tiles are spread over threads.
   const bool refine = settings.ImageRefinementTolerance > 0.0;
   job.RefineTolerance = static_cast<float>(settings.ImageRefinementTolerance);
-  for (int pass = refine ? 0 : -1; pass < (refine ? 3 : 0); ++pass)
+  for (int pass = refine ? 0 : -1; pass < (refine ? RefinementLevels + 1 : 0); ++pass)
   {
     job.Pass = pass;
     if (settings.For)

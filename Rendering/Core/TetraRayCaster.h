@@ -123,8 +123,9 @@ struct RenderSettings
   /// 0 (the default) casts one ray per pixel. A positive value casts rays on every 4th pixel of
   /// every 4th row first, then refines in two levels (lattice spacing 2, then 1): a pixel whose
   /// already computed neighbours at the current spacing (its 2 neighbours along a row or column,
-  /// or the 4 diagonal ones) all exist and differ by at most this value in every RGBA channel
-  /// (premultiplied, [0,1]) takes their mean instead of a ray; otherwise it is traced. Features
+  /// or the 4 diagonal ones) all exist and differ by at most this value (a quarter of it at
+  /// spacing 2) in every RGBA channel (premultiplied, [0,1]) takes their mean instead of a ray;
+  /// otherwise it is traced. Features
   /// narrower than the lattice spacing between agreeing rays can be missed: the report measures
   /// the error this adds. The image does not depend on the number of threads.
   double ImageRefinementTolerance = 0.0;

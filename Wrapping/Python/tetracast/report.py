@@ -705,11 +705,11 @@ class Report:
             mesh_ref_lin, _, _ = time_tetracast(mapper, self.prop, self.camera, self.size, 1)
             # Beside VTK's unstructured mappers (their linear convention): the default, the
             # paper's trapezoid rule, and the paper's own early termination (0.8); then adaptive
-            # image refinement (fewer rays where neighbouring rays agree within 2/255 or
-            # 8/255), which the same-mesh comparison keeps apart from one ray per pixel.
+            # image refinement (fewer rays where neighbouring rays agree within 4/255 or
+            # 16/255), which the same-mesh comparison keeps apart from one ray per pixel.
             for integration, ert, refine in (("stiff", 0.99, 0), ("trapezoid", 0.99, 0),
-                                             ("trapezoid", 0.8, 0), ("stiff", 0.99, 2),
-                                             ("stiff", 0.99, 8), ("trapezoid", 0.99, 8)):
+                                             ("trapezoid", 0.8, 0), ("stiff", 0.99, 4),
+                                             ("stiff", 0.99, 16), ("trapezoid", 0.99, 16)):
                 configure_tetracast(mapper, integration, ert, "linear", refine / 255.0)
                 rgb, t, _ = time_tetracast(mapper, self.prop, self.camera, self.size, repeats)
                 variant = "%s/%g" % (integration, ert) + ("+refine%d" % refine if refine else "")
