@@ -2,6 +2,7 @@
 answers bad arguments with a clear one-line error (exit status 2), never a traceback."""
 
 import os
+import re
 import subprocess
 import sys
 
@@ -39,6 +40,7 @@ def test_no_command_prints_help_and_fails():
     (["demo", "--ert", "x"], "not a number"),
     (["reduce", "headsq", "out.vtu", "--flips", "-1"], "must be in 0..100"),
     (["reduce", "headsq", "out.vtu", "--sweeps", "x"], "not an integer"),
+    (["render", "headsq", "out.png", "--refine", "-0.1"], "must be"),
     (["bogus"], "invalid choice"),
 ])
 def test_bad_arguments_give_a_clear_error(args, message, tmp_path):
@@ -67,6 +69,16 @@ def test_reduce_render_compare_round_trip(tmp_path):
         assert out.returncode == 0, out.stderr
     out = run("compare", a, a)
     assert out.returncode == 0 and "RMSE 0.000000" in out.stdout
+    # Adaptive image refinement: fewer rays, nearly the same picture.
+    c = str(tmp_path / "c.png")
+    out = run("render", vtu, c, "--size", "64", "64", "--refine", "0.016")
+    assert out.returncode == 0, out.stderr
+    rays, interpolated = map(int, re.search(r"(\d+) rays, (\d+) pixels interpolated",
+                                            out.stdout).groups())
+    assert rays + interpolated == 64 * 64 and interpolated > 0
+    out = run("compare", a, c)
+    assert out.returncode == 0
+    assert float(re.search(r"RMSE ([0-9.]+)", out.stdout).group(1)) < 2.0 / 255, out.stdout
     out = run("compare", a, b, "--diff", str(tmp_path / "d.png"))
     assert out.returncode == 0 and os.path.exists(tmp_path / "d.png")
     out = run("info", vtu)

@@ -136,6 +136,9 @@ def _add_render_options(p):
                    default="stiff")
     p.add_argument("--ert", type=_unit_float, default=0.99,
                    help="early ray termination threshold (1 disables)")
+    p.add_argument("--refine", type=_unit_float, default=0.0,
+                   help="adaptive image refinement tolerance in [0, 1] (RGBA; 0: one ray "
+                        "per pixel, e.g. 0.016 = 4/255)")
     p.add_argument("--preset", choices=["ramp", "ct", "spike", "gray"], default=None,
                    help="transfer function (default: ct for headsq, else ramp)")
     p.add_argument("--shade", action="store_true", help="shade direct volume rendering")
@@ -150,6 +153,7 @@ def _make_mapper(grid, args):
     mapper = tetracast.vtkTetraRayCastMapper()
     mapper.SetInputData(grid)
     mapper.SetEarlyRayTerminationThreshold(args.ert)
+    mapper.SetImageRefinementTolerance(args.refine)
     {"trapezoid": mapper.SetIntegrationModeToTrapezoid,
      "stiff": mapper.SetIntegrationModeToStiffAware,
      "reference": mapper.SetIntegrationModeToReference}[args.integration]()
@@ -272,10 +276,11 @@ def cmd_render(args):
     preset = args.preset or ("ct" if args.input == "headsq" else "ramp")
     rgb, seconds, mapper = _render(grid, args, preset, rng, args.input)
     _write_png(rgb, args.output)
-    print("%d x %d %s of %d tetrahedra in %.3f s: %d rays, %d cell steps, lost %d -> %s"
+    print("%d x %d %s of %d tetrahedra in %.3f s: %d rays, %d pixels interpolated, %d cell "
+          "steps, lost %d -> %s"
           % (args.size[0], args.size[1], args.mode, mapper.GetNumberOfTetrahedra(), seconds,
-             mapper.GetNumberOfRays(), mapper.GetNumberOfCellSteps(),
-             mapper.GetNumberOfLostRays(), args.output))
+             mapper.GetNumberOfRays(), mapper.GetNumberOfInterpolatedPixels(),
+             mapper.GetNumberOfCellSteps(), mapper.GetNumberOfLostRays(), args.output))
     return 0
 
 
