@@ -19,6 +19,9 @@ constexpr std::uint32_t EmptyKey = 0xFFFFFFFFu;
 /// 2^LatticeBits keeps all midpoints exact for 3 * LatticeBits levels.
 constexpr int LatticeBits = 12;
 
+/// Fit-driven priority: the fitted SSE times 2^(-FitLevelWeight * level) (see Priority()).
+constexpr double FitLevelWeight = 0.2;
+
 inline void Sort3(std::uint32_t& a, std::uint32_t& b, std::uint32_t& c)
 {
   if (a > b)
@@ -843,7 +846,17 @@ double BisectionMesh::Priority(const Cell& c) const
 {
   if (this->Ctl && this->Ctl->FitDriven)
   {
-    return c.Fit;
+    // The fitted SSE weighted by volume^0.2 (2^-0.2 per level): a cell's error under the fit
+    // includes the noise of its voxels, which no refinement removes and which makes up more of
+    // the error of small cells; the weight favours the larger cells, whose error is more likely
+    // structure. Measured (ratio of the RMS error to uniform downsampling at equal count, with 3
+    // flip rounds and 1 relocation sweep; weights 2^-0.1 / 2^-0.2 / 2^-0.35 per level): MRI 46k
+    // 0.541 -> 0.536 / 0.530 / 0.532, 208k 0.427 -> 0.421 / 0.415 / 0.412, CT head 46k 0.518 ->
+    // 0.512 / 0.509 / 0.505, 112k 0.384 -> 0.378 / 0.372 / 0.368; at 1.6k-13k within +-0.01
+    // (the finer weights lose up to 0.01 on MRI 1.6k); 2^+0.1 (favouring small cells) is worse
+    // throughout. A cell's fitted SSE minus 0.5x or 1x its local best-fit SSE (discounting what
+    // a linear function on the cell alone cannot fit) was worse too (MRI 46k 0.549 / 0.554).
+    return c.Fit * std::exp2(-FitLevelWeight * c.Level);
   }
   // Largest local error first (Binev/DeVore greedy). A one-level lookahead gain (error minus the
   // children's errors) was measured too: it changed the RMS error by < 1% on the benchmark data

@@ -114,7 +114,8 @@ public:
     Monitor* Mon = nullptr;
     double Progress0 = 0.0, Progress1 = 1.0;
     /// Priority by Cell::Fit (the error of the current continuous fit, children inheriting the
-    /// parent's linear function) instead of the local best-fit error Cell::Est.
+    /// parent's linear function), weighted by volume^0.2 (see Priority()), instead of the local
+    /// best-fit error Cell::Est.
     bool FitDriven = false;
   };
   enum class Stop
