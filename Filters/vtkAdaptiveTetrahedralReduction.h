@@ -141,8 +141,8 @@ public:
   /**
    * Sweeps of data-driven vertex relocation of the final mesh (either strategy; 0: off).
    * Isotropic refinement resolves an edge in the data only by shrinking cells; a sweep moves
-   * every vertex whose cells hold more than the mean error per voxel by steepest descent of the
-   * L2 error of its cells (value re-fitted; boundary vertices within their box face), so that
+   * every vertex whose cells hold more than half the mean error per voxel by steepest descent of
+   * the L2 error of its cells (value re-fitted; boundary vertices within their box face), so that
    * faces follow the data's edges; a global fit follows each sweep. Every cell keeps at least
    * half its mean-ratio quality and half the sine of its smallest dihedral angle (CT head, 112k:
    * dihedral angles 36-144 degrees become 17-163). Cells and count are unchanged, the output is

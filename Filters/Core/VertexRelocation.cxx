@@ -903,9 +903,9 @@ RelocationStats RelocateVertices(LeafMesh& mesh,
       const double meanDiag = diag / static_cast<double>(nv);
       cx.Mu = ctl.Regularization * (meanDiag > 0.0 ? meanDiag : 1.0);
     }
-    // Visit the vertices whose star has an error density (SSE per voxel) of at least the mean:
-    // relocation pays where the data has features the cells do not follow; stars in smooth
-    // data, large and with many voxels, cost most and gain least.
+    // Visit the vertices whose star has an error density (SSE per voxel) of at least
+    // VisitDensity times the mean: relocation pays where the data has features the cells do not
+    // follow; stars in smooth data, large and with many voxels, cost most and gain least.
     CellErrors(mesh, em, eb, ec, u, pf, cellSSE);
     double totalSSE = 0.0, totalVox = 0.0;
     for (std::int64_t t = 0; t < nt; ++t)
@@ -931,7 +931,7 @@ RelocationStats RelocateVertices(LeafMesh& mesh,
         sse += cellSSE[t];
         n += static_cast<double>(cx.Cnt[t]);
       }
-      if (n > 0.0 && sse >= meanDensity * n)
+      if (n > 0.0 && sse >= ctl.VisitDensity * meanDensity * n)
       {
         byColor[color[v]].push_back(static_cast<std::int32_t>(v));
       }

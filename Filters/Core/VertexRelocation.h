@@ -6,9 +6,9 @@
  * Isotropic refinement resolves a step-like feature only by shrinking cells (error ~ sqrt(h));
  * moving the vertices so that faces line up with the feature lowers the error at a fixed cell
  * count (r-adaptivity). A sweep visits every vertex whose star has an error density (SSE per
- * voxel, from the element systems) of at least the mean, and descends the exact L2 error of the
- * star over its voxels, with the vertex value re-fitted (the link vertices keep theirs) and the
- * fit's pull towards the sampled value included. The gradient comes from the same voxel pass:
+ * voxel, from the element systems) of at least VisitDensity times the mean, and descends the
+ * exact L2 error of the star over its voxels, with the vertex value re-fitted (the link vertices
+ * keep theirs) and the fit's pull towards the sampled value included. The gradient comes from the same voxel pass:
  * moving the vertex by d changes the interpolant at x by -lambda_v(x) grad f_h . d. Steps of a
  * quarter of the shortest incident edge along -grad, halved up to three times, at most three
  * steps per sweep. A step is taken only when the star error drops and every star cell keeps its
@@ -39,6 +39,12 @@ namespace detail
 struct RelocationControl
 {
   int Sweeps = 1;
+  /// A sweep visits the vertices whose star holds at least this multiple of the mesh's mean
+  /// error per voxel. Measured (ratio of the RMS error to uniform downsampling at equal count,
+  /// 3 flip rounds, 1 sweep): 1.0 -> 0.5 lowers MRI 46k 0.541 -> 0.537, CT head 46k 0.518 ->
+  /// 0.506, 112k 0.384 -> 0.375; the relocation of 256^3 to 200k took about 0.2 s longer on
+  /// one thread (0.8 -> 1.0 s on a shared 2-core machine).
+  double VisitDensity = 0.5;
   /// A star cell must keep at least this fraction of its mean-ratio quality of the start and of
   /// the smallest sine of its dihedral angles (no slivers, caps or needles), in world space.
   double QualityFraction = 0.5;
