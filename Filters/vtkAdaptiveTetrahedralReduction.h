@@ -17,7 +17,8 @@
  * 4. optionally (FlipRounds) groups of two to four cells are re-triangulated (2-3, 3-2 and 4-4
  *    flips) where another triangulation of the same vertices fits the data better;
  * 5. optionally (OptimizationSweeps) the vertices move so that faces follow edges in the data
- *    (r-adaptivity at a fixed cell count), and the values are refitted.
+ *    (r-adaptivity at a fixed cell count), and the values are refitted; with flips, 4 and one
+ *    sweep of 5 alternate (flips, sweep, flips, sweep, ... for 2 or more sweeps).
  *
  * Refinement stops at whichever comes first: TargetNumberOfTetrahedra, TargetRelativeError
  * (RMS error divided by the data range) or MaximumLevel. Fine cells end up where the data
@@ -143,17 +144,26 @@ public:
    * Isotropic refinement resolves an edge in the data only by shrinking cells; a sweep moves
    * every vertex whose cells hold more than half the mean error per voxel by steepest descent of
    * the L2 error of its cells (value re-fitted; boundary vertices within their box face), so that
-   * faces follow the data's edges; a global fit follows each sweep. Every cell keeps at least
-   * half its mean-ratio quality and half the sine of its smallest dihedral angle (CT head, 112k:
-   * dihedral angles 36-144 degrees become 17-163). Cells and count are unchanged, the output is
-   * independent of the thread count. Measured ratio of the RMS error to uniform downsampling at
-   * equal count (vtkImageResample + vtkDataSetTriangleFilter) for 0 / 1 / 2 sweeps: CT head 112k
-   * 0.61 / 0.44 / 0.41, 46k 0.71 / 0.58 / 0.56; MRI 107k 0.67 / 0.53 / 0.51; ironProt 164k
-   * 0.31 / 0.15 / 0.13 (TETGEN_DELAUNAY, 1 sweep: about the same). Rendered (250x250, against
-   * the full-resolution reference) the CT head at 200k goes from RMSE 4.31 to 3.60 / 3.52 8-bit
-   * levels. Cost: 1.54x / 1.95x the reduction's instructions without (callgrind, 128^3 to 50k);
-   * 256^3 to 200k took 2.9-3.1 s on one thread, 2.5-2.7 s on two (2.1-2.4 / 1.4-2.1 s without)
-   * on a shared 2-core machine. Default 1.
+   * faces follow the data's edges; a global fit follows each sweep. With FlipRounds, a pass of
+   * edge flips precedes every sweep (the moved vertices open up new flips, the flips new moves).
+   * Every cell keeps at least half its mean-ratio quality and half the sine of its smallest
+   * dihedral angle (CT head, 112k: dihedral angles 36-144 degrees become 17-163). Cells and count
+   * are unchanged, the output is independent of the thread count. Measured ratio of the RMS
+   * error to uniform downsampling at equal count (vtkImageResample + vtkDataSetTriangleFilter)
+   * for 0 / 1 / 2 sweeps without flips (an earlier version): CT head 112k 0.61 / 0.44 / 0.41,
+   * 46k 0.71 / 0.58 / 0.56; MRI 107k 0.67 / 0.53 / 0.51; ironProt 164k 0.31 / 0.15 / 0.13
+   * (TETGEN_DELAUNAY, 1 sweep: about the same). Rendered (250x250, against the full-resolution
+   * reference) the CT head at 200k goes from RMSE 4.31 to 3.60 / 3.52 8-bit levels. Cost: 1.54x /
+   * 1.95x the reduction's instructions without (callgrind, 128^3 to 50k); 256^3 to 200k took
+   * 2.9-3.1 s on one thread, 2.5-2.7 s on two (2.1-2.4 / 1.4-2.1 s without) on a shared 2-core
+   * machine. With the default 3 flip
+   * rounds, 1 / 2 sweeps alternating with flips: MRI 46k 0.527 / 0.496, 107k 0.476 / 0.445; CT
+   * head 46k 0.494 / 0.452, 112k 0.363 / 0.322; Colin27 (MRI, 181x217x181) 200k 0.512 / 0.469
+   * (report's uniform grid). The second pass of flips and sweep makes the reduction 1.33x the
+   * instructions of one pass (callgrind, 128^3 to 50k); 256^3 to 200k took 5.1-6.8 s on one
+   * thread, 3.8-5.3 s on two, against 3.6-4.7 / 3.0-3.9 s with one sweep (3 runs each,
+   * alternated, on a loaded shared 2-core machine): over the time budget, hence not the default.
+   * Default 1.
    */
   vtkSetClampMacro(OptimizationSweeps, int, 0, 100);
   vtkGetMacro(OptimizationSweeps, int);
@@ -161,7 +171,7 @@ public:
 
   ///@{
   /**
-   * Rounds of data-dependent edge flips of the final mesh, before the vertex relocation (either
+   * Rounds of data-dependent edge flips of the final mesh, before each relocation sweep (either
    * strategy; 0: off). Bisection splits only along the Kuhn lattice, so an oblique edge in the
    * data is crossed by cell edges another triangulation of the same vertices would avoid. A
    * flip re-triangulates two to four cells: 2-3 (a face becomes an edge), 3-2 (the inverse) and
@@ -174,9 +184,9 @@ public:
    * thread count. With TargetNumberOfTetrahedra the count does not grow past the target (2-3
    * flips add a cell, 3-2 flips remove one). Measured ratio of the RMS error to uniform
    * downsampling at equal count (vtkImageResample + vtkDataSetTriangleFilter), with one
-   * relocation sweep, without / with 3 rounds: MRI 107k 0.532 / 0.488, 46k 0.580 / 0.540; CT
-   * head 112k 0.443 / 0.384, 46k 0.584 / 0.518; ironProt 164k 0.149 / 0.129 (2 relocation
-   * sweeps with the flips: MRI 107k 0.47). Most flips are 4-4 flips. Cost: 1.29x the
+   * relocation sweep, without / with 3 rounds (an earlier version; the current defaults: see
+   * OptimizationSweeps): MRI 107k 0.532 / 0.488, 46k 0.580 / 0.540; CT head 112k 0.443 / 0.384,
+   * 46k 0.584 / 0.518; ironProt 164k 0.149 / 0.129. Most flips are 4-4 flips. Cost: 1.29x the
    * reduction's instructions without flips (callgrind, MRI to 107k); 256^3 to 200k took
    * 3.7-4.6 s on one thread, 2.6-3.8 s on two (2.8-4.1 / 1.9-2.6 s without) on a shared
    * 2-core machine, peak memory unchanged (408-422 MB). Default 3.

@@ -21,7 +21,8 @@
  *     EdgeFlips) where another triangulation of the same vertices fits the data better, with
  *     the vertex values of the current fit fixed and without growing past the count target;
  *  3c. optionally (OptimizationSweeps) relocate the vertices so that faces follow the data's
- *     edges (VertexRelocation), refitting first and after each sweep;
+ *     edges (VertexRelocation), refitting first and after each sweep; with flips, 3b and one
+ *     sweep alternate (flips, sweep, flips, sweep, ... for OptimizationSweeps sweeps);
  *  4. L2 fit (or sampling) of the vertex values, then one exact pass over all voxels for the
  *     reported errors (L2 and sampled), per-cell errors, omission of empty cells, output.
  */
@@ -752,101 +753,119 @@ bool ReduceVolume(const VolumeGrid& grid,
   };
 
   // Quality floors of the cells after the flips (those of the bisection cells they come from),
-  // passed on to the relocation so that both together keep the relocation's bound.
+  // passed on to the relocation and to later flips, so that all together keep the relocation's
+  // bound.
   std::vector<double> flipFloorQ, flipFloorS;
-  if (options.FlipRounds > 0)
+  // With flips, every relocation sweep follows a pass of flips: moved vertices open up new
+  // flips, and flipped cells new moves. Measured (ratio of the RMS error to uniform downsampling
+  // at equal count, 3 flip rounds): 2 sweeps alternating with flips (flips, sweep, flips,
+  // sweep) vs. 2 sweeps after one pass of flips: MRI 46k 0.510 vs 0.527, CT head 46k 0.479 vs
+  // 0.498; flips, sweep, flips (no second sweep) 0.529 / 0.504.
+  const int passes = options.FlipRounds > 0 ? std::max(1, options.OptimizationSweeps) : 1;
+  const int sweepsPerPass =
+    options.FlipRounds > 0 ? std::min(1, options.OptimizationSweeps) : options.OptimizationSweeps;
+  for (int pass = 0; pass < passes; ++pass)
   {
-    // The flips are judged with the L2 values of the current topology (whatever options.Fit
-    // says, as for the relocation).
-    if (!fitL2OfCurrentTopology())
+    const double p0 = 0.7 + 0.1 * pass / passes, p1 = 0.7 + 0.1 * (pass + 1) / passes;
+    if (options.FlipRounds > 0)
     {
-      result = ReductionResult();
-      result.Aborted = true;
-      return true;
-    }
-    FlipControl fc;
-    fc.Rounds = options.FlipRounds;
-    for (int a = 0; a < 3; ++a)
-    {
-      fc.Spacing[a] = grid.Spacing[a];
-    }
-    if (targetN > 0)
-    {
-      // No growth past the target (the bisection may overshoot it by a few cells): 2-3 flips
-      // only as far as 3-2 flips or the remaining budget make room.
-      fc.MaxCellGrowth = std::max<std::int64_t>(0, targetN - leaves.NumberOfTets());
-    }
-    fc.Mon = &mon;
-    fc.Progress0 = 0.7;
-    fc.Progress1 = 0.74;
-    FlipStats fs = FlipEdges(leaves, vox, fit.U, fc, options.For, &em, &eb, &ec);
-    if (fs.Failed)
-    {
-      error = "internal error: the edge flips lost conformity";
-      return false;
-    }
-    if (fs.Aborted || mon.Aborted())
-    {
-      result = ReductionResult();
-      result.Aborted = true;
-      return true;
-    }
-    flipFloorQ.swap(fs.MeanRatioFloor);
-    flipFloorS.swap(fs.SineFloor);
-    warmValues = fit.U; // the vertices and their values are unchanged
-    haveWarm = true;
-    fitCurrent = false;
-  }
-
-  if (options.OptimizationSweeps > 0)
-  {
-    // Vertex relocation needs the L2 values of the final topology (whatever options.Fit says,
-    // so that the mesh does not depend on it); the final fit below then refits the moved mesh.
-    if (!fitL2OfCurrentTopology())
-    {
-      result = ReductionResult();
-      result.Aborted = true;
-      return true;
-    }
-    RelocationControl rc;
-    rc.Sweeps = options.OptimizationSweeps;
-    rc.Regularization = options.FitRegularization;
-    for (int a = 0; a < 3; ++a)
-    {
-      rc.Spacing[a] = grid.Spacing[a];
-    }
-    rc.Prior = [&](const double* x) { return SampleTrilinear(grid, x, fmin, invRange); };
-    rc.MeanRatioFloor = &flipFloorQ; // empty without flips: QualityFraction of the start
-    rc.SineFloor = &flipFloorS;
-    rc.Mon = &mon;
-    rc.Progress0 = options.FlipRounds > 0 ? 0.74 : 0.7;
-    rc.Progress1 = 0.8;
-    warmValues = fit.U;
-    // Between sweeps a global refit, so that each sweep works from values consistent with the
-    // moved mesh (measured: 3 sweeps with refits lower the error clearly more than without).
-    rc.Refit = [&](LeafMesh& m, std::vector<double>& values)
-    {
-      FitMesh(grid, m, FitMethod::LeastSquares, options.FitRegularization, fmin, invRange,
-        &values, options.For, mon, em, eb, ec, fit);
-      if (fit.Aborted || mon.Aborted())
+      // The flips are judged with the L2 values of the current topology (whatever options.Fit
+      // says, as for the relocation).
+      if (!fitL2OfCurrentTopology())
       {
+        result = ReductionResult();
+        result.Aborted = true;
+        return true;
+      }
+      FlipControl fc;
+      fc.Rounds = options.FlipRounds;
+      for (int a = 0; a < 3; ++a)
+      {
+        fc.Spacing[a] = grid.Spacing[a];
+      }
+      if (targetN > 0)
+      {
+        // No growth past the target (the bisection may overshoot it by a few cells): 2-3 flips
+        // only as far as 3-2 flips or the remaining budget make room.
+        fc.MaxCellGrowth = std::max<std::int64_t>(0, targetN - leaves.NumberOfTets());
+      }
+      if (pass > 0)
+      {
+        // The floors of the cells' origins (the relocation keeps the topology and the floors).
+        fc.MeanRatioFloor = &flipFloorQ;
+        fc.SineFloor = &flipFloorS;
+      }
+      fc.Mon = &mon;
+      fc.Progress0 = p0;
+      fc.Progress1 = sweepsPerPass > 0 ? 0.4 * p0 + 0.6 * p1 : p1;
+      FlipStats fs = FlipEdges(leaves, vox, fit.U, fc, options.For, &em, &eb, &ec);
+      if (fs.Failed)
+      {
+        error = "internal error: the edge flips lost conformity";
         return false;
       }
-      values = fit.U;
-      return true;
-    };
-    const RelocationStats rs =
-      RelocateVertices(leaves, vox, warmValues, em, eb, ec, rc, options.For);
-    if (rs.Aborted)
-    {
-      result = ReductionResult();
-      result.Aborted = true;
-      return true;
+      if (fs.Aborted || mon.Aborted())
+      {
+        result = ReductionResult();
+        result.Aborted = true;
+        return true;
+      }
+      flipFloorQ.swap(fs.MeanRatioFloor);
+      flipFloorS.swap(fs.SineFloor);
+      warmValues = fit.U; // the vertices and their values are unchanged
+      haveWarm = true;
+      fitCurrent = false;
     }
-    haveWarm = true;
-    fitCurrent = false;
-  }
 
+    if (sweepsPerPass > 0)
+    {
+      // Vertex relocation needs the L2 values of the final topology (whatever options.Fit says,
+      // so that the mesh does not depend on it); the final fit below then refits the moved mesh.
+      if (!fitL2OfCurrentTopology())
+      {
+        result = ReductionResult();
+        result.Aborted = true;
+        return true;
+      }
+      RelocationControl rc;
+      rc.Sweeps = sweepsPerPass;
+      rc.Regularization = options.FitRegularization;
+      for (int a = 0; a < 3; ++a)
+      {
+        rc.Spacing[a] = grid.Spacing[a];
+      }
+      rc.Prior = [&](const double* x) { return SampleTrilinear(grid, x, fmin, invRange); };
+      rc.MeanRatioFloor = &flipFloorQ; // empty without flips: QualityFraction of the start
+      rc.SineFloor = &flipFloorS;
+      rc.Mon = &mon;
+      rc.Progress0 = options.FlipRounds > 0 ? 0.4 * p0 + 0.6 * p1 : p0;
+      rc.Progress1 = p1;
+      warmValues = fit.U;
+      // Between sweeps a global refit, so that each sweep works from values consistent with the
+      // moved mesh (measured: 3 sweeps with refits lower the error clearly more than without).
+      rc.Refit = [&](LeafMesh& m, std::vector<double>& values)
+      {
+        FitMesh(grid, m, FitMethod::LeastSquares, options.FitRegularization, fmin, invRange,
+          &values, options.For, mon, em, eb, ec, fit);
+        if (fit.Aborted || mon.Aborted())
+        {
+          return false;
+        }
+        values = fit.U;
+        return true;
+      };
+      const RelocationStats rs =
+        RelocateVertices(leaves, vox, warmValues, em, eb, ec, rc, options.For);
+      if (rs.Aborted)
+      {
+        result = ReductionResult();
+        result.Aborted = true;
+        return true;
+      }
+      haveWarm = true;
+      fitCurrent = false;
+    }
+  }
   if (!fitCurrent)
   {
     FitMesh(grid,

@@ -720,11 +720,25 @@ int main(int argc, char* argv[])
       Run(vol, o, r1, err);
       o.OptimizationSweeps = 3;
       const bool ok = Run(vol, o, r3, err);
-      Check(ok && r1.Tets.size() == r0.Tets.size() && r3.Tets.size() == r0.Tets.size() &&
-          r1.CellLevel == r0.CellLevel,
-        (nm + ": relocation keeps the cells (same count and levels)").c_str(),
+      // With flips, every sweep follows a pass of flips, which may change the count (never past
+      // the target): the relocation alone keeps the cells exactly.
+      ReductionOptions on = o;
+      on.FlipRounds = 0;
+      ReductionResult rn0, rn3;
+      on.OptimizationSweeps = 0;
+      Run(vol, on, rn0, err);
+      on.OptimizationSweeps = 3;
+      const bool okn = Run(vol, on, rn3, err);
+      Check(ok && okn && r1.Tets.size() == r0.Tets.size() && r1.CellLevel == r0.CellLevel &&
+          rn3.Tets.size() == rn0.Tets.size() && rn3.CellLevel == rn0.CellLevel &&
+          static_cast<std::int64_t>(r3.Tets.size() / 4) <=
+            std::max<std::int64_t>(o.TargetNumberOfTetrahedra, r0.Tets.size() / 4),
+        (nm + ": relocation keeps the cells (same count and levels; with flips between the "
+              "sweeps not past the target)").c_str(),
         std::to_string(r0.Tets.size() / 4) + " / " + std::to_string(r1.Tets.size() / 4) + " / " +
-          std::to_string(r3.Tets.size() / 4) + " " + err);
+          std::to_string(r3.Tets.size() / 4) + ", no flips " +
+          std::to_string(rn0.Tets.size() / 4) + " / " + std::to_string(rn3.Tets.size() / 4) +
+          " " + err);
       CheckValidMesh((nm + "/relocated x1").c_str(), r1, vol, true);
       CheckValidMesh((nm + "/relocated x3").c_str(), r3, vol, true);
       Check(r1.RelativeRmsError < RelocGain1 * r0.RelativeRmsError &&

@@ -254,8 +254,12 @@ def test_edge_flips_lower_the_error_without_more_cells():
 
 def test_vertex_relocation_lowers_the_error_at_the_same_cells():
     img = sphere_image(33)
-    red0, out0, _ = reduce(img, TargetNumberOfTetrahedra=6000, OptimizationSweeps=0)
-    red2, out2, obs = reduce(img, TargetNumberOfTetrahedra=6000, OptimizationSweeps=2)
+    # Without flips: with them, a pass of flips precedes every sweep, and flips may change the
+    # count (never past the target).
+    red0, out0, _ = reduce(img, TargetNumberOfTetrahedra=6000, OptimizationSweeps=0,
+                           FlipRounds=0)
+    red2, out2, obs = reduce(img, TargetNumberOfTetrahedra=6000, OptimizationSweeps=2,
+                             FlipRounds=0)
     assert not obs.errors
     assert tetracast.vtkAdaptiveTetrahedralReduction().GetOptimizationSweeps() == 1
     assert "OptimizationSweeps: 2" in str(red2)
