@@ -54,11 +54,17 @@ def error_vs_time(result, path):
     ax.set_title("exponential opacity (vtkVolumeProperty / image ray casters)")
     ax = axes[1]
     for method in ("tetracast adaptive (linear)", "bunyk", "projected tetrahedra"):
-        for v in sorted({r["variant"] for r in _rows(result, method)}):
+        for k, v in enumerate(sorted({r["variant"] for r in _rows(result, method)})):
             rs = sorted(_rows(result, method, v), key=lambda r: r["tets"])
+            style = dict(STYLES[method])
+            if method == "tetracast adaptive (linear)":
+                # One shade per option; adaptive image refinement in greens.
+                style["color"] = (plt.cm.Greens if "+refine" in v else plt.cm.Blues)(
+                    0.5 + 0.08 * k)
+                style["marker"] = "s" if "+refine" in v else style.get("marker", "o")
             ax.plot([r["render_s"] for r in rs], [_floor(r["rmse255"]) for r in rs],
                     ls="-" if "trapezoid" not in v else "--",
-                    label=method + ("" if v == "vtk" else " " + v), **STYLES[method])
+                    label=method + ("" if v == "vtk" else " " + v), **style)
     ax.set_title("linear opacity (VTK's unstructured mappers), same meshes")
     for ax in axes:
         ax.set_xscale("log")
