@@ -365,14 +365,19 @@ void TestStepLimit()
   }
 }
 
+/// The unit cube as an 8^3 Kuhn block with SmoothField, prepared with (smooth) gradients.
+void PrepareSmoothBlock(PreparedMesh& pm)
+{
+  const int n[3] = { 8, 8, 8 };
+  const double org[3] = { 0.0, 0.0, 0.0 };
+  Prepare(pm, MakeKuhnBox(n, org, 0.125, SmoothField), true, true);
+}
+
 void TestThreads()
 {
   std::printf("== identical images for any thread count\n");
-  const int n[3] = { 8, 8, 8 };
-  const double org[3] = { 0.0, 0.0, 0.0 };
-  Mesh m = MakeKuhnBox(n, org, 0.125, SmoothField);
   PreparedMesh pm;
-  Prepare(pm, m, true, true);
+  PrepareSmoothBlock(pm);
   Camera cam = LookAt({ -1.5, 2.0, 2.5 }, { 0.5, 0.5, 0.5 });
   RenderSettings s;
   SetCamera(cam, 67, 53, s);
@@ -411,11 +416,8 @@ void TestThreads()
 void TestImageRefinement()
 {
   std::printf("== adaptive image refinement\n");
-  const int n[3] = { 8, 8, 8 };
-  const double org[3] = { 0.0, 0.0, 0.0 };
-  Mesh m = MakeKuhnBox(n, org, 0.125, SmoothField);
   PreparedMesh pm;
-  Prepare(pm, m, true, true);
+  PrepareSmoothBlock(pm);
   RenderSettings s;
   // Odd sizes: the lattice ends off the last row and column, whose pixels must be traced.
   SetCamera(LookAt({ -1.5, 2.0, 2.5 }, { 0.5, 0.5, 0.5 }), 97, 75, s);
