@@ -1567,7 +1567,8 @@ struct RenderJob
   const RenderSettings* S;
   float* RGBA;
   int TilesX;
-  /// Adaptive image refinement: -1 renders every pixel (off); 0, 1, 2 render that pass only.
+  /// Adaptive image refinement: -1 renders every pixel (off); 0, 1, 2 render that pass only,
+  /// interpolating within that pass's tolerance.
   int Pass = -1;
   float RefineTolerance = 0.0f;
   double StopTransmittance;
@@ -1639,8 +1640,7 @@ void RenderTiles(const RenderJob& job, std::int64_t begin, std::int64_t end, Til
           float hit;
           if (job.Pass > 0 &&
             InterpolatePixel(job.RGBA, s.FirstHitDistance, s.Width, s.Height, i, j, job.Pass,
-              job.RefineTolerance * (job.Pass < RefinementLevels ? CoarseToleranceFactor : 1.0f), px,
-              hit))
+              job.RefineTolerance, px, hit))
           {
             if (s.FirstHitDistance)
             {
@@ -2074,10 +2074,11 @@ bool RenderImage(const PreparedMesh& mesh,
   // Adaptive image refinement: three passes over all tiles, each reading only the pixels of the
   // passes before it, so the image does not depend on how tiles are spread over threads.
   const bool refine = settings.ImageRefinementTolerance > 0.0;
-  job.RefineTolerance = static_cast<float>(settings.ImageRefinementTolerance);
+  const float tolerance = static_cast<float>(settings.ImageRefinementTolerance);
   for (int pass = refine ? 0 : -1; pass < (refine ? RefinementLevels + 1 : 0); ++pass)
   {
     job.Pass = pass;
+    job.RefineTolerance = tolerance * (pass < RefinementLevels ? CoarseToleranceFactor : 1.0f);
     if (settings.For)
     {
       settings.For(nTiles, 1, body);
