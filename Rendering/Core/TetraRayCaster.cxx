@@ -66,6 +66,7 @@ using Impl = PreparedMesh::Impl;
 struct RayRegs
 {
   __m128d Dx, Dy, Dz, Ox, Oy, Oz;
+  RayRegs() = default;
   RayRegs(const double o[3], const double d[3])
     : Dx(_mm_set1_pd(d[0]))
     , Dy(_mm_set1_pd(d[1]))
@@ -943,6 +944,9 @@ struct RayCounters
   bool Terminated = false;
   bool UnmatchedExit = false; ///< the last walk left through a face with TetUnmatchedFace0
   bool MeshExit = false;      ///< the last walk left through a face without neighbour
+  /// Where the last walk left the mesh from an invisible cell (skipping), or NaN: a ray that
+  /// leaves a box-shaped mesh there cannot come back.
+  double SkipExitT = std::numeric_limits<double>::quiet_NaN();
 };
 
 enum class WalkEnd
@@ -965,276 +969,333 @@ struct RayFrame
   std::int64_t MaxSteps;
 };
 
-template<class Policy>
-WalkEnd Walk(const Impl& m,
-  const RayFrame& ray,
-  std::int32_t cell,
-  int entry,
-  double& tRef,
-  double tEnd,
-  Policy& polRef,
-  RayCounters& rc,
-  std::int64_t& cellStepsRef)
+/// A walk's position between two steps.
+struct WalkState
 {
-  // A local copy of the policy lets the compiler keep its running state in registers.
-  Policy pol = polRef;
-  // Everything the loop touches is a local: the ray in registers, the arrays as restrict
-  // pointers, the counters written back on exit, so that the policy's stores cannot force
-  // reloads.
-  const double o[3] = { ray.O[0], ray.O[1], ray.O[2] };
-  const double d[3] = { ray.D[0], ray.D[1], ray.D[2] };
+  std::int32_t Cell = -1;
+  int Entry = -1;
+  /// The cell the walk came from and the face it left through (for flat cells).
+  std::int32_t Prev = -1;
+  int PrevFace = -1;
+  int ZeroSteps = 0;
+  int SkipBudget = SkipWalkBudget;
+  /// The linear interpolants of face neighbours agree on the shared face, so the exit value of
+  /// one cell is used as the entry value of the next: no rounding jump between cells.
+  bool HavePrev = false;
+  double SPrev = 0.0;
+
+  void Start(std::int32_t cell, int entry)
+  {
+    this->Cell = cell;
+    this->Entry = entry;
+    this->Prev = -1;
+    this->PrevFace = -1;
+    this->ZeroSteps = 0;
+    this->SkipBudget = SkipWalkBudget;
+    this->HavePrev = false;
+  }
+};
+
+/// What a walk step changes: the ray's parameter, its place in the mesh, the policy's running
+/// integral and the counters. RenderTiles keeps it in locals while it walks rays, so that the
+/// compiler can hold it in registers.
+template<class Policy>
+struct LaneState
+{
+  double T = 0.0;
+  WalkState W;
+  Policy Pol;
+  RayCounters Rc;
+  std::int64_t CellSteps = 0;
+};
+
+/// Everything one ray carries from its first entry to its pixel: the walk's state, the
+/// boundary bookkeeping between walks (section 5) and the pixel. Rays are resumable at every
+/// step, so that one thread can walk several of them in turn (RenderTiles).
+template<class Policy>
+struct RayTask
+{
+  RayFrame Ray;
 #if defined(__SSE2__)
-  const RayRegs regs(o, d);
+  RayRegs Regs;
 #endif
+  double TEnd = 0.0;
+  RayShader Shader;
+  LaneState<Policy> S;
+  // Between walks (TraceBegin / TraceNextWalk / TraceAfterWalk).
+  BoundaryRay Br;
+  std::int32_t Excluded[MaxExcluded];
+  int NExcluded = 0, NextSlot = 0;
+  /// Inside-check: the nearest boundary crossing of any kind tells whether the point at T lies
+  /// inside the mesh (it is then an exit). Needed at the ray start and after an inconsistency.
+  bool Inside = true;
+  bool Recovering = false;
+  bool AfterExit = false; ///< the last walk left through an unmatched shared face
+  bool BoxFast = false;
+  std::int64_t Queries = 0, MaxEntriesPerRay = 0;
+  double BoxIn = 0.0, BoxOut = 0.0;
+  // The pixel.
+  float* Px = nullptr;
+  std::size_t Pixel = 0;
+};
+
+/// One step of the walk (paper 2.3): the exit face of the current cell, its segment handed to
+/// the policy, the neighbour across. Returns false, with @a result, when the walk ends.
+template<class Policy>
+TETRACAST_INLINE bool WalkStep(const Impl& m,
+  const RayTask<Policy>& task,
+  LaneState<Policy>& ls,
+  WalkEnd& result)
+{
+  const RayFrame& ray = task.Ray;
+  WalkState& w = ls.W;
+  RayCounters& rc = ls.Rc;
+  const double* o = ray.O;
+  const double* d = ray.D;
   const Impl::TetRecord* __restrict cells = m.Cells.data();
   const std::uint8_t* __restrict flags = ray.Flags;
-  const std::int64_t maxSteps = ray.MaxSteps;
-  std::int64_t steps = rc.Steps;
-  std::int64_t cellSteps = cellStepsRef;
-  double t = tRef;
-  WalkEnd result;
-  int zeroSteps = 0;
-  int skipBudget = SkipWalkBudget;
-  // The linear interpolants of face neighbours agree on the shared face, so the exit value of
-  // one cell is used as the entry value of the next: no rounding jump between cells.
-  bool havePrev = false;
-  double sPrev = 0.0;
-  // The cell the walk came from and the face it left through (for flat cells).
-  std::int32_t prev = -1;
-  int prevFace = -1;
-  for (;;)
+  const double tEnd = task.TEnd;
+  const std::int32_t cell = w.Cell;
+  const int entry = w.Entry;
+  double t = ls.T;
+  if (++rc.Steps > ray.MaxSteps)
   {
-    if (++steps > maxSteps)
-    {
-      result = WalkEnd::StepLimit;
-      break;
-    }
-    double tx;
-    const std::uint8_t fl = flags[cell];
-    if (fl & TetSkip)
-    {
-      // An invisible cell (ActiveRegion). If the ray only touches it (passes through an edge
-      // or a vertex it shares with visible cells: no length inside), the walk goes on through
-      // it like through any cell, without integrating: the ray has not left the visible region
-      // (found on brainsmall's full mesh seen along a voxel-diagonal plane, where the walk
-      // stopped at such a touch and the hierarchy, rightly, had no entry to offer). Otherwise,
-      // past a short gap (below), the ray leaves the visible region here and the boundary
-      // hierarchy finds where it comes back.
-      double tz;
-      int illz = 0;
+    result = WalkEnd::StepLimit;
+    return false;
+  }
+  double tx;
+  const std::uint8_t fl = flags[cell];
+  if (fl & TetSkip)
+  {
+    // An invisible cell (ActiveRegion). If the ray only touches it (passes through an edge
+    // or a vertex it shares with visible cells: no length inside), the walk goes on through
+    // it like through any cell, without integrating: the ray has not left the visible region
+    // (found on brainsmall's full mesh seen along a voxel-diagonal plane, where the walk
+    // stopped at such a touch and the hierarchy, rightly, had no entry to offer). Otherwise,
+    // past a short gap (below), the ray leaves the visible region here and the boundary
+    // hierarchy finds where it comes back.
+    double tz;
+    int illz = 0;
 #if defined(__SSE2__)
-      const int fz = ExitFaceRegs(cells[cell].Plane, regs, entry, tz, illz);
+    const int fz = ExitFaceRegs(cells[cell].Plane, task.Regs, entry, tz, illz);
 #else
-      const int fz = ExitFace(cells[cell].Plane, o, d, entry, tz);
-      if (fz >= 0)
-      {
-        const double* pl = cells[cell].Plane;
-        illz = (pl[fz] * d[0] + pl[4 + fz] * d[1] + pl[8 + fz] * d[2] < IllConditioned) << fz;
-      }
+    const int fz = ExitFace(cells[cell].Plane, o, d, entry, tz);
+    if (fz >= 0)
+    {
+      const double* pl = cells[cell].Plane;
+      illz = (pl[fz] * d[0] + pl[4 + fz] * d[1] + pl[8 + fz] * d[2] < IllConditioned) << fz;
+    }
 #endif
-      const std::int32_t nz = fz >= 0 ? cells[cell].Neighbor[fz] : -1;
-      // Short runs of invisible cells are walked through too, without integrating: a boundary
-      // query costs about as much as SkipWalkBudget such steps (callgrind), and adaptive
-      // meshes mesh their empty space coarsely, so many gaps end within a few cells. Once the
-      // budget of a run is spent, or at an ill-conditioned exit, the boundary hierarchy takes
-      // over. Exact either way: shared faces give bit-identical parameters (TetraMeshPrep.h),
-      // so the visible cell is entered at the same point as through the hierarchy.
-      const bool touch = tz <= t + ray.Tol;
-      if (nz >= 0 && zeroSteps <= MaxZeroSteps &&
-        (touch || (skipBudget > 0 && !((illz >> fz) & 1))))
-      {
-        if (touch)
-        {
-          ++zeroSteps;
-        }
-        else
-        {
-          --skipBudget;
-          if (tz >= tEnd)
-          {
-            t = tEnd;
-            result = WalkEnd::Done;
-            break;
-          }
-          zeroSteps = 0;
-          t = tz;
-        }
-        havePrev = false;
-        prev = cell;
-        prevFace = fz;
-        cell = nz >> 2;
-        entry = nz & 3;
-        continue;
-      }
-      result = WalkEnd::Exited;
-      break;
-    }
-    skipBudget = SkipWalkBudget;
-    const bool flat = (fl & TetDegenerate) != 0;
-    int f = -1, illMask = 0;
-    if (flat)
+    const std::int32_t nz = fz >= 0 ? cells[cell].Neighbor[fz] : -1;
+    // Short runs of invisible cells are walked through too, without integrating: a boundary
+    // query costs about as much as SkipWalkBudget such steps (callgrind), and adaptive
+    // meshes mesh their empty space coarsely, so many gaps end within a few cells. Once the
+    // budget of a run is spent, or at an ill-conditioned exit, the boundary hierarchy takes
+    // over. Exact either way: shared faces give bit-identical parameters (TetraMeshPrep.h),
+    // so the visible cell is entered at the same point as through the hierarchy.
+    const bool touch = tz <= t + ray.Tol;
+    if (nz >= 0 && w.ZeroSteps <= MaxZeroSteps &&
+      (touch || (w.SkipBudget > 0 && !((illz >> fz) & 1))))
     {
-      std::int32_t next = -1;
-      int nextEntry = -1;
-      const FlatCrossing fc = zeroSteps > MaxZeroSteps
-        ? FlatCrossing::Failed
-        : CrossFlat(m, o, d, t, ray.Tol, cell, prev, prevFace, next, nextEntry);
-      if (fc == FlatCrossing::Cell)
+      if (touch)
       {
-        // Zero-length moves: the step bound and the zero-step guard bound them.
-        ++zeroSteps;
-        havePrev = false;
-        prev = -1;
-        cell = next;
-        entry = nextEntry;
-        continue;
-      }
-      if (fc == FlatCrossing::Boundary)
-      {
-        result = WalkEnd::Exited;
-        break;
-      }
-    }
-    else
-    {
-#if defined(__SSE2__)
-      f = ExitFaceRegs(cells[cell].Plane, regs, entry, tx, illMask);
-#else
-      f = ExitFace(cells[cell].Plane, o, d, entry, tx);
-      if (f >= 0)
-      {
-        const double* pl = cells[cell].Plane;
-        illMask = (pl[f] * d[0] + pl[4 + f] * d[1] + pl[8 + f] * d[2] < IllConditioned) << f;
-      }
-#endif
-    }
-    if (f < 0 || zeroSteps > MaxZeroSteps)
-    {
-      // No face to leave through, no progress, or flat cells that could not be crossed: move
-      // the point a little along the ray (the paper's correction, section 2.3) and find its
-      // cell again. These are inconsistencies, counted as recovered rays.
-      rc.Recovered = true;
-      t += ray.Nudge;
-      if (t >= tEnd)
-      {
-        result = WalkEnd::Done;
-        break;
-      }
-      const double p[3] = { o[0] + t * d[0], o[1] + t * d[1], o[2] + t * d[2] };
-      havePrev = false;
-      prev = -1;
-      if (GreedyLocate(m, p, ray.Tol, cell) == 1)
-      {
-        entry = -1;
-        zeroSteps = 0;
-        continue;
-      }
-      result = WalkEnd::Relocate;
-      break;
-    }
-    // An exit face nearly parallel to the ray has a parameter good only to about eps / |n.d|
-    // (1e-4 of a cell next to 1e-12 caps). The neighbour sees the same crossing (shared
-    // planes), but when its own well-conditioned exit lies before it, the ray has left both
-    // cells there: the walk must not run past it.
-    if (((illMask >> f) & 1) && tx > t)
-    {
-      tx = CheckIllConditionedExit(m, o, d, cells[cell].Neighbor[f], t, tx);
-    }
-    tx = tx < t ? t : tx;
-    const bool last = tx >= tEnd;
-    tx = last ? tEnd : tx;
-    if (tx > t)
-    {
-      zeroSteps = 0;
-      if (fl & TetNoData)
-      {
-        havePrev = false;
+        ++w.ZeroSteps;
       }
       else
       {
-        const double* c = cells[cell].Coeff;
-        const double* r = cells[cell].Range;
-        const double lo = r[0], hi = r[1];
-        // Eq. 1 along the ray: f(o + t d) = (a + g.o) + t (g.d).
-        const double A = c[0] + c[1] * o[0] + c[2] * o[1] + c[3] * o[2];
-        const double B = c[1] * d[0] + c[2] * d[1] + c[3] * d[2];
-        const double s0 = havePrev ? sPrev : std::min(hi, std::max(lo, A + t * B));
-        const double s1 = std::min(hi, std::max(lo, A + tx * B));
-        sPrev = s1;
-        havePrev = true;
-        ++cellSteps;
-        if (pol.Segment(cell, t, tx, s0, s1))
+        --w.SkipBudget;
+        if (tz >= tEnd)
         {
-          t = tx;
-          result = WalkEnd::Stopped;
-          break;
+          ls.T = tEnd;
+          result = WalkEnd::Done;
+          return false;
         }
+        w.ZeroSteps = 0;
+        ls.T = tz;
       }
+      w.HavePrev = false;
+      w.Prev = cell;
+      w.PrevFace = fz;
+      w.Cell = nz >> 2;
+      w.Entry = nz & 3;
+      return true;
+    }
+    if (fz >= 0 && nz < 0)
+    {
+      rc.SkipExitT = tz;
+    }
+    result = WalkEnd::Exited;
+    return false;
+  }
+  w.SkipBudget = SkipWalkBudget;
+  const bool flat = (fl & TetDegenerate) != 0;
+  int f = -1, illMask = 0;
+  if (flat)
+  {
+    std::int32_t next = -1;
+    int nextEntry = -1;
+    const FlatCrossing fc = w.ZeroSteps > MaxZeroSteps
+      ? FlatCrossing::Failed
+      : CrossFlat(m, o, d, t, ray.Tol, cell, w.Prev, w.PrevFace, next, nextEntry);
+    if (fc == FlatCrossing::Cell)
+    {
+      // Zero-length moves: the step bound and the zero-step guard bound them.
+      ++w.ZeroSteps;
+      w.HavePrev = false;
+      w.Prev = -1;
+      w.Cell = next;
+      w.Entry = nextEntry;
+      return true;
+    }
+    if (fc == FlatCrossing::Boundary)
+    {
+      result = WalkEnd::Exited;
+      return false;
+    }
+  }
+  else
+  {
+#if defined(__SSE2__)
+    f = ExitFaceRegs(cells[cell].Plane, task.Regs, entry, tx, illMask);
+#else
+    f = ExitFace(cells[cell].Plane, o, d, entry, tx);
+    if (f >= 0)
+    {
+      const double* pl = cells[cell].Plane;
+      illMask = (pl[f] * d[0] + pl[4 + f] * d[1] + pl[8 + f] * d[2] < IllConditioned) << f;
+    }
+#endif
+  }
+  if (f < 0 || w.ZeroSteps > MaxZeroSteps)
+  {
+    // No face to leave through, no progress, or flat cells that could not be crossed: move
+    // the point a little along the ray (the paper's correction, section 2.3) and find its
+    // cell again. These are inconsistencies, counted as recovered rays.
+    rc.Recovered = true;
+    t += ray.Nudge;
+    ls.T = t;
+    if (t >= tEnd)
+    {
+      result = WalkEnd::Done;
+      return false;
+    }
+    const double p[3] = { o[0] + t * d[0], o[1] + t * d[1], o[2] + t * d[2] };
+    w.HavePrev = false;
+    w.Prev = -1;
+    std::int32_t located = cell;
+    if (GreedyLocate(m, p, ray.Tol, located) == 1)
+    {
+      w.Cell = located;
+      w.Entry = -1;
+      w.ZeroSteps = 0;
+      return true;
+    }
+    result = WalkEnd::Relocate;
+    return false;
+  }
+  // An exit face nearly parallel to the ray has a parameter good only to about eps / |n.d|
+  // (1e-4 of a cell next to 1e-12 caps). The neighbour sees the same crossing (shared
+  // planes), but when its own well-conditioned exit lies before it, the ray has left both
+  // cells there: the walk must not run past it.
+  if (((illMask >> f) & 1) && tx > t)
+  {
+    tx = CheckIllConditionedExit(m, o, d, cells[cell].Neighbor[f], t, tx);
+  }
+  tx = tx < t ? t : tx;
+  const bool last = tx >= tEnd;
+  tx = last ? tEnd : tx;
+  if (tx > t)
+  {
+    w.ZeroSteps = 0;
+    if (fl & TetNoData)
+    {
+      w.HavePrev = false;
     }
     else
     {
-      ++zeroSteps;
+      const double* c = cells[cell].Coeff;
+      const double* r = cells[cell].Range;
+      const double lo = r[0], hi = r[1];
+      // Eq. 1 along the ray: f(o + t d) = (a + g.o) + t (g.d).
+      const double A = c[0] + c[1] * o[0] + c[2] * o[1] + c[3] * o[2];
+      const double B = c[1] * d[0] + c[2] * d[1] + c[3] * d[2];
+      const double s0 = w.HavePrev ? w.SPrev : std::min(hi, std::max(lo, A + t * B));
+      const double s1 = std::min(hi, std::max(lo, A + tx * B));
+      w.SPrev = s1;
+      w.HavePrev = true;
+      ++ls.CellSteps;
+      if (ls.Pol.Segment(cell, t, tx, s0, s1))
+      {
+        ls.T = tx;
+        result = WalkEnd::Stopped;
+        return false;
+      }
     }
-    t = tx;
-    if (last)
-    {
-      result = WalkEnd::Done;
-      break;
-    }
-    const std::int32_t nb = cells[cell].Neighbor[f];
-    if (nb < 0)
-    {
-      rc.UnmatchedExit = (fl & (TetUnmatchedFace0 << f)) != 0;
-      rc.MeshExit = true;
-      result = WalkEnd::Exited;
-      break;
-    }
-    prev = cell;
-    prevFace = f;
-    cell = nb >> 2;
-    entry = nb & 3;
   }
-  polRef = pol;
-  rc.Steps = steps;
-  cellStepsRef = cellSteps;
-  tRef = t;
-  return result;
+  else
+  {
+    ++w.ZeroSteps;
+  }
+  ls.T = tx;
+  if (last)
+  {
+    result = WalkEnd::Done;
+    return false;
+  }
+  const std::int32_t nb = cells[cell].Neighbor[f];
+  if (nb < 0)
+  {
+    rc.UnmatchedExit = (fl & (TetUnmatchedFace0 << f)) != 0;
+    rc.MeshExit = true;
+    result = WalkEnd::Exited;
+    return false;
+  }
+  w.Prev = cell;
+  w.PrevFace = f;
+  w.Cell = nb >> 2;
+  w.Entry = nb & 3;
+  return true;
 }
 
-/// One ray from t = 0 to @a tEnd: entries through the boundary (section 5), the walk (2.3),
-/// re-entry after each exit, location from the boundary when the ray starts inside the mesh or
-/// after an inconsistency.
-template<class Policy>
-void TraceRay(const Impl& m,
-  const BoundaryBVH& boundary,
-  bool boxDomain,
-  const RayFrame& ray,
-  double tEnd,
-  Policy& pol,
-  RayCounters& rc,
-  std::int64_t& cellSteps,
-  std::int32_t& entryHint)
+/// What the rays of one render share.
+struct TraceContext
 {
-  BoundaryRay br;
-  br.Set(ray.O, ray.D);
-  std::int32_t excluded[MaxExcluded];
-  int nExcluded = 0, nextSlot = 0;
-  double t = 0.0;
-  // Inside-check: the nearest boundary crossing of any kind tells whether the point at t lies
-  // inside the mesh (it is then an exit). Needed at the ray start and after an inconsistency.
-  bool inside = true;
-  bool recovering = false;
-  bool afterExit = false; ///< the last walk left through an unmatched shared face
-  std::int64_t queries = 0;
-  const std::int64_t maxEntries =
-    std::max<std::int64_t>(MaxEntries, boundary.GetNumberOfTriangles());
-  // Box domain (section 2.2): the ray is clipped with the box first; the entry query then only
-  // searches around the entry point, and a ray that leaves the box cannot come back.
-  double boxIn = 0.0, boxOut = tEnd;
-  bool boxFast = false;
-  if (boxDomain)
+  const Impl* M;
+  const BoundaryBVH* Boundary;
+  /// The boundary is the mesh's bounding box (section 2.2; not when skipping, whose boundary
+  /// is the visible region's).
+  bool BoxDomain;
+  /// The mesh fills its bounding box (with or without skipping).
+  bool BoxMesh;
+};
+
+/// Starts a ray from t = 0 to its TEnd (RayFrame and TEnd set). Box domain (section 2.2): the
+/// ray is clipped with the box first; the entry query then only searches around the entry
+/// point, and a ray that leaves the box cannot come back. False when it misses the box.
+template<class Policy>
+bool TraceBegin(const TraceContext& ctx, RayTask<Policy>& task)
+{
+  const Impl& m = *ctx.M;
+  const RayFrame& ray = task.Ray;
+  task.Br.Set(ray.O, ray.D);
+#if defined(__SSE2__)
+  task.Regs = RayRegs(ray.O, ray.D);
+#endif
+  task.NExcluded = 0;
+  task.NextSlot = 0;
+  task.S.T = 0.0;
+  task.Inside = true;
+  task.Recovering = false;
+  task.AfterExit = false;
+  task.Queries = 0;
+  task.MaxEntriesPerRay =
+    std::max<std::int64_t>(MaxEntries, ctx.Boundary->GetNumberOfTriangles());
+  task.BoxIn = 0.0;
+  task.BoxOut = task.TEnd;
+  task.BoxFast = false;
+  if (ctx.BoxMesh)
   {
-    double t0 = 0.0, t1 = tEnd;
+    double t0 = 0.0, t1 = task.TEnd;
     for (int k = 0; k < 3; ++k)
     {
       const double lo = m.Bounds[2 * k] - m.Origin[k], hi = m.Bounds[2 * k + 1] - m.Origin[k];
@@ -1242,7 +1303,7 @@ void TraceRay(const Impl& m,
       {
         if (ray.O[k] < lo || ray.O[k] > hi)
         {
-          return;
+          return false;
         }
         continue;
       }
@@ -1256,30 +1317,48 @@ void TraceRay(const Impl& m,
     }
     if (t1 < t0 - ray.Tol)
     {
-      return;
+      return false;
     }
-    boxIn = t0;
-    boxOut = t1;
-    boxFast = t0 > ray.Tol;
+    task.BoxIn = t0;
+    task.BoxOut = t1;
+    task.BoxFast = ctx.BoxDomain && t0 > ray.Tol;
   }
+  return true;
+}
+
+/// The next entry of the ray into the mesh (section 5) from its current T, or its location
+/// when it starts inside the mesh or after an inconsistency: sets up the walk from there.
+/// False when the ray has no further entry.
+template<class Policy>
+bool TraceNextWalk(const TraceContext& ctx, RayTask<Policy>& task, std::int32_t& entryHint)
+{
+  const Impl& m = *ctx.M;
+  const BoundaryBVH& boundary = *ctx.Boundary;
+  const RayFrame& ray = task.Ray;
+  const BoundaryRay& br = task.Br;
+  RayCounters& rc = task.S.Rc;
+  const double tEnd = task.TEnd;
+  double& t = task.S.T;
+  std::int32_t* excluded = task.Excluded;
   while (t < tEnd)
   {
-    if (rc.Entries >= maxEntries || queries++ >= 2 * maxEntries)
+    if (rc.Entries >= task.MaxEntriesPerRay || task.Queries++ >= 2 * task.MaxEntriesPerRay)
     {
       // The per-ray bounds on mesh entries and boundary queries cut the ray short: count it
       // like the per-walk step bound, never return a silently truncated ray.
       rc.StepLimit = true;
-      break;
+      return false;
     }
     double tHit;
     bool entering = false;
     std::int32_t bf = -1;
-    if (boxFast)
+    if (task.BoxFast)
     {
       // Paper 2.2 coherence: neighbouring rays usually enter the box through the same face,
       // so the previous ray's entry triangle is tried before the hierarchy. In a box any
       // entering triangle at the clip point is a valid entry.
-      boxFast = false;
+      task.BoxFast = false;
+      const double boxIn = task.BoxIn;
       const double lo = boxIn - ray.BoxTol, hi = std::min(tEnd, boxIn + ray.BoxTol);
       // When it misses, the walk goes from it over the box's triangles towards the clip point
       // (paper 2.2: the entry is found by walking from the previous ray's); the hierarchy is
@@ -1305,10 +1384,10 @@ void TraceRay(const Impl& m,
     }
     if (bf < 0)
     {
-      bf = boundary.Next(
-        br, t - ray.Tol, tEnd, excluded, nExcluded, inside, m.Cells.front().Plane, tHit, entering);
+      bf = boundary.Next(br, t - ray.Tol, tEnd, excluded, task.NExcluded, task.Inside,
+        m.Cells.front().Plane, tHit, entering);
     }
-    if (afterExit)
+    if (task.AfterExit)
     {
       // The walk left through a face that another cell shares on the same side (folded or
       // inverted cells, as in the tetrahedralized combustion chamber): the ray may still be
@@ -1316,7 +1395,7 @@ void TraceRay(const Impl& m,
       // nearer exit crossing means the ray is inside cells it reached without crossing the
       // boundary. It is located there and walked on, and counted as recovered, instead of
       // skipping to the next entry (which lost segments silently).
-      afterExit = false;
+      task.AfterExit = false;
       // An exit at the next entry's point is a touch (the ray grazes an edge or vertex of the
       // boundary), not a sign of being inside.
       const double lo = t + ray.Tol, hi = bf >= 0 ? tHit - ray.Tol : tEnd;
@@ -1332,7 +1411,7 @@ void TraceRay(const Impl& m,
         entering = false;
         t = lo;
         rc.Recovered = true;
-        recovering = true;
+        task.Recovering = true;
       }
       else if (m.NumberOfUnmatchedFaces > 0)
       {
@@ -1361,7 +1440,7 @@ void TraceRay(const Impl& m,
             entering = false;
             t = lo;
             rc.Recovered = true;
-            recovering = true;
+            task.Recovering = true;
             break;
           }
         }
@@ -1369,14 +1448,14 @@ void TraceRay(const Impl& m,
     }
     if (bf < 0)
     {
-      break;
+      return false;
     }
     const std::int32_t slot = boundary.GetTriangle(bf).Owner;
     std::int32_t cell;
     int entry;
     if (!entering)
     {
-      inside = false;
+      task.Inside = false;
       bool found = LocateBackward(m, ray.O, ray.D, slot, t, ray.MaxSteps, cell);
       if (!found)
       {
@@ -1389,7 +1468,7 @@ void TraceRay(const Impl& m,
       }
       if (!found)
       {
-        rc.Lost = rc.Lost || recovering;
+        rc.Lost = rc.Lost || task.Recovering;
         t = std::max(t, tHit);
         continue;
       }
@@ -1397,51 +1476,73 @@ void TraceRay(const Impl& m,
     }
     else
     {
-      inside = false;
+      task.Inside = false;
       cell = slot >> 2;
       entry = slot & 3;
       t = std::max(t, tHit);
-      excluded[nextSlot] = bf;
-      nextSlot = (nextSlot + 1) % MaxExcluded;
-      nExcluded = std::min(nExcluded + 1, MaxExcluded);
+      excluded[task.NextSlot] = bf;
+      task.NextSlot = (task.NextSlot + 1) % MaxExcluded;
+      task.NExcluded = std::min(task.NExcluded + 1, MaxExcluded);
     }
-    recovering = false;
+    task.Recovering = false;
     ++rc.Entries;
-    const WalkEnd end = Walk(m, ray, cell, entry, t, tEnd, pol, rc, cellSteps);
-    if (end == WalkEnd::Done)
-    {
-      break;
-    }
-    if (end == WalkEnd::Stopped)
-    {
-      rc.Terminated = true;
-      break;
-    }
-    if (end == WalkEnd::StepLimit)
-    {
-      rc.StepLimit = true;
-      break;
-    }
-    // A ray that leaves a box domain cannot come back, unless it only touched the boundary
-    // (entered at an edge or vertex, or through flat cells): then the next entry follows.
-    if (end == WalkEnd::Exited && boxDomain && t >= boxOut - ray.BoxTol)
-    {
-      break;
-    }
-    if (end == WalkEnd::Relocate)
-    {
-      inside = true;
-      recovering = true;
-    }
-    // On a mesh with unmatched faces every exit from the mesh is checked, not only exits through
-    // such a face: folded cells that stick out of the mesh cover ordinary boundary faces from
-    // outside, so a ray leaving through one of those may be inside the folded cells already.
-    // (Leaving the visible region for invisible cells, with skipping, is no exit from the mesh.)
-    afterExit = end == WalkEnd::Exited &&
-      (rc.UnmatchedExit || (m.NumberOfUnmatchedFaces > 0 && rc.MeshExit));
-    rc.UnmatchedExit = false;
-    rc.MeshExit = false;
+    task.S.W.Start(cell, entry);
+    return true;
   }
+  return false;
+}
+
+/// After a walk ended with @a end: false when the ray is finished, true when it goes on with
+/// the next entry (TraceNextWalk).
+template<class Policy>
+bool TraceAfterWalk(const TraceContext& ctx, RayTask<Policy>& task, WalkEnd end)
+{
+  RayCounters& rc = task.S.Rc;
+  if (end == WalkEnd::Done)
+  {
+    return false;
+  }
+  if (end == WalkEnd::Stopped)
+  {
+    rc.Terminated = true;
+    return false;
+  }
+  if (end == WalkEnd::StepLimit)
+  {
+    rc.StepLimit = true;
+    return false;
+  }
+  // A ray that leaves a box domain cannot come back, unless it only touched the boundary
+  // (entered at an edge or vertex, or through flat cells): then the next entry follows.
+  if (end == WalkEnd::Exited && ctx.BoxDomain && task.S.T >= task.BoxOut - task.Ray.BoxTol)
+  {
+    return false;
+  }
+  // With skipping the same holds for the mesh's own boundary, left from a visible cell or from
+  // an invisible one: no boundary query for the rest of the ray.
+  if (end == WalkEnd::Exited && ctx.BoxMesh && !ctx.BoxDomain)
+  {
+    const double exitT = rc.MeshExit ? task.S.T : rc.SkipExitT;
+    if (exitT >= task.BoxOut - task.Ray.BoxTol)
+    {
+      return false;
+    }
+  }
+  if (end == WalkEnd::Relocate)
+  {
+    task.Inside = true;
+    task.Recovering = true;
+  }
+  // On a mesh with unmatched faces every exit from the mesh is checked, not only exits through
+  // such a face: folded cells that stick out of the mesh cover ordinary boundary faces from
+  // outside, so a ray leaving through one of those may be inside the folded cells already.
+  // (Leaving the visible region for invisible cells, with skipping, is no exit from the mesh.)
+  task.AfterExit = end == WalkEnd::Exited &&
+    (rc.UnmatchedExit || (ctx.M->NumberOfUnmatchedFaces > 0 && rc.MeshExit));
+  rc.UnmatchedExit = false;
+  rc.MeshExit = false;
+  rc.SkipExitT = std::numeric_limits<double>::quiet_NaN();
+  return true;
 }
 
 struct TileStats
@@ -1579,40 +1680,53 @@ struct RenderJob
   std::vector<double> IsoValues, IsoOpacity, IsoColors;
 };
 
+/// Rays one thread walks in turn. A walk step is one long dependency chain (the exit face
+/// decides which record the next step loads: ~70 cycles), so a single ray leaves much of the
+/// core idle; two independent rays stepped alternately overlap their chains. Bit-identical
+/// images. Measured on the report's 200k CT head scene (500x500, one thread, best of 5 runs):
+/// maximum intensity 0.233 -> 0.171 s; composite, whose integration fills the core already,
+/// gains 3-4 % (trapezoid 0.224 -> 0.217 s, stiff-aware 0.286 -> 0.274 s).
+constexpr int RayLanes = 2;
+static_assert(RayLanes == 2, "RenderTiles steps lanes 0 and 1");
+
 template<class Policy>
 void RenderTiles(const RenderJob& job, std::int64_t begin, std::int64_t end, TileStats* stats)
 {
   const Impl& m = *job.M;
   const RenderSettings& s = *job.S;
-  RayShader shader;
-  shader.Ambient = s.Shade.Ambient;
-  shader.Diffuse = s.Shade.Diffuse;
-  shader.Specular = s.Shade.Specular;
-  shader.Power = s.Shade.SpecularPower;
-  shader.NumLights = static_cast<int>(job.LightDir.size() / 3);
-  shader.LightDir = job.LightDir.data();
-  shader.LightColor = job.LightColor.data();
-
-  Policy pol;
-  pol.M = &m;
-  pol.TF = job.TF;
-  pol.Shader = &shader;
-  pol.StopTransmittance = job.StopTransmittance;
-  if constexpr (std::is_same<Policy, IsoPolicy>::value)
+  const TraceContext ctx{ &m, job.Boundary, job.BoxDomain, m.BoxDomain };
+  RayTask<Policy> lanes[RayLanes];
+  for (RayTask<Policy>& lane : lanes)
   {
-    pol.Values = job.IsoValues.data();
-    pol.Opacity = job.IsoOpacity.data();
-    pol.Colors = job.IsoColors.data();
-    pol.Count = static_cast<int>(job.IsoValues.size());
-  }
-  RayFrame ray;
-  ray.Flags = job.Flags;
-  pol.O = ray.O;
-  pol.D = ray.D;
-  ray.MaxSteps = 2 * m.NumberOfTets + 4096;
-  if (s.MaxStepsPerRay > 0)
-  {
-    ray.MaxSteps = std::min(ray.MaxSteps, s.MaxStepsPerRay);
+    RayShader& shader = lane.Shader;
+    shader.Ambient = s.Shade.Ambient;
+    shader.Diffuse = s.Shade.Diffuse;
+    shader.Specular = s.Shade.Specular;
+    shader.Power = s.Shade.SpecularPower;
+    shader.NumLights = static_cast<int>(job.LightDir.size() / 3);
+    shader.LightDir = job.LightDir.data();
+    shader.LightColor = job.LightColor.data();
+    Policy& pol = lane.S.Pol;
+    pol.M = &m;
+    pol.TF = job.TF;
+    pol.Shader = &shader;
+    pol.StopTransmittance = job.StopTransmittance;
+    if constexpr (std::is_same<Policy, IsoPolicy>::value)
+    {
+      pol.Values = job.IsoValues.data();
+      pol.Opacity = job.IsoOpacity.data();
+      pol.Colors = job.IsoColors.data();
+      pol.Count = static_cast<int>(job.IsoValues.size());
+    }
+    RayFrame& ray = lane.Ray;
+    ray.Flags = job.Flags;
+    pol.O = ray.O;
+    pol.D = ray.D;
+    ray.MaxSteps = 2 * m.NumberOfTets + 4096;
+    if (s.MaxStepsPerRay > 0)
+    {
+      ray.MaxSteps = std::min(ray.MaxSteps, s.MaxStepsPerRay);
+    }
   }
 
   for (std::int64_t tile = begin; tile < end; ++tile)
@@ -1623,14 +1737,38 @@ void RenderTiles(const RenderJob& job, std::int64_t begin, std::int64_t end, Til
     const int tx = static_cast<int>(tile % job.TilesX), ty = static_cast<int>(tile / job.TilesX);
     const int i0 = tx * TileSize, j0 = ty * TileSize;
     const int i1 = std::min(s.Width, i0 + TileSize), j1 = std::min(s.Height, j0 + TileSize);
-    for (int j = j0; j < j1; ++j)
-    {
-      // Serpentine order (paper 2.2): every row starts next to where the previous one ended.
-      const bool back = ((j - j0) & 1) != 0;
-      for (int ii = i0; ii < i1; ++ii)
+    const int tileWidth = i1 - i0;
+    const int nPixels = tileWidth * (j1 - j0);
+    int cursor = 0;
+
+    auto finish = [&](RayTask<Policy>& lane) {
+      lane.S.Pol.Finish(lane.Px);
+      if (s.FirstHitDistance)
       {
-        const int i = back ? i0 + i1 - 1 - ii : ii;
-        float* px = job.RGBA + 4 * (static_cast<std::size_t>(j) * s.Width + i);
+        s.FirstHitDistance[lane.Pixel] = static_cast<float>(lane.S.Pol.FirstHit);
+      }
+      const RayCounters& rc = lane.S.Rc;
+      ts.Steps += lane.S.CellSteps;
+      ts.Entries += rc.Entries;
+      ts.Hit += rc.Entries > 0 ? 1 : 0;
+      ts.Lost += rc.Lost ? 1 : 0;
+      ts.Recovered += (rc.Recovered && !rc.Lost) ? 1 : 0;
+      ts.StepLimit += rc.StepLimit ? 1 : 0;
+      ts.Terminated += (rc.Terminated && job.TerminationEnabled) ? 1 : 0;
+    };
+
+    // Gives @a lane the tile's next pixel whose ray enters the mesh; pixels before it that are
+    // interpolated, or whose ray misses, are finished on the way. False at the tile's end.
+    auto fill = [&](RayTask<Policy>& lane) -> bool {
+      while (cursor < nPixels)
+      {
+        // Serpentine order (paper 2.2): every row starts next to where the previous one ended.
+        const int row = cursor / tileWidth, col = cursor % tileWidth;
+        ++cursor;
+        const int j = j0 + row;
+        const int i = (row & 1) != 0 ? i1 - 1 - col : i0 + col;
+        const std::size_t pixel = static_cast<std::size_t>(j) * s.Width + i;
+        float* px = job.RGBA + 4 * pixel;
         if (job.Pass >= 0)
         {
           if (RefinementPass(i, j) != job.Pass)
@@ -1644,7 +1782,7 @@ void RenderTiles(const RenderJob& job, std::int64_t begin, std::int64_t end, Til
           {
             if (s.FirstHitDistance)
             {
-              s.FirstHitDistance[static_cast<std::size_t>(j) * s.Width + i] = hit;
+              s.FirstHitDistance[pixel] = hit;
             }
             ++ts.Interpolated;
             continue;
@@ -1653,8 +1791,7 @@ void RenderTiles(const RenderJob& job, std::int64_t begin, std::int64_t end, Til
         px[0] = px[1] = px[2] = px[3] = 0.0f;
         if (s.FirstHitDistance)
         {
-          s.FirstHitDistance[static_cast<std::size_t>(j) * s.Width + i] =
-            std::numeric_limits<float>::infinity();
+          s.FirstHitDistance[pixel] = std::numeric_limits<float>::infinity();
         }
         ++ts.Rays;
         const double x = 2.0 * (i + 0.5) / s.Width - 1.0;
@@ -1671,6 +1808,7 @@ void RenderTiles(const RenderJob& job, std::int64_t begin, std::int64_t end, Til
         {
           continue;
         }
+        RayFrame& ray = lane.Ray;
         double onorm = 0.0;
         for (int k = 0; k < 3; ++k)
         {
@@ -1681,7 +1819,7 @@ void RenderTiles(const RenderJob& job, std::int64_t begin, std::int64_t end, Til
         double tEnd = len;
         if (s.Depth)
         {
-          const double z = s.Depth[static_cast<std::size_t>(j) * s.Width + i];
+          const double z = s.Depth[pixel];
           double pz[3];
           if (z < 1.0 && Unproject(s.InverseViewProjection, x, y, 2.0 * z - 1.0, pz))
           {
@@ -1696,24 +1834,71 @@ void RenderTiles(const RenderJob& job, std::int64_t begin, std::int64_t end, Til
         ray.Tol = 1e-10 * scale;
         ray.BoxTol = 1e-8 * scale;
         ray.Nudge = 1e-7 * m.MeanEdge + 1e-13 * scale;
-        shader.SetView(ray.D);
-        pol.Reset();
-        RayCounters rc;
-        std::int64_t cellSteps = 0;
-        TraceRay(m, *job.Boundary, job.BoxDomain, ray, tEnd, pol, rc, cellSteps, entryHint);
-        pol.Finish(px);
-        if (s.FirstHitDistance)
+        lane.Shader.SetView(ray.D);
+        lane.S.Pol.Reset();
+        lane.S.Rc = RayCounters();
+        lane.S.CellSteps = 0;
+        lane.TEnd = tEnd;
+        lane.Px = px;
+        lane.Pixel = pixel;
+        if (TraceBegin(ctx, lane) && TraceNextWalk(ctx, lane, entryHint))
         {
-          s.FirstHitDistance[static_cast<std::size_t>(j) * s.Width + i] =
-            static_cast<float>(pol.FirstHit);
+          return true;
         }
-        ts.Steps += cellSteps;
-        ts.Entries += rc.Entries;
-        ts.Hit += rc.Entries > 0 ? 1 : 0;
-        ts.Lost += rc.Lost ? 1 : 0;
-        ts.Recovered += (rc.Recovered && !rc.Lost) ? 1 : 0;
-        ts.StepLimit += rc.StepLimit ? 1 : 0;
-        ts.Terminated += (rc.Terminated && job.TerminationEnabled) ? 1 : 0;
+        finish(lane);
+      }
+      return false;
+    };
+
+    // A lane whose walk ended goes on with the ray's next entry, or takes the next pixel.
+    bool walking[2];
+    auto ended = [&](RayTask<Policy>& lane, WalkEnd e) -> bool {
+      if (TraceAfterWalk(ctx, lane, e) && TraceNextWalk(ctx, lane, entryHint))
+      {
+        return true;
+      }
+      finish(lane);
+      return fill(lane);
+    };
+    walking[0] = fill(lanes[0]);
+    walking[1] = fill(lanes[1]);
+    for (;;)
+    {
+      if (walking[0] && walking[1])
+      {
+        WalkEnd e0, e1;
+        bool a, b;
+        LaneState<Policy> s0 = lanes[0].S, s1 = lanes[1].S;
+        do
+        {
+          a = WalkStep(m, lanes[0], s0, e0);
+          b = WalkStep(m, lanes[1], s1, e1);
+        } while (a && b);
+        lanes[0].S = s0;
+        lanes[1].S = s1;
+        if (!a)
+        {
+          walking[0] = ended(lanes[0], e0);
+        }
+        if (!b)
+        {
+          walking[1] = ended(lanes[1], e1);
+        }
+      }
+      else if (walking[0] || walking[1])
+      {
+        const int k = walking[0] ? 0 : 1;
+        WalkEnd e;
+        LaneState<Policy> sk = lanes[k].S;
+        while (WalkStep(m, lanes[k], sk, e))
+        {
+        }
+        lanes[k].S = sk;
+        walking[k] = ended(lanes[k], e);
+      }
+      else
+      {
+        break;
       }
     }
   }
