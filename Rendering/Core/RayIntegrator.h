@@ -582,7 +582,9 @@ struct RayShader
 
   /// Two-sided Blinn-Phong with VTK's ambient/diffuse/specular weights; a zero or non-finite
   /// gradient shades as a surface facing the viewer, so no NaN can appear.
-  void Shade(const double g[3], const double c[3], double out[3]) const
+  /// The lighting at gradient @a g, which does not depend on the colour: diffuse and specular
+  /// sums over the lights. Sub-pieces shade both end colours with one call.
+  void Light(const double g[3], double diff[3], double spec[3]) const
   {
     double n[3];
     const double len = std::sqrt(g[0] * g[0] + g[1] * g[1] + g[2] * g[2]);
@@ -604,7 +606,8 @@ struct RayShader
       n[1] = -n[1];
       n[2] = -n[2];
     }
-    double diff[3] = { 0.0, 0.0, 0.0 }, spec[3] = { 0.0, 0.0, 0.0 };
+    diff[0] = diff[1] = diff[2] = 0.0;
+    spec[0] = spec[1] = spec[2] = 0.0;
     static const double white[3] = { 1.0, 1.0, 1.0 };
     const int nl = this->NumLights > 0 ? this->NumLights : 1;
     const double* ld = this->NumLights > 0 ? this->LightDir : this->View;
@@ -615,19 +618,36 @@ struct RayShader
       const double nh =
         n[0] * this->Half[3 * l] + n[1] * this->Half[3 * l + 1] + n[2] * this->Half[3 * l + 2];
       const double dterm = nl_ > 0.0 ? nl_ : 0.0;
-      const double sterm = (nh > 0.0 && nl_ > 0.0) ? std::pow(nh, this->Power) : 0.0;
+      // nh^Power as exp(Power ln nh): the libm pow was a fifth of a shaded render's
+      // instructions (callgrind); nh <= 1 (unit vectors), so the result is in [0, 1].
+      const double sterm = (this->Specular != 0.0 && nh > 0.0 && nl_ > 0.0)
+        ? fastmath::Exp(this->Power * fastmath::Log(std::min(1.0, nh)))
+        : 0.0;
       for (int k = 0; k < 3; ++k)
       {
         diff[k] += lc[3 * l + k] * dterm;
         spec[k] += lc[3 * l + k] * sterm;
       }
     }
+  }
+
+  /// Colour @a c lit by Light()'s sums.
+  void Apply(const double diff[3], const double spec[3], const double c[3], double out[3]) const
+  {
     for (int k = 0; k < 3; ++k)
     {
       const double v = c[k] * (this->Ambient + this->Diffuse * diff[k]) + this->Specular * spec[k];
       out[k] = v < 0.0 ? 0.0 : (v > 1.0 ? 1.0 : v);
     }
   }
+
+  void Shade(const double g[3], const double c[3], double out[3]) const
+  {
+    double diff[3], spec[3];
+    this->Light(g, diff, spec);
+    this->Apply(diff, spec, c, out);
+  }
+
 };
 
 } // namespace tetracast

@@ -676,8 +676,10 @@ struct StiffPolicy : PolicyBase
       {
         double g[3], sa3[3], sb3[3];
         GradientAt(*this->M, cell, this->O, this->D, tStart + (j + 0.5) * inv * len, g);
-        this->Shader->Shade(g, c0, sa3);
-        this->Shader->Shade(g, c1, sb3);
+        double diff[3], spec[3];
+        this->Shader->Light(g, diff, spec);
+        this->Shader->Apply(diff, spec, c0, sa3);
+        this->Shader->Apply(diff, spec, c1, sb3);
         EmitLinear(this->Acc, Tj, ej, Ej, sa3, sb3);
       }
       else
