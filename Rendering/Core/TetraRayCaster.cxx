@@ -713,11 +713,11 @@ struct StiffPolicy : PolicyBase
       {
         return false;
       }
-      if (!Shaded)
       {
         // Shallow, nearly homogeneous piece (the common case): face values from the table,
         // the mean extinction to second order and the emission from the moment series, one
-        // exponential in all. Anything else takes the exact route below.
+        // exponential in all; shaded, both face colours lit at the segment's midpoint (as
+        // Piece() lights a single sub-piece). Anything else takes the exact route below.
         double ta, tb, ca[3], cb[3];
         if (s0 == this->FastS)
         {
@@ -756,7 +756,19 @@ struct StiffPolicy : PolicyBase
             const double e = fastmath::ExpNegSmall(T);
             const double E = ConstantE(T, e) + len * dt * (1.0 / 12.0) -
               len * len * (ta * dt * (1.0 / 24.0) + dt * dt * (1.0 / 60.0));
-            EmitLinear(this->Acc, T, e, E, ca, cb);
+            if (Shaded)
+            {
+              double g[3], diff[3], spec[3], sa[3], sb[3];
+              GradientAt(*this->M, cell, this->O, this->D, 0.5 * (t0 + t1), g);
+              this->Shader->Light(g, diff, spec);
+              this->Shader->Apply(diff, spec, ca, sa);
+              this->Shader->Apply(diff, spec, cb, sb);
+              EmitLinear(this->Acc, T, e, E, sa, sb);
+            }
+            else
+            {
+              EmitLinear(this->Acc, T, e, E, ca, cb);
+            }
             return this->Acc.Transmittance <= this->StopTransmittance;
           }
         }
