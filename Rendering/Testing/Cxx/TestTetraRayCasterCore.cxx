@@ -1208,12 +1208,12 @@ void TestExtremeCoordinates()
 
 void TestStiff()
 {
-  std::printf("== StiffAware and Trapezoid against the Reference\n");
+  std::printf("== StiffAware and Trapezoid against the Reference, unshaded and shaded\n");
   const int n[3] = { 8, 8, 8 };
   const double org[3] = { 0, 0, 0 };
   Mesh m = MakeKuhnBox(n, org, 0.125, SmoothField);
   PreparedMesh pm;
-  Prepare(pm, m);
+  Prepare(pm, m, true, true);
   Camera cam = LookAt({ 2.0, -1.2, 2.4 }, { 0.5, 0.5, 0.5 });
   RenderSettings s;
   SetCamera(cam, 64, 64, s);
@@ -1252,8 +1252,12 @@ void TestStiff()
     tf.UnitDistance = 0.125e-4; // 1e-4 of a cell: nearly opaque cells
     cases.push_back({ "opaque cells (unit 1e-4 of a cell)", tf, false });
   }
+  // Shaded: the stiff-aware fast path lights both face colours at the segment's midpoint,
+  // the reference every sub-step at its own.
+  for (const bool shaded : { false, true })
   for (OpacityConvention conv : { OpacityConvention::Exponential, OpacityConvention::Linear })
   {
+    s.Shade.Enabled = shaded;
     for (Case& c : cases)
     {
       c.TF.Convention = conv;
@@ -1270,7 +1274,8 @@ void TestStiff()
       const bool ok = eStiff <= 1.0 / 255.0 && AllFinite(stiff) && AllFinite(ref) &&
         (!c.TrapezoidMustFail || eTrap > 3.0 * eStiff);
       Check(ok,
-        std::string(conv == OpacityConvention::Exponential ? "exponential " : "linear ") + c.Name +
+        std::string(shaded ? "shaded " : "") +
+          (conv == OpacityConvention::Exponential ? "exponential " : "linear ") + c.Name +
           Fmt(": RMS vs reference stiff %.2f/255, trapezoid %.2f/255, max stiff %.2f/255 (%.3f s)",
             255 * eStiff,
             255 * eTrap,
