@@ -14,6 +14,7 @@
 #include <malloc.h>
 #endif
 #include <type_traits>
+#include <utility>
 
 namespace tetracast
 {
@@ -22,6 +23,51 @@ namespace detail
 namespace
 {
 constexpr int EdgeV[6][2] = { { 0, 1 }, { 0, 2 }, { 0, 3 }, { 1, 2 }, { 1, 3 }, { 2, 3 } };
+
+/// Stable LSD radix sort of (key, id) pairs by key, 11 bits per pass (passes in which every key
+/// has the same digit are skipped). For keys built in increasing id order the result is that of
+/// std::sort on the pairs, at a fraction of its cost on the mesh's face keys.
+void RadixSortByKey(std::vector<std::pair<std::uint64_t, std::int32_t>>& keys)
+{
+  constexpr int Bits = 11;
+  constexpr std::size_t Buckets = std::size_t(1) << Bits;
+  const std::size_t n = keys.size();
+  if (n < 2)
+  {
+    return;
+  }
+  std::uint64_t any = 0;
+  for (const auto& k : keys)
+  {
+    any |= k.first;
+  }
+  std::vector<std::pair<std::uint64_t, std::int32_t>> tmp(n);
+  std::vector<std::size_t> count(Buckets);
+  for (int shift = 0; shift < 64 && (any >> shift) != 0; shift += Bits)
+  {
+    std::fill(count.begin(), count.end(), 0);
+    for (const auto& k : keys)
+    {
+      ++count[(k.first >> shift) & (Buckets - 1)];
+    }
+    if (count[(keys[0].first >> shift) & (Buckets - 1)] == n)
+    {
+      continue; // one digit for all keys
+    }
+    std::size_t at = 0;
+    for (std::size_t& c : count)
+    {
+      const std::size_t m = c;
+      c = at;
+      at += m;
+    }
+    for (const auto& k : keys)
+    {
+      tmp[count[(k.first >> shift) & (Buckets - 1)]++] = k;
+    }
+    keys.swap(tmp);
+  }
+}
 
 double Orient(const double* a, const double* b, const double* c, const double* d)
 {
@@ -733,7 +779,7 @@ FlipStats FlipEdgesImpl(LeafMesh& mesh,
               static_cast<std::int32_t>(q) };
           }
         });
-      std::sort(keys.begin(), keys.end());
+      RadixSortByKey(keys);
       for (std::size_t q = 0; q + 1 < keys.size(); ++q)
       {
         if (keys[q].first == keys[q + 1].first)
@@ -804,10 +850,16 @@ FlipStats FlipEdgesImpl(LeafMesh& mesh,
           fl.SSE[t] = fl.CellSSE(c);
         }
         fl.Cnt[t] = static_cast<double>(mesh.End[t] - mesh.Begin[t]);
+        if (floors)
+        {
+          fl.FloorQ[t] = (*ctl.MeanRatioFloor)[t];
+          fl.FloorS[t] = (*ctl.SineFloor)[t];
+          continue;
+        }
         double q, s;
         fl.Quality(&mesh.Tets[4 * t], q, s);
-        fl.FloorQ[t] = floors ? (*ctl.MeanRatioFloor)[t] : ctl.QualityFraction * q;
-        fl.FloorS[t] = floors ? (*ctl.SineFloor)[t] : ctl.QualityFraction * s;
+        fl.FloorQ[t] = ctl.QualityFraction * q;
+        fl.FloorS[t] = ctl.QualityFraction * s;
       }
     });
 

@@ -127,7 +127,9 @@ struct Context
   const RelocationControl& Ctl;
   /// Voxel ids of cell t: Slots[Off[t] .. Off[t] + Cnt[t]), at most Cap(t) of them (a move
   /// that would overfill a cell is not made: the capacity bounds how much a cell may grow).
-  std::vector<std::uint32_t, LargeAllocator<std::uint32_t>> Slots;
+  /// Not zeroed when sized: only the first Cnt[t] slots of a cell are ever read, and Repartition
+  /// writes its staging area before reading it.
+  std::vector<std::uint32_t, NoInitAllocator<std::uint32_t>> Slots;
   std::vector<std::uint64_t> Off;
   std::vector<std::uint32_t> Cnt;
   std::uint32_t Cap(std::int32_t t) const
@@ -136,9 +138,11 @@ struct Context
   }
   std::vector<std::int64_t> VtStart;
   std::vector<std::int32_t> VtList; ///< 4*t + local index
-  std::vector<double> Q0;           ///< start quality per cell
   std::vector<double> Floor3;       ///< cube of the quality floor per cell
   std::vector<double> SineFloor2;   ///< square of the dihedral-sine floor per cell
+  /// Cells whose vertices or voxels changed since their element systems were computed (the
+  /// stars of the moved vertices); the others keep theirs.
+  std::vector<char> Dirty;
   double Mu = 0.0;
 
   Context(LeafMesh& m, const VoxelSet& v, std::vector<double>& u, const RelocationControl& c)
@@ -663,6 +667,7 @@ struct Context
     for (std::size_t k = 0; k < s.Cells.size(); ++k)
     {
       const std::int32_t t = s.Cells[k];
+      this->Dirty[t] = 1; // the stars of one colour are disjoint: no other thread writes t
       this->Cnt[t] = static_cast<std::uint32_t>(s.Start[k + 1] - s.Start[k]);
       std::copy(s.Ids.begin() + s.Start[k],
         s.Ids.begin() + s.Start[k + 1],
@@ -675,9 +680,18 @@ struct Context
 
 namespace
 {
-/// Re-partitions the voxels by the cells' current lists (contiguous again, cell order), resets
-/// the lists to the new positions and sums every cell's moments (relative to its vertex 0).
-void Repartition(Context& cx, VoxelSet& vox, const ParallelFor& pf)
+/// Re-partitions the voxels by the cells' current lists (contiguous again, cell order) and
+/// resets the lists to the new positions. With @a systems, the element systems and value ranges
+/// of the changed cells (Dirty) are recomputed from their voxels in place (the others keep theirs:
+/// same vertices, same voxels in the same order) and Mom is left empty; otherwise every cell's
+/// moments (relative to its vertex 0) go to Mom.
+void Repartition(Context& cx,
+  VoxelSet& vox,
+  const ParallelFor& pf,
+  bool systems,
+  SystemArray& em,
+  SystemArray& eb,
+  SystemArray& ec)
 {
   LeafMesh& mesh = cx.Mesh;
   const std::int64_t nt = mesh.NumberOfTets();
@@ -736,7 +750,14 @@ void Repartition(Context& cx, VoxelSet& vox, const ParallelFor& pf)
       return bits;
     },
     [&](std::size_t q, std::uint32_t x) { std::memcpy(&vox.Val[q], &x, sizeof(x)); });
-  mesh.Mom.resize(static_cast<std::size_t>(nt));
+  if (systems)
+  {
+    std::vector<Moments>().swap(mesh.Mom);
+  }
+  else
+  {
+    mesh.Mom.resize(static_cast<std::size_t>(nt));
+  }
   RunFor(pf,
     nt,
     256,
@@ -748,11 +769,31 @@ void Repartition(Context& cx, VoxelSet& vox, const ParallelFor& pf)
         {
           cx.Slots[cx.Off[t] + c] = mesh.Begin[t] + c;
         }
-        RangeMoments(vox,
-          mesh.Begin[t],
-          mesh.End[t],
-          &mesh.X[3 * static_cast<std::size_t>(mesh.Tets[4 * t])],
-          mesh.Mom[t]);
+        const double* P[4];
+        for (int i = 0; i < 4; ++i)
+        {
+          P[i] = &mesh.X[3 * static_cast<std::size_t>(mesh.Tets[4 * t + i])];
+        }
+        if (!systems)
+        {
+          RangeMoments(vox, mesh.Begin[t], mesh.End[t], P[0], mesh.Mom[t]);
+          continue;
+        }
+        if (!cx.Dirty[t])
+        {
+          continue;
+        }
+        cx.Dirty[t] = 0;
+        // As ComputeElementSystems() and CompactMoments() do for a cell.
+        Moments m;
+        RangeMoments(vox, mesh.Begin[t], mesh.End[t], P[0], m);
+        if (!ElementSystem(m, P, &em[10 * t], &eb[4 * t], ec[t]))
+        {
+          std::fill(&em[10 * t], &em[10 * t] + 10, 0.0);
+          std::fill(&eb[4 * t], &eb[4 * t] + 4, 0.0);
+        }
+        mesh.FLo[t] = m.FMin;
+        mesh.FHi[t] = m.FMax;
       }
     });
 }
@@ -771,6 +812,12 @@ RelocationStats RelocateVertices(LeafMesh& mesh,
   const std::int64_t nt = mesh.NumberOfTets();
   const std::int64_t nv = static_cast<std::int64_t>(mesh.X.size() / 3);
   Context cx(mesh, vox, u, ctl);
+  // Element systems and value ranges of the input mesh at hand (as the fit leaves them): only
+  // the cells the moves change need new ones.
+  const std::size_t snt = static_cast<std::size_t>(nt);
+  const bool systems = em.size() == 10 * snt && eb.size() == 4 * snt && ec.size() == snt &&
+    mesh.FLo.size() == snt && mesh.FHi.size() == snt && mesh.Mom.empty();
+  cx.Dirty.assign(snt, 0);
 
   // Vertex -> cells, in cell order.
   cx.VtStart.assign(nv + 1, 0);
@@ -803,7 +850,6 @@ RelocationStats RelocateVertices(LeafMesh& mesh,
   const bool floors = ctl.MeanRatioFloor && ctl.SineFloor &&
     ctl.MeanRatioFloor->size() == static_cast<std::size_t>(nt) &&
     ctl.SineFloor->size() == static_cast<std::size_t>(nt);
-  cx.Q0.resize(nt);
   cx.Floor3.resize(nt);
   cx.SineFloor2.resize(nt);
   RunFor(pf,
@@ -817,20 +863,28 @@ RelocationStats RelocateVertices(LeafMesh& mesh,
         {
           cx.Slots[cx.Off[t] + (q - mesh.Begin[t])] = q;
         }
-        double W[4][3];
-        const double* P[4] = { W[0], W[1], W[2], W[3] };
-        for (int i = 0; i < 4; ++i)
+        double sf, f;
+        if (floors)
         {
-          for (int a = 0; a < 3; ++a)
-          {
-            W[i][a] =
-              mesh.X[3 * static_cast<std::size_t>(mesh.Tets[4 * t + i]) + a] * ctl.Spacing[a];
-          }
+          sf = (*ctl.SineFloor)[t];
+          f = (*ctl.MeanRatioFloor)[t];
         }
-        cx.Q0[t] = MeanRatio(P);
-        const double sf = floors ? (*ctl.SineFloor)[t] : ctl.QualityFraction * MinDihedralSine(P);
+        else
+        {
+          double W[4][3];
+          const double* P[4] = { W[0], W[1], W[2], W[3] };
+          for (int i = 0; i < 4; ++i)
+          {
+            for (int a = 0; a < 3; ++a)
+            {
+              W[i][a] =
+                mesh.X[3 * static_cast<std::size_t>(mesh.Tets[4 * t + i]) + a] * ctl.Spacing[a];
+            }
+          }
+          sf = ctl.QualityFraction * MinDihedralSine(P);
+          f = ctl.QualityFraction * MeanRatio(P);
+        }
         cx.SineFloor2[t] = sf * sf;
-        const double f = floors ? (*ctl.MeanRatioFloor)[t] : ctl.QualityFraction * cx.Q0[t];
         cx.Floor3[t] = f * f * f;
       }
     });
@@ -885,7 +939,7 @@ RelocationStats RelocateVertices(LeafMesh& mesh,
     if (sweep > 0)
     {
       // Refit the moved mesh, so that the next sweep starts from consistent values.
-      Repartition(cx, vox, pf);
+      Repartition(cx, vox, pf, systems, em, eb, ec);
       if (!ctl.Refit || !ctl.Refit(mesh, u))
       {
         stats.Aborted = static_cast<bool>(ctl.Refit);
@@ -988,8 +1042,8 @@ RelocationStats RelocateVertices(LeafMesh& mesh,
     return stats;
   }
 
-  // Contiguous voxels per cell again, and their moments for the final fit.
-  Repartition(cx, vox, pf);
+  // Contiguous voxels per cell again, and the element systems (or moments) for the fit.
+  Repartition(cx, vox, pf, systems, em, eb, ec);
   return stats;
 }
 

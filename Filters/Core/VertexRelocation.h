@@ -62,8 +62,9 @@ struct RelocationControl
   std::function<double(const double* x)> Prior;
   Monitor* Mon = nullptr;
   double Progress0 = 0.0, Progress1 = 1.0;
-  /// Called between sweeps with LeafMesh::Mom filled: refits the vertex values (and the element
-  /// systems passed to RelocateVertices); returns false to abort. Empty: a single sweep.
+  /// Called between sweeps with the element systems passed to RelocateVertices updated (or, when
+  /// they did not match the mesh, LeafMesh::Mom filled; see RelocateVertices): refits the vertex
+  /// values (and then the systems); returns false to abort. Empty: a single sweep.
   std::function<bool(LeafMesh& mesh, std::vector<double>& u)> Refit;
 };
 
@@ -78,9 +79,13 @@ struct RelocationStats
 /**
  * Relocates the vertices of @a mesh (X, Tets, Begin/End into @a vox) given fitted values @a u
  * (updated for moved vertices) and the element systems @a em, @a eb, @a ec of the mesh (they
- * pick the vertices worth visiting and give the regularisation scale; Refit updates them). On
- * return @a vox is re-partitioned by the new cells, Begin/End are updated and Mom holds every
- * cell's moments (relative to its vertex 0, with the exact value range), ready for the fit.
+ * pick the vertices worth visiting and give the regularisation scale). On return @a vox is
+ * re-partitioned by the new cells and Begin/End are updated. When the systems and FLo/FHi match
+ * the mesh and Mom is empty (as the fit and the edge flips leave them), the systems and value
+ * ranges of the cells a move changed are recomputed in place (the other cells keep theirs: same
+ * vertices, same voxels in the same order) and Mom stays empty: ready for the fit, without a
+ * pass over all voxels. Otherwise Mom holds every cell's moments (relative to its vertex 0, with
+ * the exact value range), ready for ComputeElementSystems().
  */
 RelocationStats RelocateVertices(LeafMesh& mesh,
   VoxelSet& vox,
