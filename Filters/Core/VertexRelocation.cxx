@@ -8,6 +8,7 @@
 #include <cmath>
 #include <cstring>
 #include <limits>
+#include <type_traits>
 #include <utility>
 
 namespace tetracast
@@ -357,24 +358,43 @@ struct Context
     {
       const double* R = &s.R[12 * k];
       const double* uu = &s.UU[4 * k];
-      double w[4] = { 0.0, 0.0, 0.0, 0.0 };
-      w[s.Loc[k]] = 1.0;
       double ak = 0.0, bk = 0.0, aa = 0.0;
-      for (std::size_t j = s.Start[k]; j < s.Start[k + 1]; ++j)
+      // The moving vertex's local index as a constant of the loop (lambda_v without a select).
+      auto voxels = [&](auto loc)
       {
-        const double qx = s.Px[j] - R[9], qy = s.Py[j] - R[10], qz = s.Pz[j] - R[11];
-        const double l1 = R[0] * qx + R[1] * qy + R[2] * qz;
-        const double l2 = R[3] * qx + R[4] * qy + R[5] * qz;
-        const double l3 = R[6] * qx + R[7] * qy + R[8] * qz;
-        const double l0 = 1.0 - l1 - l2 - l3;
-        const double m = std::min(std::min(l0, l1), std::min(l2, l3));
-        s.Mn[j] = m;
-        const double in = m >= -1e-9 ? 1.0 : 0.0;
-        const double a = (l0 * uu[0] + l1 * uu[1] + l2 * uu[2] + l3 * uu[3] - s.F[j]) * in;
-        const double lv = (w[0] * l0 + w[1] * l1 + w[2] * l2 + w[3] * l3) * in;
-        ak += lv * a;
-        bk += lv * lv;
-        aa += a * a;
+        for (std::size_t j = s.Start[k]; j < s.Start[k + 1]; ++j)
+        {
+          const double qx = s.Px[j] - R[9], qy = s.Py[j] - R[10], qz = s.Pz[j] - R[11];
+          double l[4];
+          l[1] = R[0] * qx + R[1] * qy + R[2] * qz;
+          l[2] = R[3] * qx + R[4] * qy + R[5] * qz;
+          l[3] = R[6] * qx + R[7] * qy + R[8] * qz;
+          l[0] = 1.0 - l[1] - l[2] - l[3];
+          const double m = std::min(std::min(l[0], l[1]), std::min(l[2], l[3]));
+          s.Mn[j] = m;
+          const double in = m >= -1e-9 ? 1.0 : 0.0;
+          const double a =
+            (l[0] * uu[0] + l[1] * uu[1] + l[2] * uu[2] + l[3] * uu[3] - s.F[j]) * in;
+          const double lv = l[decltype(loc)::value] * in;
+          ak += lv * a;
+          bk += lv * lv;
+          aa += a * a;
+        }
+      };
+      switch (s.Loc[k])
+      {
+        case 0:
+          voxels(std::integral_constant<int, 0>());
+          break;
+        case 1:
+          voxels(std::integral_constant<int, 1>());
+          break;
+        case 2:
+          voxels(std::integral_constant<int, 2>());
+          break;
+        default:
+          voxels(std::integral_constant<int, 3>());
+          break;
       }
       s.Ak[k] = ak;
       s.Bk[k] = bk;
