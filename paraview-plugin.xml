@@ -84,7 +84,7 @@
       <IntVectorProperty name="OptimizationSweeps"
                          command="SetOptimizationSweeps"
                          number_of_elements="1"
-                         default_values="1">
+                         default_values="2">
         <IntRangeDomain name="range" min="0" max="10"/>
         <Documentation>Sweeps of data-driven vertex relocation of the final mesh (0: off):
         vertices move so that faces follow edges in the data, each cell keeping at least half

@@ -18,7 +18,7 @@
  *    flips) where another triangulation of the same vertices fits the data better;
  * 5. optionally (OptimizationSweeps) the vertices move so that faces follow edges in the data
  *    (r-adaptivity at a fixed cell count), and the values are refitted; with flips, 4 and one
- *    sweep of 5 alternate (flips, sweep, flips, sweep, ... for 2 or more sweeps).
+ *    sweep of 5 alternate (flips, sweep, flips, sweep for the default 2 sweeps).
  *
  * Refinement stops at whichever comes first: TargetNumberOfTetrahedra, TargetRelativeError
  * (RMS error divided by the data range) or MaximumLevel. Fine cells end up where the data
@@ -144,8 +144,11 @@ public:
    * Isotropic refinement resolves an edge in the data only by shrinking cells; a sweep moves
    * every vertex whose cells hold more than half the mean error per voxel by steepest descent of
    * the L2 error of its cells (value re-fitted; boundary vertices within their box face), so that
-   * faces follow the data's edges; a global fit follows each sweep. With FlipRounds, a pass of
-   * edge flips precedes every sweep (the moved vertices open up new flips, the flips new moves).
+   * faces follow the data's edges. Without flips a global fit follows each sweep. With
+   * FlipRounds, a pass of edge flips precedes every sweep (the moved vertices open up new flips,
+   * the flips new moves), and the values are refitted globally only after the last sweep: each
+   * sweep starts from the values its flips were judged with, later flips from those the sweep
+   * left (refitted locally at the moved vertices).
    * Every cell keeps at least half its mean-ratio quality and half the sine of its smallest
    * dihedral angle (CT head, 112k: dihedral angles 36-144 degrees become 17-163). Cells and count
    * are unchanged, the output is independent of the thread count. Measured ratio of the RMS
@@ -159,11 +162,17 @@ public:
    * machine. With the default 3 flip
    * rounds, 1 / 2 sweeps alternating with flips: MRI 46k 0.527 / 0.496, 107k 0.476 / 0.445; CT
    * head 46k 0.494 / 0.452, 112k 0.363 / 0.322; Colin27 (MRI, 181x217x181) 200k 0.512 / 0.469
-   * (report's uniform grid). The second pass of flips and sweep makes the reduction 1.33x the
-   * instructions of one pass (callgrind, 128^3 to 50k); 256^3 to 200k took 5.1-6.8 s on one
-   * thread, 3.8-5.3 s on two, against 3.6-4.7 / 3.0-3.9 s with one sweep (3 runs each,
-   * alternated, on a loaded shared 2-core machine): over the time budget, hence not the default.
-   * Default 1.
+   * (report's uniform grid), then with a global fit between every pass of flips and its sweep
+   * and between the passes; the second pass cost 1.33x the instructions of one pass (callgrind,
+   * 128^3 to 50k), over the time budget. Since the relocation updates the element systems of the
+   * cells it changes in place instead of summing the moments of all voxels again, the flips pair
+   * faces by a radix sort and the fits within the alternation are left out, 2 sweeps give MRI 46k
+   * 0.499, 107k 0.449, 208k 0.387; CT head 46k 0.458, 112k 0.329, 216k 0.211; ironProt 164k
+   * 0.109; Colin27 200k 0.473 (1 sweep now: MRI 46k 0.529, CT head 46k 0.498, Colin27 0.515),
+   * at 1.14x the instructions of the former 1-sweep default for 256^3 to 200k (callgrind, one
+   * thread: 28.1 G against 24.6 G); it took 3.3-4.0 s on two threads against 2.7-3.7 s (6 runs
+   * each, alternated, on a shared 2-core machine), 4.4 against 3.7 s on one; peak memory 410 ->
+   * 387 MB. Default 2.
    */
   vtkSetClampMacro(OptimizationSweeps, int, 0, 100);
   vtkGetMacro(OptimizationSweeps, int);
@@ -242,7 +251,7 @@ protected:
   int MeshingStrategy = BISECTION;
   bool FitDrivenRefinement = true;
   double FitRegularization = 0.02;
-  int OptimizationSweeps = 1;
+  int OptimizationSweeps = 2;
   int FlipRounds = 3;
   bool OmitEmptyCells = false;
   double KeepRange[2] = { 1.0, VTK_DOUBLE_MAX };

@@ -21,8 +21,11 @@
  *     EdgeFlips) where another triangulation of the same vertices fits the data better, with
  *     the vertex values of the current fit fixed and without growing past the count target;
  *  3c. optionally (OptimizationSweeps) relocate the vertices so that faces follow the data's
- *     edges (VertexRelocation), refitting first and after each sweep; with flips, 3b and one
- *     sweep alternate (flips, sweep, flips, sweep, ... for OptimizationSweeps sweeps);
+ *     edges (VertexRelocation); without flips refitting first and after each sweep, with flips
+ *     3b and one sweep alternate (flips, sweep, flips, sweep, ... for OptimizationSweeps
+ *     sweeps) without global fits in between: a sweep starts from the values its flips were
+ *     judged with (the flips keep them and update the element systems), the flips after the
+ *     first pass from the values the relocation left (it updates the systems it changes);
  *  4. L2 fit (or sampling) of the vertex values, then one exact pass over all voxels for the
  *     reported errors (L2 and sampled), per-cell errors, omission of empty cells, output.
  */
@@ -141,7 +144,8 @@ void FitMesh(const VolumeGrid& g,
   FitOutcome& out)
 {
   // A mesh exported from the bisection comes without moments, its element systems already
-  // computed by the caller (BisectionMesh::ElementSystems); TetGen's cells carry moments.
+  // computed by the caller (BisectionMesh::ElementSystems), as do the edge flips and the
+  // relocation (they update the systems of the cells they change); TetGen's cells carry moments.
   if (!mesh.Mom.empty() || em.size() != static_cast<std::size_t>(10 * mesh.NumberOfTets()))
   {
     ComputeElementSystems(mesh, pf, em, eb, ec);
@@ -760,7 +764,14 @@ bool ReduceVolume(const VolumeGrid& grid,
   // flips, and flipped cells new moves. Measured (ratio of the RMS error to uniform downsampling
   // at equal count, 3 flip rounds): 2 sweeps alternating with flips (flips, sweep, flips,
   // sweep) vs. 2 sweeps after one pass of flips: MRI 46k 0.510 vs 0.527, CT head 46k 0.479 vs
-  // 0.498; flips, sweep, flips (no second sweep) 0.529 / 0.504.
+  // 0.498; flips, sweep, flips (no second sweep) 0.529 / 0.504. No global fits within the
+  // alternation, only after it: a sweep starts from the values its flips were judged with (the
+  // flips keep the vertex values and update the element systems the relocation reads), and
+  // later flips from the values the relocation left (fitted locally at the moved vertices; it
+  // updates the systems of the cells it changed). With 2 sweeps, without / with the fit between
+  // flips and sweep / also with the one between sweep and flips: MRI 46k 0.499 / 0.497 / 0.496,
+  // CT head 46k 0.458 / 0.456 / 0.452, Colin27 200k 0.473 / 0.471 / 0.469; for 256^3 to 200k
+  // the three fits cost about 1.3% of the reduction each (callgrind).
   const int passes = options.FlipRounds > 0 ? std::max(1, options.OptimizationSweeps) : 1;
   const int sweepsPerPass =
     options.FlipRounds > 0 ? std::min(1, options.OptimizationSweeps) : options.OptimizationSweeps;
@@ -770,8 +781,15 @@ bool ReduceVolume(const VolumeGrid& grid,
     if (options.FlipRounds > 0)
     {
       // The flips are judged with the L2 values of the current topology (whatever options.Fit
-      // says, as for the relocation).
-      if (!fitL2OfCurrentTopology())
+      // says, as for the relocation); after a sweep, with the values it left (see above).
+      const bool relocated = pass > 0 && sweepsPerPass > 0 && leaves.Mom.empty() &&
+        em.size() == static_cast<std::size_t>(10 * leaves.NumberOfTets()) &&
+        warmValues.size() == leaves.X.size() / 3;
+      if (relocated)
+      {
+        fit.U = warmValues;
+      }
+      else if (!fitL2OfCurrentTopology())
       {
         result = ReductionResult();
         result.Aborted = true;
@@ -821,7 +839,12 @@ bool ReduceVolume(const VolumeGrid& grid,
     {
       // Vertex relocation needs the L2 values of the final topology (whatever options.Fit says,
       // so that the mesh does not depend on it); the final fit below then refits the moved mesh.
-      if (!fitL2OfCurrentTopology())
+      // Straight after flips that updated the element systems, the values they were judged
+      // with are used as they are (see above).
+      const bool flipped = options.FlipRounds > 0 && leaves.Mom.empty() &&
+        em.size() == static_cast<std::size_t>(10 * leaves.NumberOfTets()) &&
+        fit.U.size() == leaves.X.size() / 3;
+      if (!flipped && !fitL2OfCurrentTopology())
       {
         result = ReductionResult();
         result.Aborted = true;

@@ -68,9 +68,10 @@ struct ReductionOptions
   /// VertexRelocation.h): vertices move so that faces follow the data's edges, each move
   /// accepted only when it lowers the L2 error of the vertex star and keeps the cells' quality,
   /// with a global refit after each sweep. 0: off. The topology and cell count are unchanged.
-  /// With FlipRounds, every sweep follows a pass of flips (flips, sweep, flips, sweep, ...).
+  /// With FlipRounds, every sweep follows a pass of flips (flips, sweep, flips, sweep, ...), and
+  /// the global refit comes only after the last sweep (see AdaptiveReduction.cxx).
   /// See the VTK class for the measured gains and cost.
-  int OptimizationSweeps = 1;
+  int OptimizationSweeps = 2;
   /// Rounds of data-dependent flips of the final mesh before each relocation sweep (either
   /// strategy; see EdgeFlips.h): 2-3, 3-2 and 4-4 flips replace a few cells by another
   /// triangulation of the same vertices, each made only when it lowers the exact L2 error of its

@@ -28,10 +28,11 @@ assert grid.IsHomogeneous() and grid.GetCellType(0) == 10  # VTK_TETRA
 assert grid.GetPointData().GetScalars() is not None
 assert grid.GetCellData().GetArray("RefinementLevel") is not None
 
-# Vertex relocation (default one sweep) is a filter property: off gives the same cell count.
-assert reduction.OptimizationSweeps == 1
+# Vertex relocation (default two sweeps) is a filter property: off gives about the same cell
+# count (the same up to the 2-3 and 3-2 flips of the second pass of flips the sweeps bring).
+assert reduction.OptimizationSweeps == 2
 reduction.OptimizationSweeps = 0
 reduction.UpdatePipeline()
-assert reduction.GetDataInformation().GetNumberOfCells() == cells
+assert abs(reduction.GetDataInformation().GetNumberOfCells() - cells) <= cells // 100
 print("ok")
 sys.exit(0)

@@ -86,8 +86,9 @@ def test_reduce_render_compare_round_trip(tmp_path):
 
 
 def test_reduce_flips_and_sweeps_options(tmp_path):
-    """--flips 0 --sweeps 0 turns off the two optimisations of the final mesh: same cell count
-    (neither changes it), larger error than the defaults."""
+    """--flips 0 --sweeps 0 turns off the two optimisations of the final mesh: about the same
+    cell count (the relocation keeps it, the flips change it by their 2-3 and 3-2 flips, never
+    past the larger of the target and the refinement's count), larger error than the defaults."""
     import re
 
     errors = []
@@ -97,5 +98,6 @@ def test_reduce_flips_and_sweeps_options(tmp_path):
         m = re.search(r"(\d+) tetrahedra, .*relative RMS error ([0-9.]+)", out.stdout)
         assert m, out.stdout
         errors.append((int(m.group(1)), float(m.group(2))))
-    assert errors[0][0] == errors[1][0]
+    assert abs(errors[0][0] - errors[1][0]) <= errors[1][0] // 100, errors
+    assert errors[0][0] <= max(5000, errors[1][0]), errors
     assert errors[0][1] < 0.95 * errors[1][1], errors

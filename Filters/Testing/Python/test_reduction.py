@@ -261,7 +261,7 @@ def test_vertex_relocation_lowers_the_error_at_the_same_cells():
     red2, out2, obs = reduce(img, TargetNumberOfTetrahedra=6000, OptimizationSweeps=2,
                              FlipRounds=0)
     assert not obs.errors
-    assert tetracast.vtkAdaptiveTetrahedralReduction().GetOptimizationSweeps() == 1
+    assert tetracast.vtkAdaptiveTetrahedralReduction().GetOptimizationSweeps() == 2
     assert "OptimizationSweeps: 2" in str(red2)
     assert out2.GetNumberOfCells() == out0.GetNumberOfCells()
     assert red2.GetRelativeRMSError() < 0.8 * red0.GetRelativeRMSError()
