@@ -91,6 +91,16 @@
         its shape quality; about 0.5-1 s per sweep for 200,000 tetrahedra of a 256^3
         volume.</Documentation>
       </IntVectorProperty>
+      <DoubleVectorProperty name="OptimizationTolerance"
+                            command="SetOptimizationTolerance"
+                            number_of_elements="1"
+                            default_values="0.15"
+                            panel_visibility="advanced">
+        <DoubleRangeDomain name="range" min="0" max="1"/>
+        <Documentation>With flips: the passes of flips and relocation stop once a sweep lowered
+        the L2 error by less than this fraction (the next would gain a fraction of that again);
+        0 runs all sweeps.</Documentation>
+      </DoubleVectorProperty>
       <IntVectorProperty name="FlipRounds"
                          command="SetFlipRounds"
                          number_of_elements="1"

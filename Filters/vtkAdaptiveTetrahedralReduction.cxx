@@ -81,7 +81,7 @@ int vtkAdaptiveTetrahedralReduction::RequestData(vtkInformation*,
   vtkImageData* input = vtkImageData::GetData(inputVector[0]);
   vtkUnstructuredGrid* output = vtkUnstructuredGrid::GetData(outputVector);
   this->RelativeRMSError = this->RelativeMaximumError = this->SamplingRelativeRMSError = 0.0;
-  this->NumberOfLevels = this->NumberOfFitIterations = 0;
+  this->NumberOfLevels = this->NumberOfFitIterations = this->NumberOfOptimizationPasses = 0;
   if (!input || !output)
   {
     vtkErrorMacro("Needs a vtkImageData input.");
@@ -170,6 +170,7 @@ int vtkAdaptiveTetrahedralReduction::RequestData(vtkInformation*,
   options.FitDrivenRefinement = this->FitDrivenRefinement;
   options.FitRegularization = this->FitRegularization;
   options.OptimizationSweeps = this->OptimizationSweeps;
+  options.OptimizationTolerance = this->OptimizationTolerance;
   options.FlipRounds = this->FlipRounds;
   options.OmitEmptyCells = this->OmitEmptyCells;
   options.KeepRange[0] = this->KeepRange[0];
@@ -273,6 +274,7 @@ int vtkAdaptiveTetrahedralReduction::RequestData(vtkInformation*,
   this->SamplingRelativeRMSError = result.SamplingRelativeRmsError;
   this->NumberOfLevels = result.Levels;
   this->NumberOfFitIterations = result.FitIterations;
+  this->NumberOfOptimizationPasses = result.OptimizationPasses;
   return 1;
 }
 
@@ -290,6 +292,7 @@ void vtkAdaptiveTetrahedralReduction::PrintSelf(ostream& os, vtkIndent indent)
   os << indent << "FitDrivenRefinement: " << (this->FitDrivenRefinement ? "On" : "Off") << "\n";
   os << indent << "FitRegularization: " << this->FitRegularization << "\n";
   os << indent << "OptimizationSweeps: " << this->OptimizationSweeps << "\n";
+  os << indent << "OptimizationTolerance: " << this->OptimizationTolerance << "\n";
   os << indent << "FlipRounds: " << this->FlipRounds << "\n";
   os << indent << "OmitEmptyCells: " << this->OmitEmptyCells << "\n";
   os << indent << "KeepRange: " << this->KeepRange[0] << ", " << this->KeepRange[1] << "\n";
@@ -297,4 +300,5 @@ void vtkAdaptiveTetrahedralReduction::PrintSelf(ostream& os, vtkIndent indent)
   os << indent << "RelativeMaximumError: " << this->RelativeMaximumError << "\n";
   os << indent << "SamplingRelativeRMSError: " << this->SamplingRelativeRMSError << "\n";
   os << indent << "NumberOfLevels: " << this->NumberOfLevels << "\n";
+  os << indent << "NumberOfOptimizationPasses: " << this->NumberOfOptimizationPasses << "\n";
 }

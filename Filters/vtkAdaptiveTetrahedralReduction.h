@@ -180,6 +180,22 @@ public:
 
   ///@{
   /**
+   * With FlipRounds: the passes of flips and a relocation sweep stop early once a sweep has
+   * lowered the L2 error of the mesh by less than this fraction of the error before it; 0 runs
+   * all OptimizationSweeps. The second sweep gains 15-45 % of the first's drop (measured drops of
+   * the first / second sweep: MRI 1.6k 0.13 / 0.03 ... 357k 0.36 / 0.11; CT head 1.6k 0.12 /
+   * 0.04 ... 380k 0.62 / 0.30; ironProt 2.6k 0.29 / 0.10 ... 320k 0.93 / 0.61), so where the
+   * first gains little the second, at the cost of the first, is skipped: with the default 0.15
+   * the MRI and the CT head at 1.6k and the report's smooth synthetic 256^3 volume to 200k (first
+   * sweep 0.12: 4.3 s instead of 6.3-6.8 s for two, on two threads of a quiet 2-core machine)
+   * stop after one pass. GetNumberOfOptimizationPasses() tells how many ran. Default 0.15.
+   */
+  vtkSetClampMacro(OptimizationTolerance, double, 0.0, 1.0);
+  vtkGetMacro(OptimizationTolerance, double);
+  ///@}
+
+  ///@{
+  /**
    * Rounds of data-dependent edge flips of the final mesh, before each relocation sweep (either
    * strategy; 0: off). Bisection splits only along the Kuhn lattice, so an oblique edge in the
    * data is crossed by cell edges another triangulation of the same vertices would avoid. A
@@ -227,13 +243,15 @@ public:
   /**
    * Results of the last update: RMS and maximum error over the voxels divided by the data
    * range, the same RMS error with vertex sampling instead of the fit, the deepest level
-   * reached and the conjugate-gradient iterations of the final fit.
+   * reached, the conjugate-gradient iterations of the final fit and the passes of flips and
+   * relocation made (OptimizationTolerance may end them before OptimizationSweeps).
    */
   vtkGetMacro(RelativeRMSError, double);
   vtkGetMacro(RelativeMaximumError, double);
   vtkGetMacro(SamplingRelativeRMSError, double);
   vtkGetMacro(NumberOfLevels, int);
   vtkGetMacro(NumberOfFitIterations, int);
+  vtkGetMacro(NumberOfOptimizationPasses, int);
   ///@}
 
 protected:
@@ -252,6 +270,7 @@ protected:
   bool FitDrivenRefinement = true;
   double FitRegularization = 0.02;
   int OptimizationSweeps = 2;
+  double OptimizationTolerance = 0.15;
   int FlipRounds = 3;
   bool OmitEmptyCells = false;
   double KeepRange[2] = { 1.0, VTK_DOUBLE_MAX };
@@ -261,6 +280,7 @@ protected:
   double SamplingRelativeRMSError = 0.0;
   int NumberOfLevels = 0;
   int NumberOfFitIterations = 0;
+  int NumberOfOptimizationPasses = 0;
 
 private:
   vtkAdaptiveTetrahedralReduction(const vtkAdaptiveTetrahedralReduction&) = delete;

@@ -283,6 +283,11 @@ bool ReduceVolume(const VolumeGrid& grid,
     error = "FlipRounds must not be negative (0 disables the edge flips)";
     return false;
   }
+  if (!(options.OptimizationTolerance >= 0.0 && options.OptimizationTolerance <= 1.0))
+  {
+    error = "OptimizationTolerance must be in [0, 1] (0: always all OptimizationSweeps)";
+    return false;
+  }
   if (options.OptimizationSweeps < 0)
   {
     error = "OptimizationSweeps must not be negative (0 disables the vertex relocation)";
@@ -772,6 +777,12 @@ bool ReduceVolume(const VolumeGrid& grid,
   // flips and sweep / also with the one between sweep and flips: MRI 46k 0.499 / 0.497 / 0.496,
   // CT head 46k 0.458 / 0.456 / 0.452, Colin27 200k 0.473 / 0.471 / 0.469; for 256^3 to 200k
   // the three fits cost about 1.3% of the reduction each (callgrind).
+  // OptimizationTolerance ends the passes once a sweep lowered the error by less than that
+  // fraction: measured drops of the first / second sweep (star SSE drops against the mesh's SSE
+  // before the sweep), MRI 1.6k ... 357k 0.13 / 0.03, 0.15 / 0.05, 0.17 / 0.06, 0.22 / 0.07,
+  // 0.26 / 0.08, 0.30 / 0.09, 0.36 / 0.11; CT head 1.6k ... 380k 0.12 / 0.04 ... 0.62 / 0.30;
+  // ironProt 2.6k ... 320k 0.29 / 0.10 ... 0.93 / 0.61; the smooth synthetic 256^3 volume of the
+  // report to 200k 0.12 / 0.04: the second sweep gains 15-45 % of the first's drop.
   const int passes = options.FlipRounds > 0 ? std::max(1, options.OptimizationSweeps) : 1;
   const int sweepsPerPass =
     options.FlipRounds > 0 ? std::min(1, options.OptimizationSweeps) : options.OptimizationSweeps;
@@ -877,6 +888,19 @@ bool ReduceVolume(const VolumeGrid& grid,
         values = fit.U;
         return true;
       };
+      // The mesh's L2 error before the sweep, from the element systems (in cell order: the
+      // same sum for any thread count), when OptimizationTolerance may end the passes after it.
+      const bool mayStop = options.OptimizationTolerance > 0.0 && pass + 1 < passes;
+      double sseBefore = 0.0;
+      if (mayStop)
+      {
+        std::vector<double> cellErrors;
+        CellErrors(leaves, em, eb, ec, warmValues, options.For, cellErrors);
+        for (double v : cellErrors)
+        {
+          sseBefore += v;
+        }
+      }
       const RelocationStats rs =
         RelocateVertices(leaves, vox, warmValues, em, eb, ec, rc, options.For);
       if (rs.Aborted)
@@ -885,9 +909,16 @@ bool ReduceVolume(const VolumeGrid& grid,
         result.Aborted = true;
         return true;
       }
+      result.OptimizationPasses = pass + 1;
       haveWarm = true;
       fitCurrent = false;
+      if (mayStop && !(rs.StarSSEDrop >= options.OptimizationTolerance * sseBefore))
+      {
+        break;
+      }
+      continue;
     }
+    result.OptimizationPasses = options.FlipRounds > 0 ? pass + 1 : 0;
   }
   if (!fitCurrent)
   {

@@ -72,6 +72,10 @@ struct ReductionOptions
   /// the global refit comes only after the last sweep (see AdaptiveReduction.cxx).
   /// See the VTK class for the measured gains and cost.
   int OptimizationSweeps = 2;
+  /// With FlipRounds: the passes of flips and a sweep stop early once a sweep has lowered the
+  /// L2 error of the mesh by less than this fraction of the error before it (the next pass
+  /// would gain a fraction of that again; see the VTK class). 0: always OptimizationSweeps.
+  double OptimizationTolerance = 0.15;
   /// Rounds of data-dependent flips of the final mesh before each relocation sweep (either
   /// strategy; see EdgeFlips.h): 2-3, 3-2 and 4-4 flips replace a few cells by another
   /// triangulation of the same vertices, each made only when it lowers the exact L2 error of its
@@ -116,6 +120,9 @@ struct ReductionResult
   double L2RelativeRmsError = 0.0;           ///< same mesh, L2-fitted values
   double EffectiveTargetRelativeError = 0.0; ///< the error target used (default when none set)
   int MaximumUsefulLevel = 0;                ///< level limit from MaximumLevel and voxel size
+  /// Passes of flips and relocation made (at most OptimizationSweeps with flips; fewer when
+  /// OptimizationTolerance ended them); 0 when neither ran.
+  int OptimizationPasses = 0;
 };
 
 /**

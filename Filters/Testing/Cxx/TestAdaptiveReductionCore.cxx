@@ -17,6 +17,7 @@
 #include <cstring>
 #include <fstream>
 #include <functional>
+#include <limits>
 #include <map>
 #include <string>
 #include <thread>
@@ -790,6 +791,45 @@ int main(int argc, char* argv[])
     bad.TargetNumberOfTetrahedra = 1000;
     bad.OptimizationSweeps = -1;
     Check(!Run(sph, bad, ra, err) && !err.empty(), "negative OptimizationSweeps -> false", err);
+    for (double tol : { -0.1, 1.5, std::numeric_limits<double>::quiet_NaN() })
+    {
+      ReductionOptions bt;
+      bt.TargetNumberOfTetrahedra = 1000;
+      bt.OptimizationTolerance = tol;
+      Check(!Run(sph, bt, ra, err) && !err.empty(),
+        ("OptimizationTolerance " + Num(tol) + " -> false").c_str(), err);
+    }
+    // OptimizationTolerance: 0 runs every pass of flips and a sweep, 1 stops after the first
+    // (no sweep removes all of the error); the decision does not depend on the thread count.
+    ReductionOptions ot;
+    ot.TargetNumberOfTetrahedra = 15000;
+    ot.OptimizationSweeps = 3;
+    ReductionResult rAll, rOne, rDef, rDefT;
+    ot.OptimizationTolerance = 0.0;
+    const bool okAll = Run(sph, ot, rAll, err);
+    ot.OptimizationTolerance = 1.0;
+    const bool okOne = Run(sph, ot, rOne, err);
+    Check(okAll && okOne && rAll.OptimizationPasses == 3 && rOne.OptimizationPasses == 1,
+      "OptimizationTolerance 0 runs all 3 passes, 1 stops after the first",
+      std::to_string(rAll.OptimizationPasses) + " / " + std::to_string(rOne.OptimizationPasses) +
+        " passes, RMS " + Num(rAll.RelativeRmsError) + " / " + Num(rOne.RelativeRmsError));
+    CheckValidMesh("sphere/tolerance 1", rOne, sph, true);
+    ot.OptimizationTolerance = ReductionOptions().OptimizationTolerance;
+    Run(sph, ot, rDef, err);
+    ot.For = ThreadedFor(3);
+    Run(sph, ot, rDefT, err);
+    Check(SameResult(rDef, rDefT) && rDef.OptimizationPasses == rDefT.OptimizationPasses &&
+        rDef.OptimizationPasses >= 1 && rDef.OptimizationPasses <= 3,
+      "default OptimizationTolerance: same passes and mesh serial vs 3 threads",
+      std::to_string(rDef.OptimizationPasses) + " passes");
+    ReductionOptions off;
+    off.TargetNumberOfTetrahedra = 15000;
+    off.OptimizationSweeps = 0;
+    off.FlipRounds = 0;
+    ReductionResult rOff;
+    Run(sph, off, rOff, err);
+    Check(rOff.OptimizationPasses == 0, "no flips and no sweeps: 0 optimization passes",
+      std::to_string(rOff.OptimizationPasses));
   }
 
   // --- FlipEdges() on hand-built configurations ---------------------------------------------------

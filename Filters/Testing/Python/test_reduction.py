@@ -269,3 +269,22 @@ def test_vertex_relocation_lowers_the_error_at_the_same_cells():
     assert testing.tet_volumes(pts, tets).min() > 0.0
     moved = testing.grid_arrays(out0)[0]
     assert not np.array_equal(np.sort(moved, axis=0), np.sort(pts, axis=0))
+
+
+def test_optimization_tolerance_ends_the_passes_of_flips_and_relocation():
+    img = sphere_image(33)
+    assert tetracast.vtkAdaptiveTetrahedralReduction().GetOptimizationTolerance() == 0.15
+    red_all, out_all, obs = reduce(img, TargetNumberOfTetrahedra=6000, OptimizationSweeps=3,
+                                   OptimizationTolerance=0.0)
+    red_one, out_one, _ = reduce(img, TargetNumberOfTetrahedra=6000, OptimizationSweeps=3,
+                                 OptimizationTolerance=1.0)
+    assert not obs.errors
+    assert red_all.GetNumberOfOptimizationPasses() == 3
+    assert red_one.GetNumberOfOptimizationPasses() == 1
+    assert "OptimizationTolerance: 1" in str(red_one)
+    assert red_all.GetRelativeRMSError() < red_one.GetRelativeRMSError()
+    assert testing.tet_volumes(*testing.grid_arrays(out_one)).min() > 0.0
+    # Clamped like every VTK setting.
+    red = tetracast.vtkAdaptiveTetrahedralReduction()
+    red.SetOptimizationTolerance(7.0)
+    assert red.GetOptimizationTolerance() == 1.0
