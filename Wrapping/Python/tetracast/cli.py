@@ -121,8 +121,8 @@ def _add_reduce_options(p):
     p.add_argument("--flips", type=_count, default=None,
                    help="rounds of data-dependent edge flips (default 3; 0 turns them off)")
     p.add_argument("--sweeps", type=_count, default=None,
-                   help="passes of flips and vertex relocation (default 2, fewer when a sweep gains "
-                        "less than OptimizationTolerance; 0 turns the relocation off)")
+                   help="passes of flips and vertex relocation (default 2, fewer when a sweep "
+                        "gains less than OptimizationTolerance; 0 turns the relocation off)")
     p.add_argument("--omit-below", type=float, default=None,
                    help="leave out cells whose data is below this value everywhere")
 
