@@ -621,6 +621,31 @@ struct StiffPolicy : PolicyBase
     return this->TF->Tau(a);
   }
 
+  /// EmitLinear() of a (sub-)piece with end colours @a ca and @a cb; shaded, both lit with the
+  /// gradient at @a tMid (one normal and one specular term for the two).
+  void EmitPiece(std::int32_t cell,
+    double tMid,
+    double T,
+    double e,
+    double E,
+    const double ca[3],
+    const double cb[3])
+  {
+    if (Shaded)
+    {
+      double g[3], diff[3], spec[3], sa[3], sb[3];
+      GradientAt(*this->M, cell, this->O, this->D, tMid, g);
+      this->Shader->Light(g, diff, spec);
+      this->Shader->Apply(diff, spec, ca, sa);
+      this->Shader->Apply(diff, spec, cb, sb);
+      EmitLinear(this->Acc, T, e, E, sa, sb);
+    }
+    else
+    {
+      EmitLinear(this->Acc, T, e, E, ca, cb);
+    }
+  }
+
   /// One piece on which alpha and colour are linear in distance (interval @a k of the TF).
   bool Piece(int k, double sa, double sb, std::int32_t cell, double tStart, double len)
   {
@@ -672,20 +697,7 @@ struct StiffPolicy : PolicyBase
       const double Tj = len * inv * tmj;
       const double ej = fastmath::Exp(-Tj);
       const double Ej = this->TF->EmissionE(a0, a1, t0, t1, tmj, len * inv, dc * inv, ej);
-      if (Shaded)
-      {
-        double g[3], sa3[3], sb3[3];
-        GradientAt(*this->M, cell, this->O, this->D, tStart + (j + 0.5) * inv * len, g);
-        double diff[3], spec[3];
-        this->Shader->Light(g, diff, spec);
-        this->Shader->Apply(diff, spec, c0, sa3);
-        this->Shader->Apply(diff, spec, c1, sb3);
-        EmitLinear(this->Acc, Tj, ej, Ej, sa3, sb3);
-      }
-      else
-      {
-        EmitLinear(this->Acc, Tj, ej, Ej, c0, c1);
-      }
+      this->EmitPiece(cell, tStart + (j + 0.5) * inv * len, Tj, ej, Ej, c0, c1);
       if (this->Acc.Transmittance <= this->StopTransmittance)
       {
         return true;
@@ -756,19 +768,7 @@ struct StiffPolicy : PolicyBase
             const double e = fastmath::ExpNegSmall(T);
             const double E = ConstantE(T, e) + len * dt * (1.0 / 12.0) -
               len * len * (ta * dt * (1.0 / 24.0) + dt * dt * (1.0 / 60.0));
-            if (Shaded)
-            {
-              double g[3], diff[3], spec[3], sa[3], sb[3];
-              GradientAt(*this->M, cell, this->O, this->D, 0.5 * (t0 + t1), g);
-              this->Shader->Light(g, diff, spec);
-              this->Shader->Apply(diff, spec, ca, sa);
-              this->Shader->Apply(diff, spec, cb, sb);
-              EmitLinear(this->Acc, T, e, E, sa, sb);
-            }
-            else
-            {
-              EmitLinear(this->Acc, T, e, E, ca, cb);
-            }
+            this->EmitPiece(cell, 0.5 * (t0 + t1), T, e, E, ca, cb);
             return this->Acc.Transmittance <= this->StopTransmittance;
           }
         }
