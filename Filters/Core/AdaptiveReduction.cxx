@@ -789,6 +789,7 @@ bool ReduceVolume(const VolumeGrid& grid,
   for (int pass = 0; pass < passes; ++pass)
   {
     const double p0 = 0.7 + 0.1 * pass / passes, p1 = 0.7 + 0.1 * (pass + 1) / passes;
+    bool converged = false; // the sweep of this pass gained less than OptimizationTolerance
     if (options.FlipRounds > 0)
     {
       // The flips are judged with the L2 values of the current topology (whatever options.Fit
@@ -909,16 +910,15 @@ bool ReduceVolume(const VolumeGrid& grid,
         result.Aborted = true;
         return true;
       }
-      result.OptimizationPasses = pass + 1;
       haveWarm = true;
       fitCurrent = false;
-      if (mayStop && !(rs.StarSSEDrop >= options.OptimizationTolerance * sseBefore))
-      {
-        break;
-      }
-      continue;
+      converged = mayStop && !(rs.StarSSEDrop >= options.OptimizationTolerance * sseBefore);
     }
-    result.OptimizationPasses = options.FlipRounds > 0 ? pass + 1 : 0;
+    result.OptimizationPasses = options.FlipRounds > 0 || sweepsPerPass > 0 ? pass + 1 : 0;
+    if (converged)
+    {
+      break;
+    }
   }
   if (!fitCurrent)
   {
