@@ -784,6 +784,14 @@ bool ReduceVolume(const VolumeGrid& grid,
   // ironProt 2.6k ... 320k 0.29 / 0.10 ... 0.93 / 0.61; the smooth synthetic 256^3 volume of the
   // report to 200k 0.12 / 0.04: the second sweep gains 15-45 % of the first's drop.
   const int passes = options.FlipRounds > 0 ? std::max(1, options.OptimizationSweeps) : 1;
+  // The element systems match the current cells (the flips and the relocation keep them so)
+  // and @a values has a value per vertex: no refit needed before the next step.
+  auto systemsCurrent = [&](const std::vector<double>& values)
+  {
+    return leaves.Mom.empty() &&
+      em.size() == static_cast<std::size_t>(10 * leaves.NumberOfTets()) &&
+      values.size() == leaves.X.size() / 3;
+  };
   const int sweepsPerPass =
     options.FlipRounds > 0 ? std::min(1, options.OptimizationSweeps) : options.OptimizationSweeps;
   for (int pass = 0; pass < passes; ++pass)
@@ -794,9 +802,7 @@ bool ReduceVolume(const VolumeGrid& grid,
     {
       // The flips are judged with the L2 values of the current topology (whatever options.Fit
       // says, as for the relocation); after a sweep, with the values it left (see above).
-      const bool relocated = pass > 0 && sweepsPerPass > 0 && leaves.Mom.empty() &&
-        em.size() == static_cast<std::size_t>(10 * leaves.NumberOfTets()) &&
-        warmValues.size() == leaves.X.size() / 3;
+      const bool relocated = pass > 0 && sweepsPerPass > 0 && systemsCurrent(warmValues);
       if (relocated)
       {
         fit.U = warmValues;
@@ -853,9 +859,7 @@ bool ReduceVolume(const VolumeGrid& grid,
       // so that the mesh does not depend on it); the final fit below then refits the moved mesh.
       // Straight after flips that updated the element systems, the values they were judged
       // with are used as they are (see above).
-      const bool flipped = options.FlipRounds > 0 && leaves.Mom.empty() &&
-        em.size() == static_cast<std::size_t>(10 * leaves.NumberOfTets()) &&
-        fit.U.size() == leaves.X.size() / 3;
+      const bool flipped = options.FlipRounds > 0 && systemsCurrent(fit.U);
       if (!flipped && !fitL2OfCurrentTopology())
       {
         result = ReductionResult();
@@ -889,19 +893,6 @@ bool ReduceVolume(const VolumeGrid& grid,
         values = fit.U;
         return true;
       };
-      // The mesh's L2 error before the sweep, from the element systems (in cell order: the
-      // same sum for any thread count), when OptimizationTolerance may end the passes after it.
-      const bool mayStop = options.OptimizationTolerance > 0.0 && pass + 1 < passes;
-      double sseBefore = 0.0;
-      if (mayStop)
-      {
-        std::vector<double> cellErrors;
-        CellErrors(leaves, em, eb, ec, warmValues, options.For, cellErrors);
-        for (double v : cellErrors)
-        {
-          sseBefore += v;
-        }
-      }
       const RelocationStats rs =
         RelocateVertices(leaves, vox, warmValues, em, eb, ec, rc, options.For);
       if (rs.Aborted)
@@ -912,7 +903,10 @@ bool ReduceVolume(const VolumeGrid& grid,
       }
       haveWarm = true;
       fitCurrent = false;
-      converged = mayStop && !(rs.StarSSEDrop >= options.OptimizationTolerance * sseBefore);
+      // The sweep's drop against the mesh's L2 error before it (summed in cell order by the
+      // relocation: the same for any thread count).
+      converged = options.OptimizationTolerance > 0.0 && pass + 1 < passes &&
+        !(rs.StarSSEDrop >= options.OptimizationTolerance * rs.StartSSE);
     }
     result.OptimizationPasses = options.FlipRounds > 0 || sweepsPerPass > 0 ? pass + 1 : 0;
     if (converged)

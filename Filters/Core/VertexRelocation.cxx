@@ -988,6 +988,10 @@ RelocationStats RelocateVertices(LeafMesh& mesh,
       totalVox += static_cast<double>(cx.Cnt[t]);
     }
     const double meanDensity = totalVox > 0.0 ? totalSSE / totalVox : 0.0;
+    if (sweep == 0)
+    {
+      stats.StartSSE = totalSSE;
+    }
     for (auto& list : byColor)
     {
       list.clear();

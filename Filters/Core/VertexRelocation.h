@@ -8,7 +8,8 @@
  * count (r-adaptivity). A sweep visits every vertex whose star has an error density (SSE per
  * voxel, from the element systems) of at least VisitDensity times the mean, and descends the
  * exact L2 error of the star over its voxels, with the vertex value re-fitted (the link vertices
- * keep theirs) and the fit's pull towards the sampled value included. The gradient comes from the same voxel pass:
+ * keep theirs) and the fit's pull towards the sampled value included. The gradient comes from
+ * the same voxel pass:
  * moving the vertex by d changes the interpolant at x by -lambda_v(x) grad f_h . d. Steps of a
  * quarter of the shortest incident edge along -grad, halved up to three times, at most three
  * steps per sweep. A step is taken only when the star error drops and every star cell keeps its
@@ -73,6 +74,7 @@ struct RelocationStats
   std::int64_t Moves = 0;       ///< accepted moves
   std::int64_t Evaluations = 0; ///< star evaluations
   double StarSSEDrop = 0.0;     ///< sum of the accepted local error drops
+  double StartSSE = 0.0;        ///< the mesh's L2 error (element systems) before the first sweep
   bool Aborted = false;
 };
 

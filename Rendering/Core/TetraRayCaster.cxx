@@ -1000,13 +1000,9 @@ struct WalkState
 
   void Start(std::int32_t cell, int entry)
   {
+    *this = WalkState();
     this->Cell = cell;
     this->Entry = entry;
-    this->Prev = -1;
-    this->PrevFace = -1;
-    this->ZeroSteps = 0;
-    this->SkipBudget = SkipWalkBudget;
-    this->HavePrev = false;
   }
 };
 
