@@ -104,7 +104,13 @@ public:
 
   ///@{
   /**
-   * How the mesh is built. Default BISECTION (see the benchmark report for the comparison).
+   * How the mesh is built. Default BISECTION. TETGEN_DELAUNAY tetrahedralizes the vertices the
+   * error-driven bisection chose with TetGen (Delaunay), then fits and optimizes them the same
+   * way: measured (BenchAdaptiveReductionCore, voxel RMS against uniform downsampling) 2-7 %
+   * lower error from 14k cells up on the CT head, 46k up on the MRI, 8.6k-69k on the iron
+   * protein, up to 3 % higher at the smallest counts, for 1.2-1.7x the time from 46k up (256^3
+   * to 200k: 1.6x, same error), so bisection, which alone meets the 5 s target there, stays
+   * the default.
    */
   vtkSetClampMacro(MeshingStrategy, int, BISECTION, TETGEN_DELAUNAY);
   vtkGetMacro(MeshingStrategy, int);

@@ -7,6 +7,7 @@
  * Usage: BenchAdaptiveReductionCore [data-dir] [--quick] [--curves-only] [--no-tetgen]
  *        [--sweeps=N] (ReductionOptions::OptimizationSweeps; default: the option's default)
  *        [--flips=N] (ReductionOptions::FlipRounds; default: the option's default)
+ *        [--tolerance=X] (ReductionOptions::OptimizationTolerance; default: the option's default)
  *        [--threads=N] (time only the 1- or the 2-thread run; --no-tetgen also skips TetGen's)
  */
 #include "AdaptiveReduction.h"
@@ -170,6 +171,7 @@ int main(int argc, char* argv[])
   bool tetgen = true;
   int sweeps = ReductionOptions().OptimizationSweeps;
   int flips = ReductionOptions().FlipRounds;
+  double tolerance = ReductionOptions().OptimizationTolerance;
   int onlyThreads = 0;
   for (int i = 1; i < argc; ++i)
   {
@@ -180,6 +182,10 @@ int main(int argc, char* argv[])
     else if (std::strncmp(argv[i], "--flips=", 8) == 0)
     {
       flips = std::atoi(argv[i] + 8);
+    }
+    else if (std::strncmp(argv[i], "--tolerance=", 12) == 0)
+    {
+      tolerance = std::atof(argv[i] + 12);
     }
     else if (std::strncmp(argv[i], "--sweeps=", 9) == 0)
     {
@@ -249,6 +255,7 @@ int main(int argc, char* argv[])
       o.TargetNumberOfTetrahedra = quick ? 50000 : 200000;
       o.OptimizationSweeps = sweeps;
       o.FlipRounds = flips;
+      o.OptimizationTolerance = tolerance;
       if (threads > 1)
       {
         o.For = ThreadedFor(threads);
@@ -333,6 +340,7 @@ int main(int argc, char* argv[])
       o.TargetNumberOfTetrahedra = count;
       o.OptimizationSweeps = sweeps;
       o.FlipRounds = flips;
+      o.OptimizationTolerance = tolerance;
       ReductionResult rb, rt;
       std::string err;
       auto t0 = std::chrono::steady_clock::now();
