@@ -8,8 +8,8 @@
 #    pvpython/pvbatch need it. It is unpacked (not installed) into a private prefix,
 #    ${TETRACAST_PV_PREFIX:-/opt/tetracast-paraview}, whose usr/ mirrors the system's by
 #    symlinks, so ParaView's CMake package finds its hierarchy files there and both the VTK and
-#    the ParaView flavour of TetraCast build on one machine. scripts/pvenv.sh runs a command
-#    with that prefix's Python path.
+#    the ParaView flavour of TetraCast build on one machine. scripts/env.sh's tc_pvbatch /
+#    tc_pvpython run ParaView's interpreters with that prefix's Python path.
 #  * With --report-data (or TETRACAST_REPORT_DATA=1) also mricron-data (16 MB download), whose
 #    Colin27 MRI template is the report's large real input (`report --input colin27`); nothing
 #    else needs it.

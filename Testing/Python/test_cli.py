@@ -83,6 +83,23 @@ def test_reduce_render_compare_round_trip(tmp_path):
     assert out.returncode == 0 and os.path.exists(tmp_path / "d.png")
     out = run("info", vtu)
     assert out.returncode == 0 and "tetrahedral mesh" in out.stdout
+    assert "reduced from headsq, range (0.0, 3926.0)" in out.stdout, out.stdout
+
+
+def test_reduced_mesh_renders_like_its_volume(tmp_path):
+    """A mesh written by `reduce` keeps its volume's name and range (field data), so `render`
+    uses the same transfer function range, preset and view as rendering the volume directly
+    (the L2 fit overshoots the data range; the CT head's view is upright only by name)."""
+    vtu = str(tmp_path / "head.vtu")
+    assert run("reduce", "headsq", vtu, "--tets", "5000").returncode == 0
+    a, b = str(tmp_path / "mesh.png"), str(tmp_path / "volume.png")
+    out = run("render", vtu, a, "--size", "64", "64")
+    assert out.returncode == 0, out.stderr
+    out = run("render", "headsq", b, "--size", "64", "64", "--tets", "5000")
+    assert out.returncode == 0, out.stderr
+    out = run("compare", a, b)
+    assert out.returncode == 0
+    assert float(re.search(r"RMSE ([0-9.]+)", out.stdout).group(1)) < 1e-6, out.stdout
 
 
 def test_reduce_flips_and_sweeps_options(tmp_path):

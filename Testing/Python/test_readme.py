@@ -29,6 +29,7 @@ def test_readme_python_examples_run(tmp_path, monkeypatch):
     for block in python_blocks():
         exec(compile(block, README, "exec"), namespace)
     assert os.path.exists(tmp_path / "Baseline" / "my_scene.png")
+    assert os.path.getsize(tmp_path / "head.png") > 1000
     monkeypatch.setenv("TETRACAST_UPDATE_BASELINES", "0")
     for block in python_blocks()[1:]:
         exec(compile(block, README, "exec"), namespace)

@@ -8,6 +8,7 @@
  *        [--sweeps=N] (ReductionOptions::OptimizationSweeps; default: the option's default)
  *        [--flips=N] (ReductionOptions::FlipRounds; default: the option's default)
  *        [--tolerance=X] (ReductionOptions::OptimizationTolerance; default: the option's default)
+ *        [--regularization=X] (ReductionOptions::FitRegularization; default: the option's default)
  *        [--threads=N] (time only the 1- or the 2-thread run; --no-tetgen also skips TetGen's)
  */
 #include "AdaptiveReduction.h"
@@ -172,6 +173,7 @@ int main(int argc, char* argv[])
   int sweeps = ReductionOptions().OptimizationSweeps;
   int flips = ReductionOptions().FlipRounds;
   double tolerance = ReductionOptions().OptimizationTolerance;
+  double regularization = ReductionOptions().FitRegularization;
   int onlyThreads = 0;
   for (int i = 1; i < argc; ++i)
   {
@@ -182,6 +184,10 @@ int main(int argc, char* argv[])
     else if (std::strncmp(argv[i], "--flips=", 8) == 0)
     {
       flips = std::atoi(argv[i] + 8);
+    }
+    else if (std::strncmp(argv[i], "--regularization=", 17) == 0)
+    {
+      regularization = std::atof(argv[i] + 17);
     }
     else if (std::strncmp(argv[i], "--tolerance=", 12) == 0)
     {
@@ -256,6 +262,7 @@ int main(int argc, char* argv[])
       o.OptimizationSweeps = sweeps;
       o.FlipRounds = flips;
       o.OptimizationTolerance = tolerance;
+      o.FitRegularization = regularization;
       if (threads > 1)
       {
         o.For = ThreadedFor(threads);
@@ -341,6 +348,7 @@ int main(int argc, char* argv[])
       o.OptimizationSweeps = sweeps;
       o.FlipRounds = flips;
       o.OptimizationTolerance = tolerance;
+      o.FitRegularization = regularization;
       ReductionResult rb, rt;
       std::string err;
       auto t0 = std::chrono::steady_clock::now();

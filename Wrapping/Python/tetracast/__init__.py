@@ -10,11 +10,16 @@ Example::
     import tetracast
     from vtkmodules.vtkIOImage import vtkNrrdReader
 
+    reader = vtkNrrdReader()
+    reader.SetFileName("Testing/Data/headsq/quarter.nhdr")
     reduce = tetracast.vtkAdaptiveTetrahedralReduction()
     reduce.SetInputConnection(reader.GetOutputPort())
     reduce.SetTargetNumberOfTetrahedra(200000)
     mapper = tetracast.vtkTetraRayCastMapper()
     mapper.SetInputConnection(reduce.GetOutputPort())
+
+``vtkAdaptiveVolumeMapper`` does both for image data (a drop-in next to vtkSmartVolumeMapper);
+:mod:`tetracast.scene` renders without a window and writes PNGs (``scene.write_png``).
 
 The command line is ``python3 -m tetracast --help``.
 """
@@ -28,6 +33,7 @@ from .TetraCastRendering import *  # noqa: F401,F403
 
 from .TetraCastFilters import vtkAdaptiveTetrahedralReduction
 from .TetraCastRendering import vtkTetraRayCastMapper, vtkTetraCastImageComparator
+from .TetraCastRendering import vtkAdaptiveVolumeMapper
 
 __version__ = "0.1.0"
 
@@ -35,4 +41,5 @@ __all__ = [
     "vtkAdaptiveTetrahedralReduction",
     "vtkTetraRayCastMapper",
     "vtkTetraCastImageComparator",
+    "vtkAdaptiveVolumeMapper",
 ]

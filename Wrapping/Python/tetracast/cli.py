@@ -189,13 +189,48 @@ def _render(grid, args, preset, scalar_range=None, view=None):
 
 
 def _write_png(rgb, path):
-    import tetracast
     from . import scene
 
     d = os.path.dirname(os.path.abspath(path))
     os.makedirs(d, exist_ok=True)
-    if not tetracast.vtkTetraCastImageComparator.WriteImage(scene.numpy_to_image(rgb), path):
-        raise CliError("could not write %s" % path)
+    try:
+        scene.write_png(rgb, path)
+    except OSError as e:
+        raise CliError(str(e))
+
+
+SOURCE_ARRAY = "TetraCastSource"
+SOURCE_RANGE_ARRAY = "TetraCastSourceRange"
+
+
+def _tag_source(grid, image, name):
+    """Field data of a reduced mesh: the volume's name (bundled name or file) and the range of
+    its scalars, which the L2 fit overshoots a little at sharp edges."""
+    from vtkmodules.vtkCommonCore import vtkDoubleArray, vtkStringArray
+
+    label = vtkStringArray()
+    label.SetName(SOURCE_ARRAY)
+    label.InsertNextValue(str(name))
+    rng = vtkDoubleArray()
+    rng.SetName(SOURCE_RANGE_ARRAY)
+    for v in image.GetScalarRange():
+        rng.InsertNextValue(v)
+    grid.GetFieldData().AddArray(label)
+    grid.GetFieldData().AddArray(rng)
+
+
+def _source_of(grid):
+    """(name, range) from _tag_source's field data, (None, None) where there is none."""
+    fd = grid.GetFieldData()
+    label = fd.GetAbstractArray(SOURCE_ARRAY)
+    rng = fd.GetArray(SOURCE_RANGE_ARRAY)
+    name = label.GetValue(0) if label is not None and label.GetNumberOfValues() > 0 else None
+    r = None
+    if rng is not None and rng.GetNumberOfValues() == 2:
+        r = (rng.GetValue(0), rng.GetValue(1))
+        if not (r[1] >= r[0]):
+            r = None
+    return name, r
 
 
 def _write_vtu(grid, path):
@@ -225,6 +260,7 @@ def cmd_demo(args):
     png = os.path.join(args.output, "demo.png")
     vtu = os.path.join(args.output, "demo-reduced.vtu")
     _write_png(rgb, png)
+    _tag_source(grid, image, args.data)
     _write_vtu(grid, vtu)
     voxels = dims[0] * dims[1] * dims[2]
     print("TetraCast demo: %s" % args.data)
@@ -254,6 +290,7 @@ def cmd_reduce(args):
     if not isinstance(image, vtkImageData):
         raise CliError("reduce needs a volume (image data), %r is a mesh" % args.input)
     red, grid, seconds = _reduce(image, args)
+    _tag_source(grid, image, args.input)
     _write_vtu(grid, args.output)
     print("%d tetrahedra, %d vertices, relative RMS error %.5f (sampling %.5f), max %.5f, "
           "%.2f s -> %s" % (grid.GetNumberOfCells(), grid.GetNumberOfPoints(),
@@ -274,8 +311,13 @@ def cmd_render(args):
         _, grid, _ = _reduce(grid, args)
     if grid.GetPointData().GetScalars() is None:
         raise CliError("%r has no point scalars to render" % args.input)
-    preset = args.preset or ("ct" if args.input == "headsq" else "ramp")
-    rgb, seconds, mapper = _render(grid, args, preset, rng, args.input)
+    # A mesh written by `reduce` carries its volume's range and name: it renders like the
+    # volume itself (same transfer function, preset and view).
+    source, source_range = _source_of(grid)
+    name = args.input if rng is not None else (source or args.input)
+    rng = rng or source_range
+    preset = args.preset or ("ct" if name == "headsq" else "ramp")
+    rgb, seconds, mapper = _render(grid, args, preset, rng, name)
     _write_png(rgb, args.output)
     print("%d x %d %s of %d tetrahedra in %.3f s: %d rays, %d pixels interpolated, %d cell "
           "steps, lost %d -> %s"
@@ -316,6 +358,9 @@ def cmd_info(args):
           % (args.input, kind, ds.GetNumberOfPoints(), ds.GetNumberOfCells(),
              tuple(round(b, 4) for b in ds.GetBounds()),
              s.GetName() if s else None, s.GetRange() if s else None))
+    source, source_range = _source_of(ds)
+    if source is not None:
+        print("  reduced from %s, range %s" % (source, source_range))
     return 0
 
 

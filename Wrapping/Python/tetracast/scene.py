@@ -143,6 +143,15 @@ def numpy_to_image(rgb):
     return img
 
 
+def write_png(rgb, path):
+    """Write numpy (h, w, 3 or 4) floats in [0, 1], rows bottom first as render_tetracast returns
+    them, to an 8-bit PNG. Raises OSError when it cannot be written."""
+    from . import vtkTetraCastImageComparator
+
+    if not vtkTetraCastImageComparator.WriteImage(numpy_to_image(rgb), str(path)):
+        raise OSError("could not write %s" % path)
+
+
 def make_volume(mapper, prop):
     vol = vtkVolume()
     vol.SetMapper(mapper)
