@@ -192,7 +192,9 @@ int vtkAdaptiveTetrahedralReduction::RequestData(vtkInformation*,
   }
   if (result.Aborted)
   {
-    vtkWarningMacro("Reduction aborted; the output is the mesh reached so far.");
+    vtkWarningMacro("Reduction aborted; " << (result.Tets.empty()
+                      ? "the output is empty."
+                      : "the output is the mesh reached so far."));
   }
 
   // Points: the core's axis frame -> physical space (origin + direction * local).

@@ -31,6 +31,7 @@
 #include "vtkShaderProgram.h"
 #include "vtkTextureObject.h"
 #include "vtkPiecewiseFunction.h"
+#include "vtkPlaneCollection.h"
 #include "vtkPointData.h"
 #include "vtkPoints.h"
 #include "vtkRenderWindow.h"
@@ -45,6 +46,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstring>
 #include <limits>
 #include <string>
 #include <vector>
@@ -285,6 +287,7 @@ struct vtkTetraRayCastMapper::Internals
 
   bool PrepareMesh(vtkDataSet* input, vtkDataArray* scalars, bool needGradients, bool smooth,
     bool needVertices, double& seconds, vtkDataSet* tetInput);
+  bool WarnedClippingPlanes = false; // the warning is given once per mapper
   bool SetupFrame(vtkTetraRayCastMapper* self, vtkVolume* vol, FrameSetup& frame,
     std::string& error);
   static void StoreStats(vtkTetraRayCastMapper* self, const tetracast::RenderStats& st);
@@ -429,10 +432,32 @@ bool vtkTetraRayCastMapper::Internals::PrepareMesh(vtkDataSet* input, vtkDataArr
   vtkDataArray* sourceScalars = scalars;
   if (tetInput)
   {
-    sourceScalars = tetInput->GetPointData()->GetArray(scalars->GetName());
-    if (!sourceScalars)
+    // The same array of the tetrahedralized copy: by position (vtkDataSetTriangleFilter keeps
+    // the point arrays in order; unnamed arrays have nothing else), else by name.
+    vtkPointData* ipd = input->GetPointData();
+    vtkPointData* tpd = tetInput->GetPointData();
+    sourceScalars = nullptr;
+    int index = -1;
+    for (int a = 0; a < ipd->GetNumberOfArrays(); ++a)
     {
-      sourceScalars = tetInput->GetPointData()->GetScalars();
+      if (ipd->GetAbstractArray(a) == scalars)
+      {
+        index = a;
+      }
+    }
+    if (index >= 0 && tpd->GetNumberOfArrays() == ipd->GetNumberOfArrays())
+    {
+      vtkDataArray* candidate = tpd->GetArray(index);
+      const char* a = candidate ? candidate->GetName() : nullptr;
+      const char* b = scalars->GetName();
+      if (candidate && ((!a && !b) || (a && b && std::strcmp(a, b) == 0)))
+      {
+        sourceScalars = candidate;
+      }
+    }
+    if (!sourceScalars && scalars->GetName())
+    {
+      sourceScalars = tpd->GetArray(scalars->GetName());
     }
     if (!sourceScalars)
     {
@@ -484,6 +509,12 @@ bool vtkTetraRayCastMapper::Internals::SetupFrame(
   {
     error = "the input grid is empty";
     return false;
+  }
+  if (!in.WarnedClippingPlanes && self->GetClippingPlanes() &&
+    self->GetClippingPlanes()->GetNumberOfItems() > 0)
+  {
+    in.WarnedClippingPlanes = true;
+    vtkWarningWithObjectMacro(self, "Clipping planes are not supported and are ignored.");
   }
   vtkVolumeProperty* prop = vol ? vol->GetProperty() : nullptr;
   if (!prop)
@@ -620,6 +651,16 @@ bool vtkTetraRayCastMapper::Internals::SetupFrame(
   s.Shade.Specular = prop->GetSpecular(0);
   s.Shade.SpecularPower = prop->GetSpecularPower(0);
   s.For = MakeSMPParallelFor();
+  // A vtkVolume's scale (or shear): optical depth (ScalarOpacityUnitDistance) and the angles
+  // of shading are measured in world coordinates, as by VTK's other mappers.
+  vtkMatrix4x4* vm = vol->GetMatrix();
+  for (int r = 0; r < 3; ++r)
+  {
+    for (int c = 0; c < 3; ++c)
+    {
+      s.MeshToWorld[3 * r + c] = vm->GetElement(r, c);
+    }
+  }
 
   // Empty-space skipping: the visible region is rebuilt when the mesh, the blend mode, the
   // opacity function or the iso values changed.
@@ -775,18 +816,18 @@ void vtkTetraRayCastMapper::Render(vtkRenderer* ren, vtkVolume* vol)
   tetracast::RenderSettings& s = frame.Settings;
   s.Width = viewport[0];
   s.Height = viewport[1];
-  ren->ComputeAspect();
-  const double* aspect = ren->GetAspect();
+  // The aspect the renderer's camera uses for the geometry (vtkRenderer::GetAspect can be stale
+  // until the window size changes).
+  const double aspectRatio = ren->GetTiledAspectRatio();
   if (!InverseViewProjection(
-        ren->GetActiveCamera(), vol, aspect[0] / aspect[1], s.InverseViewProjection))
+        ren->GetActiveCamera(), vol, aspectRatio, s.InverseViewProjection))
   {
     vtkErrorMacro("Cannot render: the camera matrix is singular.");
     return;
   }
 
-  // Lights: directional approximations of the renderer's lights, in data coordinates.
-  vtkNew<vtkMatrix4x4> toData;
-  vtkMatrix4x4::Invert(vol->GetMatrix(), toData);
+  // Lights: directional approximations of the renderer's lights, in world coordinates
+  // (RenderSettings::MeshToWorld carries the volume's matrix).
   vtkLightCollection* lights = ren->GetLights();
   vtkCollectionSimpleIterator it;
   lights->InitTraversal(it);
@@ -798,10 +839,8 @@ void vtkTetraRayCastMapper::Render(vtkRenderer* ren, vtkVolume* vol)
     }
     double* p = light->GetTransformedPosition();
     double* f = light->GetTransformedFocalPoint();
-    double dir[4] = { p[0] - f[0], p[1] - f[1], p[2] - f[2], 0.0 };
-    double dataDir[4];
-    toData->MultiplyPoint(dir, dataDir);
-    if (vtkMath::Normalize(dataDir) <= 0.0)
+    double dir[3] = { p[0] - f[0], p[1] - f[1], p[2] - f[2] };
+    if (vtkMath::Normalize(dir) <= 0.0)
     {
       continue;
     }
@@ -809,7 +848,7 @@ void vtkTetraRayCastMapper::Render(vtkRenderer* ren, vtkVolume* vol)
     const double* c = light->GetDiffuseColor();
     for (int a = 0; a < 3; ++a)
     {
-      l.Direction[a] = dataDir[a];
+      l.Direction[a] = dir[a];
       l.Color[a] = c[a] * light->GetIntensity();
     }
     s.Shade.Lights.push_back(l);
@@ -870,8 +909,8 @@ void vtkTetraRayCastMapper::Render(vtkRenderer* ren, vtkVolume* vol)
     // geometry in front of the whole volume still hides it.
     double bounds[6];
     vol->GetBounds(bounds);
-    vtkMatrix4x4* proj = ren->GetActiveCamera()->GetCompositeProjectionTransformMatrix(
-      aspect[0] / aspect[1], -1.0, 1.0);
+    vtkMatrix4x4* proj =
+      ren->GetActiveCamera()->GetCompositeProjectionTransformMatrix(aspectRatio, -1.0, 1.0);
     double minZ = 1.0;
     for (int k = 0; k < 8; ++k)
     {
@@ -908,6 +947,10 @@ void vtkTetraRayCastMapper::PrintSelf(ostream& os, vtkIndent indent)
   os << indent << "SkipEmptySpace: " << this->SkipEmptySpace << "\n";
   os << indent << "NumberOfVisibleTetrahedra: " << this->NumberOfVisibleTetrahedra << "\n";
   os << indent << "NumberOfRays: " << this->NumberOfRays << "\n";
+  os << indent << "NumberOfRaysHit: " << this->NumberOfRaysHit << "\n";
+  os << indent << "NumberOfTerminatedRays: " << this->NumberOfTerminatedRays << "\n";
+  os << indent << "NumberOfStepLimitRays: " << this->NumberOfStepLimitRays << "\n";
+  os << indent << "LastRenderSkippedEmptySpace: " << this->LastRenderSkippedEmptySpace << "\n";
   os << indent << "NumberOfCellSteps: " << this->NumberOfCellSteps << "\n";
   os << indent << "NumberOfEntries: " << this->NumberOfEntries << "\n";
   os << indent << "NumberOfLostRays: " << this->NumberOfLostRays << "\n";

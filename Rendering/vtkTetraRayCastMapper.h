@@ -26,7 +26,12 @@
  * - Blend modes: composite, maximum intensity (exact on linear cells) and iso-surfaces
  *   (values from vtkVolumeProperty::GetIsoSurfaceValues(), hit exactly inside each cell,
  *   colour from the colour transfer function and opacity from the scalar opacity function at
- *   the iso-value, shaded with smoothed volume-weighted vertex gradients).
+ *   the iso-value, shaded with smoothed volume-weighted vertex gradients; always shaded,
+ *   whatever vtkVolumeProperty::GetShade() says, since unlit surfaces show no shape).
+ * - A vtkVolume's matrix (position, orientation, scale) is honoured: optical depth over
+ *   ScalarOpacityUnitDistance and the angles of shading are measured in world coordinates.
+ *   Clipping planes (vtkAbstractMapper::AddClippingPlane) are not supported (a warning says
+ *   so), as in VTK's other unstructured-grid volume mappers.
  *
  * RenderToImage() renders without any window (camera + volume + size -> float RGBA image),
  * for tests, benchmarks and batch use; Render() draws the same image into the renderer.

@@ -557,6 +557,9 @@ struct RayShader
   const double* LightDir = nullptr;   ///< 3 per light, unit, towards the light
   const double* LightColor = nullptr; ///< 3 per light
   double View[3] = { 0.0, 0.0, 1.0 }; ///< unit, from the sample towards the eye
+  /// Maps gradients of the mesh's coordinates to the lighting's (row-major 3x3, the inverse
+  /// transpose of RenderSettings::MeshToWorld); null: the same coordinates.
+  const double* NormalMatrix = nullptr;
   double Half[3 * 8];                 ///< Blinn half vectors for up to 8 lights
   double HeadDir[3];
 
@@ -584,9 +587,19 @@ struct RayShader
   /// gradient shades as a surface facing the viewer, so no NaN can appear.
   /// The lighting at gradient @a g, which does not depend on the colour: diffuse and specular
   /// sums over the lights. Sub-pieces shade both end colours with one call.
-  void Light(const double g[3], double diff[3], double spec[3]) const
+  void Light(const double gIn[3], double diff[3], double spec[3]) const
   {
-    double n[3];
+    double n[3], gw[3];
+    const double* g = gIn;
+    if (this->NormalMatrix)
+    {
+      const double* m = this->NormalMatrix;
+      for (int r = 0; r < 3; ++r)
+      {
+        gw[r] = m[3 * r] * gIn[0] + m[3 * r + 1] * gIn[1] + m[3 * r + 2] * gIn[2];
+      }
+      g = gw;
+    }
     const double len = std::sqrt(g[0] * g[0] + g[1] * g[1] + g[2] * g[2]);
     if (len > 0.0 && std::isfinite(len))
     {

@@ -522,6 +522,9 @@ struct PolicyBase
   const double* D = nullptr;
   double StopTransmittance = 0.0;
   double FirstHit = std::numeric_limits<double>::infinity();
+  /// World length per unit of the ray parameter (RenderSettings::MeshToWorld; 1 without it):
+  /// optical depths multiply segment lengths by it, positions along the ray do not.
+  double LengthScale = 1.0;
 };
 
 inline void StoreComposite(const RayAccum& acc, float* px)
@@ -568,7 +571,7 @@ struct TrapezoidPolicy : PolicyBase
     this->LastC[0] = c1[0];
     this->LastC[1] = c1[1];
     this->LastC[2] = c1[2];
-    const double T = (t1 - t0) * 0.5 * (tau0 + tau1);
+    const double T = (t1 - t0) * this->LengthScale * 0.5 * (tau0 + tau1);
     if (!(T > 0.0))
     {
       return false;
@@ -646,7 +649,8 @@ struct StiffPolicy : PolicyBase
     }
   }
 
-  /// One piece on which alpha and colour are linear in distance (interval @a k of the TF).
+  /// One piece on which alpha and colour are linear in distance (interval @a k of the TF);
+  /// @a len in ray parameter units (positions), optical depths in world lengths.
   bool Piece(int k, double sa, double sb, std::int32_t cell, double tStart, double len)
   {
     double aa, ab, ca[3], cb[3];
@@ -662,7 +666,8 @@ struct StiffPolicy : PolicyBase
     this->LastS = sb;
     this->LastTau = tb;
     const double tm = this->TF->MeanTauFromEnds(aa, ab, ta, tb);
-    const double T = len * tm;
+    const double lenW = len * this->LengthScale;
+    const double T = lenW * tm;
     if (!(T > 0.0))
     {
       return false;
@@ -673,7 +678,7 @@ struct StiffPolicy : PolicyBase
     if (!Shaded && T <= SubPieceDepth)
     {
       const double e = T <= FastEmissionDepth ? fastmath::ExpNegSmall(T) : fastmath::Exp(-T);
-      EmitLinear(this->Acc, T, e, this->TF->EmissionE(aa, ab, ta, tb, tm, len, dc, e), ca, cb);
+      EmitLinear(this->Acc, T, e, this->TF->EmissionE(aa, ab, ta, tb, tm, lenW, dc, e), ca, cb);
       return this->Acc.Transmittance <= this->StopTransmittance;
     }
     // Optically deep pieces are cut into sub-pieces of bounded depth so that the emission
@@ -694,9 +699,9 @@ struct StiffPolicy : PolicyBase
         c1[q] = j + 1 == n ? cb[q] : ca[q] + (cb[q] - ca[q]) * u1;
       }
       const double tmj = n == 1 ? tm : this->TF->MeanTauFromEnds(a0, a1, t0, t1);
-      const double Tj = len * inv * tmj;
+      const double Tj = lenW * inv * tmj;
       const double ej = fastmath::Exp(-Tj);
-      const double Ej = this->TF->EmissionE(a0, a1, t0, t1, tmj, len * inv, dc * inv, ej);
+      const double Ej = this->TF->EmissionE(a0, a1, t0, t1, tmj, lenW * inv, dc * inv, ej);
       this->EmitPiece(cell, tStart + (j + 0.5) * inv * len, Tj, ej, Ej, c0, c1);
       if (this->Acc.Transmittance <= this->StopTransmittance)
       {
@@ -757,7 +762,8 @@ struct StiffPolicy : PolicyBase
           const double tm = tf.Exponential
             ? std::max(0.0, 0.5 * (ta + tb) - du * du * (1.0 / 12.0) * tf.InvUnit)
             : 0.5 * (ta + tb);
-          const double T = len * tm;
+          const double lenW = len * this->LengthScale;
+          const double T = lenW * tm;
           if (T <= FastEmissionDepth)
           {
             if (!(T > 0.0))
@@ -766,8 +772,8 @@ struct StiffPolicy : PolicyBase
             }
             this->FirstHit = std::min(this->FirstHit, t0);
             const double e = fastmath::ExpNegSmall(T);
-            const double E = ConstantE(T, e) + len * dt * (1.0 / 12.0) -
-              len * len * (ta * dt * (1.0 / 24.0) + dt * dt * (1.0 / 60.0));
+            const double E = ConstantE(T, e) + lenW * dt * (1.0 / 12.0) -
+              lenW * lenW * (ta * dt * (1.0 / 24.0) + dt * dt * (1.0 / 60.0));
             this->EmitPiece(cell, 0.5 * (t0 + t1), T, e, E, ca, cb);
             return this->Acc.Transmittance <= this->StopTransmittance;
           }
@@ -809,7 +815,7 @@ struct ReferencePolicy : PolicyBase
   {
     const PreparedTF& tf = *this->TF;
     const double len = t1 - t0;
-    double n = std::ceil(len * ReferenceStepsPerUnit / tf.UnitDistance);
+    double n = std::ceil(len * this->LengthScale * ReferenceStepsPerUnit / tf.UnitDistance);
     if (tf.MinSpacing > 0.0 && std::isfinite(tf.MinSpacing))
     {
       n = std::max(n, std::ceil(std::fabs(s1 - s0) * ReferenceStepsPerUnit / tf.MinSpacing));
@@ -822,7 +828,7 @@ struct ReferencePolicy : PolicyBase
       const double u = (j + 0.5) / steps;
       double a, c[3];
       tf.Eval(s0 + (s1 - s0) * u, a, c);
-      const double T = h * tf.Tau(a);
+      const double T = h * this->LengthScale * tf.Tau(a);
       if (!(T > 0.0))
       {
         continue;
@@ -1686,6 +1692,10 @@ struct RenderJob
   bool TerminationEnabled;
   // Shading
   std::vector<double> LightDir, LightColor;
+  /// RenderSettings::MeshToWorld is not the identity: per-ray length scale and view direction,
+  /// normals through NormalMatrix (its inverse transpose).
+  bool Transformed = false;
+  double NormalMatrix[9];
   // Iso
   std::vector<double> IsoValues, IsoOpacity, IsoColors;
 };
@@ -1716,6 +1726,7 @@ void RenderTiles(const RenderJob& job, std::int64_t begin, std::int64_t end, Til
     shader.NumLights = static_cast<int>(job.LightDir.size() / 3);
     shader.LightDir = job.LightDir.data();
     shader.LightColor = job.LightColor.data();
+    shader.NormalMatrix = job.Transformed ? job.NormalMatrix : nullptr;
     Policy& pol = lane.S.Pol;
     pol.M = &m;
     pol.TF = job.TF;
@@ -1844,8 +1855,22 @@ void RenderTiles(const RenderJob& job, std::int64_t begin, std::int64_t end, Til
         ray.Tol = 1e-10 * scale;
         ray.BoxTol = 1e-8 * scale;
         ray.Nudge = 1e-7 * m.MeanEdge + 1e-13 * scale;
-        lane.Shader.SetView(ray.D);
         lane.S.Pol.Reset();
+        if (job.Transformed)
+        {
+          const double* a = s.MeshToWorld;
+          const double w[3] = { a[0] * ray.D[0] + a[1] * ray.D[1] + a[2] * ray.D[2],
+            a[3] * ray.D[0] + a[4] * ray.D[1] + a[5] * ray.D[2],
+            a[6] * ray.D[0] + a[7] * ray.D[1] + a[8] * ray.D[2] };
+          const double lw = std::sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2]);
+          const double v[3] = { w[0] / lw, w[1] / lw, w[2] / lw };
+          lane.S.Pol.LengthScale = lw;
+          lane.Shader.SetView(v);
+        }
+        else
+        {
+          lane.Shader.SetView(ray.D);
+        }
         lane.S.Rc = RayCounters();
         lane.S.CellSteps = 0;
         lane.TEnd = tEnd;
@@ -2204,6 +2229,40 @@ bool RenderImage(const PreparedMesh& mesh,
     {
       job.LightDir.push_back(light.Direction[k] / len);
       job.LightColor.push_back(light.Color[k]);
+    }
+  }
+
+  // The mesh's coordinates may be scaled or sheared against the world's (a vtkVolume matrix).
+  const double* a = settings.MeshToWorld;
+  static const double identity[9] = { 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0 };
+  job.Transformed = !std::equal(a, a + 9, identity);
+  if (job.Transformed)
+  {
+    // Inverse transpose from the cofactors: N[r][c] = cofactor(r, c) / det.
+    double cof[9];
+    for (int r = 0; r < 3; ++r)
+    {
+      for (int c = 0; c < 3; ++c)
+      {
+        const int r1 = (r + 1) % 3, r2 = (r + 2) % 3, c1 = (c + 1) % 3, c2 = (c + 2) % 3;
+        cof[3 * r + c] = a[3 * r1 + c1] * a[3 * r2 + c2] - a[3 * r1 + c2] * a[3 * r2 + c1];
+      }
+    }
+    const double det = a[0] * cof[0] + a[1] * cof[1] + a[2] * cof[2];
+    double amax = 0.0;
+    for (int k = 0; k < 9; ++k)
+    {
+      amax = std::max(amax, std::fabs(a[k]));
+    }
+    if (!std::isfinite(det) || !std::isfinite(amax) ||
+      !(std::fabs(det) > 1e-12 * amax * amax * amax))
+    {
+      error = "RenderImage: MeshToWorld is singular or not finite";
+      return false;
+    }
+    for (int k = 0; k < 9; ++k)
+    {
+      job.NormalMatrix[k] = cof[k] / det;
     }
   }
 

@@ -77,7 +77,8 @@ struct TransferFunction
   OpacityConvention Convention = OpacityConvention::Exponential;
 };
 
-/// A directional light; direction points from the scene towards the light, world coordinates.
+/// A directional light; direction points from the scene towards the light, in the coordinates
+/// RenderSettings::MeshToWorld maps to (the mesh's own when that is the identity).
 struct Light
 {
   double Direction[3] = { 0.0, 0.0, 1.0 };
@@ -104,12 +105,19 @@ struct RenderSettings
   /// Pixel (i, j), j = 0 at the bottom, has NDC x = 2 (i + 0.5) / Width - 1, likewise y; the
   /// ray runs from NDC z = -1 (near plane) to z = +1 (far plane).
   double InverseViewProjection[16] = { 0 };
+  /// Linear part (row-major 3x3) of the map from the mesh's coordinates (those above) to the
+  /// coordinates lengths and angles are measured in: a vtkVolume's scale and rotation. Optical
+  /// depth is measured in them (TransferFunction::UnitDistance is a length there), the normals
+  /// of shading are transformed by its inverse transpose, light directions are given in them.
+  /// The identity (the default) measures in the mesh's coordinates. Must be invertible.
+  double MeshToWorld[9] = { 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0 };
   /// Optional depth buffer of opaque geometry (Width*Height, window depth in [0,1], 1 = far):
   /// rays stop there. May be null.
   const float* Depth = nullptr;
-  /// Optional output (Width*Height): world distance from the pixel's near-plane point to the
-  /// first iso-surface hit (IsoSurface) or to the start of the first cell piece with non-zero
-  /// opacity (Composite); +infinity where nothing was hit and for MaximumIntensity. May be null.
+  /// Optional output (Width*Height): distance in mesh coordinates from the pixel's near-plane
+  /// point to the first iso-surface hit (IsoSurface) or to the start of the first cell piece
+  /// with non-zero opacity (Composite); +infinity where nothing was hit and for
+  /// MaximumIntensity. May be null.
   float* FirstHitDistance = nullptr;
 
   BlendMode Blend = BlendMode::Composite;

@@ -314,3 +314,117 @@ def test_empty_space_structure_follows_the_opacity_function():
     assert mapper.RenderToImage(cam, vol, 24, 24, out)
     assert mapper.GetLastRenderSkippedEmptySpace()
     assert mapper.GetPreprocessedMemory() == memory
+
+
+@pytest.mark.parametrize("mode", ["composite", "shaded", "stiff", "reference", "iso", "mip"])
+def test_volume_matrix_renders_like_the_transformed_grid(mode):
+    """A vtkVolume's position, rotation and (non-uniform) scale give the image of the grid
+    transformed by the same matrix: optical depth over ScalarOpacityUnitDistance and shading
+    are measured in world coordinates, as by VTK's other mappers."""
+    from vtkmodules.vtkCommonTransforms import vtkTransform
+    from vtkmodules.vtkFiltersGeneral import vtkTransformFilter
+
+    grid = testing.kuhn_grid(6, field=lambda x, y, z: np.sin(3 * x) + np.cos(2 * y) + z)
+    rng = grid.GetPointData().GetScalars().GetRange()
+    prop = scene.make_property(rng, "ramp", unit_distance=0.1)
+    prop.SetShade(mode in ("shaded", "iso"))
+    prop.SetSpecular(0.5)
+    if mode == "iso":
+        prop.GetIsoSurfaceValues().SetValue(0, 0.5 * (rng[0] + rng[1]))
+    settings = {"EarlyRayTerminationThreshold": 1.0,
+                "IntegrationMode": tetracast.vtkTetraRayCastMapper.REFERENCE if mode == "reference"
+                else tetracast.vtkTetraRayCastMapper.STIFF_AWARE if mode == "stiff"
+                else tetracast.vtkTetraRayCastMapper.TRAPEZOID}
+    blend = {"iso": "SetBlendModeToIsoSurface", "mip": "SetBlendModeToMaximumIntensity"}
+    moved = scene.make_volume(None, prop)
+    moved.SetPosition(0.5, -0.25, 0.3)
+    moved.RotateZ(30.0)
+    moved.RotateX(-20.0)
+    moved.SetScale(1.6, 1.0, 0.6)
+    xf = vtkTransform()
+    xf.SetMatrix(moved.GetMatrix())
+    tf = vtkTransformFilter()
+    tf.SetInputData(grid)
+    tf.SetTransform(xf)
+    tf.Update()
+    world = tf.GetOutput()
+    cam = scene.make_camera(world.GetBounds(), 30, 20)
+    images = []
+    for g, volume_matrix in ((grid, True), (world, False)):
+        mapper = tetracast.vtkTetraRayCastMapper()
+        mapper.SetInputData(g)
+        for key, value in settings.items():
+            getattr(mapper, "Set" + key)(value)
+        if mode in blend:
+            getattr(mapper, blend[mode])()
+        vol = scene.make_volume(mapper, prop)
+        if volume_matrix:
+            vol.SetUserMatrix(moved.GetMatrix())
+        out = vtkImageData()
+        assert mapper.RenderToImage(cam, vol, 48, 48, out)
+        assert mapper.GetNumberOfLostRays() == 0
+        images.append(scene.image_to_numpy(out))
+    assert images[1][..., 3].max() > 0.2
+    diff = np.abs(images[0] - images[1])
+    # Same field and geometry up to the rounding of the transformed points.
+    assert diff.max() < 2e-3, (mode, diff.max())
+
+
+def test_mixed_cells_render_the_selected_array_even_unnamed():
+    """Non-tetrahedral input is tetrahedralized; the array chosen with SelectScalarArray (by
+    index: these arrays have no names) is the one rendered, not the active scalars."""
+    from vtkmodules.vtkFiltersCore import vtkThreshold
+    from vtkmodules.vtkFiltersGeneral import vtkDataSetTriangleFilter
+    from vtkmodules.vtkImagingCore import vtkRTAnalyticSource
+
+    src = vtkRTAnalyticSource()
+    src.SetWholeExtent(0, 5, 0, 5, 0, 5)
+    thr = vtkThreshold()
+    thr.SetInputConnection(src.GetOutputPort())
+    thr.SetLowerThreshold(-1e9)
+    thr.Update()
+    grid = vtkUnstructuredGrid()
+    grid.DeepCopy(thr.GetOutput())
+    pd = grid.GetPointData()
+    while pd.GetNumberOfArrays():
+        pd.RemoveArray(0)
+    pts = numpy_support.vtk_to_numpy(grid.GetPoints().GetData())
+    for column in (0, 1):
+        arr = numpy_support.numpy_to_vtk(np.ascontiguousarray(pts[:, column] / 5.0), deep=1)
+        pd.AddArray(arr)
+    pd.SetActiveScalars(None)
+    pd.SetScalars(pd.GetArray(0))
+    tri = vtkDataSetTriangleFilter()
+    tri.SetInputData(grid)
+    tri.TetrahedraOnlyOn()
+    tri.Update()
+    prop = scene.make_property((0, 1), "ramp", bounds=grid.GetBounds())
+    cam = scene.make_camera(grid.GetBounds(), 30, 20)
+    images = []
+    for g in (grid, tri.GetOutput()):
+        mapper = tetracast.vtkTetraRayCastMapper()
+        mapper.SetInputData(g)
+        mapper.SetScalarModeToUsePointFieldData()
+        mapper.SelectScalarArray(1)
+        vol = scene.make_volume(mapper, prop)
+        out = vtkImageData()
+        assert mapper.RenderToImage(cam, vol, 32, 32, out)
+        images.append(scene.image_to_numpy(out))
+    assert images[1][..., 3].max() > 0.1
+    assert np.abs(images[0] - images[1]).max() < 1e-6
+
+
+def test_clipping_planes_are_reported_as_unsupported():
+    from vtkmodules.vtkCommonDataModel import vtkPlane
+
+    grid = testing.kuhn_grid(4, field=lambda x, y, z: x)
+    prop = scene.make_property((0, 1), "ramp", bounds=grid.GetBounds())
+    mapper = tetracast.vtkTetraRayCastMapper()
+    mapper.SetInputData(grid)
+    mapper.AddClippingPlane(vtkPlane())
+    obs = testing.ErrorObserver(mapper)
+    vol = scene.make_volume(mapper, prop)
+    out = vtkImageData()
+    for _ in range(2):
+        assert mapper.RenderToImage(scene.make_camera(grid.GetBounds()), vol, 16, 16, out)
+    assert sum("Clipping planes are not supported" in w for w in obs.warnings) == 1
