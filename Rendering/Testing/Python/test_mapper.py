@@ -27,12 +27,14 @@ def constant_property(alpha, unit=1.0, rgb=(1.0, 0.5, 0.25)):
     return prop
 
 
-def render(grid, prop, camera, size=(32, 32), **settings):
+def render(grid, prop, camera, size=(32, 32), user_matrix=None, **settings):
     mapper = tetracast.vtkTetraRayCastMapper()
     mapper.SetInputData(grid)
     for key, value in settings.items():
         getattr(mapper, "Set" + key)(value)
     vol = scene.make_volume(mapper, prop)
+    if user_matrix is not None:
+        vol.SetUserMatrix(user_matrix)
     out = vtkImageData()
     obs = testing.ErrorObserver(mapper)
     ok = mapper.RenderToImage(camera, vol, size[0], size[1], out)
@@ -331,11 +333,15 @@ def test_volume_matrix_renders_like_the_transformed_grid(mode):
     prop.SetSpecular(0.5)
     if mode == "iso":
         prop.GetIsoSurfaceValues().SetValue(0, 0.5 * (rng[0] + rng[1]))
+    from vtkmodules.vtkRenderingVolume import vtkVolumeMapper
+
     settings = {"EarlyRayTerminationThreshold": 1.0,
                 "IntegrationMode": tetracast.vtkTetraRayCastMapper.REFERENCE if mode == "reference"
                 else tetracast.vtkTetraRayCastMapper.STIFF_AWARE if mode == "stiff"
-                else tetracast.vtkTetraRayCastMapper.TRAPEZOID}
-    blend = {"iso": "SetBlendModeToIsoSurface", "mip": "SetBlendModeToMaximumIntensity"}
+                else tetracast.vtkTetraRayCastMapper.TRAPEZOID,
+                "BlendMode": vtkVolumeMapper.ISOSURFACE_BLEND if mode == "iso"
+                else vtkVolumeMapper.MAXIMUM_INTENSITY_BLEND if mode == "mip"
+                else vtkVolumeMapper.COMPOSITE_BLEND}
     moved = scene.make_volume(None, prop)
     moved.SetPosition(0.5, -0.25, 0.3)
     moved.RotateZ(30.0)
@@ -350,20 +356,10 @@ def test_volume_matrix_renders_like_the_transformed_grid(mode):
     world = tf.GetOutput()
     cam = scene.make_camera(world.GetBounds(), 30, 20)
     images = []
-    for g, volume_matrix in ((grid, True), (world, False)):
-        mapper = tetracast.vtkTetraRayCastMapper()
-        mapper.SetInputData(g)
-        for key, value in settings.items():
-            getattr(mapper, "Set" + key)(value)
-        if mode in blend:
-            getattr(mapper, blend[mode])()
-        vol = scene.make_volume(mapper, prop)
-        if volume_matrix:
-            vol.SetUserMatrix(moved.GetMatrix())
-        out = vtkImageData()
-        assert mapper.RenderToImage(cam, vol, 48, 48, out)
-        assert mapper.GetNumberOfLostRays() == 0
-        images.append(scene.image_to_numpy(out))
+    for g, matrix in ((grid, moved.GetMatrix()), (world, None)):
+        ok, rgba, mapper, _ = render(g, prop, cam, (48, 48), user_matrix=matrix, **settings)
+        assert ok and mapper.GetNumberOfLostRays() == 0
+        images.append(rgba)
     assert images[1][..., 3].max() > 0.2
     diff = np.abs(images[0] - images[1])
     # Same field and geometry up to the rounding of the transformed points.
