@@ -477,8 +477,15 @@ bool ReduceVolume(const VolumeGrid& grid,
     ctl.KeepHi = static_cast<float>(std::max(-2.0, std::min(3.0, hi))) + 1e-6f;
   }
   ctl.Mon = &mon;
+  // Progress: the optimization passes take most of the time when they run (256^3 wavelet to
+  // 200k: 1.3 s of refinement against 8 s of two passes; the report's smooth volume, one pass:
+  // about half), so the bar moves with the time spent.
+  const bool optimize = options.FlipRounds > 0 || options.OptimizationSweeps > 0;
+  const double refineEnd = optimize ? 0.3 : 0.8;
+  const double passStart =
+    options.Strategy == MeshStrategy::TetGenDelaunay ? refineEnd + 0.1 : refineEnd;
   ctl.Progress0 = 0.1;
-  ctl.Progress1 = 0.7;
+  ctl.Progress1 = refineEnd;
   if (targetN > 0 && targetN <= mesh.NumberOfCells())
   {
     if (targetN < mesh.NumberOfCells())
@@ -670,7 +677,7 @@ bool ReduceVolume(const VolumeGrid& grid,
       Append(result.Warning, os.str());
     }
   }
-  mon.Progress(0.7);
+  mon.Progress(refineEnd);
 
   // --- Final mesh ---------------------------------------------------------------------------
   if (!fitCurrent)
@@ -742,6 +749,7 @@ bool ReduceVolume(const VolumeGrid& grid,
     warmValues.resize(tg.X.size() / 3, 0.0);
     leaves = std::move(tg);
     fitCurrent = false;
+    mon.Progress(passStart);
   }
   // The refinement's topology (cells with moments, face hash, queue) is no longer needed: free it
   // before the fit and the output arrays are allocated (about 70 MB at 200k cells).
@@ -796,7 +804,8 @@ bool ReduceVolume(const VolumeGrid& grid,
     options.FlipRounds > 0 ? std::min(1, options.OptimizationSweeps) : options.OptimizationSweeps;
   for (int pass = 0; pass < passes; ++pass)
   {
-    const double p0 = 0.7 + 0.1 * pass / passes, p1 = 0.7 + 0.1 * (pass + 1) / passes;
+    const double p0 = passStart + (0.9 - passStart) * pass / passes;
+    const double p1 = passStart + (0.9 - passStart) * (pass + 1) / passes;
     bool converged = false; // the sweep of this pass gained less than OptimizationTolerance
     if (options.FlipRounds > 0)
     {

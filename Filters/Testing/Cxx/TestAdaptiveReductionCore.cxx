@@ -768,7 +768,7 @@ int main(int argc, char* argv[])
       }
       Check(same, (nm + ": 3 relocation sweeps bit-identical serial vs 2/3 threads").c_str());
     }
-    // Abort inside the relocation (its progress runs from 0.7 to 0.8).
+    // Abort inside the relocation (without flips its progress runs from 0.3 to 0.9).
     ReductionOptions oa;
     oa.TargetNumberOfTetrahedra = 15000;
     oa.OptimizationSweeps = 3;
@@ -778,9 +778,9 @@ int main(int argc, char* argv[])
     oa.Progress = [&](double f)
     {
       last = f;
-      sawRelocation = sawRelocation || (f > 0.7 && f < 0.8);
+      sawRelocation = sawRelocation || (f > 0.3 && f < 0.9);
     };
-    oa.Abort = [&]() { return last > 0.7 && last < 0.8; };
+    oa.Abort = [&]() { return last > 0.3 && last < 0.9; };
     ReductionResult ra;
     std::string err;
     const bool ok = Run(sph, oa, ra, err);
@@ -1010,7 +1010,7 @@ int main(int argc, char* argv[])
       Check(ok, "TetGen mesh + flips runs", err);
       CheckValidMesh("sphere/tetgen flipped", r, sph, true);
     }
-    // Abort inside the flips (their progress runs from 0.7 to 0.74, the relocation's after).
+    // Abort inside the flips (the first pass's run from 0.3 to 0.48, its relocation's after).
     ReductionOptions oa;
     oa.TargetNumberOfTetrahedra = 15000;
     oa.FlipRounds = 8;
@@ -1019,9 +1019,9 @@ int main(int argc, char* argv[])
     oa.Progress = [&](double f)
     {
       last = f;
-      sawFlips = sawFlips || (f > 0.7 && f < 0.74);
+      sawFlips = sawFlips || (f > 0.3 && f < 0.48);
     };
-    oa.Abort = [&]() { return last > 0.7 && last < 0.74; };
+    oa.Abort = [&]() { return last > 0.3 && last < 0.48; };
     ReductionResult ra;
     std::string err;
     const bool ok = Run(plane, oa, ra, err);
