@@ -7,6 +7,7 @@
 #include "vtkArrayDispatch.h"
 #include "vtkCamera.h"
 #include "vtkCellArray.h"
+#include "vtkCellData.h"
 #include "vtkCellType.h"
 #include "vtkColorTransferFunction.h"
 #include "vtkContourValues.h"
@@ -275,6 +276,7 @@ struct vtkTetraRayCastMapper::Internals
   vtkMTimeType ScalarTime = 0;
   vtkDataSet* Input = nullptr;
   bool BuiltSmooth = false;
+  bool BuiltCellData = false;
   std::string Error;
 
   std::vector<float> Rgba;
@@ -285,8 +287,8 @@ struct vtkTetraRayCastMapper::Internals
   vtkMTimeType CheckedTime = 0;
   vtkSmartPointer<vtkDataSet> Tetrahedralized; // only for inputs with non-tetrahedral cells
 
-  bool PrepareMesh(vtkDataSet* input, vtkDataArray* scalars, bool needGradients, bool smooth,
-    bool needVertices, double& seconds, vtkDataSet* tetInput);
+  bool PrepareMesh(vtkDataSet* input, vtkDataArray* scalars, bool cellData, bool needGradients,
+    bool smooth, bool needVertices, double& seconds, vtkDataSet* tetInput);
   bool WarnedClippingPlanes = false; // the warning is given once per mapper
   bool SetupFrame(vtkTetraRayCastMapper* self, vtkVolume* vol, FrameSetup& frame,
     std::string& error);
@@ -398,7 +400,8 @@ bool AllTetrahedra(vtkDataSet* input)
 // Brings the preprocessed mesh up to date: rebuilt only when the input, the scalars or the
 // need for gradients changed (gradients are freed when no longer needed).
 bool vtkTetraRayCastMapper::Internals::PrepareMesh(vtkDataSet* input, vtkDataArray* scalars,
-  bool needGradients, bool smooth, bool needVertices, double& seconds, vtkDataSet* tetInput)
+  bool cellData, bool needGradients, bool smooth, bool needVertices, double& seconds,
+  vtkDataSet* tetInput)
 {
   Internals& in = *this;
   seconds = 0.0;
@@ -406,8 +409,8 @@ bool vtkTetraRayCastMapper::Internals::PrepareMesh(vtkDataSet* input, vtkDataArr
     !needGradients || (in.Mesh.HasGradients() && in.BuiltSmooth == smooth);
   const bool verticesOk = !needVertices || in.Mesh.HasVertices();
   if (in.Valid && in.Input == input && in.InputTime == input->GetMTime() &&
-    in.ScalarArray == scalars && in.ScalarTime == scalars->GetMTime() && gradientsOk &&
-    verticesOk)
+    in.ScalarArray == scalars && in.ScalarTime == scalars->GetMTime() &&
+    in.BuiltCellData == cellData && gradientsOk && verticesOk)
   {
     // Only what the current rendering needs stays: gradients for shading and iso-surfaces,
     // vertex lists for empty-space skipping.
@@ -433,9 +436,14 @@ bool vtkTetraRayCastMapper::Internals::PrepareMesh(vtkDataSet* input, vtkDataArr
   if (tetInput)
   {
     // The same array of the tetrahedralized copy: by position (vtkDataSetTriangleFilter keeps
-    // the point arrays in order; unnamed arrays have nothing else), else by name.
-    vtkPointData* ipd = input->GetPointData();
-    vtkPointData* tpd = tetInput->GetPointData();
+    // the point arrays in order, and gives every tetrahedron its cell's cell data; unnamed
+    // arrays have nothing else), else by name.
+    vtkDataSetAttributes* ipd = cellData
+      ? static_cast<vtkDataSetAttributes*>(input->GetCellData())
+      : static_cast<vtkDataSetAttributes*>(input->GetPointData());
+    vtkDataSetAttributes* tpd = cellData
+      ? static_cast<vtkDataSetAttributes*>(tetInput->GetCellData())
+      : static_cast<vtkDataSetAttributes*>(tetInput->GetPointData());
     sourceScalars = nullptr;
     int index = -1;
     for (int a = 0; a < ipd->GetNumberOfArrays(); ++a)
@@ -470,13 +478,27 @@ bool vtkTetraRayCastMapper::Internals::PrepareMesh(vtkDataSet* input, vtkDataArr
     return false;
   }
   CopyToDouble(sourceScalars, values);
+  const std::size_t expected = cellData ? tets.size() / 4 : points.size() / 3;
+  if (values.size() != expected)
+  {
+    in.Error = "the scalars have " + std::to_string(values.size()) + " values for " +
+      std::to_string(expected) + (cellData ? " cells" : " points");
+    return false;
+  }
 
   tetracast::TetMeshInput raw;
   raw.NumberOfPoints = static_cast<std::int64_t>(points.size() / 3);
   raw.Points = points.data();
   raw.NumberOfTets = static_cast<std::int64_t>(tets.size() / 4);
   raw.Tets = tets.data();
-  raw.Scalars = values.data();
+  if (cellData)
+  {
+    raw.CellScalars = values.data();
+  }
+  else
+  {
+    raw.Scalars = values.data();
+  }
   if (!in.Mesh.Build(raw, needGradients, smooth, in.Error, MakeSMPParallelFor(), needVertices))
   {
     return false;
@@ -487,6 +509,7 @@ bool vtkTetraRayCastMapper::Internals::PrepareMesh(vtkDataSet* input, vtkDataArr
   in.ScalarArray = scalars;
   in.ScalarTime = scalars->GetMTime();
   in.BuiltSmooth = smooth;
+  in.BuiltCellData = cellData;
   timer->StopTimer();
   seconds = timer->GetElapsedTime();
   return true;
@@ -531,11 +554,6 @@ bool vtkTetraRayCastMapper::Internals::SetupFrame(
     error = "the input has no scalars to render (see SetScalarMode / SelectScalarArray)";
     return false;
   }
-  if (cellFlag)
-  {
-    error = "cell scalars are not supported; convert them with vtkCellDataToPointData";
-    return false;
-  }
   if (scalars->GetNumberOfComponents() != 1)
   {
     error = "the scalars have " + std::to_string(scalars->GetNumberOfComponents()) +
@@ -569,6 +587,12 @@ bool vtkTetraRayCastMapper::Internals::SetupFrame(
 
   const int blend = self->GetBlendMode();
   const bool iso = blend == vtkTetraRayCastMapper::ISOSURFACE_BLEND;
+  if (cellFlag && iso)
+  {
+    error = "iso-surfaces need point scalars; the selected scalars are cell data (convert them "
+            "with vtkCellDataToPointData)";
+    return false;
+  }
   const bool shade = prop->GetShade(0) != 0;
   const bool needGradients = iso || shade;
   // Empty-space skipping needs the vertex lists (for the visible region's boundary); maximum
@@ -576,7 +600,8 @@ bool vtkTetraRayCastMapper::Internals::SetupFrame(
   const bool needVertices =
     self->SkipEmptySpace && blend != vtkTetraRayCastMapper::MAXIMUM_INTENSITY_BLEND;
   double prepSeconds = 0.0;
-  if (!in.PrepareMesh(input, scalars, needGradients, self->SmoothGradients, needVertices,
+  if (!in.PrepareMesh(input, scalars, cellFlag != 0, needGradients, self->SmoothGradients,
+        needVertices,
         prepSeconds, in.Tetrahedralized))
   {
     error = in.Error;

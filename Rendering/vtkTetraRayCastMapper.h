@@ -39,9 +39,12 @@
  * GetTimeToDraw() describe what was done.
  *
  * @warning
- * Non-tetrahedral cells are tetrahedralized (vtkDataSetTriangleFilter) with a warning. Point
- * scalars with one component are needed. Threads come from vtkSMPTools; images do not depend
- * on the number of threads.
+ * Non-tetrahedral cells are tetrahedralized (vtkDataSetTriangleFilter) with a warning. The
+ * scalars (SetScalarMode / SelectScalarArray, as for VTK's other volume mappers) need one
+ * component. Cell scalars are rendered constant in every cell, as vtkProjectedTetrahedraMapper
+ * renders them (composite and maximum intensity exactly; shading with the gradients of the
+ * volume-weighted vertex means, vtkCellDataToPointData's field); iso-surfaces need point
+ * scalars. Threads come from vtkSMPTools; images do not depend on the number of threads.
  *
  * @sa
  * vtkUnstructuredGridVolumeRayCastMapper vtkProjectedTetrahedraMapper

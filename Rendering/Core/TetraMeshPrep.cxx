@@ -127,6 +127,11 @@ bool PreparedMesh::HasGradients() const
   return this->Internal->Gradients;
 }
 
+bool PreparedMesh::HasCellScalars() const
+{
+  return this->Internal->CellData;
+}
+
 bool PreparedMesh::HasSmoothGradients() const
 {
   return this->Internal->SmoothGradients;
@@ -200,7 +205,9 @@ bool PreparedMesh::Build(const TetMeshInput& mesh,
   Impl& m = *this->Internal;
   const std::int64_t nt = mesh.NumberOfTets;
   const std::int64_t np = mesh.NumberOfPoints;
-  if (nt <= 0 || np <= 0 || !mesh.Tets || !mesh.Points || !mesh.Scalars)
+  const bool cellData = mesh.CellScalars != nullptr;
+  m.CellData = cellData;
+  if (nt <= 0 || np <= 0 || !mesh.Tets || !mesh.Points || (!mesh.Scalars && !cellData))
   {
     error = "PreparedMesh: the mesh has no tetrahedra, no points or no scalars";
     return false;
@@ -287,12 +294,18 @@ bool PreparedMesh::Build(const TetMeshInput& mesh,
         {
           const std::int64_t id = mesh.Tets[4 * t + v];
           p[v] = lp.data() + 3 * id;
-          f[v] = mesh.Scalars[id];
+          f[v] = cellData ? mesh.CellScalars[t] : mesh.Scalars[id];
           finite = finite && std::isfinite(f[v]);
         }
         double a = 0.0, g[3] = { 0.0, 0.0, 0.0 }, v6 = 0.0;
         bool flat = false;
         const bool solved = SolveLinear(p, f, a, g, v6, flat);
+        if (cellData && solved)
+        {
+          // Exactly constant (the solve leaves rounding in a and g).
+          a = f[0];
+          g[0] = g[1] = g[2] = 0.0;
+        }
         volume[t] = std::fabs(v6) / 6.0;
         // Degeneracy is geometric only: cells without data must still be walked normally.
         std::uint8_t flags = flat ? TetDegenerate : 0;
@@ -607,6 +620,69 @@ bool PreparedMesh::Build(const TetMeshInput& mesh,
     m.Gradients = true;
     m.SmoothGradients = smoothGradients;
   }
+  // Cell data has no gradient inside a cell: shading uses that of the linear interpolant of the
+  // volume-weighted vertex means of the cell values (vtkCellDataToPointData's field), one per
+  // cell in place of coeffs' zero gradients.
+  std::vector<double> cellGrad;
+  if (needGradients && cellData)
+  {
+    std::vector<double> fv(np, 0.0), wv(np, 0.0);
+    for (std::int64_t t = 0; t < nt; ++t)
+    {
+      if (m.Flags[t] & (TetDegenerate | TetNoData))
+      {
+        continue;
+      }
+      for (int v = 0; v < 4; ++v)
+      {
+        const std::int64_t id = mesh.Tets[4 * t + v];
+        fv[id] += volume[t] * coeffs[4 * t];
+        wv[id] += volume[t];
+      }
+    }
+    for (std::int64_t i = 0; i < np; ++i)
+    {
+      fv[i] = wv[i] > 0.0 ? fv[i] / wv[i] : 0.0;
+    }
+    cellGrad.assign(3 * nt, 0.0);
+    RunFor(parallelFor,
+      nt,
+      4096,
+      [&](std::int64_t begin, std::int64_t end)
+      {
+        for (std::int64_t t = begin; t < end; ++t)
+        {
+          if (m.Flags[t] & (TetDegenerate | TetNoData))
+          {
+            continue;
+          }
+          const double* p[4];
+          double f[4], a = 0.0, g[3] = { 0.0, 0.0, 0.0 }, v6 = 0.0;
+          for (int v = 0; v < 4; ++v)
+          {
+            const std::int64_t id = mesh.Tets[4 * t + v];
+            p[v] = lp.data() + 3 * id;
+            f[v] = fv[id];
+          }
+          bool flat = false;
+          if (SolveLinear(p, f, a, g, v6, flat))
+          {
+            std::copy(g, g + 3, &cellGrad[3 * t]);
+          }
+        }
+      });
+    if (!smoothGradients)
+    {
+      m.GradientCoeffs.assign(12 * nt, 0.0f);
+      for (std::int64_t t = 0; t < nt; ++t)
+      {
+        for (int k = 0; k < 3; ++k)
+        {
+          m.GradientCoeffs[12 * t + 4 * k] = static_cast<float>(cellGrad[3 * t + k]);
+        }
+      }
+    }
+  }
   if (needGradients && smoothGradients)
   {
     // Section 3: every tetrahedron adds its volume-weighted gradient to its vertices; the
@@ -623,7 +699,8 @@ bool PreparedMesh::Build(const TetMeshInput& mesh,
         const std::int64_t id = mesh.Tets[4 * t + v];
         for (int k = 0; k < 3; ++k)
         {
-          vg[3 * id + k] += volume[t] * coeffs[4 * t + 1 + k];
+          vg[3 * id + k] +=
+            volume[t] * (cellData ? cellGrad[3 * t + k] : coeffs[4 * t + 1 + k]);
         }
         vw[id] += volume[t];
       }

@@ -86,10 +86,15 @@ struct PreparedMesh::Impl
   /// Unique per Build() in the process: an ActiveRegion recognises the mesh it was made for.
   std::uint64_t Generation = 0;
 
+  /// TetMeshInput::CellScalars: constant per cell, so the walk does not carry a cell's exit
+  /// value into the next one, and the gradients (always in GradientCoeffs) are those of the
+  /// volume-weighted vertex means.
+  bool CellData = false;
   bool Gradients = false;
   bool SmoothGradients = false;
   /// 12 per tet when smooth: for each gradient component k, a_k, b_k (3): the linear interpolant
-  /// of the volume-weighted vertex gradients (section 3, eq. 2 per component).
+  /// of the volume-weighted vertex gradients (section 3, eq. 2 per component). With CellData
+  /// also when not smooth: then b_k = 0 and a_k the cell's gradient of the vertex means.
   std::vector<float> GradientCoeffs;
 };
 

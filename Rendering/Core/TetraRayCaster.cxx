@@ -492,7 +492,7 @@ inline void GradientAt(const Impl& m,
   double t,
   double g[3])
 {
-  if (m.SmoothGradients && !m.GradientCoeffs.empty())
+  if (!m.GradientCoeffs.empty())
   {
     const float* gc = m.GradientCoeffs.data() + 12 * static_cast<std::size_t>(cell);
     const double p[3] = { o[0] + t * d[0], o[1] + t * d[1], o[2] + t * d[2] };
@@ -1238,7 +1238,7 @@ TETRACAST_INLINE bool WalkStep(const Impl& m,
       const double s0 = w.HavePrev ? w.SPrev : std::min(hi, std::max(lo, A + t * B));
       const double s1 = std::min(hi, std::max(lo, A + tx * B));
       w.SPrev = s1;
-      w.HavePrev = true;
+      w.HavePrev = !m.CellData;
       ++ls.CellSteps;
       if (ls.Pol.Segment(cell, t, tx, s0, s1))
       {
@@ -2273,6 +2273,12 @@ bool RenderImage(const PreparedMesh& mesh,
   }
   else if (settings.Blend == BlendMode::IsoSurface)
   {
+    if (m->CellData)
+    {
+      error = "RenderImage: iso-surfaces need point scalars; the mesh has cell scalars "
+              "(constant in every cell)";
+      return false;
+    }
     if (!settings.IsoOpacities.empty() && settings.IsoOpacities.size() != settings.IsoValues.size())
     {
       error = "RenderImage: IsoOpacities must be empty or have one value per iso value";

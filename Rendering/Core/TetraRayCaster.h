@@ -38,6 +38,11 @@ struct TetMeshInput
   std::int64_t NumberOfTets = 0;
   const std::int64_t* Tets = nullptr; ///< 4 point ids per tetrahedron, any orientation
   const double* Scalars = nullptr;    ///< 1 per point; NaN marks "no data" (transparent)
+  /// 1 per tetrahedron instead of Scalars (which is then ignored): the field is constant in
+  /// every cell, as VTK's projected tetrahedra mapper renders cell data. Composite rendering
+  /// and maximum intensity are exact for it; shading uses the gradients of the volume-weighted
+  /// vertex means (those vtkCellDataToPointData makes); iso-surfaces need point scalars.
+  const double* CellScalars = nullptr;
 };
 
 enum class OpacityConvention
@@ -194,6 +199,8 @@ public:
     std::string& error, const ParallelFor& parallelFor = ParallelFor(), bool keepVertices = true);
 
   bool HasGradients() const;
+  /// Built from TetMeshInput::CellScalars (constant per cell).
+  bool HasCellScalars() const;
   bool HasSmoothGradients() const;
   /// Frees the gradient interpolants (e.g. when shading is turned off).
   void ReleaseGradients();

@@ -6,6 +6,8 @@
 2. The image itself is shown with "TetraCast Volume" (the representation reduces it, with the
    same target): the screenshot equals the filter path's, and the reduction is cached (a camera,
    transfer-function or render-setting change does not reduce again; a new target does).
+3. A cell array (the reduced grid's values averaged per cell) is rendered constant per cell:
+   close to the point-array picture, not equal to it; on the image it gives a clear error.
 
 A failed assertion makes pvbatch exit with 1. (No sys.exit(0) at the end: leaving pvbatch that
 way while a render view exists aborts in the X teardown, with ParaView's own representations
@@ -81,4 +83,20 @@ img_disp.TetraCastTargetNumberOfTetrahedra = pvs.TARGET // 2
 Render(view)
 Render(view)
 assert pvs.number_of_reductions(img_disp) == 2, pvs.number_of_reductions(img_disp)
+Hide(reader, view)
+
+# 3. Cell data on the unstructured grid.
+from paraview.simple import PointDatatoCellData  # noqa: E402
+
+p2c = PointDatatoCellData(Input=reduction)
+p2c.UpdatePipeline()
+cell_disp = pvs.show_tetracast(p2c, view, scalar_range, bounds, association="CELLS")
+pvs.set_head_camera(view, bounds)
+Render(view)
+shot_cells = pvs.screenshot(view, "paraview_headsq_cells")
+cells_rgb, points_rgb = pvs.read_png(shot_cells), pvs.read_png(shot)
+difference = pvs.rmse(cells_rgb, points_rgb)
+print("cell data vs point data RMSE %.2f (8-bit levels)" % difference)
+assert cells_rgb.max() > 100, "the cell-data picture is empty"
+assert 0.5 < difference < 12.0, difference
 print("ok")

@@ -61,12 +61,12 @@ def set_head_camera(view, bounds, azimuth=-90.0, elevation=10.0, up=(0.0, 0.0, -
     view.CameraParallelProjection = 0
 
 
-def show_tetracast(source, view, scalar_range, bounds, array=ARRAY):
+def show_tetracast(source, view, scalar_range, bounds, array=ARRAY, association="POINTS"):
     """Show @a source with the TetraCast Volume representation and a CT transfer function (skin
     and bone, relative to @a scalar_range)."""
     disp = Show(source, view)
     disp.SetRepresentationType("TetraCast Volume")
-    ColorBy(disp, ("POINTS", array))
+    ColorBy(disp, (association, array))
     lo, hi = scalar_range
     span = hi - lo
     lut = GetColorTransferFunction(array)

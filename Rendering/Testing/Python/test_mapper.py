@@ -204,8 +204,8 @@ def test_cache_is_reused_and_rebuilt_on_change():
     assert mapper.GetPreprocessedMemory() == mem_plain
 
 
-@pytest.mark.parametrize("case", ["empty", "no_scalars", "multicomponent", "cell_scalars",
-                                  "bad_size"])
+@pytest.mark.parametrize("case", ["empty", "no_scalars", "multicomponent", "cell_scalars_iso",
+                                  "cell_scalars_wrong_count", "bad_size"])
 def test_bad_input_gives_a_clear_error_not_a_crash(case):
     grid = testing.kuhn_grid(2, field=lambda x, y, z: x)
     size = (8, 8)
@@ -217,15 +217,21 @@ def test_bad_input_gives_a_clear_error_not_a_crash(case):
         arr = numpy_support.numpy_to_vtk(np.ones((grid.GetNumberOfPoints(), 3)), deep=1)
         arr.SetName("v")
         grid.GetPointData().SetScalars(arr)
-    elif case == "cell_scalars":
+    elif case.startswith("cell_scalars"):
         grid.GetPointData().RemoveArray("scalars")
-        arr = numpy_support.numpy_to_vtk(np.ones(grid.GetNumberOfCells()), deep=1)
+        n = grid.GetNumberOfCells() + (0 if case == "cell_scalars_iso" else -3)
+        arr = numpy_support.numpy_to_vtk(np.ones(n), deep=1)
         arr.SetName("c")
         grid.GetCellData().SetScalars(arr)
     else:
         size = (0, 8)
     prop = constant_property(0.5)
-    ok, _, _, obs = render(grid, prop, scene.make_camera((0, 1, 0, 1, 0, 1)), size=size)
+    settings = {}
+    if case == "cell_scalars_iso":
+        settings["BlendMode"] = 5  # vtkVolumeMapper::ISOSURFACE_BLEND: needs point scalars
+        prop.GetIsoSurfaceValues().SetValue(0, 0.5)
+    ok, _, _, obs = render(grid, prop, scene.make_camera((0, 1, 0, 1, 0, 1)), size=size,
+                           **settings)
     assert not ok
     assert obs.errors and len(obs.errors[0]) > 10
 
@@ -424,3 +430,128 @@ def test_clipping_planes_are_reported_as_unsupported():
     for _ in range(2):
         assert mapper.RenderToImage(scene.make_camera(grid.GetBounds()), vol, 16, 16, out)
     assert sum("Clipping planes are not supported" in w for w in obs.warnings) == 1
+
+
+def _cell_scalar_grid(n, value):
+    """kuhn_grid(n) whose scalars are cell data: @a value of each tetrahedron's centroid."""
+    grid = testing.kuhn_grid(n)
+    pts, tets = testing.grid_arrays(grid)
+    c = pts[tets].mean(axis=1)
+    grid.GetPointData().RemoveArray("scalars")
+    arr = numpy_support.numpy_to_vtk(value(c[:, 0], c[:, 1], c[:, 2]).astype(np.float64),
+                                     deep=1)
+    arr.SetName("cells")
+    grid.GetCellData().SetScalars(arr)
+    return grid
+
+
+@pytest.mark.parametrize("mode", ["stiff", "trapezoid", "reference"])
+def test_cell_scalars_are_rendered_constant_per_cell(mode):
+    """Cell data, as VTK's projected tetrahedra mapper takes it: each cell has its own value, so
+    a ray through two layers of different opacity and colour is exactly two homogeneous
+    segments composited front to back (no interpolation across the faces between them)."""
+    grid = _cell_scalar_grid(4, lambda x, y, z: np.where(z > 0.5, 2.0, 8.0))
+    prop = vtkVolumeProperty()
+    ctf = vtkColorTransferFunction()
+    ctf.AddRGBPoint(2.0, 1.0, 0.0, 0.0)
+    ctf.AddRGBPoint(8.0, 0.0, 0.0, 1.0)
+    pwf = vtkPiecewiseFunction()
+    pwf.AddPoint(2.0, 0.2)
+    pwf.AddPoint(8.0, 0.9)
+    prop.SetColor(ctf)
+    prop.SetScalarOpacity(pwf)
+    prop.SetScalarOpacityUnitDistance(0.5)
+    settings = {"EarlyRayTerminationThreshold": 1.0}
+    settings["IntegrationMode"] = getattr(tetracast.vtkTetraRayCastMapper, mode.upper()
+                                          if mode != "stiff" else "STIFF_AWARE")
+    ok, rgba, mapper, obs = render(grid, prop, front_camera(grid.GetBounds()), size=(16, 16),
+                                   **settings)
+    assert ok and not obs.errors and not obs.warnings
+    assert mapper.GetNumberOfLostRays() == 0
+    # The camera looks down -z: the z > 0.5 layer (value 2: red, alpha 0.2 per 0.5) is in front.
+    a_front = 1.0 - (1.0 - 0.2) ** (0.5 / 0.5)
+    a_back = 1.0 - (1.0 - 0.9) ** (0.5 / 0.5)
+    alpha = 1.0 - (1.0 - a_front) * (1.0 - a_back)
+    red, blue = a_front, (1.0 - a_front) * a_back
+    centre = rgba[4:12, 4:12]
+    np.testing.assert_allclose(centre[..., 3], alpha, atol=1e-5)
+    np.testing.assert_allclose(centre[..., 0], red, atol=1e-5)
+    np.testing.assert_allclose(centre[..., 2], blue, atol=1e-5)
+    np.testing.assert_allclose(centre[..., 1], 0.0, atol=1e-6)
+    # The same values as point data (averaged to the vertices) blend the layers: not this image.
+    from vtkmodules.vtkFiltersCore import vtkCellDataToPointData
+    c2p = vtkCellDataToPointData()
+    c2p.SetInputData(grid)
+    c2p.Update()
+    ok, averaged, _, _ = render(c2p.GetOutput(), prop, front_camera(grid.GetBounds()),
+                                size=(16, 16), **settings)
+    assert ok and np.abs(averaged[4:12, 4:12] - centre).max() > 0.02
+
+
+def test_cell_scalars_maximum_intensity_and_shading():
+    grid = _cell_scalar_grid(6, lambda x, y, z: 1.0 + 2.0 * x + np.where(z > 0.5, 1.0, 0.0))
+    prop = vtkVolumeProperty()
+    ctf = vtkColorTransferFunction()
+    ctf.AddRGBPoint(0.0, 0.0, 0.0, 0.0)
+    ctf.AddRGBPoint(4.0, 1.0, 1.0, 1.0)
+    pwf = vtkPiecewiseFunction()
+    pwf.AddPoint(0.0, 1.0)
+    pwf.AddPoint(4.0, 1.0)
+    prop.SetColor(ctf)
+    prop.SetScalarOpacity(pwf)
+    cam = front_camera(grid.GetBounds())
+    ok, mip, mapper, obs = render(grid, prop, cam, size=(24, 24), BlendMode=1)
+    assert ok and not obs.errors
+    # Along each ray (down z) the maximum is the z > 0.5 cell's value, constant per column of
+    # cells: 2 + 2 x_c at the cell centroids; grey = value / 4 (premultiplied by alpha 1).
+    grid_values = numpy_support.vtk_to_numpy(grid.GetCellData().GetScalars())
+    pts, tets = testing.grid_arrays(grid)
+    upper = pts[tets].mean(axis=1)[:, 2] > 0.5
+    levels = np.unique(np.round(mip[..., 0] * 4.0, 5))
+    assert len(levels) >= 4
+    assert set(levels) <= set(np.round(grid_values[upper], 5))
+    # Shading: gradients of the vertex means (the data rises along x and z), finite, and not
+    # the unshaded image.
+    prop.ShadeOn()
+    prop.SetAmbient(0.2)
+    prop.SetDiffuse(0.8)
+    ok, shaded, _, obs = render(grid, prop, scene.make_camera(grid.GetBounds(), azimuth=30.0,
+                                                               elevation=20.0), size=(24, 24))
+    assert ok and not obs.errors and np.isfinite(shaded).all()
+    prop.ShadeOff()
+    ok, flat, _, _ = render(grid, prop, scene.make_camera(grid.GetBounds(), azimuth=30.0,
+                                                           elevation=20.0), size=(24, 24))
+    assert ok and np.abs(shaded - flat).max() > 0.05
+
+
+def test_cell_scalars_of_non_tetrahedral_cells():
+    """Hexahedra with cell data are tetrahedralized (with the usual warning); every tetrahedron
+    takes its hexahedron's value: the same image as tetrahedralizing them beforehand."""
+    from vtkmodules.vtkFiltersCore import vtkPointDataToCellData, vtkThreshold
+    from vtkmodules.vtkFiltersGeneral import vtkDataSetTriangleFilter
+    from vtkmodules.vtkImagingCore import vtkRTAnalyticSource
+
+    src = vtkRTAnalyticSource()
+    src.SetWholeExtent(0, 7, 0, 7, 0, 7)
+    p2c = vtkPointDataToCellData()
+    p2c.SetInputConnection(src.GetOutputPort())
+    p2c.PassPointDataOff()
+    thr = vtkThreshold()
+    thr.SetInputConnection(p2c.GetOutputPort())
+    thr.SetLowerThreshold(-1e9)
+    thr.Update()
+    hexes = thr.GetOutput()
+    assert hexes.GetCellData().GetScalars() is not None
+    rng = hexes.GetCellData().GetScalars().GetRange()
+    prop = scene.make_property(rng, "ramp", bounds=hexes.GetBounds())
+    cam = scene.make_camera(hexes.GetBounds())
+    ok, direct, mapper, obs = render(hexes, prop, cam, size=(24, 24))
+    assert ok and not obs.errors
+    assert any("tetrahedraliz" in w for w in obs.warnings)
+    tri = vtkDataSetTriangleFilter()
+    tri.SetInputData(hexes)
+    tri.TetrahedraOnlyOn()
+    tri.Update()
+    ok, before, _, _ = render(tri.GetOutput(), prop, cam, size=(24, 24))
+    assert ok and direct[..., 3].max() > 0.05
+    np.testing.assert_allclose(direct, before, atol=1e-6, rtol=0)

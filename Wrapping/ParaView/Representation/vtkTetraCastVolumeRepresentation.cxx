@@ -60,8 +60,8 @@ struct vtkTetraCastVolumeRepresentation::Internals
 
 namespace
 {
-// The rendered point array chosen with ColorArrayName, or null for the active point scalars;
-// @a isCell tells that a cell array was chosen.
+// The rendered array chosen with ColorArrayName, or null for the active point scalars; @a isCell
+// tells that a cell array was chosen (rendered constant per cell; images need point arrays).
 const char* SelectedPointArray(vtkInformation* info, bool& isCell)
 {
   isCell = false;
@@ -227,12 +227,14 @@ int vtkTetraCastVolumeRepresentation::RequestData(
     vtkInformation* inInfo = inputVector[0]->GetInformationObject(0);
     bool isCell = false;
     const char* arrayName = SelectedPointArray(this->GetInputArrayInformation(0), isCell);
-    if (isCell)
+    auto* image = vtkImageData::SafeDownCast(vtkDataObject::GetData(inInfo));
+    if (isCell && image)
     {
-      vtkErrorMacro("TetraCast Volume renders point arrays; " << arrayName
-                                                             << " is a cell array.");
+      vtkErrorMacro("TetraCast Volume reduces images by a point array; "
+        << arrayName << " is a cell array (color by a point array, or convert it with Cell Data "
+                        "to Point Data).");
     }
-    else if (auto* image = vtkImageData::SafeDownCast(vtkDataObject::GetData(inInfo)))
+    else if (image)
     {
       // The partition for ordered compositing is the image piece's box, also where the
       // reduction fails or the piece is empty.
@@ -333,7 +335,15 @@ void vtkTetraCastVolumeRepresentation::UpdateMapperParameters()
   bool isCell = false;
   const char* name = SelectedPointArray(this->GetInputArrayInformation(0), isCell);
   // Both paths keep the array's name: the reduction names its output scalars after the input.
-  if (name)
+  if (name && isCell)
+  {
+    in.Mapper->SetScalarModeToUseCellFieldData();
+    in.Mapper->SelectScalarArray(name);
+    in.LODMapper->SetScalarModeToUseCellFieldData();
+    in.LODMapper->SelectColorArray(name);
+    in.LODMapper->SetScalarVisibility(1);
+  }
+  else if (name)
   {
     in.Mapper->SetScalarModeToUsePointFieldData();
     in.Mapper->SelectScalarArray(name);
