@@ -118,3 +118,34 @@ def test_reduce_flips_and_sweeps_options(tmp_path):
     assert abs(errors[0][0] - errors[1][0]) <= errors[1][0] // 100, errors
     assert errors[0][0] <= max(5000, errors[1][0]), errors
     assert errors[0][1] < 0.95 * errors[1][1], errors
+
+
+def test_render_and_info_of_a_mesh_with_cell_scalars(tmp_path):
+    """A .vtu whose only scalars are cell data (a CFD/FE export) renders them constant per cell;
+    `info` says they are cell scalars; iso-surfaces ask for point scalars."""
+    from vtkmodules.vtkFiltersCore import vtkPointDataToCellData
+    from vtkmodules.vtkIOXML import vtkXMLUnstructuredGridReader, vtkXMLUnstructuredGridWriter
+
+    vtu = str(tmp_path / "head.vtu")
+    assert run("reduce", "headsq", vtu, "--tets", "5000").returncode == 0
+    reader = vtkXMLUnstructuredGridReader()
+    reader.SetFileName(vtu)
+    p2c = vtkPointDataToCellData()
+    p2c.SetInputConnection(reader.GetOutputPort())
+    p2c.PassPointDataOff()
+    cells = str(tmp_path / "cells.vtu")
+    writer = vtkXMLUnstructuredGridWriter()
+    writer.SetInputConnection(p2c.GetOutputPort())
+    writer.SetFileName(cells)
+    assert writer.Write() == 1
+    out = run("info", cells)
+    assert out.returncode == 0 and "cell scalars" in out.stdout, out.stdout
+    a, b = str(tmp_path / "points.png"), str(tmp_path / "cells.png")
+    assert run("render", vtu, a, "--size", "64", "64").returncode == 0
+    out = run("render", cells, b, "--size", "64", "64")
+    assert out.returncode == 0, out.stderr
+    out = run("compare", a, b)
+    rmse = float(re.search(r"RMSE ([0-9.]+)", out.stdout).group(1))
+    assert 0.0 < rmse < 20.0 / 255, out.stdout  # close to the point-data picture, not equal
+    out = run("render", cells, b, "--size", "32", "32", "--mode", "iso")
+    assert out.returncode != 0 and "point scalars" in (out.stderr + out.stdout)

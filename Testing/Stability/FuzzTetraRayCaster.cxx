@@ -203,12 +203,23 @@ extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size
   {
     std::fill(sc.begin(), sc.end(), 0.5);
   }
+  // Cell scalars (constant per cell) instead of point scalars.
+  std::vector<double> cs;
+  if (mode & 64)
+  {
+    for (std::size_t t = 0; t < tets.size() / 4; ++t)
+    {
+      const std::uint8_t b = r.Byte();
+      cs.push_back(exact ? 0.5 : (specials && b < 24 ? r.Raw() : r.Range(-1, 2)));
+    }
+  }
   TetMeshInput in;
   in.NumberOfPoints = static_cast<std::int64_t>(np);
   in.Points = pts.data();
   in.NumberOfTets = static_cast<std::int64_t>(tets.size() / 4);
   in.Tets = tets.data();
   in.Scalars = sc.data();
+  in.CellScalars = cs.empty() ? nullptr : cs.data();
   const bool grad = (mode & 4) != 0;
   PreparedMesh pm;
   std::string err;

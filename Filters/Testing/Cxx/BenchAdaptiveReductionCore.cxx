@@ -10,6 +10,9 @@
  *        [--tolerance=X] (ReductionOptions::OptimizationTolerance; default: the option's default)
  *        [--regularization=X] (ReductionOptions::FitRegularization; default: the option's default)
  *        [--threads=N] (time only the 1- or the 2-thread run; --no-tetgen also skips TetGen's)
+ *        [--wavelet] (time vtkRTAnalyticSource's wavelet, extent 0..255 with its default
+ *        parameters, instead of the smooth synthetic volume: rougher, so both optimization
+ *        passes run)
  */
 #include "AdaptiveReduction.h"
 #include "ReductionTestUtilities.h"
@@ -175,9 +178,14 @@ int main(int argc, char* argv[])
   double tolerance = ReductionOptions().OptimizationTolerance;
   double regularization = ReductionOptions().FitRegularization;
   int onlyThreads = 0;
+  bool wavelet = false;
   for (int i = 1; i < argc; ++i)
   {
-    if (std::strncmp(argv[i], "--threads=", 10) == 0)
+    if (std::strcmp(argv[i], "--wavelet") == 0)
+    {
+      wavelet = true;
+    }
+    else if (std::strncmp(argv[i], "--threads=", 10) == 0)
     {
       onlyThreads = std::atoi(argv[i] + 10);
     }
@@ -220,7 +228,7 @@ int main(int argc, char* argv[])
   {
     const int n = quick ? 128 : 256;
     Volume v;
-    v.Name = "synthetic";
+    v.Name = wavelet ? "wavelet" : "synthetic";
     v.Dims[0] = v.Dims[1] = v.Dims[2] = n;
     v.V.resize(static_cast<std::size_t>(n) * n * n);
     // A few blobs with sharp and soft boundaries, a smooth background and mild noise: features at
@@ -232,6 +240,18 @@ int main(int argc, char* argv[])
       {
         for (int i = 0; i < n; ++i)
         {
+          if (wavelet)
+          {
+            // vtkRTAnalyticSource's field with its defaults (maximum 255, centre at the origin,
+            // standard deviation 0.5, frequencies 60 / 30 / 40, magnitudes 10 / 18 / 5), over
+            // the extent 0..n-1 scaled to [0, 1] per axis.
+            const double x = -i / (n - 1.0), y = -j / (n - 1.0), z = -k / (n - 1.0);
+            const double f = 255.0 * std::exp(-(x * x + y * y + z * z) / (2.0 * 0.5 * 0.5)) +
+              10.0 * std::sin(60.0 * x) + 18.0 * std::sin(30.0 * y) + 5.0 * std::cos(40.0 * z);
+            v.V[i + static_cast<std::size_t>(n) * (j + static_cast<std::size_t>(n) * k)] =
+              static_cast<float>(f);
+            continue;
+          }
           const double x = i / (n - 1.0), y = j / (n - 1.0), z = k / (n - 1.0);
           const double r1 =
             std::sqrt((x - 0.4) * (x - 0.4) + (y - 0.5) * (y - 0.5) + (z - 0.5) * (z - 0.5));

@@ -166,12 +166,18 @@ def _make_mapper(grid, args):
     return mapper
 
 
+def _scalars(ds):
+    """The scalars the mapper renders by default: the point scalars, else the cell scalars
+    (rendered constant per cell)."""
+    return ds.GetPointData().GetScalars() or ds.GetCellData().GetScalars()
+
+
 def _render(grid, args, preset, scalar_range=None, view=None):
     from . import scene
 
     # The transfer function follows the original data's range when there is one: an L2 fit
     # overshoots a little at sharp edges, which must not shift the transfer function.
-    rng = scalar_range or grid.GetPointData().GetScalars().GetRange()
+    rng = scalar_range or _scalars(grid).GetRange()
     prop = scene.make_property(rng, preset, bounds=grid.GetBounds(), shade=args.shade)
     if args.mode == "iso":
         values = args.iso or [0.5 * (rng[0] + rng[1])]
@@ -309,8 +315,8 @@ def cmd_render(args):
             args.tets = 200000
         rng = grid.GetScalarRange()
         _, grid, _ = _reduce(grid, args)
-    if grid.GetPointData().GetScalars() is None:
-        raise CliError("%r has no point scalars to render" % args.input)
+    if _scalars(grid) is None:
+        raise CliError("%r has no point or cell scalars to render" % args.input)
     # A mesh written by `reduce` carries its volume's range and name: it renders like the
     # volume itself (same transfer function, preset and view).
     source, source_range = _source_of(grid)
@@ -353,10 +359,11 @@ def cmd_info(args):
 
     ds = _load(args.input)
     kind = "volume" if isinstance(ds, vtkImageData) else "tetrahedral mesh"
-    s = ds.GetPointData().GetScalars()
-    print("%s: %s, %d points, %d cells, bounds %s, scalars %s range %s"
+    s = _scalars(ds)
+    where = "" if s is None or ds.GetPointData().GetScalars() else "cell "
+    print("%s: %s, %d points, %d cells, bounds %s, %sscalars %s range %s"
           % (args.input, kind, ds.GetNumberOfPoints(), ds.GetNumberOfCells(),
-             tuple(round(b, 4) for b in ds.GetBounds()),
+             tuple(round(b, 4) for b in ds.GetBounds()), where,
              s.GetName() if s else None, s.GetRange() if s else None))
     source, source_range = _source_of(ds)
     if source is not None:
