@@ -40,8 +40,9 @@
  * optimization passes to 0.9 (the refinement to 0.8 without them); AbortExecute, checked
  * between progress steps and within the fits, returns an empty output. The optimization is most
  * of the time on a large volume: vtkRTAnalyticSource's 256^3 wavelet to 200,000 tetrahedra took
- * 10.6 s with the defaults on two threads of a 2-core machine, 7.0 s with OptimizationSweeps 1,
- * 1.9 s with neither sweeps nor flips (relative RMS error 0.0025 / 0.0027 / 0.0043).
+ * 8.6-9.4 s with the defaults on two threads of a 2-core machine, 6.0 s with
+ * OptimizationSweeps 1, 2.2 s with neither sweeps nor flips (relative RMS error 0.0025 / 0.0027
+ * / 0.0043).
  *
  * @sa
  * vtkTetraRayCastMapper vtkAdaptiveVolumeMapper vtkDataSetTriangleFilter

@@ -11,6 +11,10 @@
 #include <type_traits>
 #include <utility>
 
+#if defined(__SSE2__)
+#include <emmintrin.h>
+#endif
+
 namespace tetracast
 {
 namespace detail
@@ -102,7 +106,7 @@ struct Star
   std::vector<double> R;                 ///< barycentric maps, 12 per cell
   std::vector<double> UU;                ///< the cells' vertex values, the moving vertex's set to 0
   std::vector<std::size_t> Start;        ///< voxels of cell k: [Start[k], Start[k+1])
-  std::vector<double> Px, Py, Pz, F, Mn; ///< the star's voxels; Mn: min lambda in its cell
+  std::vector<double> Px, Py, Pz, F; ///< the star's voxels
   std::vector<std::uint32_t> Ids;
   std::vector<std::int32_t> Own;  ///< local cell of each voxel
   std::vector<std::size_t> EscJ;  ///< voxels that left their cell at the candidate
@@ -270,7 +274,6 @@ struct Context
     s.Py.resize(nv);
     s.Pz.resize(nv);
     s.F.resize(nv);
-    s.Mn.resize(nv);
     for (std::size_t k = 0; k < n; ++k)
     {
       std::size_t j = s.Start[k];
@@ -354,32 +357,115 @@ struct Context
       BarycentricMap(P, &s.R[12 * k]);
     }
     double saa = 0.0;
+    // Voxels that leave their cell (min lambda < -1e-9) are listed while the loop passes them,
+    // in voxel order.
+    s.EscJ.clear();
+    s.EscK.clear();
     for (std::size_t k = 0; k < n; ++k)
     {
       const double* R = &s.R[12 * k];
       const double* uu = &s.UU[4 * k];
       double ak = 0.0, bk = 0.0, aa = 0.0;
       // The moving vertex's local index as a constant of the loop (lambda_v without a select).
+      // The sums run in two interleaved halves (even and odd voxels of the cell, added at the
+      // end): the single running sums were a chain of dependent additions that bounded the
+      // loop, the most frequent in the reduction. Same per-voxel terms; deterministic.
       auto voxels = [&](auto loc)
       {
-        for (std::size_t j = s.Start[k]; j < s.Start[k + 1]; ++j)
+        constexpr int L = decltype(loc)::value;
+        const double* __restrict px = s.Px.data();
+        const double* __restrict py = s.Py.data();
+        const double* __restrict pz = s.Pz.data();
+        const double* __restrict fv = s.F.data();
+        std::size_t j = s.Start[k];
+        const std::size_t end = s.Start[k + 1];
+        double ak1 = 0.0, bk1 = 0.0, aa1 = 0.0;
+#if defined(__SSE2__)
         {
-          const double qx = s.Px[j] - R[9], qy = s.Py[j] - R[10], qz = s.Pz[j] - R[11];
+          const __m128d r0 = _mm_set1_pd(R[0]), r1 = _mm_set1_pd(R[1]), r2 = _mm_set1_pd(R[2]);
+          const __m128d r3 = _mm_set1_pd(R[3]), r4 = _mm_set1_pd(R[4]), r5 = _mm_set1_pd(R[5]);
+          const __m128d r6 = _mm_set1_pd(R[6]), r7 = _mm_set1_pd(R[7]), r8 = _mm_set1_pd(R[8]);
+          const __m128d ox = _mm_set1_pd(R[9]), oy = _mm_set1_pd(R[10]), oz = _mm_set1_pd(R[11]);
+          const __m128d u0 = _mm_set1_pd(uu[0]), u1 = _mm_set1_pd(uu[1]);
+          const __m128d u2 = _mm_set1_pd(uu[2]), u3 = _mm_set1_pd(uu[3]);
+          const __m128d one = _mm_set1_pd(1.0), tol = _mm_set1_pd(-1e-9);
+          __m128d vak = _mm_setzero_pd(), vbk = _mm_setzero_pd(), vaa = _mm_setzero_pd();
+          for (; j + 2 <= end; j += 2)
+          {
+            const __m128d qx = _mm_sub_pd(_mm_loadu_pd(px + j), ox);
+            const __m128d qy = _mm_sub_pd(_mm_loadu_pd(py + j), oy);
+            const __m128d qz = _mm_sub_pd(_mm_loadu_pd(pz + j), oz);
+            const __m128d l1 = _mm_add_pd(
+              _mm_add_pd(_mm_mul_pd(r0, qx), _mm_mul_pd(r1, qy)), _mm_mul_pd(r2, qz));
+            const __m128d l2 = _mm_add_pd(
+              _mm_add_pd(_mm_mul_pd(r3, qx), _mm_mul_pd(r4, qy)), _mm_mul_pd(r5, qz));
+            const __m128d l3 = _mm_add_pd(
+              _mm_add_pd(_mm_mul_pd(r6, qx), _mm_mul_pd(r7, qy)), _mm_mul_pd(r8, qz));
+            const __m128d l0 = _mm_sub_pd(_mm_sub_pd(_mm_sub_pd(one, l1), l2), l3);
+            // std::min(a, b) is (b < a ? b : a), which is min_pd(b, a).
+            const __m128d m = _mm_min_pd(_mm_min_pd(l3, l2), _mm_min_pd(l1, l0));
+            const __m128d inMask = _mm_cmpge_pd(m, tol);
+            const int out = _mm_movemask_pd(inMask) ^ 3;
+            if (out != 0)
+            {
+              if (out & 1)
+              {
+                s.EscJ.push_back(j);
+              }
+              if (out & 2)
+              {
+                s.EscJ.push_back(j + 1);
+              }
+            }
+            const __m128d in = _mm_and_pd(inMask, one);
+            const __m128d a = _mm_mul_pd(
+              _mm_sub_pd(_mm_add_pd(_mm_add_pd(_mm_add_pd(_mm_mul_pd(l0, u0), _mm_mul_pd(l1, u1)),
+                                      _mm_mul_pd(l2, u2)),
+                           _mm_mul_pd(l3, u3)),
+                _mm_loadu_pd(fv + j)),
+              in);
+            const __m128d lv = _mm_mul_pd(L == 0 ? l0 : L == 1 ? l1 : L == 2 ? l2 : l3, in);
+            vak = _mm_add_pd(vak, _mm_mul_pd(lv, a));
+            vbk = _mm_add_pd(vbk, _mm_mul_pd(lv, lv));
+            vaa = _mm_add_pd(vaa, _mm_mul_pd(a, a));
+          }
+          double t[2];
+          _mm_storeu_pd(t, vak);
+          ak = t[0];
+          ak1 = t[1];
+          _mm_storeu_pd(t, vbk);
+          bk = t[0];
+          bk1 = t[1];
+          _mm_storeu_pd(t, vaa);
+          aa = t[0];
+          aa1 = t[1];
+        }
+#endif
+        for (; j < end; ++j)
+        {
+          const double qx = px[j] - R[9], qy = py[j] - R[10], qz = pz[j] - R[11];
           double l[4];
           l[1] = R[0] * qx + R[1] * qy + R[2] * qz;
           l[2] = R[3] * qx + R[4] * qy + R[5] * qz;
           l[3] = R[6] * qx + R[7] * qy + R[8] * qz;
           l[0] = 1.0 - l[1] - l[2] - l[3];
           const double m = std::min(std::min(l[0], l[1]), std::min(l[2], l[3]));
-          s.Mn[j] = m;
           const double in = m >= -1e-9 ? 1.0 : 0.0;
-          const double a =
-            (l[0] * uu[0] + l[1] * uu[1] + l[2] * uu[2] + l[3] * uu[3] - s.F[j]) * in;
-          const double lv = l[decltype(loc)::value] * in;
-          ak += lv * a;
-          bk += lv * lv;
-          aa += a * a;
+          if (!(m >= -1e-9))
+          {
+            s.EscJ.push_back(j);
+          }
+          const double a = (l[0] * uu[0] + l[1] * uu[1] + l[2] * uu[2] + l[3] * uu[3] - fv[j]) * in;
+          const double lv = l[L] * in;
+          // Without SSE2 the same halves: even offsets in the first sums, odd in the second.
+          const bool odd = ((j - s.Start[k]) & 1) != 0;
+          (odd ? ak1 : ak) += lv * a;
+          (odd ? bk1 : bk) += lv * lv;
+          (odd ? aa1 : aa) += a * a;
         }
+        ak += ak1;
+        bk += bk1;
+        aa += aa1;
       };
       switch (s.Loc[k])
       {
@@ -401,15 +487,6 @@ struct Context
       saa += aa;
     }
     // Voxels that left their cell: the star cell they lie deepest in (ties to the first).
-    s.EscJ.clear();
-    s.EscK.clear();
-    for (std::size_t j = 0; j < s.Mn.size(); ++j)
-    {
-      if (s.Mn[j] < -1e-9)
-      {
-        s.EscJ.push_back(j);
-      }
-    }
     auto lambdas = [&s](std::size_t c, std::size_t j, double l[4])
     {
       const double* R = &s.R[12 * c];
