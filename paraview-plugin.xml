@@ -20,8 +20,9 @@
         <DataTypeDomain name="input_type">
           <DataType value="vtkImageData"/>
         </DataTypeDomain>
-        <InputArrayDomain name="input_array" attribute_type="point" number_of_components="1"/>
-        <Documentation>Image data with a one-component point array.</Documentation>
+        <InputArrayDomain name="input_array" attribute_type="any" number_of_components="1"/>
+        <Documentation>Image data with a one-component point or cell array (cell values are
+          samples at the cell centres).</Documentation>
       </InputProperty>
       <StringVectorProperty name="SelectInputScalars"
                             label="Scalars"
@@ -35,7 +36,8 @@
             <Property name="Input" function="Input"/>
           </RequiredProperties>
         </ArrayListDomain>
-        <Documentation>The point array to approximate.</Documentation>
+        <Documentation>The point or cell array to approximate (a cell array as samples at the
+          cell centres, half a spacing inside the image's box).</Documentation>
       </StringVectorProperty>
       <IntVectorProperty name="TargetNumberOfTetrahedra"
                          command="SetTargetNumberOfTetrahedra"

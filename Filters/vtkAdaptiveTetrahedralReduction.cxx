@@ -20,6 +20,7 @@
 #include "vtkPointData.h"
 #include "vtkPoints.h"
 #include "vtkSMPTools.h"
+#include "vtkStreamingDemandDrivenPipeline.h"
 #include "vtkUnsignedCharArray.h"
 #include "vtkUnstructuredGrid.h"
 
@@ -101,8 +102,14 @@ int vtkAdaptiveTetrahedralReduction::RequestData(vtkInformation*,
       : nullptr;
     if (!name || !*name)
     {
+      // The active point scalars, else the active cell scalars (as VTK's volume mappers do).
       scalars = input->GetPointData()->GetScalars();
       association = vtkDataObject::FIELD_ASSOCIATION_POINTS;
+      if (!scalars && input->GetCellData()->GetScalars())
+      {
+        scalars = input->GetCellData()->GetScalars();
+        association = vtkDataObject::FIELD_ASSOCIATION_CELLS;
+      }
     }
   }
   if (input->GetNumberOfPoints() == 0)
@@ -115,10 +122,11 @@ int vtkAdaptiveTetrahedralReduction::RequestData(vtkInformation*,
     vtkErrorMacro("The input image has no scalar array to process (see SetInputArrayToProcess).");
     return 0;
   }
-  if (association != vtkDataObject::FIELD_ASSOCIATION_POINTS)
+  const bool cellData = association == vtkDataObject::FIELD_ASSOCIATION_CELLS;
+  if (association != vtkDataObject::FIELD_ASSOCIATION_POINTS && !cellData)
   {
     vtkErrorMacro("Array '" << (scalars->GetName() ? scalars->GetName() : "")
-                            << "' is cell data; point data is needed (vtkCellDataToPointData).");
+                            << "' is neither point nor cell data.");
     return 0;
   }
   if (scalars->GetNumberOfComponents() != 1)
@@ -132,14 +140,40 @@ int vtkAdaptiveTetrahedralReduction::RequestData(vtkInformation*,
   int extent[6];
   input->GetExtent(extent);
   tetracast::VolumeGrid grid;
-  double origin[3];
-  input->TransformIndexToPhysicalPoint(extent[0], extent[2], extent[4], origin);
+  // Cell data: every value is a sample at its cell's centre, so the samples form the grid of
+  // cell centres, half a spacing inside the image's box (along an axis one point thick the
+  // cells are flat and their centres lie on it).
+  double first[3];
   for (int a = 0; a < 3; ++a)
   {
-    grid.Dims[a] = extent[2 * a + 1] - extent[2 * a] + 1;
+    const int points = extent[2 * a + 1] - extent[2 * a] + 1;
+    grid.Dims[a] = cellData ? std::max(1, points - 1) : points;
+    first[a] = extent[2 * a] + (cellData && points > 1 ? 0.5 : 0.0);
     grid.Spacing[a] = input->GetSpacing()[a];
     // The core works in the image's axis frame; a direction matrix rotates the result below.
     grid.Origin[a] = 0.0;
+  }
+  double origin[3];
+  input->TransformContinuousIndexToPhysicalPoint(first, origin);
+  vtkInformation* inInfo = inputVector[0]->GetInformationObject(0);
+  if (cellData && inInfo->Has(vtkStreamingDemandDrivenPipeline::WHOLE_EXTENT()))
+  {
+    int whole[6];
+    inInfo->Get(vtkStreamingDemandDrivenPipeline::WHOLE_EXTENT(), whole);
+    if (!std::equal(whole, whole + 6, extent))
+    {
+      vtkWarningMacro("Cell data of an image piece: the cell centres stop half a spacing "
+                      "inside the piece, so the meshes of neighbouring pieces leave a gap of one "
+                      "spacing between them. Convert to point data for distributed runs.");
+    }
+  }
+  const vtkIdType samples = static_cast<vtkIdType>(grid.Dims[0]) * grid.Dims[1] * grid.Dims[2];
+  if (scalars->GetNumberOfTuples() != samples)
+  {
+    vtkErrorMacro("Array '" << (scalars->GetName() ? scalars->GetName() : "") << "' has "
+                            << scalars->GetNumberOfTuples() << " values for " << samples
+                            << (cellData ? " cells." : " points."));
+    return 0;
   }
   // Float data is used in place (a 256^3 volume is 64 MB); other types are converted.
   std::vector<float> values;

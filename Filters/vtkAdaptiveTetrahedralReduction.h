@@ -30,8 +30,10 @@
  * GetRelativeRMSError(), GetRelativeMaximumError() and GetSamplingRelativeRMSError() report
  * the achieved error of the fit and, for comparison, of plain vertex sampling on the same mesh.
  *
- * The scalars are chosen with SetInputArrayToProcess() (default: the active point scalars);
- * any scalar type, one component.
+ * The scalars are chosen with SetInputArrayToProcess() (default: the active point scalars, else
+ * the active cell scalars); any scalar type, one component. A cell array is taken as samples at
+ * the cell centres: the mesh then spans the box of the centres, half a spacing inside the
+ * image's (for an image piece, with a warning: neighbouring pieces leave a gap of one spacing).
  *
  * @warning
  * The image needs at least two samples along every axis. NaN/Inf voxels are ignored by the fit.

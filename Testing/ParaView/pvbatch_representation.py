@@ -7,7 +7,8 @@
    same target): the screenshot equals the filter path's, and the reduction is cached (a camera,
    transfer-function or render-setting change does not reduce again; a new target does).
 3. A cell array (the reduced grid's values averaged per cell) is rendered constant per cell:
-   close to the point-array picture, not equal to it; on the image it gives a clear error.
+   close to the point-array picture, not equal to it. An image's cell array is reduced as
+   samples at the cell centres and rendered like the point array.
 
 A failed assertion makes pvbatch exit with 1. (No sys.exit(0) at the end: leaving pvbatch that
 way while a render view exists aborts in the X teardown, with ParaView's own representations
@@ -99,4 +100,20 @@ difference = pvs.rmse(cells_rgb, points_rgb)
 print("cell data vs point data RMSE %.2f (8-bit levels)" % difference)
 assert cells_rgb.max() > 100, "the cell-data picture is empty"
 assert 0.5 < difference < 12.0, difference
+Hide(p2c, view)
+
+# The image's values averaged per voxel cell: the representation reduces the cell array as
+# samples at the cell centres (the filter's rule) and renders the fitted point values.
+img_cells = PointDatatoCellData(Input=reader)
+img_cells.UpdatePipeline()
+img_cell_disp = pvs.show_tetracast(img_cells, view, scalar_range, bounds, association="CELLS")
+img_cell_disp.TetraCastTargetNumberOfTetrahedra = pvs.TARGET
+Render(view)
+shot_img_cells = pvs.screenshot(view, "paraview_headsq_image_cells")
+img_cells_rgb = pvs.read_png(shot_img_cells)
+difference = pvs.rmse(img_cells_rgb, points_rgb)
+print("image cell data vs point data RMSE %.2f (8-bit levels)" % difference)
+assert img_cells_rgb.max() > 100, "the image cell-data picture is empty"
+assert difference < 12.0, difference
+assert pvs.number_of_reductions(img_cell_disp) == 1
 print("ok")

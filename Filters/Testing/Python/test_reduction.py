@@ -184,9 +184,10 @@ def test_bad_input_gives_a_clear_error_and_no_output(case):
         arr.SetName("v")
         img.GetPointData().SetScalars(arr)
     else:
+        # Cell data of an image two points thick: one cell centre along that axis.
         img = vtkImageData()
-        img.SetDimensions(4, 4, 4)
-        arr = numpy_support.numpy_to_vtk(np.ones(27), deep=1)
+        img.SetDimensions(4, 4, 2)
+        arr = numpy_support.numpy_to_vtk(np.ones(9), deep=1)
         arr.SetName("c")
         img.GetCellData().SetScalars(arr)
         red = tetracast.vtkAdaptiveTetrahedralReduction()
@@ -194,7 +195,7 @@ def test_bad_input_gives_a_clear_error_and_no_output(case):
         red.SetInputArrayToProcess(0, 0, 0, vtkDataObject.FIELD_ASSOCIATION_CELLS, "c")
         obs = testing.ErrorObserver(red)
         red.Update()
-        assert obs.errors and "point data" in obs.errors[0]
+        assert obs.errors and "3 x 3 x 1 samples" in obs.errors[0], obs.errors
         assert red.GetOutput().GetNumberOfCells() == 0
         return
     _, out, obs = reduce(img, TargetNumberOfTetrahedra=100)
@@ -288,3 +289,61 @@ def test_optimization_tolerance_ends_the_passes_of_flips_and_relocation():
     red = tetracast.vtkAdaptiveTetrahedralReduction()
     red.SetOptimizationTolerance(7.0)
     assert red.GetOptimizationTolerance() == 1.0
+
+
+@pytest.mark.parametrize("select", ["by_name", "active"])
+def test_cell_data_is_reduced_as_samples_at_the_cell_centres(select):
+    """An image's cell array (voxels as cells, as from vtkPointDataToCellData or a cell-centred
+    export): each value is a sample at its cell's centre, so the result is that of the point
+    image of those samples (half a spacing inside the box, one sample fewer per axis)."""
+    n = (14, 12, 10)
+    rng = np.random.default_rng(3)
+    values = rng.random((n[2] - 1, n[1] - 1, n[0] - 1)) + np.linspace(0, 4, n[0] - 1)
+    cells = vtkImageData()
+    cells.SetDimensions(*n)
+    cells.SetSpacing(0.5, 1.0, 2.0)
+    cells.SetOrigin(1.0, -2.0, 3.0)
+    arr = numpy_support.numpy_to_vtk(values.ravel(), deep=1)
+    arr.SetName("density")
+    cells.GetCellData().SetScalars(arr)
+    centres = image_from(values, spacing=(0.5, 1.0, 2.0), origin=(1.25, -1.5, 4.0),
+                         name="density")
+    red = tetracast.vtkAdaptiveTetrahedralReduction()
+    red.SetInputData(cells)
+    if select == "by_name":
+        red.SetInputArrayToProcess(0, 0, 0, vtkDataObject.FIELD_ASSOCIATION_CELLS, "density")
+    red.SetTargetNumberOfTetrahedra(1500)
+    obs = testing.ErrorObserver(red)
+    red.Update()
+    assert not obs.errors
+    _, expected, _ = reduce(centres, TargetNumberOfTetrahedra=1500)
+    out = red.GetOutput()
+    assert out.GetNumberOfCells() == expected.GetNumberOfCells() > 0
+    pts, tets = testing.grid_arrays(out)
+    pts0, tets0 = testing.grid_arrays(expected)
+    np.testing.assert_allclose(pts, pts0, atol=1e-12)
+    assert np.array_equal(tets, tets0)
+    fitted = numpy_support.vtk_to_numpy(out.GetPointData().GetArray("density"))
+    np.testing.assert_array_equal(fitted, numpy_support.vtk_to_numpy(
+        expected.GetPointData().GetArray("density")))
+    b = out.GetBounds()
+    assert b[0] == pytest.approx(1.25) and b[1] == pytest.approx(1.0 + 0.5 * 12.5)
+
+
+def test_cell_data_of_an_image_piece_warns_about_the_gap_between_pieces():
+    from vtkmodules.vtkFiltersCore import vtkPointDataToCellData
+
+    src = vtkRTAnalyticSource()
+    src.SetWholeExtent(0, 15, 0, 15, 0, 15)
+    p2c = vtkPointDataToCellData()
+    p2c.SetInputConnection(src.GetOutputPort())
+    p2c.PassPointDataOff()
+    red = tetracast.vtkAdaptiveTetrahedralReduction()
+    red.SetInputConnection(p2c.GetOutputPort())
+    red.SetTargetNumberOfTetrahedra(500)
+    obs = testing.ErrorObserver(red)
+    red.Update()
+    assert not obs.errors and not obs.warnings and red.GetOutput().GetNumberOfCells() > 0
+    red.UpdatePiece(0, 2, 0)
+    assert not obs.errors and red.GetOutput().GetNumberOfCells() > 0
+    assert any("gap" in w for w in obs.warnings), obs.warnings

@@ -8,6 +8,7 @@
 #include "vtkDataArray.h"
 #include "vtkDataObject.h"
 #include "vtkDataSetAttributes.h"
+#include "vtkCellData.h"
 #include "vtkImageData.h"
 #include "vtkInformation.h"
 #include "vtkInformationVector.h"
@@ -52,10 +53,11 @@ struct vtkTetraCastVolumeRepresentation::Internals
   vtkMTimeType ImageSourceTime = 0;
   bool ArraySelected = false;
   std::string ArrayName; // empty: the active point scalars
+  bool ArrayIsCell = false;
   int NumberOfReductions = 0;
 
   vtkDataSet* ReduceImage(vtkTetraCastVolumeRepresentation* self, vtkImageData* image,
-    vtkInformation* inInfo, const char* arrayName);
+    vtkInformation* inInfo, const char* arrayName, bool isCell);
 };
 
 namespace
@@ -93,7 +95,7 @@ double ExtentCells(const int ext[6])
 //------------------------------------------------------------------------------
 vtkDataSet* vtkTetraCastVolumeRepresentation::Internals::ReduceImage(
   vtkTetraCastVolumeRepresentation* self, vtkImageData* image, vtkInformation* inInfo,
-  const char* arrayName)
+  const char* arrayName, bool isCell)
 {
   int dims[3];
   image->GetDimensions(dims);
@@ -108,11 +110,14 @@ vtkDataSet* vtkTetraCastVolumeRepresentation::Internals::ReduceImage(
         << dims[0] << " x " << dims[1] << " x " << dims[2] << ".");
     return nullptr;
   }
-  vtkDataArray* scalars =
-    arrayName ? image->GetPointData()->GetArray(arrayName) : image->GetPointData()->GetScalars();
+  vtkDataSetAttributes* attributes = isCell
+    ? static_cast<vtkDataSetAttributes*>(image->GetCellData())
+    : static_cast<vtkDataSetAttributes*>(image->GetPointData());
+  vtkDataArray* scalars = arrayName ? attributes->GetArray(arrayName) : attributes->GetScalars();
   if (!scalars || scalars->GetNumberOfComponents() != 1)
   {
-    vtkErrorWithObjectMacro(self, "TetraCast Volume renders a one-component point array; "
+    vtkErrorWithObjectMacro(self, "TetraCast Volume renders a one-component "
+        << (isCell ? "cell" : "point") << " array; "
         << (arrayName ? arrayName : "the active scalars")
         << (scalars ? " has several components." : " is missing."));
     return nullptr;
@@ -130,7 +135,7 @@ vtkDataSet* vtkTetraCastVolumeRepresentation::Internals::ReduceImage(
     red->SetInputData(this->ImageCopy);
   }
   const std::string name = arrayName ? arrayName : "";
-  if (!this->ArraySelected || this->ArrayName != name)
+  if (!this->ArraySelected || this->ArrayName != name || this->ArrayIsCell != isCell)
   {
     if (name.empty())
     {
@@ -139,10 +144,14 @@ vtkDataSet* vtkTetraCastVolumeRepresentation::Internals::ReduceImage(
     }
     else
     {
-      red->SetInputArrayToProcess(0, 0, 0, vtkDataObject::FIELD_ASSOCIATION_POINTS, name.c_str());
+      // A cell array is reduced as samples at the cell centres (the filter's rule).
+      red->SetInputArrayToProcess(0, 0, 0,
+        isCell ? vtkDataObject::FIELD_ASSOCIATION_CELLS : vtkDataObject::FIELD_ASSOCIATION_POINTS,
+        name.c_str());
     }
     this->ArraySelected = true;
     this->ArrayName = name;
+    this->ArrayIsCell = isCell;
   }
 
   // The target is for the whole image: a piece gets its share, so that the total does not grow
@@ -227,14 +236,7 @@ int vtkTetraCastVolumeRepresentation::RequestData(
     vtkInformation* inInfo = inputVector[0]->GetInformationObject(0);
     bool isCell = false;
     const char* arrayName = SelectedPointArray(this->GetInputArrayInformation(0), isCell);
-    auto* image = vtkImageData::SafeDownCast(vtkDataObject::GetData(inInfo));
-    if (isCell && image)
-    {
-      vtkErrorMacro("TetraCast Volume reduces images by a point array; "
-        << arrayName << " is a cell array (color by a point array, or convert it with Cell Data "
-                        "to Point Data).");
-    }
-    else if (image)
+    if (auto* image = vtkImageData::SafeDownCast(vtkDataObject::GetData(inInfo)))
     {
       // The partition for ordered compositing is the image piece's box, also where the
       // reduction fails or the piece is empty.
@@ -243,7 +245,7 @@ int vtkTetraCastVolumeRepresentation::RequestData(
       {
         image->GetBounds(this->DataBounds);
       }
-      in.Rendered = in.ReduceImage(this, image, inInfo, arrayName);
+      in.Rendered = in.ReduceImage(this, image, inInfo, arrayName, isCell);
     }
     else
     {
@@ -334,8 +336,9 @@ void vtkTetraCastVolumeRepresentation::UpdateMapperParameters()
   Internals& in = *this->Internal;
   bool isCell = false;
   const char* name = SelectedPointArray(this->GetInputArrayInformation(0), isCell);
-  // Both paths keep the array's name: the reduction names its output scalars after the input.
-  if (name && isCell)
+  // Both paths keep the array's name: the reduction names its output scalars after the input,
+  // as point data also when it reduced a cell array.
+  if (name && isCell && !in.ImagePath)
   {
     in.Mapper->SetScalarModeToUseCellFieldData();
     in.Mapper->SelectScalarArray(name);
