@@ -3,6 +3,7 @@
 
 #include "vtkAdaptiveTetrahedralReduction.h"
 #include "vtkAlgorithmOutput.h"
+#include "vtkCellData.h"
 #include "vtkDataArray.h"
 #include "vtkDataObject.h"
 #include "vtkDataSetAttributes.h"
@@ -25,7 +26,8 @@ struct vtkAdaptiveVolumeMapper::Internals
   // The scalar selection last handed to the reduction, so that an unchanged selection does not
   // modify the filter (SetInputArrayToProcess always does) and so force a new reduction.
   bool ArraySelected = false;
-  std::string ArrayName; // empty: the active point scalars
+  std::string ArrayName; // empty: the active point (or cell) scalars
+  bool ArrayIsCell = false;
   bool WarnedCropping = false;
 };
 
@@ -92,11 +94,8 @@ bool vtkAdaptiveVolumeMapper::UpdateReduction()
                   "SelectScalarArray).");
     return false;
   }
-  if (cellFlag)
-  {
-    vtkErrorMacro("Cell scalars are not supported; convert them with vtkCellDataToPointData.");
-    return false;
-  }
+  // Cell scalars are reduced as samples at the cell centres (vtkAdaptiveTetrahedralReduction).
+  const bool cells = cellFlag != 0;
   if (scalars->GetNumberOfComponents() != 1)
   {
     vtkErrorMacro("The scalars have " << scalars->GetNumberOfComponents()
@@ -104,10 +103,11 @@ bool vtkAdaptiveVolumeMapper::UpdateReduction()
     return false;
   }
   const char* name = scalars->GetName();
-  if ((!name || !*name) && scalars != image->GetPointData()->GetScalars())
+  if ((!name || !*name) &&
+    scalars != (cells ? image->GetCellData()->GetScalars() : image->GetPointData()->GetScalars()))
   {
-    vtkErrorMacro("The selected point array has no name; name it or make it the active "
-                  "scalars.");
+    vtkErrorMacro("The selected " << (cells ? "cell" : "point")
+                                  << " array has no name; name it or make it the active scalars.");
     return false;
   }
 
@@ -119,20 +119,21 @@ bool vtkAdaptiveVolumeMapper::UpdateReduction()
     red->SetInputConnection(this->GetInputConnection(0, 0));
   }
   const std::string arrayName = name ? name : "";
-  if (!in.ArraySelected || in.ArrayName != arrayName)
+  if (!in.ArraySelected || in.ArrayName != arrayName || in.ArrayIsCell != cells)
   {
+    const int association =
+      cells ? vtkDataObject::FIELD_ASSOCIATION_CELLS : vtkDataObject::FIELD_ASSOCIATION_POINTS;
     if (arrayName.empty())
     {
-      red->SetInputArrayToProcess(
-        0, 0, 0, vtkDataObject::FIELD_ASSOCIATION_POINTS, vtkDataSetAttributes::SCALARS);
+      red->SetInputArrayToProcess(0, 0, 0, association, vtkDataSetAttributes::SCALARS);
     }
     else
     {
-      red->SetInputArrayToProcess(
-        0, 0, 0, vtkDataObject::FIELD_ASSOCIATION_POINTS, arrayName.c_str());
+      red->SetInputArrayToProcess(0, 0, 0, association, arrayName.c_str());
     }
     in.ArraySelected = true;
     in.ArrayName = arrayName;
+    in.ArrayIsCell = cells;
   }
   red->SetTargetNumberOfTetrahedra(this->TargetNumberOfTetrahedra);
   red->SetTargetRelativeError(this->TargetRelativeError);

@@ -19,15 +19,14 @@
  * The reduction is cached: it runs again only when the input image, the selected scalars or one
  * of the reduction settings change (the usual VTK pipeline rule, see GetNumberOfReductions()),
  * never for a camera, transfer-function or render-setting change. The scalars are chosen as for
- * every VTK volume mapper (SetScalarMode..., SelectScalarArray); point scalars with one
- * component. The blend mode (composite, maximum intensity, iso-surface with the values of
+ * every VTK volume mapper (SetScalarMode..., SelectScalarArray), with one component; cell
+ * scalars are reduced as samples at the cell centres (see vtkAdaptiveTetrahedralReduction). The blend mode (composite, maximum intensity, iso-surface with the values of
  * vtkVolumeProperty::GetIsoSurfaceValues()) and the render settings below are forwarded to the
  * internal vtkTetraRayCastMapper at each render; GetReduction() and GetTetraMapper() give the
  * internal objects for everything else (e.g. render statistics).
  *
  * @warning
- * Cropping, minimum/average/additive blending and cell scalars are not supported (an error is
- * reported). An empty image, or one with fewer than two samples along an axis, renders nothing
+ * Cropping and minimum/average/additive blending are not supported (an error is reported). An empty image, or one with fewer than two samples along an axis, renders nothing
  * and reports an error.
  *
  * @sa

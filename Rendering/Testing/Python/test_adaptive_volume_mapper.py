@@ -152,3 +152,28 @@ def test_bad_input_gives_a_clear_error_not_a_crash(make, message):
     assert obs.errors and message in obs.errors[0], obs.errors
     assert rgb.max() == 0.0  # nothing drawn over the black background
     assert mapper.GetNumberOfReductions() == 0
+
+
+def test_cell_scalars_of_the_image_are_reduced_at_the_cell_centres(head):
+    """An image whose scalars are cell data: reduced as samples at the cell centres (the filter's
+    rule), the same picture as reducing those samples explicitly."""
+    from vtkmodules.vtkFiltersCore import vtkPointDataToCellData
+
+    p2c = vtkPointDataToCellData()
+    p2c.SetInputData(head)
+    p2c.PassPointDataOff()
+    p2c.Update()
+    cells = p2c.GetOutput()
+    prop, cam = head_scene(head)
+    mapper = adaptive_mapper(cells)
+    obs = testing.ErrorObserver(mapper)
+    rgb, _ = scene.render_window(mapper, prop, cam, SIZE)
+    assert not obs.errors and mapper.GetNumberOfReductions() == 1
+    reduction = tetracast.vtkAdaptiveTetrahedralReduction()
+    reduction.SetInputData(cells)
+    reduction.SetTargetNumberOfTetrahedra(TARGET)
+    explicit = tetracast.vtkTetraRayCastMapper()
+    explicit.SetInputConnection(reduction.GetOutputPort())
+    expected, _ = scene.render_window(explicit, prop, cam, SIZE)
+    assert rgb.max() > 0.3
+    assert np.abs(rgb - expected).max() <= 1.0 / 255.0 + 1e-9
