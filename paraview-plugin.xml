@@ -184,7 +184,8 @@
         the neighbour table, Lürig, Grosso, Ertl). Image data is first reduced to an adaptive
         tetrahedral grid of about Target Number Of Tetrahedra cells (cached: the reduction
         reruns only when the data, the array or a reduction setting changes). The colour array
-        must be a one-component point array.
+        must have one component: a point array, or a cell array (rendered constant per cell on
+        unstructured grids, reduced as samples at the cell centres on images).
       </Documentation>
       <InputProperty name="Input" command="SetInputConnection">
         <DataTypeDomain name="input_type" composite_data_supported="1">
@@ -214,7 +215,7 @@
             <Property name="Input" function="Input"/>
           </RequiredProperties>
         </RepresentedArrayListDomain>
-        <Documentation>The point array to render (one component).</Documentation>
+        <Documentation>The point or cell array to render (one component).</Documentation>
       </StringVectorProperty>
       <StringVectorProperty name="Assembly" command="SetActiveAssembly"
                             number_of_elements="1" default_values="Hierarchy"

@@ -19,8 +19,9 @@
  *   transfer-function or render-setting changes. In parallel each rank reduces its own piece,
  *   with a target proportional to the piece's share of the whole extent.
  *
- * The colour array (a one-component point array) is the scalar field; without one, the active
- * point scalars are used. Colour and opacity come from ParaView's transfer functions; the
+ * The colour array (one component; a cell array is rendered constant per cell on unstructured
+ * grids and reduced as samples at the cell centres on images) is the scalar field; without one,
+ * the active point scalars are used. Colour and opacity come from ParaView's transfer functions; the
  * settings below are forwarded to the mapper or to the vtkVolumeProperty.
  *
  * Parallel rendering: every rank ray casts its piece into its own framebuffer and ParaView
