@@ -94,8 +94,13 @@ bool vtkAdaptiveVolumeMapper::UpdateReduction()
                   "SelectScalarArray).");
     return false;
   }
+  if (cellFlag == 2)
+  {
+    vtkErrorMacro("Field-data scalars are not supported; put them in the point or cell data.");
+    return false;
+  }
   // Cell scalars are reduced as samples at the cell centres (vtkAdaptiveTetrahedralReduction).
-  const bool cells = cellFlag != 0;
+  const bool cells = cellFlag == 1;
   if (scalars->GetNumberOfComponents() != 1)
   {
     vtkErrorMacro("The scalars have " << scalars->GetNumberOfComponents()

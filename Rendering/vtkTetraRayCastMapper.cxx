@@ -560,6 +560,27 @@ bool vtkTetraRayCastMapper::Internals::SetupFrame(
       " components; one is needed";
     return false;
   }
+  // Point data, cell data, or field data (cellFlag 2) that is one or the other by its count.
+  bool cellData = cellFlag == 1;
+  if (cellFlag == 2)
+  {
+    const vtkIdType n = scalars->GetNumberOfTuples();
+    if (n == input->GetNumberOfPoints())
+    {
+      cellData = false;
+    }
+    else if (n == input->GetNumberOfCells())
+    {
+      cellData = true;
+    }
+    else
+    {
+      error = "the field-data scalars have " + std::to_string(n) +
+        " values: neither one per point (" + std::to_string(input->GetNumberOfPoints()) +
+        ") nor one per cell (" + std::to_string(input->GetNumberOfCells()) + ")";
+      return false;
+    }
+  }
 
   // Cells are checked (and tetrahedralized if need be) once per input modification.
   if (in.CheckedInput != input || in.CheckedTime != input->GetMTime())
@@ -587,7 +608,13 @@ bool vtkTetraRayCastMapper::Internals::SetupFrame(
 
   const int blend = self->GetBlendMode();
   const bool iso = blend == vtkTetraRayCastMapper::ISOSURFACE_BLEND;
-  if (cellFlag && iso)
+  if (cellFlag == 2 && in.Tetrahedralized)
+  {
+    error = "field-data scalars of a grid with non-tetrahedral cells are not supported (the "
+            "tetrahedralized copy does not carry them); move them to the point or cell data";
+    return false;
+  }
+  if (cellData && iso)
   {
     error = "iso-surfaces need point scalars; the selected scalars are cell data (convert them "
             "with vtkCellDataToPointData)";
@@ -600,7 +627,7 @@ bool vtkTetraRayCastMapper::Internals::SetupFrame(
   const bool needVertices =
     self->SkipEmptySpace && blend != vtkTetraRayCastMapper::MAXIMUM_INTENSITY_BLEND;
   double prepSeconds = 0.0;
-  if (!in.PrepareMesh(input, scalars, cellFlag != 0, needGradients, self->SmoothGradients,
+  if (!in.PrepareMesh(input, scalars, cellData, needGradients, self->SmoothGradients,
         needVertices,
         prepSeconds, in.Tetrahedralized))
   {

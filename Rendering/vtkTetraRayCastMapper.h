@@ -43,8 +43,8 @@
  * scalars (SetScalarMode / SelectScalarArray, as for VTK's other volume mappers) need one
  * component. Cell scalars are rendered constant in every cell, as vtkProjectedTetrahedraMapper
  * renders them (composite and maximum intensity exactly; shading with the gradients of the
- * volume-weighted vertex means, vtkCellDataToPointData's field); iso-surfaces need point
- * scalars. Threads come from vtkSMPTools; images do not depend on the number of threads.
+ * vertex means of the cell values, weighted by cell volume); iso-surfaces need point scalars.
+ * Field-data scalars (SetScalarModeToUseFieldData) are point or cell values by their count. Threads come from vtkSMPTools; images do not depend on the number of threads.
  *
  * @sa
  * vtkUnstructuredGridVolumeRayCastMapper vtkProjectedTetrahedraMapper

@@ -405,7 +405,7 @@ struct Context
             // std::min(a, b) is (b < a ? b : a), which is min_pd(b, a).
             const __m128d m = _mm_min_pd(_mm_min_pd(l3, l2), _mm_min_pd(l1, l0));
             const __m128d inMask = _mm_cmpge_pd(m, tol);
-            const int out = _mm_movemask_pd(inMask) ^ 3;
+            const int out = _mm_movemask_pd(_mm_cmplt_pd(m, tol));
             if (out != 0)
             {
               if (out & 1)
@@ -451,7 +451,7 @@ struct Context
           l[0] = 1.0 - l[1] - l[2] - l[3];
           const double m = std::min(std::min(l[0], l[1]), std::min(l[2], l[3]));
           const double in = m >= -1e-9 ? 1.0 : 0.0;
-          if (!(m >= -1e-9))
+          if (m < -1e-9)
           {
             s.EscJ.push_back(j);
           }

@@ -621,8 +621,9 @@ bool PreparedMesh::Build(const TetMeshInput& mesh,
     m.SmoothGradients = smoothGradients;
   }
   // Cell data has no gradient inside a cell: shading uses that of the linear interpolant of the
-  // volume-weighted vertex means of the cell values (vtkCellDataToPointData's field), one per
-  // cell in place of coeffs' zero gradients.
+  // vertex means of the cell values, weighted by cell volume (vtkCellDataToPointData takes
+  // plain means; on adaptive meshes the volumes differ much), one per cell in place of coeffs'
+  // zero gradients.
   std::vector<double> cellGrad;
   if (needGradients && cellData)
   {

@@ -2314,6 +2314,14 @@ bool RenderImage(const PreparedMesh& mesh,
   else
   {
     const bool shaded = sh.Enabled;
+    if (shaded && m->CellData && m->GradientCoeffs.empty())
+    {
+      // Constant cells have no gradient of their own: without the vertex-mean gradients every
+      // normal would face the viewer, i.e. no shading at all.
+      error = "RenderImage: shading cell scalars needs the mesh's gradients (PreparedMesh::Build "
+              "with needGradients)";
+      return false;
+    }
     switch (settings.Integration)
     {
       case IntegrationMode::Trapezoid:

@@ -40,8 +40,9 @@ struct TetMeshInput
   const double* Scalars = nullptr;    ///< 1 per point; NaN marks "no data" (transparent)
   /// 1 per tetrahedron instead of Scalars (which is then ignored): the field is constant in
   /// every cell, as VTK's projected tetrahedra mapper renders cell data. Composite rendering
-  /// and maximum intensity are exact for it; shading uses the gradients of the volume-weighted
-  /// vertex means (those vtkCellDataToPointData makes); iso-surfaces need point scalars.
+  /// and maximum intensity are exact for it; shading uses the gradients of the linear
+  /// interpolant of the vertex means of the cell values, weighted by cell volume (and needs
+  /// PreparedMesh::Build's gradients); iso-surfaces need point scalars.
   const double* CellScalars = nullptr;
 };
 

@@ -1712,6 +1712,95 @@ void TestDegenerate()
 
 } // namespace
 
+/// Cell scalars (TetMeshInput::CellScalars): the image equals that of a mesh whose every cell has
+/// its own four vertices carrying its value (piecewise constant as point data, walked through
+/// re-entries); shading needs the gradients; iso-surfaces are refused.
+void TestCellScalars()
+{
+  std::printf("== cell scalars (constant per cell)\n");
+  const int n[3] = { 4, 4, 4 };
+  const double org[3] = { 0.0, 0.0, 0.0 };
+  Mesh m = MakeKuhnBox(n, org, 0.25, [](double, double, double) { return 0.0; });
+  const std::size_t nt = m.Tets.size() / 4;
+  std::vector<double> cells(nt);
+  Mesh split;
+  for (std::size_t t = 0; t < nt; ++t)
+  {
+    double c[3] = { 0.0, 0.0, 0.0 };
+    for (int v = 0; v < 4; ++v)
+    {
+      for (int k = 0; k < 3; ++k)
+      {
+        c[k] += 0.25 * m.Points[3 * m.Tets[4 * t + v] + k];
+      }
+    }
+    cells[t] = 0.1 + 0.6 * c[0] + (c[2] > 0.5 ? 0.25 : 0.0);
+    for (int v = 0; v < 4; ++v)
+    {
+      for (int k = 0; k < 3; ++k)
+      {
+        split.Points.push_back(m.Points[3 * m.Tets[4 * t + v] + k]);
+      }
+      split.Tets.push_back(static_cast<std::int64_t>(4 * t + v));
+      split.Scalars.push_back(cells[t]);
+    }
+  }
+  TetMeshInput in = m.Input();
+  in.Scalars = nullptr;
+  in.CellScalars = cells.data();
+  PreparedMesh pc, ps, pg;
+  std::string err;
+  Check(pc.Build(in, false, false, err) && pc.HasCellScalars(), "build with cell scalars");
+  Check(Prepare(ps, split), "build the split mesh (point scalars, constant per cell)");
+  TransferFunction tf;
+  tf.OpacityX = { 0.0, 1.0 };
+  tf.OpacityY = { 0.05f, 0.9f };
+  tf.ColorX = { 0.0, 1.0 };
+  tf.ColorRGB = { 0.0f, 0.2f, 1.0f, 1.0f, 0.8f, 0.0f };
+  tf.UnitDistance = 0.3;
+  RenderSettings s;
+  SetCamera(LookAt({ 2.1, 1.6, 2.9 }, { 0.5, 0.5, 0.5 }, 35.0), 40, 36, s);
+  s.EarlyRayTerminationThreshold = 1.0;
+  for (int b = 0; b < 4; ++b)
+  {
+    s.Blend = b == 3 ? BlendMode::MaximumIntensity : BlendMode::Composite;
+    s.Integration = b == 1 ? IntegrationMode::StiffAware
+      : b == 2             ? IntegrationMode::Reference
+                           : IntegrationMode::Trapezoid;
+    std::vector<float> a, c;
+    RenderStats sa, sc;
+    const bool ok = Render(pc, tf, s, c, sc) && Render(ps, tf, s, a, sa);
+    const double d = MaxDifference(a, c);
+    Check(ok && d <= 2e-6 && sc.LostRays == 0 && AllFinite(c),
+      std::string(b == 3 ? "maximum intensity" : ModeName(s.Integration)) +
+        Fmt(": cell scalars vs split mesh max difference %.3g (<=2e-6), %g entries vs %g",
+          d,
+          double(sc.Entries),
+          double(sa.Entries)));
+  }
+  s.Blend = BlendMode::Composite;
+  s.Integration = IntegrationMode::StiffAware;
+  s.Shade.Enabled = true;
+  std::vector<float> img, flat;
+  RenderStats st;
+  Check(!Render(pc, tf, s, img, st), "shading cell scalars without gradients is refused");
+  for (bool smooth : { false, true })
+  {
+    Check(pg.Build(in, true, smooth, err), "build with cell scalars and gradients");
+    RenderSettings u = s;
+    u.Shade.Enabled = false;
+    const bool ok = Render(pg, tf, s, img, st) && Render(pg, tf, u, flat, st);
+    Check(ok && AllFinite(img) && MaxDifference(img, flat) > 0.02,
+      std::string(smooth ? "smooth" : "flat") +
+        Fmt(" gradients of the vertex means: shaded differs from unshaded by %.3f",
+          MaxDifference(img, flat)));
+  }
+  s.Shade.Enabled = false;
+  s.Blend = BlendMode::IsoSurface;
+  s.IsoValues = { 0.5 };
+  Check(!Render(pc, tf, s, img, st), "iso-surfaces of cell scalars are refused");
+}
+
 int main()
 {
   const std::pair<const char*, void (*)()> tests[] = { { "BeerLambert", TestBeerLambert },
@@ -1728,7 +1817,8 @@ int main()
     { "MaximumIntensity", TestMaximumIntensity },
     { "IsoSphere", TestIsoSphere },
     { "IsoAndShadingExtras", TestIsoAndShadingExtras },
-    { "Degenerate", TestDegenerate } };
+    { "Degenerate", TestDegenerate },
+    { "CellScalars", TestCellScalars } };
   for (const auto& t : tests)
   {
     const auto start = std::chrono::steady_clock::now();

@@ -555,3 +555,66 @@ def test_cell_scalars_of_non_tetrahedral_cells():
     ok, before, _, _ = render(tri.GetOutput(), prop, cam, size=(24, 24))
     assert ok and direct[..., 3].max() > 0.05
     np.testing.assert_allclose(direct, before, atol=1e-6, rtol=0)
+
+
+def test_field_data_scalars_are_point_or_cell_values_by_their_count():
+    grid = _cell_scalar_grid(3, lambda x, y, z: 1.0 + x + 2.0 * z)
+    cell_values = numpy_support.vtk_to_numpy(grid.GetCellData().GetScalars())
+    prop = scene.make_property((1.0, 4.0), "ramp", bounds=grid.GetBounds())
+    cam = scene.make_camera(grid.GetBounds())
+    ok, as_cells, _, _ = render(grid, prop, cam, size=(24, 24))
+    assert ok
+    field = numpy_support.numpy_to_vtk(cell_values.copy(), deep=1)
+    field.SetName("f")
+    grid.GetFieldData().AddArray(field)
+    mapper = tetracast.vtkTetraRayCastMapper()
+    mapper.SetInputData(grid)
+    mapper.SetScalarMode(5)  # VTK_SCALAR_MODE_USE_FIELD_DATA
+    mapper.SelectScalarArray("f")
+    vol = scene.make_volume(mapper, prop)
+    out = vtkImageData()
+    obs = testing.ErrorObserver(mapper)
+    assert mapper.RenderToImage(cam, vol, 24, 24, out) and not obs.errors
+    np.testing.assert_allclose(scene.image_to_numpy(out), as_cells, atol=1e-6, rtol=0)
+    bad = numpy_support.numpy_to_vtk(np.ones(7), deep=1)
+    bad.SetName("g")
+    grid.GetFieldData().AddArray(bad)
+    mapper.SelectScalarArray("g")
+    assert not mapper.RenderToImage(cam, vol, 24, 24, out)
+    assert obs.errors and "neither one per point" in obs.errors[-1]
+
+
+def test_one_mapper_switched_between_point_and_cell_scalars():
+    """The cache follows the selected association: point -> cell -> point on one mapper gives the
+    images of fresh mappers, also with shading toggled in between."""
+    grid = testing.kuhn_grid(5, field=lambda x, y, z: np.sin(3 * x) + z)
+    pts, tets = testing.grid_arrays(grid)
+    point_values = numpy_support.vtk_to_numpy(grid.GetPointData().GetScalars())
+    arr = numpy_support.numpy_to_vtk(point_values[tets].mean(axis=1), deep=1)
+    arr.SetName("cells")
+    grid.GetCellData().AddArray(arr)
+    rng = (point_values.min(), point_values.max())
+    prop = scene.make_property(rng, "ramp", bounds=grid.GetBounds())
+    cam = scene.make_camera(grid.GetBounds(), azimuth=20.0, elevation=15.0)
+    mapper = tetracast.vtkTetraRayCastMapper()
+    mapper.SetInputData(grid)
+    vol = scene.make_volume(mapper, prop)
+    out = vtkImageData()
+
+    def fresh(mode, name):
+        m = tetracast.vtkTetraRayCastMapper()
+        m.SetInputData(grid)
+        m.SetScalarMode(mode)
+        m.SelectScalarArray(name)
+        o = vtkImageData()
+        assert m.RenderToImage(cam, scene.make_volume(m, prop), 24, 24, o)
+        return scene.image_to_numpy(o)
+
+    for mode, name, shade in ((3, "scalars", 0), (4, "cells", 0), (4, "cells", 1),
+                              (3, "scalars", 1), (3, "scalars", 0)):
+        prop.SetShade(shade)
+        mapper.SetScalarMode(mode)  # 3: point field data, 4: cell field data
+        mapper.SelectScalarArray(name)
+        assert mapper.RenderToImage(cam, vol, 24, 24, out)
+        np.testing.assert_array_equal(scene.image_to_numpy(out), fresh(mode, name))
+    assert np.abs(fresh(3, "scalars") - fresh(4, "cells")).max() > 0.01
