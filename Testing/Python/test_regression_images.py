@@ -45,6 +45,37 @@ def test_combustion_chamber_composite(combustion):
     testing.assert_image_matches(rgb, baseline("combustion_composite"), TOLERANCE)
 
 
+def test_combustion_chamber_cell_data(combustion):
+    """The chamber's values averaged per cell (vtkPointDataToCellData), rendered constant per
+    cell; VTK's projected tetrahedra mapper, which renders cell data the same way, draws nearly
+    the same picture."""
+    from vtkmodules.vtkFiltersCore import vtkPointDataToCellData
+    from vtkmodules.vtkRenderingVolume import vtkProjectedTetrahedraMapper
+
+    p2c = vtkPointDataToCellData()
+    p2c.SetInputData(combustion)
+    p2c.PassPointDataOff()
+    p2c.Update()
+    cells = p2c.GetOutput()
+    rng = combustion.GetPointData().GetScalars().GetRange()
+    prop = scene.make_property(rng, "ramp", bounds=combustion.GetBounds())
+    cam = scene.make_camera(combustion.GetBounds(), azimuth=-60, elevation=30, zoom=1.1)
+    mapper = tetracast.vtkTetraRayCastMapper()
+    mapper.SetInputData(cells)
+    mapper.SetOpacityConventionToLinear()  # the projected tetrahedra mapper's convention
+    obs = testing.ErrorObserver(mapper)
+    rgb, _ = scene.render_window(mapper, prop, cam, (300, 300))
+    assert not obs.errors and mapper.GetNumberOfLostRays() == 0
+    assert rgb.max() > 0.2
+    testing.assert_image_matches(rgb, baseline("combustion_cells_composite"), TOLERANCE)
+    pt = vtkProjectedTetrahedraMapper()
+    pt.SetInputData(cells)
+    theirs, _ = scene.render_window(pt, prop, cam, (300, 300), repeats=2)
+    rmse = 255.0 * float(((rgb - theirs) ** 2).mean() ** 0.5)
+    print("TetraCast vs projected tetrahedra on cell data: RMSE %.2f/255" % rmse)
+    assert rmse < 6.0, rmse
+
+
 def test_combustion_chamber_rays_through_folded_cells(combustion):
     """The tetrahedralized combustion chamber has folded cells: faces that two tetrahedra
     share on the same side, so they are boundary faces inside the mesh. From this view six rays
