@@ -5,6 +5,8 @@ baselines (TETRACAST_MPI_RANKS=1 runs the same script on one rank, e.g. to write
 - Fixed mesh (fire_ug.vtu, tetrahedralized by the representation): the view redistributes the
   grid into kd-tree regions, each rank ray casts its region, ParaView composites in visibility
   order. Same cells as on one rank, so this measures the compositing: MESH_TOLERANCE.
+- The fixed mesh's values averaged per cell (a cell array): rendered constant per cell on the
+  redistributed regions, close to the point-data picture.
 - Image path: the reader gives each rank one box-shaped piece of the image; each rank reduces its
   piece (its share of the target) and ray casts it; the representation hands the piece boxes to
   the view as the ordered-compositing partition. Tolerance IMAGE_TOLERANCE: the pieces are
@@ -66,6 +68,22 @@ Render(view)
 shot = pvs.screenshot(view, "paraview_mpi_fire")
 check(shot, "paraview_fire_composite", MESH_TOLERANCE)
 Hide(fire, view)
+
+# The same mesh with its values averaged per cell: the redistribution carries the cell array,
+# each rank renders its region constant per cell; close to the point-data picture.
+from paraview.simple import PointDatatoCellData  # noqa: E402
+
+fire_cells = PointDatatoCellData(Input=fire)
+pvs.show_tetracast(fire_cells, view, fire.PointData["t"].GetRange(), fire_bounds, array="t",
+                   association="CELLS")
+Render(view)
+shot_cells = pvs.screenshot(view, "paraview_mpi_fire_cells")
+cells_rgb = pvs.read_png(shot_cells)
+difference = pvs.rmse(cells_rgb, pvs.read_png(shot))
+print("fire, cell data against point data: RMSE %.2f (8-bit levels)" % difference)
+assert cells_rgb.max() > 100, "the cell-data picture is empty"
+assert difference < 12.0, difference
+Hide(fire_cells, view)
 
 reader = pvs.open_head()
 bounds = reader.GetDataInformation().GetBounds()
