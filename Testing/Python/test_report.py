@@ -118,6 +118,8 @@ def test_quick_report_structure_and_sanity(tmp_path):
     assert all(r["render_s"] > 0.0 and r["lost_rays"] == 0 for r in bm.values())
     assert bm["composite shaded"]["memory_mb"] > bm["composite"]["memory_mb"]
     assert bm["iso-surfaces, smooth gradients"]["memory_mb"] > bm["composite"]["memory_mb"]
+    # Cell scalars (the values averaged per cell): close to the point-scalar picture, not equal.
+    assert 0.0 < bm["composite, cell scalars"]["rmse255_vs_point_composite"] < 20.0
 
     # Empty-space skipping on the adaptive and the full mesh: same image (rounding), fewer
     # cell steps, nothing lost.

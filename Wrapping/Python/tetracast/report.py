@@ -945,14 +945,24 @@ class Report:
         iso.SetSpecular(0.2)
         shaded = scene.make_property(self.range, self.preset, bounds=self.image.GetBounds(),
                                      shade=True)
+        # Cell scalars: the mesh's values averaged per cell, rendered constant per cell.
+        from vtkmodules.vtkFiltersCore import vtkPointDataToCellData
+        p2c = vtkPointDataToCellData()
+        p2c.SetInputData(grid)
+        p2c.PassPointDataOff()
+        p2c.Update()
+        cell_grid = p2c.GetOutput()
         cases = [("composite", self.prop, "composite", True),
+                 ("composite, cell scalars", self.prop, "cells", True),
                  ("composite shaded", shaded, "composite", True),
                  ("maximum intensity", self.prop, "mip", True),
                  ("iso-surfaces, smooth gradients", iso, "iso", True),
                  ("iso-surfaces, flat gradients", iso, "iso", False)]
         rows = []
+        composite_rgb = None
         for label, prop, blend, smooth in cases:
-            mapper = make_tetracast(grid, "stiff", 0.99, "exponential")
+            mapper = make_tetracast(cell_grid if blend == "cells" else grid, "stiff", 0.99,
+                                    "exponential")
             if blend == "mip":
                 mapper.SetBlendModeToMaximumIntensity()
             elif blend == "iso":
@@ -966,6 +976,12 @@ class Report:
                          "cell_steps_per_ray": mapper.GetNumberOfCellSteps()
                          / max(1, mapper.GetNumberOfRaysHit()),
                          "lost_rays": mapper.GetNumberOfLostRays()})
+            if blend == "composite" and label == "composite":
+                composite_rgb = rgb
+            if blend == "cells" and composite_rgb is not None:
+                # How much averaging the values per cell changes the picture.
+                rows[-1]["rmse255_vs_point_composite"] = 255.0 * float(
+                    ((rgb - composite_rgb) ** 2).mean() ** 0.5)
             self.progress("blend mode %-32s render %.3f s, preprocessing %.3f s, %.1f MB"
                           % (label, t, pre, rows[-1]["memory_mb"]))
             if blend == "iso" and smooth:
@@ -1387,8 +1403,12 @@ def write_markdown(result, path):
                   "| mode | render s | preprocessing s | preprocessed MB | cell steps / hit ray "
                   "| lost rays |", "|---|---|---|---|---|---|"]
         for r in bm:
+            mode = r["mode"]
+            if "rmse255_vs_point_composite" in r:
+                mode += " (%.1f/255 from the point-scalar composite)" % r[
+                    "rmse255_vs_point_composite"]
             lines.append("| %s | %.3f | %.3f | %.1f | %.1f | %d |" % (
-                r["mode"], r["render_s"], r["preprocess_s"], r["memory_mb"],
+                mode, r["render_s"], r["preprocess_s"], r["memory_mb"],
                 r["cell_steps_per_ray"], r["lost_rays"]))
     sk = result.get("empty_space_skipping") or []
     if sk:
