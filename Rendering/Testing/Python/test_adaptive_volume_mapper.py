@@ -37,6 +37,17 @@ def adaptive_mapper(img, target=TARGET):
     return mapper
 
 
+def explicit_render(img, prop, cam):
+    """The pipeline vtkAdaptiveVolumeMapper stands for: reduction, then vtkTetraRayCastMapper."""
+    reduction = tetracast.vtkAdaptiveTetrahedralReduction()
+    reduction.SetInputData(img)
+    reduction.SetTargetNumberOfTetrahedra(TARGET)
+    explicit = tetracast.vtkTetraRayCastMapper()
+    explicit.SetInputConnection(reduction.GetOutputPort())
+    rgb, _ = scene.render_window(explicit, prop, cam, SIZE)
+    return rgb
+
+
 def test_regression_image_in_a_render_window(head):
     prop, cam = head_scene(head)
     mapper = adaptive_mapper(head)
@@ -54,12 +65,7 @@ def test_regression_image_in_a_render_window(head):
 def test_same_image_as_the_explicit_reduction_and_ray_cast_pipeline(head):
     prop, cam = head_scene(head)
     rgb, _ = scene.render_window(adaptive_mapper(head), prop, cam, SIZE)
-    reduction = tetracast.vtkAdaptiveTetrahedralReduction()
-    reduction.SetInputData(head)
-    reduction.SetTargetNumberOfTetrahedra(TARGET)
-    explicit = tetracast.vtkTetraRayCastMapper()
-    explicit.SetInputConnection(reduction.GetOutputPort())
-    expected, _ = scene.render_window(explicit, prop, cam, SIZE)
+    expected = explicit_render(head, prop, cam)
     assert np.abs(rgb - expected).max() <= 1.0 / 255.0 + 1e-9
 
 
@@ -169,11 +175,6 @@ def test_cell_scalars_of_the_image_are_reduced_at_the_cell_centres(head):
     obs = testing.ErrorObserver(mapper)
     rgb, _ = scene.render_window(mapper, prop, cam, SIZE)
     assert not obs.errors and mapper.GetNumberOfReductions() == 1
-    reduction = tetracast.vtkAdaptiveTetrahedralReduction()
-    reduction.SetInputData(cells)
-    reduction.SetTargetNumberOfTetrahedra(TARGET)
-    explicit = tetracast.vtkTetraRayCastMapper()
-    explicit.SetInputConnection(reduction.GetOutputPort())
-    expected, _ = scene.render_window(explicit, prop, cam, SIZE)
+    expected = explicit_render(cells, prop, cam)
     assert rgb.max() > 0.3
     assert np.abs(rgb - expected).max() <= 1.0 / 255.0 + 1e-9

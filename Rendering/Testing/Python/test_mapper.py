@@ -432,6 +432,21 @@ def test_clipping_planes_are_reported_as_unsupported():
     assert sum("Clipping planes are not supported" in w for w in obs.warnings) == 1
 
 
+def two_node_property(x0, rgb0, alpha0, x1, rgb1, alpha1, unit=1.0):
+    """Colour and opacity linear between two scalar values."""
+    prop = vtkVolumeProperty()
+    ctf = vtkColorTransferFunction()
+    ctf.AddRGBPoint(x0, *rgb0)
+    ctf.AddRGBPoint(x1, *rgb1)
+    pwf = vtkPiecewiseFunction()
+    pwf.AddPoint(x0, alpha0)
+    pwf.AddPoint(x1, alpha1)
+    prop.SetColor(ctf)
+    prop.SetScalarOpacity(pwf)
+    prop.SetScalarOpacityUnitDistance(unit)
+    return prop
+
+
 def _cell_scalar_grid(n, value):
     """kuhn_grid(n) whose scalars are cell data: @a value of each tetrahedron's centroid."""
     grid = testing.kuhn_grid(n)
@@ -451,16 +466,7 @@ def test_cell_scalars_are_rendered_constant_per_cell(mode):
     a ray through two layers of different opacity and colour is exactly two homogeneous
     segments composited front to back (no interpolation across the faces between them)."""
     grid = _cell_scalar_grid(4, lambda x, y, z: np.where(z > 0.5, 2.0, 8.0))
-    prop = vtkVolumeProperty()
-    ctf = vtkColorTransferFunction()
-    ctf.AddRGBPoint(2.0, 1.0, 0.0, 0.0)
-    ctf.AddRGBPoint(8.0, 0.0, 0.0, 1.0)
-    pwf = vtkPiecewiseFunction()
-    pwf.AddPoint(2.0, 0.2)
-    pwf.AddPoint(8.0, 0.9)
-    prop.SetColor(ctf)
-    prop.SetScalarOpacity(pwf)
-    prop.SetScalarOpacityUnitDistance(0.5)
+    prop = two_node_property(2.0, (1.0, 0.0, 0.0), 0.2, 8.0, (0.0, 0.0, 1.0), 0.9, unit=0.5)
     settings = {"EarlyRayTerminationThreshold": 1.0}
     settings["IntegrationMode"] = getattr(tetracast.vtkTetraRayCastMapper, mode.upper()
                                           if mode != "stiff" else "STIFF_AWARE")
@@ -490,15 +496,7 @@ def test_cell_scalars_are_rendered_constant_per_cell(mode):
 
 def test_cell_scalars_maximum_intensity_and_shading():
     grid = _cell_scalar_grid(6, lambda x, y, z: 1.0 + 2.0 * x + np.where(z > 0.5, 1.0, 0.0))
-    prop = vtkVolumeProperty()
-    ctf = vtkColorTransferFunction()
-    ctf.AddRGBPoint(0.0, 0.0, 0.0, 0.0)
-    ctf.AddRGBPoint(4.0, 1.0, 1.0, 1.0)
-    pwf = vtkPiecewiseFunction()
-    pwf.AddPoint(0.0, 1.0)
-    pwf.AddPoint(4.0, 1.0)
-    prop.SetColor(ctf)
-    prop.SetScalarOpacity(pwf)
+    prop = two_node_property(0.0, (0.0, 0.0, 0.0), 1.0, 4.0, (1.0, 1.0, 1.0), 1.0)
     cam = front_camera(grid.GetBounds())
     ok, mip, mapper, obs = render(grid, prop, cam, size=(24, 24), BlendMode=1)
     assert ok and not obs.errors
