@@ -4,12 +4,15 @@ find_program(TETRACAST_XVFB_RUN xvfb-run REQUIRED)
 # `xvfb-run -a` picks the first free display from its start number; tests started at the same
 # time (ctest -j, or other jobs on the machine) with the same start number can pick the same
 # display and lose their X server. tetracast_xvfb(VAR) gives each test its own start number.
+# Testing/xvfb_retry.sh reruns a command (and so its X server) whose X connection failed, and
+# nothing else.
 set_property(GLOBAL PROPERTY TETRACAST_XVFB_NEXT 110)
 function (tetracast_xvfb out)
   get_property(n GLOBAL PROPERTY TETRACAST_XVFB_NEXT)
   math(EXPR next "${n} + 7")
   set_property(GLOBAL PROPERTY TETRACAST_XVFB_NEXT ${next})
-  set(${out} ${TETRACAST_XVFB_RUN} -a -n ${n} -s "-screen 0 1280x1024x24" PARENT_SCOPE)
+  set(${out} "${PROJECT_SOURCE_DIR}/Testing/xvfb_retry.sh" ${TETRACAST_XVFB_RUN} -a -n ${n}
+    -s "-screen 0 1280x1024x24" PARENT_SCOPE)
 endfunction ()
 find_program(TETRACAST_TIMEOUT timeout REQUIRED)
 set(TETRACAST_SOURCE_DIR "${PROJECT_SOURCE_DIR}")
