@@ -15,6 +15,7 @@
 #include <cstdio>
 #include <cstring>
 #include <string>
+#include <vector>
 
 using namespace tetracast;
 using namespace tetracast::test;
@@ -47,6 +48,18 @@ TransferFunction ConstantTF(double alpha, double unit, OpacityConvention conv)
   tf.ColorRGB = { 1.0f, 0.5f, 0.25f, 1.0f, 0.5f, 0.25f };
   tf.UnitDistance = unit;
   tf.Convention = conv;
+  return tf;
+}
+
+/// Opacity and colour linear in the scalar over [0, 1] (exponential convention).
+TransferFunction RampTF(float alpha0, float alpha1, std::vector<float> rgb, double unit)
+{
+  TransferFunction tf;
+  tf.OpacityX = { 0.0, 1.0 };
+  tf.OpacityY = { alpha0, alpha1 };
+  tf.ColorX = { 0.0, 1.0 };
+  tf.ColorRGB = std::move(rgb);
+  tf.UnitDistance = unit;
   return tf;
 }
 
@@ -421,12 +434,7 @@ void TestImageRefinement()
   RenderSettings s;
   // Odd sizes: the lattice ends off the last row and column, whose pixels must be traced.
   SetCamera(LookAt({ -1.5, 2.0, 2.5 }, { 0.5, 0.5, 0.5 }), 97, 75, s);
-  TransferFunction tf;
-  tf.OpacityX = { 0.0, 1.0 };
-  tf.OpacityY = { 0.1, 0.6 };
-  tf.ColorX = { 0.0, 1.0 };
-  tf.ColorRGB = { 0, 0, 1, 1, 0.5f, 0 };
-  tf.UnitDistance = 0.5;
+  const TransferFunction tf = RampTF(0.1f, 0.6f, { 0, 0, 1, 1, 0.5f, 0 }, 0.5);
   const std::int64_t pixels = static_cast<std::int64_t>(s.Width) * s.Height;
   std::vector<float> full, img;
   RenderStats st0, st;
@@ -1752,12 +1760,7 @@ void TestCellScalars()
   std::string err;
   Check(pc.Build(in, false, false, err) && pc.HasCellScalars(), "build with cell scalars");
   Check(Prepare(ps, split), "build the split mesh (point scalars, constant per cell)");
-  TransferFunction tf;
-  tf.OpacityX = { 0.0, 1.0 };
-  tf.OpacityY = { 0.05f, 0.9f };
-  tf.ColorX = { 0.0, 1.0 };
-  tf.ColorRGB = { 0.0f, 0.2f, 1.0f, 1.0f, 0.8f, 0.0f };
-  tf.UnitDistance = 0.3;
+  const TransferFunction tf = RampTF(0.05f, 0.9f, { 0.0f, 0.2f, 1.0f, 1.0f, 0.8f, 0.0f }, 0.3);
   RenderSettings s;
   SetCamera(LookAt({ 2.1, 1.6, 2.9 }, { 0.5, 0.5, 0.5 }, 35.0), 40, 36, s);
   s.EarlyRayTerminationThreshold = 1.0;
