@@ -16,6 +16,8 @@
 #include "vtkDataSetTriangleFilter.h"
 #include "vtkFloatArray.h"
 #include "vtkIdList.h"
+#include "vtkUnsignedCharArray.h"
+#include "vtkIdTypeArray.h"
 #include "vtkImageData.h"
 #include "vtkLight.h"
 #include "vtkLightCollection.h"
@@ -284,8 +286,13 @@ struct vtkTetraRayCastMapper::Internals
   std::vector<float> Depth;
 
   vtkDataSet* CheckedInput = nullptr;
-  vtkMTimeType CheckedTime = 0;
+  vtkMTimeType CheckedTime = 0;     // the input's MTime (any change) at the last check
+  vtkMTimeType CheckedGeometry = 0; // the MTime of its points and cells at the last check
   vtkSmartPointer<vtkDataSet> Tetrahedralized; // only for inputs with non-tetrahedral cells
+  /// For each point / tetrahedron of Tetrahedralized the input point / cell it comes from
+  /// (empty when the tetrahedralization made new points: its attributes are then its own).
+  /// With them the tetrahedralization depends on the geometry only, not on the scalars.
+  std::vector<vtkIdType> TetPointIds, TetCellIds;
 
   bool PrepareMesh(vtkDataSet* input, vtkDataArray* scalars, bool cellData, bool needGradients,
     bool smooth, bool needVertices, double& seconds, vtkDataSet* tetInput);
@@ -375,6 +382,79 @@ bool ExtractTetrahedra(vtkDataSet* input, std::vector<double>& points,
   return true;
 }
 
+/// The modification time of the input's points and cells (its attributes excluded), or of the
+/// whole input when it is not a vtkUnstructuredGrid.
+vtkMTimeType GeometryTime(vtkDataSet* input)
+{
+  auto* grid = vtkUnstructuredGrid::SafeDownCast(input);
+  if (!grid || !grid->GetPoints() || !grid->GetCells())
+  {
+    return input->GetMTime();
+  }
+  vtkMTimeType t = std::max(grid->GetPoints()->GetMTime(), grid->GetCells()->GetMTime());
+  if (vtkUnsignedCharArray* types = grid->GetCellTypesArray())
+  {
+    t = std::max(t, types->GetMTime());
+  }
+  return t;
+}
+
+/// Tetrahedralizes the structure of @a input (vtkDataSetTriangleFilter) with the ids of the
+/// input point and cell of each output point and tetrahedron, which @a pointIds and @a cellIds
+/// receive; both stay empty when the filter made new points (their attributes are then those of
+/// a tetrahedralization of the whole input, in @a out). False when no tetrahedron results.
+bool Tetrahedralize(vtkDataSet* input, vtkSmartPointer<vtkDataSet>& out,
+  std::vector<vtkIdType>& pointIds, std::vector<vtkIdType>& cellIds)
+{
+  vtkSmartPointer<vtkDataSet> shell = vtk::TakeSmartPointer(input->NewInstance());
+  shell->CopyStructure(input);
+  const char* idName = "vtkTetraRayCastMapperIds";
+  for (int which = 0; which < 2; ++which)
+  {
+    const vtkIdType n = which == 0 ? input->GetNumberOfPoints() : input->GetNumberOfCells();
+    vtkNew<vtkIdTypeArray> ids;
+    ids->SetName(idName);
+    ids->SetNumberOfTuples(n);
+    for (vtkIdType i = 0; i < n; ++i)
+    {
+      ids->SetValue(i, i);
+    }
+    if (which == 0)
+    {
+      shell->GetPointData()->AddArray(ids);
+    }
+    else
+    {
+      shell->GetCellData()->AddArray(ids);
+    }
+  }
+  vtkNew<vtkDataSetTriangleFilter> tetra;
+  tetra->SetInputData(shell);
+  tetra->TetrahedraOnlyOn();
+  tetra->Update();
+  vtkDataSet* result = tetra->GetOutput();
+  if (result->GetNumberOfCells() == 0)
+  {
+    return false;
+  }
+  auto* pids = vtkIdTypeArray::SafeDownCast(result->GetPointData()->GetArray(idName));
+  auto* cids = vtkIdTypeArray::SafeDownCast(result->GetCellData()->GetArray(idName));
+  if (result->GetNumberOfPoints() == input->GetNumberOfPoints() && pids && cids &&
+    pids->GetNumberOfTuples() == result->GetNumberOfPoints() &&
+    cids->GetNumberOfTuples() == result->GetNumberOfCells())
+  {
+    pointIds.assign(pids->GetPointer(0), pids->GetPointer(0) + pids->GetNumberOfTuples());
+    cellIds.assign(cids->GetPointer(0), cids->GetPointer(0) + cids->GetNumberOfTuples());
+    out = result;
+    return true;
+  }
+  // New points (interpolated ids mean nothing): the whole input, attributes included.
+  tetra->SetInputData(input);
+  tetra->Update();
+  out = tetra->GetOutput();
+  return out->GetNumberOfCells() > 0;
+}
+
 bool AllTetrahedra(vtkDataSet* input)
 {
   if (auto* grid = vtkUnstructuredGrid::SafeDownCast(input))
@@ -433,7 +513,8 @@ bool vtkTetraRayCastMapper::Internals::PrepareMesh(vtkDataSet* input, vtkDataArr
   std::vector<double> values;
   vtkDataSet* source = tetInput ? tetInput : input;
   vtkDataArray* sourceScalars = scalars;
-  if (tetInput)
+  const bool mapped = tetInput && !in.TetPointIds.empty();
+  if (tetInput && !mapped)
   {
     // The same array of the tetrahedralized copy: by position (vtkDataSetTriangleFilter keeps
     // the point arrays in order, and gives every tetrahedron its cell's cell data; unnamed
@@ -478,6 +559,28 @@ bool vtkTetraRayCastMapper::Internals::PrepareMesh(vtkDataSet* input, vtkDataArr
     return false;
   }
   CopyToDouble(sourceScalars, values);
+  if (mapped)
+  {
+    // The input's values through the tetrahedralization's point / cell ids.
+    const vtkIdType n = static_cast<vtkIdType>(values.size());
+    const vtkIdType want = cellData ? input->GetNumberOfCells() : input->GetNumberOfPoints();
+    if (n != want)
+    {
+      in.Error = "the scalars have " + std::to_string(n) + " values for " +
+        std::to_string(want) + (cellData ? " cells" : " points");
+      return false;
+    }
+    const std::vector<vtkIdType>& ids = cellData ? in.TetCellIds : in.TetPointIds;
+    std::vector<double> mappedValues(ids.size(), std::numeric_limits<double>::quiet_NaN());
+    for (std::size_t i = 0; i < ids.size(); ++i)
+    {
+      if (ids[i] >= 0 && ids[i] < n)
+      {
+        mappedValues[i] = values[static_cast<std::size_t>(ids[i])];
+      }
+    }
+    values.swap(mappedValues);
+  }
   const std::size_t expected = cellData ? tets.size() / 4 : points.size() / 3;
   if (values.size() != expected)
   {
@@ -582,22 +685,26 @@ bool vtkTetraRayCastMapper::Internals::SetupFrame(
     }
   }
 
-  // Cells are checked (and tetrahedralized if need be) once per input modification.
-  if (in.CheckedInput != input || in.CheckedTime != input->GetMTime())
+  // Cells are checked (and tetrahedralized if need be) once per change of the geometry: the
+  // tetrahedralization keeps the input point and cell of each of its points and tetrahedra, so
+  // new scalars (a time step) are mapped through them. When it made new points, whose values
+  // it interpolates, it is redone on any change of the input.
+  const vtkMTimeType geometryTime = GeometryTime(input);
+  const bool mappedTets = in.Tetrahedralized && !in.TetPointIds.empty();
+  if (in.CheckedInput != input || in.CheckedGeometry != geometryTime ||
+    (!mappedTets && in.CheckedTime != input->GetMTime()))
   {
     in.CheckedInput = input;
     in.CheckedTime = input->GetMTime();
+    in.CheckedGeometry = geometryTime;
     in.Tetrahedralized = nullptr;
+    in.TetPointIds.clear();
+    in.TetCellIds.clear();
     if (!AllTetrahedra(input))
     {
       vtkWarningWithObjectMacro(self, "The input has non-tetrahedral cells; tetrahedralizing "
                                       "it with vtkDataSetTriangleFilter.");
-      vtkNew<vtkDataSetTriangleFilter> tetra;
-      tetra->SetInputData(input);
-      tetra->TetrahedraOnlyOn();
-      tetra->Update();
-      in.Tetrahedralized = tetra->GetOutput();
-      if (in.Tetrahedralized->GetNumberOfCells() == 0)
+      if (!Tetrahedralize(input, in.Tetrahedralized, in.TetPointIds, in.TetCellIds))
       {
         in.CheckedInput = nullptr;
         error = "the input has no 3-D cells to render";
@@ -608,7 +715,7 @@ bool vtkTetraRayCastMapper::Internals::SetupFrame(
 
   const int blend = self->GetBlendMode();
   const bool iso = blend == vtkTetraRayCastMapper::ISOSURFACE_BLEND;
-  if (cellFlag == 2 && in.Tetrahedralized)
+  if (cellFlag == 2 && in.Tetrahedralized && in.TetPointIds.empty())
   {
     error = "field-data scalars of a grid with non-tetrahedral cells are not supported (the "
             "tetrahedralized copy does not carry them); move them to the point or cell data";

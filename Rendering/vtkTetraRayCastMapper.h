@@ -39,7 +39,8 @@
  * GetTimeToDraw() describe what was done.
  *
  * @warning
- * Non-tetrahedral cells are tetrahedralized (vtkDataSetTriangleFilter) with a warning. The
+ * Non-tetrahedral cells are tetrahedralized (vtkDataSetTriangleFilter) with a warning, once per
+ * change of the points or cells: new scalars (time steps) are mapped through it. The
  * scalars (SetScalarMode / SelectScalarArray, as for VTK's other volume mappers) need one
  * component. Cell scalars are rendered constant in every cell, as vtkProjectedTetrahedraMapper
  * renders them (composite and maximum intensity exactly; shading with the gradients of the

@@ -616,3 +616,47 @@ def test_one_mapper_switched_between_point_and_cell_scalars():
         assert mapper.RenderToImage(cam, vol, 24, 24, out)
         np.testing.assert_array_equal(scene.image_to_numpy(out), fresh(mode, name))
     assert np.abs(fresh(3, "scalars") - fresh(4, "cells")).max() > 0.01
+
+
+def test_non_tetrahedral_grid_is_tetrahedralized_once_per_geometry():
+    """Hexahedra with time-varying scalars: new values are mapped through the kept
+    tetrahedralization (no new "tetrahedralizing" warning), the image is a fresh mapper's; a
+    change of the points tetrahedralizes again."""
+    from vtkmodules.vtkImagingCore import vtkRTAnalyticSource
+    from vtkmodules.vtkFiltersCore import vtkThreshold
+
+    src = vtkRTAnalyticSource()
+    src.SetWholeExtent(0, 6, 0, 6, 0, 6)
+    thr = vtkThreshold()
+    thr.SetInputConnection(src.GetOutputPort())
+    thr.SetLowerThreshold(-1e9)
+    thr.Update()
+    grid = vtkUnstructuredGrid()
+    grid.DeepCopy(thr.GetOutput())
+    values = numpy_support.vtk_to_numpy(grid.GetPointData().GetScalars())
+    rng = (values.min() - 50.0, values.max() + 50.0)
+    prop = scene.make_property(rng, "ramp", bounds=grid.GetBounds())
+    cam = scene.make_camera(grid.GetBounds())
+    mapper = tetracast.vtkTetraRayCastMapper()
+    mapper.SetInputData(grid)
+    vol = scene.make_volume(mapper, prop)
+    obs = testing.ErrorObserver(mapper)
+    out = vtkImageData()
+    assert mapper.RenderToImage(cam, vol, 24, 24, out)
+    first = scene.image_to_numpy(out)
+    warnings = len(obs.warnings)
+    assert warnings == 1 and "tetrahedraliz" in obs.warnings[0]
+    values += 40.0 * np.sin(np.arange(len(values)))  # a new time step, same geometry
+    grid.GetPointData().GetScalars().Modified()
+    assert mapper.RenderToImage(cam, vol, 24, 24, out)
+    assert len(obs.warnings) == warnings  # not tetrahedralized again
+    second = scene.image_to_numpy(out)
+    ok, fresh, _, _ = render(grid, prop, cam, size=(24, 24))
+    assert ok and np.abs(second - first).max() > 0.01
+    np.testing.assert_array_equal(second, fresh)
+    grid.GetPoints().SetPoint(0, -1.0, -1.0, -1.0)  # the geometry changes
+    grid.GetPoints().Modified()
+    assert mapper.RenderToImage(cam, vol, 24, 24, out)
+    assert len(obs.warnings) == warnings + 1
+    ok, fresh, _, _ = render(grid, prop, cam, size=(24, 24))
+    np.testing.assert_array_equal(scene.image_to_numpy(out), fresh)
