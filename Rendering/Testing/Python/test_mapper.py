@@ -164,17 +164,25 @@ def test_maximum_intensity_is_exact_on_linear_cells():
         assert rgba[8, i, 0] == pytest.approx((2.0 + x) / 3.0 * (2.0 + x) / 3.0, abs=1e-3)
 
 
-def test_non_tetrahedral_cells_are_tetrahedralized_with_a_warning():
-    from vtkmodules.vtkImagingCore import vtkRTAnalyticSource
+def hexahedral_wavelet(n):
+    """vtkRTAnalyticSource's wavelet on (n+1)^3 points as hexahedra of an unstructured grid (a
+    copy the caller may change)."""
     from vtkmodules.vtkFiltersCore import vtkThreshold
+    from vtkmodules.vtkImagingCore import vtkRTAnalyticSource
 
     src = vtkRTAnalyticSource()
-    src.SetWholeExtent(0, 7, 0, 7, 0, 7)
-    thr = vtkThreshold()  # hexahedra as an unstructured grid
+    src.SetWholeExtent(0, n, 0, n, 0, n)
+    thr = vtkThreshold()
     thr.SetInputConnection(src.GetOutputPort())
     thr.SetLowerThreshold(-1e9)
     thr.Update()
-    grid = thr.GetOutput()
+    grid = vtkUnstructuredGrid()
+    grid.DeepCopy(thr.GetOutput())
+    return grid
+
+
+def test_non_tetrahedral_cells_are_tetrahedralized_with_a_warning():
+    grid = hexahedral_wavelet(7)
     prop = scene.make_property(grid.GetPointData().GetScalars().GetRange(), "ramp",
                                bounds=grid.GetBounds())
     ok, rgba, mapper, obs = render(grid, prop, scene.make_camera(grid.GetBounds()))
@@ -375,18 +383,9 @@ def test_volume_matrix_renders_like_the_transformed_grid(mode):
 def test_mixed_cells_render_the_selected_array_even_unnamed():
     """Non-tetrahedral input is tetrahedralized; the array chosen with SelectScalarArray (by
     index: these arrays have no names) is the one rendered, not the active scalars."""
-    from vtkmodules.vtkFiltersCore import vtkThreshold
     from vtkmodules.vtkFiltersGeneral import vtkDataSetTriangleFilter
-    from vtkmodules.vtkImagingCore import vtkRTAnalyticSource
 
-    src = vtkRTAnalyticSource()
-    src.SetWholeExtent(0, 5, 0, 5, 0, 5)
-    thr = vtkThreshold()
-    thr.SetInputConnection(src.GetOutputPort())
-    thr.SetLowerThreshold(-1e9)
-    thr.Update()
-    grid = vtkUnstructuredGrid()
-    grid.DeepCopy(thr.GetOutput())
+    grid = hexahedral_wavelet(5)
     pd = grid.GetPointData()
     while pd.GetNumberOfArrays():
         pd.RemoveArray(0)
@@ -525,20 +524,14 @@ def test_cell_scalars_maximum_intensity_and_shading():
 def test_cell_scalars_of_non_tetrahedral_cells():
     """Hexahedra with cell data are tetrahedralized (with the usual warning); every tetrahedron
     takes its hexahedron's value: the same image as tetrahedralizing them beforehand."""
-    from vtkmodules.vtkFiltersCore import vtkPointDataToCellData, vtkThreshold
+    from vtkmodules.vtkFiltersCore import vtkPointDataToCellData
     from vtkmodules.vtkFiltersGeneral import vtkDataSetTriangleFilter
-    from vtkmodules.vtkImagingCore import vtkRTAnalyticSource
 
-    src = vtkRTAnalyticSource()
-    src.SetWholeExtent(0, 7, 0, 7, 0, 7)
     p2c = vtkPointDataToCellData()
-    p2c.SetInputConnection(src.GetOutputPort())
+    p2c.SetInputData(hexahedral_wavelet(7))
     p2c.PassPointDataOff()
-    thr = vtkThreshold()
-    thr.SetInputConnection(p2c.GetOutputPort())
-    thr.SetLowerThreshold(-1e9)
-    thr.Update()
-    hexes = thr.GetOutput()
+    p2c.Update()
+    hexes = p2c.GetOutput()
     assert hexes.GetCellData().GetScalars() is not None
     rng = hexes.GetCellData().GetScalars().GetRange()
     prop = scene.make_property(rng, "ramp", bounds=hexes.GetBounds())
@@ -622,17 +615,7 @@ def test_non_tetrahedral_grid_is_tetrahedralized_once_per_geometry():
     """Hexahedra with time-varying scalars: new values are mapped through the kept
     tetrahedralization (no new "tetrahedralizing" warning), the image is a fresh mapper's; a
     change of the points tetrahedralizes again."""
-    from vtkmodules.vtkImagingCore import vtkRTAnalyticSource
-    from vtkmodules.vtkFiltersCore import vtkThreshold
-
-    src = vtkRTAnalyticSource()
-    src.SetWholeExtent(0, 6, 0, 6, 0, 6)
-    thr = vtkThreshold()
-    thr.SetInputConnection(src.GetOutputPort())
-    thr.SetLowerThreshold(-1e9)
-    thr.Update()
-    grid = vtkUnstructuredGrid()
-    grid.DeepCopy(thr.GetOutput())
+    grid = hexahedral_wavelet(6)
     values = numpy_support.vtk_to_numpy(grid.GetPointData().GetScalars())
     rng = (values.min() - 50.0, values.max() + 50.0)
     prop = scene.make_property(rng, "ramp", bounds=grid.GetBounds())
