@@ -63,8 +63,9 @@ struct vtkTetraCastVolumeRepresentation::Internals
 namespace
 {
 // The rendered array chosen with ColorArrayName, or null for the active point scalars; @a isCell
-// tells that a cell array was chosen (rendered constant per cell; images need point arrays).
-const char* SelectedPointArray(vtkInformation* info, bool& isCell)
+// tells that a cell array was chosen (rendered constant per cell on unstructured grids, reduced
+// as samples at the cell centres on images).
+const char* SelectedArray(vtkInformation* info, bool& isCell)
 {
   isCell = false;
   if (!info || !info->Has(vtkDataObject::FIELD_NAME()))
@@ -235,7 +236,7 @@ int vtkTetraCastVolumeRepresentation::RequestData(
   {
     vtkInformation* inInfo = inputVector[0]->GetInformationObject(0);
     bool isCell = false;
-    const char* arrayName = SelectedPointArray(this->GetInputArrayInformation(0), isCell);
+    const char* arrayName = SelectedArray(this->GetInputArrayInformation(0), isCell);
     if (auto* image = vtkImageData::SafeDownCast(vtkDataObject::GetData(inInfo)))
     {
       // The partition for ordered compositing is the image piece's box, also where the
@@ -335,7 +336,7 @@ void vtkTetraCastVolumeRepresentation::UpdateMapperParameters()
 {
   Internals& in = *this->Internal;
   bool isCell = false;
-  const char* name = SelectedPointArray(this->GetInputArrayInformation(0), isCell);
+  const char* name = SelectedArray(this->GetInputArrayInformation(0), isCell);
   // Both paths keep the array's name: the reduction names its output scalars after the input,
   // as point data also when it reduced a cell array.
   if (name && isCell && !in.ImagePath)
