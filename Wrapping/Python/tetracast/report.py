@@ -979,9 +979,9 @@ class Report:
             if blend == "composite" and label == "composite":
                 composite_rgb = rgb
             if blend == "cells" and composite_rgb is not None:
-                # How much averaging the values per cell changes the picture.
-                rows[-1]["rmse255_vs_point_composite"] = 255.0 * float(
-                    ((rgb - composite_rgb) ** 2).mean() ** 0.5)
+                # How much averaging the values per cell changes the picture (the report's
+                # 8-bit error, as everywhere else).
+                rows[-1]["rmse255_vs_point_composite"] = image_error(rgb, composite_rgb)["rmse255"]
             self.progress("blend mode %-32s render %.3f s, preprocessing %.3f s, %.1f MB"
                           % (label, t, pre, rows[-1]["memory_mb"]))
             if blend == "iso" and smooth:
