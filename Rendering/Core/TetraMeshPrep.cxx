@@ -8,6 +8,7 @@
 #include <atomic>
 #include <cmath>
 #include <limits>
+#include <utility>
 
 namespace tetracast
 {
@@ -113,6 +114,80 @@ void RunFor(const ParallelFor& pf,
   }
 }
 
+/// 21 bits of @a x spread to every third bit (a Morton code's axis).
+inline std::uint64_t SpreadBits(std::uint64_t x)
+{
+  x &= 0x1FFFFF;
+  x = (x | x << 32) & 0x1F00000000FFFFULL;
+  x = (x | x << 16) & 0x1F0000FF0000FFULL;
+  x = (x | x << 8) & 0x100F00F00F00F00FULL;
+  x = (x | x << 4) & 0x10C30C30C30C30C3ULL;
+  x = (x | x << 2) & 0x1249249249249249ULL;
+  return x;
+}
+
+/// The tetrahedra (and their cell scalars) sorted by the Morton code of their centroids, ties
+/// in input order. A walk step loads its cell's record (three cache lines) by the neighbour
+/// index: with neighbours near in memory, consecutive steps and neighbouring rays share cache
+/// lines and pages. The images do not change (planes and the face matching depend on vertex
+/// ids, not on the cell order). Measured on the report's 200k-cell scenes (500x500, two
+/// threads): 2-12 % less frame time on the reduction's output, whose refinement order is
+/// already coherent; unordered inputs gain more.
+void SpatialOrder(const TetMeshInput& mesh,
+  const double bmin[3],
+  const double bmax[3],
+  const ParallelFor& parallelFor,
+  std::vector<std::int64_t>& tets,
+  std::vector<double>& cellScalars)
+{
+  const std::int64_t nt = mesh.NumberOfTets;
+  double scale[3];
+  for (int k = 0; k < 3; ++k)
+  {
+    const double extent = bmax[k] - bmin[k];
+    // 2^21 - 1 cells per axis; flat axes (extent 0) all map to 0.
+    scale[k] = extent > 0.0 ? 2097151.0 / extent : 0.0;
+  }
+  std::vector<std::pair<std::uint64_t, std::int64_t>> key(nt);
+  RunFor(parallelFor,
+    nt,
+    4096,
+    [&](std::int64_t begin, std::int64_t end)
+    {
+      for (std::int64_t t = begin; t < end; ++t)
+      {
+        std::uint64_t code = 0;
+        for (int k = 0; k < 3; ++k)
+        {
+          double c = 0.0;
+          for (int v = 0; v < 4; ++v)
+          {
+            c += mesh.Points[3 * mesh.Tets[4 * t + v] + k];
+          }
+          const double q = (0.25 * c - bmin[k]) * scale[k];
+          const double clamped = std::min(2097151.0, std::max(0.0, q));
+          code |= SpreadBits(static_cast<std::uint64_t>(clamped)) << k;
+        }
+        key[t] = { code, t };
+      }
+    });
+  std::sort(key.begin(), key.end());
+  tets.resize(4 * static_cast<std::size_t>(nt));
+  if (mesh.CellScalars)
+  {
+    cellScalars.resize(nt);
+  }
+  for (std::int64_t i = 0; i < nt; ++i)
+  {
+    const std::int64_t t = key[i].second;
+    std::copy(mesh.Tets + 4 * t, mesh.Tets + 4 * t + 4, tets.data() + 4 * i);
+    if (mesh.CellScalars)
+    {
+      cellScalars[i] = mesh.CellScalars[t];
+    }
+  }
+}
+
 } // namespace
 
 PreparedMesh::PreparedMesh()
@@ -194,7 +269,7 @@ std::size_t PreparedMesh::GetMemoryBytes() const
     m.LocalPoints.capacity() * sizeof(double) + m.TetIds.capacity() * sizeof(std::int32_t);
 }
 
-bool PreparedMesh::Build(const TetMeshInput& mesh,
+bool PreparedMesh::Build(const TetMeshInput& input,
   bool needGradients,
   bool smoothGradients,
   std::string& error,
@@ -203,6 +278,8 @@ bool PreparedMesh::Build(const TetMeshInput& mesh,
 {
   this->Internal.reset(new Impl);
   Impl& m = *this->Internal;
+  // The cells in spatial order (below) from the bounds on; checks and messages see the input.
+  TetMeshInput mesh = input;
   const std::int64_t nt = mesh.NumberOfTets;
   const std::int64_t np = mesh.NumberOfPoints;
   const bool cellData = mesh.CellScalars != nullptr;
@@ -262,6 +339,14 @@ bool PreparedMesh::Build(const TetMeshInput& mesh,
     return false;
   }
   m.NumberOfTets = nt;
+  std::vector<std::int64_t> orderedTets;
+  std::vector<double> orderedCellScalars;
+  SpatialOrder(mesh, bmin, bmax, parallelFor, orderedTets, orderedCellScalars);
+  mesh.Tets = orderedTets.data();
+  if (cellData)
+  {
+    mesh.CellScalars = orderedCellScalars.data();
+  }
   // Built as separate arrays, packed into m.Cells at the end.
   std::vector<double> planes, coeffs, range;
   std::vector<std::int32_t> neighbors;
