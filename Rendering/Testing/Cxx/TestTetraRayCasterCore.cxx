@@ -426,6 +426,100 @@ void TestThreads()
   }
 }
 
+/// PreparedMesh stores the cells in its own (spatial) order: the images and the walk must not
+/// depend on the order of the input's cells.
+void TestCellOrder()
+{
+  std::printf("== images independent of the order of the input cells\n");
+  const int n[3] = { 8, 8, 8 };
+  const double org[3] = { 0.0, 0.0, 0.0 };
+  const Mesh m = MakeKuhnBox(n, org, 0.125, SmoothField);
+  const std::size_t nt = m.Tets.size() / 4;
+  std::vector<std::size_t> perm(nt);
+  for (std::size_t t = 0; t < nt; ++t)
+  {
+    perm[t] = t;
+  }
+  std::uint64_t x = 12345;
+  for (std::size_t t = nt - 1; t > 0; --t)
+  {
+    x = x * 6364136223846793005ULL + 1442695040888963407ULL;
+    std::swap(perm[t], perm[static_cast<std::size_t>((x >> 33) % (t + 1))]);
+  }
+  Mesh shuffled = m;
+  std::vector<double> cells(nt), shuffledCells(nt);
+  for (std::size_t t = 0; t < nt; ++t)
+  {
+    cells[t] = 0.25 * (m.Scalars[m.Tets[4 * t]] + m.Scalars[m.Tets[4 * t + 1]] +
+                        m.Scalars[m.Tets[4 * t + 2]] + m.Scalars[m.Tets[4 * t + 3]]);
+  }
+  for (std::size_t t = 0; t < nt; ++t)
+  {
+    std::copy(&m.Tets[4 * perm[t]], &m.Tets[4 * perm[t]] + 4, &shuffled.Tets[4 * t]);
+    shuffledCells[t] = cells[perm[t]];
+  }
+  TransferFunction tf;
+  // Transparent below 0.5: about half the cells are empty space.
+  tf.OpacityX = { 0.5, 0.6, 0.8 };
+  tf.OpacityY = { 0.0, 0.6, 0.9 };
+  tf.ColorX = { 0.2, 0.5, 0.8 };
+  tf.ColorRGB = { 0, 0, 1, 0, 1, 0, 1, 0, 0 };
+  tf.UnitDistance = 0.1;
+  for (int pointData = 1; pointData >= 0; --pointData)
+  {
+    TetMeshInput a = m.Input(), b = shuffled.Input();
+    if (!pointData)
+    {
+      a.CellScalars = cells.data();
+      b.CellScalars = shuffledCells.data();
+    }
+    PreparedMesh pa, pb;
+    std::string err;
+    Check(pa.Build(a, true, true, err) && pb.Build(b, true, true, err),
+      pointData ? "build: input order and shuffled (point scalars)"
+                : "build: input order and shuffled (cell scalars)");
+    for (int variant = 0; variant < 5; ++variant)
+    {
+      if (!pointData && variant > 2)
+      {
+        continue; // iso-surfaces need point scalars
+      }
+      RenderSettings s;
+      SetCamera(LookAt({ -1.5, 2.0, 2.5 }, { 0.5, 0.5, 0.5 }), 61, 47, s);
+      s.For = ThreadFor(2);
+      s.Shade.Enabled = variant == 1;
+      s.Blend = variant == 2 ? BlendMode::MaximumIntensity
+                             : (variant == 3 ? BlendMode::IsoSurface : BlendMode::Composite);
+      s.IsoValues = { 0.4, 0.6 };
+      s.IsoOpacities = { 0.5, 1.0 };
+      s.Integration = variant == 4 ? IntegrationMode::Trapezoid : IntegrationMode::StiffAware;
+      // Composite: with empty-space skipping (its region is built from the cells) and without.
+      ActiveRegion ra, rb;
+      const bool skip = s.Blend == BlendMode::Composite && variant != 4;
+      if (skip && ra.Build(pa, tf, s, err) && rb.Build(pb, tf, s, err))
+      {
+        Check(ra.IsActive() && rb.IsActive() &&
+            ra.GetNumberOfVisibleTets() == rb.GetNumberOfVisibleTets(),
+          Fmt("  variant %g: both skipping regions active, %g visible cells", double(variant),
+            double(ra.GetNumberOfVisibleTets())));
+      }
+      std::vector<float> ia, ib;
+      RenderStats sa, sb;
+      RenderSettings sA = s, sB = s;
+      sA.Skip = skip ? &ra : nullptr;
+      sB.Skip = skip ? &rb : nullptr;
+      const bool ok = Render(pa, tf, sA, ia, sa) && Render(pb, tf, sB, ib, sb);
+      Check(ok && std::memcmp(ia.data(), ib.data(), ia.size() * sizeof(float)) == 0 &&
+          sa.CellSteps == sb.CellSteps && sa.Entries == sb.Entries && sa.RaysHit == sb.RaysHit &&
+          sa.RaysHit > 0,
+        std::string(pointData ? "  point" : "  cell") +
+          Fmt(" scalars, variant %g: shuffled cells give a bit-identical image, the same %g "
+              "cell steps and %g entries",
+            double(variant), double(sa.CellSteps), double(sa.Entries)));
+    }
+  }
+}
+
 void TestImageRefinement()
 {
   std::printf("== adaptive image refinement\n");
@@ -1810,6 +1904,7 @@ int main()
     { "DepthBuffer", TestDepthBuffer },
     { "StepLimit", TestStepLimit },
     { "Threads", TestThreads },
+    { "CellOrder", TestCellOrder },
     { "ImageRefinement", TestImageRefinement },
     { "LatticeRays", TestLatticeRays },
     { "NonConvex", TestNonConvex },
