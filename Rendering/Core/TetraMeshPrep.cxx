@@ -347,9 +347,11 @@ bool PreparedMesh::Build(const TetMeshInput& input,
   {
     mesh.CellScalars = orderedCellScalars.data();
   }
-  // Built as separate arrays, packed into m.Cells at the end.
-  std::vector<double> planes, coeffs, range;
-  std::vector<std::int32_t> neighbors;
+  // The records are written in place, each field once (no zero fill first): on a 1.8M-cell
+  // mesh, zero-filled separate arrays packed into the records at the end cost as much time in
+  // page faults and copies as the rest of the preprocessing (perf).
+  m.Cells.resize(nt);
+  Impl::TetRecord* const cells = m.Cells.data();
 
   // Local frame: differences to the box centre are exact to the cells' own precision.
   std::vector<double> lp(3 * static_cast<std::size_t>(np));
@@ -361,8 +363,6 @@ bool PreparedMesh::Build(const TetMeshInput& input,
     }
   }
 
-  coeffs.assign(4 * nt, 0.0);
-  range.assign(2 * nt, 0.0);
   m.Flags.assign(nt, 0);
   std::vector<double> volume(nt, 0.0);
   RunFor(parallelFor,
@@ -385,6 +385,13 @@ bool PreparedMesh::Build(const TetMeshInput& input,
         double a = 0.0, g[3] = { 0.0, 0.0, 0.0 }, v6 = 0.0;
         bool flat = false;
         const bool solved = SolveLinear(p, f, a, g, v6, flat);
+        Impl::TetRecord& rec = cells[t];
+        for (int i = 0; i < 4; ++i)
+        {
+          rec.Coeff[i] = 0.0;
+          rec.Neighbor[i] = -1;
+        }
+        rec.Range[0] = rec.Range[1] = 0.0;
         if (cellData && solved)
         {
           // Exactly constant (the solve leaves rounding in a and g).
@@ -402,8 +409,8 @@ bool PreparedMesh::Build(const TetMeshInput& input,
         {
           const double fmin = std::min(std::min(f[0], f[1]), std::min(f[2], f[3]));
           const double fmax = std::max(std::max(f[0], f[1]), std::max(f[2], f[3]));
-          range[2 * t] = fmin;
-          range[2 * t + 1] = fmax;
+          rec.Range[0] = fmin;
+          rec.Range[1] = fmax;
           if (!solved)
           {
             // A flat cell has no well-defined gradient; its mean value stands for it.
@@ -414,10 +421,10 @@ bool PreparedMesh::Build(const TetMeshInput& input,
               a = 0.5 * fmin + 0.5 * fmax;
             }
           }
-          coeffs[4 * t] = a;
-          coeffs[4 * t + 1] = g[0];
-          coeffs[4 * t + 2] = g[1];
-          coeffs[4 * t + 3] = g[2];
+          rec.Coeff[0] = a;
+          rec.Coeff[1] = g[0];
+          rec.Coeff[2] = g[1];
+          rec.Coeff[3] = g[2];
         }
         m.Flags[t] = flags;
       }
@@ -434,8 +441,8 @@ bool PreparedMesh::Build(const TetMeshInput& input,
     }
     if (!(m.Flags[t] & TetNoData))
     {
-      srange[0] = std::min(srange[0], range[2 * t]);
-      srange[1] = std::max(srange[1], range[2 * t + 1]);
+      srange[0] = std::min(srange[0], cells[t].Range[0]);
+      srange[1] = std::max(srange[1], cells[t].Range[1]);
     }
     edgeSum += std::cbrt(6.0 * volume[t]);
   }
@@ -452,7 +459,7 @@ bool PreparedMesh::Build(const TetMeshInput& input,
   }
 
   // Face matching by sorting the sorted vertex triples (a deterministic stand-in for hashing).
-  std::vector<FaceRecord> faces(4 * nt);
+  std::vector<FaceRecord, DefaultInitAllocator<FaceRecord>> faces(4 * nt); // all set below
   RunFor(parallelFor,
     nt,
     4096,
@@ -481,8 +488,6 @@ bool PreparedMesh::Build(const TetMeshInput& input,
     });
   std::sort(faces.begin(), faces.end(), FaceLess);
 
-  planes.assign(16 * nt, 0.0);
-  neighbors.assign(4 * nt, -1);
   std::vector<BoundaryTriangle> boundary;
   // Signed plane of one face for one tet; returns the orientation sign that was applied.
   auto setPlane = [&](const FaceRecord& r, const double n[3], double w) -> int
@@ -493,7 +498,7 @@ bool PreparedMesh::Build(const TetMeshInput& input,
     const double side = Dot(n, opp) - w;
     // Outward: the opposite vertex lies on the negative side.
     const double s = side > 0.0 ? -1.0 : 1.0;
-    double* pl = planes.data() + 16 * t;
+    double* pl = cells[t].Plane;
     pl[f] = s * n[0];
     pl[4 + f] = s * n[1];
     pl[8 + f] = s * n[2];
@@ -560,15 +565,15 @@ bool PreparedMesh::Build(const TetMeshInput& input,
     // overlapping or hanging faces) is boundary, and the walk re-enters through it.
     if (j - i == 2 && sides[0] * sides[1] <= 0)
     {
-      neighbors[faces[i].Slot] = faces[i + 1].Slot;
-      neighbors[faces[i + 1].Slot] = faces[i].Slot;
+      cells[faces[i].Slot >> 2].Neighbor[faces[i].Slot & 3] = faces[i + 1].Slot;
+      cells[faces[i + 1].Slot >> 2].Neighbor[faces[i + 1].Slot & 3] = faces[i].Slot;
       // Store exact negations, taking the sign from a cell that is not flat at this face, so
       // that crossing the face stays consistent even next to a degenerate cell.
       const bool firstKeeps = sides[0] != 0;
       const std::int32_t keep = firstKeeps ? faces[i].Slot : faces[i + 1].Slot;
       const std::int32_t other = firstKeeps ? faces[i + 1].Slot : faces[i].Slot;
-      const double* q = planes.data() + 16 * (keep >> 2);
-      double* pl = planes.data() + 16 * (other >> 2);
+      const double* q = cells[keep >> 2].Plane;
+      double* pl = cells[other >> 2].Plane;
       const int g = keep & 3, f = other & 3;
       for (int c = 0; c < 4; ++c)
       {
@@ -590,7 +595,7 @@ bool PreparedMesh::Build(const TetMeshInput& input,
     }
     i = j;
   }
-  std::vector<FaceRecord>().swap(faces);
+  decltype(faces)().swap(faces);
   // A boundary face owned by a flat cell got an arbitrary orientation (its opposite vertex lies
   // in its plane), so entry would mistake it for an exit half of the time. Its outside is the
   // side away from the regular cells next to the flat cells: orient it by the regular vertex
@@ -605,7 +610,7 @@ bool PreparedMesh::Build(const TetMeshInput& input,
       {
         continue;
       }
-      double* pl = planes.data() + 16 * owner;
+      double* pl = cells[owner].Plane;
       constexpr int MaxVisit = 64;
       std::int32_t visit[MaxVisit];
       int nv = 0, head = 0;
@@ -616,7 +621,7 @@ bool PreparedMesh::Build(const TetMeshInput& input,
         const std::int32_t c = visit[head++];
         for (int g = 0; g < 4; ++g)
         {
-          const std::int32_t nb = neighbors[4 * c + g];
+          const std::int32_t nb = cells[c].Neighbor[g];
           if (nb < 0)
           {
             continue;
@@ -677,18 +682,6 @@ bool PreparedMesh::Build(const TetMeshInput& input,
     m.Boundary.BuildAdjacency(); // coherent entry: walks over the box from the previous entry
   }
 
-  m.Cells.resize(nt);
-  for (std::int64_t t = 0; t < nt; ++t)
-  {
-    Impl::TetRecord& rec = m.Cells[t];
-    std::copy(planes.data() + 16 * t, planes.data() + 16 * t + 16, rec.Plane);
-    std::copy(coeffs.data() + 4 * t, coeffs.data() + 4 * t + 4, rec.Coeff);
-    std::copy(range.data() + 2 * t, range.data() + 2 * t + 2, rec.Range);
-    std::copy(neighbors.data() + 4 * t, neighbors.data() + 4 * t + 4, rec.Neighbor);
-  }
-  std::vector<double>().swap(planes);
-  std::vector<double>().swap(range);
-  std::vector<std::int32_t>().swap(neighbors);
   static std::atomic<std::uint64_t> generations{ 0 };
   m.Generation = ++generations;
   if (keepVertices && np <= std::numeric_limits<std::int32_t>::max())
@@ -722,7 +715,7 @@ bool PreparedMesh::Build(const TetMeshInput& input,
       for (int v = 0; v < 4; ++v)
       {
         const std::int64_t id = mesh.Tets[4 * t + v];
-        fv[id] += volume[t] * coeffs[4 * t];
+        fv[id] += volume[t] * cells[t].Coeff[0];
         wv[id] += volume[t];
       }
     }
@@ -786,7 +779,7 @@ bool PreparedMesh::Build(const TetMeshInput& input,
         for (int k = 0; k < 3; ++k)
         {
           vg[3 * id + k] +=
-            volume[t] * (cellData ? cellGrad[3 * t + k] : coeffs[4 * t + 1 + k]);
+            volume[t] * (cellData ? cellGrad[3 * t + k] : cells[t].Coeff[1 + k]);
         }
         vw[id] += volume[t];
       }

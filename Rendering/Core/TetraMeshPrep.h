@@ -24,6 +24,10 @@
 
 #include <cstddef>
 #include <cstdint>
+#include <memory>
+#include <new>
+#include <type_traits>
+#include <utility>
 #include <vector>
 
 namespace tetracast
@@ -39,6 +43,33 @@ enum TetFlags : std::uint8_t
   /// face, on the same side (folded or inverted cells) or beside two or more others. A ray
   /// leaving there may still be inside the mesh.
   TetUnmatchedFace0 = 16
+};
+
+/// std::allocator whose resize() leaves new elements default-initialised (trivial types: not
+/// zero-filled) for arrays that are written in full right after their allocation.
+template<class T>
+struct DefaultInitAllocator : std::allocator<T>
+{
+  template<class U>
+  struct rebind
+  {
+    using other = DefaultInitAllocator<U>;
+  };
+  DefaultInitAllocator() = default;
+  template<class U>
+  DefaultInitAllocator(const DefaultInitAllocator<U>&) noexcept
+  {
+  }
+  template<class U>
+  void construct(U* p) noexcept(std::is_nothrow_default_constructible<U>::value)
+  {
+    ::new (static_cast<void*>(p)) U;
+  }
+  template<class U, class... Args>
+  void construct(U* p, Args&&... args)
+  {
+    ::new (static_cast<void*>(p)) U(std::forward<Args>(args)...);
+  }
 };
 
 struct PreparedMesh::Impl
@@ -69,7 +100,7 @@ struct PreparedMesh::Impl
     /// Neighbour tet * 4 + its face index across face f, or -1 (boundary).
     std::int32_t Neighbor[4];
   };
-  std::vector<TetRecord> Cells;
+  std::vector<TetRecord, DefaultInitAllocator<TetRecord>> Cells; ///< written in full by Build()
   const double* PlanesOf(std::int64_t cell) const { return this->Cells[cell].Plane; }
   std::int32_t NeighborOf(std::int64_t cell, int f) const { return this->Cells[cell].Neighbor[f]; }
   std::vector<std::uint8_t> Flags; ///< TetFlags per tet
