@@ -18,25 +18,19 @@ namespace
 
 struct FaceRecord
 {
-  std::int64_t Key[3]; ///< sorted vertex ids
+  std::int32_t Key[3]; ///< sorted vertex ids (16 bytes a face: the list is 4 per cell)
   std::int32_t Slot;   ///< tet * 4 + face
 };
 
+/// Ids, then slot: ids and slots are non-negative, so two 64-bit words compare in that order.
 inline bool FaceLess(const FaceRecord& a, const FaceRecord& b)
 {
-  if (a.Key[0] != b.Key[0])
-  {
-    return a.Key[0] < b.Key[0];
-  }
-  if (a.Key[1] != b.Key[1])
-  {
-    return a.Key[1] < b.Key[1];
-  }
-  if (a.Key[2] != b.Key[2])
-  {
-    return a.Key[2] < b.Key[2];
-  }
-  return a.Slot < b.Slot;
+  const auto hi = [](const FaceRecord& r)
+  { return static_cast<std::uint64_t>(r.Key[0]) << 32 | static_cast<std::uint32_t>(r.Key[1]); };
+  const auto lo = [](const FaceRecord& r)
+  { return static_cast<std::uint64_t>(r.Key[2]) << 32 | static_cast<std::uint32_t>(r.Slot); };
+  const std::uint64_t ha = hi(a), hb = hi(b);
+  return ha < hb || (ha == hb && lo(a) < lo(b));
 }
 
 inline bool SameFace(const FaceRecord& a, const FaceRecord& b)
@@ -289,10 +283,15 @@ bool PreparedMesh::Build(const TetMeshInput& input,
     error = "PreparedMesh: the mesh has no tetrahedra, no points or no scalars";
     return false;
   }
-  // Neighbour slots are tet * 4 + face in 32 bits.
+  // Neighbour slots are tet * 4 + face in 32 bits, and so are the point ids of the face list.
   if (nt > (std::int64_t(1) << 29))
   {
     error = "PreparedMesh: more than 2^29 tetrahedra are not supported";
+    return false;
+  }
+  if (np > std::numeric_limits<std::int32_t>::max())
+  {
+    error = "PreparedMesh: more than 2^31 - 1 points are not supported";
     return false;
   }
   for (std::int64_t i = 0; i < 4 * nt; ++i)
@@ -481,12 +480,17 @@ bool PreparedMesh::Build(const TetMeshInput& input,
           }
           std::sort(k, k + 3);
           FaceRecord& r = faces[4 * t + f];
-          std::copy(k, k + 3, r.Key);
+          for (int i = 0; i < 3; ++i)
+          {
+            r.Key[i] = static_cast<std::int32_t>(k[i]);
+          }
           r.Slot = static_cast<std::int32_t>(4 * t + f);
         }
       }
     });
-  std::sort(faces.begin(), faces.end(), FaceLess);
+  std::sort(faces.begin(),
+    faces.end(),
+    [](const FaceRecord& a, const FaceRecord& b) { return FaceLess(a, b); });
 
   std::vector<BoundaryTriangle> boundary;
   // Signed plane of one face for one tet; returns the orientation sign that was applied.
