@@ -131,8 +131,8 @@ void SpatialOrder(const TetMeshInput& mesh,
   const double bmin[3],
   const double bmax[3],
   const ParallelFor& parallelFor,
-  std::vector<std::int64_t>& tets,
-  std::vector<double>& cellScalars)
+  std::vector<std::int64_t, DefaultInitAllocator<std::int64_t>>& tets,
+  std::vector<double, DefaultInitAllocator<double>>& cellScalars)
 {
   const std::int64_t nt = mesh.NumberOfTets;
   double scale[3];
@@ -142,7 +142,9 @@ void SpatialOrder(const TetMeshInput& mesh,
     // 2^21 - 1 cells per axis; flat axes (extent 0) all map to 0.
     scale[k] = extent > 0.0 ? 2097151.0 / extent : 0.0;
   }
-  std::vector<std::pair<std::uint64_t, std::int64_t>> key(nt);
+  std::vector<std::pair<std::uint64_t, std::int64_t>,
+    DefaultInitAllocator<std::pair<std::uint64_t, std::int64_t>>>
+    key(nt); // all set below
   RunFor(parallelFor,
     nt,
     4096,
@@ -338,8 +340,8 @@ bool PreparedMesh::Build(const TetMeshInput& input,
     return false;
   }
   m.NumberOfTets = nt;
-  std::vector<std::int64_t> orderedTets;
-  std::vector<double> orderedCellScalars;
+  std::vector<std::int64_t, DefaultInitAllocator<std::int64_t>> orderedTets;
+  std::vector<double, DefaultInitAllocator<double>> orderedCellScalars;
   SpatialOrder(mesh, bmin, bmax, parallelFor, orderedTets, orderedCellScalars);
   mesh.Tets = orderedTets.data();
   if (cellData)
@@ -363,7 +365,7 @@ bool PreparedMesh::Build(const TetMeshInput& input,
   }
 
   m.Flags.assign(nt, 0);
-  std::vector<double> volume(nt, 0.0);
+  std::vector<double, DefaultInitAllocator<double>> volume(nt); // set for every cell below
   RunFor(parallelFor,
     nt,
     4096,

@@ -23,6 +23,10 @@
 #include "TetraRayCaster.h"
 
 #include <cstddef>
+#include <cstdlib>
+#if defined(__linux__)
+#include <sys/mman.h>
+#endif
 #include <cstdint>
 #include <memory>
 #include <new>
@@ -46,7 +50,11 @@ enum TetFlags : std::uint8_t
 };
 
 /// std::allocator whose resize() leaves new elements default-initialised (trivial types: not
-/// zero-filled) for arrays that are written in full right after their allocation.
+/// zero-filled) for arrays that are written in full right after their allocation. On Linux,
+/// blocks of 8 MB and more are aligned to 2 MB and advised as transparent huge pages: the
+/// preprocessing writes each of its arrays once, and the first touch of 4 KB pages made page
+/// faults a quarter of it on this virtual machine (perf; headsq's full 1.8M-cell mesh: 172k ->
+/// 58k minor faults, 3.3-6.2 s -> 2.5-2.9 s on one thread).
 template<class T>
 struct DefaultInitAllocator : std::allocator<T>
 {
@@ -59,6 +67,35 @@ struct DefaultInitAllocator : std::allocator<T>
   template<class U>
   DefaultInitAllocator(const DefaultInitAllocator<U>&) noexcept
   {
+  }
+  T* allocate(std::size_t n)
+  {
+    const std::size_t bytes = n * sizeof(T);
+#if defined(__linux__)
+    constexpr std::size_t huge = std::size_t(2) << 20;
+    if (bytes >= 4 * huge)
+    {
+      void* p = nullptr;
+      if (posix_memalign(&p, huge, bytes) != 0 || !p)
+      {
+        throw std::bad_alloc();
+      }
+      madvise(p, bytes, MADV_HUGEPAGE);
+      return static_cast<T*>(p);
+    }
+#endif
+    return std::allocator<T>::allocate(n);
+  }
+  void deallocate(T* p, std::size_t n) noexcept
+  {
+#if defined(__linux__)
+    if (n * sizeof(T) >= 4 * (std::size_t(2) << 20))
+    {
+      std::free(p);
+      return;
+    }
+#endif
+    std::allocator<T>::deallocate(p, n);
   }
   template<class U>
   void construct(U* p) noexcept(std::is_nothrow_default_constructible<U>::value)
