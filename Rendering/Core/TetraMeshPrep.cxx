@@ -123,25 +123,26 @@ inline std::uint64_t SpreadBits(std::uint64_t x)
 /// The tetrahedra (and their cell scalars) sorted by the Morton code of their centroids, ties
 /// in input order. A walk step loads its cell's record (three cache lines) by the neighbour
 /// index: with neighbours near in memory, consecutive steps and neighbouring rays share cache
-/// lines and pages. The images do not change (planes and the face matching depend on vertex
-/// ids, not on the cell order). Measured on the report's 200k-cell scenes (500x500, two
-/// threads): 2-12 % less frame time on the reduction's output, whose refinement order is
-/// already coherent; unordered inputs gain more.
+/// lines and pages. Measured on the report's 200k-cell scenes (500x500, two threads): 2-12 %
+/// less frame time on the reduction's output, whose refinement order is already coherent;
+/// unordered inputs gain more. Planes, neighbours and the face matching depend on vertex ids,
+/// not on the cell order; what does follow the stored order are sums over cells (the mean edge,
+/// the vertex gradients: last bits) and the orientation of a face between two flat cells.
+/// The replayed report scenes and TestCellOrder render bit-identically in both orders.
+/// @a lp: the points in the local frame, @a lo / @a hi the local bounds.
 void SpatialOrder(const TetMeshInput& mesh,
-  const double bmin[3],
-  const double bmax[3],
+  const double* lp,
+  const double lo[3],
+  const double hi[3],
   const ParallelFor& parallelFor,
   std::vector<std::int64_t, DefaultInitAllocator<std::int64_t>>& tets,
   std::vector<double, DefaultInitAllocator<double>>& cellScalars)
 {
   const std::int64_t nt = mesh.NumberOfTets;
-  double scale[3];
-  for (int k = 0; k < 3; ++k)
-  {
-    const double extent = bmax[k] - bmin[k];
-    // 2^21 - 1 cells per axis; flat axes (extent 0) all map to 0.
-    scale[k] = extent > 0.0 ? 2097151.0 / extent : 0.0;
-  }
+  // One scale for the three axes (cubic Morton cells on elongated boxes), 2^21 - 1 cells along
+  // the longest; Build has refused zero and infinite extents.
+  const double extent = std::max(hi[0] - lo[0], std::max(hi[1] - lo[1], hi[2] - lo[2]));
+  const double scale = 2097151.0 / extent;
   std::vector<std::pair<std::uint64_t, std::int64_t>,
     DefaultInitAllocator<std::pair<std::uint64_t, std::int64_t>>>
     key(nt); // all set below
@@ -158,10 +159,10 @@ void SpatialOrder(const TetMeshInput& mesh,
           double c = 0.0;
           for (int v = 0; v < 4; ++v)
           {
-            c += mesh.Points[3 * mesh.Tets[4 * t + v] + k];
+            c += 0.25 * lp[3 * mesh.Tets[4 * t + v] + k];
           }
-          const double q = (0.25 * c - bmin[k]) * scale[k];
-          const double clamped = std::min(2097151.0, std::max(0.0, q));
+          const double q = (c - lo[k]) * scale;
+          const double clamped = q > 0.0 ? std::min(2097151.0, q) : 0.0; // NaN: 0
           code |= SpreadBits(static_cast<std::uint64_t>(clamped)) << k;
         }
         key[t] = { code, t };
@@ -291,16 +292,17 @@ bool PreparedMesh::Build(const TetMeshInput& input,
     error = "PreparedMesh: more than 2^29 tetrahedra are not supported";
     return false;
   }
-  if (np > std::numeric_limits<std::int32_t>::max())
-  {
-    error = "PreparedMesh: more than 2^31 - 1 points are not supported";
-    return false;
-  }
   for (std::int64_t i = 0; i < 4 * nt; ++i)
   {
     if (mesh.Tets[i] < 0 || mesh.Tets[i] >= np)
     {
       error = "PreparedMesh: tetrahedron " + std::to_string(i / 4) + " has a point id out of range";
+      return false;
+    }
+    if (mesh.Tets[i] > std::numeric_limits<std::int32_t>::max())
+    {
+      error = "PreparedMesh: point ids above 2^31 - 1 are not supported (tetrahedron " +
+        std::to_string(i / 4) + ")";
       return false;
     }
   }
@@ -340,19 +342,6 @@ bool PreparedMesh::Build(const TetMeshInput& input,
     return false;
   }
   m.NumberOfTets = nt;
-  std::vector<std::int64_t, DefaultInitAllocator<std::int64_t>> orderedTets;
-  std::vector<double, DefaultInitAllocator<double>> orderedCellScalars;
-  SpatialOrder(mesh, bmin, bmax, parallelFor, orderedTets, orderedCellScalars);
-  mesh.Tets = orderedTets.data();
-  if (cellData)
-  {
-    mesh.CellScalars = orderedCellScalars.data();
-  }
-  // The records are written in place, each field once (no zero fill first): on a 1.8M-cell
-  // mesh, zero-filled separate arrays packed into the records at the end cost as much time in
-  // page faults and copies as the rest of the preprocessing (perf).
-  m.Cells.resize(nt);
-  Impl::TetRecord* const cells = m.Cells.data();
 
   // Local frame: differences to the box centre are exact to the cells' own precision.
   std::vector<double> lp(3 * static_cast<std::size_t>(np));
@@ -363,6 +352,25 @@ bool PreparedMesh::Build(const TetMeshInput& input,
       lp[3 * i + k] = mesh.Points[3 * i + k] - m.Origin[k];
     }
   }
+
+  std::vector<std::int64_t, DefaultInitAllocator<std::int64_t>> orderedTets;
+  std::vector<double, DefaultInitAllocator<double>> orderedCellScalars;
+  if (!input.KeepCellOrder)
+  {
+    const double lo[3] = { bmin[0] - m.Origin[0], bmin[1] - m.Origin[1], bmin[2] - m.Origin[2] };
+    const double hi[3] = { bmax[0] - m.Origin[0], bmax[1] - m.Origin[1], bmax[2] - m.Origin[2] };
+    SpatialOrder(mesh, lp.data(), lo, hi, parallelFor, orderedTets, orderedCellScalars);
+    mesh.Tets = orderedTets.data();
+    if (cellData)
+    {
+      mesh.CellScalars = orderedCellScalars.data();
+    }
+  }
+  // The records are written in place, without a zero fill first: on a 1.8M-cell mesh,
+  // zero-filled separate arrays packed into the records at the end cost as much time in page
+  // faults and copies as the rest of the preprocessing (perf).
+  m.Cells.resize(nt);
+  Impl::TetRecord* const cells = m.Cells.data();
 
   m.Flags.assign(nt, 0);
   std::vector<double, DefaultInitAllocator<double>> volume(nt); // set for every cell below
@@ -690,7 +698,7 @@ bool PreparedMesh::Build(const TetMeshInput& input,
 
   static std::atomic<std::uint64_t> generations{ 0 };
   m.Generation = ++generations;
-  if (keepVertices && np <= std::numeric_limits<std::int32_t>::max())
+  if (keepVertices) // ids below 2^31 (checked above)
   {
     m.TetIds.resize(4 * nt);
     for (std::int64_t i = 0; i < 4 * nt; ++i)

@@ -148,7 +148,7 @@ struct PreparedMesh::Impl
   bool BoxDomain = false;
 
   /// Kept for ActiveRegion, whose boundary triangles run between cells: the local vertex
-  /// positions and each tetrahedron's vertex ids (empty above 2^31 points).
+  /// positions and each tetrahedron's vertex ids (in the stored cell order).
   std::vector<double> LocalPoints;
   std::vector<std::int32_t> TetIds;
   /// Unique per Build() in the process: an ActiveRegion recognises the mesh it was made for.

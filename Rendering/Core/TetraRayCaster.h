@@ -44,6 +44,9 @@ struct TetMeshInput
   /// interpolant of the vertex means of the cell values, weighted by cell volume (and needs
   /// PreparedMesh::Build's gradients); iso-surfaces need point scalars.
   const double* CellScalars = nullptr;
+  /// PreparedMesh stores the cells in the Morton order of their centroids (faster walks:
+  /// neighbours near in memory); true keeps the input's order (tests compare the two).
+  bool KeepCellOrder = false;
 };
 
 enum class OpacityConvention
@@ -192,7 +195,7 @@ public:
   PreparedMesh& operator=(const PreparedMesh&) = delete;
 
   /// Returns false and sets @a error for unusable input (no tetrahedra, ids out of range,
-  /// non-finite points). Degenerate (numerically flat) cells are kept so that neighbours stay
+  /// non-finite points; more than 2^29 tetrahedra or point ids above 2^31 - 1). Degenerate (numerically flat) cells are kept so that neighbours stay
   /// linked; the walk passes through them and they take their mean vertex value.
   /// @a keepVertices keeps the vertex positions and ids that an ActiveRegion (empty-space
   /// skipping) needs; without them the vertex lists are dropped after preprocessing.

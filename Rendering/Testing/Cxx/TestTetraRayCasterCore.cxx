@@ -426,11 +426,12 @@ void TestThreads()
   }
 }
 
-/// PreparedMesh stores the cells in its own (spatial) order: the images and the walk must not
-/// depend on the order of the input's cells.
+/// PreparedMesh stores the cells in the Morton order of their centroids: the images and the
+/// walk must not depend on the order of the input's cells, nor on the stored order (against
+/// TetMeshInput::KeepCellOrder, which stores a shuffled input as it comes).
 void TestCellOrder()
 {
-  std::printf("== images independent of the order of the input cells\n");
+  std::printf("== images independent of the order of the cells\n");
   const int n[3] = { 8, 8, 8 };
   const double org[3] = { 0.0, 0.0, 0.0 };
   const Mesh m = MakeKuhnBox(n, org, 0.125, SmoothField);
@@ -467,20 +468,35 @@ void TestCellOrder()
   tf.UnitDistance = 0.1;
   for (int pointData = 1; pointData >= 0; --pointData)
   {
-    TetMeshInput a = m.Input(), b = shuffled.Input();
+    const char* kind = pointData ? "point" : "cell";
+    // 0: input order, Morton order stored; 1: shuffled, Morton order stored (the same records);
+    // 2: shuffled and stored as it comes.
+    TetMeshInput in[3] = { m.Input(), shuffled.Input(), shuffled.Input() };
+    in[2].KeepCellOrder = true;
     if (!pointData)
     {
-      a.CellScalars = cells.data();
-      b.CellScalars = shuffledCells.data();
+      in[0].CellScalars = cells.data();
+      in[1].CellScalars = in[2].CellScalars = shuffledCells.data();
     }
-    PreparedMesh pa, pb;
+    PreparedMesh pm[3];
     std::string err;
-    Check(pa.Build(a, true, true, err) && pb.Build(b, true, true, err),
-      pointData ? "build: input order and shuffled (point scalars)"
-                : "build: input order and shuffled (cell scalars)");
+    bool built = true;
+    for (int k = 0; k < 3; ++k)
+    {
+      built = pm[k].Build(in[k], true, true, err) && built;
+    }
+    Check(built, std::string("build: input order, shuffled, shuffled and kept (") + kind +
+        " scalars)");
+    // The stored orders: shuffled-kept holds the cells as they came, the others another order.
+    const std::vector<std::int32_t>& kept = pm[2].GetImpl()->TetIds;
+    const std::vector<std::int32_t>& sorted = pm[1].GetImpl()->TetIds;
+    Check(kept.size() == shuffled.Tets.size() &&
+        std::equal(kept.begin(), kept.end(), shuffled.Tets.begin()) && sorted != kept &&
+        sorted == pm[0].GetImpl()->TetIds,
+      "  KeepCellOrder stores the input's order, the default one order for any input order");
     for (int variant = 0; variant < 5; ++variant)
     {
-      if (!pointData && variant > 2)
+      if (!pointData && variant == 3)
       {
         continue; // iso-surfaces need point scalars
       }
@@ -494,28 +510,41 @@ void TestCellOrder()
       s.IsoOpacities = { 0.5, 1.0 };
       s.Integration = variant == 4 ? IntegrationMode::Trapezoid : IntegrationMode::StiffAware;
       // Composite: with empty-space skipping (its region is built from the cells) and without.
-      ActiveRegion ra, rb;
       const bool skip = s.Blend == BlendMode::Composite && variant != 4;
-      if (skip && ra.Build(pa, tf, s, err) && rb.Build(pb, tf, s, err))
+      ActiveRegion region[3];
+      std::vector<float> img[3];
+      RenderStats st[3];
+      bool ok = true, active = true;
+      for (int k = 0; k < 3; ++k)
       {
-        Check(ra.IsActive() && rb.IsActive() &&
-            ra.GetNumberOfVisibleTets() == rb.GetNumberOfVisibleTets(),
-          Fmt("  variant %g: both skipping regions active, %g visible cells", double(variant),
-            double(ra.GetNumberOfVisibleTets())));
+        RenderSettings sk = s;
+        if (skip)
+        {
+          ok = region[k].Build(pm[k], tf, s, err) && ok;
+          active = active && region[k].IsActive() &&
+            region[k].GetNumberOfVisibleTets() == region[0].GetNumberOfVisibleTets();
+          sk.Skip = &region[k];
+        }
+        ok = Render(pm[k], tf, sk, img[k], st[k]) && ok;
       }
-      std::vector<float> ia, ib;
-      RenderStats sa, sb;
-      RenderSettings sA = s, sB = s;
-      sA.Skip = skip ? &ra : nullptr;
-      sB.Skip = skip ? &rb : nullptr;
-      const bool ok = Render(pa, tf, sA, ia, sa) && Render(pb, tf, sB, ib, sb);
-      Check(ok && std::memcmp(ia.data(), ib.data(), ia.size() * sizeof(float)) == 0 &&
-          sa.CellSteps == sb.CellSteps && sa.Entries == sb.Entries && sa.RaysHit == sb.RaysHit &&
-          sa.RaysHit > 0,
-        std::string(pointData ? "  point" : "  cell") +
-          Fmt(" scalars, variant %g: shuffled cells give a bit-identical image, the same %g "
-              "cell steps and %g entries",
-            double(variant), double(sa.CellSteps), double(sa.Entries)));
+      if (skip)
+      {
+        Check(ok && active,
+          Fmt("  variant %g: the three skipping regions are active, %g visible cells",
+            double(variant), double(region[0].GetNumberOfVisibleTets())));
+      }
+      bool same = ok && st[0].RaysHit > 0;
+      for (int k = 1; k < 3; ++k)
+      {
+        same = same && std::memcmp(img[0].data(), img[k].data(), img[0].size() * 4) == 0 &&
+          st[k].CellSteps == st[0].CellSteps && st[k].Entries == st[0].Entries &&
+          st[k].RaysHit == st[0].RaysHit;
+      }
+      Check(same,
+        std::string("  ") + kind +
+          Fmt(" scalars, variant %g: input order, shuffled and shuffled-kept give bit-identical "
+              "images, %g cell steps and %g entries",
+            double(variant), double(st[0].CellSteps), double(st[0].Entries)));
     }
   }
 }
