@@ -9,6 +9,7 @@
 #include "TetraMeshPrep.h"
 
 #include <algorithm>
+#include <array>
 #include <chrono>
 #include <cmath>
 #include <limits>
@@ -1750,6 +1751,27 @@ void RenderTiles(const RenderJob& job, std::int64_t begin, std::int64_t end, Til
     }
   }
 
+  // A refinement pass's pixels of a full tile, in the serpentine order below (as cursor values):
+  // tile origins are multiples of TileSize, itself a multiple of 2^RefinementLevels, so every
+  // full tile has the pattern of the first. Stepping through them instead of testing every
+  // pixel saves each pass a division and a pattern test per pixel of the image (500x500, 16/255
+  // on the report's CT head: 3 % fewer instructions per frame, callgrind; ~1 % of the time).
+  static_assert(TileSize % (1 << RefinementLevels) == 0, "tiles repeat the pass pattern");
+  std::array<std::uint16_t, TileSize * TileSize> passCursors;
+  int passPixels = 0;
+  if (job.Pass >= 0)
+  {
+    for (int c = 0; c < TileSize * TileSize; ++c)
+    {
+      const int row = c / TileSize, col = c % TileSize;
+      const int i = (row & 1) != 0 ? TileSize - 1 - col : col;
+      if (RefinementPass(i, row) == job.Pass)
+      {
+        passCursors[passPixels++] = static_cast<std::uint16_t>(c);
+      }
+    }
+  }
+
   for (std::int64_t tile = begin; tile < end; ++tile)
   {
     TileStats& ts = stats[tile];
@@ -1761,6 +1783,9 @@ void RenderTiles(const RenderJob& job, std::int64_t begin, std::int64_t end, Til
     const int tileWidth = i1 - i0;
     const int nPixels = tileWidth * (j1 - j0);
     int cursor = 0;
+    // Full tiles of a refinement pass step through passCursors (at listed).
+    const bool listed = job.Pass >= 0 && tileWidth == TileSize && j1 - j0 == TileSize;
+    int listPos = 0;
 
     auto finish = [&](RayTask<Policy>& lane) {
       lane.S.Pol.Finish(lane.Px);
@@ -1781,18 +1806,37 @@ void RenderTiles(const RenderJob& job, std::int64_t begin, std::int64_t end, Til
     // Gives @a lane the tile's next pixel whose ray enters the mesh; pixels before it that are
     // interpolated, or whose ray misses, are finished on the way. False at the tile's end.
     auto fill = [&](RayTask<Policy>& lane) -> bool {
-      while (cursor < nPixels)
+      for (;;)
       {
         // Serpentine order (paper 2.2): every row starts next to where the previous one ended.
-        const int row = cursor / tileWidth, col = cursor % tileWidth;
-        ++cursor;
+        int row, col;
+        if (listed)
+        {
+          if (listPos == passPixels)
+          {
+            break;
+          }
+          const int c = passCursors[listPos++];
+          row = c / TileSize;
+          col = c % TileSize;
+        }
+        else
+        {
+          if (cursor == nPixels)
+          {
+            break;
+          }
+          row = cursor / tileWidth;
+          col = cursor % tileWidth;
+          ++cursor;
+        }
         const int j = j0 + row;
         const int i = (row & 1) != 0 ? i1 - 1 - col : i0 + col;
         const std::size_t pixel = static_cast<std::size_t>(j) * s.Width + i;
         float* px = job.RGBA + 4 * pixel;
         if (job.Pass >= 0)
         {
-          if (RefinementPass(i, j) != job.Pass)
+          if (!listed && RefinementPass(i, j) != job.Pass)
           {
             continue;
           }
