@@ -23,16 +23,16 @@
 #include "TetraRayCaster.h"
 
 #include <cstddef>
-#include <cstdlib>
-#if defined(__linux__)
-#include <sys/mman.h>
-#endif
 #include <cstdint>
+#include <cstdlib>
 #include <memory>
 #include <new>
 #include <type_traits>
 #include <utility>
 #include <vector>
+#if defined(__linux__)
+#include <sys/mman.h>
+#endif
 
 namespace tetracast
 {
@@ -54,10 +54,13 @@ enum TetFlags : std::uint8_t
 /// blocks of 8 MB and more are aligned to 2 MB and advised as transparent huge pages: the
 /// preprocessing writes each of its arrays once, and the first touch of 4 KB pages made page
 /// faults a quarter of it on this virtual machine (perf; headsq's full 1.8M-cell mesh: 172k ->
-/// 58k minor faults, 3.3-6.2 s -> 2.5-2.9 s on one thread).
+/// 35k minor faults, 3.3-6.2 s -> 2.5-2.9 s on one thread).
 template<class T>
 struct DefaultInitAllocator : std::allocator<T>
 {
+  static constexpr std::size_t HugePage = std::size_t(2) << 20;
+  static constexpr std::size_t HugeBlock = 4 * HugePage; ///< smallest block on huge pages
+
   template<class U>
   struct rebind
   {
@@ -72,11 +75,10 @@ struct DefaultInitAllocator : std::allocator<T>
   {
     const std::size_t bytes = n * sizeof(T);
 #if defined(__linux__)
-    constexpr std::size_t huge = std::size_t(2) << 20;
-    if (bytes >= 4 * huge)
+    if (bytes >= HugeBlock)
     {
       void* p = nullptr;
-      if (posix_memalign(&p, huge, bytes) != 0 || !p)
+      if (posix_memalign(&p, HugePage, bytes) != 0 || !p)
       {
         throw std::bad_alloc();
       }
@@ -89,7 +91,7 @@ struct DefaultInitAllocator : std::allocator<T>
   void deallocate(T* p, std::size_t n) noexcept
   {
 #if defined(__linux__)
-    if (n * sizeof(T) >= 4 * (std::size_t(2) << 20))
+    if (n * sizeof(T) >= HugeBlock)
     {
       std::free(p);
       return;

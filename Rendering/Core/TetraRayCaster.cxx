@@ -1783,7 +1783,7 @@ void RenderTiles(const RenderJob& job, std::int64_t begin, std::int64_t end, Til
     const int tileWidth = i1 - i0;
     const int nPixels = tileWidth * (j1 - j0);
     int cursor = 0;
-    // Full tiles of a refinement pass step through passCursors (at listed).
+    // Full tiles of a refinement pass step through passCursors.
     const bool listed = job.Pass >= 0 && tileWidth == TileSize && j1 - j0 == TileSize;
     int listPos = 0;
 

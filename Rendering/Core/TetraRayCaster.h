@@ -195,8 +195,9 @@ public:
   PreparedMesh& operator=(const PreparedMesh&) = delete;
 
   /// Returns false and sets @a error for unusable input (no tetrahedra, ids out of range,
-  /// non-finite points; more than 2^29 tetrahedra or point ids above 2^31 - 1). Degenerate (numerically flat) cells are kept so that neighbours stay
-  /// linked; the walk passes through them and they take their mean vertex value.
+  /// non-finite points; more than 2^29 tetrahedra or point ids above 2^31 - 1). Degenerate
+  /// (numerically flat) cells are kept so that neighbours stay linked; the walk passes through
+  /// them and they take their mean vertex value.
   /// @a keepVertices keeps the vertex positions and ids that an ActiveRegion (empty-space
   /// skipping) needs; without them the vertex lists are dropped after preprocessing.
   bool Build(const TetMeshInput& mesh, bool needGradients, bool smoothGradients,
