@@ -275,7 +275,8 @@ bool PreparedMesh::Build(const TetMeshInput& input,
 {
   this->Internal.reset(new Impl);
   Impl& m = *this->Internal;
-  // The cells in spatial order (below) from the bounds on; checks and messages see the input.
+  // The cells in spatial order (below) once the local frame is set; checks and messages see
+  // the input's order.
   TetMeshInput mesh = input;
   const std::int64_t nt = mesh.NumberOfTets;
   const std::int64_t np = mesh.NumberOfPoints;

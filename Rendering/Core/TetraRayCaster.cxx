@@ -1689,6 +1689,31 @@ struct RenderJob
   /// interpolating within that pass's tolerance.
   int Pass = -1;
   float RefineTolerance = 0.0f;
+  /// The pass's pixels of a full tile in serpentine order, as cursor values (PassPixels of
+  /// them; SetPass): every full tile has the pattern of the first.
+  std::array<std::uint16_t, TileSize * TileSize> PassCursors;
+  int PassPixels = 0;
+
+  /// Tile origins are multiples of TileSize, itself a multiple of 2^RefinementLevels, so the
+  /// list of the first tile serves all full tiles. Stepping through it instead of testing every
+  /// pixel saves each pass a division and a pattern test per pixel of the image (500x500,
+  /// 16/255 on the report's CT head: 3 % fewer instructions per frame, callgrind; ~1 % of the
+  /// time).
+  void SetPass(int pass)
+  {
+    static_assert(TileSize % (1 << RefinementLevels) == 0, "tiles repeat the pass pattern");
+    this->Pass = pass;
+    this->PassPixels = 0;
+    for (int c = 0; pass >= 0 && c < TileSize * TileSize; ++c)
+    {
+      const int row = c / TileSize, col = c % TileSize;
+      const int i = (row & 1) != 0 ? TileSize - 1 - col : col;
+      if (RefinementPass(i, row) == pass)
+      {
+        this->PassCursors[this->PassPixels++] = static_cast<std::uint16_t>(c);
+      }
+    }
+  }
   double StopTransmittance;
   bool TerminationEnabled;
   // Shading
@@ -1751,27 +1776,6 @@ void RenderTiles(const RenderJob& job, std::int64_t begin, std::int64_t end, Til
     }
   }
 
-  // A refinement pass's pixels of a full tile, in the serpentine order below (as cursor values):
-  // tile origins are multiples of TileSize, itself a multiple of 2^RefinementLevels, so every
-  // full tile has the pattern of the first. Stepping through them instead of testing every
-  // pixel saves each pass a division and a pattern test per pixel of the image (500x500, 16/255
-  // on the report's CT head: 3 % fewer instructions per frame, callgrind; ~1 % of the time).
-  static_assert(TileSize % (1 << RefinementLevels) == 0, "tiles repeat the pass pattern");
-  std::array<std::uint16_t, TileSize * TileSize> passCursors;
-  int passPixels = 0;
-  if (job.Pass >= 0)
-  {
-    for (int c = 0; c < TileSize * TileSize; ++c)
-    {
-      const int row = c / TileSize, col = c % TileSize;
-      const int i = (row & 1) != 0 ? TileSize - 1 - col : col;
-      if (RefinementPass(i, row) == job.Pass)
-      {
-        passCursors[passPixels++] = static_cast<std::uint16_t>(c);
-      }
-    }
-  }
-
   for (std::int64_t tile = begin; tile < end; ++tile)
   {
     TileStats& ts = stats[tile];
@@ -1783,7 +1787,7 @@ void RenderTiles(const RenderJob& job, std::int64_t begin, std::int64_t end, Til
     const int tileWidth = i1 - i0;
     const int nPixels = tileWidth * (j1 - j0);
     int cursor = 0;
-    // Full tiles of a refinement pass step through passCursors.
+    // Full tiles of a refinement pass step through job.PassCursors.
     const bool listed = job.Pass >= 0 && tileWidth == TileSize && j1 - j0 == TileSize;
     int listPos = 0;
 
@@ -1812,11 +1816,11 @@ void RenderTiles(const RenderJob& job, std::int64_t begin, std::int64_t end, Til
         int row, col;
         if (listed)
         {
-          if (listPos == passPixels)
+          if (listPos == job.PassPixels)
           {
             break;
           }
-          const int c = passCursors[listPos++];
+          const int c = job.PassCursors[listPos++];
           row = c / TileSize;
           col = c % TileSize;
         }
@@ -2389,7 +2393,7 @@ bool RenderImage(const PreparedMesh& mesh,
   const float tolerance = static_cast<float>(settings.ImageRefinementTolerance);
   for (int pass = refine ? 0 : -1; pass < (refine ? RefinementLevels + 1 : 0); ++pass)
   {
-    job.Pass = pass;
+    job.SetPass(pass);
     job.RefineTolerance = tolerance * (pass < RefinementLevels ? CoarseToleranceFactor : 1.0f);
     if (settings.For)
     {
