@@ -1036,7 +1036,9 @@ struct RayTask
 #if defined(__SSE2__)
   RayRegs Regs;
 #endif
-  double TEnd = 0.0;
+  /// The part of the ray that is rendered, [TStart, TEnd]: from the near plane (or the clipping
+  /// planes) to the far plane, the opaque geometry of the depth buffer or the clipping planes.
+  double TStart = 0.0, TEnd = 0.0;
   RayShader Shader;
   LaneState<Policy> S;
   // Between walks (TraceBegin / TraceNextWalk / TraceAfterWalk).
@@ -1286,7 +1288,7 @@ struct TraceContext
   bool BoxMesh;
 };
 
-/// Starts a ray from t = 0 to its TEnd (RayFrame and TEnd set). Box domain (section 2.2): the
+/// Starts a ray from its TStart to its TEnd (RayFrame, TStart and TEnd set). Box domain (section 2.2): the
 /// ray is clipped with the box first; the entry query then only searches around the entry
 /// point, and a ray that leaves the box cannot come back. False when it misses the box.
 template<class Policy>
@@ -1300,7 +1302,7 @@ bool TraceBegin(const TraceContext& ctx, RayTask<Policy>& task)
 #endif
   task.NExcluded = 0;
   task.NextSlot = 0;
-  task.S.T = 0.0;
+  task.S.T = task.TStart;
   task.Inside = true;
   task.Recovering = false;
   task.AfterExit = false;
@@ -1312,7 +1314,7 @@ bool TraceBegin(const TraceContext& ctx, RayTask<Policy>& task)
   task.BoxFast = false;
   if (ctx.BoxMesh)
   {
-    double t0 = 0.0, t1 = task.TEnd;
+    double t0 = task.TStart, t1 = task.TEnd;
     for (int k = 0; k < 3; ++k)
     {
       const double lo = m.Bounds[2 * k] - m.Origin[k], hi = m.Bounds[2 * k + 1] - m.Origin[k];
@@ -1338,7 +1340,7 @@ bool TraceBegin(const TraceContext& ctx, RayTask<Policy>& task)
     }
     task.BoxIn = t0;
     task.BoxOut = t1;
-    task.BoxFast = ctx.BoxDomain && t0 > ray.Tol;
+    task.BoxFast = ctx.BoxDomain && t0 > task.TStart + ray.Tol;
   }
   return true;
 }
@@ -1401,8 +1403,16 @@ bool TraceNextWalk(const TraceContext& ctx, RayTask<Policy>& task, std::int32_t&
     }
     if (bf < 0)
     {
-      bf = boundary.Next(br, t - ray.Tol, tEnd, excluded, task.NExcluded, task.Inside,
-        m.Cells.front().Plane, tHit, entering);
+      // Whether the point at t lies inside the mesh (Inside) is told by the nearest crossing
+      // of any kind, which may lie beyond the end of the rendered part: a camera inside the
+      // mesh, looking at opaque geometry inside it too, or a clipping plane through it.
+      bf = boundary.Next(br, t - ray.Tol,
+        task.Inside ? std::numeric_limits<double>::infinity() : tEnd, excluded, task.NExcluded,
+        task.Inside, m.Cells.front().Plane, tHit, entering);
+      if (bf >= 0 && entering && tHit > tEnd)
+      {
+        return false;
+      }
     }
     if (task.AfterExit)
     {
@@ -1415,7 +1425,7 @@ bool TraceNextWalk(const TraceContext& ctx, RayTask<Policy>& task, std::int32_t&
       task.AfterExit = false;
       // An exit at the next entry's point is a touch (the ray grazes an edge or vertex of the
       // boundary), not a sign of being inside.
-      const double lo = t + ray.Tol, hi = bf >= 0 ? tHit - ray.Tol : tEnd;
+      const double lo = t + ray.Tol, hi = bf >= 0 ? std::min(tHit - ray.Tol, tEnd) : tEnd;
       double tx;
       bool enters;
       const std::int32_t bx = hi > lo
@@ -1724,6 +1734,8 @@ struct RenderJob
   double NormalMatrix[9];
   // Iso
   std::vector<double> IsoValues, IsoOpacity, IsoColors;
+  /// RenderSettings::ClipPlanes relative to the mesh's origin (the rays' frame): 4 per plane.
+  std::vector<double> Clip;
 };
 
 /// Rays one thread walks in turn. A walk step is one long dependency chain (the exit face
@@ -1898,6 +1910,30 @@ void RenderTiles(const RenderJob& job, std::int64_t begin, std::int64_t end, Til
                   (pz[2] - pn[2]) * ray.D[2]));
           }
         }
+        // Clipping planes (RenderSettings::ClipPlanes): the kept part of the ray is an interval.
+        double tStart = 0.0;
+        for (std::size_t q = 0; q < job.Clip.size(); q += 4)
+        {
+          const double* c = &job.Clip[q];
+          const double num = c[0] * ray.O[0] + c[1] * ray.O[1] + c[2] * ray.O[2] + c[3];
+          const double den = c[0] * ray.D[0] + c[1] * ray.D[1] + c[2] * ray.D[2];
+          if (den > 0.0)
+          {
+            tStart = std::max(tStart, -num / den);
+          }
+          else if (den < 0.0)
+          {
+            tEnd = std::min(tEnd, -num / den);
+          }
+          else if (num < 0.0)
+          {
+            tEnd = -1.0;
+          }
+        }
+        if (!(tStart < tEnd))
+        {
+          continue; // clipped away (or hidden): background
+        }
         // Tolerances scale with the precision of t (camera distance) and the cell size.
         const double scale = onorm + m.Diagonal + len;
         ray.Tol = 1e-10 * scale;
@@ -1921,6 +1957,7 @@ void RenderTiles(const RenderJob& job, std::int64_t begin, std::int64_t end, Til
         }
         lane.S.Rc = RayCounters();
         lane.S.CellSteps = 0;
+        lane.TStart = tStart;
         lane.TEnd = tEnd;
         lane.Px = px;
         lane.Pixel = pixel;
@@ -2214,6 +2251,21 @@ bool RenderImage(const PreparedMesh& mesh,
       return false;
     }
   }
+  if (settings.ClipPlanes.size() % 4 != 0)
+  {
+    error = "RenderImage: ClipPlanes must hold 4 values (a, b, c, d) per plane";
+    return false;
+  }
+  for (std::size_t p = 0; p < settings.ClipPlanes.size(); p += 4)
+  {
+    const double* q = &settings.ClipPlanes[p];
+    const double n = std::sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2]);
+    if (!std::isfinite(q[3]) || !(n > 0.0) || !std::isfinite(n))
+    {
+      error = "RenderImage: a clipping plane has a zero normal or a non-finite value";
+      return false;
+    }
+  }
   if (!(settings.ImageRefinementTolerance >= 0.0) ||
     !std::isfinite(settings.ImageRefinementTolerance))
   {
@@ -2278,6 +2330,16 @@ bool RenderImage(const PreparedMesh& mesh,
       job.LightDir.push_back(light.Direction[k] / len);
       job.LightColor.push_back(light.Color[k]);
     }
+  }
+
+  // Clipping planes in the rays' frame (relative to the mesh's origin), normals scaled to unit
+  // length (the plane parameters along a ray then have the precision of its t).
+  for (std::size_t p = 0; p < settings.ClipPlanes.size(); p += 4)
+  {
+    const double* q = &settings.ClipPlanes[p];
+    const double n = std::sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2]);
+    const double d = q[3] + q[0] * m->Origin[0] + q[1] * m->Origin[1] + q[2] * m->Origin[2];
+    job.Clip.insert(job.Clip.end(), { q[0] / n, q[1] / n, q[2] / n, d / n });
   }
 
   // The mesh's coordinates may be scaled or sheared against the world's (a vtkVolume matrix).

@@ -146,6 +146,11 @@ struct RenderSettings
   /// narrower than the lattice spacing between agreeing rays can be missed: the report measures
   /// the error this adds. The image does not depend on the number of threads.
   double ImageRefinementTolerance = 0.0;
+  /// Clipping planes, 4 values (a, b, c, d) per plane in mesh coordinates: only the part of
+  /// space where a x + b y + c z + d >= 0 for every plane is rendered (the convention of
+  /// vtkAbstractMapper::GetClippingPlaneInDataCoords). Each ray is cut to the interval the planes
+  /// leave, exactly; a ray that starts inside the mesh there is located like a camera inside it.
+  std::vector<double> ClipPlanes;
 
   std::vector<double> IsoValues;    ///< for BlendMode::IsoSurface
   std::vector<double> IsoOpacities; ///< one per iso value (constant surface opacity)

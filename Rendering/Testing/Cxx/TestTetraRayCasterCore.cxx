@@ -797,6 +797,242 @@ void TestLatticeRays()
           double(st.LostRays)));
   }
 }
+/// Length of the ray segment [0, tmax] inside the box [lo, hi] and every half-space
+/// a x + b y + c z + d >= 0 of @a planes (4 values each).
+double ClipLengthPlanes(const double o[3],
+  const double d[3],
+  double tmax,
+  const double lo[3],
+  const double hi[3],
+  const std::vector<double>& planes)
+{
+  double t0 = 0.0, t1 = tmax;
+  for (std::size_t q = 0; q < planes.size(); q += 4)
+  {
+    const double* c = &planes[q];
+    const double num = c[0] * o[0] + c[1] * o[1] + c[2] * o[2] + c[3];
+    const double den = c[0] * d[0] + c[1] * d[1] + c[2] * d[2];
+    if (den > 0.0)
+    {
+      t0 = std::max(t0, -num / den);
+    }
+    else if (den < 0.0)
+    {
+      t1 = std::min(t1, -num / den);
+    }
+    else if (num < 0.0)
+    {
+      return 0.0;
+    }
+  }
+  if (!(t1 > t0))
+  {
+    return 0.0;
+  }
+  const double o0[3] = { o[0] + t0 * d[0], o[1] + t0 * d[1], o[2] + t0 * d[2] };
+  return ClipLength(o0, d, t1 - t0, lo, hi);
+}
+
+/// Clipping planes (RenderSettings::ClipPlanes) cut every ray exactly: through a homogeneous
+/// block the opacity is Beer-Lambert over the part of the chord the planes keep, from a camera
+/// outside or inside the block, with or without empty-space skipping. Also the case the planes
+/// share with opaque geometry seen from inside the mesh: a camera inside the mesh looking at a
+/// depth buffer inside it too (before, the walk found no boundary crossing up to the depth and
+/// left those rays empty).
+void TestClipPlanes()
+{
+  std::printf("== clipping planes, and opaque geometry seen from inside the mesh\n");
+  const int n[3] = { 4, 4, 4 };
+  const double org[3] = { 0.0, 0.0, 0.0 };
+  Mesh m = MakeKuhnBox(n, org, 0.25, [](double, double, double) { return 0.5; });
+  PreparedMesh pm;
+  Check(Prepare(pm, m), "build 4^3 Kuhn block");
+  const double alpha = 0.3, unit = 0.2;
+  const double tau = -std::log(1.0 - alpha) / unit;
+  const double lo[3] = { 0, 0, 0 }, hi[3] = { 1, 1, 1 };
+  const TransferFunction tf = ConstantTF(alpha, unit, OpacityConvention::Exponential);
+  // Max alpha error against Beer-Lambert over the kept chord; counts rays the planes shorten
+  // and rays they remove.
+  auto check = [&](const RenderSettings& s, const std::vector<float>& img, const double* tmax,
+                 int& cut, int& removed)
+  {
+    double err = 0.0;
+    cut = removed = 0;
+    for (int j = 0; j < s.Height; ++j)
+    {
+      for (int i = 0; i < s.Width; ++i)
+      {
+        double o[3], d[3], len;
+        PixelRay(s, i, j, o, d, len);
+        const std::size_t px = static_cast<std::size_t>(j) * s.Width + i;
+        const double t1 = tmax ? std::min(len, tmax[px]) : len;
+        const double full = ClipLength(o, d, t1, lo, hi);
+        const double kept = ClipLengthPlanes(o, d, t1, lo, hi, s.ClipPlanes);
+        cut += full > 0.0 && kept > 0.0 && kept < full - 1e-6 ? 1 : 0;
+        removed += full > 0.0 && kept <= 0.0 ? 1 : 0;
+        err = std::max(err, std::fabs(img[4 * px + 3] - (1.0 - std::exp(-tau * kept))));
+      }
+    }
+    return err;
+  };
+  const Camera outside = LookAt({ 2.2, 1.7, 3.1 }, { 0.5, 0.5, 0.5 }, 35.0);
+  Camera inside;
+  const double eye[3] = { 0.43, 0.61, 0.37 };
+  std::copy(eye, eye + 3, inside.Eye);
+  inside.Focal[0] = 2.0;
+  inside.Focal[1] = 1.5;
+  inside.Focal[2] = -1.0;
+  inside.ViewAngle = 100;
+  inside.Near = 0.01;
+  // Outside: x >= 0.4 and x + y + z <= 2.2. Inside: the half-space beyond a plane 0.2 ahead of
+  // the eye (the rays start inside the mesh there) and y >= 0.3.
+  double f[3], fl = 0.0;
+  for (int k = 0; k < 3; ++k)
+  {
+    f[k] = inside.Focal[k] - eye[k];
+    fl += f[k] * f[k];
+  }
+  fl = std::sqrt(fl);
+  double fd = 0.0;
+  for (int k = 0; k < 3; ++k)
+  {
+    f[k] /= fl;
+    fd += f[k] * (eye[k] + 0.2 * f[k]);
+  }
+  const std::vector<double> outsidePlanes = { 1, 0, 0, -0.4, -1, -1, -1, 2.2 };
+  const std::vector<double> insidePlanes = { f[0], f[1], f[2], -fd, 0, 1, 0, -0.3 };
+  const struct
+  {
+    const char* Name;
+    const Camera* Cam;
+    const std::vector<double>* Planes;
+  } cases[] = { { "camera outside, two planes", &outside, &outsidePlanes },
+    { "camera inside, rays start on a plane inside the mesh", &inside, &insidePlanes } };
+  for (const auto& c : cases)
+  {
+    RenderSettings s;
+    SetCamera(*c.Cam, 48, 40, s);
+    s.EarlyRayTerminationThreshold = 1.0;
+    s.ClipPlanes = *c.Planes;
+    for (IntegrationMode mode : { IntegrationMode::Trapezoid, IntegrationMode::StiffAware })
+    {
+      s.Integration = mode;
+      for (int skip = 0; skip < 2; ++skip)
+      {
+        ActiveRegion region;
+        std::string err;
+        s.Skip = nullptr;
+        if (skip && !region.Build(pm, tf, s, err))
+        {
+          Check(false, "region: " + err);
+          continue;
+        }
+        s.Skip = skip ? &region : nullptr;
+        std::vector<float> img;
+        RenderStats st;
+        const bool ok = Render(pm, tf, s, img, st);
+        int cut = 0, removed = 0;
+        const double e = check(s, img, nullptr, cut, removed);
+        Check(ok && e <= 1e-6 && cut > 50 && removed >= 10 && st.LostRays == 0,
+          std::string(c.Name) + ", " + ModeName(mode) + (skip ? ", skipping" : "") +
+            Fmt(": alpha error %.3g (<=1e-6), %g rays cut, %g removed, lost %g",
+              e,
+              cut,
+              removed,
+              double(st.LostRays)));
+      }
+    }
+  }
+  {
+    // Camera inside the mesh, opaque geometry inside it too: Beer-Lambert up to the depth.
+    RenderSettings s;
+    const int w = 32, h = 32;
+    SetCamera(inside, w, h, s);
+    s.EarlyRayTerminationThreshold = 1.0;
+    std::vector<float> depth(static_cast<std::size_t>(w) * h);
+    std::vector<double> tmax(depth.size());
+    for (int j = 0; j < h; ++j)
+    {
+      for (int i = 0; i < w; ++i)
+      {
+        // Window depths 0.95 ... 0.995 over the image: 0.2 to 2 units from the eye.
+        const std::size_t px = static_cast<std::size_t>(j) * w + i;
+        const double z = 0.95 + 0.045 * (i + 0.5) / w;
+        depth[px] = static_cast<float>(z);
+        double o[3], d[3], len;
+        PixelRay(s, i, j, o, d, len);
+        const double x = 2.0 * (i + 0.5) / w - 1.0, y = 2.0 * (j + 0.5) / h - 1.0;
+        const double* M = s.InverseViewProjection;
+        double v[4];
+        for (int r = 0; r < 4; ++r)
+        {
+          v[r] = M[4 * r] * x + M[4 * r + 1] * y + M[4 * r + 2] * (2.0 * depth[px] - 1.0) +
+            M[4 * r + 3];
+        }
+        double t = 0.0;
+        for (int k = 0; k < 3; ++k)
+        {
+          t += (v[k] / v[3] - o[k]) * d[k];
+        }
+        tmax[px] = std::max(0.0, t);
+      }
+    }
+    s.Depth = depth.data();
+    int inMesh = 0;
+    for (int j = 0; j < h; ++j)
+    {
+      for (int i = 0; i < w; ++i)
+      {
+        double o[3], d[3], len;
+        PixelRay(s, i, j, o, d, len);
+        const std::size_t px = static_cast<std::size_t>(j) * w + i;
+        inMesh += ClipLength(o, d, len, lo, hi) > tmax[px] + 1e-6 ? 1 : 0;
+      }
+    }
+    for (IntegrationMode mode : { IntegrationMode::Trapezoid, IntegrationMode::StiffAware })
+    {
+      s.Integration = mode;
+      std::vector<float> img;
+      RenderStats st;
+      const bool ok = Render(pm, tf, s, img, st);
+      int cut = 0, removed = 0;
+      const double e = check(s, img, tmax.data(), cut, removed);
+      Check(ok && e <= 1e-6 && inMesh > 100 && st.LostRays == 0,
+        std::string("camera inside, depth buffer inside the mesh, ") + ModeName(mode) +
+          Fmt(": alpha error %.3g (<=1e-6), %g of %g rays end inside the mesh, lost %g",
+            e,
+            inMesh,
+            w * h,
+            double(st.LostRays)));
+    }
+  }
+  {
+    // A plane that keeps nothing of the mesh, and bad planes.
+    RenderSettings s;
+    SetCamera(outside, 24, 20, s);
+    s.ClipPlanes = { 1, 0, 0, -2 };
+    std::vector<float> img;
+    RenderStats st;
+    const bool ok = Render(pm, tf, s, img, st);
+    double amax = 0.0;
+    for (std::size_t p = 3; p < img.size(); p += 4)
+    {
+      amax = std::max(amax, double(img[p]));
+    }
+    Check(ok && st.RaysHit == 0 && amax == 0.0, "a plane beyond the mesh: empty image, no ray hits");
+    const std::vector<std::vector<double>> bad = { { 1, 0, 0 }, { 0, 0, 0, 1 },
+      { 1, 0, std::numeric_limits<double>::quiet_NaN(), 0 },
+      { 1, 0, 0, std::numeric_limits<double>::infinity() }, { 1e300, 1e300, 0, 0 } };
+    bool refused = true;
+    for (const auto& b : bad)
+    {
+      s.ClipPlanes = b;
+      refused = refused && !Render(pm, tf, s, img, st);
+    }
+    Check(refused, "3 values, a zero normal, NaN, infinity, an overflowing normal: refused");
+  }
+}
+
 
 void TestNonConvex()
 {
@@ -1931,6 +2167,7 @@ int main()
 {
   const std::pair<const char*, void (*)()> tests[] = { { "BeerLambert", TestBeerLambert },
     { "DepthBuffer", TestDepthBuffer },
+    { "ClipPlanes", TestClipPlanes },
     { "StepLimit", TestStepLimit },
     { "Threads", TestThreads },
     { "CellOrder", TestCellOrder },
