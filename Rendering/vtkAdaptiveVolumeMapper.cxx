@@ -8,8 +8,11 @@
 #include "vtkDataObject.h"
 #include "vtkDataSetAttributes.h"
 #include "vtkImageData.h"
+#include "vtkMatrix4x4.h"
 #include "vtkNew.h"
 #include "vtkObjectFactory.h"
+#include "vtkPlane.h"
+#include "vtkPlaneCollection.h"
 #include "vtkPointData.h"
 #include "vtkRenderer.h"
 #include "vtkTetraRayCastMapper.h"
@@ -29,6 +32,9 @@ struct vtkAdaptiveVolumeMapper::Internals
   std::string ArrayName; // empty: the active point (or cell) scalars
   bool ArrayIsCell = false;
   bool WarnedCropping = false;
+  // The planes handed to Mapper at each render: this mapper's clipping planes and the cropping
+  // box. The same collection each time, so that the mapper is not modified by every render.
+  vtkNew<vtkPlaneCollection> Planes;
 };
 
 // Here is the VTK class proper.
@@ -193,16 +199,64 @@ void ForwardRenderSettings(vtkAdaptiveVolumeMapper* self, vtkTetraRayCastMapper*
 } // namespace
 
 //------------------------------------------------------------------------------
+void vtkAdaptiveVolumeMapper::ForwardPlanes(vtkVolume* vol)
+{
+  vtkPlaneCollection* planes = this->Internal->Planes;
+  planes->RemoveAllItems();
+  if (this->ClippingPlanes)
+  {
+    for (int i = 0; i < this->ClippingPlanes->GetNumberOfItems(); ++i)
+    {
+      planes->AddItem(this->ClippingPlanes->GetItem(i));
+    }
+  }
+  if (this->Cropping && this->CroppingRegionFlags != VTK_CROP_SUBVOLUME)
+  {
+    if (!this->Internal->WarnedCropping)
+    {
+      vtkWarningMacro("Cropping is supported for the region flags VTK_CROP_SUBVOLUME only "
+                      "(the others keep parts that are not convex); the whole volume is "
+                      "rendered.");
+      this->Internal->WarnedCropping = true;
+    }
+  }
+  else if (this->Cropping)
+  {
+    // The box xmin <= x <= xmax, ... in data coordinates: the plane h . (x, 1) >= 0 there is
+    // (h^T M^-1) . (x_world, 1) >= 0 in world coordinates (M: the volume's matrix), which the
+    // internal mapper maps back with M.
+    vtkNew<vtkMatrix4x4> inverse;
+    vtkMatrix4x4::Invert(vol->GetMatrix(), inverse);
+    for (int k = 0; k < 6; ++k)
+    {
+      const double sign = k % 2 == 0 ? 1.0 : -1.0;
+      double h[4] = { 0.0, 0.0, 0.0, -sign * this->CroppingRegionPlanes[k] };
+      h[k / 2] = sign;
+      double w[4];
+      for (int c = 0; c < 4; ++c)
+      {
+        w[c] = 0.0;
+        for (int r = 0; r < 4; ++r)
+        {
+          w[c] += h[r] * inverse->GetElement(r, c);
+        }
+      }
+      const double n2 = w[0] * w[0] + w[1] * w[1] + w[2] * w[2];
+      vtkNew<vtkPlane> plane;
+      plane->SetNormal(w[0], w[1], w[2]);
+      plane->SetOrigin(-w[3] * w[0] / n2, -w[3] * w[1] / n2, -w[3] * w[2] / n2);
+      planes->AddItem(plane);
+    }
+  }
+  this->Internal->Mapper->SetClippingPlanes(planes);
+}
+
+//------------------------------------------------------------------------------
 void vtkAdaptiveVolumeMapper::Render(vtkRenderer* ren, vtkVolume* vol)
 {
   if (!ren || !vol)
   {
     return;
-  }
-  if (this->Cropping && !this->Internal->WarnedCropping)
-  {
-    vtkWarningMacro("Cropping is not supported; the whole volume is rendered.");
-    this->Internal->WarnedCropping = true;
   }
   if (!this->UpdateReduction())
   {
@@ -210,6 +264,7 @@ void vtkAdaptiveVolumeMapper::Render(vtkRenderer* ren, vtkVolume* vol)
   }
   vtkTetraRayCastMapper* mapper = this->Internal->Mapper;
   ForwardRenderSettings(this, mapper);
+  this->ForwardPlanes(vol);
   mapper->Render(ren, vol);
   this->TimeToDraw = mapper->GetTimeToDraw();
 }
@@ -224,6 +279,10 @@ bool vtkAdaptiveVolumeMapper::RenderToImage(
   }
   vtkTetraRayCastMapper* mapper = this->Internal->Mapper;
   ForwardRenderSettings(this, mapper);
+  if (volume)
+  {
+    this->ForwardPlanes(volume);
+  }
   const bool ok = mapper->RenderToImage(camera, volume, width, height, output);
   this->TimeToDraw = mapper->GetTimeToDraw();
   return ok;

@@ -26,8 +26,13 @@
  * internal objects for everything else (e.g. render statistics).
  *
  * @warning
- * Cropping and minimum/average/additive blending are not supported (an error is reported). An empty image, or one with fewer than two samples along an axis, renders nothing
- * and reports an error.
+ * Clipping planes are forwarded to the internal mapper, which cuts every ray exactly. Cropping
+ * (SetCropping) is supported for the region flags VTK_CROP_SUBVOLUME (the default): the
+ * box of SetCroppingRegionPlanes (data coordinates) is rendered, as six more planes; other
+ * region flags keep parts that are not convex, are not supported and render the whole volume
+ * (a warning says so). Minimum/average/additive blending is not supported (an error is
+ * reported). An empty image, or one with fewer than two samples along an axis, renders
+ * nothing and reports an error.
  *
  * @sa
  * vtkAdaptiveTetrahedralReduction vtkTetraRayCastMapper vtkSmartVolumeMapper
@@ -177,6 +182,10 @@ private:
 
   struct Internals;
   std::unique_ptr<Internals> Internal;
+
+  // Hands this mapper's clipping planes, and its cropping box as six more planes, to the
+  // internal mapper.
+  void ForwardPlanes(vtkVolume* vol);
 };
 
 #endif

@@ -33,7 +33,6 @@
 #include "vtkShaderProgram.h"
 #include "vtkTextureObject.h"
 #include "vtkPiecewiseFunction.h"
-#include "vtkPlaneCollection.h"
 #include "vtkPointData.h"
 #include "vtkPoints.h"
 #include "vtkRenderWindow.h"
@@ -296,7 +295,6 @@ struct vtkTetraRayCastMapper::Internals
 
   bool PrepareMesh(vtkDataSet* input, vtkDataArray* scalars, bool cellData, bool needGradients,
     bool smooth, bool needVertices, double& seconds, vtkDataSet* tetInput);
-  bool WarnedClippingPlanes = false; // the warning is given once per mapper
   bool SetupFrame(vtkTetraRayCastMapper* self, vtkVolume* vol, FrameSetup& frame,
     std::string& error);
   static void StoreStats(vtkTetraRayCastMapper* self, const tetracast::RenderStats& st);
@@ -636,12 +634,6 @@ bool vtkTetraRayCastMapper::Internals::SetupFrame(
     error = "the input grid is empty";
     return false;
   }
-  if (!in.WarnedClippingPlanes && self->GetClippingPlanes() &&
-    self->GetClippingPlanes()->GetNumberOfItems() > 0)
-  {
-    in.WarnedClippingPlanes = true;
-    vtkWarningWithObjectMacro(self, "Clipping planes are not supported and are ignored.");
-  }
   vtkVolumeProperty* prop = vol ? vol->GetProperty() : nullptr;
   if (!prop)
   {
@@ -819,6 +811,15 @@ bool vtkTetraRayCastMapper::Internals::SetupFrame(
     {
       s.MeshToWorld[3 * r + c] = vm->GetElement(r, c);
     }
+  }
+  // Clipping planes (vtkAbstractMapper::AddClippingPlane) in the data's coordinates: the side a
+  // plane's normal points to is kept, as by VTK's other mappers. Each ray is cut exactly.
+  s.ClipPlanes.clear();
+  for (int i = 0; i < self->GetNumberOfClippingPlanes(); ++i)
+  {
+    double eq[4];
+    self->GetClippingPlaneInDataCoords(vm, i, eq);
+    s.ClipPlanes.insert(s.ClipPlanes.end(), eq, eq + 4);
   }
 
   // Empty-space skipping: the visible region is rebuilt when the mesh, the blend mode, the

@@ -30,8 +30,10 @@
  *   whatever vtkVolumeProperty::GetShade() says, since unlit surfaces show no shape).
  * - A vtkVolume's matrix (position, orientation, scale) is honoured: optical depth over
  *   ScalarOpacityUnitDistance and the angles of shading are measured in world coordinates.
- *   Clipping planes (vtkAbstractMapper::AddClippingPlane) are not supported (a warning says
- *   so), as in VTK's other unstructured-grid volume mappers.
+ * - Clipping planes (vtkAbstractMapper::AddClippingPlane, any number) are honoured exactly:
+ *   each ray is cut to the part on the side every plane's normal points to (VTK's
+ *   unstructured-grid volume mappers ignore them). A ray that starts inside the mesh there is
+ *   located as for a camera inside the mesh.
  *
  * RenderToImage() renders without any window (camera + volume + size -> float RGBA image),
  * for tests, benchmarks and batch use; Render() draws the same image into the renderer.

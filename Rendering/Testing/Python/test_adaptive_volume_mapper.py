@@ -127,6 +127,97 @@ def test_render_settings_are_forwarded_to_the_tetra_mapper(head):
     assert alpha.max() > 0.5  # the iso-surface of the skull is hit
 
 
+def test_clipping_planes_are_forwarded_to_the_tetra_mapper(head):
+    """A plane through the head along the view direction removes half of the image and leaves
+    the other half as it was (those rays are not cut); the reduction is not redone."""
+    from vtkmodules.vtkCommonDataModel import vtkPlane
+
+    prop, cam = head_scene(head)  # the camera looks along +y from x = the centre's x
+    mapper = adaptive_mapper(head, target=5000)
+    vol = scene.make_volume(mapper, prop)
+    out = vtkImageData()
+    assert mapper.RenderToImage(cam, vol, 48, 48, out)
+    full = scene.image_to_numpy(out)
+    b = head.GetBounds()
+    p = vtkPlane()
+    p.SetOrigin(0.5 * (b[0] + b[1]), 0.0, 0.0)
+    p.SetNormal(1.0, 0.0, 0.0)
+    mapper.AddClippingPlane(p)
+    assert mapper.RenderToImage(cam, vol, 48, 48, out)
+    clipped = scene.image_to_numpy(out)
+    assert mapper.GetTetraMapper().GetNumberOfClippingPlanes() == 1
+    assert mapper.GetNumberOfReductions() == 1
+    shown = [j for j in range(48) if full[:, j, 3].max() > 0.0]
+    removed = [j for j in shown if np.all(clipped[:, j] == 0.0)]
+    kept = [j for j in shown if np.array_equal(clipped[:, j], full[:, j])]
+    # Every column of the head is either removed or unchanged, one half each side.
+    assert len(removed) + len(kept) == len(shown), (len(shown), len(removed), len(kept))
+    assert len(removed) >= 10 and len(kept) >= 10, (len(removed), len(kept))
+    assert max(removed) < min(kept) or max(kept) < min(removed)
+
+
+def _render_with_matrix(mapper, prop, cam, matrix, size=48):
+    vol = scene.make_volume(mapper, prop)
+    if matrix is not None:
+        vol.SetUserMatrix(matrix)
+    out = vtkImageData()
+    assert mapper.RenderToImage(cam, vol, size, size, out)
+    return scene.image_to_numpy(out)
+
+
+@pytest.mark.parametrize("transformed", [False, True])
+def test_cropping_subvolume_renders_the_box_like_clipping_planes(head, transformed):
+    """Cropping (region flags VTK_CROP_SUBVOLUME) keeps the box of the cropping planes, given in
+    data coordinates: the same image as a clipping plane at the box's cut (in world
+    coordinates), also for a volume with a matrix (scale and translation)."""
+    from vtkmodules.vtkCommonDataModel import vtkPlane
+    from vtkmodules.vtkCommonMath import vtkMatrix4x4
+
+    b = head.GetBounds()
+    xm = 0.4 * b[0] + 0.6 * b[1]
+    matrix, world = None, list(b)
+    if transformed:
+        matrix = vtkMatrix4x4()
+        matrix.SetElement(0, 0, 2.0)
+        matrix.SetElement(0, 3, 10.0)
+        world[0], world[1] = 2.0 * b[0] + 10.0, 2.0 * b[1] + 10.0
+    prop = scene.make_property(head.GetScalarRange(), "ct", bounds=world)
+    cam = scene.make_camera(world, azimuth=-60, elevation=10, view_up=(0, 0, -1))
+    cropped = adaptive_mapper(head, target=5000)
+    cropped.CroppingOn()
+    cropped.SetCroppingRegionFlagsToSubVolume()
+    # Only x is cut; the other planes lie outside the volume.
+    cropped.SetCroppingRegionPlanes(xm, b[1] + 5.0, b[2] - 5.0, b[3] + 5.0, b[4] - 5.0, b[5] + 5.0)
+    obs = testing.ErrorObserver(cropped)
+    a = _render_with_matrix(cropped, prop, cam, matrix)
+    clipped = adaptive_mapper(head, target=5000)
+    p = vtkPlane()
+    p.SetOrigin(2.0 * xm + 10.0 if transformed else xm, 0.0, 0.0)
+    p.SetNormal(1.0, 0.0, 0.0)
+    clipped.AddClippingPlane(p)
+    c = _render_with_matrix(clipped, prop, cam, matrix)
+    full = _render_with_matrix(adaptive_mapper(head, target=5000), prop, cam, matrix)
+    assert not obs.errors and not obs.warnings
+    assert cropped.GetTetraMapper().GetNumberOfClippingPlanes() == 6
+    assert np.abs(a - c).max() < 1e-5
+    assert np.abs(a - full).max() > 0.2  # the crop removed part of the head
+
+
+def test_other_cropping_region_flags_warn_and_render_the_whole_volume(head):
+    prop, cam = head_scene(head)
+    b = head.GetBounds()
+    mapper = adaptive_mapper(head, target=5000)
+    mapper.CroppingOn()
+    mapper.SetCroppingRegionFlagsToCross()
+    mapper.SetCroppingRegionPlanes(b[0], 0.5 * (b[0] + b[1]), b[2], b[3], b[4], b[5])
+    obs = testing.ErrorObserver(mapper)
+    image = _render_with_matrix(mapper, prop, cam, None)
+    image = _render_with_matrix(mapper, prop, cam, None)
+    full = _render_with_matrix(adaptive_mapper(head, target=5000), prop, cam, None)
+    assert sum("VTK_CROP_SUBVOLUME" in w for w in obs.warnings) == 1
+    assert np.array_equal(image, full)
+
+
 def _empty():
     return vtkImageData()
 

@@ -415,20 +415,74 @@ def test_mixed_cells_render_the_selected_array_even_unnamed():
     assert np.abs(images[0] - images[1]).max() < 1e-6
 
 
-def test_clipping_planes_are_reported_as_unsupported():
+def plane(origin, normal):
     from vtkmodules.vtkCommonDataModel import vtkPlane
 
-    grid = testing.kuhn_grid(4, field=lambda x, y, z: x)
-    prop = scene.make_property((0, 1), "ramp", bounds=grid.GetBounds())
+    p = vtkPlane()
+    p.SetOrigin(*origin)
+    p.SetNormal(*normal)
+    return p
+
+
+def test_clipping_planes_cut_the_rays_exactly():
+    """Clipping planes keep the side their normals point to; each ray is cut exactly, so a
+    homogeneous block gives Beer-Lambert over the kept length."""
+    grid = testing.kuhn_grid(4, (0, 0, 0), (2.0, 2.0, 2.0), field=lambda x, y, z: 5.0 + 0 * x)
+    alpha, unit = 0.3, 0.5
+    prop = constant_property(alpha, unit)
+    cam = front_camera(grid.GetBounds())  # looks down -z; image columns along x
     mapper = tetracast.vtkTetraRayCastMapper()
     mapper.SetInputData(grid)
-    mapper.AddClippingPlane(vtkPlane())
+    mapper.SetEarlyRayTerminationThreshold(1.0)
     obs = testing.ErrorObserver(mapper)
     vol = scene.make_volume(mapper, prop)
     out = vtkImageData()
-    for _ in range(2):
-        assert mapper.RenderToImage(scene.make_camera(grid.GetBounds()), vol, 16, 16, out)
-    assert sum("Clipping planes are not supported" in w for w in obs.warnings) == 1
+
+    def image():
+        assert mapper.RenderToImage(cam, vol, 32, 32, out)
+        return scene.image_to_numpy(out)
+
+    full = image()
+    mapper.AddClippingPlane(plane((0, 0, 0.5), (0, 0, 1)))  # keeps z >= 0.5
+    mapper.AddClippingPlane(plane((1, 0, 0), (1, 0, 0)))  # keeps x >= 1
+    clipped = image()
+    assert not obs.errors and not obs.warnings
+    # Pixel centres x = 0.4 + (i + 0.5) 1.2 / 32: columns 0-15 lie at x < 1, the rest beyond.
+    assert np.all(clipped[:, :16, 3] == 0.0)
+    expect = 1.0 - (1.0 - alpha) ** (1.5 / unit)
+    assert np.allclose(clipped[:, 16:, 3], expect, atol=1e-5)
+    assert np.allclose(full[..., 3], 1.0 - (1.0 - alpha) ** (2.0 / unit), atol=1e-5)
+    assert mapper.GetNumberOfLostRays() == 0
+    mapper.RemoveAllClippingPlanes()
+    assert np.array_equal(image(), full)
+
+
+def test_clipping_planes_in_world_coordinates_of_a_transformed_volume():
+    """Planes are given in world coordinates: with a vtkVolume matrix (here a translation and
+    a stretch along z) they cut the transformed block, and the kept length counts in world
+    units."""
+    from vtkmodules.vtkCommonMath import vtkMatrix4x4
+
+    grid = testing.kuhn_grid(4, (0, 0, 0), (2.0, 2.0, 2.0), field=lambda x, y, z: 5.0 + 0 * x)
+    alpha, unit = 0.3, 0.5
+    m = vtkMatrix4x4()
+    m.SetElement(0, 3, 5.0)  # x + 5
+    m.SetElement(2, 2, 2.0)  # z * 2: world block [5, 7] x [0, 2] x [0, 4]
+    cam = front_camera((5.0, 7.0, 0.0, 2.0, 0.0, 4.0))
+    ok, rgba, mapper, obs = render(
+        grid, constant_property(alpha, unit), cam, user_matrix=m, EarlyRayTerminationThreshold=1.0)
+    assert ok and not obs.errors
+    assert np.allclose(rgba[12:20, 12:20, 3], 1.0 - (1.0 - alpha) ** (4.0 / unit), atol=1e-5)
+    mapper.AddClippingPlane(plane((0, 0, 1.0), (0, 0, 1)))  # world z >= 1: 3 of the 4 units
+    mapper.AddClippingPlane(plane((6.0, 0, 0), (-1, 0, 0)))  # world x <= 6
+    vol = scene.make_volume(mapper, constant_property(alpha, unit))
+    vol.SetUserMatrix(m)
+    out = vtkImageData()
+    assert mapper.RenderToImage(cam, vol, 32, 32, out)
+    rgba = scene.image_to_numpy(out)
+    # Pixel centres x = 5.4 + (i + 0.5) 1.2 / 32: columns 16 and on lie beyond x = 6.
+    assert np.allclose(rgba[:, :16, 3], 1.0 - (1.0 - alpha) ** (3.0 / unit), atol=1e-5)
+    assert np.all(rgba[:, 16:, 3] == 0.0)
 
 
 def two_node_property(x0, rgb0, alpha0, x1, rgb1, alpha1, unit=1.0):
