@@ -313,6 +313,28 @@ extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size
     s.InverseViewProjection[4 * k + 3] = c[k] + ext * r.Range(-0.2, 0.2) * (k == 0);
   }
   s.InverseViewProjection[15] = 1.0;
+  // Clipping planes through the mesh's box (one or two in a quarter of the inputs; normals
+  // often along axes or diagonals): rays then start or end inside the mesh, on faces, edges
+  // and vertices of lattice meshes.
+  if (!exact && (r.Byte() & 3) == 0)
+  {
+    const int planes = 1 + (r.Byte() & 1);
+    for (int q = 0; q < planes; ++q)
+    {
+      double n[3] = { r.Range(-1, 1), r.Range(-1, 1), r.Range(-1, 1) };
+      if (r.Byte() & 1)
+      {
+        for (double& v : n)
+          v = std::round(v);
+      }
+      if (n[0] == 0.0 && n[1] == 0.0 && n[2] == 0.0)
+        n[0] = 1.0;
+      const double p[3] = { b[0] + r.Unit() * (b[1] - b[0]), b[2] + r.Unit() * (b[3] - b[2]),
+        b[4] + r.Unit() * (b[5] - b[4]) };
+      s.ClipPlanes.insert(
+        s.ClipPlanes.end(), { n[0], n[1], n[2], -(n[0] * p[0] + n[1] * p[1] + n[2] * p[2]) });
+    }
+  }
 
   std::vector<float> img(4 * static_cast<std::size_t>(s.Width) * s.Height, -1.0f);
   RenderStats st;
