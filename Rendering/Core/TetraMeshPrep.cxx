@@ -503,7 +503,6 @@ bool PreparedMesh::Build(const TetMeshInput& input,
     faces.end(),
     [](const FaceRecord& a, const FaceRecord& b) { return FaceLess(a, b); });
 
-  std::vector<BoundaryTriangle> boundary;
   // Signed plane of one face for one tet; returns the orientation sign that was applied.
   auto setPlane = [&](const FaceRecord& r, const double n[3], double w) -> int
   {
@@ -526,7 +525,7 @@ bool PreparedMesh::Build(const TetMeshInput& input,
     }
     return side > 0.0 ? -1 : (side < 0.0 ? 1 : 0);
   };
-  auto addBoundary = [&](const FaceRecord& r)
+  auto addBoundary = [&](const FaceRecord& r, std::vector<BoundaryTriangle>& boundary)
   {
     BoundaryTriangle tri;
     for (int v = 0; v < 3; ++v)
@@ -540,76 +539,117 @@ bool PreparedMesh::Build(const TetMeshInput& input,
     tri.Owner = r.Slot;
     boundary.push_back(tri);
   };
-  for (std::size_t i = 0; i < faces.size();)
+  // Faces in parallel: the sorted records are cut into chunks, each handling the groups of
+  // equal faces that start in it. Every (cell, face) slot belongs to one group, so planes and
+  // neighbours are written by one chunk only; the boundary triangles and unmatched faces of a
+  // chunk are kept apart and joined in chunk order afterwards (the serial order), and the
+  // flags of unmatched faces set then (a cell's flags are read by the chunks of its other
+  // faces). The result does not depend on the number of threads.
+  struct FacePart
   {
-    std::size_t j = i + 1;
-    while (j < faces.size() && SameFace(faces[i], faces[j]))
+    std::vector<BoundaryTriangle> Boundary;
+    std::vector<std::int32_t> Unmatched; ///< slots of faces shared in a non-conforming way
+  };
+  constexpr std::size_t FaceChunk = 1 << 16;
+  const std::size_t nf = faces.size();
+  const std::size_t nchunks = (nf + FaceChunk - 1) / FaceChunk;
+  std::vector<FacePart> parts(nchunks);
+  RunFor(parallelFor,
+    static_cast<std::int64_t>(nchunks),
+    1,
+    [&](std::int64_t cb, std::int64_t ce)
     {
-      ++j;
-    }
-    // One plane per distinct face, from its sorted vertices: the shared-plane invariant.
-    const double* pa = lp.data() + 3 * faces[i].Key[0];
-    const double* pb = lp.data() + 3 * faces[i].Key[1];
-    const double* pc = lp.data() + 3 * faces[i].Key[2];
-    double e1[3] = { pb[0] - pa[0], pb[1] - pa[1], pb[2] - pa[2] };
-    double e2[3] = { pc[0] - pa[0], pc[1] - pa[1], pc[2] - pa[2] };
-    double n[3];
-    Cross(e1, e2, n);
-    const double len = std::sqrt(Dot(n, n));
-    if (len > 0.0 && std::isfinite(len))
-    {
-      n[0] /= len;
-      n[1] /= len;
-      n[2] /= len;
-    }
-    else
-    {
-      n[0] = n[1] = n[2] = 0.0;
-    }
-    const double w = Dot(n, pa);
-    int sides[2] = { 0, 0 };
-    for (std::size_t r = i; r < j; ++r)
-    {
-      const int s = setPlane(faces[r], n, w);
-      if (r - i < 2)
+      for (std::int64_t chunk = cb; chunk < ce; ++chunk)
       {
-        sides[r - i] = s;
-      }
-    }
-    // A conforming interior face has two cells on opposite sides; anything else (non-manifold,
-    // overlapping or hanging faces) is boundary, and the walk re-enters through it.
-    if (j - i == 2 && sides[0] * sides[1] <= 0)
-    {
-      cells[faces[i].Slot >> 2].Neighbor[faces[i].Slot & 3] = faces[i + 1].Slot;
-      cells[faces[i + 1].Slot >> 2].Neighbor[faces[i + 1].Slot & 3] = faces[i].Slot;
-      // Store exact negations, taking the sign from a cell that is not flat at this face, so
-      // that crossing the face stays consistent even next to a degenerate cell.
-      const bool firstKeeps = sides[0] != 0;
-      const std::int32_t keep = firstKeeps ? faces[i].Slot : faces[i + 1].Slot;
-      const std::int32_t other = firstKeeps ? faces[i + 1].Slot : faces[i].Slot;
-      const double* q = cells[keep >> 2].Plane;
-      double* pl = cells[other >> 2].Plane;
-      const int g = keep & 3, f = other & 3;
-      for (int c = 0; c < 4; ++c)
-      {
-        pl[4 * c + f] = -q[4 * c + g];
-      }
-    }
-    else
-    {
-      for (std::size_t r = i; r < j; ++r)
-      {
-        addBoundary(faces[r]);
-        if (j - i >= 2)
+        FacePart& part = parts[static_cast<std::size_t>(chunk)];
+        std::size_t i = static_cast<std::size_t>(chunk) * FaceChunk;
+        const std::size_t stop = std::min(nf, i + FaceChunk);
+        while (i > 0 && i < stop && SameFace(faces[i - 1], faces[i]))
         {
-          ++m.NumberOfUnmatchedFaces;
-          m.Flags[faces[r].Slot >> 2] |=
-            static_cast<std::uint8_t>(TetUnmatchedFace0 << (faces[r].Slot & 3));
+          ++i; // the group started in the previous chunk
+        }
+        while (i < stop)
+        {
+          std::size_t j = i + 1;
+          while (j < faces.size() && SameFace(faces[i], faces[j]))
+          {
+            ++j;
+          }
+          // One plane per distinct face, from its sorted vertices: the shared-plane invariant.
+          const double* pa = lp.data() + 3 * faces[i].Key[0];
+          const double* pb = lp.data() + 3 * faces[i].Key[1];
+          const double* pc = lp.data() + 3 * faces[i].Key[2];
+          double e1[3] = { pb[0] - pa[0], pb[1] - pa[1], pb[2] - pa[2] };
+          double e2[3] = { pc[0] - pa[0], pc[1] - pa[1], pc[2] - pa[2] };
+          double n[3];
+          Cross(e1, e2, n);
+          const double len = std::sqrt(Dot(n, n));
+          if (len > 0.0 && std::isfinite(len))
+          {
+            n[0] /= len;
+            n[1] /= len;
+            n[2] /= len;
+          }
+          else
+          {
+            n[0] = n[1] = n[2] = 0.0;
+          }
+          const double w = Dot(n, pa);
+          int sides[2] = { 0, 0 };
+          for (std::size_t r = i; r < j; ++r)
+          {
+            const int s = setPlane(faces[r], n, w);
+            if (r - i < 2)
+            {
+              sides[r - i] = s;
+            }
+          }
+          // A conforming interior face has two cells on opposite sides; anything else
+          // (non-manifold, overlapping or hanging faces) is boundary, and the walk re-enters
+          // through it.
+          if (j - i == 2 && sides[0] * sides[1] <= 0)
+          {
+            cells[faces[i].Slot >> 2].Neighbor[faces[i].Slot & 3] = faces[i + 1].Slot;
+            cells[faces[i + 1].Slot >> 2].Neighbor[faces[i + 1].Slot & 3] = faces[i].Slot;
+            // Store exact negations, taking the sign from a cell that is not flat at this face, so
+            // that crossing the face stays consistent even next to a degenerate cell.
+            const bool firstKeeps = sides[0] != 0;
+            const std::int32_t keep = firstKeeps ? faces[i].Slot : faces[i + 1].Slot;
+            const std::int32_t other = firstKeeps ? faces[i + 1].Slot : faces[i].Slot;
+            const double* q = cells[keep >> 2].Plane;
+            double* pl = cells[other >> 2].Plane;
+            const int g = keep & 3, f = other & 3;
+            for (int c = 0; c < 4; ++c)
+            {
+              pl[4 * c + f] = -q[4 * c + g];
+            }
+          }
+          else
+          {
+            for (std::size_t r = i; r < j; ++r)
+            {
+              addBoundary(faces[r], part.Boundary);
+              if (j - i >= 2)
+              {
+                part.Unmatched.push_back(faces[r].Slot);
+              }
+            }
+          }
+          i = j;
         }
       }
+    });
+  std::vector<BoundaryTriangle> boundary;
+  for (FacePart& part : parts)
+  {
+    boundary.insert(boundary.end(), part.Boundary.begin(), part.Boundary.end());
+    for (const std::int32_t slot : part.Unmatched)
+    {
+      ++m.NumberOfUnmatchedFaces;
+      m.Flags[slot >> 2] |= static_cast<std::uint8_t>(TetUnmatchedFace0 << (slot & 3));
     }
-    i = j;
   }
+  decltype(parts)().swap(parts);
   decltype(faces)().swap(faces);
   // A boundary face owned by a flat cell got an arbitrary orientation (its opposite vertex lies
   // in its plane), so entry would mistake it for an exit half of the time. Its outside is the
