@@ -27,7 +27,7 @@ constexpr int EdgeV[6][2] = { { 0, 1 }, { 0, 2 }, { 0, 3 }, { 1, 2 }, { 1, 3 }, 
 /// Stable LSD radix sort of (key, id) pairs by key, 11 bits per pass (passes in which every key
 /// has the same digit are skipped). For keys built in increasing id order the result is that of
 /// std::sort on the pairs, at a fraction of its cost on the mesh's face keys.
-void RadixSortByKey(std::vector<std::pair<std::uint64_t, std::int32_t>>& keys)
+void RadixSortByKey(LargeVector<std::pair<std::uint64_t, std::int32_t>>& keys)
 {
   constexpr int Bits = 11;
   constexpr std::size_t Buckets = std::size_t(1) << Bits;
@@ -41,7 +41,7 @@ void RadixSortByKey(std::vector<std::pair<std::uint64_t, std::int32_t>>& keys)
   {
     any |= k.first;
   }
-  std::vector<std::pair<std::uint64_t, std::int32_t>> tmp(n);
+  LargeVector<std::pair<std::uint64_t, std::int32_t>> tmp(n);
   std::vector<std::size_t> count(Buckets);
   for (int shift = 0; shift < 64 && (any >> shift) != 0; shift += Bits)
   {
@@ -108,12 +108,12 @@ public:
   const VoxelSet& V;
   const std::vector<double>& U;
   const FlipControl& C;
-  std::vector<std::int32_t> T; ///< 4 vertex ids per cell (slots; dead cells stay)
-  std::vector<std::int32_t> N; ///< 4 per cell: the cell across the face opposite vertex i, -1
-  std::vector<char> Alive;
-  std::vector<char> HasList; ///< voxels in the pool (else the original range Begin/End)
-  std::vector<const std::uint32_t*> List; ///< the voxel ids of a changed cell, in the pool
-  std::vector<std::uint32_t> ListCnt;
+  LargeVector<std::int32_t> T; ///< 4 vertex ids per cell (slots; dead cells stay)
+  LargeVector<std::int32_t> N; ///< 4 per cell: the cell across the face opposite vertex i, -1
+  LargeVector<char> Alive;
+  LargeVector<char> HasList; ///< voxels in the pool (else the original range Begin/End)
+  LargeVector<const std::uint32_t*> List; ///< the voxel ids of a changed cell, in the pool
+  LargeVector<std::uint32_t> ListCnt;
   /// The pool: large blocks that are never reallocated (few big allocations instead of one
   /// small vector per changed cell, which would fragment the heap and stay resident).
   std::vector<std::vector<std::uint32_t, NoInitAllocator<std::uint32_t>>> Blocks;
@@ -133,10 +133,10 @@ public:
     this->BlockUsed += n;
     return p;
   }
-  std::vector<double> SSE;            ///< per cell, vertex values fixed
-  std::vector<double> Cnt;            ///< voxels per cell
-  std::vector<double> FloorQ, FloorS; ///< quality floors (mean ratio, dihedral sine)
-  std::vector<int> Level;
+  LargeVector<double> SSE;            ///< per cell, vertex values fixed
+  LargeVector<double> Cnt;            ///< voxels per cell
+  LargeVector<double> FloorQ, FloorS; ///< quality floors (mean ratio, dihedral sine)
+  LargeVector<int> Level;
 
   Flipper(LeafMesh& m, const VoxelSet& v, const std::vector<double>& u, const FlipControl& c)
     : M(m)
@@ -741,7 +741,7 @@ FlipStats FlipEdgesImpl(LeafMesh& mesh,
   FlipStats stats;
   const std::int64_t nt0 = mesh.NumberOfTets();
   Flipper fl(mesh, vox, u, ctl);
-  fl.T = mesh.Tets;
+  fl.T.assign(mesh.Tets.begin(), mesh.Tets.end());
   fl.N.assign(4 * nt0, -1);
   {
     // Face adjacency: sort the faces by their vertex triple (packed into 63 bits when the mesh
@@ -764,7 +764,7 @@ FlipStats FlipEdgesImpl(LeafMesh& mesh,
     };
     if (nv < (std::int64_t(1) << 21))
     {
-      std::vector<std::pair<std::uint64_t, std::int32_t>> keys(4 * nt0);
+      LargeVector<std::pair<std::uint64_t, std::int32_t>> keys(4 * nt0);
       RunFor(pf,
         4 * nt0,
         1024,
@@ -826,8 +826,21 @@ FlipStats FlipEdgesImpl(LeafMesh& mesh,
   fl.Cnt.resize(nt0);
   fl.FloorQ.resize(nt0);
   fl.FloorS.resize(nt0);
-  fl.Level = mesh.Level;
+  fl.Level.assign(mesh.Level.begin(), mesh.Level.end());
   fl.Level.resize(nt0, 0);
+  // Flips append new cell slots (dead ones stay): room for as many again, so that appending
+  // does not copy the arrays (their unused room is never touched, hence not resident).
+  fl.T.reserve(8 * nt0);
+  fl.N.reserve(8 * nt0);
+  for (auto* v : { &fl.SSE, &fl.Cnt, &fl.FloorQ, &fl.FloorS })
+  {
+    v->reserve(2 * nt0);
+  }
+  fl.Alive.reserve(2 * nt0);
+  fl.HasList.reserve(2 * nt0);
+  fl.List.reserve(2 * nt0);
+  fl.ListCnt.reserve(2 * nt0);
+  fl.Level.reserve(2 * nt0);
   RunFor(pf,
     nt0,
     256,
@@ -1073,6 +1086,18 @@ FlipStats FlipEdgesImpl(LeafMesh& mesh,
   std::vector<std::int32_t> src; ///< the unchanged cell each output cell is, or -1
   const std::size_t nvox = vox.Pos.size();
   std::vector<std::int32_t> slotOf; ///< the slot of each output cell
+  {
+    const std::size_t alive =
+      static_cast<std::size_t>(std::count(fl.Alive.begin(), fl.Alive.end(), char(1)));
+    tets.reserve(4 * alive);
+    level.reserve(alive);
+    src.reserve(alive);
+    slotOf.reserve(alive);
+    begin.reserve(alive);
+    end.reserve(alive);
+    stats.MeanRatioFloor.reserve(alive);
+    stats.SineFloor.reserve(alive);
+  }
   std::uint32_t at = 0;
   for (std::int64_t t = 0; t < ns; ++t)
   {
@@ -1124,8 +1149,8 @@ FlipStats FlipEdgesImpl(LeafMesh& mesh,
     gather(vox.Pos);
     gather(vox.Val);
   }
-  std::vector<std::int32_t>().swap(fl.T);
-  std::vector<std::int32_t>().swap(fl.N);
+  LargeVector<std::int32_t>().swap(fl.T);
+  LargeVector<std::int32_t>().swap(fl.N);
   fl.Blocks.clear();
   fl.Blocks.shrink_to_fit();
   mesh.Tets.swap(tets);

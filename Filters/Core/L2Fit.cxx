@@ -409,7 +409,7 @@ FitStats SolveL2(const LeafMesh& mesh,
   {
     vtStart[v + 1] += vtStart[v];
   }
-  std::vector<std::int32_t> vtList(4 * nt);
+  LargeVector<std::int32_t> vtList(4 * nt);
   {
     std::vector<std::int64_t> fill(vtStart.begin(), vtStart.end() - 1);
     for (std::int64_t i = 0; i < 4 * nt; ++i)
@@ -477,8 +477,8 @@ FitStats SolveL2(const LeafMesh& mesh,
     rowStart[v + 1] = rowStart[v] + rowLen[v];
   }
   const std::int64_t nnz = rowStart[nv];
-  std::vector<std::int32_t> col(nnz);
-  std::vector<double> val(nnz, 0.0);
+  LargeVector<std::int32_t> col(nnz);
+  LargeVector<double> val(nnz, 0.0);
   std::vector<double> rhs(nv, 0.0);
   std::vector<double> diag(nv, 0.0);
   RunFor(pf,

@@ -32,7 +32,7 @@ namespace detail
 /// Large blocks on Linux: 2 MB aligned and advised for transparent huge pages, so that first
 /// touching the voxel arrays (134 MB at 256^3) costs a few hundred page faults instead of tens
 /// of thousands. Elsewhere (or for small blocks) plain operator new.
-constexpr std::size_t HugeBlockBytes = std::size_t(8) << 20;
+constexpr std::size_t HugeBlockBytes = std::size_t(1) << 20;
 void* AllocateLarge(std::size_t bytes);
 void FreeLarge(void* p, std::size_t bytes);
 
@@ -54,6 +54,12 @@ struct LargeAllocator : std::allocator<T>
   T* allocate(std::size_t n) { return static_cast<T*>(AllocateLarge(n * sizeof(T))); }
   void deallocate(T* p, std::size_t n) noexcept { FreeLarge(p, n * sizeof(T)); }
 };
+
+/// A vector whose large blocks come from AllocateLarge (value-initialised as usual): for the
+/// big temporaries made afresh by every call (every pass of the edge flips and the relocation,
+/// every fit), whose first touch would otherwise fault page by page each time.
+template <typename T>
+using LargeVector = std::vector<T, LargeAllocator<T>>;
 
 /// LargeAllocator that default-initialises (leaves trivial elements uninitialised) on resize:
 /// the voxel arrays are filled right after sizing, a zero fill first would be a wasted pass.

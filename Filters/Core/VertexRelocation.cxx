@@ -135,16 +135,16 @@ struct Context
   /// Not zeroed when sized: only the first Cnt[t] slots of a cell are ever read, and Repartition
   /// writes its staging area before reading it.
   std::vector<std::uint32_t, NoInitAllocator<std::uint32_t>> Slots;
-  std::vector<std::uint64_t> Off;
+  LargeVector<std::uint64_t> Off;
   std::vector<std::uint32_t> Cnt;
   std::uint32_t Cap(std::int32_t t) const
   {
     return static_cast<std::uint32_t>(this->Off[t + 1] - this->Off[t]);
   }
   std::vector<std::int64_t> VtStart;
-  std::vector<std::int32_t> VtList; ///< 4*t + local index
-  std::vector<double> Floor3;       ///< cube of the quality floor per cell
-  std::vector<double> SineFloor2;   ///< square of the dihedral-sine floor per cell
+  LargeVector<std::int32_t> VtList; ///< 4*t + local index
+  LargeVector<double> Floor3;       ///< cube of the quality floor per cell
+  LargeVector<double> SineFloor2;   ///< square of the dihedral-sine floor per cell
   /// Cells whose vertices or voxels changed since their element systems were computed (the
   /// stars of the moved vertices); the others keep theirs.
   std::vector<char> Dirty;
