@@ -741,6 +741,10 @@ FlipStats FlipEdgesImpl(LeafMesh& mesh,
   FlipStats stats;
   const std::int64_t nt0 = mesh.NumberOfTets();
   Flipper fl(mesh, vox, u, ctl);
+  // Flips append new cell slots (dead ones stay): room for as many again, so that appending
+  // does not copy the arrays (their unused room is never touched, hence not resident).
+  fl.T.reserve(8 * nt0);
+  fl.N.reserve(8 * nt0);
   fl.T.assign(mesh.Tets.begin(), mesh.Tets.end());
   fl.N.assign(4 * nt0, -1);
   {
@@ -828,10 +832,6 @@ FlipStats FlipEdgesImpl(LeafMesh& mesh,
   fl.FloorS.resize(nt0);
   fl.Level.assign(mesh.Level.begin(), mesh.Level.end());
   fl.Level.resize(nt0, 0);
-  // Flips append new cell slots (dead ones stay): room for as many again, so that appending
-  // does not copy the arrays (their unused room is never touched, hence not resident).
-  fl.T.reserve(8 * nt0);
-  fl.N.reserve(8 * nt0);
   for (auto* v : { &fl.SSE, &fl.Cnt, &fl.FloorQ, &fl.FloorS })
   {
     v->reserve(2 * nt0);

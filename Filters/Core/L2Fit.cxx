@@ -21,13 +21,16 @@ void* AllocateLarge(std::size_t bytes)
 #if defined(__linux__)
   if (bytes >= HugeBlockBytes)
   {
+    // Whole 2 MB pages: a huge page needs its aligned 2 MB inside the advised range, so the
+    // block is rounded up (otherwise a block below 4 MB, or the tail of any, gets none).
     constexpr std::size_t huge = std::size_t(2) << 20;
+    const std::size_t rounded = (bytes + huge - 1) / huge * huge;
     void* p = nullptr;
-    if (posix_memalign(&p, huge, bytes) != 0 || !p)
+    if (posix_memalign(&p, huge, rounded) != 0 || !p)
     {
       throw std::bad_alloc();
     }
-    madvise(p, bytes, MADV_HUGEPAGE); // advice only: errors ignored
+    madvise(p, rounded, MADV_HUGEPAGE); // advice only: errors ignored
     return p;
   }
 #endif

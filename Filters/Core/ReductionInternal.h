@@ -29,9 +29,10 @@ namespace tetracast
 namespace detail
 {
 
-/// Large blocks on Linux: 2 MB aligned and advised for transparent huge pages, so that first
-/// touching the voxel arrays (134 MB at 256^3) costs a few hundred page faults instead of tens
-/// of thousands. Elsewhere (or for small blocks) plain operator new.
+/// Large blocks on Linux (from 1 MB): whole 2 MB pages, aligned and advised for transparent huge
+/// pages, so that first touching the voxel arrays (134 MB at 256^3) costs a few hundred page
+/// faults instead of tens of thousands, and the per-pass temporaries (LargeVector) a few each
+/// time. Elsewhere (or for small blocks) plain operator new.
 constexpr std::size_t HugeBlockBytes = std::size_t(1) << 20;
 void* AllocateLarge(std::size_t bytes);
 void FreeLarge(void* p, std::size_t bytes);
