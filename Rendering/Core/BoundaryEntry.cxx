@@ -449,7 +449,9 @@ bool BoundaryBVH::Hit(const BoundaryRay& ray,
   }
   const double num = pl[12 + f] - (pl[f] * ray.O[0] + pl[4 + f] * ray.O[1] + pl[8 + f] * ray.O[2]);
   t = num / den;
-  if (!(t >= tMin && t <= tMax))
+  // An infinite parameter (a face all but parallel to the ray) is no crossing, also when the
+  // query is unbounded (TraceNextWalk's inside check).
+  if (!(t >= tMin && t <= tMax) || !(t < std::numeric_limits<double>::infinity()))
   {
     return false;
   }

@@ -640,9 +640,18 @@ bool PreparedMesh::Build(const TetMeshInput& input,
       }
     });
   std::vector<BoundaryTriangle> boundary;
+  {
+    std::size_t total = 0;
+    for (const FacePart& part : parts)
+    {
+      total += part.Boundary.size();
+    }
+    boundary.reserve(total);
+  }
   for (FacePart& part : parts)
   {
     boundary.insert(boundary.end(), part.Boundary.begin(), part.Boundary.end());
+    decltype(part.Boundary)().swap(part.Boundary); // freed as it is joined
     for (const std::int32_t slot : part.Unmatched)
     {
       ++m.NumberOfUnmatchedFaces;

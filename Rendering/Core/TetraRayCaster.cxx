@@ -1288,6 +1288,15 @@ struct TraceContext
   bool BoxMesh;
 };
 
+/// What the rays of one tile pass on to the next (reset per tile, so that the image does not
+/// depend on which thread ran which tiles): the last entry triangle into a box domain, and the
+/// cell the last ray that started inside the mesh started in.
+struct TileHints
+{
+  std::int32_t Entry = -1;
+  std::int32_t Start = -1;
+};
+
 /// Starts a ray from its TStart to its TEnd (RayFrame, TStart and TEnd set). Box domain (section 2.2): the
 /// ray is clipped with the box first; the entry query then only searches around the entry
 /// point, and a ray that leaves the box cannot come back. False when it misses the box.
@@ -1349,7 +1358,7 @@ bool TraceBegin(const TraceContext& ctx, RayTask<Policy>& task)
 /// when it starts inside the mesh or after an inconsistency: sets up the walk from there.
 /// False when the ray has no further entry.
 template<class Policy>
-bool TraceNextWalk(const TraceContext& ctx, RayTask<Policy>& task, std::int32_t& entryHint)
+bool TraceNextWalk(const TraceContext& ctx, RayTask<Policy>& task, TileHints& hints)
 {
   const Impl& m = *ctx.M;
   const BoundaryBVH& boundary = *ctx.Boundary;
@@ -1359,6 +1368,29 @@ bool TraceNextWalk(const TraceContext& ctx, RayTask<Policy>& task, std::int32_t&
   const double tEnd = task.TEnd;
   double& t = task.S.T;
   std::int32_t* excluded = task.Excluded;
+  std::int32_t& entryHint = hints.Entry;
+  // A ray that starts inside the mesh (a camera inside it, a clipping plane through it) starts
+  // next to where the tile's previous such ray started: a short greedy walk from that cell
+  // locates it, instead of the boundary query and the walk back from the first exit (which
+  // lies far behind: clipping the CT head's 200k mesh at its centre cost 50-90 % more than the
+  // half it integrates). Not on meshes with unmatched faces, whose overlapping cells make
+  // containment ambiguous; a failed walk falls back to the query.
+  if (task.Inside && !task.BoxFast && hints.Start >= 0 && t == task.TStart && t < tEnd &&
+    m.NumberOfUnmatchedFaces == 0)
+  {
+    const double p[3] = { ray.O[0] + t * ray.D[0], ray.O[1] + t * ray.D[1],
+      ray.O[2] + t * ray.D[2] };
+    std::int32_t cell = hints.Start;
+    if (GreedyLocate(m, p, ray.Tol, cell) == 1)
+    {
+      task.Inside = false;
+      hints.Start = cell;
+      ++rc.Entries;
+      task.S.W.Start(cell, -1);
+      return true;
+    }
+    hints.Start = -1;
+  }
   while (t < tEnd)
   {
     if (rc.Entries >= task.MaxEntriesPerRay || task.Queries++ >= 2 * task.MaxEntriesPerRay)
@@ -1482,6 +1514,7 @@ bool TraceNextWalk(const TraceContext& ctx, RayTask<Policy>& task, std::int32_t&
     int entry;
     if (!entering)
     {
+      const bool start = task.Inside && t == task.TStart;
       task.Inside = false;
       bool found = LocateBackward(m, ray.O, ray.D, slot, t, ray.MaxSteps, cell);
       if (!found)
@@ -1499,6 +1532,7 @@ bool TraceNextWalk(const TraceContext& ctx, RayTask<Policy>& task, std::int32_t&
         t = std::max(t, tHit);
         continue;
       }
+      hints.Start = start ? cell : hints.Start;
       entry = -1;
     }
     else
@@ -1792,7 +1826,7 @@ void RenderTiles(const RenderJob& job, std::int64_t begin, std::int64_t end, Til
   {
     TileStats& ts = stats[tile];
     // Reset per tile: the image must not depend on which thread ran which tiles before.
-    std::int32_t entryHint = -1;
+    TileHints hints;
     const int tx = static_cast<int>(tile % job.TilesX), ty = static_cast<int>(tile / job.TilesX);
     const int i0 = tx * TileSize, j0 = ty * TileSize;
     const int i1 = std::min(s.Width, i0 + TileSize), j1 = std::min(s.Height, j0 + TileSize);
@@ -1961,7 +1995,7 @@ void RenderTiles(const RenderJob& job, std::int64_t begin, std::int64_t end, Til
         lane.TEnd = tEnd;
         lane.Px = px;
         lane.Pixel = pixel;
-        if (TraceBegin(ctx, lane) && TraceNextWalk(ctx, lane, entryHint))
+        if (TraceBegin(ctx, lane) && TraceNextWalk(ctx, lane, hints))
         {
           return true;
         }
@@ -1973,7 +2007,7 @@ void RenderTiles(const RenderJob& job, std::int64_t begin, std::int64_t end, Til
     // A lane whose walk ended goes on with the ray's next entry, or takes the next pixel.
     bool walking[2];
     auto ended = [&](RayTask<Policy>& lane, WalkEnd e) -> bool {
-      if (TraceAfterWalk(ctx, lane, e) && TraceNextWalk(ctx, lane, entryHint))
+      if (TraceAfterWalk(ctx, lane, e) && TraceNextWalk(ctx, lane, hints))
       {
         return true;
       }
@@ -2259,7 +2293,7 @@ bool RenderImage(const PreparedMesh& mesh,
   for (std::size_t p = 0; p < settings.ClipPlanes.size(); p += 4)
   {
     const double* q = &settings.ClipPlanes[p];
-    const double n = std::sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2]);
+    const double n = std::hypot(q[0], q[1], q[2]); // no overflow or underflow of the squares
     if (!std::isfinite(q[3]) || !(n > 0.0) || !std::isfinite(n))
     {
       error = "RenderImage: a clipping plane has a zero normal or a non-finite value";
@@ -2337,9 +2371,10 @@ bool RenderImage(const PreparedMesh& mesh,
   for (std::size_t p = 0; p < settings.ClipPlanes.size(); p += 4)
   {
     const double* q = &settings.ClipPlanes[p];
-    const double n = std::sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2]);
-    const double d = q[3] + q[0] * m->Origin[0] + q[1] * m->Origin[1] + q[2] * m->Origin[2];
-    job.Clip.insert(job.Clip.end(), { q[0] / n, q[1] / n, q[2] / n, d / n });
+    const double n = std::hypot(q[0], q[1], q[2]);
+    const double a = q[0] / n, b = q[1] / n, c = q[2] / n;
+    job.Clip.insert(job.Clip.end(),
+      { a, b, c, q[3] / n + a * m->Origin[0] + b * m->Origin[1] + c * m->Origin[2] });
   }
 
   // The mesh's coordinates may be scaled or sheared against the world's (a vtkVolume matrix).

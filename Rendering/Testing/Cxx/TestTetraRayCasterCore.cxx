@@ -1022,14 +1022,49 @@ void TestClipPlanes()
     Check(ok && st.RaysHit == 0 && amax == 0.0, "a plane beyond the mesh: empty image, no ray hits");
     const std::vector<std::vector<double>> bad = { { 1, 0, 0 }, { 0, 0, 0, 1 },
       { 1, 0, std::numeric_limits<double>::quiet_NaN(), 0 },
-      { 1, 0, 0, std::numeric_limits<double>::infinity() }, { 1e300, 1e300, 0, 0 } };
+      { 1, 0, 0, std::numeric_limits<double>::infinity() } };
     bool refused = true;
     for (const auto& b : bad)
     {
       s.ClipPlanes = b;
       refused = refused && !Render(pm, tf, s, img, st);
     }
-    Check(refused, "3 values, a zero normal, NaN, infinity, an overflowing normal: refused");
+    Check(refused, "3 values, a zero normal, NaN, infinity: refused");
+    // The scale of a plane's coefficients does not matter, even where their squares would
+    // overflow or underflow.
+    std::vector<float> unit, big, tiny;
+    s.ClipPlanes = { 1, 1, 0, -1.2 };
+    const bool ok1 = Render(pm, tf, s, unit, st);
+    s.ClipPlanes = { 1e300, 1e300, 0, -1.2e300 };
+    const bool ok2 = Render(pm, tf, s, big, st);
+    s.ClipPlanes = { 1e-200, 1e-200, 0, -1.2e-200 };
+    const bool ok3 = Render(pm, tf, s, tiny, st);
+    Check(ok1 && ok2 && ok3 && MaxDifference(unit, big) <= 1e-6 && MaxDifference(unit, tiny) <= 1e-6,
+      Fmt("plane coefficients scaled by 1e300 / 1e-200: max difference %.3g / %.3g (<=1e-6)",
+        ok2 ? MaxDifference(unit, big) : 1e9,
+        ok3 ? MaxDifference(unit, tiny) : 1e9));
+  }
+  {
+    // Planes on the mesh's own boundary (a crop box equal to the bounds): every ray starts or
+    // ends exactly on a boundary face; the image is the unclipped one.
+    for (const Camera* cam : { &outside, static_cast<const Camera*>(&inside) })
+    {
+      RenderSettings s;
+      SetCamera(*cam, 48, 40, s);
+      s.EarlyRayTerminationThreshold = 1.0;
+      std::vector<float> plain, boxed;
+      RenderStats st0, st1;
+      const bool ok0 = Render(pm, tf, s, plain, st0);
+      s.ClipPlanes = { 1, 0, 0, 0, -1, 0, 0, 1, 0, 1, 0, 0, 0, -1, 0, 1, 0, 0, 1, 0, 0, 0, -1, 1 };
+      const bool ok1 = Render(pm, tf, s, boxed, st1);
+      const double e = ok0 && ok1 ? MaxDifference(plain, boxed) : 1e9;
+      Check(e <= 1e-6 && st1.LostRays == 0,
+        std::string(cam == &outside ? "camera outside" : "camera inside") +
+          Fmt(": planes on the mesh's boundary, max difference %.3g to the unclipped image, "
+              "lost %g",
+            e,
+            double(st1.LostRays)));
+    }
   }
 }
 
