@@ -19,6 +19,7 @@
 #include "vtkUnstructuredGrid.h"
 #include "vtkVolume.h"
 
+#include <cmath>
 #include <string>
 
 struct vtkAdaptiveVolumeMapper::Internals
@@ -215,10 +216,13 @@ void vtkAdaptiveVolumeMapper::ForwardPlanes(vtkVolume* vol)
     if (!this->Internal->WarnedCropping)
     {
       vtkWarningMacro("Cropping is supported for the region flags VTK_CROP_SUBVOLUME only "
-                      "(the others keep parts that are not convex); the whole volume is "
-                      "rendered.");
+                      "(the box of the cropping planes); the whole volume is rendered.");
       this->Internal->WarnedCropping = true;
     }
+  }
+  else if (this->Cropping && !(std::fabs(vol->GetMatrix()->Determinant()) > 0.0))
+  {
+    vtkWarningMacro("The volume's matrix is singular: cropping is ignored.");
   }
   else if (this->Cropping)
   {

@@ -28,8 +28,8 @@
  * @warning
  * Clipping planes are forwarded to the internal mapper, which cuts every ray exactly. Cropping
  * (SetCropping) is supported for the region flags VTK_CROP_SUBVOLUME (the default): the
- * box of SetCroppingRegionPlanes (data coordinates) is rendered, as six more planes; other
- * region flags keep parts that are not convex, are not supported and render the whole volume
+ * box of SetCroppingRegionPlanes (data coordinates) is rendered, as six more planes. Other
+ * region flags (other unions of the 27 regions) are not supported and render the whole volume
  * (a warning says so). Minimum/average/additive blending is not supported (an error is
  * reported). An empty image, or one with fewer than two samples along an axis, renders
  * nothing and reports an error.
