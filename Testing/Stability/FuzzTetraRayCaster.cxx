@@ -315,8 +315,8 @@ extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size
   s.InverseViewProjection[15] = 1.0;
   // Clipping planes through the mesh's box (one or two in a quarter of the inputs; normals
   // often along axes or diagonals): rays then start or end inside the mesh, on faces, edges
-  // and vertices of lattice meshes.
-  if (!exact && (r.Byte() & 3) == 0)
+  // and vertices of lattice meshes. The exact case checks the kept lengths (below).
+  if ((r.Byte() & 3) == 0)
   {
     const int planes = 1 + (r.Byte() & 1);
     for (int q = 0; q < planes; ++q)
@@ -458,6 +458,27 @@ extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size
             std::swap(a, b2);
           t0 = std::max(t0, a);
           t1 = std::min(t1, b2);
+        }
+        // The clipping planes cut [t0, t1] the same way; a ray within rounding of a plane and
+        // parallel to it grazes it.
+        for (std::size_t q = 0; q < s.ClipPlanes.size(); q += 4)
+        {
+          const double* c = &s.ClipPlanes[q];
+          const double cn = std::sqrt(c[0] * c[0] + c[1] * c[1] + c[2] * c[2]);
+          const double num = (c[0] * pn[0] + c[1] * pn[1] + c[2] * pn[2] + c[3]) / cn;
+          const double den =
+            (c[0] * (pf[0] - pn[0]) + c[1] * (pf[1] - pn[1]) + c[2] * (pf[2] - pn[2])) / cn;
+          const double tol = 1e-9 * std::sqrt(diag2) + 1e-12 * std::fabs(offset);
+          if (std::fabs(den) < 1e-6 * std::sqrt(diag2))
+          {
+            grazing = grazing || std::fabs(num) <= tol + std::fabs(den);
+          }
+          if (den > 0.0)
+            t0 = std::max(t0, -num / den);
+          else if (den < 0.0)
+            t1 = std::min(t1, -num / den);
+          else if (num < 0.0)
+            t1 = -1.0;
         }
         double len = 0.0;
         if (t1 > t0)
