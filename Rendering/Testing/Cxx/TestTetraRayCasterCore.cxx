@@ -231,6 +231,27 @@ void TestBeerLambert()
       amax));
 }
 
+/// Distance along pixel (i, j)'s ray to the point at window depth @a z: what the core computes
+/// from a depth buffer.
+double DepthDistance(const RenderSettings& s, int i, int j, double z)
+{
+  double o[3], d[3], len;
+  PixelRay(s, i, j, o, d, len);
+  const double x = 2.0 * (i + 0.5) / s.Width - 1.0, y = 2.0 * (j + 0.5) / s.Height - 1.0;
+  const double* M = s.InverseViewProjection;
+  double v[4];
+  for (int r = 0; r < 4; ++r)
+  {
+    v[r] = M[4 * r] * x + M[4 * r + 1] * y + M[4 * r + 2] * (2.0 * z - 1.0) + M[4 * r + 3];
+  }
+  double t = 0.0;
+  for (int k = 0; k < 3; ++k)
+  {
+    t += (v[k] / v[3] - o[k]) * d[k];
+  }
+  return std::max(0.0, t);
+}
+
 /// Opaque geometry in the scene: a ray stops at the depth-buffer distance, so the opacity
 /// through a homogeneous block is Beer-Lambert over the clipped length only.
 void TestDepthBuffer()
@@ -247,24 +268,7 @@ void TestDepthBuffer()
   SetCamera(cam, w, h, s);
   s.EarlyRayTerminationThreshold = 1.0;
   // Distance along a pixel's ray to the point at window depth z: what the core computes.
-  auto depthDistance = [&](int i, int j, double z)
-  {
-    double o[3], d[3], len;
-    PixelRay(s, i, j, o, d, len);
-    const double x = 2.0 * (i + 0.5) / w - 1.0, y = 2.0 * (j + 0.5) / h - 1.0;
-    const double* M = s.InverseViewProjection;
-    double v[4];
-    for (int r = 0; r < 4; ++r)
-    {
-      v[r] = M[4 * r] * x + M[4 * r + 1] * y + M[4 * r + 2] * (2.0 * z - 1.0) + M[4 * r + 3];
-    }
-    double t = 0.0;
-    for (int k = 0; k < 3; ++k)
-    {
-      t += (v[k] / v[3] - o[k]) * d[k];
-    }
-    return std::max(0.0, t);
-  };
+  auto depthDistance = [&](int i, int j, double z) { return DepthDistance(s, i, j, z); };
   const double lo[3] = { 0, 0, 0 }, hi[3] = { 1, 1, 1 };
   // Opaque geometry in front of the block, inside it at a fraction of the chord growing to the
   // right, or none, interleaved over the pixels. Window depth found by bisection.
@@ -959,22 +963,7 @@ void TestClipPlanes()
         const std::size_t px = static_cast<std::size_t>(j) * w + i;
         const double z = 0.95 + 0.045 * (i + 0.5) / w;
         depth[px] = static_cast<float>(z);
-        double o[3], d[3], len;
-        PixelRay(s, i, j, o, d, len);
-        const double x = 2.0 * (i + 0.5) / w - 1.0, y = 2.0 * (j + 0.5) / h - 1.0;
-        const double* M = s.InverseViewProjection;
-        double v[4];
-        for (int r = 0; r < 4; ++r)
-        {
-          v[r] = M[4 * r] * x + M[4 * r + 1] * y + M[4 * r + 2] * (2.0 * depth[px] - 1.0) +
-            M[4 * r + 3];
-        }
-        double t = 0.0;
-        for (int k = 0; k < 3; ++k)
-        {
-          t += (v[k] / v[3] - o[k]) * d[k];
-        }
-        tmax[px] = std::max(0.0, t);
+        tmax[px] = DepthDistance(s, i, j, depth[px]);
       }
     }
     s.Depth = depth.data();
