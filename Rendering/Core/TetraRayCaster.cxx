@@ -1297,9 +1297,10 @@ struct TileHints
   std::int32_t Start = -1;
 };
 
-/// Starts a ray from its TStart to its TEnd (RayFrame, TStart and TEnd set). Box domain (section 2.2): the
-/// ray is clipped with the box first; the entry query then only searches around the entry
-/// point, and a ray that leaves the box cannot come back. False when it misses the box.
+/// Starts a ray from its TStart to its TEnd (RayFrame, TStart and TEnd set). Box domain
+/// (section 2.2): the ray is clipped with the box first; the entry query then only searches
+/// around the entry point, and a ray that leaves the box cannot come back. False when it misses
+/// the box.
 template<class Policy>
 bool TraceBegin(const TraceContext& ctx, RayTask<Policy>& task)
 {
