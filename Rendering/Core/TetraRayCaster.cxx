@@ -419,7 +419,8 @@ inline FlatCrossing CrossFlat(const Impl& m,
 
 /// Paper 2.2 search: move to the neighbour across the face whose plane the point violates
 /// most. Flat cells are stepped over (LeaveDegenerate). Returns 1 when a regular cell containing
-/// the point is found, 0 when the walk leaves the mesh, -1 when it does not settle.
+/// the point is found, 0 when the walk leaves the mesh, -1 when it does not settle within
+/// MaxRelocateSteps cells, -2 when it is stuck in flat cells.
 inline int GreedyLocate(const Impl& m, const double p[3], double tol, std::int32_t& cell)
 {
   for (int it = 0; it < MaxRelocateSteps; ++it)
@@ -429,7 +430,7 @@ inline int GreedyLocate(const Impl& m, const double p[3], double tol, std::int32
       const std::int32_t next = LeaveDegenerate(m, p, cell);
       if (next < 0)
       {
-        return -1;
+        return -2;
       }
       cell = next;
     }
@@ -1518,18 +1519,26 @@ bool TraceNextWalk(const TraceContext& ctx, RayTask<Policy>& task, TileHints& hi
       const bool start = task.Inside && t == task.TStart;
       task.Inside = false;
       bool found = LocateBackward(m, ray.O, ray.D, slot, t, ray.MaxSteps, cell);
+      int located = 1;
       if (!found)
       {
-        // The backward walk met a flat or inconsistent cell: search from the exit face's cell.
+        // The backward walk met a flat or inconsistent cell, or the step bound: search from
+        // the exit face's cell.
         const double p[3] = {
           ray.O[0] + t * ray.D[0], ray.O[1] + t * ray.D[1], ray.O[2] + t * ray.D[2]
         };
         cell = slot >> 2;
-        found = GreedyLocate(m, p, ray.Tol, cell) == 1;
+        located = GreedyLocate(m, p, ray.Tol, cell);
+        found = located == 1;
       }
       if (!found)
       {
-        rc.Lost = rc.Lost || task.Recovering;
+        // A greedy walk that leaves the mesh shows the point outside it (the exit crossing was
+        // a touch of the boundary), one stuck in flat cells a point on cells of no volume. One
+        // that does not settle leaves the part of the ray up to the crossing unrendered (a
+        // small MaxStepsPerRay stopped the backward walk over more than MaxRelocateSteps
+        // cells): the ray is counted as lost, never silently shortened.
+        rc.Lost = rc.Lost || task.Recovering || located == -1;
         t = std::max(t, tHit);
         continue;
       }

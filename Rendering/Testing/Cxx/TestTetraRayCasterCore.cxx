@@ -380,6 +380,35 @@ void TestStepLimit()
           double(st0.StepLimitRays),
           double(st1.CellSteps)));
   }
+
+  // A camera inside a long bar, looking along it: the boundary query finds the far end, and
+  // with a cap of 5 steps neither the backward walk from there nor the greedy walk (1024 cells)
+  // reaches the camera. Such a ray cannot be rendered, and must be counted, not left empty.
+  const int nb[3] = { 2, 2, 1000 };
+  Mesh bar = MakeKuhnBox(nb, org, 0.05, [](double, double, double z) { return z; });
+  PreparedMesh pb;
+  Check(Prepare(pb, bar), "build a 2 x 2 x 1000 Kuhn bar");
+  SetCamera(LookAt({ 0.05, 0.05, 1.0 }, { 0.05, 0.05, 50.0 }, 0.05), 8, 8, s);
+  s.Integration = IntegrationMode::Trapezoid;
+  for (const int cap : { 0, 5 })
+  {
+    s.MaxStepsPerRay = cap;
+    std::vector<float> img;
+    RenderStats st;
+    const bool ok = Render(pb, tf, s, img, st);
+    std::int64_t empty = 0;
+    for (std::size_t p = 3; p < img.size(); p += 4)
+    {
+      empty += img[p] == 0.0f ? 1 : 0;
+    }
+    const std::int64_t counted = st.LostRays + st.StepLimitRays;
+    Check(ok && (cap == 0 ? empty == 0 && counted == 0 : empty > 0 && counted >= empty),
+      Fmt("camera inside a bar, cap %g: %g empty pixels of 64; lost %g, step limit %g",
+        double(cap),
+        double(empty),
+        double(st.LostRays),
+        double(st.StepLimitRays)));
+  }
 }
 
 /// The unit cube as an 8^3 Kuhn block with SmoothField, prepared with (smooth) gradients.
