@@ -292,6 +292,8 @@ struct vtkTetraRayCastMapper::Internals
   /// (empty when the tetrahedralization made new points: its attributes are then its own).
   /// With them the tetrahedralization depends on the geometry only, not on the scalars.
   std::vector<vtkIdType> TetPointIds, TetCellIds;
+  /// A gradient opacity or 2-D transfer function was warned about (see SetupFrame).
+  bool WarnedUnsupportedTF = false;
 
   bool PrepareMesh(vtkDataSet* input, vtkDataArray* scalars, bool cellData, bool needGradients,
     bool smooth, bool needVertices, double& seconds, vtkDataSet* tetInput);
@@ -748,6 +750,33 @@ bool vtkTetraRayCastMapper::Internals::SetupFrame(
                            "GetNumberOfRecoveredRays).");
     }
   }
+
+  // Gradient opacity and 2-D transfer functions are not applied (as by VTK's unstructured
+  // mappers): said once while they are set, so the image is not silently different from an
+  // image mapper's. An enabled gradient opacity that is 1 everywhere changes nothing.
+  bool unsupported = prop->GetTransferFunctionMode() == vtkVolumeProperty::TF_2D;
+  if (!unsupported && prop->HasGradientOpacity(0) && !prop->GetDisableGradientOpacity(0))
+  {
+    vtkPiecewiseFunction* go = prop->GetStoredGradientOpacity(0);
+    const int n = go ? go->GetSize() : 0;
+    for (int k = 0; k < n && !unsupported; ++k)
+    {
+      double node[4];
+      go->GetNodeValue(k, node);
+      unsupported = node[1] != 1.0;
+    }
+  }
+  if (unsupported && !in.WarnedUnsupportedTF)
+  {
+    vtkWarningWithObjectMacro(self,
+      "The volume property's "
+        << (prop->GetTransferFunctionMode() == vtkVolumeProperty::TF_2D
+               ? "2-D transfer function is"
+               : "gradient opacity function is")
+        << " not applied: this mapper renders the scalar opacity (and colour) transfer "
+           "functions only.");
+  }
+  in.WarnedUnsupportedTF = unsupported;
 
   tetracast::TransferFunction& tf = frame.TF;
   if (prop->GetColorChannels(0) == 1)

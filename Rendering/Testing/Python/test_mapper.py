@@ -192,6 +192,38 @@ def test_non_tetrahedral_cells_are_tetrahedralized_with_a_warning():
     assert rgba[..., 3].max() > 0
 
 
+def test_gradient_opacity_is_not_applied_and_warns_once():
+    grid = testing.kuhn_grid(4, (0, 0, 0), (2.0, 2.0, 2.0), field=lambda x, y, z: 2.0 * x)
+    cam = front_camera(grid.GetBounds())
+    ok, plain, _, obs = render(grid, constant_property(0.3, 0.5), cam)
+    assert ok and not obs.warnings
+    prop = constant_property(0.3, 0.5)
+    ones = vtkPiecewiseFunction()
+    ones.AddPoint(0.0, 1.0)
+    ones.AddPoint(100.0, 1.0)
+    prop.SetGradientOpacity(ones)
+    ok, same, _, obs = render(grid, prop, cam)
+    assert ok and not obs.warnings  # 1 everywhere changes nothing: no warning
+    assert np.array_equal(same, plain)
+    ramp = vtkPiecewiseFunction()
+    ramp.AddPoint(0.0, 0.0)
+    ramp.AddPoint(100.0, 1.0)
+    prop.SetGradientOpacity(ramp)
+    mapper = tetracast.vtkTetraRayCastMapper()
+    mapper.SetInputData(grid)
+    vol = scene.make_volume(mapper, prop)
+    obs = testing.ErrorObserver(mapper)
+    images = []
+    for disable in (0, 0, 1, 0):
+        prop.SetDisableGradientOpacity(disable)
+        out = vtkImageData()
+        assert mapper.RenderToImage(cam, vol, 32, 32, out)
+        images.append(scene.image_to_numpy(out))
+    # Warned when it is set, not again on the next frame; again after it was disabled.
+    assert sum("gradient opacity" in w for w in obs.warnings) == 2 and not obs.errors
+    assert all(np.array_equal(image, plain) for image in images)
+
+
 def test_cache_is_reused_and_rebuilt_on_change():
     grid = testing.kuhn_grid(6, field=lambda x, y, z: x)
     prop = scene.make_property((0, 1), "ramp", bounds=grid.GetBounds())
