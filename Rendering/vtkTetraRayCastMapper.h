@@ -19,9 +19,9 @@
  *   tau = -ln(1 - alpha) / unitDistance (SetOpacityConventionToLinear() gives the
  *   unstructured integrators' tau = alpha / unitDistance), front-to-back compositing, early
  *   ray termination, the depth of opaque geometry already rendered. Not applied, as by VTK's
- *   unstructured-grid volume mappers: a gradient opacity function, a 2-D transfer function
- *   and components other than the first; a gradient opacity that is enabled and not constant
- *   1, or a 2-D transfer function, gets a warning (once until it is removed).
+ *   unstructured-grid volume mappers: a gradient opacity function and a 2-D transfer
+ *   function; one that is set (a gradient opacity enabled and not 1 everywhere) gets a
+ *   warning, once until it is removed.
  *   SetIntegrationModeToStiffAware() (default) splits each segment at the transfer function's
  *   nodes and integrates the optical depth exactly; SetIntegrationModeToTrapezoid() is the
  *   paper's plain trapezoid rule (fastest); SetIntegrationModeToReference() sub-steps finely
