@@ -47,9 +47,12 @@
 #include "vtkVolumeProperty.h"
 
 #include <algorithm>
+#include <atomic>
 #include <cmath>
 #include <cstring>
+#include <exception>
 #include <limits>
+#include <mutex>
 #include <string>
 #include <vector>
 
@@ -60,9 +63,38 @@ tetracast::ParallelFor MakeSMPParallelFor()
   return [](std::int64_t n, std::int64_t grain,
            const std::function<void(std::int64_t, std::int64_t)>& body)
   {
+    // An exception in a chunk (std::bad_alloc) must reach the core's caller, which reports it:
+    // vtkSMPTools' STDThread (and OpenMP) backends end the process when one leaves a worker.
+    // The first is kept and thrown again after the loop; the chunks after it do nothing.
+    std::exception_ptr failure;
+    std::mutex lock;
+    std::atomic<bool> failed(false);
     vtkSMPTools::For(0, static_cast<vtkIdType>(n),
       static_cast<vtkIdType>(std::max<std::int64_t>(grain, 1)),
-      [&](vtkIdType begin, vtkIdType end) { body(begin, end); });
+      [&](vtkIdType begin, vtkIdType end)
+      {
+        if (failed.load(std::memory_order_relaxed))
+        {
+          return;
+        }
+        try
+        {
+          body(begin, end);
+        }
+        catch (...)
+        {
+          std::lock_guard<std::mutex> guard(lock);
+          if (!failure)
+          {
+            failure = std::current_exception();
+          }
+          failed = true;
+        }
+      });
+    if (failure)
+    {
+      std::rethrow_exception(failure);
+    }
   };
 }
 
@@ -297,10 +329,52 @@ struct vtkTetraRayCastMapper::Internals
 
   bool PrepareMesh(vtkDataSet* input, vtkDataArray* scalars, bool cellData, bool needGradients,
     bool smooth, bool needVertices, double& seconds, vtkDataSet* tetInput);
+  /// SetupFrameUnguarded with an exception (std::bad_alloc while the mesh is converted and
+  /// preprocessed) reported as an error: escaping into VTK or Python it ends the process.
   bool SetupFrame(vtkTetraRayCastMapper* self, vtkVolume* vol, FrameSetup& frame,
+    std::string& error)
+  {
+    try
+    {
+      return this->SetupFrameUnguarded(self, vol, frame, error);
+    }
+    catch (const std::bad_alloc&)
+    {
+      this->Valid = false; // the core freed what it had built
+      error = "out of memory while preparing the mesh";
+    }
+    catch (const std::exception& e)
+    {
+      this->Valid = false;
+      error = e.what();
+    }
+    return false;
+  }
+  bool SetupFrameUnguarded(vtkTetraRayCastMapper* self, vtkVolume* vol, FrameSetup& frame,
     std::string& error);
   static void StoreStats(vtkTetraRayCastMapper* self, const tetracast::RenderStats& st);
 };
+
+namespace
+{
+/// Sizes a frame buffer; false, with an error, when memory runs out (never an exception into
+/// the render window's caller).
+template <class T>
+bool SizeBuffer(vtkTetraRayCastMapper* self, std::vector<T>& buffer, std::size_t n)
+{
+  try
+  {
+    buffer.resize(n);
+    return true;
+  }
+  catch (const std::bad_alloc&)
+  {
+    vtkErrorWithObjectMacro(self, "Cannot render: out of memory for a frame buffer of " << n
+                                                                               << " values.");
+    return false;
+  }
+}
+} // namespace
 
 // Here is the VTK class proper.
 vtkStandardNewMacro(vtkTetraRayCastMapper);
@@ -621,7 +695,7 @@ bool vtkTetraRayCastMapper::Internals::PrepareMesh(vtkDataSet* input, vtkDataArr
 //------------------------------------------------------------------------------
 // Shared by Render() and RenderToImage(): validates the input, prepares the mesh and fills
 // transfer function and render settings (all but the camera and image size).
-bool vtkTetraRayCastMapper::Internals::SetupFrame(
+bool vtkTetraRayCastMapper::Internals::SetupFrameUnguarded(
   vtkTetraRayCastMapper* self, vtkVolume* vol, FrameSetup& frame, std::string& error)
 {
   Internals& in = *this;
@@ -959,7 +1033,12 @@ bool vtkTetraRayCastMapper::RenderToImage(
   vtkNew<vtkFloatArray> rgba;
   rgba->SetName("RGBA");
   rgba->SetNumberOfComponents(4);
-  rgba->SetNumberOfTuples(static_cast<vtkIdType>(width) * height);
+  if (!rgba->SetNumberOfValues(4 * static_cast<vtkIdType>(width) * height))
+  {
+    vtkErrorMacro("Cannot render: out of memory for a " << width << " x " << height
+                                                        << " RGBA image.");
+    return false;
+  }
   tetracast::RenderStats stats;
   if (!tetracast::RenderImage(this->Internal->Mesh, frame.TF, s, rgba->GetPointer(0), stats,
         error))
@@ -1052,11 +1131,18 @@ void vtkTetraRayCastMapper::Render(vtkRenderer* ren, vtkVolume* vol)
     const int* winSize = ren->GetRenderWindow()->GetSize();
     const int x1 = static_cast<int>(vp[0] * winSize[0]);
     const int y1 = static_cast<int>(vp[1] * winSize[1]);
-    std::vector<float> z(static_cast<std::size_t>(tiled[0]) * tiled[1]);
+    std::vector<float> z;
+    if (!SizeBuffer(this, z, static_cast<std::size_t>(tiled[0]) * tiled[1]))
+    {
+      return;
+    }
     if (ren->GetRenderWindow()->GetZbufferData(
           x1, y1, x1 + tiled[0] - 1, y1 + tiled[1] - 1, z.data()) == VTK_OK)
     {
-      in.Depth.resize(static_cast<std::size_t>(viewport[0]) * viewport[1]);
+      if (!SizeBuffer(this, in.Depth, static_cast<std::size_t>(viewport[0]) * viewport[1]))
+      {
+        return;
+      }
       for (int j = 0; j < viewport[1]; ++j)
       {
         const int y = std::min(tiled[1] - 1, static_cast<int>((j + 0.5) * dist));
@@ -1072,7 +1158,10 @@ void vtkTetraRayCastMapper::Render(vtkRenderer* ren, vtkVolume* vol)
   }
 
   const std::size_t nPixels = static_cast<std::size_t>(viewport[0]) * viewport[1];
-  in.Rgba.resize(4 * nPixels);
+  if (!SizeBuffer(this, in.Rgba, 4 * nPixels))
+  {
+    return;
+  }
   tetracast::RenderStats stats;
   if (!tetracast::RenderImage(in.Mesh, frame.TF, s, in.Rgba.data(), stats, error))
   {
@@ -1085,7 +1174,10 @@ void vtkTetraRayCastMapper::Render(vtkRenderer* ren, vtkVolume* vol)
   {
     return;
   }
-  in.Texture.resize(4 * nPixels);
+  if (!SizeBuffer(this, in.Texture, 4 * nPixels))
+  {
+    return;
+  }
   for (std::size_t i = 0; i < 4 * nPixels; ++i)
   {
     const float v = std::min(1.0f, std::max(0.0f, in.Rgba[i]));

@@ -40,7 +40,9 @@
 
 #include <algorithm>
 #include <cmath>
+#include <exception>
 #include <limits>
+#include <new>
 #include <sstream>
 
 namespace tetracast
@@ -224,8 +226,42 @@ void Append(std::string& w, const std::string& s)
 }
 } // namespace
 
+namespace
+{
+bool ReduceVolumeUnguarded(const VolumeGrid& grid,
+  const ReductionOptions& options,
+  ReductionResult& result,
+  std::string& error);
+}
+
 //------------------------------------------------------------------------------------------------
 bool ReduceVolume(const VolumeGrid& grid,
+  const ReductionOptions& options,
+  ReductionResult& result,
+  std::string& error)
+{
+  // An exception (std::bad_alloc above all: the voxel partition and the fit's systems of a
+  // large volume) becomes an error; escaping into VTK's pipeline or Python, it would end the
+  // process. What was built is freed.
+  try
+  {
+    return ReduceVolumeUnguarded(grid, options, result, error);
+  }
+  catch (const std::bad_alloc&)
+  {
+    error = "out of memory";
+  }
+  catch (const std::exception& e)
+  {
+    error = e.what();
+  }
+  result = ReductionResult();
+  return false;
+}
+
+namespace
+{
+bool ReduceVolumeUnguarded(const VolumeGrid& grid,
   const ReductionOptions& options,
   ReductionResult& result,
   std::string& error)
@@ -1126,5 +1162,6 @@ bool ReduceVolume(const VolumeGrid& grid,
   mon.Progress(1.0);
   return true;
 }
+} // namespace
 
 } // namespace tetracast

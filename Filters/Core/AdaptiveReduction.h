@@ -44,7 +44,8 @@ enum class FitMethod
 
 /// Runs body(begin, end) over [0, n) in chunks, possibly on several threads. The VTK layer
 /// passes a vtkSMPTools-backed implementation; the default runs serially. Results must not
-/// depend on how the range is split.
+/// depend on how the range is split. An exception thrown by body must reach the caller (not
+/// end a worker thread): ReduceVolume() turns it into an error.
 using ParallelFor = std::function<void(
   std::int64_t n, std::int64_t grain, const std::function<void(std::int64_t, std::int64_t)>& body)>;
 
@@ -127,8 +128,8 @@ struct ReductionResult
 
 /**
  * Reduce @a grid. Returns false and sets @a error for input that cannot give a mesh (no
- * samples, not 3-D, conflicting options); never throws for bad data. NaN/Inf voxels are
- * ignored by the fit and the error estimator.
+ * samples, not 3-D, conflicting options) and when memory runs out; never throws. NaN/Inf
+ * voxels are ignored by the fit and the error estimator.
  */
 bool ReduceVolume(const VolumeGrid& grid, const ReductionOptions& options,
   ReductionResult& result, std::string& error);

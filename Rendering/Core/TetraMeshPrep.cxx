@@ -273,6 +273,32 @@ bool PreparedMesh::Build(const TetMeshInput& input,
   const ParallelFor& parallelFor,
   bool keepVertices)
 {
+  bool threw = true;
+  const bool ok = ReportExceptions("PreparedMesh",
+    error,
+    [&]
+    {
+      const bool built = this->BuildUnguarded(
+        input, needGradients, smoothGradients, error, parallelFor, keepVertices);
+      threw = false;
+      return built;
+    });
+  if (threw)
+  {
+    // What was built before memory ran out is freed at once (the old arrays first).
+    this->Internal.reset();
+    this->Internal.reset(new Impl);
+  }
+  return ok;
+}
+
+bool PreparedMesh::BuildUnguarded(const TetMeshInput& input,
+  bool needGradients,
+  bool smoothGradients,
+  std::string& error,
+  const ParallelFor& parallelFor,
+  bool keepVertices)
+{
   this->Internal.reset(new Impl);
   Impl& m = *this->Internal;
   // The cells in spatial order (below) once the local frame is set; checks and messages see

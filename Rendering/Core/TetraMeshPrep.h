@@ -26,7 +26,9 @@
 #include <cstdint>
 #include <cstdlib>
 #include <memory>
+#include <exception>
 #include <new>
+#include <string>
 #include <type_traits>
 #include <utility>
 #include <vector>
@@ -36,6 +38,27 @@
 
 namespace tetracast
 {
+
+/// Runs @a body (returning bool) so that an exception (std::bad_alloc above all: the arrays
+/// of a large mesh) becomes false with a message in @a error: the contract of the public
+/// entry points, and nothing escapes into VTK's pipeline or Python, where it ends the process.
+template <class Body>
+bool ReportExceptions(const char* where, std::string& error, Body&& body)
+{
+  try
+  {
+    return body();
+  }
+  catch (const std::bad_alloc&)
+  {
+    error = std::string(where) + ": out of memory";
+  }
+  catch (const std::exception& e)
+  {
+    error = std::string(where) + ": " + e.what();
+  }
+  return false;
+}
 
 /// Bits of PreparedMesh::Impl::Flags.
 enum TetFlags : std::uint8_t

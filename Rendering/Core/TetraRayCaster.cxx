@@ -2171,6 +2171,28 @@ bool ActiveRegion::Build(const PreparedMesh& mesh,
   const RenderSettings& settings,
   std::string& error)
 {
+  bool threw = true;
+  const bool ok = ReportExceptions("ActiveRegion",
+    error,
+    [&]
+    {
+      const bool built = this->BuildUnguarded(mesh, tf, settings, error);
+      threw = false;
+      return built;
+    });
+  if (threw)
+  {
+    this->Internal.reset();
+    this->Internal.reset(new Impl);
+  }
+  return ok;
+}
+
+bool ActiveRegion::BuildUnguarded(const PreparedMesh& mesh,
+  const TransferFunction& tf,
+  const RenderSettings& settings,
+  std::string& error)
+{
   this->Internal.reset(new Impl);
   Impl& r = *this->Internal;
   const PreparedMesh::Impl* m = mesh.GetImpl();
@@ -2287,7 +2309,31 @@ bool ActiveRegion::Build(const PreparedMesh& mesh,
   return true;
 }
 
+namespace
+{
+bool RenderImageUnguarded(const PreparedMesh& mesh,
+  const TransferFunction& tf,
+  const RenderSettings& settings,
+  float* rgba,
+  RenderStats& stats,
+  std::string& error);
+}
+
 bool RenderImage(const PreparedMesh& mesh,
+  const TransferFunction& tf,
+  const RenderSettings& settings,
+  float* rgba,
+  RenderStats& stats,
+  std::string& error)
+{
+  return ReportExceptions("RenderImage",
+    error,
+    [&] { return RenderImageUnguarded(mesh, tf, settings, rgba, stats, error); });
+}
+
+namespace
+{
+bool RenderImageUnguarded(const PreparedMesh& mesh,
   const TransferFunction& tf,
   const RenderSettings& settings,
   float* rgba,
@@ -2552,5 +2598,6 @@ bool RenderImage(const PreparedMesh& mesh,
   stats.Seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
   return true;
 }
+} // namespace
 
 } // namespace tetracast

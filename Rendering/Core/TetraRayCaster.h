@@ -26,7 +26,9 @@ namespace tetracast
 {
 
 /// Runs body(begin, end) over [0, n) in chunks, possibly on several threads (see
-/// AdaptiveReduction.h); empty means serial. Output must not depend on the split.
+/// AdaptiveReduction.h); empty means serial. Output must not depend on the split. An exception
+/// thrown by body must reach the caller (not end a worker thread), so that Build() and
+/// RenderImage() can report it.
 using ParallelFor = std::function<void(
   std::int64_t n, std::int64_t grain, const std::function<void(std::int64_t, std::int64_t)>& body)>;
 
@@ -200,7 +202,8 @@ public:
   PreparedMesh& operator=(const PreparedMesh&) = delete;
 
   /// Returns false and sets @a error for unusable input (no tetrahedra, ids out of range,
-  /// non-finite points; more than 2^29 tetrahedra or point ids above 2^31 - 1). Degenerate
+  /// non-finite points; more than 2^29 tetrahedra or point ids above 2^31 - 1) and when memory
+  /// runs out (no exception leaves Build(), ActiveRegion::Build() or RenderImage()). Degenerate
   /// (numerically flat) cells are kept so that neighbours stay linked; the walk passes through
   /// them and they take their mean vertex value.
   /// @a keepVertices keeps the vertex positions and ids that an ActiveRegion (empty-space
@@ -238,6 +241,8 @@ public:
   const Impl* GetImpl() const { return this->Internal.get(); }
 
 private:
+  bool BuildUnguarded(const TetMeshInput& mesh, bool needGradients, bool smoothGradients,
+    std::string& error, const ParallelFor& parallelFor, bool keepVertices);
   std::unique_ptr<Impl> Internal;
 };
 
@@ -278,6 +283,8 @@ public:
   const Impl* GetImpl() const { return this->Internal.get(); }
 
 private:
+  bool BuildUnguarded(const PreparedMesh& mesh, const TransferFunction& tf,
+    const RenderSettings& settings, std::string& error);
   std::unique_ptr<Impl> Internal;
 };
 

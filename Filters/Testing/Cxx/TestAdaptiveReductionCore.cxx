@@ -19,6 +19,7 @@
 #include <functional>
 #include <limits>
 #include <map>
+#include <new>
 #include <string>
 #include <thread>
 #include <vector>
@@ -1113,6 +1114,28 @@ int main(int argc, char* argv[])
       err);
     const Volume line = rtest::MakeVolume(16, 1, 1, [](int i, int, int) { return i; });
     Check(!Run(line, o, r, err), "1-D image -> false", err);
+    // Memory running out inside a parallel loop (the VTK layer's vtkSMPTools adapter hands a
+    // worker's exception to the calling thread): an error and an empty result, nothing thrown.
+    {
+      const Volume cube = rtest::MakeVolume(16, 16, 16, [](int i, int j, int k) {
+        return i + j * k;
+      });
+      ReductionOptions oom = o;
+      oom.For = [](std::int64_t, std::int64_t, const std::function<void(std::int64_t, std::int64_t)>&)
+      { throw std::bad_alloc(); };
+      bool threw = false, ok = true;
+      try
+      {
+        ok = Run(cube, oom, r, err);
+      }
+      catch (...)
+      {
+        threw = true;
+      }
+      Check(!threw && !ok && err == "out of memory" && r.Tets.empty(),
+        "std::bad_alloc inside the reduction -> false, \"out of memory\"",
+        err);
+    }
     const Volume one = rtest::MakeVolume(1, 1, 1, [](int, int, int) { return 1; });
     Check(!Run(one, o, r, err), "single voxel -> false", err);
     const Volume nan = rtest::MakeVolume(8, 8, 8, [](int, int, int) { return std::nan(""); });

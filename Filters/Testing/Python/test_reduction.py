@@ -347,3 +347,27 @@ def test_cell_data_of_an_image_piece_warns_about_the_gap_between_pieces():
     red.UpdatePiece(0, 2, 0)
     assert not obs.errors and red.GetOutput().GetNumberOfCells() > 0
     assert any("gap" in w for w in obs.warnings), obs.warnings
+
+
+@pytest.mark.parametrize("backend", ["TBB", "STDThread"])
+def test_out_of_memory_is_an_error_not_an_abort(backend):
+    # 128^3 needs a few hundred MB; 100 MB more than the process has at the start cannot do.
+    # Before the fix the bad_alloc left the core (or a worker thread) and aborted the process.
+    code, out = testing.run_with_memory_limit("""
+from vtkmodules.vtkImagingCore import vtkRTAnalyticSource
+src = vtkRTAnalyticSource()
+src.SetWholeExtent(0, 127, 0, 127, 0, 127)
+src.Update()
+red = tetracast.vtkAdaptiveTetrahedralReduction()
+red.SetInputData(src.GetOutput())
+red.SetTargetNumberOfTetrahedra(200000)
+obs = testing.ErrorObserver(red)
+limit_memory()
+red.Update()
+print("cells", red.GetOutput().GetNumberOfCells())
+print("errors", obs.errors)
+""", 100, backend)
+    if "backend unavailable" in out:
+        pytest.skip("vtkSMPTools has no %s backend here" % backend)
+    assert code == 0, out[-2000:]
+    assert "cells 0" in out and "out of memory" in out, out[-2000:]

@@ -14,6 +14,7 @@
 #include <limits>
 #include <cstdio>
 #include <cstring>
+#include <new>
 #include <string>
 #include <vector>
 
@@ -2216,6 +2217,52 @@ void TestCellScalars()
   Check(!Render(pc, tf, s, img, st), "iso-surfaces of cell scalars are refused");
 }
 
+/// Memory running out inside a parallel loop (the mapper's vtkSMPTools adapter hands a
+/// worker's exception to the calling thread): Build and RenderImage return false with a
+/// message, nothing is thrown, and a failed Build leaves an empty mesh.
+void TestOutOfMemory()
+{
+  std::printf("== out of memory inside a parallel loop\n");
+  const int n[3] = { 4, 4, 4 };
+  const double org[3] = { 0.0, 0.0, 0.0 };
+  Mesh m = MakeKuhnBox(n, org, 0.25, [](double x, double, double) { return x; });
+  const ParallelFor oom = [](std::int64_t, std::int64_t,
+                            const std::function<void(std::int64_t, std::int64_t)>&)
+  { throw std::bad_alloc(); };
+  PreparedMesh pm;
+  std::string err;
+  bool threw = false, ok = true;
+  try
+  {
+    ok = pm.Build(m.Input(), false, false, err, oom);
+  }
+  catch (...)
+  {
+    threw = true;
+  }
+  Check(!threw && !ok && err.find("out of memory") != std::string::npos &&
+      pm.GetNumberOfTets() == 0,
+    "Build: " + err);
+  Check(Prepare(pm, m), "build the 4^3 block serially");
+  RenderSettings s;
+  SetCamera(LookAt({ 2.2, 1.7, 3.1 }, { 0.5, 0.5, 0.5 }), 16, 16, s);
+  s.For = oom;
+  std::vector<float> img(4 * 16 * 16);
+  RenderStats st;
+  threw = false;
+  ok = true;
+  try
+  {
+    ok = RenderImage(pm, ConstantTF(0.3, 0.5, OpacityConvention::Exponential), s, img.data(),
+      st, err);
+  }
+  catch (...)
+  {
+    threw = true;
+  }
+  Check(!threw && !ok && err.find("out of memory") != std::string::npos, "RenderImage: " + err);
+}
+
 int main()
 {
   const std::pair<const char*, void (*)()> tests[] = { { "BeerLambert", TestBeerLambert },
@@ -2235,7 +2282,7 @@ int main()
     { "IsoSphere", TestIsoSphere },
     { "IsoAndShadingExtras", TestIsoAndShadingExtras },
     { "Degenerate", TestDegenerate },
-    { "CellScalars", TestCellScalars } };
+    { "CellScalars", TestCellScalars }, { "OutOfMemory", TestOutOfMemory } };
   for (const auto& t : tests)
   {
     const auto start = std::chrono::steady_clock::now();

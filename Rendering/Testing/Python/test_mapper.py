@@ -729,3 +729,25 @@ def test_non_tetrahedral_grid_is_tetrahedralized_once_per_geometry():
     assert len(obs.warnings) == warnings + 1
     ok, fresh, _, _ = render(grid, prop, cam, size=(24, 24))
     np.testing.assert_array_equal(scene.image_to_numpy(out), fresh)
+
+
+@pytest.mark.parametrize("backend", ["TBB", "STDThread"])
+def test_out_of_memory_is_an_error_not_an_abort(backend):
+    # Preprocessing 384k tetrahedra needs ~100 MB; 30 MB more than the process has cannot do.
+    code, out = testing.run_with_memory_limit("""
+from vtkmodules.vtkCommonDataModel import vtkImageData
+grid = testing.kuhn_grid(40, (0, 0, 0), (1.0, 1.0, 1.0), field=lambda x, y, z: x + y)
+prop = scene.make_property((0.0, 2.0), "ramp", bounds=grid.GetBounds())
+mapper = tetracast.vtkTetraRayCastMapper()
+mapper.SetInputData(grid)
+vol = scene.make_volume(mapper, prop)
+obs = testing.ErrorObserver(mapper)
+limit_memory()
+ok = mapper.RenderToImage(scene.make_camera(grid.GetBounds()), vol, 64, 64, vtkImageData())
+print("ok", ok)
+print("errors", obs.errors)
+""", 30, backend)
+    if "backend unavailable" in out:
+        pytest.skip("vtkSMPTools has no %s backend here" % backend)
+    assert code == 0, out[-2000:]
+    assert "ok False" in out and "out of memory" in out, out[-2000:]

@@ -174,3 +174,33 @@ def kuhn_grid(n, lower=(0.0, 0.0, 0.0), upper=(1.0, 1.0, 1.0), field=None):
     values = np.ones(len(points)) if field is None else field(points[:, 0], points[:, 1],
                                                                points[:, 2])
     return make_grid(points, tets, values)
+
+
+_MEMORY_LIMIT_PRELUDE = """
+import re, resource, sys
+from vtkmodules.vtkCommonCore import vtkSMPTools
+if not vtkSMPTools.SetBackend(%(backend)r):
+    print("backend unavailable")
+    sys.exit(0)
+import tetracast
+from tetracast import scene, testing
+def limit_memory():
+    used = int(re.search(r"VmSize:\\s+(\\d+)", open("/proc/self/status").read()).group(1)) * 1024
+    hard = resource.getrlimit(resource.RLIMIT_AS)[1]
+    resource.setrlimit(resource.RLIMIT_AS, (used + %(headroom)d * 2**20, hard))
+"""
+
+
+def run_with_memory_limit(code, headroom_mb, backend="TBB", timeout=300):
+    """Run @a code in a fresh Python process with vtkSMPTools' @a backend; the code calls
+    ``limit_memory()`` to cap the address space at its current size plus @a headroom_mb
+    (Linux). Returns (return code, combined output). For tests that running out of memory
+    gives an error, not an abort (an exception leaving C++ into VTK or Python ends the
+    process with SIGABRT)."""
+    import subprocess
+    import sys
+
+    script = _MEMORY_LIMIT_PRELUDE % {"backend": backend, "headroom": int(headroom_mb)} + code
+    done = subprocess.run([sys.executable, "-c", script], stdout=subprocess.PIPE,
+                          stderr=subprocess.STDOUT, timeout=timeout, env=dict(os.environ))
+    return done.returncode, done.stdout.decode("utf-8", "replace")
