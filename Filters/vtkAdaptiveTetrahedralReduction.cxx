@@ -274,11 +274,28 @@ int vtkAdaptiveTetrahedralReduction::RequestData(vtkInformation*,
                       : "the output is the mesh reached so far."));
   }
 
+  // An output array that cannot be allocated (VTK reports it and leaves it empty) ends the
+  // request with an error and an empty output, instead of writes through a null pointer.
+  auto sized = [this, output](vtkDataArray* array, vtkIdType n)
+  {
+    array->SetNumberOfTuples(n);
+    if (array->GetNumberOfTuples() == n)
+    {
+      return true;
+    }
+    vtkErrorMacro("Out of memory for the output mesh (" << n << " tuples).");
+    output->Initialize();
+    return false;
+  };
+
   // Points: the core's axis frame -> physical space (origin + direction * local).
   const vtkIdType nPoints = static_cast<vtkIdType>(result.Points.size() / 3);
   vtkNew<vtkDoubleArray> coords;
   coords->SetNumberOfComponents(3);
-  coords->SetNumberOfTuples(nPoints);
+  if (!sized(coords, nPoints))
+  {
+    return 0;
+  }
   const double* dir = input->GetDirectionMatrix()->GetData();
   double* out = coords->GetPointer(0);
   vtkSMPTools::For(0, nPoints,
@@ -299,9 +316,11 @@ int vtkAdaptiveTetrahedralReduction::RequestData(vtkInformation*,
 
   const vtkIdType nTets = static_cast<vtkIdType>(result.Tets.size() / 4);
   vtkNew<vtkIdTypeArray> offsets;
-  offsets->SetNumberOfTuples(nTets + 1);
   vtkNew<vtkIdTypeArray> connectivity;
-  connectivity->SetNumberOfTuples(4 * nTets);
+  if (!sized(offsets, nTets + 1) || !sized(connectivity, 4 * nTets))
+  {
+    return 0;
+  }
   vtkIdType* off = offsets->GetPointer(0);
   vtkIdType* conn = connectivity->GetPointer(0);
   // A direction matrix with negative determinant mirrors the cells; swap two ids to keep the
@@ -330,16 +349,21 @@ int vtkAdaptiveTetrahedralReduction::RequestData(vtkInformation*,
 
   vtkNew<vtkFloatArray> fitted;
   fitted->SetName(scalars->GetName() ? scalars->GetName() : "Scalars");
-  fitted->SetNumberOfTuples(nPoints);
+  if (!sized(fitted, nPoints))
+  {
+    return 0;
+  }
   std::copy(result.PointValues.begin(), result.PointValues.end(), fitted->GetPointer(0));
   output->GetPointData()->SetScalars(fitted);
 
   vtkNew<vtkUnsignedCharArray> level;
   level->SetName("RefinementLevel");
-  level->SetNumberOfTuples(nTets);
   vtkNew<vtkFloatArray> localError;
   localError->SetName("LocalError");
-  localError->SetNumberOfTuples(nTets);
+  if (!sized(level, nTets) || !sized(localError, nTets))
+  {
+    return 0;
+  }
   for (vtkIdType c = 0; c < nTets; ++c)
   {
     level->SetValue(c, static_cast<unsigned char>(std::min(255, std::max(0, result.CellLevel[c]))));

@@ -53,6 +53,7 @@
 #include <exception>
 #include <limits>
 #include <mutex>
+#include <new>
 #include <string>
 #include <vector>
 
@@ -340,14 +341,19 @@ struct vtkTetraRayCastMapper::Internals
     }
     catch (const std::bad_alloc&)
     {
-      this->Valid = false; // the core freed what it had built
       error = "out of memory while preparing the mesh";
     }
     catch (const std::exception& e)
     {
-      this->Valid = false;
       error = e.what();
     }
+    // Everything that may be half made is checked and built again on the next frame (a
+    // tetrahedralization cut short would otherwise pass for done).
+    this->Valid = false;
+    this->CheckedInput = nullptr;
+    this->Tetrahedralized = nullptr;
+    this->TetPointIds.clear();
+    this->TetCellIds.clear();
     return false;
   }
   bool SetupFrameUnguarded(vtkTetraRayCastMapper* self, vtkVolume* vol, FrameSetup& frame,
@@ -489,6 +495,10 @@ bool Tetrahedralize(vtkDataSet* input, vtkSmartPointer<vtkDataSet>& out,
     vtkNew<vtkIdTypeArray> ids;
     ids->SetName(idName);
     ids->SetNumberOfTuples(n);
+    if (ids->GetNumberOfTuples() != n)
+    {
+      throw std::bad_alloc(); // reported by SetupFrame
+    }
     for (vtkIdType i = 0; i < n; ++i)
     {
       ids->SetValue(i, i);

@@ -434,25 +434,39 @@ FitStats SolveL2(const LeafMesh& mesh,
     }
     return mark;
   };
+  // The thread's markers outlive the call (thread_local): every vertex marked is in buf, and
+  // when push_back throws (out of memory) the marks are undone before the exception leaves,
+  // so a later reduction in the same process starts from clean markers.
   auto rowVertices = [&](std::int64_t v, std::vector<std::int32_t>& buf, std::int32_t* mark)
   {
     buf.clear();
-    for (std::int64_t q = vtStart[v]; q < vtStart[v + 1]; ++q)
+    try
     {
-      const std::int32_t* tv = &mesh.Tets[4 * (vtList[q] / 4)];
-      for (int i = 0; i < 4; ++i)
+      for (std::int64_t q = vtStart[v]; q < vtStart[v + 1]; ++q)
       {
-        if (mark[tv[i]] < 0)
+        const std::int32_t* tv = &mesh.Tets[4 * (vtList[q] / 4)];
+        for (int i = 0; i < 4; ++i)
         {
-          mark[tv[i]] = 0;
-          buf.push_back(tv[i]);
+          if (mark[tv[i]] < 0)
+          {
+            buf.push_back(tv[i]);
+            mark[tv[i]] = 0;
+          }
         }
       }
+      if (buf.empty())
+      {
+        buf.push_back(static_cast<std::int32_t>(v));
+        mark[v] = 0;
+      }
     }
-    if (buf.empty())
+    catch (...)
     {
-      buf.push_back(static_cast<std::int32_t>(v));
-      mark[v] = 0;
+      for (std::int32_t w : buf)
+      {
+        mark[w] = -1;
+      }
+      throw;
     }
     std::sort(buf.begin(), buf.end());
   };

@@ -6,6 +6,7 @@
 #include <algorithm>
 #include <cmath>
 #include <limits>
+#include <new>
 
 namespace tetracast
 {
@@ -122,6 +123,10 @@ bool TetGenDelaunay(const std::vector<double>& X,
   {
     error = "TetGen failed with code " + std::to_string(code);
     return false;
+  }
+  catch (const std::bad_alloc&)
+  {
+    throw; // ReduceVolume reports it as out of memory
   }
   catch (...)
   {

@@ -285,9 +285,9 @@ bool PreparedMesh::Build(const TetMeshInput& input,
     });
   if (threw)
   {
-    // What was built before memory ran out is freed at once (the old arrays first).
-    this->Internal.reset();
-    this->Internal.reset(new Impl);
+    // What was built before memory ran out is freed at once; assigning an empty record
+    // allocates nothing, so this cannot throw again.
+    *this->Internal = Impl();
   }
   return ok;
 }

@@ -419,8 +419,7 @@ inline FlatCrossing CrossFlat(const Impl& m,
 
 /// Paper 2.2 search: move to the neighbour across the face whose plane the point violates
 /// most. Flat cells are stepped over (LeaveDegenerate). Returns 1 when a regular cell containing
-/// the point is found, 0 when the walk leaves the mesh, -1 when it does not settle within
-/// MaxRelocateSteps cells, -2 when it is stuck in flat cells.
+/// the point is found, 0 when the walk leaves the mesh, -1 when it does not settle.
 inline int GreedyLocate(const Impl& m, const double p[3], double tol, std::int32_t& cell)
 {
   for (int it = 0; it < MaxRelocateSteps; ++it)
@@ -430,7 +429,7 @@ inline int GreedyLocate(const Impl& m, const double p[3], double tol, std::int32
       const std::int32_t next = LeaveDegenerate(m, p, cell);
       if (next < 0)
       {
-        return -2;
+        return -1;
       }
       cell = next;
     }
@@ -451,15 +450,21 @@ inline int GreedyLocate(const Impl& m, const double p[3], double tol, std::int32
 
 /// Finds the cell containing the ray point at @a tTarget by walking the ray backwards from a
 /// boundary face it leaves through at @a tHit (camera inside the mesh, recovery). Uses the same
-/// consistent exit rule as the forward walk, on the reversed ray.
+/// consistent exit rule as the forward walk, on the reversed ray. @a stepLimited (optional)
+/// tells a walk stopped by @a maxSteps, still inside the mesh, from one that failed.
 bool LocateBackward(const Impl& m,
   const double o[3],
   const double d[3],
   std::int32_t slot,
   double tTarget,
   std::int64_t maxSteps,
-  std::int32_t& cell)
+  std::int32_t& cell,
+  bool* stepLimited = nullptr)
 {
+  if (stepLimited)
+  {
+    *stepLimited = false;
+  }
   const double nd[3] = { -d[0], -d[1], -d[2] };
   cell = slot >> 2;
   int entry = slot & 3;
@@ -483,6 +488,10 @@ bool LocateBackward(const Impl& m,
     }
     cell = nb >> 2;
     entry = nb & 3;
+  }
+  if (stepLimited)
+  {
+    *stepLimited = true;
   }
   return false;
 }
@@ -1518,8 +1527,8 @@ bool TraceNextWalk(const TraceContext& ctx, RayTask<Policy>& task, TileHints& hi
     {
       const bool start = task.Inside && t == task.TStart;
       task.Inside = false;
-      bool found = LocateBackward(m, ray.O, ray.D, slot, t, ray.MaxSteps, cell);
-      int located = 1;
+      bool stepLimited = false;
+      bool found = LocateBackward(m, ray.O, ray.D, slot, t, ray.MaxSteps, cell, &stepLimited);
       if (!found)
       {
         // The backward walk met a flat or inconsistent cell, or the step bound: search from
@@ -1528,17 +1537,18 @@ bool TraceNextWalk(const TraceContext& ctx, RayTask<Policy>& task, TileHints& hi
           ray.O[0] + t * ray.D[0], ray.O[1] + t * ray.D[1], ray.O[2] + t * ray.D[2]
         };
         cell = slot >> 2;
-        located = GreedyLocate(m, p, ray.Tol, cell);
-        found = located == 1;
+        found = GreedyLocate(m, p, ray.Tol, cell) == 1;
       }
       if (!found)
       {
-        // A greedy walk that leaves the mesh shows the point outside it (the exit crossing was
-        // a touch of the boundary), one stuck in flat cells a point on cells of no volume. One
-        // that does not settle leaves the part of the ray up to the crossing unrendered (a
-        // small MaxStepsPerRay stopped the backward walk over more than MaxRelocateSteps
-        // cells): the ray is counted as lost, never silently shortened.
-        rc.Lost = rc.Lost || task.Recovering || located == -1;
+        // A backward walk stopped by the step bound was inside the mesh for all its steps:
+        // the part of the ray up to the crossing is inside, and stays unrendered when the
+        // greedy walk cannot reach it either (a small MaxStepsPerRay, the start more than
+        // MaxRelocateSteps cells away). The ray is counted as cut by the bound, never
+        // silently shortened. A walk that failed otherwise (it left the mesh: the start is
+        // outside and the crossing was a touch; flat cells) leaves nothing out.
+        rc.Lost = rc.Lost || task.Recovering;
+        rc.StepLimit = rc.StepLimit || stepLimited;
         t = std::max(t, tHit);
         continue;
       }
@@ -2180,10 +2190,9 @@ bool ActiveRegion::Build(const PreparedMesh& mesh,
       threw = false;
       return built;
     });
-  if (threw)
+  if (threw && this->Internal)
   {
-    this->Internal.reset();
-    this->Internal.reset(new Impl);
+    *this->Internal = Impl(); // frees what was built, allocates nothing
   }
   return ok;
 }

@@ -384,7 +384,8 @@ void TestStepLimit()
 
   // A camera inside a long bar, looking along it: the boundary query finds the far end, and
   // with a cap of 5 steps neither the backward walk from there nor the greedy walk (1024 cells)
-  // reaches the camera. Such a ray cannot be rendered, and must be counted, not left empty.
+  // reaches the camera. Such a ray cannot be rendered, and must be counted (as cut by the
+  // step bound), not left empty.
   const int nb[3] = { 2, 2, 1000 };
   Mesh bar = MakeKuhnBox(nb, org, 0.05, [](double, double, double z) { return z; });
   PreparedMesh pb;

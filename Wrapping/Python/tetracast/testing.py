@@ -182,6 +182,9 @@ from vtkmodules.vtkCommonCore import vtkSMPTools
 if not vtkSMPTools.SetBackend(%(backend)r):
     print("backend unavailable")
     sys.exit(0)
+# Two threads whatever the machine: their stacks (8 MB each with STDThread) count against the
+# cap, and on many cores they alone would exhaust the headroom before the code runs.
+vtkSMPTools.Initialize(2)
 import tetracast
 from tetracast import scene, testing
 def limit_memory():
