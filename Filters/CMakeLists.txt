@@ -7,5 +7,7 @@ target_link_libraries(TetraCastFiltersCore PUBLIC TetGen::TetGen)
 
 vtk_module_add_module(TetraCast::Filters
   CLASSES
-    vtkAdaptiveTetrahedralReduction)
+    vtkAdaptiveTetrahedralReduction
+  PRIVATE_HEADERS
+    vtkTetraCastSMPFor.h)
 vtk_module_link(TetraCast::Filters PRIVATE TetraCastFiltersCore)

@@ -21,13 +21,11 @@
 #include "vtkPoints.h"
 #include "vtkSMPTools.h"
 #include "vtkStreamingDemandDrivenPipeline.h"
+#include "vtkTetraCastSMPFor.h"
 #include "vtkUnsignedCharArray.h"
 #include "vtkUnstructuredGrid.h"
 
 #include <algorithm>
-#include <atomic>
-#include <exception>
-#include <mutex>
 #include <new>
 #include <vector>
 
@@ -51,45 +49,7 @@ struct ToFloatWorker
   }
 };
 
-tetracast::ParallelFor MakeSMPParallelFor()
-{
-  return [](std::int64_t n, std::int64_t grain,
-           const std::function<void(std::int64_t, std::int64_t)>& body)
-  {
-    // An exception in a chunk (std::bad_alloc) must reach the core's caller, which reports it:
-    // vtkSMPTools' STDThread (and OpenMP) backends end the process when one leaves a worker.
-    // The first is kept and thrown again after the loop; the chunks after it do nothing.
-    std::exception_ptr failure;
-    std::mutex lock;
-    std::atomic<bool> failed(false);
-    vtkSMPTools::For(0, static_cast<vtkIdType>(n),
-      static_cast<vtkIdType>(std::max<std::int64_t>(grain, 1)),
-      [&](vtkIdType begin, vtkIdType end)
-      {
-        if (failed.load(std::memory_order_relaxed))
-        {
-          return;
-        }
-        try
-        {
-          body(begin, end);
-        }
-        catch (...)
-        {
-          std::lock_guard<std::mutex> guard(lock);
-          if (!failure)
-          {
-            failure = std::current_exception();
-          }
-          failed = true;
-        }
-      });
-    if (failure)
-    {
-      std::rethrow_exception(failure);
-    }
-  };
-}
+using tetracast_vtk::MakeSMPParallelFor;
 } // namespace
 
 // Here is the VTK class proper.

@@ -39,6 +39,7 @@
 #include "vtkRenderer.h"
 #include "vtkSMPTools.h"
 #include "vtkSmartPointer.h"
+#include "vtkTetraCastSMPFor.h"
 #include "vtkTimerLog.h"
 #include "vtkUnsignedCharArray.h"
 #include "vtkUnstructuredGrid.h"
@@ -47,57 +48,17 @@
 #include "vtkVolumeProperty.h"
 
 #include <algorithm>
-#include <atomic>
 #include <cmath>
 #include <cstring>
 #include <exception>
 #include <limits>
-#include <mutex>
 #include <new>
 #include <string>
 #include <vector>
 
 namespace
 {
-tetracast::ParallelFor MakeSMPParallelFor()
-{
-  return [](std::int64_t n, std::int64_t grain,
-           const std::function<void(std::int64_t, std::int64_t)>& body)
-  {
-    // An exception in a chunk (std::bad_alloc) must reach the core's caller, which reports it:
-    // vtkSMPTools' STDThread (and OpenMP) backends end the process when one leaves a worker.
-    // The first is kept and thrown again after the loop; the chunks after it do nothing.
-    std::exception_ptr failure;
-    std::mutex lock;
-    std::atomic<bool> failed(false);
-    vtkSMPTools::For(0, static_cast<vtkIdType>(n),
-      static_cast<vtkIdType>(std::max<std::int64_t>(grain, 1)),
-      [&](vtkIdType begin, vtkIdType end)
-      {
-        if (failed.load(std::memory_order_relaxed))
-        {
-          return;
-        }
-        try
-        {
-          body(begin, end);
-        }
-        catch (...)
-        {
-          std::lock_guard<std::mutex> guard(lock);
-          if (!failure)
-          {
-            failure = std::current_exception();
-          }
-          failed = true;
-        }
-      });
-    if (failure)
-    {
-      std::rethrow_exception(failure);
-    }
-  };
-}
+using tetracast_vtk::MakeSMPParallelFor;
 
 // Copies any 1-component array (or the points' 3-component array) into doubles.
 struct ToDoubleWorker

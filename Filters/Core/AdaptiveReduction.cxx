@@ -231,39 +231,6 @@ namespace
 bool ReduceVolumeUnguarded(const VolumeGrid& grid,
   const ReductionOptions& options,
   ReductionResult& result,
-  std::string& error);
-}
-
-//------------------------------------------------------------------------------------------------
-bool ReduceVolume(const VolumeGrid& grid,
-  const ReductionOptions& options,
-  ReductionResult& result,
-  std::string& error)
-{
-  // An exception (std::bad_alloc above all: the voxel partition and the fit's systems of a
-  // large volume) becomes an error; escaping into VTK's pipeline or Python, it would end the
-  // process. What was built is freed.
-  try
-  {
-    return ReduceVolumeUnguarded(grid, options, result, error);
-  }
-  catch (const std::bad_alloc&)
-  {
-    error = "out of memory";
-  }
-  catch (const std::exception& e)
-  {
-    error = e.what();
-  }
-  result = ReductionResult();
-  return false;
-}
-
-namespace
-{
-bool ReduceVolumeUnguarded(const VolumeGrid& grid,
-  const ReductionOptions& options,
-  ReductionResult& result,
   std::string& error)
 {
   result = ReductionResult();
@@ -1163,5 +1130,30 @@ bool ReduceVolumeUnguarded(const VolumeGrid& grid,
   return true;
 }
 } // namespace
+
+//------------------------------------------------------------------------------------------------
+bool ReduceVolume(const VolumeGrid& grid,
+  const ReductionOptions& options,
+  ReductionResult& result,
+  std::string& error)
+{
+  // An exception (std::bad_alloc above all: the voxel partition and the fit's systems of a
+  // large volume) becomes an error; escaping into VTK's pipeline or Python, it would end the
+  // process. What was built is freed.
+  try
+  {
+    return ReduceVolumeUnguarded(grid, options, result, error);
+  }
+  catch (const std::bad_alloc&)
+  {
+    error = "out of memory";
+  }
+  catch (const std::exception& e)
+  {
+    error = e.what();
+  }
+  result = ReductionResult();
+  return false;
+}
 
 } // namespace tetracast

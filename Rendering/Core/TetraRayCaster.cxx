@@ -2325,28 +2325,6 @@ bool RenderImageUnguarded(const PreparedMesh& mesh,
   const RenderSettings& settings,
   float* rgba,
   RenderStats& stats,
-  std::string& error);
-}
-
-bool RenderImage(const PreparedMesh& mesh,
-  const TransferFunction& tf,
-  const RenderSettings& settings,
-  float* rgba,
-  RenderStats& stats,
-  std::string& error)
-{
-  return ReportExceptions("RenderImage",
-    error,
-    [&] { return RenderImageUnguarded(mesh, tf, settings, rgba, stats, error); });
-}
-
-namespace
-{
-bool RenderImageUnguarded(const PreparedMesh& mesh,
-  const TransferFunction& tf,
-  const RenderSettings& settings,
-  float* rgba,
-  RenderStats& stats,
   std::string& error)
 {
   const auto start = std::chrono::steady_clock::now();
@@ -2608,5 +2586,17 @@ bool RenderImageUnguarded(const PreparedMesh& mesh,
   return true;
 }
 } // namespace
+
+bool RenderImage(const PreparedMesh& mesh,
+  const TransferFunction& tf,
+  const RenderSettings& settings,
+  float* rgba,
+  RenderStats& stats,
+  std::string& error)
+{
+  return ReportExceptions("RenderImage",
+    error,
+    [&] { return RenderImageUnguarded(mesh, tf, settings, rgba, stats, error); });
+}
 
 } // namespace tetracast
