@@ -273,23 +273,17 @@ bool PreparedMesh::Build(const TetMeshInput& input,
   const ParallelFor& parallelFor,
   bool keepVertices)
 {
-  bool threw = true;
-  const bool ok = ReportExceptions("PreparedMesh",
+  // What was built before memory ran out is freed at once; assigning an empty record
+  // allocates nothing, so the cleanup cannot throw again.
+  return ReportExceptions(
+    "PreparedMesh",
     error,
     [&]
     {
-      const bool built = this->BuildUnguarded(
+      return this->BuildUnguarded(
         input, needGradients, smoothGradients, error, parallelFor, keepVertices);
-      threw = false;
-      return built;
-    });
-  if (threw)
-  {
-    // What was built before memory ran out is freed at once; assigning an empty record
-    // allocates nothing, so this cannot throw again.
-    *this->Internal = Impl();
-  }
-  return ok;
+    },
+    [&] { *this->Internal = Impl(); });
 }
 
 bool PreparedMesh::BuildUnguarded(const TetMeshInput& input,

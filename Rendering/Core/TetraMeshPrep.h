@@ -42,8 +42,9 @@ namespace tetracast
 /// Runs @a body (returning bool) so that an exception (std::bad_alloc above all: the arrays
 /// of a large mesh) becomes false with a message in @a error: the contract of the public
 /// entry points, and nothing escapes into VTK's pipeline or Python, where it ends the process.
-template <class Body>
-bool ReportExceptions(const char* where, std::string& error, Body&& body)
+/// @a cleanup (must not throw) then frees what the body had built.
+template <class Body, class Cleanup>
+bool ReportExceptions(const char* where, std::string& error, Body&& body, Cleanup&& cleanup)
 {
   try
   {
@@ -51,13 +52,21 @@ bool ReportExceptions(const char* where, std::string& error, Body&& body)
   }
   catch (const std::bad_alloc&)
   {
+    cleanup();
     error = std::string(where) + ": out of memory";
   }
   catch (const std::exception& e)
   {
+    cleanup();
     error = std::string(where) + ": " + e.what();
   }
   return false;
+}
+
+template <class Body>
+bool ReportExceptions(const char* where, std::string& error, Body&& body)
+{
+  return ReportExceptions(where, error, std::forward<Body>(body), [] {});
 }
 
 /// Bits of PreparedMesh::Impl::Flags.

@@ -2181,20 +2181,17 @@ bool ActiveRegion::Build(const PreparedMesh& mesh,
   const RenderSettings& settings,
   std::string& error)
 {
-  bool threw = true;
-  const bool ok = ReportExceptions("ActiveRegion",
+  return ReportExceptions(
+    "ActiveRegion",
     error,
+    [&] { return this->BuildUnguarded(mesh, tf, settings, error); },
     [&]
     {
-      const bool built = this->BuildUnguarded(mesh, tf, settings, error);
-      threw = false;
-      return built;
+      if (this->Internal)
+      {
+        *this->Internal = Impl(); // frees what was built, allocates nothing
+      }
     });
-  if (threw && this->Internal)
-  {
-    *this->Internal = Impl(); // frees what was built, allocates nothing
-  }
-  return ok;
 }
 
 bool ActiveRegion::BuildUnguarded(const PreparedMesh& mesh,
