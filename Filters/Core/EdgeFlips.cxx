@@ -2,6 +2,7 @@
 #include "EdgeFlips.h"
 
 #include "L2Fit.h"
+#include "SimdKernels.h"
 #include "TetraBisection.h"
 #include "VertexRelocation.h"
 
@@ -15,6 +16,13 @@
 #endif
 #include <type_traits>
 #include <utility>
+
+#if defined(__SSE2__)
+#include <emmintrin.h>
+#endif
+#if defined(TETRACAST_HAVE_AVX2_KERNEL)
+#include <immintrin.h>
+#endif
 
 namespace tetracast
 {
@@ -101,6 +109,146 @@ struct Region
   double R[4][12]; ///< barycentric maps of the new cells (index space)
 };
 
+/// The voxels of one cell, gathered (index coordinates exact as int32, values as the voxel
+/// set's floats), and per candidate new cell k their smallest barycentric coordinate Mn[k] and
+/// squared error Err[k]; then each voxel's owner among the new cells and its error.
+struct VoxelBatch
+{
+  std::vector<std::int32_t> X, Y, Z;
+  std::vector<float> F;
+  std::vector<std::uint32_t> Ids;
+  std::vector<double> Mn[4], Err[4];
+  std::vector<int> Own;
+  std::vector<double> E;
+};
+
+/// Over n voxels, for the cell with barycentric map R and vertex values uu: mn[j] the smallest
+/// barycentric coordinate of voxel j, err[j] its squared error. The arithmetic of
+/// Flipper::VoxelError in every variant (same operations and order, no fused multiply-add), so
+/// all variants give the same flips (SimdKernels.h).
+using CellErrorsFn = void (*)(const double* R, const double* uu, const VoxelBatch& b,
+  std::size_t n, double* mn, double* err);
+
+inline void CellErrorsScalar(const double* R, const double* uu, const VoxelBatch& b,
+  std::size_t j, std::size_t n, double* mn, double* err)
+{
+  for (; j < n; ++j)
+  {
+    const double qx = b.X[j] - R[9], qy = b.Y[j] - R[10], qz = b.Z[j] - R[11];
+    const double l1 = R[0] * qx + R[1] * qy + R[2] * qz;
+    const double l2 = R[3] * qx + R[4] * qy + R[5] * qz;
+    const double l3 = R[6] * qx + R[7] * qy + R[8] * qz;
+    const double l0 = 1.0 - l1 - l2 - l3;
+    mn[j] = std::min(std::min(l0, l1), std::min(l2, l3));
+    const double e =
+      l0 * uu[0] + l1 * uu[1] + l2 * uu[2] + l3 * uu[3] - static_cast<double>(b.F[j]);
+    err[j] = e * e;
+  }
+}
+
+void CellErrorsGeneric(const double* R, const double* uu, const VoxelBatch& b, std::size_t n,
+  double* mn, double* err)
+{
+  CellErrorsScalar(R, uu, b, 0, n, mn, err);
+}
+
+#if defined(__SSE2__)
+void CellErrorsSSE2(const double* R, const double* uu, const VoxelBatch& b, std::size_t n,
+  double* mn, double* err)
+{
+  auto load2 = [](const std::int32_t* p)
+  { return _mm_cvtepi32_pd(_mm_loadl_epi64(reinterpret_cast<const __m128i*>(p))); };
+  const __m128d r0 = _mm_set1_pd(R[0]), r1 = _mm_set1_pd(R[1]), r2 = _mm_set1_pd(R[2]);
+  const __m128d r3 = _mm_set1_pd(R[3]), r4 = _mm_set1_pd(R[4]), r5 = _mm_set1_pd(R[5]);
+  const __m128d r6 = _mm_set1_pd(R[6]), r7 = _mm_set1_pd(R[7]), r8 = _mm_set1_pd(R[8]);
+  const __m128d ox = _mm_set1_pd(R[9]), oy = _mm_set1_pd(R[10]), oz = _mm_set1_pd(R[11]);
+  const __m128d u0 = _mm_set1_pd(uu[0]), u1 = _mm_set1_pd(uu[1]);
+  const __m128d u2 = _mm_set1_pd(uu[2]), u3 = _mm_set1_pd(uu[3]);
+  const __m128d one = _mm_set1_pd(1.0);
+  std::size_t j = 0;
+  for (; j + 2 <= n; j += 2)
+  {
+    const __m128d qx = _mm_sub_pd(load2(b.X.data() + j), ox);
+    const __m128d qy = _mm_sub_pd(load2(b.Y.data() + j), oy);
+    const __m128d qz = _mm_sub_pd(load2(b.Z.data() + j), oz);
+    const __m128d l1 =
+      _mm_add_pd(_mm_add_pd(_mm_mul_pd(r0, qx), _mm_mul_pd(r1, qy)), _mm_mul_pd(r2, qz));
+    const __m128d l2 =
+      _mm_add_pd(_mm_add_pd(_mm_mul_pd(r3, qx), _mm_mul_pd(r4, qy)), _mm_mul_pd(r5, qz));
+    const __m128d l3 =
+      _mm_add_pd(_mm_add_pd(_mm_mul_pd(r6, qx), _mm_mul_pd(r7, qy)), _mm_mul_pd(r8, qz));
+    const __m128d l0 = _mm_sub_pd(_mm_sub_pd(_mm_sub_pd(one, l1), l2), l3);
+    _mm_storeu_pd(mn + j, _mm_min_pd(_mm_min_pd(l3, l2), _mm_min_pd(l1, l0)));
+    const __m128d f = _mm_cvtps_pd(
+      _mm_castsi128_ps(_mm_loadl_epi64(reinterpret_cast<const __m128i*>(b.F.data() + j))));
+    const __m128d e = _mm_sub_pd(
+      _mm_add_pd(_mm_add_pd(_mm_add_pd(_mm_mul_pd(l0, u0), _mm_mul_pd(l1, u1)), _mm_mul_pd(l2, u2)),
+        _mm_mul_pd(l3, u3)),
+      f);
+    _mm_storeu_pd(err + j, _mm_mul_pd(e, e));
+  }
+  CellErrorsScalar(R, uu, b, j, n, mn, err);
+}
+#endif
+
+#if defined(TETRACAST_HAVE_AVX2_KERNEL)
+__attribute__((target("avx2"))) void CellErrorsAVX2(const double* R, const double* uu,
+  const VoxelBatch& b, std::size_t n, double* mn, double* err)
+{
+  const __m256d r0 = _mm256_set1_pd(R[0]), r1 = _mm256_set1_pd(R[1]), r2 = _mm256_set1_pd(R[2]);
+  const __m256d r3 = _mm256_set1_pd(R[3]), r4 = _mm256_set1_pd(R[4]), r5 = _mm256_set1_pd(R[5]);
+  const __m256d r6 = _mm256_set1_pd(R[6]), r7 = _mm256_set1_pd(R[7]), r8 = _mm256_set1_pd(R[8]);
+  const __m256d ox = _mm256_set1_pd(R[9]), oy = _mm256_set1_pd(R[10]),
+                oz = _mm256_set1_pd(R[11]);
+  const __m256d u0 = _mm256_set1_pd(uu[0]), u1 = _mm256_set1_pd(uu[1]);
+  const __m256d u2 = _mm256_set1_pd(uu[2]), u3 = _mm256_set1_pd(uu[3]);
+  const __m256d one = _mm256_set1_pd(1.0);
+  std::size_t j = 0;
+  for (; j + 4 <= n; j += 4)
+  {
+    const __m256d qx = _mm256_sub_pd(
+      _mm256_cvtepi32_pd(_mm_loadu_si128(reinterpret_cast<const __m128i*>(b.X.data() + j))), ox);
+    const __m256d qy = _mm256_sub_pd(
+      _mm256_cvtepi32_pd(_mm_loadu_si128(reinterpret_cast<const __m128i*>(b.Y.data() + j))), oy);
+    const __m256d qz = _mm256_sub_pd(
+      _mm256_cvtepi32_pd(_mm_loadu_si128(reinterpret_cast<const __m128i*>(b.Z.data() + j))), oz);
+    const __m256d l1 = _mm256_add_pd(
+      _mm256_add_pd(_mm256_mul_pd(r0, qx), _mm256_mul_pd(r1, qy)), _mm256_mul_pd(r2, qz));
+    const __m256d l2 = _mm256_add_pd(
+      _mm256_add_pd(_mm256_mul_pd(r3, qx), _mm256_mul_pd(r4, qy)), _mm256_mul_pd(r5, qz));
+    const __m256d l3 = _mm256_add_pd(
+      _mm256_add_pd(_mm256_mul_pd(r6, qx), _mm256_mul_pd(r7, qy)), _mm256_mul_pd(r8, qz));
+    const __m256d l0 = _mm256_sub_pd(_mm256_sub_pd(_mm256_sub_pd(one, l1), l2), l3);
+    _mm256_storeu_pd(mn + j, _mm256_min_pd(_mm256_min_pd(l3, l2), _mm256_min_pd(l1, l0)));
+    const __m256d f = _mm256_cvtps_pd(_mm_loadu_ps(b.F.data() + j));
+    const __m256d e = _mm256_sub_pd(
+      _mm256_add_pd(_mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(l0, u0), _mm256_mul_pd(l1, u1)),
+                      _mm256_mul_pd(l2, u2)),
+        _mm256_mul_pd(l3, u3)),
+      f);
+    _mm256_storeu_pd(err + j, _mm256_mul_pd(e, e));
+  }
+  CellErrorsScalar(R, uu, b, j, n, mn, err);
+}
+#endif
+
+CellErrorsFn CellErrorsKernel()
+{
+  switch (ActiveSimdKernel())
+  {
+#if defined(TETRACAST_HAVE_AVX2_KERNEL)
+    case SimdKernel::AVX2:
+      return CellErrorsAVX2;
+#endif
+#if defined(__SSE2__)
+    case SimdKernel::SSE2:
+      return CellErrorsSSE2;
+#endif
+    default:
+      return CellErrorsGeneric;
+  }
+}
+
 class Flipper
 {
 public:
@@ -119,6 +267,7 @@ public:
   std::vector<std::vector<std::uint32_t, NoInitAllocator<std::uint32_t>>> Blocks;
   std::size_t BlockUsed = 0;
   std::vector<std::uint32_t> Scratch[4]; ///< voxel ids of the new cells during Apply
+  VoxelBatch Batch;                      ///< the voxels of an old cell during Apply
 
   std::uint32_t* Take(std::size_t n)
   {
@@ -477,33 +626,76 @@ public:
     return true;
   }
 
-  /// Owner among the new cells of voxel id and its squared error.
-  int Locate(const Region& g, std::uint32_t id, const double uu[4][4], double& err) const
+  /// The voxels of cell t into b (positions, values, ids), in ForVoxels order.
+  void Gather(std::int32_t t, VoxelBatch& b) const
   {
-    int best = 0;
-    double bestMn = -std::numeric_limits<double>::infinity(), bestErr = 0.0;
+    const std::size_t n =
+      this->HasList[t] ? this->ListCnt[t] : this->M.End[t] - this->M.Begin[t];
+    b.X.resize(n);
+    b.Y.resize(n);
+    b.Z.resize(n);
+    b.F.resize(n);
+    b.Ids.resize(n);
+    std::size_t j = 0;
+    this->ForVoxels(t,
+      [&](std::uint32_t id)
+      {
+        int x, y, z;
+        this->V.Decode(this->V.Pos[id], x, y, z);
+        b.X[j] = x;
+        b.Y[j] = y;
+        b.Z[j] = z;
+        b.F[j] = this->V.Val[id];
+        b.Ids[j] = id;
+        ++j;
+      });
+  }
+
+  /// Owner among the new cells of each gathered voxel and its squared error (as Locate).
+  void LocateAll(const Region& g, const double uu[4][4], VoxelBatch& b) const
+  {
+    const std::size_t n = b.Ids.size();
+    const CellErrorsFn kernel = CellErrorsKernel();
     for (int k = 0; k < g.NNew; ++k)
     {
-      double mn;
-      const double e = this->VoxelError(id, g.R[k], uu[k], mn);
-      if (mn >= -1e-9)
+      b.Mn[k].resize(n);
+      b.Err[k].resize(n);
+      kernel(g.R[k], uu[k], b, n, b.Mn[k].data(), b.Err[k].data());
+    }
+    b.Own.resize(n);
+    b.E.resize(n);
+    for (std::size_t j = 0; j < n; ++j)
+    {
+      int best = 0;
+      double bestMn = -std::numeric_limits<double>::infinity(), bestErr = 0.0;
+      bool found = false;
+      for (int k = 0; k < g.NNew; ++k)
       {
-        err = e;
-        return k;
+        const double mn = b.Mn[k][j];
+        if (mn >= -1e-9)
+        {
+          b.Own[j] = k;
+          b.E[j] = b.Err[k][j];
+          found = true;
+          break;
+        }
+        if (mn > bestMn)
+        {
+          bestMn = mn;
+          best = k;
+          bestErr = b.Err[k][j];
+        }
       }
-      if (mn > bestMn)
+      if (!found)
       {
-        bestMn = mn;
-        best = k;
-        bestErr = e;
+        b.Own[j] = best;
+        b.E[j] = bestErr;
       }
     }
-    err = bestErr;
-    return best;
   }
 
   /// SSE drop of the flip (vertex values fixed); -inf if it is not valid.
-  double Gain(const Candidate& c, Region& g, double& before) const
+  double Gain(const Candidate& c, Region& g, VoxelBatch& b, double& before) const
   {
     before = 0.0;
     if (!this->Build(c, g) || !this->Valid(g))
@@ -526,13 +718,12 @@ public:
     for (int k = 0; k < g.NOld && after <= before; ++k)
     {
       // (Once the new error exceeds the old one the flip cannot pay: stop early.)
-      this->ForVoxels(g.Old[k],
-        [&](std::uint32_t id)
-        {
-          double e;
-          this->Locate(g, id, uu, e);
-          after += e;
-        });
+      this->Gather(g.Old[k], b);
+      this->LocateAll(g, uu, b);
+      for (const double e : b.E)
+      {
+        after += e;
+      }
     }
     return before - after;
   }
@@ -559,14 +750,14 @@ public:
     for (int k = 0; k < g.NOld; ++k)
     {
       const std::int32_t o = g.Old[k];
-      this->ForVoxels(o,
-        [&](std::uint32_t id)
-        {
-          double e;
-          const int w = this->Locate(g, id, uu, e);
-          ids[w].push_back(id);
-          sse[w] += e;
-        });
+      this->Gather(o, this->Batch);
+      this->LocateAll(g, uu, this->Batch);
+      for (std::size_t j = 0; j < this->Batch.Ids.size(); ++j)
+      {
+        const int w = this->Batch.Own[j];
+        ids[w].push_back(this->Batch.Ids[j]);
+        sse[w] += this->Batch.E[j];
+      }
       fq = std::min(fq, this->FloorQ[o]);
       fs = std::min(fs, this->FloorS[o]);
       level = std::max(level, this->Level[o]);
@@ -987,9 +1178,10 @@ FlipStats FlipEdgesImpl(LeafMesh& mesh,
       [&](std::int64_t b, std::int64_t e)
       {
         Region g;
+        VoxelBatch batch;
         for (std::int64_t i = b; i < e; ++i)
         {
-          cands[i].Gain = fl.Gain(cands[i], g, cands[i].Before);
+          cands[i].Gain = fl.Gain(cands[i], g, batch, cands[i].Before);
         }
       });
     good.clear();

@@ -2,6 +2,7 @@
 #include "TetraBisection.h"
 
 #include "L2Fit.h"
+#include "SimdKernels.h"
 
 #include <algorithm>
 #include <cmath>
@@ -289,6 +290,89 @@ void AccumulateKernel(const VoxelSet& vox,
   out = m;
 }
 
+#if defined(TETRACAST_HAVE_AVX2_KERNEL)
+/// AccumulateKernel with four lanes (AVX2, chosen at run time; SimdKernels.h): with V = (x, y, z,
+/// f) the sums of V, V*V, V*(y, z, x, f) and V*f hold every product of Moments::Add once, each
+/// summed voxel by voxel in the same order, so the moments are bit-identical to the two-lane
+/// kernel's (which needed one accumulator more than the registers hold: a spill to the stack in
+/// the loop, the reduction's most frequent one after the relocation's).
+template <bool Range, typename Coords>
+__attribute__((target("avx2"))) void AccumulateKernelAVX2(const VoxelSet& vox,
+  std::uint32_t b,
+  std::uint32_t e,
+  bool backward,
+  const Coords& cc,
+  Moments& out)
+{
+  typedef double V4 __attribute__((vector_size(32)));
+  Moments m;
+  m.N = static_cast<double>(e - b);
+  const std::uint32_t* pos = vox.Pos.data();
+  const float* val = vox.Val.data();
+  float fmin = m.FMin, fmax = m.FMax;
+  V4 s1 = { 0.0, 0.0, 0.0, 0.0 }, s2 = s1, s3 = s1, s4 = s1;
+  auto step = [&](std::uint32_t q)
+  {
+    double x, y, z;
+    cc.Sub(pos[q], x, y, z);
+    const float v = val[q];
+    const double f = v;
+    const V4 w = { x, y, z, f };
+    s1 += w;
+    s2 += w * w;
+#if defined(__clang__)
+    s3 += w * __builtin_shufflevector(w, w, 1, 2, 0, 3);
+#else
+    typedef long long I4 __attribute__((vector_size(32)));
+    s3 += w * __builtin_shuffle(w, I4{ 1, 2, 0, 3 });
+#endif
+    s4 += w * V4{ f, f, f, f };
+    if (Range)
+    {
+      fmin = std::min(fmin, v);
+      fmax = std::max(fmax, v);
+    }
+  };
+  VisitInOrder(b, e, backward, step);
+  m.S[0] = s1[0];
+  m.S[1] = s1[1];
+  m.S[2] = s1[2];
+  m.F = s1[3];
+  m.Sxx[0] = s2[0];
+  m.Sxx[1] = s3[0];
+  m.Sxx[2] = s3[2];
+  m.Sxx[3] = s2[1];
+  m.Sxx[4] = s3[1];
+  m.Sxx[5] = s2[2];
+  m.FX[0] = s4[0];
+  m.FX[1] = s4[1];
+  m.FX[2] = s4[2];
+  m.FF = s2[3];
+  m.FMin = Range ? fmin : 0.0f;
+  m.FMax = Range ? fmax : 1.0f;
+  out = m;
+}
+#endif
+
+/// AccumulateKernel, or its AVX2 variant where the processor has it.
+template <bool Range, typename Coords>
+inline void AccumulateDispatch(const VoxelSet& vox,
+  std::uint32_t b,
+  std::uint32_t e,
+  bool backward,
+  const Coords& cc,
+  Moments& out)
+{
+#if defined(TETRACAST_HAVE_AVX2_KERNEL)
+  if (ActiveSimdKernel() == SimdKernel::AVX2)
+  {
+    AccumulateKernelAVX2<Range>(vox, b, e, backward, cc, out);
+    return;
+  }
+#endif
+  AccumulateKernel<Range>(vox, b, e, backward, cc, out);
+}
+
 /// With @a range, also the voxels' value range (FMin, FMax); without, [0, 1].
 void AccumulateMoments(const VoxelSet& vox,
   std::uint32_t b,
@@ -301,14 +385,14 @@ void AccumulateMoments(const VoxelSet& vox,
   if (UseTables(vox, b, e))
   {
     const TableCoords tc = MakeTables(vox, org, true);
-    range ? AccumulateKernel<true>(vox, b, e, backward, tc, out)
-          : AccumulateKernel<false>(vox, b, e, backward, tc, out);
+    range ? AccumulateDispatch<true>(vox, b, e, backward, tc, out)
+          : AccumulateDispatch<false>(vox, b, e, backward, tc, out);
   }
   else
   {
     const DirectCoords dc = MakeDirect(vox, org);
-    range ? AccumulateKernel<true>(vox, b, e, backward, dc, out)
-          : AccumulateKernel<false>(vox, b, e, backward, dc, out);
+    range ? AccumulateDispatch<true>(vox, b, e, backward, dc, out)
+          : AccumulateDispatch<false>(vox, b, e, backward, dc, out);
   }
 }
 

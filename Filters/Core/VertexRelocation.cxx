@@ -2,6 +2,7 @@
 #include "VertexRelocation.h"
 
 #include "L2Fit.h"
+#include "SimdKernels.h"
 #include "TetraBisection.h"
 
 #include <algorithm>
@@ -13,6 +14,17 @@
 
 #if defined(__SSE2__)
 #include <emmintrin.h>
+#endif
+#if defined(TETRACAST_HAVE_AVX2_KERNEL)
+#include <immintrin.h>
+#endif
+
+// GCC counts a function that only issues cache hints as free of side effects and drops its
+// calls (its results are unused): keep it out of that analysis.
+#if defined(__GNUC__) && !defined(__clang__)
+#define TETRACAST_KEEP_HINTS __attribute__((noipa))
+#else
+#define TETRACAST_KEEP_HINTS
 #endif
 
 namespace tetracast
@@ -87,6 +99,18 @@ namespace
 /// Descent steps per vertex and sweep.
 constexpr int RelocationIterations = 3;
 
+#if defined(__SSE2__)
+/// Two consecutive int32 / float values as doubles (exact).
+inline __m128d Load2(const std::int32_t* p)
+{
+  return _mm_cvtepi32_pd(_mm_loadl_epi64(reinterpret_cast<const __m128i*>(p)));
+}
+inline __m128d Load2(const float* p)
+{
+  return _mm_cvtps_pd(_mm_castsi128_ps(_mm_loadl_epi64(reinterpret_cast<const __m128i*>(p))));
+}
+#endif
+
 double Det(const double* const P[4])
 {
   const double a[3] = { P[1][0] - P[0][0], P[1][1] - P[0][1], P[1][2] - P[0][2] };
@@ -106,7 +130,11 @@ struct Star
   std::vector<double> R;                 ///< barycentric maps, 12 per cell
   std::vector<double> UU;                ///< the cells' vertex values, the moving vertex's set to 0
   std::vector<std::size_t> Start;        ///< voxels of cell k: [Start[k], Start[k+1])
-  std::vector<double> Px, Py, Pz, F; ///< the star's voxels
+  /// The star's voxels: index coordinates (exact as int32; converted to double in the loops)
+  /// and values (the voxel set's floats), a quarter of the bytes of doubles to gather, regroup
+  /// and stream through each evaluation.
+  std::vector<std::int32_t> Px, Py, Pz;
+  std::vector<float> F;
   std::vector<std::uint32_t> Ids;
   std::vector<std::int32_t> Own;  ///< local cell of each voxel
   std::vector<std::size_t> EscJ;  ///< voxels that left their cell at the candidate
@@ -119,10 +147,248 @@ struct Star
   std::vector<double> Fixed;
   std::vector<double> Ak, Bk; ///< per cell: sum a lambda_v, sum lambda_v^2
   // Regrouping buffers.
-  std::vector<double> Bx, By, Bz, BF;
+  std::vector<std::int32_t> Bx, By, Bz;
+  std::vector<float> BF;
   std::vector<std::uint32_t> BIds;
   std::vector<std::size_t> Fill;
 };
+
+/// The voxel sums of one star cell at a candidate position (Context::Evaluate): with lambda the
+/// cell's barycentric coordinates of a voxel, "in" whether it stays inside (min lambda >= -1e-9;
+/// those that leave are appended to EscJ in voxel order), a = (sum lambda_i u_i - f) in and
+/// lv = lambda_L in for the moving vertex's local index L: ak = sum lv a, bk = sum lv^2,
+/// aa = sum a^2. The sums run in four interleaved lanes (voxel r of the cell in lane r mod 4),
+/// combined as (lane 0 + lane 2) + (lane 1 + lane 3): a single running sum was a chain of
+/// dependent additions that bounded the loop, the most frequent in the reduction. Every variant
+/// below (plain C++, SSE2, AVX2) computes each lane with the same operations in the same order
+/// and no fused multiply-add, so the mesh is the same on every x86-64 processor.
+struct LaneSums
+{
+  double Ak[4] = { 0.0, 0.0, 0.0, 0.0 };
+  double Bk[4] = { 0.0, 0.0, 0.0, 0.0 };
+  double Aa[4] = { 0.0, 0.0, 0.0, 0.0 };
+};
+
+/// Voxels [j, end) one by one, voxel j in lane `lane`, lane + 1, ...
+template <int L>
+inline void CellSumsScalar(const Star& s, std::size_t j, std::size_t end, int lane,
+  const double* R, const double* uu, LaneSums& acc, std::vector<std::size_t>& esc)
+{
+  for (; j < end; ++j, lane = (lane + 1) & 3)
+  {
+    const double qx = s.Px[j] - R[9], qy = s.Py[j] - R[10], qz = s.Pz[j] - R[11];
+    double l[4];
+    l[1] = R[0] * qx + R[1] * qy + R[2] * qz;
+    l[2] = R[3] * qx + R[4] * qy + R[5] * qz;
+    l[3] = R[6] * qx + R[7] * qy + R[8] * qz;
+    l[0] = 1.0 - l[1] - l[2] - l[3];
+    const double m = std::min(std::min(l[3], l[2]), std::min(l[1], l[0]));
+    const double in = m >= -1e-9 ? 1.0 : 0.0;
+    if (m < -1e-9)
+    {
+      esc.push_back(j);
+    }
+    const double a =
+      (l[0] * uu[0] + l[1] * uu[1] + l[2] * uu[2] + l[3] * uu[3] - static_cast<double>(s.F[j])) *
+      in;
+    const double lv = l[L] * in;
+    acc.Ak[lane] += lv * a;
+    acc.Bk[lane] += lv * lv;
+    acc.Aa[lane] += a * a;
+  }
+}
+
+template <int L>
+void CellSumsGeneric(const Star& s, std::size_t k, const double* R, const double* uu,
+  LaneSums& acc, std::vector<std::size_t>& esc)
+{
+  CellSumsScalar<L>(s, s.Start[k], s.Start[k + 1], 0, R, uu, acc, esc);
+}
+
+#if defined(__SSE2__)
+template <int L>
+void CellSumsSSE2(const Star& s, std::size_t k, const double* R, const double* uu,
+  LaneSums& acc, std::vector<std::size_t>& esc)
+{
+  const std::int32_t* __restrict px = s.Px.data();
+  const std::int32_t* __restrict py = s.Py.data();
+  const std::int32_t* __restrict pz = s.Pz.data();
+  const float* __restrict fv = s.F.data();
+  std::size_t j = s.Start[k];
+  const std::size_t end = s.Start[k + 1];
+  const __m128d r0 = _mm_set1_pd(R[0]), r1 = _mm_set1_pd(R[1]), r2 = _mm_set1_pd(R[2]);
+  const __m128d r3 = _mm_set1_pd(R[3]), r4 = _mm_set1_pd(R[4]), r5 = _mm_set1_pd(R[5]);
+  const __m128d r6 = _mm_set1_pd(R[6]), r7 = _mm_set1_pd(R[7]), r8 = _mm_set1_pd(R[8]);
+  const __m128d ox = _mm_set1_pd(R[9]), oy = _mm_set1_pd(R[10]), oz = _mm_set1_pd(R[11]);
+  const __m128d u0 = _mm_set1_pd(uu[0]), u1 = _mm_set1_pd(uu[1]);
+  const __m128d u2 = _mm_set1_pd(uu[2]), u3 = _mm_set1_pd(uu[3]);
+  const __m128d one = _mm_set1_pd(1.0), tol = _mm_set1_pd(-1e-9);
+  // Lanes 0-1 in the first registers, 2-3 in the second.
+  __m128d vak[2] = { _mm_setzero_pd(), _mm_setzero_pd() };
+  __m128d vbk[2] = { _mm_setzero_pd(), _mm_setzero_pd() };
+  __m128d vaa[2] = { _mm_setzero_pd(), _mm_setzero_pd() };
+  for (; j + 4 <= end; j += 4)
+  {
+    for (int h = 0; h < 2; ++h)
+    {
+      const std::size_t i = j + 2 * h;
+      const __m128d qx = _mm_sub_pd(Load2(px + i), ox);
+      const __m128d qy = _mm_sub_pd(Load2(py + i), oy);
+      const __m128d qz = _mm_sub_pd(Load2(pz + i), oz);
+      const __m128d l1 =
+        _mm_add_pd(_mm_add_pd(_mm_mul_pd(r0, qx), _mm_mul_pd(r1, qy)), _mm_mul_pd(r2, qz));
+      const __m128d l2 =
+        _mm_add_pd(_mm_add_pd(_mm_mul_pd(r3, qx), _mm_mul_pd(r4, qy)), _mm_mul_pd(r5, qz));
+      const __m128d l3 =
+        _mm_add_pd(_mm_add_pd(_mm_mul_pd(r6, qx), _mm_mul_pd(r7, qy)), _mm_mul_pd(r8, qz));
+      const __m128d l0 = _mm_sub_pd(_mm_sub_pd(_mm_sub_pd(one, l1), l2), l3);
+      // std::min(a, b) is (b < a ? b : a), which is min_pd(b, a).
+      const __m128d m = _mm_min_pd(_mm_min_pd(l2, l3), _mm_min_pd(l0, l1));
+      const int out = _mm_movemask_pd(_mm_cmplt_pd(m, tol));
+      if (out != 0)
+      {
+        for (int b = 0; b < 2; ++b)
+        {
+          if (out & (1 << b))
+          {
+            esc.push_back(i + b);
+          }
+        }
+      }
+      const __m128d in = _mm_and_pd(_mm_cmpge_pd(m, tol), one);
+      const __m128d a = _mm_mul_pd(
+        _mm_sub_pd(_mm_add_pd(_mm_add_pd(_mm_add_pd(_mm_mul_pd(l0, u0), _mm_mul_pd(l1, u1)),
+                                _mm_mul_pd(l2, u2)),
+                     _mm_mul_pd(l3, u3)),
+          Load2(fv + i)),
+        in);
+      const __m128d lv = _mm_mul_pd(L == 0 ? l0 : L == 1 ? l1 : L == 2 ? l2 : l3, in);
+      vak[h] = _mm_add_pd(vak[h], _mm_mul_pd(lv, a));
+      vbk[h] = _mm_add_pd(vbk[h], _mm_mul_pd(lv, lv));
+      vaa[h] = _mm_add_pd(vaa[h], _mm_mul_pd(a, a));
+    }
+  }
+  for (int h = 0; h < 2; ++h)
+  {
+    _mm_storeu_pd(acc.Ak + 2 * h, vak[h]);
+    _mm_storeu_pd(acc.Bk + 2 * h, vbk[h]);
+    _mm_storeu_pd(acc.Aa + 2 * h, vaa[h]);
+  }
+  CellSumsScalar<L>(s, j, end, 0, R, uu, acc, esc);
+}
+#endif
+
+#if defined(TETRACAST_HAVE_AVX2_KERNEL)
+/// AVX2 (no FMA: the same roundings as the other variants), chosen at run time.
+template <int L>
+__attribute__((target("avx2"))) void CellSumsAVX2(const Star& s, std::size_t k,
+  const double* R, const double* uu, LaneSums& acc, std::vector<std::size_t>& esc)
+{
+  const std::int32_t* __restrict px = s.Px.data();
+  const std::int32_t* __restrict py = s.Py.data();
+  const std::int32_t* __restrict pz = s.Pz.data();
+  const float* __restrict fv = s.F.data();
+  std::size_t j = s.Start[k];
+  const std::size_t end = s.Start[k + 1];
+  const __m256d r0 = _mm256_set1_pd(R[0]), r1 = _mm256_set1_pd(R[1]), r2 = _mm256_set1_pd(R[2]);
+  const __m256d r3 = _mm256_set1_pd(R[3]), r4 = _mm256_set1_pd(R[4]), r5 = _mm256_set1_pd(R[5]);
+  const __m256d r6 = _mm256_set1_pd(R[6]), r7 = _mm256_set1_pd(R[7]), r8 = _mm256_set1_pd(R[8]);
+  const __m256d ox = _mm256_set1_pd(R[9]), oy = _mm256_set1_pd(R[10]),
+                oz = _mm256_set1_pd(R[11]);
+  const __m256d u0 = _mm256_set1_pd(uu[0]), u1 = _mm256_set1_pd(uu[1]);
+  const __m256d u2 = _mm256_set1_pd(uu[2]), u3 = _mm256_set1_pd(uu[3]);
+  const __m256d one = _mm256_set1_pd(1.0), tol = _mm256_set1_pd(-1e-9);
+  __m256d vak = _mm256_setzero_pd(), vbk = _mm256_setzero_pd(), vaa = _mm256_setzero_pd();
+  for (; j + 4 <= end; j += 4)
+  {
+    const __m256d qx = _mm256_sub_pd(
+      _mm256_cvtepi32_pd(_mm_loadu_si128(reinterpret_cast<const __m128i*>(px + j))), ox);
+    const __m256d qy = _mm256_sub_pd(
+      _mm256_cvtepi32_pd(_mm_loadu_si128(reinterpret_cast<const __m128i*>(py + j))), oy);
+    const __m256d qz = _mm256_sub_pd(
+      _mm256_cvtepi32_pd(_mm_loadu_si128(reinterpret_cast<const __m128i*>(pz + j))), oz);
+    const __m256d l1 = _mm256_add_pd(
+      _mm256_add_pd(_mm256_mul_pd(r0, qx), _mm256_mul_pd(r1, qy)), _mm256_mul_pd(r2, qz));
+    const __m256d l2 = _mm256_add_pd(
+      _mm256_add_pd(_mm256_mul_pd(r3, qx), _mm256_mul_pd(r4, qy)), _mm256_mul_pd(r5, qz));
+    const __m256d l3 = _mm256_add_pd(
+      _mm256_add_pd(_mm256_mul_pd(r6, qx), _mm256_mul_pd(r7, qy)), _mm256_mul_pd(r8, qz));
+    const __m256d l0 = _mm256_sub_pd(_mm256_sub_pd(_mm256_sub_pd(one, l1), l2), l3);
+    const __m256d m = _mm256_min_pd(_mm256_min_pd(l2, l3), _mm256_min_pd(l0, l1));
+    const int out = _mm256_movemask_pd(_mm256_cmp_pd(m, tol, _CMP_LT_OQ));
+    if (out != 0)
+    {
+      for (int b = 0; b < 4; ++b)
+      {
+        if (out & (1 << b))
+        {
+          esc.push_back(j + b);
+        }
+      }
+    }
+    const __m256d in = _mm256_and_pd(_mm256_cmp_pd(m, tol, _CMP_GE_OQ), one);
+    const __m256d f = _mm256_cvtps_pd(_mm_loadu_ps(fv + j));
+    const __m256d a = _mm256_mul_pd(
+      _mm256_sub_pd(
+        _mm256_add_pd(_mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(l0, u0), _mm256_mul_pd(l1, u1)),
+                        _mm256_mul_pd(l2, u2)),
+          _mm256_mul_pd(l3, u3)),
+        f),
+      in);
+    const __m256d lv = _mm256_mul_pd(L == 0 ? l0 : L == 1 ? l1 : L == 2 ? l2 : l3, in);
+    vak = _mm256_add_pd(vak, _mm256_mul_pd(lv, a));
+    vbk = _mm256_add_pd(vbk, _mm256_mul_pd(lv, lv));
+    vaa = _mm256_add_pd(vaa, _mm256_mul_pd(a, a));
+  }
+  _mm256_storeu_pd(acc.Ak, vak);
+  _mm256_storeu_pd(acc.Bk, vbk);
+  _mm256_storeu_pd(acc.Aa, vaa);
+  CellSumsScalar<L>(s, j, end, 0, R, uu, acc, esc);
+}
+#endif
+
+using CellSumsFn = void (*)(
+  const Star&, std::size_t, const double*, const double*, LaneSums&, std::vector<std::size_t>&);
+
+#if defined(TETRACAST_HAVE_AVX2_KERNEL)
+const CellSumsFn KernelsAVX2[4] = { CellSumsAVX2<0>, CellSumsAVX2<1>, CellSumsAVX2<2>,
+  CellSumsAVX2<3> };
+#endif
+#if defined(__SSE2__)
+const CellSumsFn KernelsSSE2[4] = { CellSumsSSE2<0>, CellSumsSSE2<1>, CellSumsSSE2<2>,
+  CellSumsSSE2<3> };
+#endif
+const CellSumsFn KernelsGeneric[4] = { CellSumsGeneric<0>, CellSumsGeneric<1>,
+  CellSumsGeneric<2>, CellSumsGeneric<3> };
+
+/// The variant in use, per local index of the moving vertex.
+const CellSumsFn* CellSumsKernels()
+{
+  switch (ActiveSimdKernel())
+  {
+#if defined(TETRACAST_HAVE_AVX2_KERNEL)
+    case SimdKernel::AVX2:
+      return KernelsAVX2;
+#endif
+#if defined(__SSE2__)
+    case SimdKernel::SSE2:
+      return KernelsSSE2;
+#endif
+    default:
+      return KernelsGeneric;
+  }
+}
+
+/// The sums of star cell k (see LaneSums), combined.
+inline void CellSums(Star& s, std::size_t k, const double* R, const double* uu, double& ak,
+  double& bk, double& aa)
+{
+  LaneSums acc;
+  CellSumsKernels()[s.Loc[k]](s, k, R, uu, acc, s.EscJ);
+  ak = (acc.Ak[0] + acc.Ak[2]) + (acc.Ak[1] + acc.Ak[3]);
+  bk = (acc.Bk[0] + acc.Bk[2]) + (acc.Bk[1] + acc.Bk[3]);
+  aa = (acc.Aa[0] + acc.Aa[2]) + (acc.Aa[1] + acc.Aa[3]);
+}
 
 struct Context
 {
@@ -161,6 +427,65 @@ struct Context
   const double* Vertex(std::int32_t t, int i) const
   {
     return &this->Mesh.X[3 * static_cast<std::size_t>(this->Mesh.Tets[4 * t + i])];
+  }
+
+  /// Cache hints for the voxel id lists, vertex lists and quality floors of v's star's cells.
+  TETRACAST_KEEP_HINTS void PrefetchIds(std::int64_t v) const
+  {
+    for (std::int64_t q = this->VtStart[v]; q < this->VtStart[v + 1]; ++q)
+    {
+      const std::int32_t t = this->VtList[q] / 4;
+      const std::uint32_t* ids = &this->Slots[this->Off[t]];
+      for (std::uint32_t c = 0; c < this->Cnt[t]; c += 16)
+      {
+        __builtin_prefetch(ids + c);
+      }
+      __builtin_prefetch(&this->Mesh.Tets[4 * static_cast<std::size_t>(t)]);
+      __builtin_prefetch(&this->Floor3[t]);
+      __builtin_prefetch(&this->SineFloor2[t]);
+    }
+  }
+
+  /// Cache hints for the vertices and vertex values of v's star's cells and for the positions
+  /// and values of its voxels (as Load reads them).
+  TETRACAST_KEEP_HINTS void PrefetchVoxels(std::int64_t v) const
+  {
+    for (std::int64_t q = this->VtStart[v]; q < this->VtStart[v + 1]; ++q)
+    {
+      const std::int32_t t = this->VtList[q] / 4;
+      for (int i = 0; i < 4; ++i)
+      {
+        const std::size_t w = static_cast<std::size_t>(this->Mesh.Tets[4 * t + i]);
+        __builtin_prefetch(&this->Mesh.X[3 * w]);
+        __builtin_prefetch(&this->U[w]);
+      }
+      const std::uint32_t cnt = this->Cnt[t];
+      if (cnt == 0)
+      {
+        continue;
+      }
+      const std::uint32_t* ids = &this->Slots[this->Off[t]];
+      const std::uint32_t lo = ids[0], hi = ids[cnt - 1];
+      if (hi >= lo && hi - lo < 2 * cnt + 32)
+      {
+        // Mostly one run (cells are contiguous after each repartition).
+        for (std::uint32_t id = lo; id <= hi; id += 16)
+        {
+          __builtin_prefetch(&this->Vox.Pos[id]);
+          __builtin_prefetch(&this->Vox.Val[id]);
+        }
+        __builtin_prefetch(&this->Vox.Pos[hi]);
+        __builtin_prefetch(&this->Vox.Val[hi]);
+      }
+      else
+      {
+        for (std::uint32_t c = 0; c < cnt; ++c)
+        {
+          __builtin_prefetch(&this->Vox.Pos[ids[c]]);
+          __builtin_prefetch(&this->Vox.Val[ids[c]]);
+        }
+      }
+    }
   }
 
   void Load(std::int64_t v, Star& s) const
@@ -365,123 +690,8 @@ struct Context
     {
       const double* R = &s.R[12 * k];
       const double* uu = &s.UU[4 * k];
-      double ak = 0.0, bk = 0.0, aa = 0.0;
-      // The moving vertex's local index as a constant of the loop (lambda_v without a select).
-      // The sums run in two interleaved halves (even and odd voxels of the cell, added at the
-      // end): the single running sums were a chain of dependent additions that bounded the
-      // loop, the most frequent in the reduction. Same per-voxel terms; deterministic.
-      auto voxels = [&](auto loc)
-      {
-        constexpr int L = decltype(loc)::value;
-        const double* __restrict px = s.Px.data();
-        const double* __restrict py = s.Py.data();
-        const double* __restrict pz = s.Pz.data();
-        const double* __restrict fv = s.F.data();
-        std::size_t j = s.Start[k];
-        const std::size_t end = s.Start[k + 1];
-        double ak1 = 0.0, bk1 = 0.0, aa1 = 0.0;
-#if defined(__SSE2__)
-        {
-          const __m128d r0 = _mm_set1_pd(R[0]), r1 = _mm_set1_pd(R[1]), r2 = _mm_set1_pd(R[2]);
-          const __m128d r3 = _mm_set1_pd(R[3]), r4 = _mm_set1_pd(R[4]), r5 = _mm_set1_pd(R[5]);
-          const __m128d r6 = _mm_set1_pd(R[6]), r7 = _mm_set1_pd(R[7]), r8 = _mm_set1_pd(R[8]);
-          const __m128d ox = _mm_set1_pd(R[9]), oy = _mm_set1_pd(R[10]), oz = _mm_set1_pd(R[11]);
-          const __m128d u0 = _mm_set1_pd(uu[0]), u1 = _mm_set1_pd(uu[1]);
-          const __m128d u2 = _mm_set1_pd(uu[2]), u3 = _mm_set1_pd(uu[3]);
-          const __m128d one = _mm_set1_pd(1.0), tol = _mm_set1_pd(-1e-9);
-          __m128d vak = _mm_setzero_pd(), vbk = _mm_setzero_pd(), vaa = _mm_setzero_pd();
-          for (; j + 2 <= end; j += 2)
-          {
-            const __m128d qx = _mm_sub_pd(_mm_loadu_pd(px + j), ox);
-            const __m128d qy = _mm_sub_pd(_mm_loadu_pd(py + j), oy);
-            const __m128d qz = _mm_sub_pd(_mm_loadu_pd(pz + j), oz);
-            const __m128d l1 = _mm_add_pd(
-              _mm_add_pd(_mm_mul_pd(r0, qx), _mm_mul_pd(r1, qy)), _mm_mul_pd(r2, qz));
-            const __m128d l2 = _mm_add_pd(
-              _mm_add_pd(_mm_mul_pd(r3, qx), _mm_mul_pd(r4, qy)), _mm_mul_pd(r5, qz));
-            const __m128d l3 = _mm_add_pd(
-              _mm_add_pd(_mm_mul_pd(r6, qx), _mm_mul_pd(r7, qy)), _mm_mul_pd(r8, qz));
-            const __m128d l0 = _mm_sub_pd(_mm_sub_pd(_mm_sub_pd(one, l1), l2), l3);
-            // std::min(a, b) is (b < a ? b : a), which is min_pd(b, a).
-            const __m128d m = _mm_min_pd(_mm_min_pd(l3, l2), _mm_min_pd(l1, l0));
-            const __m128d inMask = _mm_cmpge_pd(m, tol);
-            const int out = _mm_movemask_pd(_mm_cmplt_pd(m, tol));
-            if (out != 0)
-            {
-              if (out & 1)
-              {
-                s.EscJ.push_back(j);
-              }
-              if (out & 2)
-              {
-                s.EscJ.push_back(j + 1);
-              }
-            }
-            const __m128d in = _mm_and_pd(inMask, one);
-            const __m128d a = _mm_mul_pd(
-              _mm_sub_pd(_mm_add_pd(_mm_add_pd(_mm_add_pd(_mm_mul_pd(l0, u0), _mm_mul_pd(l1, u1)),
-                                      _mm_mul_pd(l2, u2)),
-                           _mm_mul_pd(l3, u3)),
-                _mm_loadu_pd(fv + j)),
-              in);
-            const __m128d lv = _mm_mul_pd(L == 0 ? l0 : L == 1 ? l1 : L == 2 ? l2 : l3, in);
-            vak = _mm_add_pd(vak, _mm_mul_pd(lv, a));
-            vbk = _mm_add_pd(vbk, _mm_mul_pd(lv, lv));
-            vaa = _mm_add_pd(vaa, _mm_mul_pd(a, a));
-          }
-          double t[2];
-          _mm_storeu_pd(t, vak);
-          ak = t[0];
-          ak1 = t[1];
-          _mm_storeu_pd(t, vbk);
-          bk = t[0];
-          bk1 = t[1];
-          _mm_storeu_pd(t, vaa);
-          aa = t[0];
-          aa1 = t[1];
-        }
-#endif
-        for (; j < end; ++j)
-        {
-          const double qx = px[j] - R[9], qy = py[j] - R[10], qz = pz[j] - R[11];
-          double l[4];
-          l[1] = R[0] * qx + R[1] * qy + R[2] * qz;
-          l[2] = R[3] * qx + R[4] * qy + R[5] * qz;
-          l[3] = R[6] * qx + R[7] * qy + R[8] * qz;
-          l[0] = 1.0 - l[1] - l[2] - l[3];
-          const double m = std::min(std::min(l[0], l[1]), std::min(l[2], l[3]));
-          const double in = m >= -1e-9 ? 1.0 : 0.0;
-          if (m < -1e-9)
-          {
-            s.EscJ.push_back(j);
-          }
-          const double a = (l[0] * uu[0] + l[1] * uu[1] + l[2] * uu[2] + l[3] * uu[3] - fv[j]) * in;
-          const double lv = l[L] * in;
-          // Without SSE2 the same halves: even offsets in the first sums, odd in the second.
-          const bool odd = ((j - s.Start[k]) & 1) != 0;
-          (odd ? ak1 : ak) += lv * a;
-          (odd ? bk1 : bk) += lv * lv;
-          (odd ? aa1 : aa) += a * a;
-        }
-        ak += ak1;
-        bk += bk1;
-        aa += aa1;
-      };
-      switch (s.Loc[k])
-      {
-        case 0:
-          voxels(std::integral_constant<int, 0>());
-          break;
-        case 1:
-          voxels(std::integral_constant<int, 1>());
-          break;
-        case 2:
-          voxels(std::integral_constant<int, 2>());
-          break;
-        default:
-          voxels(std::integral_constant<int, 3>());
-          break;
-      }
+      double ak, bk, aa;
+      CellSums(s, k, R, uu, ak, bk, aa);
       s.Ak[k] = ak;
       s.Bk[k] = bk;
       saa += aa;
@@ -1124,8 +1334,27 @@ RelocationStats RelocateVertices(LeafMesh& mesh,
         [&](std::int64_t b, std::int64_t e)
         {
           thread_local Star s;
+          // The stars of a colour lie anywhere in the voxel arrays (scrambled order, above):
+          // gathering a star's voxels waited on memory for most of its time. The next star's
+          // voxels and the one after's id lists are requested ahead (hints only; same result).
+          for (std::int64_t i = b; i < std::min(e, b + 2); ++i)
+          {
+            cx.PrefetchIds(list[i]);
+          }
+          if (b < e)
+          {
+            cx.PrefetchVoxels(list[b]);
+          }
           for (std::int64_t i = b; i < e; ++i)
           {
+            if (i + 2 < e)
+            {
+              cx.PrefetchIds(list[i + 2]);
+            }
+            if (i + 1 < e)
+            {
+              cx.PrefetchVoxels(list[i + 1]);
+            }
             const std::int32_t v = list[i];
             drop[v] += cx.Visit(v, freeAxes[v], s, evals[v], moves[v]);
           }

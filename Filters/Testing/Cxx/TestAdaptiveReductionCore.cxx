@@ -8,6 +8,7 @@
  */
 #include "AdaptiveReduction.h"
 #include "EdgeFlips.h"
+#include "SimdKernels.h"
 #include "ReductionTestUtilities.h"
 
 #include <algorithm>
@@ -768,6 +769,28 @@ int main(int argc, char* argv[])
         same = same && SameResult(r3, rt);
       }
       Check(same, (nm + ": 3 relocation sweeps bit-identical serial vs 2/3 threads").c_str());
+      // The voxel loop's variants (plain C++, SSE2, AVX2 where the processor has it) give the
+      // same mesh bit for bit (VertexRelocation.h).
+      std::string variants;
+      bool sameKernels = true;
+      const std::pair<detail::SimdKernel, const char*> kernels[3] = {
+        { detail::SimdKernel::Generic, "generic" }, { detail::SimdKernel::SSE2, "SSE2" },
+        { detail::SimdKernel::AVX2, "AVX2" }
+      };
+      for (const auto& kn : kernels)
+      {
+        if (!detail::SetSimdKernel(kn.first))
+        {
+          continue;
+        }
+        variants += std::string(variants.empty() ? "" : ", ") + kn.second;
+        ReductionResult rk;
+        Run(vol, o, rk, err);
+        sameKernels = sameKernels && SameResult(r3, rk);
+      }
+      detail::SetSimdKernel(detail::SimdKernel::Automatic);
+      Check(sameKernels && variants.find("generic") != std::string::npos,
+        (nm + ": relocation bit-identical with each voxel-loop variant").c_str(), variants);
     }
     // Abort inside the relocation (without flips its progress runs from 0.3 to 0.9).
     ReductionOptions oa;
