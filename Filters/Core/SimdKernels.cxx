@@ -33,8 +33,24 @@ bool Supported(SimdKernel k)
   return false;
 }
 
-std::atomic<int> Forced{ static_cast<int>(SimdKernel::Automatic) };
+SimdKernel Best()
+{
+  return Supported(SimdKernel::AVX2) ? SimdKernel::AVX2
+    : Supported(SimdKernel::SSE2)    ? SimdKernel::SSE2
+                                     : SimdKernel::Generic;
+}
 } // namespace
+
+std::atomic<int> CurrentSimdKernel{ 0 };
+
+SimdKernel ResolveSimdKernel()
+{
+  static const SimdKernel best = Best();
+  int expected = 0;
+  CurrentSimdKernel.compare_exchange_strong(
+    expected, static_cast<int>(best), std::memory_order_relaxed);
+  return static_cast<SimdKernel>(CurrentSimdKernel.load(std::memory_order_relaxed));
+}
 
 bool SetSimdKernel(SimdKernel kernel)
 {
@@ -42,17 +58,9 @@ bool SetSimdKernel(SimdKernel kernel)
   {
     return false;
   }
-  Forced.store(static_cast<int>(kernel), std::memory_order_relaxed);
+  CurrentSimdKernel.store(
+    static_cast<int>(kernel == SimdKernel::Automatic ? Best() : kernel), std::memory_order_relaxed);
   return true;
-}
-
-SimdKernel ActiveSimdKernel()
-{
-  static const SimdKernel best = Supported(SimdKernel::AVX2) ? SimdKernel::AVX2
-    : Supported(SimdKernel::SSE2)                            ? SimdKernel::SSE2
-                                                             : SimdKernel::Generic;
-  const SimdKernel k = static_cast<SimdKernel>(Forced.load(std::memory_order_relaxed));
-  return k == SimdKernel::Automatic ? best : k;
 }
 
 } // namespace detail

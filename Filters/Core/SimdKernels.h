@@ -17,6 +17,8 @@
 #define TETRACAST_HAVE_AVX2_KERNEL 1
 #endif
 
+#include <atomic>
+
 namespace tetracast
 {
 namespace detail
@@ -34,8 +36,17 @@ enum class SimdKernel
 /// false, and nothing changed, when this build or processor does not have it.
 bool SetSimdKernel(SimdKernel kernel);
 
-/// The variant in use: the forced one, else the fastest available (never Automatic).
-SimdKernel ActiveSimdKernel();
+/// The variant in use (never Automatic), decided on first use (ActiveSimdKernel()).
+extern std::atomic<int> CurrentSimdKernel;
+SimdKernel ResolveSimdKernel();
+
+/// The variant in use: the forced one, else the fastest available (never Automatic). Cheap: the
+/// voxel loops ask for every cell.
+inline SimdKernel ActiveSimdKernel()
+{
+  const int k = CurrentSimdKernel.load(std::memory_order_relaxed);
+  return k != 0 ? static_cast<SimdKernel>(k) : ResolveSimdKernel();
+}
 
 } // namespace detail
 } // namespace tetracast

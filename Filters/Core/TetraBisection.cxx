@@ -159,28 +159,7 @@ bool UseTables(const VoxelSet& vox, std::uint32_t b, std::uint32_t e)
     TableFactor * (static_cast<std::uint64_t>(vox.Dims[0]) + vox.Dims[1] + vox.Dims[2]);
 }
 
-/// Calls step(q) for q in [b, e), ascending or (backward) descending.
-template <typename Step>
-inline void VisitInOrder(std::uint32_t b, std::uint32_t e, bool backward, Step& step)
-{
-  if (backward)
-  {
-    for (std::uint32_t q = e; q > b; --q)
-    {
-      step(q - 1);
-    }
-  }
-  else
-  {
-    for (std::uint32_t q = b; q < e; ++q)
-    {
-      step(q);
-    }
-  }
-}
-
-/// Moments of the voxels [b, e) relative to org, summed in index order (forward) or in reverse
-/// index order (backward). Every sum is accumulated voxel by voxel in that order with exactly the
+/// Moments of the voxels [b, e) relative to org, summed in index order. Every sum is accumulated voxel by voxel in that order with exactly the
 /// operations of Moments::Add, so the result is bit-identical to adding the voxels one at a time;
 /// the accumulators just live in registers (pairs of lanes where the compiler supports vectors:
 /// lane-wise IEEE adds and multiplies round exactly like the scalar ones).
@@ -188,7 +167,6 @@ template <bool Range, typename Coords>
 void AccumulateKernel(const VoxelSet& vox,
   std::uint32_t b,
   std::uint32_t e,
-  bool backward,
   const Coords& cc,
   Moments& out)
 {
@@ -224,7 +202,10 @@ void AccumulateKernel(const VoxelSet& vox,
       fmax = std::max(fmax, v);
     }
   };
-  VisitInOrder(b, e, backward, step);
+  for (std::uint32_t q = b; q < e; ++q)
+  {
+    step(q);
+  }
   m.S[0] = aA[0];
   m.S[1] = aA[1];
   m.S[2] = aB[0];
@@ -268,7 +249,10 @@ void AccumulateKernel(const VoxelSet& vox,
       fmax = std::max(fmax, v);
     }
   };
-  VisitInOrder(b, e, backward, step);
+  for (std::uint32_t q = b; q < e; ++q)
+  {
+    step(q);
+  }
   m.S[0] = s0;
   m.S[1] = s1;
   m.S[2] = s2;
@@ -300,7 +284,6 @@ template <bool Range, typename Coords>
 __attribute__((target("avx2"))) void AccumulateKernelAVX2(const VoxelSet& vox,
   std::uint32_t b,
   std::uint32_t e,
-  bool backward,
   const Coords& cc,
   Moments& out)
 {
@@ -333,7 +316,10 @@ __attribute__((target("avx2"))) void AccumulateKernelAVX2(const VoxelSet& vox,
       fmax = std::max(fmax, v);
     }
   };
-  VisitInOrder(b, e, backward, step);
+  for (std::uint32_t q = b; q < e; ++q)
+  {
+    step(q);
+  }
   m.S[0] = s1[0];
   m.S[1] = s1[1];
   m.S[2] = s1[2];
@@ -359,25 +345,23 @@ template <bool Range, typename Coords>
 inline void AccumulateDispatch(const VoxelSet& vox,
   std::uint32_t b,
   std::uint32_t e,
-  bool backward,
   const Coords& cc,
   Moments& out)
 {
 #if defined(TETRACAST_HAVE_AVX2_KERNEL)
   if (ActiveSimdKernel() == SimdKernel::AVX2)
   {
-    AccumulateKernelAVX2<Range>(vox, b, e, backward, cc, out);
+    AccumulateKernelAVX2<Range>(vox, b, e, cc, out);
     return;
   }
 #endif
-  AccumulateKernel<Range>(vox, b, e, backward, cc, out);
+  AccumulateKernel<Range>(vox, b, e, cc, out);
 }
 
 /// With @a range, also the voxels' value range (FMin, FMax); without, [0, 1].
 void AccumulateMoments(const VoxelSet& vox,
   std::uint32_t b,
   std::uint32_t e,
-  bool backward,
   const double org[3],
   bool range,
   Moments& out)
@@ -385,44 +369,76 @@ void AccumulateMoments(const VoxelSet& vox,
   if (UseTables(vox, b, e))
   {
     const TableCoords tc = MakeTables(vox, org, true);
-    range ? AccumulateDispatch<true>(vox, b, e, backward, tc, out)
-          : AccumulateDispatch<false>(vox, b, e, backward, tc, out);
+    range ? AccumulateDispatch<true>(vox, b, e, tc, out)
+          : AccumulateDispatch<false>(vox, b, e, tc, out);
   }
   else
   {
     const DirectCoords dc = MakeDirect(vox, org);
-    range ? AccumulateDispatch<true>(vox, b, e, backward, dc, out)
-          : AccumulateDispatch<false>(vox, b, e, backward, dc, out);
+    range ? AccumulateDispatch<true>(vox, b, e, dc, out)
+          : AccumulateDispatch<false>(vox, b, e, dc, out);
   }
 }
 
-/// Partitions the voxels [b, e) in place by the plane n.x >= off (those first) with the scan of
-/// the original single-pass bisection (left cursor keeps, right cursor receives), so the voxel
-/// order is unchanged. Returns the first index of the other side. The kept side ends up in the
-/// order the scan visited it, the other side in reverse visiting order: summing [b, mid) forward
-/// and [mid, e) backward reproduces the single pass's sums exactly.
+/// Voxel ranges up to this size are partitioned stably through a scratch buffer of that many
+/// voxels per thread (PartitionKernel); longer ones (the first few levels only) with the cursor
+/// scan.
+constexpr std::uint32_t StablePartitionVoxels = 1u << 16;
+
+/// Partitions the voxels [b, e) in place by the plane n.x >= off, those first; returns the
+/// first index of the other side. Up to StablePartitionVoxels stably (both sides keep their
+/// order) and without branches on the side (half the voxels go either way: a branch
+/// mispredicted half the time made the cursor scan the refinement's most expensive loop): every
+/// voxel is written to the next kept slot (in place: that slot was read already) and to the
+/// next slot of a scratch buffer for the other side, and only the counters advance by the side;
+/// the other side is then copied behind the kept one. Longer ranges with the cursor scan (left
+/// cursor keeps, right cursor receives). Either way the result depends on the range only.
 template <typename Coords>
 std::uint32_t PartitionKernel(
   VoxelSet& vox, std::uint32_t b, std::uint32_t e, const Coords& cc, double off)
 {
   std::uint32_t* pos = vox.Pos.data();
   float* val = vox.Val.data();
-  std::uint32_t i = b;
-  std::uint32_t j = e;
-  while (i < j)
+  if (e - b > StablePartitionVoxels)
   {
-    if (cc.Dot(pos[i]) >= off)
+    std::uint32_t i = b;
+    std::uint32_t j = e;
+    while (i < j)
     {
-      ++i;
+      if (cc.Dot(pos[i]) >= off)
+      {
+        ++i;
+      }
+      else
+      {
+        --j;
+        std::swap(pos[i], pos[j]);
+        std::swap(val[i], val[j]);
+      }
     }
-    else
-    {
-      --j;
-      std::swap(pos[i], pos[j]);
-      std::swap(val[i], val[j]);
-    }
+    return i;
   }
-  return i;
+  thread_local std::vector<std::uint32_t> otherPos(StablePartitionVoxels);
+  thread_local std::vector<float> otherVal(StablePartitionVoxels);
+  std::uint32_t* op = otherPos.data();
+  float* ov = otherVal.data();
+  std::uint32_t kept = b;
+  std::size_t other = 0;
+  for (std::uint32_t q = b; q < e; ++q)
+  {
+    const std::uint32_t p = pos[q];
+    const float v = val[q];
+    const std::uint32_t keep = cc.Dot(p) >= off ? 1u : 0u;
+    pos[kept] = p;
+    val[kept] = v;
+    op[other] = p;
+    ov[other] = v;
+    kept += keep;
+    other += 1u - keep;
+  }
+  std::copy(op, op + other, pos + kept);
+  std::copy(ov, ov + other, val + kept);
+  return kept;
 }
 
 std::uint32_t PartitionRange(
@@ -440,7 +456,7 @@ void RangeMoments(const VoxelSet& vox,
   const double org[3],
   Moments& out)
 {
-  AccumulateMoments(vox, b, e, false, org, true, out);
+  AccumulateMoments(vox, b, e, org, true, out);
 }
 
 //------------------------------------------------------------------------------------------------
@@ -831,7 +847,7 @@ bool BisectionMesh::Build(const VolumeGrid& grid,
       {
         Cell& cell = this->Cells[c];
         AccumulateMoments(
-          vox, cell.Begin, cell.End, false, &this->X[3 * cell.V[0]], this->Ranges, cell.M);
+          vox, cell.Begin, cell.End, &this->X[3 * cell.V[0]], this->Ranges, cell.M);
         cell.Est = LocalBestFitSSE(cell.M);
       }
     });
@@ -1231,11 +1247,11 @@ void BisectionMesh::BisectStar(const std::int32_t* star, std::size_t n, std::int
       Split& sp = this->Splits[q / 2];
       if (q % 2 == 0)
       {
-        AccumulateMoments(vox, sp.C1.Begin, sp.Mid, false, sp.Org[0], this->Ranges, sp.C1.M);
+        AccumulateMoments(vox, sp.C1.Begin, sp.Mid, sp.Org[0], this->Ranges, sp.C1.M);
       }
       else
       {
-        AccumulateMoments(vox, sp.Mid, sp.C2.End, true, sp.Org[1], this->Ranges, sp.C2.M);
+        AccumulateMoments(vox, sp.Mid, sp.C2.End, sp.Org[1], this->Ranges, sp.C2.M);
       }
     }
   };

@@ -18,9 +18,9 @@
  * found through a face hash (sorted vertex triple -> the two cells sharing it).
  *
  * Every cell owns a contiguous range of the VoxelSet; a bisection partitions that range in place by
- * the bisecting plane (lambda_0 = lambda_k), then sums each child's moments over its part (the
- * kept part forward, the other backward: the order of a single combined scan, so the sums do not
- * depend on how the work is split). Voxel ownership is maintained incrementally at the cost of
+ * the bisecting plane (lambda_0 = lambda_k), then sums each child's moments over its part in
+ * index order (the partition depends on the range only, so the sums do not depend on how the
+ * work is split). Voxel ownership is maintained incrementally at the cost of
  * about two streaming passes per level; the cells of one star are independent and run as tasks
  * through the threading seam when the star holds many voxels.
  *

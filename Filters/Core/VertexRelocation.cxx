@@ -705,12 +705,13 @@ struct Context
       l[2] = R[3] * qx + R[4] * qy + R[5] * qz;
       l[3] = R[6] * qx + R[7] * qy + R[8] * qz;
       l[0] = 1.0 - l[1] - l[2] - l[3];
-      int im = 0;
-      for (int i = 1; i < 4; ++i)
-      {
-        im = l[i] < l[im] ? i : im;
-      }
-      return im;
+      // The first index of the smallest, without branches (the comparisons are unpredictable):
+      // the smaller of each pair (ties to the lower index), then of the two pairs (ties to the
+      // first pair).
+      const int i01 = l[1] < l[0];
+      const int i23 = 2 + (l[3] < l[2]);
+      const double m01 = std::min(l[1], l[0]), m23 = std::min(l[3], l[2]);
+      return i01 + ((i23 - i01) & -static_cast<int>(m23 < m01));
     };
     for (std::size_t j : s.EscJ)
     {
