@@ -120,6 +120,15 @@ struct VoxelBatch
   std::vector<double> Mn[4], Err[4];
   std::vector<int> Own;
   std::vector<double> E;
+  std::vector<std::uint32_t> AllIds; ///< Classify: ids and owners over all old cells
+  std::vector<int> AllOwn;
+};
+
+/// A classified flip (Flipper::Classify): voxels and error sum per new cell.
+struct FlipVoxels
+{
+  std::uint32_t Count[4] = { 0, 0, 0, 0 };
+  double SSE[4] = { 0.0, 0.0, 0.0, 0.0 };
 };
 
 /// Over n voxels, for the cell with barycentric map R and vertex values uu: mn[j] the smallest
@@ -266,8 +275,6 @@ public:
   /// small vector per changed cell, which would fragment the heap and stay resident).
   std::vector<std::vector<std::uint32_t, NoInitAllocator<std::uint32_t>>> Blocks;
   std::size_t BlockUsed = 0;
-  std::vector<std::uint32_t> Scratch[4]; ///< voxel ids of the new cells during Apply
-  VoxelBatch Batch;                      ///< the voxels of an old cell during Apply
 
   std::uint32_t* Take(std::size_t n)
   {
@@ -729,7 +736,23 @@ public:
   }
 
   /// Applies the flip of region g (valid, maps filled); returns the new cells' slots.
-  bool Apply(Region& g, std::int32_t slots[4])
+  /// The voxels of the region's cells.
+  std::size_t RegionVoxels(const Region& g) const
+  {
+    std::size_t n = 0;
+    for (int k = 0; k < g.NOld; ++k)
+    {
+      const std::int32_t o = g.Old[k];
+      n += this->HasList[o] ? this->ListCnt[o] : this->M.End[o] - this->M.Begin[o];
+    }
+    return n;
+  }
+
+  /// The voxels of flip g's region by new cell: their ids grouped by cell into out
+  /// (RegionVoxels(g) of them, each cell's in the order of the old cells' voxels), the count and
+  /// the error sum (in that order) of each new cell. Reads only the region's cells, which no
+  /// other flip of the round changes: flips are classified in parallel, then applied in order.
+  void Classify(const Region& g, VoxelBatch& b, std::uint32_t* out, FlipVoxels& fv) const
   {
     double uu[4][4];
     for (int k = 0; k < g.NNew; ++k)
@@ -739,25 +762,47 @@ public:
         uu[k][i] = this->U[g.New[k][i]];
       }
     }
-    std::vector<std::uint32_t>* ids = this->Scratch;
+    std::uint32_t count[4] = { 0, 0, 0, 0 };
+    double sse[4] = { 0.0, 0.0, 0.0, 0.0 };
+    b.AllIds.clear();
+    b.AllOwn.clear();
+    for (int k = 0; k < g.NOld; ++k)
+    {
+      this->Gather(g.Old[k], b);
+      this->LocateAll(g, uu, b);
+      for (std::size_t j = 0; j < b.Ids.size(); ++j)
+      {
+        const int w = b.Own[j];
+        ++count[w];
+        sse[w] += b.E[j];
+      }
+      b.AllIds.insert(b.AllIds.end(), b.Ids.begin(), b.Ids.end());
+      b.AllOwn.insert(b.AllOwn.end(), b.Own.begin(), b.Own.end());
+    }
+    std::uint32_t at[4];
+    std::uint32_t sum = 0;
     for (int k = 0; k < 4; ++k)
     {
-      ids[k].clear();
+      at[k] = sum;
+      sum += count[k];
+      fv.Count[k] = count[k];
+      fv.SSE[k] = sse[k];
     }
-    double sse[4] = { 0.0, 0.0, 0.0, 0.0 };
+    for (std::size_t j = 0; j < b.AllIds.size(); ++j)
+    {
+      out[at[b.AllOwn[j]]++] = b.AllIds[j];
+    }
+  }
+
+  /// Applies the flip of region g (valid, maps filled; its voxels classified into ids and fv by
+  /// Classify()); returns the new cells' slots.
+  bool Apply(Region& g, const std::uint32_t* ids, const FlipVoxels& fv, std::int32_t slots[4])
+  {
     double fq = std::numeric_limits<double>::max(), fs = fq;
     int level = 0;
     for (int k = 0; k < g.NOld; ++k)
     {
       const std::int32_t o = g.Old[k];
-      this->Gather(o, this->Batch);
-      this->LocateAll(g, uu, this->Batch);
-      for (std::size_t j = 0; j < this->Batch.Ids.size(); ++j)
-      {
-        const int w = this->Batch.Own[j];
-        ids[w].push_back(this->Batch.Ids[j]);
-        sse[w] += this->Batch.E[j];
-      }
       fq = std::min(fq, this->FloorQ[o]);
       fs = std::min(fs, this->FloorS[o]);
       level = std::max(level, this->Level[o]);
@@ -849,13 +894,14 @@ public:
       }
       const std::int32_t s = slots[k];
       std::copy(g.New[k], g.New[k] + 4, &this->T[4 * s]);
-      std::uint32_t* dst = this->Take(ids[k].size());
-      std::copy(ids[k].begin(), ids[k].end(), dst);
+      std::uint32_t* dst = this->Take(fv.Count[k]);
+      std::copy(ids, ids + fv.Count[k], dst);
+      ids += fv.Count[k];
       this->List[s] = dst;
-      this->ListCnt[s] = static_cast<std::uint32_t>(ids[k].size());
+      this->ListCnt[s] = fv.Count[k];
       this->HasList[s] = 1;
-      this->SSE[s] = sse[k];
-      this->Cnt[s] = static_cast<double>(ids[k].size());
+      this->SSE[s] = fv.SSE[k];
+      this->Cnt[s] = static_cast<double>(fv.Count[k]);
       this->FloorQ[s] = fq;
       this->FloorS[s] = fs;
       this->Level[s] = level;
@@ -1196,8 +1242,13 @@ FlipStats FlipEdgesImpl(LeafMesh& mesh,
     std::stable_sort(good.begin(),
       good.end(),
       [](const Candidate& a, const Candidate& b) { return a.Gain > b.Gain; });
+    // The flips made, greedily by gain among the cells not yet changed this round: chosen on
+    // the mesh as it was at the start of the round (a region whose cells no earlier flip of the
+    // round changed has the same cells and neighbours there), their voxels classified in
+    // parallel (each reads only its own region), then applied in order.
     touched.assign(fl.Alive.size(), 0);
     std::vector<std::int32_t> changed, retry;
+    std::vector<Region> chosen;
     for (const Candidate& c : good)
     {
       Region g;
@@ -1229,24 +1280,53 @@ FlipStats FlipEdgesImpl(LeafMesh& mesh,
       {
         continue; // cannot happen: the cells are unchanged since the evaluation
       }
-      std::int32_t slots[4];
-      if (!fl.Apply(g, slots))
-      {
-        stats.Failed = true; // internal inconsistency; the caller reports it
-        return stats;
-      }
       growth += g.NNew - g.NOld;
       (g.NNew == 3 ? stats.Flips23 : g.NNew == 2 ? stats.Flips32 : stats.Flips44) += 1;
       stats.SSEDrop += c.Gain;
-      touched.resize(fl.Alive.size(), 0);
       for (int k = 0; k < g.NOld; ++k)
       {
         touched[g.Old[k]] = 1;
       }
-      for (int k = 0; k < g.NNew; ++k)
+      chosen.push_back(g);
+    }
+    // In blocks of flips, so that the classified voxel ids stay a fraction of the volume's.
+    constexpr std::size_t ApplyBlock = 4096;
+    std::vector<FlipVoxels> classified;
+    std::vector<std::size_t> offset;
+    std::vector<std::uint32_t, NoInitAllocator<std::uint32_t>> ids;
+    for (std::size_t b0 = 0; b0 < chosen.size(); b0 += ApplyBlock)
+    {
+      const std::size_t b1 = std::min(chosen.size(), b0 + ApplyBlock);
+      offset.assign(b1 - b0 + 1, 0);
+      for (std::size_t f = b0; f < b1; ++f)
       {
-        touched[slots[k]] = 1;
-        changed.push_back(slots[k]);
+        offset[f - b0 + 1] = offset[f - b0] + fl.RegionVoxels(chosen[f]);
+      }
+      ids.resize(offset.back());
+      classified.assign(b1 - b0, FlipVoxels());
+      RunFor(pf,
+        static_cast<std::int64_t>(b1 - b0),
+        16,
+        [&](std::int64_t fb, std::int64_t fe)
+        {
+          VoxelBatch batch;
+          for (std::int64_t f = fb; f < fe; ++f)
+          {
+            fl.Classify(chosen[b0 + f], batch, ids.data() + offset[f], classified[f]);
+          }
+        });
+      for (std::size_t f = b0; f < b1; ++f)
+      {
+        std::int32_t slots[4];
+        if (!fl.Apply(chosen[f], ids.data() + offset[f - b0], classified[f - b0], slots))
+        {
+          stats.Failed = true; // internal inconsistency; the caller reports it
+          return stats;
+        }
+        for (int k = 0; k < chosen[f].NNew; ++k)
+        {
+          changed.push_back(slots[k]);
+        }
       }
     }
     if (changed.empty())
