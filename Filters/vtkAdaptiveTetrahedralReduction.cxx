@@ -26,6 +26,7 @@
 #include "vtkUnstructuredGrid.h"
 
 #include <algorithm>
+#include <memory>
 #include <new>
 #include <vector>
 
@@ -169,30 +170,29 @@ int vtkAdaptiveTetrahedralReduction::RequestData(vtkInformation*,
                             << (cellData ? " cells." : " points."));
     return 0;
   }
-  // Float data is used in place (a 256^3 volume is 64 MB); other types are converted.
-  std::vector<float> values;
+  // Float data is used in place (a 256^3 volume is 64 MB); other types are converted, into a
+  // buffer left uninitialised (the conversion writes every value, in parallel: zeroing it first
+  // cost a serial pass and its page faults, a tenth of a second at 256^3).
+  std::unique_ptr<float[]> values;
   if (auto* floats = vtkFloatArray::FastDownCast(scalars))
   {
     grid.Values = floats->GetPointer(0);
   }
   else
   {
-    try
-    {
-      values.resize(static_cast<std::size_t>(scalars->GetNumberOfTuples()));
-    }
-    catch (const std::bad_alloc&)
+    values.reset(new (std::nothrow) float[static_cast<std::size_t>(scalars->GetNumberOfTuples())]);
+    if (!values)
     {
       vtkErrorMacro("Out of memory converting " << scalars->GetNumberOfTuples()
                                                 << " values to float.");
       return 0;
     }
     ToFloatWorker worker;
-    if (!vtkArrayDispatch::Dispatch::Execute(scalars, worker, values.data()))
+    if (!vtkArrayDispatch::Dispatch::Execute(scalars, worker, values.get()))
     {
-      worker(scalars, values.data()); // generic vtkDataArray fallback
+      worker(scalars, values.get()); // generic vtkDataArray fallback
     }
-    grid.Values = values.data();
+    grid.Values = values.get();
   }
 
   tetracast::ReductionOptions options;
