@@ -44,7 +44,8 @@
  * of the time on a large volume: vtkRTAnalyticSource's 256^3 wavelet to 200,000 tetrahedra took
  * 8.6-9.4 s with the defaults on two threads of a 2-core machine, 6.0 s with
  * OptimizationSweeps 1, 2.2 s with neither sweeps nor flips (relative RMS error 0.0025 / 0.0027
- * / 0.0043).
+ * / 0.0043); since the voxel loops run in AVX2 where the processor has it (chosen at run time,
+ * the same mesh bit for bit as without), 6.5-6.7 s with the defaults.
  *
  * @sa
  * vtkTetraRayCastMapper vtkAdaptiveVolumeMapper vtkDataSetTriangleFilter

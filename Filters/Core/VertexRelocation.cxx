@@ -138,6 +138,7 @@ struct Star
   std::vector<std::uint32_t> Ids;
   std::vector<std::int32_t> Own;  ///< local cell of each voxel
   std::vector<std::size_t> EscJ;  ///< voxels that left their cell at the candidate
+  std::vector<std::int8_t> EscFace; ///< the local face of its cell each crosses first
   std::vector<std::int32_t> EscK; ///< and the cell they moved to
   std::vector<std::int32_t> Nbr;  ///< 4 per cell: star cell across the face opposite i
   std::vector<std::int64_t> Grow; ///< change of each cell's voxel count at the candidate
@@ -169,10 +170,35 @@ struct LaneSums
   double Aa[4] = { 0.0, 0.0, 0.0, 0.0 };
 };
 
+/// The first index of the smallest of four barycentric coordinates, without branches (the
+/// comparisons are unpredictable): the smaller of each pair (ties to the lower index), then of
+/// the two pairs (ties to the first pair).
+inline int ArgMin4(double l0, double l1, double l2, double l3)
+{
+  const int i01 = l1 < l0;
+  const int i23 = 2 + (l3 < l2);
+  const double m01 = std::min(l1, l0), m23 = std::min(l3, l2);
+  return i01 + ((i23 - i01) & -static_cast<int>(m23 < m01));
+}
+
+/// Voxels that leave their cell at a candidate position, in voxel order, with the face each
+/// crosses first (that of its smallest barycentric coordinate, where the walk to its new cell
+/// starts).
+struct EscapeList
+{
+  std::vector<std::size_t>& J;
+  std::vector<std::int8_t>& Face;
+  void Add(std::size_t j, double l0, double l1, double l2, double l3)
+  {
+    this->J.push_back(j);
+    this->Face.push_back(static_cast<std::int8_t>(ArgMin4(l0, l1, l2, l3)));
+  }
+};
+
 /// Voxels [j, end) one by one, voxel j in lane `lane`, lane + 1, ...
 template <int L>
 inline void CellSumsScalar(const Star& s, std::size_t j, std::size_t end, int lane,
-  const double* R, const double* uu, LaneSums& acc, std::vector<std::size_t>& esc)
+  const double* R, const double* uu, LaneSums& acc, EscapeList& esc)
 {
   for (; j < end; ++j, lane = (lane + 1) & 3)
   {
@@ -186,7 +212,7 @@ inline void CellSumsScalar(const Star& s, std::size_t j, std::size_t end, int la
     const double in = m >= -1e-9 ? 1.0 : 0.0;
     if (m < -1e-9)
     {
-      esc.push_back(j);
+      esc.Add(j, l[0], l[1], l[2], l[3]);
     }
     const double a =
       (l[0] * uu[0] + l[1] * uu[1] + l[2] * uu[2] + l[3] * uu[3] - static_cast<double>(s.F[j])) *
@@ -200,7 +226,7 @@ inline void CellSumsScalar(const Star& s, std::size_t j, std::size_t end, int la
 
 template <int L>
 void CellSumsGeneric(const Star& s, std::size_t k, const double* R, const double* uu,
-  LaneSums& acc, std::vector<std::size_t>& esc)
+  LaneSums& acc, EscapeList& esc)
 {
   CellSumsScalar<L>(s, s.Start[k], s.Start[k + 1], 0, R, uu, acc, esc);
 }
@@ -208,7 +234,7 @@ void CellSumsGeneric(const Star& s, std::size_t k, const double* R, const double
 #if defined(__SSE2__)
 template <int L>
 void CellSumsSSE2(const Star& s, std::size_t k, const double* R, const double* uu,
-  LaneSums& acc, std::vector<std::size_t>& esc)
+  LaneSums& acc, EscapeList& esc)
 {
   const std::int32_t* __restrict px = s.Px.data();
   const std::int32_t* __restrict py = s.Py.data();
@@ -247,11 +273,16 @@ void CellSumsSSE2(const Star& s, std::size_t k, const double* R, const double* u
       const int out = _mm_movemask_pd(_mm_cmplt_pd(m, tol));
       if (out != 0)
       {
+        double v0[2], v1[2], v2[2], v3[2];
+        _mm_storeu_pd(v0, l0);
+        _mm_storeu_pd(v1, l1);
+        _mm_storeu_pd(v2, l2);
+        _mm_storeu_pd(v3, l3);
         for (int b = 0; b < 2; ++b)
         {
           if (out & (1 << b))
           {
-            esc.push_back(i + b);
+            esc.Add(i + b, v0[b], v1[b], v2[b], v3[b]);
           }
         }
       }
@@ -282,7 +313,7 @@ void CellSumsSSE2(const Star& s, std::size_t k, const double* R, const double* u
 /// AVX2 (no FMA: the same roundings as the other variants), chosen at run time.
 template <int L>
 __attribute__((target("avx2"))) void CellSumsAVX2(const Star& s, std::size_t k,
-  const double* R, const double* uu, LaneSums& acc, std::vector<std::size_t>& esc)
+  const double* R, const double* uu, LaneSums& acc, EscapeList& esc)
 {
   const std::int32_t* __restrict px = s.Px.data();
   const std::int32_t* __restrict py = s.Py.data();
@@ -318,11 +349,16 @@ __attribute__((target("avx2"))) void CellSumsAVX2(const Star& s, std::size_t k,
     const int out = _mm256_movemask_pd(_mm256_cmp_pd(m, tol, _CMP_LT_OQ));
     if (out != 0)
     {
+      double v0[4], v1[4], v2[4], v3[4];
+      _mm256_storeu_pd(v0, l0);
+      _mm256_storeu_pd(v1, l1);
+      _mm256_storeu_pd(v2, l2);
+      _mm256_storeu_pd(v3, l3);
       for (int b = 0; b < 4; ++b)
       {
         if (out & (1 << b))
         {
-          esc.push_back(j + b);
+          esc.Add(j + b, v0[b], v1[b], v2[b], v3[b]);
         }
       }
     }
@@ -348,7 +384,7 @@ __attribute__((target("avx2"))) void CellSumsAVX2(const Star& s, std::size_t k,
 #endif
 
 using CellSumsFn = void (*)(
-  const Star&, std::size_t, const double*, const double*, LaneSums&, std::vector<std::size_t>&);
+  const Star&, std::size_t, const double*, const double*, LaneSums&, EscapeList&);
 
 #if defined(TETRACAST_HAVE_AVX2_KERNEL)
 const CellSumsFn KernelsAVX2[4] = { CellSumsAVX2<0>, CellSumsAVX2<1>, CellSumsAVX2<2>,
@@ -384,7 +420,8 @@ inline void CellSums(Star& s, std::size_t k, const double* R, const double* uu, 
   double& bk, double& aa)
 {
   LaneSums acc;
-  CellSumsKernels()[s.Loc[k]](s, k, R, uu, acc, s.EscJ);
+  EscapeList esc{ s.EscJ, s.EscFace };
+  CellSumsKernels()[s.Loc[k]](s, k, R, uu, acc, esc);
   ak = (acc.Ak[0] + acc.Ak[2]) + (acc.Ak[1] + acc.Ak[3]);
   bk = (acc.Bk[0] + acc.Bk[2]) + (acc.Bk[1] + acc.Bk[3]);
   aa = (acc.Aa[0] + acc.Aa[2]) + (acc.Aa[1] + acc.Aa[3]);
@@ -685,6 +722,7 @@ struct Context
     // Voxels that leave their cell (min lambda < -1e-9) are listed while the loop passes them,
     // in voxel order.
     s.EscJ.clear();
+    s.EscFace.clear();
     s.EscK.clear();
     for (std::size_t k = 0; k < n; ++k)
     {
@@ -705,25 +743,31 @@ struct Context
       l[2] = R[3] * qx + R[4] * qy + R[5] * qz;
       l[3] = R[6] * qx + R[7] * qy + R[8] * qz;
       l[0] = 1.0 - l[1] - l[2] - l[3];
-      // The first index of the smallest, without branches (the comparisons are unpredictable):
-      // the smaller of each pair (ties to the lower index), then of the two pairs (ties to the
-      // first pair).
-      const int i01 = l[1] < l[0];
-      const int i23 = 2 + (l[3] < l[2]);
-      const double m01 = std::min(l[1], l[0]), m23 = std::min(l[3], l[2]);
-      return i01 + ((i23 - i01) & -static_cast<int>(m23 < m01));
+      return ArgMin4(l[0], l[1], l[2], l[3]);
     };
-    for (std::size_t j : s.EscJ)
+    // The cells' voxel counts at the candidate, as the escapes are placed: a cell over its
+    // capacity ends the evaluation as soon as it is (the counts only grow from here on).
+    if (!s.EscJ.empty())
+    {
+      s.Grow.assign(n, 0);
+      for (std::size_t j : s.EscJ)
+      {
+        --s.Grow[s.Own[j]];
+      }
+    }
+    for (std::size_t e = 0; e < s.EscJ.size(); ++e)
     {
       // Walk across the most violated face (a few steps: the vertex moved by a fraction of its
-      // shortest edge); if the walk fails, the cell the voxel lies deepest in.
+      // shortest edge); if the walk fails, the cell the voxel lies deepest in. The first step
+      // leaves the voxel's cell across the face the voxel loop found (it is outside that cell).
+      const std::size_t j = s.EscJ[e];
       std::size_t kb = static_cast<std::size_t>(s.Own[j]);
       double lb[4];
       bool found = false;
       for (int step = 0; step < 8; ++step)
       {
-        const int im = lambdas(kb, j, lb);
-        if (lb[im] >= -1e-9)
+        const int im = step == 0 ? s.EscFace[e] : lambdas(kb, j, lb);
+        if (step > 0 && lb[im] >= -1e-9)
         {
           found = true;
           break;
@@ -751,29 +795,17 @@ struct Context
         }
       }
       s.EscK.push_back(static_cast<std::int32_t>(kb));
+      if (static_cast<std::int64_t>(s.Start[kb + 1] - s.Start[kb]) + ++s.Grow[kb] >
+        static_cast<std::int64_t>(this->Cap(s.Cells[kb])))
+      {
+        return false;
+      }
       const double* uu = &s.UU[4 * kb];
       const double a = lb[0] * uu[0] + lb[1] * uu[1] + lb[2] * uu[2] + lb[3] * uu[3] - s.F[j];
       const double lv = lb[s.Loc[kb]];
       s.Ak[kb] += lv * a;
       s.Bk[kb] += lv * lv;
       saa += a * a;
-    }
-    if (!s.EscJ.empty())
-    {
-      s.Grow.assign(n, 0);
-      for (std::size_t e = 0; e < s.EscJ.size(); ++e)
-      {
-        --s.Grow[s.Own[s.EscJ[e]]];
-        ++s.Grow[s.EscK[e]];
-      }
-      for (std::size_t k = 0; k < n; ++k)
-      {
-        const std::int64_t cnt = static_cast<std::int64_t>(s.Start[k + 1] - s.Start[k]);
-        if (cnt + s.Grow[k] > static_cast<std::int64_t>(this->Cap(s.Cells[k])))
-        {
-          return false;
-        }
-      }
     }
     double sll = 0.0, sla = 0.0;
     for (std::size_t k = 0; k < n; ++k)
