@@ -870,36 +870,54 @@ struct Context
     {
       return;
     }
-    for (std::size_t e = 0; e < s.EscJ.size(); ++e)
-    {
-      s.Own[s.EscJ[e]] = s.EscK[e];
-    }
+    // A counting sort by the new owner, stable (every cell's voxels stay in ascending order of
+    // their previous index); the counts follow from the escapes alone, and while a cell's old
+    // run is scanned its own cursor stays in a register (a counter in memory incremented voxel
+    // after voxel was a chain of stores and reloads that bounded the loop).
     const std::size_t n = s.Cells.size();
     const std::size_t nv = s.Ids.size();
     s.Fill.assign(n + 1, 0);
-    for (std::size_t j = 0; j < nv; ++j)
+    for (std::size_t k = 0; k < n; ++k)
     {
-      ++s.Fill[s.Own[j] + 1];
+      s.Fill[k + 1] = s.Start[k + 1] - s.Start[k];
+    }
+    for (std::size_t e = 0; e < s.EscJ.size(); ++e)
+    {
+      --s.Fill[s.Own[s.EscJ[e]] + 1];
+      ++s.Fill[s.EscK[e] + 1];
+      s.Own[s.EscJ[e]] = s.EscK[e];
     }
     for (std::size_t k = 0; k < n; ++k)
     {
       s.Fill[k + 1] += s.Fill[k];
     }
-    std::copy(s.Fill.begin(), s.Fill.end(), s.Start.begin());
     s.Bx.resize(nv);
     s.By.resize(nv);
     s.Bz.resize(nv);
     s.BF.resize(nv);
     s.BIds.resize(nv);
-    for (std::size_t j = 0; j < nv; ++j)
+    for (std::size_t k = 0; k < n; ++k)
     {
-      const std::size_t q = s.Fill[s.Own[j]]++;
-      s.Bx[q] = s.Px[j];
-      s.By[q] = s.Py[j];
-      s.Bz[q] = s.Pz[j];
-      s.BF[q] = s.F[j];
-      s.BIds[q] = s.Ids[j];
+      std::size_t cur = s.Fill[k];
+      const std::int32_t own = static_cast<std::int32_t>(k);
+      for (std::size_t j = s.Start[k]; j < s.Start[k + 1]; ++j)
+      {
+        const std::int32_t w = s.Own[j];
+        const std::size_t q = w == own ? cur++ : s.Fill[w]++;
+        s.Bx[q] = s.Px[j];
+        s.By[q] = s.Py[j];
+        s.Bz[q] = s.Pz[j];
+        s.BF[q] = s.F[j];
+        s.BIds[q] = s.Ids[j];
+      }
+      s.Fill[k] = cur;
     }
+    // Fill[k] is now the end of cell k's new run, Fill[k - 1] its start.
+    for (std::size_t k = n; k > 0; --k)
+    {
+      s.Start[k] = s.Fill[k - 1];
+    }
+    s.Start[0] = 0;
     s.Px.swap(s.Bx);
     s.Py.swap(s.By);
     s.Pz.swap(s.Bz);
