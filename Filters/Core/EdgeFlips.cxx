@@ -658,8 +658,9 @@ public:
       });
   }
 
-  /// Owner among the new cells of each gathered voxel and its squared error (as Locate).
-  void LocateAll(const Region& g, const double uu[4][4], VoxelBatch& b) const
+  /// Owner among the new cells of each gathered voxel and its squared error; returns sum + the
+  /// errors, added in voxel order (the running sum overlaps the owner search).
+  double LocateAll(const Region& g, const double uu[4][4], VoxelBatch& b, double sum = 0.0) const
   {
     const std::size_t n = b.Ids.size();
     const CellErrorsFn kernel = CellErrorsKernel();
@@ -698,7 +699,9 @@ public:
         b.Own[j] = best;
         b.E[j] = bestErr;
       }
+      sum += b.E[j];
     }
+    return sum;
   }
 
   /// SSE drop of the flip (vertex values fixed); -inf if it is not valid.
@@ -726,11 +729,7 @@ public:
     {
       // (Once the new error exceeds the old one the flip cannot pay: stop early.)
       this->Gather(g.Old[k], b);
-      this->LocateAll(g, uu, b);
-      for (const double e : b.E)
-      {
-        after += e;
-      }
+      after = this->LocateAll(g, uu, b, after);
     }
     return before - after;
   }
