@@ -4,6 +4,10 @@ file(GLOB _tc_filters_core CONFIGURE_DEPENDS "${CMAKE_CURRENT_SOURCE_DIR}/Core/*
 add_library(TetraCastFiltersCore STATIC ${_tc_filters_core})
 target_include_directories(TetraCastFiltersCore PUBLIC "${CMAKE_CURRENT_SOURCE_DIR}/Core")
 target_link_libraries(TetraCastFiltersCore PUBLIC TetGen::TetGen)
+# The voxel loops' variants (Core/SimdKernels.h) give bit-identical meshes only without fused
+# multiply-adds; GCC contracts by default in C++ when the target has FMA (e.g. -march=native).
+target_compile_options(TetraCastFiltersCore PRIVATE
+  $<$<CXX_COMPILER_ID:GNU,Clang>:-ffp-contract=off>)
 
 vtk_module_add_module(TetraCast::Filters
   CLASSES

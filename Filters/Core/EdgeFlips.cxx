@@ -734,7 +734,6 @@ public:
     return before - after;
   }
 
-  /// Applies the flip of region g (valid, maps filled); returns the new cells' slots.
   /// The voxels of the region's cells.
   std::size_t RegionVoxels(const Region& g) const
   {

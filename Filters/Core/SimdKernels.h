@@ -3,12 +3,14 @@
  * @file SimdKernels.h
  * @brief Choice among the variants of the reduction's voxel loops (plain C++, SSE2, AVX2).
  *
- * The vertex relocation and the edge flips evaluate candidate cells over their voxels in loops
- * that come in several variants. Every variant computes each voxel's terms with the same
- * operations in the same order and no fused multiply-add, and sums them in the same order, so
- * all give the same mesh bit for bit; the fastest one the processor runs is used (AVX2 is
- * compiled with a function attribute and chosen at run time, so the build needs no special
- * flags and runs on any x86-64 processor).
+ * The vertex relocation and the edge flips evaluate candidate cells over their voxels, and the
+ * bisection sums the moments of new cells, in loops that come in several variants. Every
+ * variant computes each voxel's terms with the same operations in the same order and no fused
+ * multiply-add (the core is compiled with -ffp-contract=off, so that a build for a processor
+ * with FMA does not contract them either), and sums them in the same order, so all give the
+ * same mesh bit for bit; the fastest one the processor runs is used (AVX2 is compiled with a
+ * function attribute and chosen at run time, so the build needs no special flags and runs on
+ * any x86-64 processor).
  */
 #ifndef tetracast_SimdKernels_h
 #define tetracast_SimdKernels_h

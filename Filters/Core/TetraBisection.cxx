@@ -159,8 +159,9 @@ bool UseTables(const VoxelSet& vox, std::uint32_t b, std::uint32_t e)
     TableFactor * (static_cast<std::uint64_t>(vox.Dims[0]) + vox.Dims[1] + vox.Dims[2]);
 }
 
-/// Moments of the voxels [b, e) relative to org, summed in index order. Every sum is accumulated voxel by voxel in that order with exactly the
-/// operations of Moments::Add, so the result is bit-identical to adding the voxels one at a time;
+/// Moments of the voxels [b, e) relative to org, summed in index order. Every sum is accumulated
+/// voxel by voxel in that order with exactly the operations of Moments::Add, so the result is
+/// bit-identical to adding the voxels one at a time;
 /// the accumulators just live in registers (pairs of lanes where the compiler supports vectors:
 /// lane-wise IEEE adds and multiplies round exactly like the scalar ones).
 template <bool Range, typename Coords>

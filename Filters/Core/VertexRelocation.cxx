@@ -269,7 +269,7 @@ void CellSumsSSE2(const Star& s, std::size_t k, const double* R, const double* u
         _mm_add_pd(_mm_add_pd(_mm_mul_pd(r6, qx), _mm_mul_pd(r7, qy)), _mm_mul_pd(r8, qz));
       const __m128d l0 = _mm_sub_pd(_mm_sub_pd(_mm_sub_pd(one, l1), l2), l3);
       // std::min(a, b) is (b < a ? b : a), which is min_pd(b, a).
-      const __m128d m = _mm_min_pd(_mm_min_pd(l2, l3), _mm_min_pd(l0, l1));
+      const __m128d m = _mm_min_pd(_mm_min_pd(l0, l1), _mm_min_pd(l2, l3));
       const int out = _mm_movemask_pd(_mm_cmplt_pd(m, tol));
       if (out != 0)
       {
@@ -345,7 +345,7 @@ __attribute__((target("avx2"))) void CellSumsAVX2(const Star& s, std::size_t k,
     const __m256d l3 = _mm256_add_pd(
       _mm256_add_pd(_mm256_mul_pd(r6, qx), _mm256_mul_pd(r7, qy)), _mm256_mul_pd(r8, qz));
     const __m256d l0 = _mm256_sub_pd(_mm256_sub_pd(_mm256_sub_pd(one, l1), l2), l3);
-    const __m256d m = _mm256_min_pd(_mm256_min_pd(l2, l3), _mm256_min_pd(l0, l1));
+    const __m256d m = _mm256_min_pd(_mm256_min_pd(l0, l1), _mm256_min_pd(l2, l3));
     const int out = _mm256_movemask_pd(_mm256_cmp_pd(m, tol, _CMP_LT_OQ));
     if (out != 0)
     {
@@ -762,7 +762,7 @@ struct Context
       // leaves the voxel's cell across the face the voxel loop found (it is outside that cell).
       const std::size_t j = s.EscJ[e];
       std::size_t kb = static_cast<std::size_t>(s.Own[j]);
-      double lb[4];
+      double lb[4] = { 0.0, 0.0, 0.0, 0.0 };
       bool found = false;
       for (int step = 0; step < 8; ++step)
       {
