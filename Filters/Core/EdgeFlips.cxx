@@ -167,33 +167,16 @@ void CellErrorsSSE2(const double* R, const double* uu, const VoxelBatch& b, std:
 {
   auto load2 = [](const std::int32_t* p)
   { return _mm_cvtepi32_pd(_mm_loadl_epi64(reinterpret_cast<const __m128i*>(p))); };
-  const __m128d r0 = _mm_set1_pd(R[0]), r1 = _mm_set1_pd(R[1]), r2 = _mm_set1_pd(R[2]);
-  const __m128d r3 = _mm_set1_pd(R[3]), r4 = _mm_set1_pd(R[4]), r5 = _mm_set1_pd(R[5]);
-  const __m128d r6 = _mm_set1_pd(R[6]), r7 = _mm_set1_pd(R[7]), r8 = _mm_set1_pd(R[8]);
-  const __m128d ox = _mm_set1_pd(R[9]), oy = _mm_set1_pd(R[10]), oz = _mm_set1_pd(R[11]);
-  const __m128d u0 = _mm_set1_pd(uu[0]), u1 = _mm_set1_pd(uu[1]);
-  const __m128d u2 = _mm_set1_pd(uu[2]), u3 = _mm_set1_pd(uu[3]);
-  const __m128d one = _mm_set1_pd(1.0);
+  const CellMap2 map(R, uu);
   std::size_t j = 0;
   for (; j + 2 <= n; j += 2)
   {
-    const __m128d qx = _mm_sub_pd(load2(b.X.data() + j), ox);
-    const __m128d qy = _mm_sub_pd(load2(b.Y.data() + j), oy);
-    const __m128d qz = _mm_sub_pd(load2(b.Z.data() + j), oz);
-    const __m128d l1 =
-      _mm_add_pd(_mm_add_pd(_mm_mul_pd(r0, qx), _mm_mul_pd(r1, qy)), _mm_mul_pd(r2, qz));
-    const __m128d l2 =
-      _mm_add_pd(_mm_add_pd(_mm_mul_pd(r3, qx), _mm_mul_pd(r4, qy)), _mm_mul_pd(r5, qz));
-    const __m128d l3 =
-      _mm_add_pd(_mm_add_pd(_mm_mul_pd(r6, qx), _mm_mul_pd(r7, qy)), _mm_mul_pd(r8, qz));
-    const __m128d l0 = _mm_sub_pd(_mm_sub_pd(_mm_sub_pd(one, l1), l2), l3);
-    _mm_storeu_pd(mn + j, _mm_min_pd(_mm_min_pd(l3, l2), _mm_min_pd(l1, l0)));
+    __m128d l[4];
+    map.Lambdas(load2(b.X.data() + j), load2(b.Y.data() + j), load2(b.Z.data() + j), l);
+    _mm_storeu_pd(mn + j, _mm_min_pd(_mm_min_pd(l[3], l[2]), _mm_min_pd(l[1], l[0])));
     const __m128d f = _mm_cvtps_pd(
       _mm_castsi128_ps(_mm_loadl_epi64(reinterpret_cast<const __m128i*>(b.F.data() + j))));
-    const __m128d e = _mm_sub_pd(
-      _mm_add_pd(_mm_add_pd(_mm_add_pd(_mm_mul_pd(l0, u0), _mm_mul_pd(l1, u1)), _mm_mul_pd(l2, u2)),
-        _mm_mul_pd(l3, u3)),
-      f);
+    const __m128d e = _mm_sub_pd(map.Value(l), f);
     _mm_storeu_pd(err + j, _mm_mul_pd(e, e));
   }
   CellErrorsScalar(R, uu, b, j, n, mn, err);
@@ -204,37 +187,18 @@ void CellErrorsSSE2(const double* R, const double* uu, const VoxelBatch& b, std:
 __attribute__((target("avx2"))) void CellErrorsAVX2(const double* R, const double* uu,
   const VoxelBatch& b, std::size_t n, double* mn, double* err)
 {
-  const __m256d r0 = _mm256_set1_pd(R[0]), r1 = _mm256_set1_pd(R[1]), r2 = _mm256_set1_pd(R[2]);
-  const __m256d r3 = _mm256_set1_pd(R[3]), r4 = _mm256_set1_pd(R[4]), r5 = _mm256_set1_pd(R[5]);
-  const __m256d r6 = _mm256_set1_pd(R[6]), r7 = _mm256_set1_pd(R[7]), r8 = _mm256_set1_pd(R[8]);
-  const __m256d ox = _mm256_set1_pd(R[9]), oy = _mm256_set1_pd(R[10]),
-                oz = _mm256_set1_pd(R[11]);
-  const __m256d u0 = _mm256_set1_pd(uu[0]), u1 = _mm256_set1_pd(uu[1]);
-  const __m256d u2 = _mm256_set1_pd(uu[2]), u3 = _mm256_set1_pd(uu[3]);
-  const __m256d one = _mm256_set1_pd(1.0);
+  const CellMap4 map(R, uu);
   std::size_t j = 0;
   for (; j + 4 <= n; j += 4)
   {
-    const __m256d qx = _mm256_sub_pd(
-      _mm256_cvtepi32_pd(_mm_loadu_si128(reinterpret_cast<const __m128i*>(b.X.data() + j))), ox);
-    const __m256d qy = _mm256_sub_pd(
-      _mm256_cvtepi32_pd(_mm_loadu_si128(reinterpret_cast<const __m128i*>(b.Y.data() + j))), oy);
-    const __m256d qz = _mm256_sub_pd(
-      _mm256_cvtepi32_pd(_mm_loadu_si128(reinterpret_cast<const __m128i*>(b.Z.data() + j))), oz);
-    const __m256d l1 = _mm256_add_pd(
-      _mm256_add_pd(_mm256_mul_pd(r0, qx), _mm256_mul_pd(r1, qy)), _mm256_mul_pd(r2, qz));
-    const __m256d l2 = _mm256_add_pd(
-      _mm256_add_pd(_mm256_mul_pd(r3, qx), _mm256_mul_pd(r4, qy)), _mm256_mul_pd(r5, qz));
-    const __m256d l3 = _mm256_add_pd(
-      _mm256_add_pd(_mm256_mul_pd(r6, qx), _mm256_mul_pd(r7, qy)), _mm256_mul_pd(r8, qz));
-    const __m256d l0 = _mm256_sub_pd(_mm256_sub_pd(_mm256_sub_pd(one, l1), l2), l3);
-    _mm256_storeu_pd(mn + j, _mm256_min_pd(_mm256_min_pd(l3, l2), _mm256_min_pd(l1, l0)));
+    __m256d l[4];
+    map.Lambdas(
+      _mm256_cvtepi32_pd(_mm_loadu_si128(reinterpret_cast<const __m128i*>(b.X.data() + j))),
+      _mm256_cvtepi32_pd(_mm_loadu_si128(reinterpret_cast<const __m128i*>(b.Y.data() + j))),
+      _mm256_cvtepi32_pd(_mm_loadu_si128(reinterpret_cast<const __m128i*>(b.Z.data() + j))), l);
+    _mm256_storeu_pd(mn + j, _mm256_min_pd(_mm256_min_pd(l[3], l[2]), _mm256_min_pd(l[1], l[0])));
     const __m256d f = _mm256_cvtps_pd(_mm_loadu_ps(b.F.data() + j));
-    const __m256d e = _mm256_sub_pd(
-      _mm256_add_pd(_mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(l0, u0), _mm256_mul_pd(l1, u1)),
-                      _mm256_mul_pd(l2, u2)),
-        _mm256_mul_pd(l3, u3)),
-      f);
+    const __m256d e = _mm256_sub_pd(map.Value(l), f);
     _mm256_storeu_pd(err + j, _mm256_mul_pd(e, e));
   }
   CellErrorsScalar(R, uu, b, j, n, mn, err);

@@ -21,6 +21,13 @@
 
 #include <atomic>
 
+#if defined(__SSE2__)
+#include <emmintrin.h>
+#endif
+#if defined(TETRACAST_HAVE_AVX2_KERNEL)
+#include <immintrin.h>
+#endif
+
 namespace tetracast
 {
 namespace detail
@@ -49,6 +56,87 @@ inline SimdKernel ActiveSimdKernel()
   const int k = CurrentSimdKernel.load(std::memory_order_relaxed);
   return k != 0 ? static_cast<SimdKernel>(k) : ResolveSimdKernel();
 }
+
+#if defined(__SSE2__)
+/// A cell's barycentric map (12 doubles as BarycentricMap() makes them: rows 1-3, then the
+/// origin) and vertex values, broadcast to SSE2 registers, for two voxels at a time with the
+/// scalar code's operations in its order: q = p - origin, l_i = (R_i0 qx + R_i1 qy) + R_i2 qz,
+/// l_0 = ((1 - l_1) - l_2) - l_3, value = ((l_0 u_0 + l_1 u_1) + l_2 u_2) + l_3 u_3.
+struct CellMap2
+{
+  __m128d R[12];
+  __m128d U[4];
+  CellMap2(const double* r, const double* u)
+  {
+    for (int i = 0; i < 12; ++i)
+    {
+      this->R[i] = _mm_set1_pd(r[i]);
+    }
+    for (int i = 0; i < 4; ++i)
+    {
+      this->U[i] = _mm_set1_pd(u[i]);
+    }
+  }
+  void Lambdas(__m128d x, __m128d y, __m128d z, __m128d l[4]) const
+  {
+    const __m128d qx = _mm_sub_pd(x, this->R[9]);
+    const __m128d qy = _mm_sub_pd(y, this->R[10]);
+    const __m128d qz = _mm_sub_pd(z, this->R[11]);
+    for (int i = 1; i < 4; ++i)
+    {
+      const __m128d* r = this->R + 3 * (i - 1);
+      l[i] = _mm_add_pd(_mm_add_pd(_mm_mul_pd(r[0], qx), _mm_mul_pd(r[1], qy)), _mm_mul_pd(r[2], qz));
+    }
+    l[0] = _mm_sub_pd(_mm_sub_pd(_mm_sub_pd(_mm_set1_pd(1.0), l[1]), l[2]), l[3]);
+  }
+  __m128d Value(const __m128d l[4]) const
+  {
+    return _mm_add_pd(_mm_add_pd(_mm_add_pd(_mm_mul_pd(l[0], this->U[0]), _mm_mul_pd(l[1], this->U[1])),
+                        _mm_mul_pd(l[2], this->U[2])),
+      _mm_mul_pd(l[3], this->U[3]));
+  }
+};
+#endif
+
+#if defined(TETRACAST_HAVE_AVX2_KERNEL)
+/// CellMap2 for four voxels at a time (AVX2: only for the run-time chosen variants).
+struct CellMap4
+{
+  __m256d R[12];
+  __m256d U[4];
+  __attribute__((target("avx2"))) CellMap4(const double* r, const double* u)
+  {
+    for (int i = 0; i < 12; ++i)
+    {
+      this->R[i] = _mm256_set1_pd(r[i]);
+    }
+    for (int i = 0; i < 4; ++i)
+    {
+      this->U[i] = _mm256_set1_pd(u[i]);
+    }
+  }
+  __attribute__((target("avx2"))) void Lambdas(__m256d x, __m256d y, __m256d z, __m256d l[4]) const
+  {
+    const __m256d qx = _mm256_sub_pd(x, this->R[9]);
+    const __m256d qy = _mm256_sub_pd(y, this->R[10]);
+    const __m256d qz = _mm256_sub_pd(z, this->R[11]);
+    for (int i = 1; i < 4; ++i)
+    {
+      const __m256d* r = this->R + 3 * (i - 1);
+      l[i] = _mm256_add_pd(
+        _mm256_add_pd(_mm256_mul_pd(r[0], qx), _mm256_mul_pd(r[1], qy)), _mm256_mul_pd(r[2], qz));
+    }
+    l[0] = _mm256_sub_pd(_mm256_sub_pd(_mm256_sub_pd(_mm256_set1_pd(1.0), l[1]), l[2]), l[3]);
+  }
+  __attribute__((target("avx2"))) __m256d Value(const __m256d l[4]) const
+  {
+    return _mm256_add_pd(
+      _mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(l[0], this->U[0]), _mm256_mul_pd(l[1], this->U[1])),
+        _mm256_mul_pd(l[2], this->U[2])),
+      _mm256_mul_pd(l[3], this->U[3]));
+  }
+};
+#endif
 
 } // namespace detail
 } // namespace tetracast

@@ -193,6 +193,18 @@ struct EscapeList
     this->J.push_back(j);
     this->Face.push_back(static_cast<std::int8_t>(ArgMin4(l0, l1, l2, l3)));
   }
+  /// The lanes set in mask (of n, voxels j, j + 1, ...) with their coordinates l0..l3[lane].
+  void AddLanes(int mask, int n, std::size_t j, const double* l0, const double* l1,
+    const double* l2, const double* l3)
+  {
+    for (int b = 0; b < n; ++b)
+    {
+      if (mask & (1 << b))
+      {
+        this->Add(j + b, l0[b], l1[b], l2[b], l3[b]);
+      }
+    }
+  }
 };
 
 /// Voxels [j, end) one by one, voxel j in lane `lane`, lane + 1, ...
@@ -242,12 +254,7 @@ void CellSumsSSE2(const Star& s, std::size_t k, const double* R, const double* u
   const float* __restrict fv = s.F.data();
   std::size_t j = s.Start[k];
   const std::size_t end = s.Start[k + 1];
-  const __m128d r0 = _mm_set1_pd(R[0]), r1 = _mm_set1_pd(R[1]), r2 = _mm_set1_pd(R[2]);
-  const __m128d r3 = _mm_set1_pd(R[3]), r4 = _mm_set1_pd(R[4]), r5 = _mm_set1_pd(R[5]);
-  const __m128d r6 = _mm_set1_pd(R[6]), r7 = _mm_set1_pd(R[7]), r8 = _mm_set1_pd(R[8]);
-  const __m128d ox = _mm_set1_pd(R[9]), oy = _mm_set1_pd(R[10]), oz = _mm_set1_pd(R[11]);
-  const __m128d u0 = _mm_set1_pd(uu[0]), u1 = _mm_set1_pd(uu[1]);
-  const __m128d u2 = _mm_set1_pd(uu[2]), u3 = _mm_set1_pd(uu[3]);
+  const CellMap2 map(R, uu);
   const __m128d one = _mm_set1_pd(1.0), tol = _mm_set1_pd(-1e-9);
   // Lanes 0-1 in the first registers, 2-3 in the second.
   __m128d vak[2] = { _mm_setzero_pd(), _mm_setzero_pd() };
@@ -258,42 +265,23 @@ void CellSumsSSE2(const Star& s, std::size_t k, const double* R, const double* u
     for (int h = 0; h < 2; ++h)
     {
       const std::size_t i = j + 2 * h;
-      const __m128d qx = _mm_sub_pd(Load2(px + i), ox);
-      const __m128d qy = _mm_sub_pd(Load2(py + i), oy);
-      const __m128d qz = _mm_sub_pd(Load2(pz + i), oz);
-      const __m128d l1 =
-        _mm_add_pd(_mm_add_pd(_mm_mul_pd(r0, qx), _mm_mul_pd(r1, qy)), _mm_mul_pd(r2, qz));
-      const __m128d l2 =
-        _mm_add_pd(_mm_add_pd(_mm_mul_pd(r3, qx), _mm_mul_pd(r4, qy)), _mm_mul_pd(r5, qz));
-      const __m128d l3 =
-        _mm_add_pd(_mm_add_pd(_mm_mul_pd(r6, qx), _mm_mul_pd(r7, qy)), _mm_mul_pd(r8, qz));
-      const __m128d l0 = _mm_sub_pd(_mm_sub_pd(_mm_sub_pd(one, l1), l2), l3);
+      __m128d l[4];
+      map.Lambdas(Load2(px + i), Load2(py + i), Load2(pz + i), l);
       // std::min(a, b) is (b < a ? b : a), which is min_pd(b, a).
-      const __m128d m = _mm_min_pd(_mm_min_pd(l0, l1), _mm_min_pd(l2, l3));
+      const __m128d m = _mm_min_pd(_mm_min_pd(l[0], l[1]), _mm_min_pd(l[2], l[3]));
       const int out = _mm_movemask_pd(_mm_cmplt_pd(m, tol));
       if (out != 0)
       {
-        double v0[2], v1[2], v2[2], v3[2];
-        _mm_storeu_pd(v0, l0);
-        _mm_storeu_pd(v1, l1);
-        _mm_storeu_pd(v2, l2);
-        _mm_storeu_pd(v3, l3);
-        for (int b = 0; b < 2; ++b)
+        double v[4][2];
+        for (int c = 0; c < 4; ++c)
         {
-          if (out & (1 << b))
-          {
-            esc.Add(i + b, v0[b], v1[b], v2[b], v3[b]);
-          }
+          _mm_storeu_pd(v[c], l[c]);
         }
+        esc.AddLanes(out, 2, i, v[0], v[1], v[2], v[3]);
       }
       const __m128d in = _mm_and_pd(_mm_cmpge_pd(m, tol), one);
-      const __m128d a = _mm_mul_pd(
-        _mm_sub_pd(_mm_add_pd(_mm_add_pd(_mm_add_pd(_mm_mul_pd(l0, u0), _mm_mul_pd(l1, u1)),
-                                _mm_mul_pd(l2, u2)),
-                     _mm_mul_pd(l3, u3)),
-          Load2(fv + i)),
-        in);
-      const __m128d lv = _mm_mul_pd(L == 0 ? l0 : L == 1 ? l1 : L == 2 ? l2 : l3, in);
+      const __m128d a = _mm_mul_pd(_mm_sub_pd(map.Value(l), Load2(fv + i)), in);
+      const __m128d lv = _mm_mul_pd(l[L], in);
       vak[h] = _mm_add_pd(vak[h], _mm_mul_pd(lv, a));
       vbk[h] = _mm_add_pd(vbk[h], _mm_mul_pd(lv, lv));
       vaa[h] = _mm_add_pd(vaa[h], _mm_mul_pd(a, a));
@@ -321,57 +309,30 @@ __attribute__((target("avx2"))) void CellSumsAVX2(const Star& s, std::size_t k,
   const float* __restrict fv = s.F.data();
   std::size_t j = s.Start[k];
   const std::size_t end = s.Start[k + 1];
-  const __m256d r0 = _mm256_set1_pd(R[0]), r1 = _mm256_set1_pd(R[1]), r2 = _mm256_set1_pd(R[2]);
-  const __m256d r3 = _mm256_set1_pd(R[3]), r4 = _mm256_set1_pd(R[4]), r5 = _mm256_set1_pd(R[5]);
-  const __m256d r6 = _mm256_set1_pd(R[6]), r7 = _mm256_set1_pd(R[7]), r8 = _mm256_set1_pd(R[8]);
-  const __m256d ox = _mm256_set1_pd(R[9]), oy = _mm256_set1_pd(R[10]),
-                oz = _mm256_set1_pd(R[11]);
-  const __m256d u0 = _mm256_set1_pd(uu[0]), u1 = _mm256_set1_pd(uu[1]);
-  const __m256d u2 = _mm256_set1_pd(uu[2]), u3 = _mm256_set1_pd(uu[3]);
+  const CellMap4 map(R, uu);
   const __m256d one = _mm256_set1_pd(1.0), tol = _mm256_set1_pd(-1e-9);
   __m256d vak = _mm256_setzero_pd(), vbk = _mm256_setzero_pd(), vaa = _mm256_setzero_pd();
   for (; j + 4 <= end; j += 4)
   {
-    const __m256d qx = _mm256_sub_pd(
-      _mm256_cvtepi32_pd(_mm_loadu_si128(reinterpret_cast<const __m128i*>(px + j))), ox);
-    const __m256d qy = _mm256_sub_pd(
-      _mm256_cvtepi32_pd(_mm_loadu_si128(reinterpret_cast<const __m128i*>(py + j))), oy);
-    const __m256d qz = _mm256_sub_pd(
-      _mm256_cvtepi32_pd(_mm_loadu_si128(reinterpret_cast<const __m128i*>(pz + j))), oz);
-    const __m256d l1 = _mm256_add_pd(
-      _mm256_add_pd(_mm256_mul_pd(r0, qx), _mm256_mul_pd(r1, qy)), _mm256_mul_pd(r2, qz));
-    const __m256d l2 = _mm256_add_pd(
-      _mm256_add_pd(_mm256_mul_pd(r3, qx), _mm256_mul_pd(r4, qy)), _mm256_mul_pd(r5, qz));
-    const __m256d l3 = _mm256_add_pd(
-      _mm256_add_pd(_mm256_mul_pd(r6, qx), _mm256_mul_pd(r7, qy)), _mm256_mul_pd(r8, qz));
-    const __m256d l0 = _mm256_sub_pd(_mm256_sub_pd(_mm256_sub_pd(one, l1), l2), l3);
-    const __m256d m = _mm256_min_pd(_mm256_min_pd(l0, l1), _mm256_min_pd(l2, l3));
+    __m256d l[4];
+    map.Lambdas(_mm256_cvtepi32_pd(_mm_loadu_si128(reinterpret_cast<const __m128i*>(px + j))),
+      _mm256_cvtepi32_pd(_mm_loadu_si128(reinterpret_cast<const __m128i*>(py + j))),
+      _mm256_cvtepi32_pd(_mm_loadu_si128(reinterpret_cast<const __m128i*>(pz + j))), l);
+    const __m256d m = _mm256_min_pd(_mm256_min_pd(l[0], l[1]), _mm256_min_pd(l[2], l[3]));
     const int out = _mm256_movemask_pd(_mm256_cmp_pd(m, tol, _CMP_LT_OQ));
     if (out != 0)
     {
-      double v0[4], v1[4], v2[4], v3[4];
-      _mm256_storeu_pd(v0, l0);
-      _mm256_storeu_pd(v1, l1);
-      _mm256_storeu_pd(v2, l2);
-      _mm256_storeu_pd(v3, l3);
-      for (int b = 0; b < 4; ++b)
+      double v[4][4];
+      for (int c = 0; c < 4; ++c)
       {
-        if (out & (1 << b))
-        {
-          esc.Add(j + b, v0[b], v1[b], v2[b], v3[b]);
-        }
+        _mm256_storeu_pd(v[c], l[c]);
       }
+      esc.AddLanes(out, 4, j, v[0], v[1], v[2], v[3]);
     }
     const __m256d in = _mm256_and_pd(_mm256_cmp_pd(m, tol, _CMP_GE_OQ), one);
     const __m256d f = _mm256_cvtps_pd(_mm_loadu_ps(fv + j));
-    const __m256d a = _mm256_mul_pd(
-      _mm256_sub_pd(
-        _mm256_add_pd(_mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(l0, u0), _mm256_mul_pd(l1, u1)),
-                        _mm256_mul_pd(l2, u2)),
-          _mm256_mul_pd(l3, u3)),
-        f),
-      in);
-    const __m256d lv = _mm256_mul_pd(L == 0 ? l0 : L == 1 ? l1 : L == 2 ? l2 : l3, in);
+    const __m256d a = _mm256_mul_pd(_mm256_sub_pd(map.Value(l), f), in);
+    const __m256d lv = _mm256_mul_pd(l[L], in);
     vak = _mm256_add_pd(vak, _mm256_mul_pd(lv, a));
     vbk = _mm256_add_pd(vbk, _mm256_mul_pd(lv, lv));
     vaa = _mm256_add_pd(vaa, _mm256_mul_pd(a, a));
