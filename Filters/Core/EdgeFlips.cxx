@@ -17,12 +17,6 @@
 #include <type_traits>
 #include <utility>
 
-#if defined(__SSE2__)
-#include <emmintrin.h>
-#endif
-#if defined(TETRACAST_HAVE_AVX2_KERNEL)
-#include <immintrin.h>
-#endif
 
 namespace tetracast
 {

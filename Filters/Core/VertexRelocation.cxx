@@ -12,13 +12,6 @@
 #include <type_traits>
 #include <utility>
 
-#if defined(__SSE2__)
-#include <emmintrin.h>
-#endif
-#if defined(TETRACAST_HAVE_AVX2_KERNEL)
-#include <immintrin.h>
-#endif
-
 // GCC counts a function that only issues cache hints as free of side effects and drops its
 // calls (its results are unused): keep it out of that analysis.
 #if defined(__GNUC__) && !defined(__clang__)
