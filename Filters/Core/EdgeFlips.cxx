@@ -159,18 +159,14 @@ void CellErrorsGeneric(const double* R, const double* uu, const VoxelBatch& b, s
 void CellErrorsSSE2(const double* R, const double* uu, const VoxelBatch& b, std::size_t n,
   double* mn, double* err)
 {
-  auto load2 = [](const std::int32_t* p)
-  { return _mm_cvtepi32_pd(_mm_loadl_epi64(reinterpret_cast<const __m128i*>(p))); };
   const CellMap2 map(R, uu);
   std::size_t j = 0;
   for (; j + 2 <= n; j += 2)
   {
     __m128d l[4];
-    map.Lambdas(load2(b.X.data() + j), load2(b.Y.data() + j), load2(b.Z.data() + j), l);
+    map.Lambdas(Load2(b.X.data() + j), Load2(b.Y.data() + j), Load2(b.Z.data() + j), l);
     _mm_storeu_pd(mn + j, _mm_min_pd(_mm_min_pd(l[3], l[2]), _mm_min_pd(l[1], l[0])));
-    const __m128d f = _mm_cvtps_pd(
-      _mm_castsi128_ps(_mm_loadl_epi64(reinterpret_cast<const __m128i*>(b.F.data() + j))));
-    const __m128d e = _mm_sub_pd(map.Value(l), f);
+    const __m128d e = _mm_sub_pd(map.Value(l), Load2(b.F.data() + j));
     _mm_storeu_pd(err + j, _mm_mul_pd(e, e));
   }
   CellErrorsScalar(R, uu, b, j, n, mn, err);

@@ -20,6 +20,7 @@
 #endif
 
 #include <atomic>
+#include <cstdint>
 
 #if defined(__SSE2__)
 #include <emmintrin.h>
@@ -58,6 +59,16 @@ inline SimdKernel ActiveSimdKernel()
 }
 
 #if defined(__SSE2__)
+/// Two consecutive int32 / float values as doubles (exact).
+inline __m128d Load2(const std::int32_t* p)
+{
+  return _mm_cvtepi32_pd(_mm_loadl_epi64(reinterpret_cast<const __m128i*>(p)));
+}
+inline __m128d Load2(const float* p)
+{
+  return _mm_cvtps_pd(_mm_castsi128_ps(_mm_loadl_epi64(reinterpret_cast<const __m128i*>(p))));
+}
+
 /// A cell's barycentric map (12 doubles as BarycentricMap() makes them: rows 1-3, then the
 /// origin) and vertex values, broadcast to SSE2 registers, for two voxels at a time with the
 /// scalar code's operations in its order: q = p - origin, l_i = (R_i0 qx + R_i1 qy) + R_i2 qz,

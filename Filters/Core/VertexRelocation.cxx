@@ -92,17 +92,6 @@ namespace
 /// Descent steps per vertex and sweep.
 constexpr int RelocationIterations = 3;
 
-#if defined(__SSE2__)
-/// Two consecutive int32 / float values as doubles (exact).
-inline __m128d Load2(const std::int32_t* p)
-{
-  return _mm_cvtepi32_pd(_mm_loadl_epi64(reinterpret_cast<const __m128i*>(p)));
-}
-inline __m128d Load2(const float* p)
-{
-  return _mm_cvtps_pd(_mm_castsi128_ps(_mm_loadl_epi64(reinterpret_cast<const __m128i*>(p))));
-}
-#endif
 
 double Det(const double* const P[4])
 {
@@ -200,12 +189,13 @@ struct EscapeList
   }
 };
 
-/// Voxels [j, end) one by one, voxel j in lane `lane`, lane + 1, ...
+/// Voxels [j, end) one by one, voxel j in lane 0, j + 1 in lane 1, ... (j is the cell's first
+/// voxel or, after the vector loops, a multiple of 4 past it).
 template <int L>
-inline void CellSumsScalar(const Star& s, std::size_t j, std::size_t end, int lane,
-  const double* R, const double* uu, LaneSums& acc, EscapeList& esc)
+inline void CellSumsScalar(const Star& s, std::size_t j, std::size_t end, const double* R,
+  const double* uu, LaneSums& acc, EscapeList& esc)
 {
-  for (; j < end; ++j, lane = (lane + 1) & 3)
+  for (int lane = 0; j < end; ++j, lane = (lane + 1) & 3)
   {
     const double qx = s.Px[j] - R[9], qy = s.Py[j] - R[10], qz = s.Pz[j] - R[11];
     double l[4];
@@ -233,7 +223,7 @@ template <int L>
 void CellSumsGeneric(const Star& s, std::size_t k, const double* R, const double* uu,
   LaneSums& acc, EscapeList& esc)
 {
-  CellSumsScalar<L>(s, s.Start[k], s.Start[k + 1], 0, R, uu, acc, esc);
+  CellSumsScalar<L>(s, s.Start[k], s.Start[k + 1], R, uu, acc, esc);
 }
 
 #if defined(__SSE2__)
@@ -286,7 +276,7 @@ void CellSumsSSE2(const Star& s, std::size_t k, const double* R, const double* u
     _mm_storeu_pd(acc.Bk + 2 * h, vbk[h]);
     _mm_storeu_pd(acc.Aa + 2 * h, vaa[h]);
   }
-  CellSumsScalar<L>(s, j, end, 0, R, uu, acc, esc);
+  CellSumsScalar<L>(s, j, end, R, uu, acc, esc);
 }
 #endif
 
@@ -333,7 +323,7 @@ __attribute__((target("avx2"))) void CellSumsAVX2(const Star& s, std::size_t k,
   _mm256_storeu_pd(acc.Ak, vak);
   _mm256_storeu_pd(acc.Bk, vbk);
   _mm256_storeu_pd(acc.Aa, vaa);
-  CellSumsScalar<L>(s, j, end, 0, R, uu, acc, esc);
+  CellSumsScalar<L>(s, j, end, R, uu, acc, esc);
 }
 #endif
 
