@@ -1,8 +1,9 @@
 """pvbatch: the "TetraCast Volume" representation on a real volume (the bundled CT head).
 
 1. AdaptiveTetrahedralReduction (the filter proxy) reduces the head; the unstructured grid is
-   shown with "TetraCast Volume" in composite and in iso-surface mode; both screenshots are
-   compared with baselines.
+   shown with "TetraCast Volume" in composite mode, a stored reduction of the head
+   (Testing/Data/headsq_reduced_30k.vtu) in iso-surface mode; both screenshots are compared
+   with baselines.
 2. The image itself is shown with "TetraCast Volume" (the representation reduces it, with the
    same target): the screenshot equals the filter path's, and the reduction is cached (a camera,
    transfer-function or render-setting change does not reduce again; a new target does).
@@ -19,7 +20,7 @@ import sys
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import tetracast_pvscene as pvs  # noqa: E402
-from paraview.simple import Hide, Render  # noqa: E402
+from paraview.simple import Hide, OpenDataFile, Render  # noqa: E402
 
 TOLERANCE = 2.0  # RMSE in 8-bit levels, as for the VTK-flavour regression images
 
@@ -58,11 +59,19 @@ shot_refined = pvs.screenshot(view, "paraview_headsq_composite_refined")
 pvs.compare(shot_refined, shot, 1.0, "image_refinement_vs_one_ray_per_pixel")
 disp.TetraCastImageRefinement = 0.0
 
-pvs.set_iso(disp, scalar_range)
+Hide(reduction, view)
+# Iso-surface mode on a stored reduction of the head (Testing/Data/make_reduced_headsq.py, the
+# same target): an iso-surface's facets move with any change of the reduction, the picture by
+# several 8-bit levels, and this baseline tests the representation and the ray caster.
+stored = OpenDataFile(os.path.join(pvs.SOURCE, "Testing", "Data", "headsq_reduced_30k.vtu"))
+stored.UpdatePipeline()
+assert 0.9 * pvs.TARGET <= stored.GetDataInformation().GetNumberOfCells() <= 1.05 * pvs.TARGET
+iso_disp = pvs.show_tetracast(stored, view, scalar_range, bounds)
+pvs.set_iso(iso_disp, scalar_range)
 Render(view)
 shot_iso = pvs.screenshot(view, "paraview_headsq_iso")
 pvs.compare_with_baseline(shot_iso, "paraview_headsq_iso", TOLERANCE)
-Hide(reduction, view)
+Hide(stored, view)
 
 # 2. The image path: the representation reduces the image itself, cached.
 img_disp = pvs.show_tetracast(reader, view, scalar_range, bounds)

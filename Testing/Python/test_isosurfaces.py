@@ -13,8 +13,8 @@ from vtkmodules.vtkRenderingCore import vtkColorTransferFunction, vtkVolumePrope
 import tetracast
 from tetracast import data, scene, testing
 
-BASELINES = os.path.join(os.environ.get("TETRACAST_SOURCE_DIR", ""), "Testing", "Data",
-                         "Baseline")
+DATA = os.path.join(os.environ.get("TETRACAST_SOURCE_DIR", ""), "Testing", "Data")
+BASELINES = os.path.join(DATA, "Baseline")
 TOLERANCE = 2.0
 
 
@@ -111,12 +111,12 @@ def test_gradients_are_stored_only_for_iso_surfaces_and_shading():
 
 @pytest.fixture(scope="module")
 def head():
-    img = data.load("headsq")
-    red = tetracast.vtkAdaptiveTetrahedralReduction()
-    red.SetInputData(img)
-    red.SetTargetNumberOfTetrahedra(60000)
-    red.Update()
-    return red.GetOutput()
+    """The CT head reduced to 60k tetrahedra, stored (Testing/Data/make_reduced_headsq.py): an
+    iso-surface's facets move with any change of the reduction, and these images test the ray
+    caster."""
+    grid = data.load(os.path.join(DATA, "headsq_reduced_60k.vtu"))
+    assert abs(grid.GetNumberOfCells() - 60000) < 100
+    return grid
 
 
 def test_ct_head_skin_and_bone_smooth_and_flat(head):
