@@ -172,27 +172,27 @@ int vtkAdaptiveTetrahedralReduction::RequestData(vtkInformation*,
   }
   // Float data is used in place (a 256^3 volume is 64 MB); other types are converted, into a
   // buffer left uninitialised (the conversion writes every value, in parallel: zeroing it first
-  // cost a serial pass and its page faults, a tenth of a second at 256^3).
-  std::unique_ptr<float[]> values;
+  // cost a serial pass and its page faults, a tenth of a second at 256^3) and in huge pages
+  // (FloatBuffer: 4 KB pages made 16k page faults at 256^3, a fifth of a second here).
+  tetracast::FloatBuffer values;
   if (auto* floats = vtkFloatArray::FastDownCast(scalars))
   {
     grid.Values = floats->GetPointer(0);
   }
   else
   {
-    values.reset(new (std::nothrow) float[static_cast<std::size_t>(scalars->GetNumberOfTuples())]);
-    if (!values)
+    if (!values.Allocate(static_cast<std::size_t>(scalars->GetNumberOfTuples())))
     {
       vtkErrorMacro("Out of memory converting " << scalars->GetNumberOfTuples()
                                                 << " values to float.");
       return 0;
     }
     ToFloatWorker worker;
-    if (!vtkArrayDispatch::Dispatch::Execute(scalars, worker, values.get()))
+    if (!vtkArrayDispatch::Dispatch::Execute(scalars, worker, values.Data()))
     {
-      worker(scalars, values.get()); // generic vtkDataArray fallback
+      worker(scalars, values.Data()); // generic vtkDataArray fallback
     }
-    grid.Values = values.get();
+    grid.Values = values.Data();
   }
 
   tetracast::ReductionOptions options;

@@ -1132,6 +1132,38 @@ bool ReduceVolumeUnguarded(const VolumeGrid& grid,
 } // namespace
 
 //------------------------------------------------------------------------------------------------
+FloatBuffer::~FloatBuffer()
+{
+  if (this->Values)
+  {
+    detail::FreeLarge(this->Values, this->Size * sizeof(float));
+  }
+}
+
+bool FloatBuffer::Allocate(std::size_t n)
+{
+  if (this->Values)
+  {
+    detail::FreeLarge(this->Values, this->Size * sizeof(float));
+    this->Values = nullptr;
+    this->Size = 0;
+  }
+  if (n == 0 || n > std::numeric_limits<std::size_t>::max() / sizeof(float))
+  {
+    return n == 0;
+  }
+  try
+  {
+    this->Values = static_cast<float*>(detail::AllocateLarge(n * sizeof(float)));
+  }
+  catch (const std::bad_alloc&)
+  {
+    return false;
+  }
+  this->Size = n;
+  return true;
+}
+
 bool ReduceVolume(const VolumeGrid& grid,
   const ReductionOptions& options,
   ReductionResult& result,

@@ -13,6 +13,7 @@
 #ifndef tetracast_AdaptiveReduction_h
 #define tetracast_AdaptiveReduction_h
 
+#include <cstddef>
 #include <cstdint>
 #include <functional>
 #include <string>
@@ -124,6 +125,29 @@ struct ReductionResult
   /// Passes of flips and relocation made (at most OptimizationSweeps with flips; fewer when
   /// OptimizationTolerance ended them); 0 when neither ran.
   int OptimizationPasses = 0;
+};
+
+/**
+ * A float array for VolumeGrid::Values when the input must be converted, uninitialised. Large
+ * ones (from 1 MB, on Linux) lie in whole 2 MB pages advised for transparent huge pages, as the
+ * reduction's own arrays: converting a 256^3 uint8 volume then faults in a few dozen pages
+ * instead of 16k (Colin27 at 255x256x255 through the VTK filter: 45k -> 29k minor faults for
+ * the whole reduction; a fault costs ~20 us of system time on this virtual machine).
+ */
+class FloatBuffer
+{
+public:
+  FloatBuffer() = default;
+  ~FloatBuffer();
+  FloatBuffer(const FloatBuffer&) = delete;
+  FloatBuffer& operator=(const FloatBuffer&) = delete;
+  /// Frees the old contents; false when @a n floats cannot be allocated (the buffer is empty).
+  bool Allocate(std::size_t n);
+  float* Data() const { return this->Values; }
+
+private:
+  float* Values = nullptr;
+  std::size_t Size = 0;
 };
 
 /**

@@ -573,6 +573,32 @@ int main(int argc, char* argv[])
   smo.Origin[1] = 10.0;
   smo.Origin[2] = 2.5;
 
+  // --- FloatBuffer (the VTK layer's conversion buffer) -----------------------------------------
+  {
+    tetracast::FloatBuffer b;
+    Check(b.Allocate(0) && b.Data() == nullptr, "FloatBuffer: 0 floats is an empty buffer");
+    bool ok = true;
+    for (std::size_t n : { std::size_t(3), std::size_t(1) << 20, std::size_t(5) << 20 })
+    {
+      ok = ok && b.Allocate(n) && b.Data() != nullptr;
+      if (ok)
+      {
+        for (std::size_t i = 0; i < n; i += 4093)
+        {
+          b.Data()[i] = static_cast<float>(i);
+        }
+        b.Data()[n - 1] = 1.5f;
+        ok = b.Data()[0] == 0.0f && b.Data()[n - 1] == 1.5f;
+      }
+    }
+    Check(ok, "FloatBuffer: small and huge-page sizes allocate, reallocate and hold values");
+    const bool overflow = !b.Allocate(std::numeric_limits<std::size_t>::max() / 2);
+    Check(overflow && b.Data() == nullptr && b.Allocate(8) &&
+        !b.Allocate(std::numeric_limits<std::size_t>::max() / 8) && b.Data() == nullptr,
+      "FloatBuffer: impossible sizes (byte count overflows; 2^63 bytes) fail cleanly and leave "
+      "the buffer empty");
+  }
+
   // --- Validity, count target, L2 vs sampling ---------------------------------------------------
   {
     ReductionOptions o;
