@@ -1074,7 +1074,7 @@ FlipStats FlipEdgesImpl(LeafMesh& mesh,
   }
   const double minDensity = totalVox > 0.0 ? ctl.DensityFactor * totalSSE / totalVox : 0.0;
   std::vector<char> active(nt0, 1);
-  std::vector<Candidate> cands, good;
+  LargeVector<Candidate> cands, good;
   std::vector<std::vector<Candidate>> blockCands;
   constexpr std::int64_t GenBlock = 4096;
   std::vector<char> touched;
@@ -1200,7 +1200,10 @@ FlipStats FlipEdgesImpl(LeafMesh& mesh,
     // parallel (each reads only its own region), then applied in order.
     touched.assign(fl.Alive.size(), 0);
     std::vector<std::int32_t> changed, retry;
-    std::vector<Region> chosen;
+    // Large pages, reserved (half a kilobyte per flip; a first round on a 256^3 volume chooses
+    // ~10^5 flips: grown by doubling in 4 KB pages, its copies took ~10k page faults).
+    LargeVector<Region> chosen;
+    chosen.reserve(good.size());
     for (const Candidate& c : good)
     {
       Region g;
