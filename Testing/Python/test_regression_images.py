@@ -25,12 +25,14 @@ def combustion():
 
 @pytest.fixture(scope="module")
 def head_reduced():
+    """The CT head and its reduction to 60k tetrahedra, stored (Testing/Data/
+    make_reduced_headsq.py): these images test the ray caster, and a fresh reduction would move
+    them with any change of the reduction."""
     img = data.load("headsq")
-    red = tetracast.vtkAdaptiveTetrahedralReduction()
-    red.SetInputData(img)
-    red.SetTargetNumberOfTetrahedra(60000)
-    red.Update()
-    return img, red.GetOutput()
+    grid = data.load(os.path.join(os.environ.get("TETRACAST_SOURCE_DIR", ""), "Testing", "Data",
+                                  "headsq_reduced_60k.vtu"))
+    assert abs(grid.GetNumberOfCells() - 60000) < 100
+    return img, grid
 
 
 def test_combustion_chamber_composite(combustion):
