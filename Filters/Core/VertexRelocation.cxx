@@ -89,8 +89,11 @@ double MinDihedralSine(const double* const P[4])
 
 namespace
 {
-/// Descent steps per vertex and sweep.
-constexpr int RelocationIterations = 3;
+/// Descent steps per vertex and sweep. 2 against 3 (with the step model of Visit): relative RMS
+/// errors within -0.6 ... +0.6 % (CT head 12.5k ... 200k +0.4 / +0.2 / +0.1 / -0.1 / +0.5 %,
+/// MRI -0.3 / -0.6 / -0.2 / -0.4 / -0.3 %, iron protein 100k -0.2 %, Colin27 at 256^3 -0.5 %,
+/// the 256^3 wavelet +0.6 %), 256^3 to 200k 4-9 % faster; 1 step: 2-7 % larger errors.
+constexpr int RelocationIterations = 2;
 
 
 double Det(const double* const P[4])
