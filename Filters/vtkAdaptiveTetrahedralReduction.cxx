@@ -26,8 +26,6 @@
 #include "vtkUnstructuredGrid.h"
 
 #include <algorithm>
-#include <memory>
-#include <new>
 #include <vector>
 
 namespace
@@ -173,7 +171,8 @@ int vtkAdaptiveTetrahedralReduction::RequestData(vtkInformation*,
   // Float data is used in place (a 256^3 volume is 64 MB); other types are converted, into a
   // buffer left uninitialised (the conversion writes every value, in parallel: zeroing it first
   // cost a serial pass and its page faults, a tenth of a second at 256^3) and in huge pages
-  // (FloatBuffer: 4 KB pages made 16k page faults at 256^3, a fifth of a second here).
+  // (FloatBuffer: in 4 KB pages its first touch made 16k page faults at 256^3, a third of the
+  // whole reduction's).
   tetracast::FloatBuffer values;
   if (auto* floats = vtkFloatArray::FastDownCast(scalars))
   {

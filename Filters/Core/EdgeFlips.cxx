@@ -1201,9 +1201,10 @@ FlipStats FlipEdgesImpl(LeafMesh& mesh,
     touched.assign(fl.Alive.size(), 0);
     std::vector<std::int32_t> changed, retry;
     // Large pages, reserved (half a kilobyte per flip; a first round on a 256^3 volume chooses
-    // ~10^5 flips: grown by doubling in 4 KB pages, its copies took ~10k page faults).
+    // ~10^5 flips: grown by doubling in 4 KB pages, its copies took ~10k page faults). A flip
+    // replaces at least two cells no other chosen flip touches: at most half the cells.
     LargeVector<Region> chosen;
-    chosen.reserve(good.size());
+    chosen.reserve(std::min(good.size(), fl.Alive.size() / 2));
     for (const Candidate& c : good)
     {
       Region g;

@@ -883,7 +883,7 @@ struct Context
   /// |grad| t + c t^2, with c from the last trial: after a trial that did not lower the error
   /// the next is at the model's minimum within [h/10, h/2] (h/2 after an invalid one), and after
   /// an accepted step the next iteration starts at the minimum of the model that step gave,
-  /// within [h/4, min(h0, 2h)]. Against plain halving from min(h0, 2h): a quarter fewer
+  /// within [h/4, min(h0, 2h)] (at min(h0, 2h) when that model has no minimum, c <= 0). Against plain halving from min(h0, 2h): a quarter fewer
   /// evaluations on the 256^3 wavelet (274k -> 205k in the first sweep), the same errors within
   /// +-0.5 % (CT head, MRI, Colin27, wavelet).
   double Visit(std::int64_t v, int freeAxes, Star& s, std::int64_t& evals, std::int64_t& moves)

@@ -10,9 +10,10 @@
  * exact L2 error of the star over its voxels, with the vertex value re-fitted (the link vertices
  * keep theirs) and the fit's pull towards the sampled value included. The gradient comes from
  * the same voxel pass:
- * moving the vertex by d changes the interpolant at x by -lambda_v(x) grad f_h . d. Steps of a
- * quarter of the shortest incident edge along -grad, halved up to three times, at most three
- * steps per sweep. A step is taken only when the star error drops and every star cell keeps its
+ * moving the vertex by d changes the interpolant at x by -lambda_v(x) grad f_h . d. Steps of at
+ * most a quarter of the shortest incident edge along -grad, shortened up to three times (to the
+ * minimum of a quadratic model of the error along the step; see Visit), at most two steps per
+ * sweep. A step is taken only when the star error drops and every star cell keeps its
  * orientation and at least a fraction of its mean-ratio quality and of the sine of its smallest
  * dihedral angle of the start, in world space (no slivers or caps), and no cell grows beyond
  * twice its voxels (the storage bound). The star's union stays the same region, so voxels only

@@ -1,4 +1,4 @@
-"""Writes the reduced CT heads the iso-surface regression images render (headsq_reduced_*.vtu).
+"""Writes the reduced CT heads the CT head's regression images render (headsq_reduced_*.vtu).
 
 The images test the ray caster; rendering a mesh stored here instead of one reduced afresh keeps
 them independent of the reduction (any change of it moves the facets of an iso-surface and the
@@ -8,7 +8,7 @@ image by several 8-bit levels). Run from the source folder with the VTK build's 
 
 Each mesh is vtkAdaptiveTetrahedralReduction's output for the bundled CT head (Testing/Data/
 headsq) with the default settings and the target in its name, point scalars only, points as
-as the filter outputs them, zlib-compressed binary.
+the filter outputs them, zlib-compressed binary.
 """
 import os
 import sys

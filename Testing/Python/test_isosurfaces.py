@@ -13,8 +13,9 @@ from vtkmodules.vtkRenderingCore import vtkColorTransferFunction, vtkVolumePrope
 import tetracast
 from tetracast import data, scene, testing
 
-DATA = os.path.join(os.environ.get("TETRACAST_SOURCE_DIR", ""), "Testing", "Data")
-BASELINES = os.path.join(DATA, "Baseline")
+DATA = data.data_directory()
+BASELINES = os.path.join(os.environ.get("TETRACAST_SOURCE_DIR", ""), "Testing", "Data",
+                         "Baseline")
 TOLERANCE = 2.0
 
 

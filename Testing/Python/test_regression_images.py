@@ -29,8 +29,7 @@ def head_reduced():
     make_reduced_headsq.py): these images test the ray caster, and a fresh reduction would move
     them with any change of the reduction."""
     img = data.load("headsq")
-    grid = data.load(os.path.join(os.environ.get("TETRACAST_SOURCE_DIR", ""), "Testing", "Data",
-                                  "headsq_reduced_60k.vtu"))
+    grid = data.load(os.path.join(data.data_directory(), "headsq_reduced_60k.vtu"))
     assert abs(grid.GetNumberOfCells() - 60000) < 100
     return img, grid
 

@@ -311,10 +311,10 @@ double UniformVtkError(const Volume& v, const int m[3], std::int64_t& count)
 }
 
 /// One relocation sweep must lower the error on the synthetic steps at least by this factor.
-constexpr double RelocGain1 = 0.75; // measured 0.62 (sphere), 0.58 (plane)
+constexpr double RelocGain1 = 0.75; // measured 0.69 (sphere), 0.64 (plane)
 /// Three rounds of edge flips must lower the error on the synthetic steps at least by this factor,
 /// without and with one relocation sweep after them.
-constexpr double FlipGain0 = 0.93; // measured 0.87 (sphere), 0.87 (plane)
+constexpr double FlipGain0 = 0.93; // measured 0.87 (sphere), 0.88 (plane)
 constexpr double FlipGain1 = 0.99; // measured 0.954 (sphere), 0.987 (plane; 0.98 with 3 descent steps)
 
 /// Smallest mean-ratio quality of the result's cells.
@@ -592,11 +592,12 @@ int main(int argc, char* argv[])
       }
     }
     Check(ok, "FloatBuffer: small and huge-page sizes allocate, reallocate and hold values");
+    // The byte count overflows; then (64-bit) 2^63 bytes, which no allocator grants.
     const bool overflow = !b.Allocate(std::numeric_limits<std::size_t>::max() / 2);
-    Check(overflow && b.Data() == nullptr && b.Allocate(8) &&
-        !b.Allocate(std::numeric_limits<std::size_t>::max() / 8) && b.Data() == nullptr,
-      "FloatBuffer: impossible sizes (byte count overflows; 2^63 bytes) fail cleanly and leave "
-      "the buffer empty");
+    const bool huge = sizeof(std::size_t) < 8 ||
+      (b.Allocate(8) && !b.Allocate(std::numeric_limits<std::size_t>::max() / 8));
+    Check(overflow && huge && b.Data() == nullptr,
+      "FloatBuffer: impossible sizes fail cleanly and leave the buffer empty");
   }
 
   // --- Validity, count target, L2 vs sampling ---------------------------------------------------
