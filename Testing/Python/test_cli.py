@@ -50,6 +50,33 @@ def test_bad_arguments_give_a_clear_error(args, message, tmp_path):
     assert "Traceback" not in out.stderr
 
 
+def test_report_without_a_display_fails_at_once_with_a_clear_error(tmp_path):
+    """VTK's X render window without DISPLAY only logs "bad X server connection" and the first
+    render ends the process: the report checks before its minutes of reference renders, and
+    scene.render_window() raises scene.WindowError."""
+    from tetracast import scene
+
+    env = {k: v for k, v in os.environ.items() if k != "DISPLAY"}
+    out = subprocess.run([sys.executable, "-m", "tetracast", "report", "--quick", "--output",
+                          str(tmp_path / "rep")], capture_output=True, text=True, env=env,
+                         timeout=120)
+    if out.returncode == 0:
+        pytest.skip("this VTK opens render windows without an X display")
+    assert out.returncode == 2, out.stderr
+    assert "DISPLAY is not set" in out.stderr and "xvfb-run" in out.stderr
+    assert "Traceback" not in out.stderr
+    assert not (tmp_path / "rep" / "results.csv").exists()
+    code = ("import os; os.environ.pop('DISPLAY', None)\n"
+            "from tetracast import scene\n"
+            "try:\n    scene._shared_window((8, 8))\nexcept scene.WindowError as e:\n"
+            "    print('WindowError', e)\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=60)
+    assert out.returncode == 0 and "WindowError" in out.stdout, out.stdout + out.stderr
+    if os.environ.get("DISPLAY"):
+        assert scene.window_problem() is None
+
+
 def test_demo_writes_an_image_and_prints_a_summary(tmp_path):
     out = run("demo", "--tets", "8000", "--size", "96", "96", "--output", str(tmp_path))
     assert out.returncode == 0, out.stderr

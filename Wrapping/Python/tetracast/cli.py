@@ -374,9 +374,11 @@ def cmd_info(args):
 def cmd_report(args):
     from . import data, report
 
+    from .scene import WindowError
+
     try:
         return report.run(args)
-    except data.DataError as e:
+    except (data.DataError, WindowError) as e:
         raise CliError(str(e))
 
 

@@ -1444,6 +1444,10 @@ def run(args):
     import vtkmodules.vtkRenderingOpenGL2  # noqa: F401
     import vtkmodules.vtkRenderingVolumeOpenGL2  # noqa: F401
 
+    # VTK's own mappers render in a window: fail now, not after minutes of reference renders.
+    from . import scene
+
+    scene.require_window()
     rep = Report(args)
     rep.load()
     rep.references()

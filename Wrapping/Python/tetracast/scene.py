@@ -168,6 +168,34 @@ def render_tetracast(mapper, prop, camera, size, background=BACKGROUND):
     return rgba_to_rgb(image_to_numpy(out), background), mapper.GetTimeToDraw()
 
 
+class WindowError(RuntimeError):
+    """No render window can be opened (an X-based VTK without an X display)."""
+
+
+def window_problem():
+    """Why render_window() cannot work here, or None. VTK's X-based render window (Debian's VTK
+    9.1 renders offscreen through GLX too) needs an X display; without one VTK only logs "bad X
+    server connection" and the first render ends the process."""
+    import os
+
+    from vtkmodules.vtkRenderingCore import vtkRenderWindow
+    import vtkmodules.vtkRenderingOpenGL2  # noqa: F401  (factory overrides)
+
+    win = vtkRenderWindow()
+    if win.GetClassName() == "vtkXOpenGLRenderWindow" and not os.environ.get("DISPLAY"):
+        return ("this VTK renders through an X display (%s) and DISPLAY is not set: run under "
+                "`xvfb-run -a` (Debian package xvfb), or render without a window with "
+                "render_tetracast()" % win.GetClassName())
+    return None
+
+
+def require_window():
+    """Raises WindowError (with the reason) when render_window() cannot work here."""
+    problem = window_problem()
+    if problem:
+        raise WindowError(problem)
+
+
 # One offscreen window per process, reused by render_window(): creating and destroying many
 # GLX windows in one process under Xvfb occasionally loses the X connection (seen here about
 # once in 60-window runs: "bad X server connection"), which aborts the process.
@@ -179,6 +207,7 @@ def _shared_window(size):
     from vtkmodules.vtkRenderingCore import vtkRenderWindow
 
     if _WINDOW is None:
+        require_window()
         _WINDOW = vtkRenderWindow()
         _WINDOW.SetOffScreenRendering(1)
     renderers = _WINDOW.GetRenderers()
