@@ -1134,13 +1134,10 @@ bool ReduceVolumeUnguarded(const VolumeGrid& grid,
 //------------------------------------------------------------------------------------------------
 FloatBuffer::~FloatBuffer()
 {
-  if (this->Values)
-  {
-    detail::FreeLarge(this->Values, this->Size * sizeof(float));
-  }
+  this->Release();
 }
 
-bool FloatBuffer::Allocate(std::size_t n)
+void FloatBuffer::Release()
 {
   if (this->Values)
   {
@@ -1148,6 +1145,11 @@ bool FloatBuffer::Allocate(std::size_t n)
     this->Values = nullptr;
     this->Size = 0;
   }
+}
+
+bool FloatBuffer::Allocate(std::size_t n)
+{
+  this->Release();
   if (n == 0 || n > std::numeric_limits<std::size_t>::max() / sizeof(float))
   {
     return n == 0;

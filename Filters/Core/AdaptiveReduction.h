@@ -146,6 +146,8 @@ public:
   float* Data() const { return this->Values; }
 
 private:
+  void Release();
+
   float* Values = nullptr;
   std::size_t Size = 0;
 };

@@ -883,9 +883,9 @@ struct Context
   /// |grad| t + c t^2, with c from the last trial: after a trial that did not lower the error
   /// the next is at the model's minimum within [h/10, h/2] (h/2 after an invalid one), and after
   /// an accepted step the next iteration starts at the minimum of the model that step gave,
-  /// within [h/4, min(h0, 2h)] (at min(h0, 2h) when that model has no minimum, c <= 0). Against plain halving from min(h0, 2h): a quarter fewer
-  /// evaluations on the 256^3 wavelet (274k -> 205k in the first sweep), the same errors within
-  /// +-0.5 % (CT head, MRI, Colin27, wavelet).
+  /// within [h/4, min(h0, 2h)] (at min(h0, 2h) when that model has no minimum, c <= 0). Against
+  /// plain halving from min(h0, 2h): a quarter fewer evaluations on the 256^3 wavelet (274k ->
+  /// 205k in the first sweep), the same errors within +-0.5 % (CT head, MRI, Colin27, wavelet).
   double Visit(std::int64_t v, int freeAxes, Star& s, std::int64_t& evals, std::int64_t& moves)
   {
     this->Load(v, s);
@@ -954,9 +954,11 @@ struct Context
         }
         ++evals;
         const bool valid = this->Evaluate(v, cand, s, e, uc, gc);
+        // The model through this trial (e is set only for a valid one).
+        const double c = valid ? (e - best + gn * h) / (h * h) : 0.0;
         if (valid && e < best * (1.0 - 1e-6))
         {
-          curv = (e - best + gn * h) / (h * h);
+          curv = c;
           accepted = true;
           best = e;
           bestU = uc;
@@ -967,7 +969,6 @@ struct Context
         }
         else if (valid)
         {
-          const double c = (e - best + gn * h) / (h * h);
           h = c > 0.0 ? std::max(0.1 * h, std::min(0.5 * h, gn / (2.0 * c))) : 0.5 * h;
         }
         else
