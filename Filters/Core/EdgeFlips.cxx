@@ -328,8 +328,7 @@ public:
   }
 
   /// Whether the cell's mean ratio is at least fq and the sine of each of its dihedral angles
-  /// at least fs (world space), without roots: 1728 (3V)^2 >= fq^3 (sum l^2)^3 and
-  /// det^2 l_ij^2 >= fs^2 |n_k|^2 |n_l|^2 (MeanRatio() and MinDihedralSine() squared out).
+  /// at least fs (world space; QualityAtLeast()).
   bool AtLeast(const std::int32_t* v, double fq, double fs) const
   {
     double W[4][3];
@@ -340,39 +339,7 @@ public:
         W[i][a] = this->X(v[i])[a] * this->C.Spacing[a];
       }
     }
-    const double det = std::fabs(Orient(W[0], W[1], W[2], W[3]));
-    double e2[4][4], l2 = 0.0;
-    for (int i = 0; i < 4; ++i)
-    {
-      for (int j = i + 1; j < 4; ++j)
-      {
-        const double dx = W[i][0] - W[j][0], dy = W[i][1] - W[j][1], dz = W[i][2] - W[j][2];
-        e2[i][j] = e2[j][i] = dx * dx + dy * dy + dz * dz;
-        l2 += e2[i][j];
-      }
-    }
-    const double v3 = 0.5 * det;
-    if (!(1728.0 * v3 * v3 >= fq * fq * fq * l2 * l2 * l2))
-    {
-      return false;
-    }
-    double n2[4];
-    const double* const Wp[4] = { W[0], W[1], W[2], W[3] };
-    FaceCross2(Wp, n2);
-    const double d2 = det * det, f2 = fs * fs;
-    for (int i = 0; i < 4; ++i)
-    {
-      for (int j = i + 1; j < 4; ++j)
-      {
-        int k, l;
-        OtherTwo(i, j, k, l);
-        if (!(d2 * e2[i][j] >= f2 * n2[k] * n2[l]))
-        {
-          return false;
-        }
-      }
-    }
-    return true;
+    return QualityAtLeast(W, fq, fs);
   }
 
   int LocalOf(std::int32_t t, std::int32_t v) const
