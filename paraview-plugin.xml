@@ -114,6 +114,17 @@
         quality of the cells it comes from, without growing past the target count; about 1 s
         for 200,000 tetrahedra of a 256^3 volume.</Documentation>
       </IntVectorProperty>
+      <DoubleVectorProperty name="CoarseningFraction"
+                            command="SetCoarseningFraction"
+                            number_of_elements="1"
+                            default_values="0.5">
+        <DoubleRangeDomain name="range" min="0" max="4"/>
+        <Documentation>With a target number of tetrahedra: refine past the target by this
+        fraction, then collapse the edges whose removal costs the least error back down to it,
+        so that cells move from where conformity put them to where the data needs them (0:
+        off). The default lowers the error at equal count by 8-20 % on the CT head and MRI
+        data sets, at about 1.5-2x the reduction time.</Documentation>
+      </DoubleVectorProperty>
       <IntVectorProperty name="FitDrivenRefinement"
                          command="SetFitDrivenRefinement"
                          number_of_elements="1"

@@ -76,6 +76,7 @@ int vtkAdaptiveTetrahedralReduction::RequestData(vtkInformation*,
   vtkUnstructuredGrid* output = vtkUnstructuredGrid::GetData(outputVector);
   this->RelativeRMSError = this->RelativeMaximumError = this->SamplingRelativeRMSError = 0.0;
   this->NumberOfLevels = this->NumberOfFitIterations = this->NumberOfOptimizationPasses = 0;
+  this->NumberOfCollapses = 0;
   if (!input || !output)
   {
     vtkErrorMacro("Needs a vtkImageData input.");
@@ -208,6 +209,7 @@ int vtkAdaptiveTetrahedralReduction::RequestData(vtkInformation*,
   options.OptimizationSweeps = this->OptimizationSweeps;
   options.OptimizationTolerance = this->OptimizationTolerance;
   options.FlipRounds = this->FlipRounds;
+  options.CoarseningFraction = this->CoarseningFraction;
   options.OmitEmptyCells = this->OmitEmptyCells;
   options.KeepRange[0] = this->KeepRange[0];
   options.KeepRange[1] = this->KeepRange[1];
@@ -337,6 +339,7 @@ int vtkAdaptiveTetrahedralReduction::RequestData(vtkInformation*,
   this->NumberOfLevels = result.Levels;
   this->NumberOfFitIterations = result.FitIterations;
   this->NumberOfOptimizationPasses = result.OptimizationPasses;
+  this->NumberOfCollapses = static_cast<vtkIdType>(result.Collapses);
   return 1;
 }
 
@@ -356,6 +359,7 @@ void vtkAdaptiveTetrahedralReduction::PrintSelf(ostream& os, vtkIndent indent)
   os << indent << "OptimizationSweeps: " << this->OptimizationSweeps << "\n";
   os << indent << "OptimizationTolerance: " << this->OptimizationTolerance << "\n";
   os << indent << "FlipRounds: " << this->FlipRounds << "\n";
+  os << indent << "CoarseningFraction: " << this->CoarseningFraction << "\n";
   os << indent << "OmitEmptyCells: " << this->OmitEmptyCells << "\n";
   os << indent << "KeepRange: " << this->KeepRange[0] << ", " << this->KeepRange[1] << "\n";
   os << indent << "RelativeRMSError: " << this->RelativeRMSError << "\n";
@@ -363,4 +367,5 @@ void vtkAdaptiveTetrahedralReduction::PrintSelf(ostream& os, vtkIndent indent)
   os << indent << "SamplingRelativeRMSError: " << this->SamplingRelativeRMSError << "\n";
   os << indent << "NumberOfLevels: " << this->NumberOfLevels << "\n";
   os << indent << "NumberOfOptimizationPasses: " << this->NumberOfOptimizationPasses << "\n";
+  os << indent << "NumberOfCollapses: " << this->NumberOfCollapses << "\n";
 }

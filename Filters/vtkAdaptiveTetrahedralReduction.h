@@ -14,6 +14,9 @@
  *    refined by conforming newest-vertex bisection (no hanging vertices), level by level;
  * 3. the vertex values are fitted in the L2 sense (a sparse SPD system solved by
  *    preconditioned conjugate gradients, warm-started from the previous level);
+ * 3b. with a target number of tetrahedra (CoarseningFraction), refinement runs past the target
+ *    and the edges whose collapse costs the least error are collapsed back down to it, so that
+ *    cells that conformity alone created move to where the data needs them;
  * 4. optionally (FlipRounds) groups of two to four cells are re-triangulated (2-3, 3-2 and 4-4
  *    flips) where another triangulation of the same vertices fits the data better;
  * 5. optionally (OptimizationSweeps) the vertices move so that faces follow edges in the data
@@ -238,6 +241,33 @@ public:
 
   ///@{
   /**
+   * With a target number of tetrahedra (BISECTION strategy): refine to (1 + CoarseningFraction)
+   * times the target, then collapse edges back down to it, in rounds: every vertex evaluates its
+   * three shortest edges (the exact increase of its star's L2 error with the values fixed, from
+   * about 8 voxels per cell), the cheapest collapses per removed cell with disjoint stars are
+   * made (half of the cells still to remove per round, all in the fourth), and the values are
+   * refitted. A collapse keeps every changed cell at QualityFraction (0.5) of the quality of the
+   * cell it comes from, as the flips and the relocation do. Conformity of bisection makes cells
+   * around every refined edge; the collapses take back those the data does not need. 0 turns
+   * them off; an error target alone or TETGEN_DELAUNAY does not use them.
+   *
+   * Measured with the defaults otherwise (ratio of the RMS error to uniform downsampling at equal
+   * count, 12.5k / 25k / 50k / 100k / 200k tetrahedra; CoarseningFraction 0 -> 0.5): CT head
+   * 0.560 / 0.500 / 0.425 / 0.322 / 0.210 -> 0.523 / 0.448 / 0.382 / 0.270 / 0.164; MRI
+   * 0.585 / 0.544 / 0.487 / 0.441 / 0.390 -> 0.549 / 0.515 / 0.454 / 0.407 / 0.347; Colin27
+   * 0.625 / 0.569 / 0.546 / 0.512 / 0.469 -> 0.583 / 0.542 / 0.512 / 0.475 / 0.430. At 5,000
+   * tetrahedra of the CT head the gain is 2 %; on smooth synthetic data none (the 256^3 wavelet:
+   * relative RMS 0.00254 -> 0.00256). 0.25 gains about half as much, 1.0 little more than 0.5
+   * (CT head 12.5k 0.514, 50k 0.378). Cost: Colin27 resampled to 256^3, to 200k, 4.9 -> 6.7 s on
+   * two threads of a shared 2-core machine (about 1.9 s in the collapses, the rest in refining
+   * to 300k), peak memory 646 -> 700 MB; the CT head to 50k 0.5 -> 0.8 s. Default 0.5.
+   */
+  vtkSetClampMacro(CoarseningFraction, double, 0.0, 4.0);
+  vtkGetMacro(CoarseningFraction, double);
+  ///@}
+
+  ///@{
+  /**
    * Leave out cells where the data is empty: all voxels they cover and all their vertex values
    * lie outside KeepRange. Default off.
    */
@@ -259,8 +289,9 @@ public:
   /**
    * Results of the last update: RMS and maximum error over the voxels divided by the data
    * range, the same RMS error with vertex sampling instead of the fit, the deepest level
-   * reached, the conjugate-gradient iterations of the final fit and the passes of flips and
-   * relocation made (OptimizationTolerance may end them before OptimizationSweeps).
+   * reached, the conjugate-gradient iterations of the final fit, the passes of flips and
+   * relocation made (OptimizationTolerance may end them before OptimizationSweeps) and the edge
+   * collapses made (CoarseningFraction).
    */
   vtkGetMacro(RelativeRMSError, double);
   vtkGetMacro(RelativeMaximumError, double);
@@ -268,6 +299,7 @@ public:
   vtkGetMacro(NumberOfLevels, int);
   vtkGetMacro(NumberOfFitIterations, int);
   vtkGetMacro(NumberOfOptimizationPasses, int);
+  vtkGetMacro(NumberOfCollapses, vtkIdType);
   ///@}
 
 protected:
@@ -288,6 +320,7 @@ protected:
   int OptimizationSweeps = 2;
   double OptimizationTolerance = 0.15;
   int FlipRounds = 3;
+  double CoarseningFraction = 0.5;
   bool OmitEmptyCells = false;
   double KeepRange[2] = { 1.0, VTK_DOUBLE_MAX };
 
@@ -297,6 +330,7 @@ protected:
   int NumberOfLevels = 0;
   int NumberOfFitIterations = 0;
   int NumberOfOptimizationPasses = 0;
+  vtkIdType NumberOfCollapses = 0;
 
 private:
   vtkAdaptiveTetrahedralReduction(const vtkAdaptiveTetrahedralReduction&) = delete;

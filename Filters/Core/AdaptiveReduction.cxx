@@ -31,6 +31,7 @@
  */
 #include "AdaptiveReduction.h"
 
+#include "EdgeCollapse.h"
 #include "EdgeFlips.h"
 #include "L2Fit.h"
 #include "ReductionInternal.h"
@@ -301,6 +302,11 @@ bool ReduceVolumeUnguarded(const VolumeGrid& grid,
     error = "FitRegularization must be a finite non-negative number (0: pure L2 fit)";
     return false;
   }
+  if (!(options.CoarseningFraction >= 0.0 && options.CoarseningFraction <= 4.0))
+  {
+    error = "CoarseningFraction must be in [0, 4] (0 disables the edge collapses)";
+    return false;
+  }
   if (options.OmitEmptyCells &&
     (!(options.KeepRange[0] <= options.KeepRange[1]) || std::isnan(options.KeepRange[0]) ||
       std::isnan(options.KeepRange[1])))
@@ -464,6 +470,18 @@ bool ReduceVolumeUnguarded(const VolumeGrid& grid,
       targetN = static_cast<std::int64_t>(reachable);
     }
   }
+  // Refinement past the target, then edge collapses back to it (bisection strategy only: TetGen
+  // takes the bisection's vertices in creation order).
+  const bool coarsen = options.CoarseningFraction > 0.0 && targetN > mesh.NumberOfCells() &&
+    options.Strategy == MeshStrategy::Bisection;
+  std::int64_t refineN = targetN;
+  if (coarsen)
+  {
+    const double reachable =
+      static_cast<double>(mesh.NumberOfCells()) * std::ldexp(1.0, std::max(0, maxLevel));
+    refineN = static_cast<std::int64_t>(
+      std::min(reachable, std::round(static_cast<double>(targetN) * (1.0 + options.CoarseningFraction))));
+  }
 
   // --- Refinement ---------------------------------------------------------------------------
   BisectionMesh::Control ctl;
@@ -486,7 +504,7 @@ bool ReduceVolumeUnguarded(const VolumeGrid& grid,
   const bool optimize = options.FlipRounds > 0 || options.OptimizationSweeps > 0;
   const double refineEnd = optimize ? 0.3 : 0.8;
   const double passStart =
-    options.Strategy == MeshStrategy::TetGenDelaunay ? refineEnd + 0.1 : refineEnd;
+    options.Strategy == MeshStrategy::TetGenDelaunay || coarsen ? refineEnd + 0.1 : refineEnd;
   ctl.Progress0 = 0.1;
   ctl.Progress1 = refineEnd;
   if (targetN > 0 && targetN <= mesh.NumberOfCells())
@@ -502,7 +520,7 @@ bool ReduceVolumeUnguarded(const VolumeGrid& grid,
   }
   else
   {
-    ctl.MaxTets = targetN;
+    ctl.MaxTets = refineN;
   }
   const double thetaSSE = targetE * targetE * static_cast<double>(nfinite);
   // Fit-driven refinement (see the pass list at the top) is driven by the L2 fit whatever
@@ -759,6 +777,66 @@ bool ReduceVolumeUnguarded(const VolumeGrid& grid,
   const int deepestBisectionLevel = mesh.DeepestLevel();
   mesh.ReleaseTopology();
 
+  // Quality floors of the cells after the collapses or the flips (those of the bisection cells
+  // they come from), passed on to later flips and the relocation, so that all together keep the
+  // relocation's bound.
+  std::vector<double> flipFloorQ, flipFloorS;
+  if (coarsen && leaves.NumberOfTets() > targetN)
+  {
+    if (!fitCurrent || fit.U.size() != leaves.X.size() / 3)
+    {
+      FitMesh(grid, leaves, FitMethod::LeastSquares, options.FitRegularization, fmin, invRange,
+        haveWarm ? &warmValues : nullptr, options.For, mon, em, eb, ec, fit);
+      if (fit.Aborted || mon.Aborted())
+      {
+        result = ReductionResult();
+        result.Aborted = true;
+        return true;
+      }
+    }
+    CollapseControl cc;
+    cc.TargetCells = targetN;
+    for (int a = 0; a < 3; ++a)
+    {
+      cc.Spacing[a] = grid.Spacing[a];
+    }
+    cc.Mon = &mon;
+    cc.Progress0 = refineEnd;
+    cc.Progress1 = passStart;
+    cc.Refit = [&](LeafMesh& m, std::vector<double>& values)
+    {
+      FitMesh(grid, m, FitMethod::LeastSquares, options.FitRegularization, fmin, invRange,
+        &values, options.For, mon, em, eb, ec, fit);
+      if (fit.Aborted || mon.Aborted())
+      {
+        return false;
+      }
+      values = fit.U;
+      return true;
+    };
+    std::vector<double> values = fit.U;
+    CollapseStats cs = CollapseEdges(leaves, vox, values, em, eb, ec, cc, options.For);
+    if (cs.Aborted || mon.Aborted())
+    {
+      result = ReductionResult();
+      result.Aborted = true;
+      return true;
+    }
+    result.Collapses = cs.Collapses;
+    if (cs.Rounds > 0)
+    {
+      // The values of the collapsed mesh (fit.Sampled is its sampling, from the last refit);
+      // mesh.Value too, which the final step takes when no pass of flips or relocation runs.
+      fit.U = values;
+      mesh.Value = values;
+      warmValues = values;
+      haveWarm = true;
+      fitCurrent = true;
+      flipFloorQ.swap(cs.MeanRatioFloor);
+      flipFloorS.swap(cs.SineFloor);
+    }
+  }
+
   // The L2 values of the current topology in fit.U (kept when they are current); false when
   // aborted.
   auto fitL2OfCurrentTopology = [&]()
@@ -772,10 +850,6 @@ bool ReduceVolumeUnguarded(const VolumeGrid& grid,
     return true;
   };
 
-  // Quality floors of the cells after the flips (those of the bisection cells they come from),
-  // passed on to the relocation and to later flips, so that all together keep the relocation's
-  // bound.
-  std::vector<double> flipFloorQ, flipFloorS;
   // With flips, every relocation sweep follows a pass of flips: moved vertices open up new
   // flips, and flipped cells new moves. Measured (ratio of the RMS error to uniform downsampling
   // at equal count, 3 flip rounds): 2 sweeps alternating with flips (flips, sweep, flips,
@@ -837,7 +911,7 @@ bool ReduceVolumeUnguarded(const VolumeGrid& grid,
         // only as far as 3-2 flips or the remaining budget make room.
         fc.MaxCellGrowth = std::max<std::int64_t>(0, targetN - leaves.NumberOfTets());
       }
-      if (pass > 0)
+      if (!flipFloorQ.empty())
       {
         // The floors of the cells' origins (the relocation keeps the topology and the floors).
         fc.MeanRatioFloor = &flipFloorQ;

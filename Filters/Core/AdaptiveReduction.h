@@ -86,6 +86,11 @@ struct ReductionOptions
   /// the cell count does not grow past it (2-3 flips add a cell, 3-2 flips remove one). 0: off.
   /// See the VTK class for the measured gains and cost.
   int FlipRounds = 3;
+  /// With a count target and the bisection strategy: refine to (1 + CoarseningFraction) times
+  /// the target, then collapse the edges whose removal costs the least error down to the target
+  /// (see EdgeCollapse.h), before the flips and the relocation. 0: off. See the VTK class for
+  /// the measured gains and cost.
+  double CoarseningFraction = 0.5;
 
   /// Leave out cells where the data is empty: every voxel covered by the cell and every vertex
   /// value lies outside [KeepRange[0], KeepRange[1]], all on the same side (below or above), so
@@ -125,6 +130,7 @@ struct ReductionResult
   /// Passes of flips and relocation made (at most OptimizationSweeps with flips; fewer when
   /// OptimizationTolerance ended them); 0 when neither ran.
   int OptimizationPasses = 0;
+  std::int64_t Collapses = 0; ///< edge collapses made (CoarseningFraction)
 };
 
 /**

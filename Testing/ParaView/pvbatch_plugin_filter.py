@@ -34,5 +34,11 @@ assert reduction.OptimizationSweeps == 2
 reduction.OptimizationSweeps = 0
 reduction.UpdatePipeline()
 assert abs(reduction.GetDataInformation().GetNumberOfCells() - cells) <= cells // 100
+
+# So are the edge collapses (default CoarseningFraction 0.5): off, the same count.
+assert abs(reduction.CoarseningFraction - 0.5) < 1e-12
+reduction.CoarseningFraction = 0.0
+reduction.UpdatePipeline()
+assert abs(reduction.GetDataInformation().GetNumberOfCells() - cells) <= cells // 50
 print("ok")
 sys.exit(0)

@@ -315,6 +315,7 @@ constexpr double RelocGain1 = 0.75; // measured 0.69 (sphere), 0.64 (plane)
 /// Three rounds of edge flips must lower the error on the synthetic steps at least by this factor,
 /// without and with one relocation sweep after them.
 constexpr double FlipGain0 = 0.93; // measured 0.87 (sphere), 0.88 (plane)
+constexpr double CollapseGain = 0.9; // measured 0.81 (sphere), 0.69 (plane)
 constexpr double FlipGain1 = 0.99; // measured 0.954 (sphere), 0.987 (plane; 0.98 with 3 descent steps)
 
 /// Smallest mean-ratio quality of the result's cells.
@@ -980,6 +981,99 @@ int main(int argc, char* argv[])
     }
   }
 
+  // --- Edge collapses (CoarseningFraction) ------------------------------------------------------
+  {
+    // Refining past the target and collapsing back moves cells from where conformity alone put
+    // them to the features: on the sphere and the oblique step, without flips and relocation so
+    // that the collapses are measured alone.
+    const Volume plane = rtest::MakeVolume(40, 36, 32,
+      [](int i, int j, int k) { return i + 0.6 * j + 0.3 * k > 30.7 ? 150.0 : 20.0; });
+    const Volume* vols[2] = { &sph, &plane };
+    const char* names[2] = { "sphere", "oblique plane" };
+    for (int s = 0; s < 2; ++s)
+    {
+      const Volume& vol = *vols[s];
+      const std::string nm = names[s];
+      ReductionOptions o;
+      o.TargetNumberOfTetrahedra = 15000;
+      o.FlipRounds = 0;
+      o.OptimizationSweeps = 0;
+      o.CoarseningFraction = 0.0;
+      std::string err;
+      ReductionResult r0, rc;
+      Run(vol, o, r0, err);
+      o.CoarseningFraction = 0.5;
+      const bool ok = Run(vol, o, rc, err);
+      const std::size_t nc = rc.Tets.size() / 4;
+      Check(ok && rc.Collapses > 0 && nc <= 15000 && nc >= 14850,
+        (nm + ": collapses from 1.5x the target land on it").c_str(),
+        std::to_string(rc.Collapses) + " collapses, " + std::to_string(nc) + " cells");
+      CheckValidMesh((nm + "/collapsed").c_str(), rc, vol, true);
+      Check(rc.RelativeRmsError < CollapseGain * r0.RelativeRmsError,
+        (nm + ": edge collapses lower the L2 RMS error by a margin at the same count").c_str(),
+        "without / with: " + Num(r0.RelativeRmsError) + " / " + Num(rc.RelativeRmsError));
+      const double q0 = MinMeanRatio(r0), qc = MinMeanRatio(rc);
+      const double s0 = MinDihedralSine(r0), sc = MinDihedralSine(rc);
+      Check(qc >= 0.5 * q0 * (1.0 - 1e-9) && sc >= 0.5 * s0 * (1.0 - 1e-9),
+        (nm + ": collapsed cells keep at least half the bisection's smallest quality").c_str(),
+        "min mean ratio " + Num(q0) + " -> " + Num(qc) + ", min dihedral sine " + Num(s0) +
+          " -> " + Num(sc));
+      bool same = true;
+      for (int chunks = 2; chunks <= 3; ++chunks)
+      {
+        ReductionOptions ot = o;
+        ot.For = ThreadedFor(chunks);
+        ReductionResult rt;
+        Run(vol, ot, rt, err);
+        same = same && SameResult(rc, rt);
+      }
+      Check(same, (nm + ": collapses bit-identical serial vs 2/3 threads").c_str());
+    }
+    // No count target, or the TetGen strategy: nothing to collapse.
+    {
+      ReductionOptions o;
+      o.TargetRelativeError = 0.01;
+      ReductionResult r;
+      std::string err;
+      Run(sph, o, r, err);
+      ReductionOptions ot;
+      ot.TargetNumberOfTetrahedra = 8000;
+      ot.Strategy = MeshStrategy::TetGenDelaunay;
+      ReductionResult rt;
+      Run(sph, ot, rt, err);
+      Check(r.Collapses == 0 && rt.Collapses == 0,
+        "no collapses for an error target alone or the TetGen strategy");
+    }
+    // Abort inside the collapses (between the refinement's 0.3 and the flips' 0.4).
+    {
+      ReductionOptions oa;
+      oa.TargetNumberOfTetrahedra = 15000;
+      double last = 0.0;
+      bool seen = false;
+      oa.Progress = [&](double f)
+      {
+        last = f;
+        seen = seen || (f > 0.3 && f < 0.4);
+      };
+      oa.Abort = [&]() { return last > 0.3 && last < 0.4; };
+      ReductionResult ra;
+      std::string err;
+      const bool ok = Run(plane, oa, ra, err);
+      Check(ok && seen && ra.Aborted && ra.Tets.empty(),
+        "abort during the collapses returns Aborted and no mesh", "last progress " + Num(last));
+    }
+    for (double bad : { -0.5, 4.5, std::nan("") })
+    {
+      ReductionOptions ob;
+      ob.TargetNumberOfTetrahedra = 1000;
+      ob.CoarseningFraction = bad;
+      ReductionResult rb;
+      std::string err;
+      Check(!Run(sph, ob, rb, err) && !err.empty(),
+        ("CoarseningFraction " + Num(bad) + " -> false").c_str(), err);
+    }
+  }
+
   // --- Edge flips (FlipRounds) ------------------------------------------------------------------
   {
     // The oblique step of the relocation tests: the Kuhn lattice's edges cross it, other
@@ -999,7 +1093,9 @@ int main(int argc, char* argv[])
       ReductionResult rb;
       o.FlipRounds = 0;
       o.OptimizationSweeps = 0;
-      Run(vol, o, rb, err);
+      ReductionOptions ob = o;
+      ob.CoarseningFraction = 0.0;
+      Run(vol, ob, rb, err);
       for (int sweeps = 0; sweeps <= 1; ++sweeps)
       {
         const std::string tag = nm + " (" + std::to_string(sweeps) + " relocation sweeps)";
@@ -1246,12 +1342,25 @@ int main(int argc, char* argv[])
       v *= 1e36f;
     }
     ReductionResult rh, rn;
-    ok = Run(huge, o, rh, err);
-    Run(smo, o, rn, err);
+    // Without the edge collapses the pipeline is scale free to float round-off. The collapses'
+    // greedy order breaks near-ties of the symmetric synthetic data differently when the
+    // normalised values differ in their last float bits, so with them the mesh may differ:
+    // the error must still agree closely (no overflow, no loss of precision).
+    ReductionOptions noCollapse = o;
+    noCollapse.CoarseningFraction = 0.0;
+    ok = Run(huge, noCollapse, rh, err);
+    Run(smo, noCollapse, rn, err);
     const MeshReport mh = Validate(rh, huge);
     Check(ok && mh.FiniteValues &&
         std::fabs(rh.RelativeRmsError - rn.RelativeRmsError) < 1e-4 * rn.RelativeRmsError + 1e-7,
-      "huge value range (1e38) gives the same relative error",
+      "huge value range (1e38) gives the same relative error (CoarseningFraction 0)",
+      Num(rh.RelativeRmsError) + " vs " + Num(rn.RelativeRmsError));
+    ok = Run(huge, o, rh, err);
+    Run(smo, o, rn, err);
+    const MeshReport mh2 = Validate(rh, huge);
+    Check(ok && mh2.FiniteValues &&
+        std::fabs(rh.RelativeRmsError - rn.RelativeRmsError) < 0.02 * rn.RelativeRmsError,
+      "huge value range (1e38) gives the same relative error within 2 % (with collapses)",
       Num(rh.RelativeRmsError) + " vs " + Num(rn.RelativeRmsError));
 
     ReductionOptions small;

@@ -253,6 +253,28 @@ def test_edge_flips_lower_the_error_without_more_cells():
     assert red.GetFlipRounds() == 0
 
 
+def test_edge_collapses_lower_the_error_at_the_same_count():
+    img = sphere_image(33)
+    # Without flips and relocation, so that the collapses are measured alone.
+    red0, out0, _ = reduce(img, TargetNumberOfTetrahedra=6000, FlipRounds=0,
+                           OptimizationSweeps=0, CoarseningFraction=0.0)
+    red5, out5, obs = reduce(img, TargetNumberOfTetrahedra=6000, FlipRounds=0,
+                             OptimizationSweeps=0)
+    assert not obs.errors
+    assert tetracast.vtkAdaptiveTetrahedralReduction().GetCoarseningFraction() == 0.5
+    assert "CoarseningFraction: 0.5" in str(red5)
+    assert red0.GetNumberOfCollapses() == 0 and red5.GetNumberOfCollapses() > 0
+    assert 0.98 * 6000 <= out5.GetNumberOfCells() <= 6000
+    assert red5.GetRelativeRMSError() < 0.95 * red0.GetRelativeRMSError()
+    pts, tets = testing.grid_arrays(out5)
+    assert testing.tet_volumes(pts, tets).min() > 0.0
+    red = tetracast.vtkAdaptiveTetrahedralReduction()
+    red.SetCoarseningFraction(-2.0)
+    assert red.GetCoarseningFraction() == 0.0
+    red.SetCoarseningFraction(9.0)
+    assert red.GetCoarseningFraction() == 4.0
+
+
 def test_vertex_relocation_lowers_the_error_at_the_same_cells():
     img = sphere_image(33)
     # Without flips: with them, a pass of flips precedes every sweep, and flips may change the

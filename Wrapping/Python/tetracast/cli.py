@@ -68,6 +68,13 @@ def _unit_float(text):
     return v
 
 
+def _coarsening(text):
+    v = _nonnegative_float(text)
+    if v > 4.0:
+        raise argparse.ArgumentTypeError("must be in [0, 4], got %r" % text)
+    return v
+
+
 def _load(name):
     from . import data
 
@@ -96,6 +103,8 @@ def _reduce(image, args, quiet=False):
         red.SetFlipRounds(args.flips)
     if args.sweeps is not None:
         red.SetOptimizationSweeps(args.sweeps)
+    if args.coarsening is not None:
+        red.SetCoarseningFraction(args.coarsening)
     if args.omit_below is not None:
         red.OmitEmptyCellsOn()
         red.SetKeepRange(args.omit_below, 1e300)
@@ -123,6 +132,9 @@ def _add_reduce_options(p):
     p.add_argument("--sweeps", type=_count, default=None,
                    help="passes of flips and vertex relocation (default 2, fewer when a sweep "
                         "gains less than OptimizationTolerance; 0 turns the relocation off)")
+    p.add_argument("--coarsening", type=_coarsening, default=None,
+                   help="with --tets: refine past the target by this fraction, then collapse "
+                        "the cheapest edges back to it (default 0.5; 0 turns it off)")
     p.add_argument("--omit-below", type=float, default=None,
                    help="leave out cells whose data is below this value everywhere")
 

@@ -1,0 +1,811 @@
+// SPDX-License-Identifier: BSD-3-Clause
+#include "EdgeCollapse.h"
+
+#include "TetraBisection.h"
+#include "VertexRelocation.h"
+
+#include <algorithm>
+#include <cmath>
+#include <limits>
+#include <utility>
+
+namespace tetracast
+{
+namespace detail
+{
+namespace
+{
+/// Six times the signed volume of tetrahedron P.
+double SignedVolume6(const double* const P[4])
+{
+  const double a[3] = { P[1][0] - P[0][0], P[1][1] - P[0][1], P[1][2] - P[0][2] };
+  const double b[3] = { P[2][0] - P[0][0], P[2][1] - P[0][1], P[2][2] - P[0][2] };
+  const double c[3] = { P[3][0] - P[0][0], P[3][1] - P[0][1], P[3][2] - P[0][2] };
+  return a[0] * (b[1] * c[2] - b[2] * c[1]) - a[1] * (b[0] * c[2] - b[2] * c[0]) +
+    a[2] * (b[0] * c[1] - b[1] * c[0]);
+}
+
+/// Mean ratio and smallest dihedral sine of a cell in world space.
+void WorldQuality(const double* const P[4], const double* spacing, double& q, double& s)
+{
+  double W[4][3];
+  const double* Pw[4] = { W[0], W[1], W[2], W[3] };
+  for (int i = 0; i < 4; ++i)
+  {
+    for (int a = 0; a < 3; ++a)
+    {
+      W[i][a] = P[i][a] * spacing[a];
+    }
+  }
+  q = MeanRatio(Pw);
+  s = MinDihedralSine(Pw);
+}
+
+/// Barycentric coordinates of index-space point (x, y, z) in the cell with map R; returns the
+/// smallest.
+inline double Lambdas(const double* R, double x, double y, double z, double l[4])
+{
+  const double qx = x - R[9], qy = y - R[10], qz = z - R[11];
+  l[1] = R[0] * qx + R[1] * qy + R[2] * qz;
+  l[2] = R[3] * qx + R[4] * qy + R[5] * qz;
+  l[3] = R[6] * qx + R[7] * qy + R[8] * qz;
+  l[0] = 1.0 - l[1] - l[2] - l[3];
+  return std::min(std::min(l[0], l[1]), std::min(l[2], l[3]));
+}
+
+/// Per-thread work space of one evaluation.
+struct Scratch
+{
+  std::vector<char> Alive;
+  std::vector<double> R, UU;
+  std::vector<std::pair<double, std::int32_t>> Link;
+};
+
+struct Context
+{
+  const LeafMesh& Mesh;
+  const VoxelSet& Vox;
+  const std::vector<double>& U;
+  const CollapseControl& Ctl;
+  const std::vector<double>& FloorQ;
+  const std::vector<double>& FloorS;
+  std::vector<std::int64_t> VtStart;
+  std::vector<std::int32_t> VtList; ///< cells of each vertex, in cell order
+  std::vector<double> Sign;         ///< orientation of each cell
+  std::vector<double> CellSSE;      ///< SSE of each cell with the current values
+
+  Context(const LeafMesh& m,
+    const VoxelSet& v,
+    const std::vector<double>& u,
+    const CollapseControl& c,
+    const std::vector<double>& fq,
+    const std::vector<double>& fs)
+    : Mesh(m)
+    , Vox(v)
+    , U(u)
+    , Ctl(c)
+    , FloorQ(fq)
+    , FloorS(fs)
+  {
+  }
+
+  const double* X(std::int32_t v) const { return &this->Mesh.X[3 * static_cast<std::size_t>(v)]; }
+
+  /// The costs are sums over every Stride(t)-th voxel of cell t (weighted by the stride): about
+  /// SamplesPerCell voxels per cell whatever its size.
+  std::uint32_t Stride(std::int32_t t) const
+  {
+    const std::uint32_t cnt = this->Mesh.End[t] - this->Mesh.Begin[t];
+    return std::max<std::uint32_t>(1, cnt / static_cast<std::uint32_t>(std::max(1, this->Ctl.SamplesPerCell)));
+  }
+
+  /// Collapse of v into w: false if not allowed; else the SSE increase of v's star with the
+  /// values fixed and the number of cells removed. With @a owner, the new cell of every voxel
+  /// of the star is written there (indexed by voxel).
+  bool Evaluate(std::int32_t v,
+    std::int32_t w,
+    Scratch& s,
+    double& cost,
+    int& removed,
+    std::int32_t* owner,
+    double bound = std::numeric_limits<double>::infinity()) const
+  {
+    const std::int64_t b = this->VtStart[v], e = this->VtStart[v + 1];
+    const std::size_t n = static_cast<std::size_t>(e - b);
+    s.Alive.assign(n, 0);
+    s.R.resize(12 * n);
+    s.UU.resize(4 * n);
+    removed = 0;
+    std::size_t alive = 0;
+    // Orientation of every new cell first (cheap, and what most candidates fail), then their
+    // quality, then their maps.
+    for (std::size_t k = 0; k < n; ++k)
+    {
+      const std::int32_t t = this->VtList[b + k];
+      const std::int32_t* tv = &this->Mesh.Tets[4 * static_cast<std::size_t>(t)];
+      if (tv[0] == w || tv[1] == w || tv[2] == w || tv[3] == w)
+      {
+        ++removed;
+        continue;
+      }
+      const double* P[4];
+      for (int i = 0; i < 4; ++i)
+      {
+        P[i] = this->X(tv[i] == v ? w : tv[i]);
+      }
+      if (!(SignedVolume6(P) * this->Sign[t] > 0.0))
+      {
+        return false;
+      }
+      s.Alive[k] = 1;
+      ++alive;
+    }
+    if (removed == 0 || alive == 0)
+    {
+      return false;
+    }
+    for (std::size_t k = 0; k < n; ++k)
+    {
+      if (!s.Alive[k])
+      {
+        continue;
+      }
+      const std::int32_t t = this->VtList[b + k];
+      const std::int32_t* tv = &this->Mesh.Tets[4 * static_cast<std::size_t>(t)];
+      double W[4][3];
+      for (int i = 0; i < 4; ++i)
+      {
+        const double* x = this->X(tv[i] == v ? w : tv[i]);
+        for (int a = 0; a < 3; ++a)
+        {
+          W[i][a] = x[a] * this->Ctl.Spacing[a];
+        }
+      }
+      if (!QualityAtLeast(W, this->FloorQ[t], this->FloorS[t]))
+      {
+        return false;
+      }
+    }
+    for (std::size_t k = 0; k < n; ++k)
+    {
+      if (!s.Alive[k])
+      {
+        continue;
+      }
+      const std::int32_t* tv =
+        &this->Mesh.Tets[4 * static_cast<std::size_t>(this->VtList[b + k])];
+      const double* P[4];
+      for (int i = 0; i < 4; ++i)
+      {
+        const std::int32_t id = tv[i] == v ? w : tv[i];
+        P[i] = this->X(id);
+        s.UU[4 * k + i] = this->U[static_cast<std::size_t>(id)];
+      }
+      if (!BarycentricMap(P, &s.R[12 * k]))
+      {
+        return false;
+      }
+    }
+    double sse = 0.0, old = 0.0;
+    for (std::size_t k = 0; k < n; ++k)
+    {
+      old += this->CellSSE[this->VtList[b + k]];
+    }
+    // The new SSE only grows voxel by voxel: past old + bound * removed the cost per removed
+    // cell exceeds the bound.
+    const double limit = old + bound * removed;
+    std::size_t last = n; // the new cell of the last voxel that left its cell
+    for (std::size_t k = 0; k < n; ++k)
+    {
+      const std::int32_t t = this->VtList[b + k];
+      const std::uint32_t stride = owner ? 1 : this->Stride(t);
+      const double weight = stride;
+      for (std::uint32_t q = this->Mesh.Begin[t]; q < this->Mesh.End[t]; q += stride)
+      {
+        int ix, iy, iz;
+        this->Vox.Decode(this->Vox.Pos[q], ix, iy, iz);
+        const double x = ix, y = iy, z = iz;
+        double l[4];
+        std::size_t kb = n;
+        if (s.Alive[k] && Lambdas(&s.R[12 * k], x, y, z, l) >= -1e-9)
+        {
+          kb = k;
+        }
+        else
+        {
+          // The new cell that contains the voxel (the star's union is unchanged), or the one
+          // it lies deepest in (round-off on a face).
+          // Consecutive voxels of a cell mostly land in the same new cell: the last one's
+          // is tried first.
+          double best = -std::numeric_limits<double>::infinity();
+          double lbest[4] = { 0.0, 0.0, 0.0, 0.0 };
+          std::size_t cbest = n;
+          for (std::size_t i = 0; i <= n; ++i)
+          {
+            const std::size_t c = i == 0 ? last : i - 1;
+            if (c >= n || !s.Alive[c] || (i > 0 && c == last))
+            {
+              continue;
+            }
+            double lc[4];
+            const double m = Lambdas(&s.R[12 * c], x, y, z, lc);
+            if (m >= -1e-9)
+            {
+              kb = c;
+              last = c;
+              std::copy(lc, lc + 4, l);
+              break;
+            }
+            if (m > best)
+            {
+              best = m;
+              cbest = c;
+              std::copy(lc, lc + 4, lbest);
+            }
+          }
+          if (kb == n)
+          {
+            kb = cbest;
+            std::copy(lbest, lbest + 4, l);
+          }
+        }
+        const double* uu = &s.UU[4 * kb];
+        const double r =
+          l[0] * uu[0] + l[1] * uu[1] + l[2] * uu[2] + l[3] * uu[3] - this->Vox.Val[q];
+        sse += weight * r * r;
+        if (owner)
+        {
+          owner[q] = this->VtList[b + kb];
+        }
+      }
+      if (sse > limit)
+      {
+        return false;
+      }
+    }
+    cost = sse - old;
+    return true;
+  }
+};
+} // namespace
+
+CollapseStats CollapseEdges(LeafMesh& mesh,
+  VoxelSet& vox,
+  std::vector<double>& u,
+  SystemArray& em,
+  SystemArray& eb,
+  SystemArray& ec,
+  const CollapseControl& ctl,
+  const ParallelFor& pf)
+{
+  CollapseStats st;
+  std::int64_t nt = mesh.NumberOfTets();
+  std::vector<double>& floorQ = st.MeanRatioFloor;
+  std::vector<double>& floorS = st.SineFloor;
+  floorQ.resize(nt);
+  floorS.resize(nt);
+  RunFor(pf,
+    nt,
+    256,
+    [&](std::int64_t b, std::int64_t e)
+    {
+      for (std::int64_t t = b; t < e; ++t)
+      {
+        const double* P[4];
+        for (int i = 0; i < 4; ++i)
+        {
+          P[i] = &mesh.X[3 * static_cast<std::size_t>(mesh.Tets[4 * t + i])];
+        }
+        double q, s;
+        WorldQuality(P, ctl.Spacing, q, s);
+        floorQ[t] = ctl.QualityFraction * q;
+        floorS[t] = ctl.QualityFraction * s;
+      }
+    });
+  // Every voxel must belong to exactly one cell's range (as the bisection, the flips and the
+  // relocation leave them); otherwise the regrouping below would lose voxels.
+  std::size_t covered = 0;
+  for (std::int64_t t = 0; t < nt; ++t)
+  {
+    covered += mesh.End[t] - mesh.Begin[t];
+  }
+  const std::size_t snt = static_cast<std::size_t>(nt);
+  const bool systems = em.size() == 10 * snt && eb.size() == 4 * snt && ec.size() == snt &&
+    mesh.FLo.size() == snt && mesh.FHi.size() == snt && mesh.Mom.empty();
+  if (!ctl.Refit || covered != vox.Pos.size() || !systems ||
+    u.size() != mesh.X.size() / 3)
+  {
+    return st;
+  }
+
+  std::vector<std::int32_t> bestW;
+  std::vector<double> bestKey, bestCost;
+  std::vector<int> bestRemoved;
+  std::vector<char> affected;
+  double threshold = 0.0;
+  std::vector<std::int32_t, NoInitAllocator<std::int32_t>> owner;
+  std::vector<std::uint32_t, NoInitAllocator<std::uint32_t>> cursor;
+  decltype(vox.Pos) pos2;
+  decltype(vox.Val) val2;
+  for (int round = 0; round < ctl.MaxRounds; ++round)
+  {
+    nt = mesh.NumberOfTets();
+    if (nt <= ctl.TargetCells)
+    {
+      break;
+    }
+    if (ctl.Mon)
+    {
+      if (ctl.Mon->Aborted())
+      {
+        st.Aborted = true;
+        return st;
+      }
+      ctl.Mon->Progress(
+        ctl.Progress0 + (ctl.Progress1 - ctl.Progress0) * round / static_cast<double>(ctl.MaxRounds));
+    }
+    const std::int64_t nv = static_cast<std::int64_t>(mesh.X.size() / 3);
+    Context cx(mesh, vox, u, ctl, floorQ, floorS);
+
+    // Vertex -> cells, in cell order; orientations; the cells' SSE.
+    cx.VtStart.assign(nv + 1, 0);
+    for (std::int64_t i = 0; i < 4 * nt; ++i)
+    {
+      ++cx.VtStart[mesh.Tets[i] + 1];
+    }
+    for (std::int64_t v = 0; v < nv; ++v)
+    {
+      cx.VtStart[v + 1] += cx.VtStart[v];
+    }
+    cx.VtList.resize(4 * nt);
+    {
+      std::vector<std::int64_t> fill(cx.VtStart.begin(), cx.VtStart.end() - 1);
+      for (std::int64_t i = 0; i < 4 * nt; ++i)
+      {
+        cx.VtList[fill[mesh.Tets[i]]++] = static_cast<std::int32_t>(i / 4);
+      }
+    }
+    cx.Sign.resize(nt);
+    cx.CellSSE.resize(nt);
+    RunFor(pf,
+      nt,
+      64,
+      [&](std::int64_t b, std::int64_t e)
+      {
+        for (std::int64_t t = b; t < e; ++t)
+        {
+          const double* P[4];
+          double ut[4];
+          for (int i = 0; i < 4; ++i)
+          {
+            const std::int32_t id = mesh.Tets[4 * t + i];
+            P[i] = cx.X(id);
+            ut[i] = u[static_cast<std::size_t>(id)];
+          }
+          cx.Sign[t] = SignedVolume6(P) > 0.0 ? 1.0 : -1.0;
+          double R[12];
+          BarycentricMap(P, R);
+          double sse = 0.0;
+          const std::uint32_t stride = cx.Stride(static_cast<std::int32_t>(t));
+          for (std::uint32_t q = mesh.Begin[t]; q < mesh.End[t]; q += stride)
+          {
+            int ix, iy, iz;
+            vox.Decode(vox.Pos[q], ix, iy, iz);
+            double l[4];
+            Lambdas(R, ix, iy, iz, l);
+            const double r =
+              l[0] * ut[0] + l[1] * ut[1] + l[2] * ut[2] + l[3] * ut[3] - vox.Val[q];
+            sse += r * r;
+          }
+          cx.CellSSE[t] = stride * sse;
+        }
+      });
+
+    // Best collapse of every vertex that may move: its shortest allowed edges. A vertex whose
+    // star the last round left unchanged keeps its candidate (its cost is that of the values
+    // before the refit). After the first round, candidates above the last round's highest
+    // accepted cost (with a margin) are dropped as soon as their cost passes it: the rounds
+    // take ever fewer collapses.
+    const bool lastRound = round + 1 == ctl.MaxRounds;
+    const double bound = round > 0 && !lastRound
+      ? threshold + 0.5 * std::fabs(threshold) + 1e-12
+      : std::numeric_limits<double>::infinity();
+    std::vector<std::int64_t> evals(nv, 0);
+    if (round == 0)
+    {
+      bestW.assign(nv, -1);
+      bestKey.assign(nv, 0.0);
+      bestCost.assign(nv, 0.0);
+      bestRemoved.assign(nv, 0);
+      affected.assign(nv, 1);
+    }
+    RunFor(pf,
+      nv,
+      16,
+      [&](std::int64_t b, std::int64_t e)
+      {
+        thread_local Scratch s;
+        for (std::int64_t v = b; v < e; ++v)
+        {
+          const double* xv = cx.X(static_cast<std::int32_t>(v));
+          int fixed = 0; // axes along which v lies on the box boundary
+          for (int a = 0; a < 3; ++a)
+          {
+            if (!(xv[a] > 0.0 && xv[a] < static_cast<double>(vox.Dims[a] - 1)))
+            {
+              fixed |= 1 << a;
+            }
+          }
+          if (!affected[v] && !(lastRound && bestW[v] < 0))
+          {
+            continue; // its candidate holds (pruned ones get another chance in the last round)
+          }
+          bestW[v] = -1;
+          if (fixed == 7 || cx.VtStart[v + 1] == cx.VtStart[v])
+          {
+            continue;
+          }
+          s.Link.clear();
+          for (std::int64_t q = cx.VtStart[v]; q < cx.VtStart[v + 1]; ++q)
+          {
+            const std::int32_t* tv = &mesh.Tets[4 * static_cast<std::size_t>(cx.VtList[q])];
+            for (int i = 0; i < 4; ++i)
+            {
+              const std::int32_t w = tv[i];
+              if (w == v)
+              {
+                continue;
+              }
+              const double* xw = cx.X(w);
+              bool ok = true;
+              double d2 = 0.0;
+              for (int a = 0; a < 3; ++a)
+              {
+                ok = ok && (!(fixed & (1 << a)) || xw[a] == xv[a]);
+                const double d = (xw[a] - xv[a]) * ctl.Spacing[a];
+                d2 += d * d;
+              }
+              if (ok)
+              {
+                s.Link.emplace_back(d2, w);
+              }
+            }
+          }
+          std::sort(s.Link.begin(), s.Link.end());
+          s.Link.erase(std::unique(s.Link.begin(), s.Link.end()), s.Link.end());
+          const std::size_t m =
+            std::min(s.Link.size(), static_cast<std::size_t>(std::max(1, ctl.EdgesPerVertex)));
+          for (std::size_t c = 0; c < m; ++c)
+          {
+            double cost;
+            int removed;
+            ++evals[v];
+            if (!cx.Evaluate(static_cast<std::int32_t>(v), s.Link[c].second, s, cost, removed,
+                  nullptr, bestW[v] < 0 ? bound : std::min(bound, bestKey[v])))
+            {
+              continue;
+            }
+            const double key = cost / removed;
+            if (bestW[v] < 0 || key < bestKey[v])
+            {
+              bestW[v] = s.Link[c].second;
+              bestKey[v] = key;
+              bestCost[v] = cost;
+              bestRemoved[v] = removed;
+            }
+          }
+        }
+      });
+    for (std::int64_t v = 0; v < nv; ++v)
+    {
+      st.Evaluations += evals[v];
+    }
+
+    // Cheapest first, stars disjoint, up to this round's share of the cells to remove.
+    std::vector<std::int32_t> order;
+    for (std::int64_t v = 0; v < nv; ++v)
+    {
+      if (bestW[v] >= 0)
+      {
+        order.push_back(static_cast<std::int32_t>(v));
+      }
+    }
+    std::sort(order.begin(),
+      order.end(),
+      [&](std::int32_t a, std::int32_t b)
+      { return bestKey[a] < bestKey[b] || (bestKey[a] == bestKey[b] && a < b); });
+    const std::int64_t excess = nt - ctl.TargetCells;
+    const std::int64_t budget =
+      round + 1 == ctl.MaxRounds ? excess : std::max<std::int64_t>(1, (excess + 1) / 2);
+    std::vector<char> used(nt, 0);
+    std::vector<std::int32_t> accepted;
+    std::int64_t removedCells = 0;
+    threshold = -std::numeric_limits<double>::infinity();
+    for (const std::int32_t v : order)
+    {
+      if (removedCells >= budget)
+      {
+        break;
+      }
+      bool free = true;
+      for (std::int64_t q = cx.VtStart[v]; q < cx.VtStart[v + 1] && free; ++q)
+      {
+        free = !used[cx.VtList[q]];
+      }
+      if (!free)
+      {
+        continue;
+      }
+      for (std::int64_t q = cx.VtStart[v]; q < cx.VtStart[v + 1]; ++q)
+      {
+        used[cx.VtList[q]] = 1;
+      }
+      accepted.push_back(v);
+      threshold = bestKey[v];
+      removedCells += bestRemoved[v];
+      st.SSEIncrease += bestCost[v];
+    }
+    if (accepted.empty())
+    {
+      break;
+    }
+
+    // New owners of the voxels of the accepted stars (disjoint: each voxel written once).
+    const std::size_t nvox = vox.Pos.size();
+    owner.resize(nvox);
+    std::vector<char> ok(accepted.size(), 1);
+    RunFor(pf,
+      static_cast<std::int64_t>(accepted.size()),
+      4,
+      [&](std::int64_t b, std::int64_t e)
+      {
+        thread_local Scratch s;
+        for (std::int64_t i = b; i < e; ++i)
+        {
+          const std::int32_t v = accepted[i];
+          double cost;
+          int removed;
+          ok[i] = cx.Evaluate(v, bestW[v], s, cost, removed, owner.data()) ? 1 : 0;
+        }
+      });
+    std::vector<char> deadCell(nt, 0), changed(nt, 0), deadVert(nv, 0), touched(nv, 0);
+    for (std::size_t i = 0; i < accepted.size(); ++i)
+    {
+      const std::int32_t v = accepted[i], w = bestW[v];
+      for (std::int64_t q = cx.VtStart[v]; q < cx.VtStart[v + 1]; ++q)
+      {
+        changed[cx.VtList[q]] = 1;
+      }
+      if (!ok[i])
+      {
+        // Cannot happen (the same evaluation as above); the star keeps its cells and voxels.
+        for (std::int64_t q = cx.VtStart[v]; q < cx.VtStart[v + 1]; ++q)
+        {
+          const std::int32_t t = cx.VtList[q];
+          std::fill(owner.begin() + mesh.Begin[t], owner.begin() + mesh.End[t], t);
+        }
+        continue;
+      }
+      deadVert[v] = 1;
+      ++st.Collapses;
+      for (std::int64_t q = cx.VtStart[v]; q < cx.VtStart[v + 1]; ++q)
+      {
+        std::int32_t* tv = &mesh.Tets[4 * static_cast<std::size_t>(cx.VtList[q])];
+        for (int k = 0; k < 4; ++k)
+        {
+          touched[tv[k]] = 1; // every vertex of the changed star re-evaluates
+        }
+        if (tv[0] == w || tv[1] == w || tv[2] == w || tv[3] == w)
+        {
+          deadCell[cx.VtList[q]] = 1;
+          ++st.RemovedCells;
+        }
+        else
+        {
+          for (int k = 0; k < 4; ++k)
+          {
+            tv[k] = tv[k] == v ? w : tv[k];
+          }
+        }
+      }
+    }
+
+    // Compact cells and vertices (their order kept).
+    std::vector<std::int32_t> newCell(nt, -1), newVert(nv, -1);
+    std::int64_t nt2 = 0, nv2 = 0;
+    for (std::int64_t t = 0; t < nt; ++t)
+    {
+      if (!deadCell[t])
+      {
+        newCell[t] = static_cast<std::int32_t>(nt2++);
+      }
+    }
+    for (std::int64_t v = 0; v < nv; ++v)
+    {
+      if (!deadVert[v])
+      {
+        newVert[v] = static_cast<std::int32_t>(nv2);
+        for (int a = 0; a < 3; ++a)
+        {
+          mesh.X[3 * nv2 + a] = mesh.X[3 * v + a];
+        }
+        u[nv2] = u[v];
+        affected[nv2] = touched[v];
+        bestKey[nv2] = bestKey[v];
+        bestCost[nv2] = bestCost[v];
+        bestRemoved[nv2] = bestRemoved[v];
+        bestW[nv2] = bestW[v]; // remapped below
+        ++nv2;
+      }
+    }
+    mesh.X.resize(3 * nv2);
+    u.resize(nv2);
+    affected.resize(nv2);
+    bestKey.resize(nv2);
+    bestCost.resize(nv2);
+    bestRemoved.resize(nv2);
+    bestW.resize(nv2);
+    for (std::int64_t v = 0; v < nv2; ++v)
+    {
+      // An untouched vertex's candidate is alive (a removed w would have touched it).
+      bestW[v] = bestW[v] >= 0 && !affected[v] ? newVert[bestW[v]] : -1;
+    }
+
+    // Regroup the voxels by the new cells: an unchanged cell's run is copied as it is, a changed
+    // star's voxels go to their new cells in star order (cells in order, voxels ascending).
+    std::vector<std::uint32_t> newBegin(nt2 + 1, 0);
+    for (std::int64_t t = 0; t < nt; ++t)
+    {
+      if (!changed[t])
+      {
+        newBegin[newCell[t] + 1] = mesh.End[t] - mesh.Begin[t];
+      }
+    }
+    auto forStarVoxels = [&](std::int32_t v, auto&& body)
+    {
+      for (std::int64_t q = cx.VtStart[v]; q < cx.VtStart[v + 1]; ++q)
+      {
+        const std::int32_t t = cx.VtList[q];
+        for (std::uint32_t j = mesh.Begin[t]; j < mesh.End[t]; ++j)
+        {
+          body(j);
+        }
+      }
+    };
+    for (const std::int32_t v : accepted)
+    {
+      forStarVoxels(v, [&](std::uint32_t j) { ++newBegin[newCell[owner[j]] + 1]; });
+    }
+    for (std::int64_t t = 0; t < nt2; ++t)
+    {
+      newBegin[t + 1] += newBegin[t];
+    }
+    pos2.resize(nvox);
+    val2.resize(nvox);
+    RunFor(pf,
+      nt,
+      256,
+      [&](std::int64_t b, std::int64_t e)
+      {
+        for (std::int64_t t = b; t < e; ++t)
+        {
+          if (!changed[t])
+          {
+            const std::uint32_t to = newBegin[newCell[t]];
+            std::copy(vox.Pos.begin() + mesh.Begin[t], vox.Pos.begin() + mesh.End[t],
+              pos2.begin() + to);
+            std::copy(vox.Val.begin() + mesh.Begin[t], vox.Val.begin() + mesh.End[t],
+              val2.begin() + to);
+          }
+        }
+      });
+    cursor.resize(nt2);
+    RunFor(pf,
+      static_cast<std::int64_t>(accepted.size()),
+      4,
+      [&](std::int64_t b, std::int64_t e)
+      {
+        for (std::int64_t i = b; i < e; ++i)
+        {
+          const std::int32_t v = accepted[i];
+          for (std::int64_t q = cx.VtStart[v]; q < cx.VtStart[v + 1]; ++q)
+          {
+            const std::int32_t o = newCell[cx.VtList[q]];
+            if (o >= 0)
+            {
+              cursor[o] = newBegin[o];
+            }
+          }
+          forStarVoxels(v,
+            [&](std::uint32_t j)
+            {
+              const std::uint32_t to = cursor[newCell[owner[j]]]++;
+              pos2[to] = vox.Pos[j];
+              val2[to] = vox.Val[j];
+            });
+        }
+      });
+    vox.Pos.swap(pos2);
+    vox.Val.swap(val2);
+
+    // Cell arrays in place (a cell only moves down); the element systems and value ranges of
+    // unchanged cells move with them, those of changed cells are computed from their voxels.
+    for (std::int64_t t = 0; t < nt; ++t)
+    {
+      const std::int64_t o = newCell[t];
+      if (o < 0)
+      {
+        continue;
+      }
+      for (int i = 0; i < 4; ++i)
+      {
+        mesh.Tets[4 * o + i] = newVert[mesh.Tets[4 * t + i]];
+      }
+      mesh.Level[o] = mesh.Level[t];
+      floorQ[o] = floorQ[t];
+      floorS[o] = floorS[t];
+      if (!changed[t])
+      {
+        std::copy(&em[10 * t], &em[10 * t] + 10, &em[10 * o]);
+        std::copy(&eb[4 * t], &eb[4 * t] + 4, &eb[4 * o]);
+        ec[o] = ec[t];
+        mesh.FLo[o] = mesh.FLo[t];
+        mesh.FHi[o] = mesh.FHi[t];
+      }
+      changed[o] = changed[t];
+    }
+    mesh.Tets.resize(4 * nt2);
+    mesh.Level.resize(nt2);
+    floorQ.resize(nt2);
+    floorS.resize(nt2);
+    mesh.Begin.resize(nt2);
+    mesh.End.resize(nt2);
+    mesh.FLo.resize(nt2);
+    mesh.FHi.resize(nt2);
+    em.resize(10 * nt2);
+    eb.resize(4 * nt2);
+    ec.resize(nt2);
+    for (std::int64_t t = 0; t < nt2; ++t)
+    {
+      mesh.Begin[t] = newBegin[t];
+      mesh.End[t] = newBegin[t + 1];
+    }
+    RunFor(pf,
+      nt2,
+      256,
+      [&](std::int64_t b, std::int64_t e)
+      {
+        for (std::int64_t t = b; t < e; ++t)
+        {
+          if (!changed[t])
+          {
+            continue;
+          }
+          const double* P[4];
+          for (int i = 0; i < 4; ++i)
+          {
+            P[i] = &mesh.X[3 * static_cast<std::size_t>(mesh.Tets[4 * t + i])];
+          }
+          Moments m;
+          RangeMoments(vox, mesh.Begin[t], mesh.End[t], P[0], m);
+          if (!ElementSystem(m, P, &em[10 * t], &eb[4 * t], ec[t]))
+          {
+            std::fill(&em[10 * t], &em[10 * t] + 10, 0.0);
+            std::fill(&eb[4 * t], &eb[4 * t] + 4, 0.0);
+          }
+          mesh.FLo[t] = m.FMin;
+          mesh.FHi[t] = m.FMax;
+        }
+      });
+    ++st.Rounds;
+    if (!ctl.Refit(mesh, u))
+    {
+      st.Aborted = true;
+      return st;
+    }
+  }
+  return st;
+}
+
+} // namespace detail
+} // namespace tetracast
