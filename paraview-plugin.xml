@@ -118,7 +118,7 @@
                             command="SetCoarseningFraction"
                             number_of_elements="1"
                             default_values="0.5">
-        <DoubleRangeDomain name="range" min="0" max="4"/>
+        <DoubleRangeDomain name="range" min="0" max="1"/>
         <Documentation>With a target number of tetrahedra: refine past the target by this
         fraction, then collapse the edges whose removal costs the least error back down to it,
         so that cells move from where conformity put them to where the data needs them (0:

@@ -262,7 +262,7 @@ public:
    * two threads of a shared 2-core machine (about 1.9 s in the collapses, the rest in refining
    * to 300k), peak memory 646 -> 700 MB; the CT head to 50k 0.5 -> 0.8 s. Default 0.5.
    */
-  vtkSetClampMacro(CoarseningFraction, double, 0.0, 4.0);
+  vtkSetClampMacro(CoarseningFraction, double, 0.0, 1.0);
   vtkGetMacro(CoarseningFraction, double);
   ///@}
 

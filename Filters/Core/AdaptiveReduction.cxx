@@ -15,6 +15,9 @@
  *     cannot see where the conforming fit is poor, so refining by the fitted error places
  *     cells better and lets refinement go below one voxel per cell where the data is sharp.
  *     Without it (or with sampling), error targets alternate local refinement and fit checks;
+ *  2c. with a count target and CoarseningFraction (bisection strategy), 2/2b refine to
+ *     (1 + CoarseningFraction) times the target and edge collapses (EdgeCollapse) bring the
+ *     mesh back to it, the cheapest first, refitting after each round;
  *  3. optionally replace the mesh by TetGen's Delaunay tetrahedralization of the refinement's
  *     vertices (an error-driven selection);
  *  3b. optionally (FlipRounds) flip the cells of the final mesh (2-3, 3-2 and 4-4 flips,
@@ -302,9 +305,9 @@ bool ReduceVolumeUnguarded(const VolumeGrid& grid,
     error = "FitRegularization must be a finite non-negative number (0: pure L2 fit)";
     return false;
   }
-  if (!(options.CoarseningFraction >= 0.0 && options.CoarseningFraction <= 4.0))
+  if (!(options.CoarseningFraction >= 0.0 && options.CoarseningFraction <= 1.0))
   {
-    error = "CoarseningFraction must be in [0, 4] (0 disables the edge collapses)";
+    error = "CoarseningFraction must be in [0, 1] (0 disables the edge collapses)";
     return false;
   }
   if (options.OmitEmptyCells &&
@@ -458,9 +461,9 @@ bool ReduceVolumeUnguarded(const VolumeGrid& grid,
   // No mesh can have more cells than the coarse mesh refined uniformly down to maxLevel. A
   // larger count target (e.g. 1e12) would otherwise size the cell reservation (bad_alloc) and
   // the TetGen re-targeting arithmetic; clamp it here, once, with a warning.
+  const double reachable =
+    static_cast<double>(mesh.NumberOfCells()) * std::ldexp(1.0, std::max(0, maxLevel));
   {
-    const double reachable =
-      static_cast<double>(mesh.NumberOfCells()) * std::ldexp(1.0, std::max(0, maxLevel));
     if (targetN > 0 && static_cast<double>(targetN) > reachable)
     {
       Append(result.Warning,
@@ -477,10 +480,8 @@ bool ReduceVolumeUnguarded(const VolumeGrid& grid,
   std::int64_t refineN = targetN;
   if (coarsen)
   {
-    const double reachable =
-      static_cast<double>(mesh.NumberOfCells()) * std::ldexp(1.0, std::max(0, maxLevel));
-    refineN = static_cast<std::int64_t>(
-      std::min(reachable, std::round(static_cast<double>(targetN) * (1.0 + options.CoarseningFraction))));
+    refineN = static_cast<std::int64_t>(std::min(reachable,
+      std::round(static_cast<double>(targetN) * (1.0 + options.CoarseningFraction))));
   }
 
   // --- Refinement ---------------------------------------------------------------------------
@@ -823,8 +824,17 @@ bool ReduceVolumeUnguarded(const VolumeGrid& grid,
       return true;
     }
     result.Collapses = cs.Collapses;
+    if (leaves.NumberOfTets() > targetN)
+    {
+      Append(result.Warning,
+        "The edge collapses stopped at " + std::to_string(leaves.NumberOfTets()) +
+          " cells, above the target: no further collapse was allowed within its rounds.");
+    }
     if (cs.Rounds > 0)
     {
+      // The count target is what the mesh was brought back to (the refinement past it may have
+      // stopped by the error target first).
+      stop = BisectionMesh::Stop::Count;
       // The values of the collapsed mesh (fit.Sampled is its sampling, from the last refit);
       // mesh.Value too, which the final step takes when no pass of flips or relocation runs.
       fit.U = values;
@@ -960,7 +970,8 @@ bool ReduceVolumeUnguarded(const VolumeGrid& grid,
         rc.Spacing[a] = grid.Spacing[a];
       }
       rc.Prior = [&](const double* x) { return SampleTrilinear(grid, x, fmin, invRange); };
-      rc.MeanRatioFloor = &flipFloorQ; // empty without flips: QualityFraction of the start
+      // Empty without flips and collapses: QualityFraction of the start.
+      rc.MeanRatioFloor = &flipFloorQ;
       rc.SineFloor = &flipFloorS;
       rc.Mon = &mon;
       rc.Progress0 = options.FlipRounds > 0 ? 0.4 * p0 + 0.6 * p1 : p0;

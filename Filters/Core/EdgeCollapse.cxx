@@ -1,6 +1,7 @@
 // SPDX-License-Identifier: BSD-3-Clause
 #include "EdgeCollapse.h"
 
+#include "L2Fit.h"
 #include "TetraBisection.h"
 #include "VertexRelocation.h"
 
@@ -72,7 +73,10 @@ struct Context
   std::vector<std::int64_t> VtStart;
   std::vector<std::int32_t> VtList; ///< cells of each vertex, in cell order
   std::vector<double> Sign;         ///< orientation of each cell
-  std::vector<double> CellSSE;      ///< SSE of each cell with the current values
+  std::vector<double> SampledSSE;   ///< SSE of each cell's sampled voxels (weighted)
+  const SystemArray* Em = nullptr;  ///< element systems: the cells' exact SSE
+  const SystemArray* Eb = nullptr;
+  const SystemArray* Ec = nullptr;
 
   Context(const LeafMesh& m,
     const VoxelSet& v,
@@ -186,10 +190,26 @@ struct Context
         return false;
       }
     }
+    // The SSE before, over the same voxels as after: the sampled ones, or with @a owner every
+    // voxel (from the element systems).
     double sse = 0.0, old = 0.0;
     for (std::size_t k = 0; k < n; ++k)
     {
-      old += this->CellSSE[this->VtList[b + k]];
+      const std::int32_t t = this->VtList[b + k];
+      if (owner)
+      {
+        const std::size_t st = static_cast<std::size_t>(t);
+        double ut[4];
+        for (int i = 0; i < 4; ++i)
+        {
+          ut[i] = this->U[static_cast<std::size_t>(this->Mesh.Tets[4 * st + i])];
+        }
+        old += CellSSE(&(*this->Em)[10 * st], &(*this->Eb)[4 * st], (*this->Ec)[st], ut);
+      }
+      else
+      {
+        old += this->SampledSSE[t];
+      }
     }
     // The new SSE only grows voxel by voxel: past old + bound * removed the cost per removed
     // cell exceeds the bound.
@@ -258,9 +278,9 @@ struct Context
           owner[q] = this->VtList[b + kb];
         }
       }
-      if (sse > limit)
+      if (!(sse <= limit))
       {
-        return false;
+        return false; // past the bound (or not finite)
       }
     }
     cost = sse - old;
@@ -318,16 +338,17 @@ CollapseStats CollapseEdges(LeafMesh& mesh,
     return st;
   }
 
-  std::vector<std::int32_t> bestW;
-  std::vector<double> bestKey, bestCost;
-  std::vector<int> bestRemoved;
-  std::vector<char> affected;
-  double threshold = 0.0;
+  double threshold = 0.0; // the highest cost per removed cell accepted in the last round
+  bool final = false;      // take all the cells still to remove, without the bound
   std::vector<std::int32_t, NoInitAllocator<std::int32_t>> owner;
   std::vector<std::uint32_t, NoInitAllocator<std::uint32_t>> cursor;
   decltype(vox.Pos) pos2;
   decltype(vox.Val) val2;
-  for (int round = 0; round < ctl.MaxRounds; ++round)
+  // MaxRounds rounds, the last one final; more final rounds while one still removes cells
+  // (the disjoint stars of one round cover about a fifth of the cells: removing half of them,
+  // CoarseningFraction 1, takes 7-8 rounds), at most 2 MaxRounds more.
+  const int maxRounds = std::max(1, ctl.MaxRounds);
+  for (int round = 0; round < 3 * maxRounds; ++round)
   {
     nt = mesh.NumberOfTets();
     if (nt <= ctl.TargetCells)
@@ -341,11 +362,14 @@ CollapseStats CollapseEdges(LeafMesh& mesh,
         st.Aborted = true;
         return st;
       }
-      ctl.Mon->Progress(
-        ctl.Progress0 + (ctl.Progress1 - ctl.Progress0) * round / static_cast<double>(ctl.MaxRounds));
+      ctl.Mon->Progress(ctl.Progress0 +
+        (ctl.Progress1 - ctl.Progress0) * std::min(1.0, round / static_cast<double>(maxRounds)));
     }
     const std::int64_t nv = static_cast<std::int64_t>(mesh.X.size() / 3);
     Context cx(mesh, vox, u, ctl, floorQ, floorS);
+    cx.Em = &em;
+    cx.Eb = &eb;
+    cx.Ec = &ec;
 
     // Vertex -> cells, in cell order; orientations; the cells' SSE.
     cx.VtStart.assign(nv + 1, 0);
@@ -366,7 +390,7 @@ CollapseStats CollapseEdges(LeafMesh& mesh,
       }
     }
     cx.Sign.resize(nt);
-    cx.CellSSE.resize(nt);
+    cx.SampledSSE.resize(nt);
     RunFor(pf,
       nt,
       64,
@@ -397,28 +421,21 @@ CollapseStats CollapseEdges(LeafMesh& mesh,
               l[0] * ut[0] + l[1] * ut[1] + l[2] * ut[2] + l[3] * ut[3] - vox.Val[q];
             sse += r * r;
           }
-          cx.CellSSE[t] = stride * sse;
+          cx.SampledSSE[t] = stride * sse;
         }
       });
 
-    // Best collapse of every vertex that may move: its shortest allowed edges. A vertex whose
-    // star the last round left unchanged keeps its candidate (its cost is that of the values
-    // before the refit). After the first round, candidates above the last round's highest
-    // accepted cost (with a margin) are dropped as soon as their cost passes it: the rounds
-    // take ever fewer collapses.
-    const bool lastRound = round + 1 == ctl.MaxRounds;
-    const double bound = round > 0 && !lastRound
-      ? threshold + 0.5 * std::fabs(threshold) + 1e-12
+    // Best collapse of every vertex that may move: its shortest allowed edges. After the first
+    // round, a candidate is dropped as soon as its cost passes 1.5 times the last round's highest
+    // accepted cost (when that was positive): the rounds take ever fewer collapses.
+    final = final || round + 1 >= maxRounds;
+    const double bound = round > 0 && !final && threshold > 0.0
+      ? 1.5 * threshold
       : std::numeric_limits<double>::infinity();
+    std::vector<std::int32_t> bestW(nv, -1);
+    std::vector<double> bestKey(nv, 0.0);
+    std::vector<int> bestRemoved(nv, 0);
     std::vector<std::int64_t> evals(nv, 0);
-    if (round == 0)
-    {
-      bestW.assign(nv, -1);
-      bestKey.assign(nv, 0.0);
-      bestCost.assign(nv, 0.0);
-      bestRemoved.assign(nv, 0);
-      affected.assign(nv, 1);
-    }
     RunFor(pf,
       nv,
       16,
@@ -436,11 +453,6 @@ CollapseStats CollapseEdges(LeafMesh& mesh,
               fixed |= 1 << a;
             }
           }
-          if (!affected[v] && !(lastRound && bestW[v] < 0))
-          {
-            continue; // its candidate holds (pruned ones get another chance in the last round)
-          }
-          bestW[v] = -1;
           if (fixed == 7 || cx.VtStart[v + 1] == cx.VtStart[v])
           {
             continue;
@@ -486,11 +498,10 @@ CollapseStats CollapseEdges(LeafMesh& mesh,
               continue;
             }
             const double key = cost / removed;
-            if (bestW[v] < 0 || key < bestKey[v])
+            if (std::isfinite(key) && (bestW[v] < 0 || key < bestKey[v]))
             {
               bestW[v] = s.Link[c].second;
               bestKey[v] = key;
-              bestCost[v] = cost;
               bestRemoved[v] = removed;
             }
           }
@@ -515,8 +526,7 @@ CollapseStats CollapseEdges(LeafMesh& mesh,
       [&](std::int32_t a, std::int32_t b)
       { return bestKey[a] < bestKey[b] || (bestKey[a] == bestKey[b] && a < b); });
     const std::int64_t excess = nt - ctl.TargetCells;
-    const std::int64_t budget =
-      round + 1 == ctl.MaxRounds ? excess : std::max<std::int64_t>(1, (excess + 1) / 2);
+    const std::int64_t budget = final ? excess : std::max<std::int64_t>(1, (excess + 1) / 2);
     std::vector<char> used(nt, 0);
     std::vector<std::int32_t> accepted;
     std::int64_t removedCells = 0;
@@ -527,12 +537,12 @@ CollapseStats CollapseEdges(LeafMesh& mesh,
       {
         break;
       }
-      bool free = true;
-      for (std::int64_t q = cx.VtStart[v]; q < cx.VtStart[v + 1] && free; ++q)
+      bool disjoint = true;
+      for (std::int64_t q = cx.VtStart[v]; q < cx.VtStart[v + 1] && disjoint; ++q)
       {
-        free = !used[cx.VtList[q]];
+        disjoint = !used[cx.VtList[q]];
       }
-      if (!free)
+      if (!disjoint)
       {
         continue;
       }
@@ -543,17 +553,22 @@ CollapseStats CollapseEdges(LeafMesh& mesh,
       accepted.push_back(v);
       threshold = bestKey[v];
       removedCells += bestRemoved[v];
-      st.SSEIncrease += bestCost[v];
     }
     if (accepted.empty())
     {
-      break;
+      if (final)
+      {
+        break; // no collapse is allowed
+      }
+      final = true; // every candidate was pruned: try again without the bound
+      continue;
     }
 
     // New owners of the voxels of the accepted stars (disjoint: each voxel written once).
     const std::size_t nvox = vox.Pos.size();
     owner.resize(nvox);
     std::vector<char> ok(accepted.size(), 1);
+    std::vector<double> exactCost(accepted.size(), 0.0);
     RunFor(pf,
       static_cast<std::int64_t>(accepted.size()),
       4,
@@ -563,12 +578,11 @@ CollapseStats CollapseEdges(LeafMesh& mesh,
         for (std::int64_t i = b; i < e; ++i)
         {
           const std::int32_t v = accepted[i];
-          double cost;
           int removed;
-          ok[i] = cx.Evaluate(v, bestW[v], s, cost, removed, owner.data()) ? 1 : 0;
+          ok[i] = cx.Evaluate(v, bestW[v], s, exactCost[i], removed, owner.data()) ? 1 : 0;
         }
       });
-    std::vector<char> deadCell(nt, 0), changed(nt, 0), deadVert(nv, 0), touched(nv, 0);
+    std::vector<char> deadCell(nt, 0), changed(nt, 0), deadVert(nv, 0);
     for (std::size_t i = 0; i < accepted.size(); ++i)
     {
       const std::int32_t v = accepted[i], w = bestW[v];
@@ -588,13 +602,10 @@ CollapseStats CollapseEdges(LeafMesh& mesh,
       }
       deadVert[v] = 1;
       ++st.Collapses;
+      st.SSEIncrease += exactCost[i];
       for (std::int64_t q = cx.VtStart[v]; q < cx.VtStart[v + 1]; ++q)
       {
         std::int32_t* tv = &mesh.Tets[4 * static_cast<std::size_t>(cx.VtList[q])];
-        for (int k = 0; k < 4; ++k)
-        {
-          touched[tv[k]] = 1; // every vertex of the changed star re-evaluates
-        }
         if (tv[0] == w || tv[1] == w || tv[2] == w || tv[3] == w)
         {
           deadCell[cx.VtList[q]] = 1;
@@ -630,26 +641,11 @@ CollapseStats CollapseEdges(LeafMesh& mesh,
           mesh.X[3 * nv2 + a] = mesh.X[3 * v + a];
         }
         u[nv2] = u[v];
-        affected[nv2] = touched[v];
-        bestKey[nv2] = bestKey[v];
-        bestCost[nv2] = bestCost[v];
-        bestRemoved[nv2] = bestRemoved[v];
-        bestW[nv2] = bestW[v]; // remapped below
         ++nv2;
       }
     }
     mesh.X.resize(3 * nv2);
     u.resize(nv2);
-    affected.resize(nv2);
-    bestKey.resize(nv2);
-    bestCost.resize(nv2);
-    bestRemoved.resize(nv2);
-    bestW.resize(nv2);
-    for (std::int64_t v = 0; v < nv2; ++v)
-    {
-      // An untouched vertex's candidate is alive (a removed w would have touched it).
-      bestW[v] = bestW[v] >= 0 && !affected[v] ? newVert[bestW[v]] : -1;
-    }
 
     // Regroup the voxels by the new cells: an unchanged cell's run is copied as it is, a changed
     // star's voxels go to their new cells in star order (cells in order, voxels ascending).

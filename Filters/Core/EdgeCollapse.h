@@ -13,17 +13,20 @@
  * cells keep their orientation, which for a vertex that moves within its box face or edge is
  * exactly the condition for the new cells to tile the old star), so the star's voxels are only
  * redistributed among the new cells (each to the cell that contains it). The cost of a collapse
- * is the exact increase of the star's SSE with the vertex values fixed, per removed cell; a
+ * is the increase of the star's SSE with the vertex values fixed, per removed cell, summed over
+ * about SamplesPerCell voxels of each cell (the voxels are then redistributed exactly); a
  * collapse is allowed only when every new cell keeps, in world space, the quality floors of the
  * cell it comes from (QualityFraction times its mean ratio and smallest dihedral sine at the
- * start, or the floors given), as the edge flips and the relocation keep them.
+ * start), as the edge flips and the relocation keep them.
  *
  * Rounds: every vertex that may move (not a box corner; a vertex on a box face or edge only
  * within it) evaluates its EdgesPerVertex shortest edges, in parallel; then, in order of
  * increasing cost (ties by vertex id), every collapse whose star no earlier collapse of the
- * round touched is made, up to half of the cells still to remove (all of them in the last
- * round); the mesh is compacted and the caller refits the values (Refit). The result does not
- * depend on the thread count.
+ * round touched is made, up to half of the cells still to remove; the mesh is compacted and the
+ * caller refits the values (Refit). From round MaxRounds on (or once every candidate of a round
+ * was over its bound) a round takes all the cells still to remove, and such rounds repeat, at
+ * most 2 MaxRounds more, while they still remove cells (the disjoint stars of one round cover
+ * about a fifth of the cells). The result does not depend on the thread count.
  */
 #ifndef tetracast_EdgeCollapse_h
 #define tetracast_EdgeCollapse_h
@@ -70,7 +73,7 @@ struct CollapseStats
   std::int64_t Evaluations = 0;
   std::int64_t RemovedCells = 0;
   int Rounds = 0;
-  double SSEIncrease = 0.0; ///< sum of the made collapses' costs (values fixed)
+  double SSEIncrease = 0.0; ///< sum of the made collapses' exact costs (values fixed)
   bool Aborted = false;
   /// Per output cell: its quality floors (mean ratio, smallest dihedral sine, world space), for
   /// FlipControl and RelocationControl.
@@ -81,7 +84,7 @@ struct CollapseStats
  * Collapses edges of @a mesh (X, Tets, Begin/End into @a vox, Level, FLo/FHi) with vertex
  * values @a u and the element systems @a em, @a eb, @a ec of its cells (Mom empty, as the fit
  * leaves them) until it has at most CollapseControl::TargetCells cells (or no collapse is
- * allowed). On return X, Tets, Level, FLo/FHi and @a u are compacted (removed vertices and cells
+ * allowed, or 3 MaxRounds rounds ran). On return X, Tets, Level, FLo/FHi and @a u are compacted (removed vertices and cells
  * dropped, the others in their order), @a vox is re-partitioned by the new cells, the systems are
  * those of the new cells (unchanged cells keep theirs), and the values those of the last Refit.
  * Without matching systems nothing is done (Rounds 0).

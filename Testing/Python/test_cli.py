@@ -40,7 +40,7 @@ def test_no_command_prints_help_and_fails():
     (["demo", "--ert", "x"], "not a number"),
     (["reduce", "headsq", "out.vtu", "--flips", "-1"], "must be in 0..100"),
     (["reduce", "headsq", "out.vtu", "--sweeps", "x"], "not an integer"),
-    (["reduce", "headsq", "out.vtu", "--coarsening", "5"], "must be in [0, 4]"),
+    (["reduce", "headsq", "out.vtu", "--coarsening", "1.5"], "must be in [0, 1]"),
     (["render", "headsq", "out.png", "--refine", "-0.1"], "must be"),
     (["bogus"], "invalid choice"),
 ])

@@ -1062,7 +1062,7 @@ int main(int argc, char* argv[])
       Check(ok && seen && ra.Aborted && ra.Tets.empty(),
         "abort during the collapses returns Aborted and no mesh", "last progress " + Num(last));
     }
-    for (double bad : { -0.5, 4.5, std::nan("") })
+    for (double bad : { -0.5, 1.5, std::nan("") })
     {
       ReductionOptions ob;
       ob.TargetNumberOfTetrahedra = 1000;

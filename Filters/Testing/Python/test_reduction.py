@@ -272,7 +272,7 @@ def test_edge_collapses_lower_the_error_at_the_same_count():
     red.SetCoarseningFraction(-2.0)
     assert red.GetCoarseningFraction() == 0.0
     red.SetCoarseningFraction(9.0)
-    assert red.GetCoarseningFraction() == 4.0
+    assert red.GetCoarseningFraction() == 1.0
 
 
 def test_vertex_relocation_lowers_the_error_at_the_same_cells():

@@ -68,13 +68,6 @@ def _unit_float(text):
     return v
 
 
-def _coarsening(text):
-    v = _nonnegative_float(text)
-    if v > 4.0:
-        raise argparse.ArgumentTypeError("must be in [0, 4], got %r" % text)
-    return v
-
-
 def _load(name):
     from . import data
 
@@ -132,7 +125,7 @@ def _add_reduce_options(p):
     p.add_argument("--sweeps", type=_count, default=None,
                    help="passes of flips and vertex relocation (default 2, fewer when a sweep "
                         "gains less than OptimizationTolerance; 0 turns the relocation off)")
-    p.add_argument("--coarsening", type=_coarsening, default=None,
+    p.add_argument("--coarsening", type=_unit_float, default=None,
                    help="with --tets: refine past the target by this fraction, then collapse "
                         "the cheapest edges back to it (default 0.5; 0 turns it off)")
     p.add_argument("--omit-below", type=float, default=None,
