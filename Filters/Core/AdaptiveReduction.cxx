@@ -778,6 +778,21 @@ bool ReduceVolumeUnguarded(const VolumeGrid& grid,
   const int deepestBisectionLevel = mesh.DeepestLevel();
   mesh.ReleaseTopology();
 
+  // The L2 values of mesh @a m warm-started from @a values (into both @a values and fit.U, the
+  // element systems refreshed as needed); false when aborted. The collapses and the relocation
+  // call it between their rounds and sweeps.
+  auto refitL2 = [&](LeafMesh& m, std::vector<double>& values)
+  {
+    FitMesh(grid, m, FitMethod::LeastSquares, options.FitRegularization, fmin, invRange,
+      &values, options.For, mon, em, eb, ec, fit);
+    if (fit.Aborted || mon.Aborted())
+    {
+      return false;
+    }
+    values = fit.U;
+    return true;
+  };
+
   // Quality floors of the cells after the collapses or the flips (those of the bisection cells
   // they come from), passed on to later flips and the relocation, so that all together keep the
   // relocation's bound.
@@ -804,17 +819,7 @@ bool ReduceVolumeUnguarded(const VolumeGrid& grid,
     cc.Mon = &mon;
     cc.Progress0 = refineEnd;
     cc.Progress1 = passStart;
-    cc.Refit = [&](LeafMesh& m, std::vector<double>& values)
-    {
-      FitMesh(grid, m, FitMethod::LeastSquares, options.FitRegularization, fmin, invRange,
-        &values, options.For, mon, em, eb, ec, fit);
-      if (fit.Aborted || mon.Aborted())
-      {
-        return false;
-      }
-      values = fit.U;
-      return true;
-    };
+    cc.Refit = refitL2;
     std::vector<double> values = fit.U;
     CollapseStats cs = CollapseEdges(leaves, vox, values, em, eb, ec, cc, options.For);
     if (cs.Aborted || mon.Aborted())
@@ -979,17 +984,7 @@ bool ReduceVolumeUnguarded(const VolumeGrid& grid,
       warmValues = fit.U;
       // Between sweeps a global refit, so that each sweep works from values consistent with the
       // moved mesh (measured: 3 sweeps with refits lower the error clearly more than without).
-      rc.Refit = [&](LeafMesh& m, std::vector<double>& values)
-      {
-        FitMesh(grid, m, FitMethod::LeastSquares, options.FitRegularization, fmin, invRange,
-          &values, options.For, mon, em, eb, ec, fit);
-        if (fit.Aborted || mon.Aborted())
-        {
-          return false;
-        }
-        values = fit.U;
-        return true;
-      };
+      rc.Refit = refitL2;
       const RelocationStats rs =
         RelocateVertices(leaves, vox, warmValues, em, eb, ec, rc, options.For);
       if (rs.Aborted)

@@ -372,22 +372,10 @@ CollapseStats CollapseEdges(LeafMesh& mesh,
     cx.Ec = &ec;
 
     // Vertex -> cells, in cell order; orientations; the cells' SSE.
-    cx.VtStart.assign(nv + 1, 0);
-    for (std::int64_t i = 0; i < 4 * nt; ++i)
+    VertexCorners(mesh.Tets, nv, cx.VtStart, cx.VtList);
+    for (std::int32_t& c : cx.VtList)
     {
-      ++cx.VtStart[mesh.Tets[i] + 1];
-    }
-    for (std::int64_t v = 0; v < nv; ++v)
-    {
-      cx.VtStart[v + 1] += cx.VtStart[v];
-    }
-    cx.VtList.resize(4 * nt);
-    {
-      std::vector<std::int64_t> fill(cx.VtStart.begin(), cx.VtStart.end() - 1);
-      for (std::int64_t i = 0; i < 4 * nt; ++i)
-      {
-        cx.VtList[fill[mesh.Tets[i]]++] = static_cast<std::int32_t>(i / 4);
-      }
+      c /= 4;
     }
     cx.Sign.resize(nt);
     cx.SampledSSE.resize(nt);

@@ -265,6 +265,32 @@ inline bool QualityAtLeast(const double W[4][3], double fq, double fs)
   return true;
 }
 
+/// Vertex -> incident corners (4 t + local index), in cell order: those of vertex v are
+/// list[start[v] .. start[v + 1]) (@a tets: 4 vertex ids per cell, each below @a nv).
+template <typename List>
+void VertexCorners(const std::vector<std::int32_t>& tets,
+  std::int64_t nv,
+  std::vector<std::int64_t>& start,
+  List& list)
+{
+  const std::int64_t n = static_cast<std::int64_t>(tets.size());
+  start.assign(static_cast<std::size_t>(nv) + 1, 0);
+  for (std::int64_t i = 0; i < n; ++i)
+  {
+    ++start[tets[i] + 1];
+  }
+  for (std::int64_t v = 0; v < nv; ++v)
+  {
+    start[v + 1] += start[v];
+  }
+  list.resize(static_cast<std::size_t>(n));
+  std::vector<std::int64_t> fill(start.begin(), start.end() - 1);
+  for (std::int64_t i = 0; i < n; ++i)
+  {
+    list[fill[tets[i]]++] = static_cast<std::int32_t>(i);
+  }
+}
+
 /// The mesh handed to the fit and the output: vertices in index space, 4 ids per cell, each
 /// cell's voxel range in the VoxelSet and its moments.
 struct LeafMesh

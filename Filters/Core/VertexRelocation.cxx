@@ -1148,23 +1148,7 @@ RelocationStats RelocateVertices(LeafMesh& mesh,
   cx.Dirty.assign(snt, 0);
 
   // Vertex -> cells, in cell order.
-  cx.VtStart.assign(nv + 1, 0);
-  for (std::int64_t i = 0; i < 4 * nt; ++i)
-  {
-    ++cx.VtStart[mesh.Tets[i] + 1];
-  }
-  for (std::int64_t v = 0; v < nv; ++v)
-  {
-    cx.VtStart[v + 1] += cx.VtStart[v];
-  }
-  cx.VtList.resize(4 * nt);
-  {
-    std::vector<std::int64_t> fill(cx.VtStart.begin(), cx.VtStart.end() - 1);
-    for (std::int64_t i = 0; i < 4 * nt; ++i)
-    {
-      cx.VtList[fill[mesh.Tets[i]]++] = static_cast<std::int32_t>(i);
-    }
-  }
+  VertexCorners(mesh.Tets, nv, cx.VtStart, cx.VtList);
   // Slots: every cell may grow to twice its voxels (plus a few, for cells with none).
   cx.Off.resize(nt + 1);
   cx.Cnt.resize(nt);
