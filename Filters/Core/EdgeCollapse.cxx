@@ -446,6 +446,7 @@ CollapseStats CollapseEdges(LeafMesh& mesh,
             continue;
           }
           s.Link.clear();
+          const std::size_t keep = static_cast<std::size_t>(std::max(1, ctl.EdgesPerVertex));
           for (std::int64_t q = cx.VtStart[v]; q < cx.VtStart[v + 1]; ++q)
           {
             const std::int32_t* tv = &mesh.Tets[4 * static_cast<std::size_t>(cx.VtList[q])];
@@ -465,16 +466,22 @@ CollapseStats CollapseEdges(LeafMesh& mesh,
                 const double d = (xw[a] - xv[a]) * ctl.Spacing[a];
                 d2 += d * d;
               }
-              if (ok)
+              // The `keep` smallest (d2, w) pairs, distinct, in order (the first ones of the
+              // sorted distinct list): a repeated w has the same pair and is skipped.
+              const std::pair<double, std::int32_t> key(d2, w);
+              if (!ok || std::find(s.Link.begin(), s.Link.end(), key) != s.Link.end() ||
+                (s.Link.size() == keep && !(key < s.Link.back())))
               {
-                s.Link.emplace_back(d2, w);
+                continue;
               }
+              if (s.Link.size() == keep)
+              {
+                s.Link.pop_back();
+              }
+              s.Link.insert(std::upper_bound(s.Link.begin(), s.Link.end(), key), key);
             }
           }
-          std::sort(s.Link.begin(), s.Link.end());
-          s.Link.erase(std::unique(s.Link.begin(), s.Link.end()), s.Link.end());
-          const std::size_t m =
-            std::min(s.Link.size(), static_cast<std::size_t>(std::max(1, ctl.EdgesPerVertex)));
+          const std::size_t m = s.Link.size();
           for (std::size_t c = 0; c < m; ++c)
           {
             double cost;
