@@ -54,6 +54,8 @@ extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size
   o.OmitEmptyCells = (m & 32) != 0;
   o.KeepRange[0] = 0.25;
   o.KeepRange[1] = 1e30;
+  if (m & 128)
+    o.CoarseningFraction = (byte() % 11) / 10.0; // edge collapses from 0 (off) to 1
   const std::size_t n = static_cast<std::size_t>(g.Dims[0]) * g.Dims[1] * g.Dims[2];
   std::vector<float> v(n);
   const bool raw = (m & 64) != 0;
