@@ -329,9 +329,7 @@ CollapseStats CollapseEdges(LeafMesh& mesh,
   {
     covered += mesh.End[t] - mesh.Begin[t];
   }
-  const std::size_t snt = static_cast<std::size_t>(nt);
-  const bool systems = em.size() == 10 * snt && eb.size() == 4 * snt && ec.size() == snt &&
-    mesh.FLo.size() == snt && mesh.FHi.size() == snt && mesh.Mom.empty();
+  const bool systems = SystemsMatch(mesh, nt, em, eb, ec) && mesh.Mom.empty();
   if (!ctl.Refit || covered != vox.Pos.size() || !systems ||
     u.size() != mesh.X.size() / 3)
   {

@@ -1355,9 +1355,7 @@ FlipStats FlipEdgesImpl(LeafMesh& mesh,
   const std::int64_t nt = mesh.NumberOfTets();
   // The unchanged cells keep their element systems and value ranges (same voxels, same order,
   // same vertices); the new cells get theirs from their moments.
-  const bool keep = em && eb && ec && em->size() == static_cast<std::size_t>(10 * nt0) &&
-    eb->size() == static_cast<std::size_t>(4 * nt0) && ec->size() == static_cast<std::size_t>(nt0) &&
-    mesh.FLo.size() == static_cast<std::size_t>(nt0) && mesh.FHi.size() == static_cast<std::size_t>(nt0);
+  const bool keep = em && eb && ec && SystemsMatch(mesh, nt0, *em, *eb, *ec);
   if (!keep)
   {
     mesh.FLo.clear();

@@ -330,6 +330,20 @@ struct LeafMesh
   }
 };
 
+/// Whether @a em, @a eb, @a ec hold the element systems of @a nt cells and @a mesh's FLo/FHi
+/// their value ranges: the state the fit leaves and the flips, the relocation and the edge
+/// collapses update in place for the cells they change.
+inline bool SystemsMatch(const LeafMesh& mesh,
+  std::int64_t nt,
+  const SystemArray& em,
+  const SystemArray& eb,
+  const SystemArray& ec)
+{
+  const std::size_t n = static_cast<std::size_t>(nt);
+  return em.size() == 10 * n && eb.size() == 4 * n && ec.size() == n && mesh.FLo.size() == n &&
+    mesh.FHi.size() == n;
+}
+
 /// Runs body over [0,n) through the seam (serially when it is empty).
 void RunFor(const ParallelFor& pf,
   std::int64_t n,

@@ -1143,8 +1143,7 @@ RelocationStats RelocateVertices(LeafMesh& mesh,
   // Element systems and value ranges of the input mesh at hand (as the fit leaves them): only
   // the cells the moves change need new ones.
   const std::size_t snt = static_cast<std::size_t>(nt);
-  const bool systems = em.size() == 10 * snt && eb.size() == 4 * snt && ec.size() == snt &&
-    mesh.FLo.size() == snt && mesh.FHi.size() == snt && mesh.Mom.empty();
+  const bool systems = SystemsMatch(mesh, nt, em, eb, ec) && mesh.Mom.empty();
   cx.Dirty.assign(snt, 0);
 
   // Vertex -> cells, in cell order.
