@@ -122,8 +122,8 @@
         <Documentation>With a target number of tetrahedra: refine past the target by this
         fraction, then collapse the edges whose removal costs the least error back down to it,
         so that cells move from where conformity put them to where the data needs them (0:
-        off). The default lowers the error at equal count by 8-20 % on the CT head and MRI
-        data sets, at about 1.5-2x the reduction time.</Documentation>
+        off). The default lowers the error at equal count by 7-22 % on the CT head and MRI
+        data sets, at about 1.4-2x the reduction time.</Documentation>
       </DoubleVectorProperty>
       <IntVectorProperty name="FitDrivenRefinement"
                          command="SetFitDrivenRefinement"

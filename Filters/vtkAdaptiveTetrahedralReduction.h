@@ -41,14 +41,13 @@
  * @warning
  * The image needs at least two samples along every axis. NaN/Inf voxels are ignored by the fit.
  * Work is threaded with vtkSMPTools; the output does not depend on the number of threads.
- * Progress (UpdateProgress) follows the time spent: the refinement runs to 0.3 and the
- * optimization passes to 0.9 (the refinement to 0.8 without them); AbortExecute, checked
- * between progress steps and within the fits, returns an empty output. The optimization is most
- * of the time on a large volume: vtkRTAnalyticSource's 256^3 wavelet to 200,000 tetrahedra took
- * 8.6-9.4 s with the defaults on two threads of a 2-core machine, 6.0 s with
- * OptimizationSweeps 1, 2.2 s with neither sweeps nor flips (relative RMS error 0.0025 / 0.0027
- * / 0.0043); since the voxel loops run in AVX2 where the processor has it (chosen at run time,
- * the same mesh bit for bit as without), 6.5-6.7 s with the defaults.
+ * Progress (UpdateProgress) follows the time spent: the refinement runs to 0.3, the edge
+ * collapses to 0.4 and the optimization passes to 0.9 (the refinement to 0.8 without them);
+ * AbortExecute, checked between progress steps and within the fits, returns an empty output.
+ * The optimization is most of the time on a large volume: vtkRTAnalyticSource's 256^3 wavelet
+ * to 200,000 tetrahedra took 6.2-6.4 s with the defaults on two threads of a 2-core machine,
+ * 4.6-4.9 s with CoarseningFraction 0 (relative RMS error 0.00256 / 0.00254; 2.2 s with
+ * neither collapses, sweeps nor flips, 0.0043 in an earlier measurement).
  *
  * @sa
  * vtkTetraRayCastMapper vtkAdaptiveVolumeMapper vtkDataSetTriangleFilter
@@ -252,15 +251,18 @@ public:
    * them off; an error target alone or TETGEN_DELAUNAY does not use them.
    *
    * Measured with the defaults otherwise (ratio of the RMS error to uniform downsampling at equal
-   * count, 12.5k / 25k / 50k / 100k / 200k tetrahedra; CoarseningFraction 0 -> 0.5): CT head
-   * 0.560 / 0.500 / 0.425 / 0.322 / 0.210 -> 0.523 / 0.448 / 0.382 / 0.270 / 0.164; MRI
-   * 0.585 / 0.544 / 0.487 / 0.441 / 0.390 -> 0.549 / 0.515 / 0.454 / 0.407 / 0.347; Colin27
-   * 0.625 / 0.569 / 0.546 / 0.512 / 0.469 -> 0.583 / 0.542 / 0.512 / 0.475 / 0.430. At 5,000
-   * tetrahedra of the CT head the gain is 2 %; on smooth synthetic data none (the 256^3 wavelet:
-   * relative RMS 0.00254 -> 0.00256). 0.25 gains about half as much, 1.0 little more than 0.5
-   * (CT head 12.5k 0.514, 50k 0.378). Cost: Colin27 resampled to 256^3, to 200k, 4.9 -> 6.7 s on
-   * two threads of a shared 2-core machine (about 1.9 s in the collapses, the rest in refining
-   * to 300k), peak memory 646 -> 700 MB; the CT head to 50k 0.5 -> 0.8 s. Default 0.5.
+   * count, the benchmark report's grids, 12.5k / 25k / 50k / 100k / 200k tetrahedra;
+   * CoarseningFraction 0 -> 0.5): CT head 0.560 / 0.500 / 0.425 / 0.322 / 0.210 -> 0.522 /
+   * 0.451 / 0.381 / 0.270 / 0.163; MRI 0.585 / 0.544 / 0.487 / 0.441 / 0.390 -> 0.548 / 0.515 /
+   * 0.455 / 0.406 / 0.347; Colin27 0.625 / 0.569 / 0.546 / 0.512 / 0.469 -> 0.582 / 0.542 /
+   * 0.512 / 0.476 / 0.429. At 5,000 tetrahedra of the CT head the gain is 2 %; the smooth
+   * synthetic 256^3 volume of the report gains 15 % (relative RMS 0.000293 -> 0.000250), the
+   * 256^3 wavelet nothing (0.002541 -> 0.002558). 0.25 gains about half as much, 1.0 little more
+   * than 0.5 (CT head 12.5k 0.514, 50k 0.378). Cost, two threads of a shared 2-core machine:
+   * Colin27 resampled to 256^3, to 200k, 4.0-4.6 -> 5.9-6.2 s (about 1.8 s in the collapses,
+   * the rest in refining to 300k), peak memory about +65 MB; the wavelet 4.6-4.9 -> 6.2-6.4 s;
+   * the CT head to 60k 0.55 -> 1.13 s. Set 0 where time matters more than error (the 5 s
+   * target for 256^3 to 200k holds only then). Default 0.5.
    */
   vtkSetClampMacro(CoarseningFraction, double, 0.0, 1.0);
   vtkGetMacro(CoarseningFraction, double);
