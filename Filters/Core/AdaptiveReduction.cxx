@@ -778,6 +778,19 @@ bool ReduceVolumeUnguarded(const VolumeGrid& grid,
   const int deepestBisectionLevel = mesh.DeepestLevel();
   mesh.ReleaseTopology();
 
+  // The L2 values of the current topology in fit.U (kept when they are current); false when
+  // aborted.
+  auto fitL2OfCurrentTopology = [&]()
+  {
+    if (!fitCurrent || fit.U.size() != leaves.X.size() / 3)
+    {
+      FitMesh(grid, leaves, FitMethod::LeastSquares, options.FitRegularization, fmin, invRange,
+        haveWarm ? &warmValues : nullptr, options.For, mon, em, eb, ec, fit);
+      return !fit.Aborted && !mon.Aborted();
+    }
+    return true;
+  };
+
   // The L2 values of mesh @a m warm-started from @a values (into both @a values and fit.U, the
   // element systems refreshed as needed); false when aborted. The collapses and the relocation
   // call it between their rounds and sweeps.
@@ -799,16 +812,11 @@ bool ReduceVolumeUnguarded(const VolumeGrid& grid,
   std::vector<double> flipFloorQ, flipFloorS;
   if (coarsen && leaves.NumberOfTets() > targetN)
   {
-    if (!fitCurrent || fit.U.size() != leaves.X.size() / 3)
+    if (!fitL2OfCurrentTopology())
     {
-      FitMesh(grid, leaves, FitMethod::LeastSquares, options.FitRegularization, fmin, invRange,
-        haveWarm ? &warmValues : nullptr, options.For, mon, em, eb, ec, fit);
-      if (fit.Aborted || mon.Aborted())
-      {
-        result = ReductionResult();
-        result.Aborted = true;
-        return true;
-      }
+      result = ReductionResult();
+      result.Aborted = true;
+      return true;
     }
     CollapseControl cc;
     cc.TargetCells = targetN;
@@ -852,18 +860,6 @@ bool ReduceVolumeUnguarded(const VolumeGrid& grid,
     }
   }
 
-  // The L2 values of the current topology in fit.U (kept when they are current); false when
-  // aborted.
-  auto fitL2OfCurrentTopology = [&]()
-  {
-    if (!fitCurrent || fit.U.size() != leaves.X.size() / 3)
-    {
-      FitMesh(grid, leaves, FitMethod::LeastSquares, options.FitRegularization, fmin, invRange,
-        haveWarm ? &warmValues : nullptr, options.For, mon, em, eb, ec, fit);
-      return !fit.Aborted && !mon.Aborted();
-    }
-    return true;
-  };
 
   // With flips, every relocation sweep follows a pass of flips: moved vertices open up new
   // flips, and flipped cells new moves. Measured (ratio of the RMS error to uniform downsampling

@@ -16,32 +16,6 @@ namespace detail
 {
 namespace
 {
-/// Six times the signed volume of tetrahedron P.
-double SignedVolume6(const double* const P[4])
-{
-  const double a[3] = { P[1][0] - P[0][0], P[1][1] - P[0][1], P[1][2] - P[0][2] };
-  const double b[3] = { P[2][0] - P[0][0], P[2][1] - P[0][1], P[2][2] - P[0][2] };
-  const double c[3] = { P[3][0] - P[0][0], P[3][1] - P[0][1], P[3][2] - P[0][2] };
-  return a[0] * (b[1] * c[2] - b[2] * c[1]) - a[1] * (b[0] * c[2] - b[2] * c[0]) +
-    a[2] * (b[0] * c[1] - b[1] * c[0]);
-}
-
-/// Mean ratio and smallest dihedral sine of a cell in world space.
-void WorldQuality(const double* const P[4], const double* spacing, double& q, double& s)
-{
-  double W[4][3];
-  const double* Pw[4] = { W[0], W[1], W[2], W[3] };
-  for (int i = 0; i < 4; ++i)
-  {
-    for (int a = 0; a < 3; ++a)
-    {
-      W[i][a] = P[i][a] * spacing[a];
-    }
-  }
-  q = MeanRatio(Pw);
-  s = MinDihedralSine(Pw);
-}
-
 /// Barycentric coordinates of index-space point (x, y, z) in the cell with map R; returns the
 /// smallest.
 inline double Lambdas(const double* R, double x, double y, double z, double l[4])

@@ -314,17 +314,8 @@ public:
 
   void Quality(const std::int32_t* v, double& q, double& s) const
   {
-    double W[4][3];
-    const double* P[4] = { W[0], W[1], W[2], W[3] };
-    for (int i = 0; i < 4; ++i)
-    {
-      for (int a = 0; a < 3; ++a)
-      {
-        W[i][a] = this->X(v[i])[a] * this->C.Spacing[a];
-      }
-    }
-    q = MeanRatio(P);
-    s = MinDihedralSine(P);
+    const double* P[4] = { this->X(v[0]), this->X(v[1]), this->X(v[2]), this->X(v[3]) };
+    WorldQuality(P, this->C.Spacing, q, s);
   }
 
   /// Whether the cell's mean ratio is at least fq and the sine of each of its dihedral angles

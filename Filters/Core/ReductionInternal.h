@@ -220,17 +220,24 @@ inline void FaceCross2(const double* const P[4], double n2[4])
   }
 }
 
+/// Six times the signed volume of tetrahedron P.
+inline double SignedVolume6(const double* const P[4])
+{
+  const double a[3] = { P[1][0] - P[0][0], P[1][1] - P[0][1], P[1][2] - P[0][2] };
+  const double b[3] = { P[2][0] - P[0][0], P[2][1] - P[0][1], P[2][2] - P[0][2] };
+  const double c[3] = { P[3][0] - P[0][0], P[3][1] - P[0][1], P[3][2] - P[0][2] };
+  return a[0] * (b[1] * c[2] - b[2] * c[1]) - a[1] * (b[0] * c[2] - b[2] * c[0]) +
+    a[2] * (b[0] * c[1] - b[1] * c[0]);
+}
+
 /// Whether the cell with world-space vertices @a W has a mean ratio of at least @a fq and a
 /// sine of each of its dihedral angles of at least @a fs, without roots: 1728 (3V)^2 >= fq^3
 /// (sum l^2)^3 and det^2 l_ij^2 >= fs^2 |n_k|^2 |n_l|^2 (MeanRatio() and MinDihedralSine() of
 /// VertexRelocation.h squared out). Shared by the edge flips and the edge collapses.
 inline bool QualityAtLeast(const double W[4][3], double fq, double fs)
 {
-  const double a[3] = { W[1][0] - W[0][0], W[1][1] - W[0][1], W[1][2] - W[0][2] };
-  const double b[3] = { W[2][0] - W[0][0], W[2][1] - W[0][1], W[2][2] - W[0][2] };
-  const double c[3] = { W[3][0] - W[0][0], W[3][1] - W[0][1], W[3][2] - W[0][2] };
-  const double det = a[0] * (b[1] * c[2] - b[2] * c[1]) - a[1] * (b[0] * c[2] - b[2] * c[0]) +
-    a[2] * (b[0] * c[1] - b[1] * c[0]);
+  const double* const Wp[4] = { W[0], W[1], W[2], W[3] };
+  const double det = SignedVolume6(Wp);
   double e2[4][4], l2 = 0.0;
   for (int i = 0; i < 4; ++i)
   {
@@ -247,7 +254,6 @@ inline bool QualityAtLeast(const double W[4][3], double fq, double fs)
     return false;
   }
   double n2[4];
-  const double* const Wp[4] = { W[0], W[1], W[2], W[3] };
   FaceCross2(Wp, n2);
   const double d2 = det * det, f2 = fs * fs;
   for (int i = 0; i < 4; ++i)

@@ -87,6 +87,22 @@ double MinDihedralSine(const double* const P[4])
   return lo;
 }
 
+void WorldQuality(const double* const P[4], const double spacing[3], double& meanRatio,
+  double& sine)
+{
+  double W[4][3];
+  const double* Pw[4] = { W[0], W[1], W[2], W[3] };
+  for (int i = 0; i < 4; ++i)
+  {
+    for (int a = 0; a < 3; ++a)
+    {
+      W[i][a] = P[i][a] * spacing[a];
+    }
+  }
+  meanRatio = MeanRatio(Pw);
+  sine = MinDihedralSine(Pw);
+}
+
 namespace
 {
 /// Descent steps per vertex and sweep. 2 against 3 (with the step model of Visit): relative RMS
@@ -96,14 +112,6 @@ namespace
 constexpr int RelocationIterations = 2;
 
 
-double Det(const double* const P[4])
-{
-  const double a[3] = { P[1][0] - P[0][0], P[1][1] - P[0][1], P[1][2] - P[0][2] };
-  const double b[3] = { P[2][0] - P[0][0], P[2][1] - P[0][1], P[2][2] - P[0][2] };
-  const double c[3] = { P[3][0] - P[0][0], P[3][1] - P[0][1], P[3][2] - P[0][2] };
-  return a[0] * (b[1] * c[2] - b[2] * c[1]) - a[1] * (b[0] * c[2] - b[2] * c[0]) +
-    a[2] * (b[0] * c[1] - b[1] * c[0]);
-}
 
 /// Per-thread work space of one vertex star. The star's voxels are kept grouped by cell
 /// (Start), so that a candidate position is evaluated cell by cell with the cell's map at hand.
@@ -487,7 +495,7 @@ struct Context
       {
         P[i] = this->Vertex(t, i);
       }
-      s.Sign.push_back(Det(P) > 0.0 ? 1.0 : -1.0);
+      s.Sign.push_back(SignedVolume6(P) > 0.0 ? 1.0 : -1.0);
     }
     const std::size_t n = s.Cells.size();
     // Star-local adjacency across the faces through the vertex (the link faces have none): the
@@ -625,7 +633,7 @@ struct Context
       }
       // Orientation, then in world space (the spacing may differ per axis) the mean ratio
       // 12 (3V)^(2/3) / L against its floor, cubed (no cbrt), and the dihedral angles.
-      if (!(Det(P) * s.Sign[k] > 0.0))
+      if (!(SignedVolume6(P) * s.Sign[k] > 0.0))
       {
         return false;
       }
@@ -1182,18 +1190,14 @@ RelocationStats RelocateVertices(LeafMesh& mesh,
         }
         else
         {
-          double W[4][3];
-          const double* P[4] = { W[0], W[1], W[2], W[3] };
+          const double* P[4];
           for (int i = 0; i < 4; ++i)
           {
-            for (int a = 0; a < 3; ++a)
-            {
-              W[i][a] =
-                mesh.X[3 * static_cast<std::size_t>(mesh.Tets[4 * t + i]) + a] * ctl.Spacing[a];
-            }
+            P[i] = &mesh.X[3 * static_cast<std::size_t>(mesh.Tets[4 * t + i])];
           }
-          sf = ctl.QualityFraction * MinDihedralSine(P);
-          f = ctl.QualityFraction * MeanRatio(P);
+          WorldQuality(P, ctl.Spacing, f, sf);
+          sf *= ctl.QualityFraction;
+          f *= ctl.QualityFraction;
         }
         cx.SineFloor2[t] = sf * sf;
         cx.Floor3[t] = f * f * f;

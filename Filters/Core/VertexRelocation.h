@@ -104,6 +104,9 @@ double MeanRatio(const double* const P[4]);
 
 /// Smallest sine of the cell's dihedral angles, 6V l_ij / (4 A_k A_l) over its edges ij.
 double MinDihedralSine(const double* const P[4]);
+/// MeanRatio() and MinDihedralSine() in world space of the cell with index-space vertices @a P.
+void WorldQuality(const double* const P[4], const double spacing[3], double& meanRatio,
+  double& sine);
 
 } // namespace detail
 } // namespace tetracast
