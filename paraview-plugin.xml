@@ -89,8 +89,8 @@
                          default_values="2">
         <IntRangeDomain name="range" min="0" max="10"/>
         <Documentation>Sweeps of data-driven vertex relocation of the final mesh (0: off):
-        vertices move so that faces follow edges in the data, each cell keeping at least half
-        its shape quality; about 0.5-1 s per sweep for 200,000 tetrahedra of a 256^3
+        vertices move so that faces follow edges in the data, each cell keeping at least
+        QualityFraction of its shape quality; about 0.5-1 s per sweep for 200,000 tetrahedra of a 256^3
         volume.</Documentation>
       </IntVectorProperty>
       <DoubleVectorProperty name="OptimizationTolerance"
@@ -110,8 +110,8 @@
         <IntRangeDomain name="range" min="0" max="10"/>
         <Documentation>Rounds of data-dependent edge flips of the final mesh (0: off), before
         the vertex relocation: groups of two to four cells are re-triangulated (2-3, 3-2, 4-4
-        flips) where that lowers the L2 error, each new cell keeping at least half the shape
-        quality of the cells it comes from, without growing past the target count; about 1 s
+        flips) where that lowers the L2 error, each new cell keeping at least QualityFraction
+        of the shape quality of the cells it comes from, without growing past the target count; about 1 s
         for 200,000 tetrahedra of a 256^3 volume.</Documentation>
       </IntVectorProperty>
       <DoubleVectorProperty name="CoarseningFraction"
@@ -124,6 +124,19 @@
         so that cells move from where conformity put them to where the data needs them (0:
         off). The default lowers the error at equal count by 7-22 % on the CT head and MRI
         data sets, at about 1.4-2x the reduction time.</Documentation>
+      </DoubleVectorProperty>
+      <DoubleVectorProperty name="QualityFraction"
+                            command="SetQualityFraction"
+                            number_of_elements="1"
+                            default_values="0.1"
+                            panel_visibility="advanced">
+        <DoubleRangeDomain name="range" min="0.01" max="1"/>
+        <Documentation>The shape bound of the collapses, flips and vertex relocation: every cell
+        they make keeps at least this fraction of the mean-ratio quality and of the smallest
+        dihedral-angle sine of the bisection cell it comes from. The default 0.1 (dihedral
+        angles down to about 3.5 degrees) lowers the error at equal count by 10-18 % on the CT
+        head, MRI and Colin27 data sets against 0.5 (angles above about 17 degrees), at about
+        1.1-1.25x the reduction time.</Documentation>
       </DoubleVectorProperty>
       <IntVectorProperty name="FitDrivenRefinement"
                          command="SetFitDrivenRefinement"

@@ -210,6 +210,7 @@ int vtkAdaptiveTetrahedralReduction::RequestData(vtkInformation*,
   options.OptimizationTolerance = this->OptimizationTolerance;
   options.FlipRounds = this->FlipRounds;
   options.CoarseningFraction = this->CoarseningFraction;
+  options.QualityFraction = this->QualityFraction;
   options.OmitEmptyCells = this->OmitEmptyCells;
   options.KeepRange[0] = this->KeepRange[0];
   options.KeepRange[1] = this->KeepRange[1];
@@ -360,6 +361,7 @@ void vtkAdaptiveTetrahedralReduction::PrintSelf(ostream& os, vtkIndent indent)
   os << indent << "OptimizationTolerance: " << this->OptimizationTolerance << "\n";
   os << indent << "FlipRounds: " << this->FlipRounds << "\n";
   os << indent << "CoarseningFraction: " << this->CoarseningFraction << "\n";
+  os << indent << "QualityFraction: " << this->QualityFraction << "\n";
   os << indent << "OmitEmptyCells: " << this->OmitEmptyCells << "\n";
   os << indent << "KeepRange: " << this->KeepRange[0] << ", " << this->KeepRange[1] << "\n";
   os << indent << "RelativeRMSError: " << this->RelativeRMSError << "\n";

@@ -167,8 +167,9 @@ public:
    * the flips new moves), and the values are refitted globally only after the last sweep: each
    * sweep starts from the values its flips were judged with, later flips from those the sweep
    * left (refitted locally at the moved vertices).
-   * Every cell keeps at least half its mean-ratio quality and half the sine of its smallest
-   * dihedral angle (CT head, 112k: dihedral angles 36-144 degrees become 17-163). Cells and count
+   * Every cell keeps at least QualityFraction of its mean-ratio quality and of the sine of its
+   * smallest dihedral angle (CT head, 112k, at 0.5: dihedral angles 36-144 degrees become
+   * 17-163; at the default 0.1 the smallest is about 3.4 degrees). Cells and count
    * are unchanged, the output is independent of the thread count. Measured ratio of the RMS
    * error to uniform downsampling at equal count (vtkImageResample + vtkDataSetTriangleFilter)
    * for 0 / 1 / 2 sweeps without flips (an earlier version): CT head 112k 0.61 / 0.44 / 0.41,
@@ -220,9 +221,10 @@ public:
    * flip re-triangulates two to four cells: 2-3 (a face becomes an edge), 3-2 (the inverse) and
    * 4-4 (the octahedron around an edge takes another diagonal; most flips on real data). It is
    * made only when it lowers the exact L2 error of its cells with the fitted vertex values
-   * fixed, and every new cell keeps at least half the mean-ratio quality and half the smallest
-   * dihedral-angle sine of the cells it comes from (the relocation then keeps that same bound,
-   * so both together are never worse than half the bisection's quality). Per round the best
+   * fixed, and every new cell keeps at least QualityFraction of the mean-ratio quality and of
+   * the smallest dihedral-angle sine of the cells it comes from (the relocation then keeps that
+   * same bound, so both together are never worse than that fraction of the bisection's
+   * quality). Per round the best
    * non-overlapping flips are applied, ordered by their gain; the output is independent of the
    * thread count. With TargetNumberOfTetrahedra the count does not grow past the target (2-3
    * flips add a cell, 3-2 flips remove one). Measured ratio of the RMS error to uniform
@@ -245,14 +247,14 @@ public:
    * three shortest edges (the exact increase of its star's L2 error with the values fixed, from
    * about 8 voxels per cell), the cheapest collapses per removed cell with disjoint stars are
    * made (half of the cells still to remove per round, all in the fourth), and the values are
-   * refitted. A collapse keeps every changed cell at QualityFraction (0.5) of the quality of the
+   * refitted. A collapse keeps every changed cell at QualityFraction of the quality of the
    * cell it comes from, as the flips and the relocation do. Conformity of bisection makes cells
    * around every refined edge; the collapses take back those the data does not need. 0 turns
    * them off; an error target alone or TETGEN_DELAUNAY does not use them.
    *
-   * Measured with the defaults otherwise (ratio of the RMS error to uniform downsampling at equal
-   * count, the benchmark report's grids, 12.5k / 25k / 50k / 100k / 200k tetrahedra;
-   * CoarseningFraction 0 -> 0.5): CT head 0.560 / 0.500 / 0.425 / 0.322 / 0.210 -> 0.522 /
+   * Measured with the defaults otherwise, before QualityFraction went from 0.5 to 0.1 (ratio of
+   * the RMS error to uniform downsampling at equal count, the benchmark report's grids, 12.5k /
+   * 25k / 50k / 100k / 200k tetrahedra; CoarseningFraction 0 -> 0.5): CT head 0.560 / 0.500 / 0.425 / 0.322 / 0.210 -> 0.522 /
    * 0.451 / 0.381 / 0.270 / 0.163; MRI 0.585 / 0.544 / 0.487 / 0.441 / 0.390 -> 0.548 / 0.515 /
    * 0.455 / 0.406 / 0.347; Colin27 0.625 / 0.569 / 0.546 / 0.512 / 0.469 -> 0.582 / 0.542 /
    * 0.512 / 0.476 / 0.429. At 5,000 tetrahedra of the CT head the gain is 2 %; the smooth
@@ -261,11 +263,41 @@ public:
    * than 0.5 (CT head 12.5k 0.514, 50k 0.378). Cost, two threads of a shared 2-core machine:
    * Colin27 resampled to 256^3, to 200k, 4.0-4.6 -> 5.9-6.2 s (about 1.8 s in the collapses,
    * the rest in refining to 300k), peak memory about +65 MB; the wavelet 4.6-4.9 -> 6.2-6.4 s;
-   * the CT head to 60k 0.55 -> 1.13 s. Set 0 where time matters more than error (the 5 s
-   * target for 256^3 to 200k holds only then). Default 0.5.
+   * the CT head to 60k 0.55 -> 1.13 s. With QualityFraction 0.1 (the default now), 0 -> 0.5:
+   * CT head 0.512 / 0.447 / 0.367 / 0.271 / 0.176 -> 0.461 / 0.387 / 0.312 / 0.221 / 0.133; MRI
+   * 0.533 / 0.498 / 0.441 / 0.394 / 0.343 -> 0.493 / 0.461 / 0.405 / 0.357 / 0.302; Colin27
+   * 0.550 / 0.506 / 0.489 / 0.460 / 0.412 -> 0.4999 / 0.472 / 0.451 / 0.416 / 0.369; Colin27 at
+   * 256^3 to 200k 4.7-5.0 -> 7.2-7.8 s. Set 0 where time matters more than error (the 5 s
+   * target for 256^3 to 200k holds only then, and then barely). Default 0.5.
    */
   vtkSetClampMacro(CoarseningFraction, double, 0.0, 1.0);
   vtkGetMacro(CoarseningFraction, double);
+  ///@}
+
+  ///@{
+  /**
+   * The shape bound of the edge collapses, the flips and the vertex relocation: every cell they
+   * make keeps at least this fraction of the mean-ratio quality and of the smallest
+   * dihedral-angle sine (world space) of the bisection cell it comes from (for TETGEN_DELAUNAY,
+   * of the TetGen cell). The floors stop slivers, caps and needles; lower floors let cells
+   * stretch along the data's edges and layers. Measured with the defaults otherwise (ratio of
+   * the RMS error to uniform downsampling at equal count, the benchmark report's grids, 12.5k /
+   * 25k / 50k / 100k / 200k tetrahedra; QualityFraction 0.5 -> 0.1): CT head 0.522 / 0.451 /
+   * 0.381 / 0.270 / 0.163 -> 0.461 / 0.387 / 0.312 / 0.221 / 0.133; MRI 0.548 / 0.515 / 0.455 /
+   * 0.406 / 0.347 -> 0.493 / 0.461 / 0.405 / 0.357 / 0.302; Colin27 0.582 / 0.542 / 0.512 /
+   * 0.476 / 0.429 -> 0.4999 / 0.472 / 0.451 / 0.416 / 0.369 (10-18 % lower). 0.25 gains about
+   * 60 % of that (12.5k: 0.478 / 0.508 / 0.516), 0.05 little more (0.458 / 0.490 / 0.496). The
+   * smallest dihedral angle of the CT head's meshes goes from 17.2 to 3.4 degrees (1st
+   * percentile 17.4-17.6 -> 4.4-5.1); rendered against the full-resolution reference (stiff-aware
+   * default) the CT head's image RMSE goes 5.79 -> 4.38/255 at 12.5k, 3.26 -> 3.18 at 200k, at
+   * 3-6 % more render time (68.9 instead of 65.4 cell steps per ray at 200k). Cost, two threads
+   * of a shared 2-core machine: Colin27 resampled to 256^3, to 200k, 6.2-6.5 -> 7.7-7.8 s
+   * (relative RMS 0.02153 -> 0.01840; with CoarseningFraction 0 4.1-4.3 s, 0.02373 -> 4.7-5.0 s,
+   * 0.02075); the wavelet 7.2-8.1 s either way (0.00256 -> 0.00242); the CT head to 200k
+   * 2.7 -> 2.9 s. Default 0.1.
+   */
+  vtkSetClampMacro(QualityFraction, double, 0.01, 1.0);
+  vtkGetMacro(QualityFraction, double);
   ///@}
 
   ///@{
@@ -323,6 +355,7 @@ protected:
   double OptimizationTolerance = 0.15;
   int FlipRounds = 3;
   double CoarseningFraction = 0.5;
+  double QualityFraction = 0.1;
   bool OmitEmptyCells = false;
   double KeepRange[2] = { 1.0, VTK_DOUBLE_MAX };
 

@@ -310,6 +310,12 @@ bool ReduceVolumeUnguarded(const VolumeGrid& grid,
     error = "CoarseningFraction must be in [0, 1] (0 disables the edge collapses)";
     return false;
   }
+  if (!(options.QualityFraction > 0.0 && options.QualityFraction <= 1.0))
+  {
+    error = "QualityFraction must be in (0, 1] (the fraction of the bisection cells' quality "
+            "that the collapses, flips and relocation keep)";
+    return false;
+  }
   if (options.OmitEmptyCells &&
     (!(options.KeepRange[0] <= options.KeepRange[1]) || std::isnan(options.KeepRange[0]) ||
       std::isnan(options.KeepRange[1])))
@@ -820,6 +826,7 @@ bool ReduceVolumeUnguarded(const VolumeGrid& grid,
     }
     CollapseControl cc;
     cc.TargetCells = targetN;
+    cc.QualityFraction = options.QualityFraction;
     for (int a = 0; a < 3; ++a)
     {
       cc.Spacing[a] = grid.Spacing[a];
@@ -912,6 +919,7 @@ bool ReduceVolumeUnguarded(const VolumeGrid& grid,
       }
       FlipControl fc;
       fc.Rounds = options.FlipRounds;
+      fc.QualityFraction = options.QualityFraction;
       for (int a = 0; a < 3; ++a)
       {
         fc.Spacing[a] = grid.Spacing[a];
@@ -965,6 +973,7 @@ bool ReduceVolumeUnguarded(const VolumeGrid& grid,
       }
       RelocationControl rc;
       rc.Sweeps = sweepsPerPass;
+      rc.QualityFraction = options.QualityFraction;
       rc.Regularization = options.FitRegularization;
       for (int a = 0; a < 3; ++a)
       {

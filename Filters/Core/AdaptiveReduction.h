@@ -81,9 +81,10 @@ struct ReductionOptions
   /// Rounds of data-dependent flips of the final mesh before each relocation sweep (either
   /// strategy; see EdgeFlips.h): 2-3, 3-2 and 4-4 flips replace a few cells by another
   /// triangulation of the same vertices, each made only when it lowers the exact L2 error of its
-  /// region with the fitted vertex values fixed and keeps every new cell at half the quality of
-  /// the cells it comes from (a bound the relocation then keeps as well). With a count target
-  /// the cell count does not grow past it (2-3 flips add a cell, 3-2 flips remove one). 0: off.
+  /// region with the fitted vertex values fixed and keeps every new cell at QualityFraction of
+  /// the quality of the cells it comes from (a bound the relocation then keeps as well). With a
+  /// count target the cell count does not grow past it (2-3 flips add a cell, 3-2 flips remove
+  /// one). 0: off.
   /// See the VTK class for the measured gains and cost.
   int FlipRounds = 3;
   /// With a count target and the bisection strategy: refine to (1 + CoarseningFraction) times
@@ -91,6 +92,12 @@ struct ReductionOptions
   /// (see EdgeCollapse.h), before the flips and the relocation. 0: off. See the VTK class for
   /// the measured gains and cost.
   double CoarseningFraction = 0.5;
+  /// The mesh-quality bound of the collapses, the flips and the relocation: every cell they
+  /// make keeps at least this fraction of the mean-ratio quality and of the smallest dihedral
+  /// sine (world space) of the bisection cell it comes from. In (0, 1]; lower lets the cells
+  /// follow the data more closely (lower error at equal count), higher keeps them rounder. See
+  /// the VTK class for the measured trade-off.
+  double QualityFraction = 0.1;
 
   /// Leave out cells where the data is empty: every voxel covered by the cell and every vertex
   /// value lies outside [KeepRange[0], KeepRange[1]], all on the same side (below or above), so

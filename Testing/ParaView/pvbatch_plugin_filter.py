@@ -40,5 +40,12 @@ assert abs(reduction.CoarseningFraction - 0.5) < 1e-12
 reduction.CoarseningFraction = 0.0
 reduction.UpdatePipeline()
 assert abs(reduction.GetDataInformation().GetNumberOfCells() - cells) <= cells // 50
+
+# And the quality bound of the collapses, flips and relocation (default 0.1): rounder cells,
+# about the same count.
+assert abs(reduction.QualityFraction - 0.1) < 1e-12
+reduction.QualityFraction = 0.5
+reduction.UpdatePipeline()
+assert abs(reduction.GetDataInformation().GetNumberOfCells() - cells) <= cells // 50
 print("ok")
 sys.exit(0)

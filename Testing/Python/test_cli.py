@@ -41,6 +41,7 @@ def test_no_command_prints_help_and_fails():
     (["reduce", "headsq", "out.vtu", "--flips", "-1"], "must be in 0..100"),
     (["reduce", "headsq", "out.vtu", "--sweeps", "x"], "not an integer"),
     (["reduce", "headsq", "out.vtu", "--coarsening", "1.5"], "must be in [0, 1]"),
+    (["reduce", "headsq", "out.vtu", "--quality", "0"], "must be in [0.01, 1]"),
     (["render", "headsq", "out.png", "--refine", "-0.1"], "must be"),
     (["bogus"], "invalid choice"),
 ])
@@ -132,11 +133,27 @@ def test_reduced_mesh_renders_like_its_volume(tmp_path):
 
 def test_reduce_coarsening_option(tmp_path):
     """--coarsening 0 turns the edge collapses off: the same count, a larger error (measured
-    0.0265 against 0.0292 at 20,000 tetrahedra; at 5,000 the gain is only 2 %)."""
+    0.0231 against 0.0262 at 20,000 tetrahedra)."""
     import re
 
     errors = []
     for extra in ([], ["--coarsening", "0"]):
+        out = run("reduce", "headsq", str(tmp_path / "h.vtu"), "--tets", "20000", *extra)
+        assert out.returncode == 0, out.stderr
+        m = re.search(r"(\d+) tetrahedra, .*relative RMS error ([0-9.]+)", out.stdout)
+        assert m, out.stdout
+        errors.append((int(m.group(1)), float(m.group(2))))
+    assert abs(errors[0][0] - errors[1][0]) <= 20000 // 50, errors
+    assert errors[0][1] < 0.95 * errors[1][1], errors
+
+
+def test_reduce_quality_option(tmp_path):
+    """--quality 0.5 keeps rounder cells than the default 0.1: the same count, a larger error
+    (measured 0.0231 against 0.0265 at 20,000 tetrahedra)."""
+    import re
+
+    errors = []
+    for extra in ([], ["--quality", "0.5"]):
         out = run("reduce", "headsq", str(tmp_path / "h.vtu"), "--tets", "20000", *extra)
         assert out.returncode == 0, out.stderr
         m = re.search(r"(\d+) tetrahedra, .*relative RMS error ([0-9.]+)", out.stdout)

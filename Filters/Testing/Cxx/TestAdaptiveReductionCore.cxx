@@ -778,15 +778,41 @@ int main(int argc, char* argv[])
               "further").c_str(),
         "0 / 1 / 3 sweeps: " + Num(r0.RelativeRmsError) + " / " + Num(r1.RelativeRmsError) +
           " / " + Num(r3.RelativeRmsError));
-      const double q0 = MinMeanRatio(r0), q3 = MinMeanRatio(r3);
-      Check(q3 >= 0.5 * q0 * (1.0 - 1e-9),
-        (nm + ": relocated cells keep at least half the smallest mean-ratio quality").c_str(),
-        "min mean ratio " + Num(q0) + " -> " + Num(q3));
-      const double s0 = MinDihedralSine(r0), s3 = MinDihedralSine(r3);
-      Check(s3 >= 0.5 * s0 * (1.0 - 1e-9) && s3 > 0.2,
-        (nm + ": relocated cells keep at least half the smallest dihedral-angle sine").c_str(),
-        "min sine " + Num(s0) + " -> " + Num(s3) + " (" +
-          Num(std::asin(s3) * 180.0 / M_PI) + " deg)");
+      // The quality bound is QualityFraction of the bisection cells the relocated cells come
+      // from (through the collapses and flips before the sweeps): the bisection mesh alone is
+      // the reference.
+      ReductionOptions ob = o;
+      ob.OptimizationSweeps = 0;
+      ob.FlipRounds = 0;
+      ob.CoarseningFraction = 0.0;
+      ReductionResult rb;
+      Run(vol, ob, rb, err);
+      const double f = o.QualityFraction;
+      const double qb = MinMeanRatio(rb), q3 = MinMeanRatio(r3);
+      Check(q3 >= f * qb * (1.0 - 1e-9),
+        (nm + ": relocated cells keep QualityFraction of the bisection's smallest mean-ratio "
+              "quality").c_str(),
+        "min mean ratio " + Num(qb) + " -> " + Num(q3) + " (fraction " + Num(f) + ")");
+      const double sb = MinDihedralSine(rb), s3 = MinDihedralSine(r3);
+      Check(s3 >= f * sb * (1.0 - 1e-9),
+        (nm + ": relocated cells keep QualityFraction of the bisection's smallest dihedral-angle "
+              "sine").c_str(),
+        "min sine " + Num(sb) + " -> " + Num(s3) + " (" +
+          Num(std::asin(s3) * 180.0 / M_PI) + " deg, fraction " + Num(f) + ")");
+      // A higher fraction keeps rounder cells at some cost in error: at 0.5 the relocated cells
+      // keep half the bisection's quality (no dihedral angle below about 17 degrees here).
+      ReductionOptions oh = o;
+      oh.QualityFraction = 0.5;
+      ReductionResult rh;
+      const bool okh = Run(vol, oh, rh, err);
+      const double qh = MinMeanRatio(rh), sh = MinDihedralSine(rh);
+      Check(okh && qh >= 0.5 * qb * (1.0 - 1e-9) && sh >= 0.5 * sb * (1.0 - 1e-9) &&
+          sh > 0.2 && rh.RelativeRmsError > r3.RelativeRmsError,
+        (nm + ": QualityFraction 0.5 keeps half the bisection's quality, at a larger error than "
+              "the default").c_str(),
+        "min mean ratio " + Num(qh) + ", min sine " + Num(sh) + " (" +
+          Num(std::asin(sh) * 180.0 / M_PI) + " deg); error " + Num(rh.RelativeRmsError) +
+          " vs " + Num(r3.RelativeRmsError) + " at fraction " + Num(f));
       bool same = true;
       for (int chunks = 2; chunks <= 3; ++chunks)
       {
@@ -1014,10 +1040,12 @@ int main(int argc, char* argv[])
         "without / with: " + Num(r0.RelativeRmsError) + " / " + Num(rc.RelativeRmsError));
       const double q0 = MinMeanRatio(r0), qc = MinMeanRatio(rc);
       const double s0 = MinDihedralSine(r0), sc = MinDihedralSine(rc);
-      Check(qc >= 0.5 * q0 * (1.0 - 1e-9) && sc >= 0.5 * s0 * (1.0 - 1e-9),
-        (nm + ": collapsed cells keep at least half the bisection's smallest quality").c_str(),
+      const double f = o.QualityFraction;
+      Check(qc >= f * q0 * (1.0 - 1e-9) && sc >= f * s0 * (1.0 - 1e-9),
+        (nm + ": collapsed cells keep QualityFraction of the bisection's smallest quality")
+          .c_str(),
         "min mean ratio " + Num(q0) + " -> " + Num(qc) + ", min dihedral sine " + Num(s0) +
-          " -> " + Num(sc));
+          " -> " + Num(sc) + " (fraction " + Num(f) + ")");
       bool same = true;
       for (int chunks = 2; chunks <= 3; ++chunks)
       {
@@ -1072,6 +1100,16 @@ int main(int argc, char* argv[])
       Check(!Run(sph, ob, rb, err) && !err.empty(),
         ("CoarseningFraction " + Num(bad) + " -> false").c_str(), err);
     }
+    for (double bad : { 0.0, -0.1, 1.5, std::nan("") })
+    {
+      ReductionOptions ob;
+      ob.TargetNumberOfTetrahedra = 1000;
+      ob.QualityFraction = bad;
+      ReductionResult rb;
+      std::string err;
+      Check(!Run(sph, ob, rb, err) && err.find("QualityFraction") != std::string::npos,
+        ("QualityFraction " + Num(bad) + " -> false").c_str(), err);
+    }
   }
 
   // --- Edge flips (FlipRounds) ------------------------------------------------------------------
@@ -1116,14 +1154,15 @@ int main(int argc, char* argv[])
         Check(n4 <= std::max<std::size_t>(n0, 15000) && n4 + n0 / 50 >= n0,
           (tag + ": flips keep the cell count (no growth past the target)").c_str(),
           std::to_string(n0) + " -> " + std::to_string(n4));
-        // Flipped cells keep half the quality of the bisection cells they come from, also
-        // after the relocation (which starts from the same floors).
+        // Flipped cells keep QualityFraction of the quality of the bisection cells they come
+        // from, also after the relocation (which starts from the same floors).
         const double qb = MinMeanRatio(rb), q4 = MinMeanRatio(r4);
         const double sb = MinDihedralSine(rb), s4 = MinDihedralSine(r4);
-        Check(q4 >= 0.5 * qb * (1.0 - 1e-9) && s4 >= 0.5 * sb * (1.0 - 1e-9),
-          (tag + ": cells keep at least half the bisection's smallest quality").c_str(),
+        const double f = o.QualityFraction;
+        Check(q4 >= f * qb * (1.0 - 1e-9) && s4 >= f * sb * (1.0 - 1e-9),
+          (tag + ": cells keep QualityFraction of the bisection's smallest quality").c_str(),
           "min mean ratio " + Num(qb) + " -> " + Num(q4) + ", min dihedral sine " + Num(sb) +
-            " -> " + Num(s4));
+            " -> " + Num(s4) + " (fraction " + Num(f) + ")");
         ReductionOptions os = o;
         os.Fit = FitMethod::Sampling;
         ReductionResult rs;
@@ -1342,25 +1381,28 @@ int main(int argc, char* argv[])
       v *= 1e36f;
     }
     ReductionResult rh, rn;
-    // Without the edge collapses the pipeline is scale free to float round-off. The collapses'
-    // greedy order breaks near-ties of the symmetric synthetic data differently when the
-    // normalised values differ in their last float bits, so with them the mesh may differ:
-    // the error must still agree closely (no overflow, no loss of precision).
+    // Without the edge collapses, and with the quality floors at half, the pipeline is scale
+    // free to float round-off. The collapses' greedy order, and the relocation where the lower
+    // default floors let more moves compete, break near-ties of the symmetric synthetic data
+    // differently when the normalised values differ in their last float bits, so with them the
+    // mesh may differ: the error must still agree closely (no overflow, no loss of precision).
     ReductionOptions noCollapse = o;
     noCollapse.CoarseningFraction = 0.0;
+    noCollapse.QualityFraction = 0.5;
     ok = Run(huge, noCollapse, rh, err);
     Run(smo, noCollapse, rn, err);
     const MeshReport mh = Validate(rh, huge);
     Check(ok && mh.FiniteValues &&
         std::fabs(rh.RelativeRmsError - rn.RelativeRmsError) < 1e-4 * rn.RelativeRmsError + 1e-7,
-      "huge value range (1e38) gives the same relative error (CoarseningFraction 0)",
+      "huge value range (1e38) gives the same relative error (CoarseningFraction 0, "
+      "QualityFraction 0.5)",
       Num(rh.RelativeRmsError) + " vs " + Num(rn.RelativeRmsError));
     ok = Run(huge, o, rh, err);
     Run(smo, o, rn, err);
     const MeshReport mh2 = Validate(rh, huge);
     Check(ok && mh2.FiniteValues &&
         std::fabs(rh.RelativeRmsError - rn.RelativeRmsError) < 0.02 * rn.RelativeRmsError,
-      "huge value range (1e38) gives the same relative error within 2 % (with collapses)",
+      "huge value range (1e38) gives the same relative error within 2 % (defaults)",
       Num(rh.RelativeRmsError) + " vs " + Num(rn.RelativeRmsError));
 
     ReductionOptions small;

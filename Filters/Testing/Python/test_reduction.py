@@ -275,6 +275,42 @@ def test_edge_collapses_lower_the_error_at_the_same_count():
     assert red.GetCoarseningFraction() == 1.0
 
 
+def min_dihedral_degrees(grid):
+    """The smallest dihedral angle of the grid's tetrahedra (vtkMeshQuality)."""
+    from vtkmodules.vtkFiltersVerdict import vtkMeshQuality
+
+    mq = vtkMeshQuality()
+    mq.SetInputData(grid)
+    mq.SetTetQualityMeasureToMinAngle()
+    mq.Update()
+    return numpy_support.vtk_to_numpy(mq.GetOutput().GetCellData().GetArray("Quality")).min()
+
+
+def test_quality_fraction_trades_cell_shape_for_error():
+    img = sphere_image(33)
+    red = tetracast.vtkAdaptiveTetrahedralReduction()
+    assert red.GetQualityFraction() == 0.1
+    assert "QualityFraction: 0.1" in str(red)
+    red.SetQualityFraction(0.0)
+    assert red.GetQualityFraction() == 0.01
+    red.SetQualityFraction(3.0)
+    assert red.GetQualityFraction() == 1.0
+    results = {}
+    for fraction in (0.1, 0.5):
+        r, out, obs = reduce(img, TargetNumberOfTetrahedra=6000, QualityFraction=fraction)
+        assert not obs.errors
+        pts, tets = testing.grid_arrays(out)
+        assert testing.tet_volumes(pts, tets).min() > 0.0
+        results[fraction] = (r.GetRelativeRMSError(), min_dihedral_degrees(out))
+    # Half the bisection cells' quality (their smallest dihedral angle is about 45 degrees on a
+    # cubic grid): no angle below about 20 degrees; a tenth lets the cells follow the sphere's
+    # surface more closely, at a lower error, with angles down to about 4 degrees.
+    assert results[0.5][1] > 15.0
+    assert results[0.1][1] > 2.5
+    assert results[0.1][1] < results[0.5][1]
+    assert results[0.1][0] < 0.9 * results[0.5][0]
+
+
 def test_vertex_relocation_lowers_the_error_at_the_same_cells():
     img = sphere_image(33)
     # Without flips: with them, a pass of flips precedes every sweep, and flips may change the

@@ -68,6 +68,13 @@ def _unit_float(text):
     return v
 
 
+def _quality_fraction(text):
+    v = _unit_float(text)
+    if v < 0.01:
+        raise argparse.ArgumentTypeError("must be in [0.01, 1], got %r" % text)
+    return v
+
+
 def _load(name):
     from . import data
 
@@ -98,6 +105,8 @@ def _reduce(image, args, quiet=False):
         red.SetOptimizationSweeps(args.sweeps)
     if args.coarsening is not None:
         red.SetCoarseningFraction(args.coarsening)
+    if args.quality is not None:
+        red.SetQualityFraction(args.quality)
     if args.omit_below is not None:
         red.OmitEmptyCellsOn()
         red.SetKeepRange(args.omit_below, 1e300)
@@ -128,6 +137,10 @@ def _add_reduce_options(p):
     p.add_argument("--coarsening", type=_unit_float, default=None,
                    help="with --tets: refine past the target by this fraction, then collapse "
                         "the cheapest edges back to it (default 0.5; 0 turns it off)")
+    p.add_argument("--quality", type=_quality_fraction, default=None,
+                   help="fraction of the bisection cells' shape quality that the collapses, "
+                        "flips and relocation keep, in [0.01, 1] (default 0.1; higher: rounder "
+                        "cells, larger error)")
     p.add_argument("--omit-below", type=float, default=None,
                    help="leave out cells whose data is below this value everywhere")
 
