@@ -10,6 +10,8 @@
 #include "vtkObjectFactory.h"
 #include "vtkPointData.h"
 
+#include <algorithm>
+#include <new>
 #include <string>
 
 namespace
@@ -39,7 +41,21 @@ bool ToCore(vtkImageData* image, tetracast::Image& out, std::string& error)
   out.Height = dims[1];
   out.Channels = nc;
   const vtkIdType n = static_cast<vtkIdType>(dims[0]) * dims[1];
-  out.Pixels.resize(static_cast<std::size_t>(n) * nc);
+  if (scalars->GetNumberOfTuples() < n)
+  {
+    error = "the image has fewer scalars than pixels";
+    return false;
+  }
+  try
+  {
+    out.Pixels.resize(static_cast<std::size_t>(n) * nc);
+  }
+  catch (const std::bad_alloc&)
+  {
+    error = "out of memory for a " + std::to_string(dims[0]) + " x " + std::to_string(dims[1]) +
+      " image";
+    return false;
+  }
   const double scale = scalars->GetDataType() == VTK_UNSIGNED_CHAR ? 1.0 / 255.0 : 1.0;
   for (vtkIdType p = 0; p < n; ++p)
   {
@@ -52,15 +68,25 @@ bool ToCore(vtkImageData* image, tetracast::Image& out, std::string& error)
   return true;
 }
 
-void FromCore(const tetracast::Image& in, vtkImageData* out, const char* name)
+/// False (and @a out left as it was) when the array cannot be allocated.
+bool FromCore(const tetracast::Image& in, vtkImageData* out, const char* name)
 {
-  out->SetDimensions(in.Width, in.Height, 1);
   vtkNew<vtkFloatArray> pixels;
   pixels->SetName(name);
-  pixels->SetNumberOfComponents(in.Channels);
-  pixels->SetNumberOfTuples(static_cast<vtkIdType>(in.Width) * in.Height);
-  std::copy(in.Pixels.begin(), in.Pixels.end(), pixels->GetPointer(0));
+  pixels->SetNumberOfComponents(std::max(1, in.Channels));
+  const vtkIdType n = static_cast<vtkIdType>(in.Width) * in.Height;
+  if (!pixels->Allocate(std::max<vtkIdType>(1, n * pixels->GetNumberOfComponents())))
+  {
+    return false;
+  }
+  pixels->SetNumberOfTuples(n);
+  if (n > 0)
+  {
+    std::copy(in.Pixels.begin(), in.Pixels.end(), pixels->GetPointer(0));
+  }
+  out->SetDimensions(in.Width, in.Height, 1);
   out->GetPointData()->SetScalars(pixels);
+  return true;
 }
 } // namespace
 
@@ -118,7 +144,12 @@ bool vtkTetraCastImageComparator::ReadImage(const char* fileName, vtkImageData* 
     vtkGenericWarningMacro("vtkTetraCastImageComparator::ReadImage: " << error);
     return false;
   }
-  FromCore(core, output, "Pixels");
+  if (!FromCore(core, output, "Pixels"))
+  {
+    vtkGenericWarningMacro("vtkTetraCastImageComparator::ReadImage: out of memory for '"
+      << fileName << "'.");
+    return false;
+  }
   return true;
 }
 
@@ -138,7 +169,10 @@ bool vtkTetraCastImageComparator::Compare(vtkImageData* a, vtkImageData* b)
   this->MaximumDifference = d.MaxAbs;
   this->PSNR = d.PSNR;
   this->SSIM = d.SSIM;
-  FromCore(diff, this->DifferenceImage, "Difference");
+  if (!FromCore(diff, this->DifferenceImage, "Difference"))
+  {
+    vtkWarningMacro("No difference image: out of memory.");
+  }
   this->Modified();
   return true;
 }
@@ -178,7 +212,10 @@ bool vtkTetraCastImageComparator::CompareWithBaseline(
   this->MaximumDifference = d.MaxAbs;
   this->PSNR = d.PSNR;
   this->SSIM = d.SSIM;
-  FromCore(diff, this->DifferenceImage, "Difference");
+  if (!FromCore(diff, this->DifferenceImage, "Difference"))
+  {
+    vtkWarningMacro("No difference image: out of memory.");
+  }
   const bool pass = d.RMSE * 255.0 <= tolerance;
   if (!pass && !prefix.empty())
   {

@@ -7,11 +7,38 @@
 #include <cmath>
 #include <limits>
 #include <memory>
+#include <new>
+#include <stdexcept>
 
 namespace tetracast
 {
+namespace
+{
+/// Runs @a body, turning an allocation failure (a corrupt header that declares a huge image, or
+/// an image too large for the memory left) into a false return with a message: an exception
+/// must not leave the wrapped VTK calls, where it would end the process.
+template <typename Body>
+bool Guarded(const std::string& what, std::string& error, Body&& body)
+{
+  try
+  {
+    return body();
+  }
+  catch (const std::bad_alloc&)
+  {
+    error = what + ": out of memory";
+  }
+  catch (const std::length_error&)
+  {
+    error = what + ": out of memory";
+  }
+  return false;
+}
 
-bool ReadImage(const std::string& path, Image& image, std::string& error)
+/// Largest image accepted: 2^28 pixel channels (1 GiB of floats; a 8192 x 8192 RGBA image).
+constexpr std::size_t MaximumImageValues = std::size_t(1) << 28;
+
+bool ReadImageUnguarded(const std::string& path, Image& image, std::string& error)
 {
   auto in = OIIO::ImageInput::open(path);
   if (!in)
@@ -23,6 +50,15 @@ bool ReadImage(const std::string& path, Image& image, std::string& error)
   if (spec.width <= 0 || spec.height <= 0 || spec.nchannels <= 0 || spec.depth > 1)
   {
     error = "'" + path + "' is not a 2-D image";
+    return false;
+  }
+  if (static_cast<std::size_t>(spec.width) * static_cast<std::size_t>(spec.height) *
+      static_cast<std::size_t>(spec.nchannels) >
+    MaximumImageValues)
+  {
+    error = "'" + path + "' declares " + std::to_string(spec.width) + " x " +
+      std::to_string(spec.height) + " pixels of " + std::to_string(spec.nchannels) +
+      " channels: larger than the 2^28 values this comparator reads (a corrupt header?)";
     return false;
   }
   image.Width = spec.width;
@@ -48,7 +84,7 @@ bool ReadImage(const std::string& path, Image& image, std::string& error)
   return true;
 }
 
-bool WriteImage(const std::string& path, const Image& image, std::string& error)
+bool WriteImageUnguarded(const std::string& path, const Image& image, std::string& error)
 {
   if (image.Width <= 0 || image.Height <= 0 || image.Channels <= 0 ||
     image.Pixels.size() !=
@@ -181,8 +217,8 @@ double SSIM(const Image& a, const Image& b)
 }
 } // namespace
 
-bool CompareImages(const Image& a, const Image& b, ImageDifference& result, std::string& error,
-  Image* difference, double differenceGain)
+bool CompareImagesUnguarded(const Image& a, const Image& b, ImageDifference& result,
+  std::string& error, Image* difference, double differenceGain)
 {
   if (a.Width != b.Width || a.Height != b.Height)
   {
@@ -229,6 +265,27 @@ bool CompareImages(const Image& a, const Image& b, ImageDifference& result, std:
                                   : std::numeric_limits<double>::infinity();
   result.SSIM = SSIM(a, b);
   return true;
+}
+
+} // namespace
+
+bool ReadImage(const std::string& path, Image& image, std::string& error)
+{
+  return Guarded("cannot read '" + path + "'", error,
+    [&]() { return ReadImageUnguarded(path, image, error); });
+}
+
+bool WriteImage(const std::string& path, const Image& image, std::string& error)
+{
+  return Guarded("cannot write '" + path + "'", error,
+    [&]() { return WriteImageUnguarded(path, image, error); });
+}
+
+bool CompareImages(const Image& a, const Image& b, ImageDifference& result, std::string& error,
+  Image* difference, double differenceGain)
+{
+  return Guarded("cannot compare the images", error,
+    [&]() { return CompareImagesUnguarded(a, b, result, error, difference, differenceGain); });
 }
 
 } // namespace tetracast

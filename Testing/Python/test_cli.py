@@ -210,3 +210,36 @@ def test_render_and_info_of_a_mesh_with_cell_scalars(tmp_path):
     assert 0.0 < rmse < 20.0 / 255, out.stdout  # close to the point-data picture, not equal
     out = run("render", cells, b, "--size", "32", "32", "--mode", "iso")
     assert out.returncode != 0 and "point scalars" in (out.stderr + out.stdout)
+
+
+def test_corrupt_image_header_gives_an_error_not_a_crash(tmp_path):
+    """A PNG whose header declares 200000 x 200000 pixels (a corrupt or hostile baseline) is
+    refused with a message by the comparator, in process and through `compare`, instead of
+    ending the process on a failed allocation."""
+    import struct
+    import zlib
+
+    def chunk(kind, data):
+        return (struct.pack(">I", len(data)) + kind + data +
+                struct.pack(">I", zlib.crc32(kind + data) & 0xffffffff))
+
+    huge = tmp_path / "huge.png"
+    huge.write_bytes(b"\x89PNG\r\n\x1a\n" +
+                     chunk(b"IHDR", struct.pack(">IIBBBBB", 200000, 200000, 8, 6, 0, 0, 0)) +
+                     chunk(b"IDAT", zlib.compress(b"\0" * 100)) + chunk(b"IEND", b""))
+    code = ("import tetracast\n"
+            "from vtkmodules.vtkCommonDataModel import vtkImageData\n"
+            "im = vtkImageData()\n"
+            "assert not tetracast.vtkTetraCastImageComparator.ReadImage(%r, im)\n"
+            "assert im.GetNumberOfPoints() == 0\n"
+            "print('refused')\n" % str(huge))
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=120)
+    assert out.returncode == 0 and "refused" in out.stdout, out.stderr
+    assert "declares 200000 x 200000 pixels" in out.stderr
+    small = tmp_path / "small.png"
+    assert run("render", "headsq", str(small), "--size", "32", "32", "--tets",
+               "3000").returncode == 0
+    out = run("compare", str(small), str(huge))
+    assert out.returncode != 0 and out.returncode != -6, out.stderr
+    assert "declares 200000 x 200000 pixels" in out.stderr
