@@ -122,8 +122,9 @@
         <Documentation>With a target number of tetrahedra: refine past the target by this
         fraction, then collapse the edges whose removal costs the least error back down to it,
         so that cells move from where conformity put them to where the data needs them (0:
-        off). The default lowers the error at equal count by 7-22 % on the CT head and MRI
-        data sets, at about 1.4-2x the reduction time.</Documentation>
+        off). The default lowers the error at equal count by 7-24 % on the CT head and MRI
+        data sets (10-24 % and 7-12 % with the default Quality Fraction 0.1), at about
+        1.4-2x the reduction time.</Documentation>
       </DoubleVectorProperty>
       <DoubleVectorProperty name="QualityFraction"
                             command="SetQualityFraction"

@@ -68,18 +68,26 @@ bool ToCore(vtkImageData* image, tetracast::Image& out, std::string& error)
   return true;
 }
 
-/// False (and @a out left as it was) when the array cannot be allocated.
+/// False (and @a out left as it was) when the array cannot be allocated (VTK 9.1's arrays throw
+/// std::bad_alloc then).
 bool FromCore(const tetracast::Image& in, vtkImageData* out, const char* name)
 {
   vtkNew<vtkFloatArray> pixels;
   pixels->SetName(name);
   pixels->SetNumberOfComponents(std::max(1, in.Channels));
   const vtkIdType n = static_cast<vtkIdType>(in.Width) * in.Height;
-  if (!pixels->Allocate(std::max<vtkIdType>(1, n * pixels->GetNumberOfComponents())))
+  try
+  {
+    pixels->SetNumberOfTuples(n);
+  }
+  catch (const std::bad_alloc&)
   {
     return false;
   }
-  pixels->SetNumberOfTuples(n);
+  if (pixels->GetNumberOfTuples() != n)
+  {
+    return false;
+  }
   if (n > 0)
   {
     std::copy(in.Pixels.begin(), in.Pixels.end(), pixels->GetPointer(0));
@@ -171,6 +179,7 @@ bool vtkTetraCastImageComparator::Compare(vtkImageData* a, vtkImageData* b)
   this->SSIM = d.SSIM;
   if (!FromCore(diff, this->DifferenceImage, "Difference"))
   {
+    this->DifferenceImage->Initialize(); // not the previous comparison's
     vtkWarningMacro("No difference image: out of memory.");
   }
   this->Modified();
@@ -214,6 +223,7 @@ bool vtkTetraCastImageComparator::CompareWithBaseline(
   this->SSIM = d.SSIM;
   if (!FromCore(diff, this->DifferenceImage, "Difference"))
   {
+    this->DifferenceImage->Initialize(); // not the previous comparison's
     vtkWarningMacro("No difference image: out of memory.");
   }
   const bool pass = d.RMSE * 255.0 <= tolerance;

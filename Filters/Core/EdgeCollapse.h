@@ -58,7 +58,9 @@ struct CollapseControl
   /// time is mostly geometry: 4 / 8 / 16 samples take 0.82 / 0.84 / 0.96 s of evaluation for
   /// Colin27 at 256^3 to 200k (relative RMS 0.02157 / 0.02146 / 0.02155).
   int SamplesPerCell = 8;
-  double QualityFraction = 0.5; ///< see the file comment
+  /// See the file comment. The reduction passes ReductionOptions::QualityFraction (default
+  /// 0.1); this default serves direct callers (the unit tests).
+  double QualityFraction = 0.5;
   double Spacing[3] = { 1.0, 1.0, 1.0 }; ///< world units per index unit
   /// Refits the vertex values of the compacted mesh after each round (the element systems are
   /// those of the new cells); returns false to abort. Required.

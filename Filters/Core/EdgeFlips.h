@@ -49,7 +49,9 @@ namespace detail
 struct FlipControl
 {
   int Rounds = 3;               ///< at most this many rounds (each: evaluate, then apply)
-  double QualityFraction = 0.5; ///< see the file comment
+  /// See the file comment. The reduction passes ReductionOptions::QualityFraction (default
+  /// 0.1); this default serves direct callers (the unit tests).
+  double QualityFraction = 0.5;
   double Spacing[3] = { 1.0, 1.0, 1.0 }; ///< world units per index unit
   /// A start candidate is evaluated only when its cells' SSE per voxel is at least this multiple
   /// of the mesh's mean (0: every candidate).

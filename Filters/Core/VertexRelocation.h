@@ -49,6 +49,8 @@ struct RelocationControl
   double VisitDensity = 0.5;
   /// A star cell must keep at least this fraction of its mean-ratio quality of the start and of
   /// the smallest sine of its dihedral angles (no slivers, caps or needles), in world space.
+  /// The reduction passes ReductionOptions::QualityFraction (default 0.1); this default serves
+  /// direct callers (the unit tests).
   double QualityFraction = 0.5;
   double Spacing[3] = { 1.0, 1.0, 1.0 }; ///< world units per index unit
   /// Per-cell floors of the mean ratio and of the smallest dihedral sine (world space) that

@@ -32,10 +32,15 @@ bool Guarded(const std::string& what, std::string& error, Body&& body)
   {
     error = what + ": out of memory";
   }
+  catch (const std::exception& e)
+  {
+    error = what + ": " + e.what(); // OpenImageIO's plugins may throw as well
+  }
   return false;
 }
 
-/// Largest image accepted: 2^28 pixel channels (1 GiB of floats; a 8192 x 8192 RGBA image).
+/// Largest image read: 2^28 pixel channels (an 8192 x 8192 RGBA image; 1 GiB of floats, held
+/// twice while the rows are flipped).
 constexpr std::size_t MaximumImageValues = std::size_t(1) << 28;
 
 bool ReadImageUnguarded(const std::string& path, Image& image, std::string& error)
@@ -52,26 +57,27 @@ bool ReadImageUnguarded(const std::string& path, Image& image, std::string& erro
     error = "'" + path + "' is not a 2-D image";
     return false;
   }
-  if (static_cast<std::size_t>(spec.width) * static_cast<std::size_t>(spec.height) *
-      static_cast<std::size_t>(spec.nchannels) >
-    MaximumImageValues)
+  // Without overflow: width * height * channels <= MaximumImageValues.
+  const std::size_t w = static_cast<std::size_t>(spec.width);
+  const std::size_t h = static_cast<std::size_t>(spec.height);
+  const std::size_t c = static_cast<std::size_t>(spec.nchannels);
+  if (w > MaximumImageValues / h || w * h > MaximumImageValues / c)
   {
     error = "'" + path + "' declares " + std::to_string(spec.width) + " x " +
       std::to_string(spec.height) + " pixels of " + std::to_string(spec.nchannels) +
       " channels: larger than the 2^28 values this comparator reads (a corrupt header?)";
     return false;
   }
-  image.Width = spec.width;
-  image.Height = spec.height;
-  image.Channels = spec.nchannels;
-  std::vector<float> topDown(
-    static_cast<std::size_t>(spec.width) * spec.height * spec.nchannels);
+  std::vector<float> topDown(w * h * c);
   if (!in->read_image(0, 0, 0, spec.nchannels, OIIO::TypeDesc::FLOAT, topDown.data()))
   {
     error = "cannot read '" + path + "': " + in->geterror();
     return false;
   }
   in->close();
+  image.Width = spec.width;
+  image.Height = spec.height;
+  image.Channels = spec.nchannels;
   // Files store the top row first; VTK images the bottom row.
   const std::size_t row = static_cast<std::size_t>(spec.width) * spec.nchannels;
   image.Pixels.resize(topDown.size());

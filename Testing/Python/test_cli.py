@@ -42,6 +42,7 @@ def test_no_command_prints_help_and_fails():
     (["reduce", "headsq", "out.vtu", "--sweeps", "x"], "not an integer"),
     (["reduce", "headsq", "out.vtu", "--coarsening", "1.5"], "must be in [0, 1]"),
     (["reduce", "headsq", "out.vtu", "--quality", "0"], "must be in [0.01, 1]"),
+    (["reduce", "headsq", "out.vtu", "--quality", "1.5"], "must be in [0.01, 1]"),
     (["render", "headsq", "out.png", "--refine", "-0.1"], "must be"),
     (["bogus"], "invalid choice"),
 ])

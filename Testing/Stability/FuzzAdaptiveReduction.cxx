@@ -57,7 +57,7 @@ extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size
   if (m & 128)
   {
     o.CoarseningFraction = (byte() % 11) / 10.0; // edge collapses from 0 (off) to 1
-    o.QualityFraction = 0.01 + (byte() % 100) / 100.0; // quality floors from 0.01 to 1
+    o.QualityFraction = (byte() + 1) / 256.0; // quality floors in (0, 1]
   }
   const std::size_t n = static_cast<std::size_t>(g.Dims[0]) * g.Dims[1] * g.Dims[2];
   std::vector<float> v(n);

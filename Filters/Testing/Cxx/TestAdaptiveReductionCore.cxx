@@ -1056,6 +1056,35 @@ int main(int argc, char* argv[])
         same = same && SameResult(rc, rt);
       }
       Check(same, (nm + ": collapses bit-identical serial vs 2/3 threads").c_str());
+
+      // QualityFraction reaches each step: with 0.9, each step alone keeps 0.9 of the
+      // bisection's quality (the steps' own defaults are 0.5, the reduction's 0.1; either
+      // would let cells through below 0.9 here), and still changes the mesh.
+      struct Step
+      {
+        const char* Name;
+        double Coarsening;
+        int Flips, Sweeps;
+      };
+      for (const Step& step : { Step{ "collapses", 0.5, 0, 0 }, Step{ "flips", 0.0, 3, 0 },
+             Step{ "relocation", 0.0, 0, 1 } })
+      {
+        ReductionOptions oq = o;
+        oq.CoarseningFraction = step.Coarsening;
+        oq.FlipRounds = step.Flips;
+        oq.OptimizationSweeps = step.Sweeps;
+        oq.QualityFraction = 0.9;
+        ReductionResult rq;
+        const bool okq = Run(vol, oq, rq, err);
+        const double qq = MinMeanRatio(rq), sq = MinDihedralSine(rq);
+        Check(okq && qq >= 0.9 * q0 * (1.0 - 1e-9) && sq >= 0.9 * s0 * (1.0 - 1e-9) &&
+            rq.RelativeRmsError < r0.RelativeRmsError,
+          (nm + ": " + step.Name + " alone keep QualityFraction 0.9 of the bisection's quality "
+                "and still lower the error").c_str(),
+          "min mean ratio " + Num(q0) + " -> " + Num(qq) + ", min dihedral sine " + Num(s0) +
+            " -> " + Num(sq) + "; error " + Num(r0.RelativeRmsError) + " -> " +
+            Num(rq.RelativeRmsError));
+      }
     }
     // No count target, or the TetGen strategy: nothing to collapse.
     {

@@ -302,9 +302,10 @@ def test_quality_fraction_trades_cell_shape_for_error():
         pts, tets = testing.grid_arrays(out)
         assert testing.tet_volumes(pts, tets).min() > 0.0
         results[fraction] = (r.GetRelativeRMSError(), min_dihedral_degrees(out))
-    # Half the bisection cells' quality (their smallest dihedral angle is about 45 degrees on a
-    # cubic grid): no angle below about 20 degrees; a tenth lets the cells follow the sphere's
-    # surface more closely, at a lower error, with angles down to about 4 degrees.
+    # Half the bisection cells' quality (their smallest dihedral angle is 35.3 degrees on a
+    # cubic grid) bounds the angles from below by about 17 degrees (measured 20.7); a tenth, by
+    # about 3.3 degrees (measured 4.1), lets the cells follow the sphere's surface more closely,
+    # at a lower error (measured 0.0258 against 0.0438).
     assert results[0.5][1] > 15.0
     assert results[0.1][1] > 2.5
     assert results[0.1][1] < results[0.5][1]

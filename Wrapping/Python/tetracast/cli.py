@@ -69,8 +69,11 @@ def _unit_float(text):
 
 
 def _quality_fraction(text):
-    v = _unit_float(text)
-    if v < 0.01:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError("%r is not a number" % text)
+    if not 0.01 <= v <= 1.0:
         raise argparse.ArgumentTypeError("must be in [0.01, 1], got %r" % text)
     return v
 
