@@ -132,30 +132,20 @@ def test_reduced_mesh_renders_like_its_volume(tmp_path):
     assert float(re.search(r"RMSE ([0-9.]+)", out.stdout).group(1)) < 1e-6, out.stdout
 
 
-def test_reduce_coarsening_option(tmp_path):
-    """--coarsening 0 turns the edge collapses off: the same count, a larger error (measured
-    0.0231 against 0.0262 at 20,000 tetrahedra)."""
+@pytest.mark.parametrize("extra", [
+    # --coarsening 0 turns the edge collapses off (measured 0.0231 against 0.0262)
+    ["--coarsening", "0"],
+    # --quality 0.5 keeps rounder cells than the default 0.1 (measured 0.0231 against 0.0265)
+    ["--quality", "0.5"],
+])
+def test_reduce_option_against_the_defaults(extra, tmp_path):
+    """Each of these options gives the same count as the defaults at 20,000 tetrahedra, and a
+    larger error."""
     import re
 
     errors = []
-    for extra in ([], ["--coarsening", "0"]):
-        out = run("reduce", "headsq", str(tmp_path / "h.vtu"), "--tets", "20000", *extra)
-        assert out.returncode == 0, out.stderr
-        m = re.search(r"(\d+) tetrahedra, .*relative RMS error ([0-9.]+)", out.stdout)
-        assert m, out.stdout
-        errors.append((int(m.group(1)), float(m.group(2))))
-    assert abs(errors[0][0] - errors[1][0]) <= 20000 // 50, errors
-    assert errors[0][1] < 0.95 * errors[1][1], errors
-
-
-def test_reduce_quality_option(tmp_path):
-    """--quality 0.5 keeps rounder cells than the default 0.1: the same count, a larger error
-    (measured 0.0231 against 0.0265 at 20,000 tetrahedra)."""
-    import re
-
-    errors = []
-    for extra in ([], ["--quality", "0.5"]):
-        out = run("reduce", "headsq", str(tmp_path / "h.vtu"), "--tets", "20000", *extra)
+    for args in ([], extra):
+        out = run("reduce", "headsq", str(tmp_path / "h.vtu"), "--tets", "20000", *args)
         assert out.returncode == 0, out.stderr
         m = re.search(r"(\d+) tetrahedra, .*relative RMS error ([0-9.]+)", out.stdout)
         assert m, out.stdout

@@ -51,11 +51,15 @@ def _count(text):
     return v
 
 
-def _nonnegative_float(text):
+def _float(text):
     try:
-        v = float(text)
+        return float(text)
     except ValueError:
         raise argparse.ArgumentTypeError("%r is not a number" % text)
+
+
+def _nonnegative_float(text):
+    v = _float(text)
     if not (v >= 0.0):
         raise argparse.ArgumentTypeError("must be >= 0, got %r" % text)
     return v
@@ -69,10 +73,7 @@ def _unit_float(text):
 
 
 def _quality_fraction(text):
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError("%r is not a number" % text)
+    v = _float(text)
     if not 0.01 <= v <= 1.0:
         raise argparse.ArgumentTypeError("must be in [0.01, 1], got %r" % text)
     return v
