@@ -546,6 +546,24 @@ bool Run(const Volume& v, const ReductionOptions& o, ReductionResult& r, std::st
 {
   return ReduceVolume(v.Grid(), o, r, err);
 }
+
+/// Reduces @a v with @a o, aborting once the progress lies in (lo, hi), the window of the step
+/// under test: the progress must reach that window and the result be Aborted with no mesh.
+void CheckAbortWithin(const Volume& v, ReductionOptions o, double lo, double hi, const char* what)
+{
+  double last = 0.0;
+  bool seen = false;
+  o.Progress = [&](double f)
+  {
+    last = f;
+    seen = seen || (f > lo && f < hi);
+  };
+  o.Abort = [&]() { return last > lo && last < hi; };
+  ReductionResult r;
+  std::string err;
+  const bool ok = Run(v, o, r, err);
+  Check(ok && seen && r.Aborted && r.Tets.empty(), what, "last progress " + Num(last));
+}
 } // namespace
 
 int main(int argc, char* argv[])
@@ -852,20 +870,10 @@ int main(int argc, char* argv[])
     oa.TargetNumberOfTetrahedra = 15000;
     oa.OptimizationSweeps = 3;
     oa.FlipRounds = 0; // the relocation alone (the flips' progress precedes it)
-    double last = 0.0;
-    bool sawRelocation = false;
-    oa.Progress = [&](double f)
-    {
-      last = f;
-      sawRelocation = sawRelocation || (f > 0.3 && f < 0.9);
-    };
-    oa.Abort = [&]() { return last > 0.3 && last < 0.9; };
+    oa.CoarseningFraction = 0.0; // and so does the collapses' (0.3 to 0.4)
+    CheckAbortWithin(sph, oa, 0.3, 0.9, "abort during the relocation returns Aborted and no mesh");
     ReductionResult ra;
     std::string err;
-    const bool ok = Run(sph, oa, ra, err);
-    Check(ok && sawRelocation && ra.Aborted && ra.Tets.empty(),
-      "abort during the relocation returns Aborted and no mesh",
-      "last progress " + Num(last));
     ReductionOptions bad;
     bad.TargetNumberOfTetrahedra = 1000;
     bad.OptimizationSweeps = -1;
@@ -1105,19 +1113,8 @@ int main(int argc, char* argv[])
     {
       ReductionOptions oa;
       oa.TargetNumberOfTetrahedra = 15000;
-      double last = 0.0;
-      bool seen = false;
-      oa.Progress = [&](double f)
-      {
-        last = f;
-        seen = seen || (f > 0.3 && f < 0.4);
-      };
-      oa.Abort = [&]() { return last > 0.3 && last < 0.4; };
-      ReductionResult ra;
-      std::string err;
-      const bool ok = Run(plane, oa, ra, err);
-      Check(ok && seen && ra.Aborted && ra.Tets.empty(),
-        "abort during the collapses returns Aborted and no mesh", "last progress " + Num(last));
+      CheckAbortWithin(
+        plane, oa, 0.3, 0.4, "abort during the collapses returns Aborted and no mesh");
     }
     for (double bad : { -0.5, 1.5, std::nan("") })
     {
@@ -1230,19 +1227,10 @@ int main(int argc, char* argv[])
     ReductionOptions oa;
     oa.TargetNumberOfTetrahedra = 15000;
     oa.FlipRounds = 8;
-    double last = 0.0;
-    bool sawFlips = false;
-    oa.Progress = [&](double f)
-    {
-      last = f;
-      sawFlips = sawFlips || (f > 0.3 && f < 0.48);
-    };
-    oa.Abort = [&]() { return last > 0.3 && last < 0.48; };
+    oa.CoarseningFraction = 0.0; // the collapses' progress (0.3 to 0.4) would precede the flips
+    CheckAbortWithin(plane, oa, 0.3, 0.48, "abort during the flips returns Aborted and no mesh");
     ReductionResult ra;
     std::string err;
-    const bool ok = Run(plane, oa, ra, err);
-    Check(ok && sawFlips && ra.Aborted && ra.Tets.empty(),
-      "abort during the flips returns Aborted and no mesh", "last progress " + Num(last));
     ReductionOptions bad;
     bad.TargetNumberOfTetrahedra = 1000;
     bad.FlipRounds = -1;
