@@ -253,24 +253,24 @@ public:
    * around every refined edge; the collapses take back those the data does not need. 0 turns
    * them off; an error target alone or TETGEN_DELAUNAY does not use them.
    *
-   * Measured with the defaults otherwise, before QualityFraction went from 0.5 to 0.1 (ratio of
-   * the RMS error to uniform downsampling at equal count, the benchmark report's grids, 12.5k /
-   * 25k / 50k / 100k / 200k tetrahedra; CoarseningFraction 0 -> 0.5): CT head 0.560 / 0.500 / 0.425 / 0.322 / 0.210 -> 0.522 /
-   * 0.451 / 0.381 / 0.270 / 0.163; MRI 0.585 / 0.544 / 0.487 / 0.441 / 0.390 -> 0.548 / 0.515 /
-   * 0.455 / 0.406 / 0.347; Colin27 0.625 / 0.569 / 0.546 / 0.512 / 0.469 -> 0.582 / 0.542 /
-   * 0.512 / 0.476 / 0.429. At 5,000 tetrahedra of the CT head the gain is 2 %; the smooth
-   * synthetic 256^3 volume of the report gains 15 % (relative RMS 0.000293 -> 0.000250), the
-   * 256^3 wavelet nothing (0.002541 -> 0.002558). 0.25 gains about half as much, 1.0 little more
-   * than 0.5 (CT head 12.5k 0.514, 50k 0.378). Cost, two threads of a shared 2-core machine:
-   * Colin27 resampled to 256^3, to 200k, 4.0-4.6 -> 5.9-6.2 s (about 1.8 s in the collapses,
-   * the rest in refining to 300k), peak memory about +65 MB; the wavelet 4.6-4.9 -> 6.2-6.4 s;
-   * the CT head to 60k 0.55 -> 1.13 s. With QualityFraction 0.1 (the default now), 0 -> 0.5:
-   * CT head 0.512 / 0.447 / 0.367 / 0.271 / 0.176 -> 0.461 / 0.387 / 0.312 / 0.221 / 0.133; MRI
-   * 0.533 / 0.498 / 0.441 / 0.394 / 0.343 -> 0.493 / 0.461 / 0.405 / 0.357 / 0.302; Colin27
-   * 0.550 / 0.506 / 0.489 / 0.460 / 0.412 -> 0.4999 / 0.472 / 0.451 / 0.416 / 0.369; Colin27 at
-   * 256^3 to 200k 4.7-5.0 -> 7.2-7.4 s (alternating, a fast phase of the machine; 5.1-5.5 ->
-   * 7.8-8.1 s in a slow one). Set 0 where time matters more than error (the 5 s
-   * target for 256^3 to 200k holds only then, and then barely). Default 0.5.
+   * Measured with the defaults otherwise, before QualityFraction went from 0.5 to 0.1 (ratio of the
+   * RMS error to uniform downsampling at equal count, the benchmark report's grids, 12.5k / 25k /
+   * 50k / 100k / 200k tetrahedra; CoarseningFraction 0 -> 0.5): CT head 0.560 / 0.500 / 0.425 /
+   * 0.322 / 0.210 -> 0.522 / 0.451 / 0.381 / 0.270 / 0.163; MRI 0.585 / 0.544 / 0.487 / 0.441 /
+   * 0.390 -> 0.548 / 0.515 / 0.455 / 0.406 / 0.347; Colin27 0.625 / 0.569 / 0.546 / 0.512 / 0.469
+   * -> 0.582 / 0.542 / 0.512 / 0.476 / 0.429. At 5,000 tetrahedra of the CT head the gain is 2 %;
+   * the smooth synthetic 256^3 volume of the report gains 15 % (relative RMS 0.000293 -> 0.000250),
+   * the 256^3 wavelet nothing (0.002541 -> 0.002558). 0.25 gains about half as much, 1.0 little
+   * more than 0.5 (CT head 12.5k 0.514, 50k 0.378). Cost, two threads of a shared 2-core machine:
+   * Colin27 resampled to 256^3, to 200k, 4.0-4.6 -> 5.9-6.2 s (about 1.8 s in the collapses, the
+   * rest in refining to 300k), peak memory about +65 MB; the wavelet 4.6-4.9 -> 6.2-6.4 s; the CT
+   * head to 60k 0.55 -> 1.13 s. With QualityFraction 0.1 (the default now), 0 -> 0.5: CT head 0.512
+   * / 0.447 / 0.367 / 0.271 / 0.176 -> 0.461 / 0.387 / 0.312 / 0.221 / 0.133; MRI 0.533 / 0.498 /
+   * 0.441 / 0.394 / 0.343 -> 0.493 / 0.461 / 0.405 / 0.357 / 0.302; Colin27 0.550 / 0.506 / 0.489 /
+   * 0.460 / 0.412 -> 0.4999 / 0.472 / 0.451 / 0.416 / 0.369; Colin27 at 256^3 to 200k 4.7-5.0 ->
+   * 7.2-7.4 s (alternating, a fast phase of the machine; 5.1-5.5 -> 7.8-8.1 s in a slow one). Set 0
+   * where time matters more than error (the 5 s target for 256^3 to 200k holds only then, and then
+   * barely). Default 0.5.
    */
   vtkSetClampMacro(CoarseningFraction, double, 0.0, 1.0);
   vtkGetMacro(CoarseningFraction, double);
@@ -288,15 +288,15 @@ public:
    * 0.381 / 0.270 / 0.163 -> 0.461 / 0.387 / 0.312 / 0.221 / 0.133; MRI 0.548 / 0.515 / 0.455 /
    * 0.406 / 0.347 -> 0.493 / 0.461 / 0.405 / 0.357 / 0.302; Colin27 0.582 / 0.542 / 0.512 /
    * 0.476 / 0.429 -> 0.4999 / 0.472 / 0.451 / 0.416 / 0.369 (10-18 % lower). 0.25 gains about
-   * three quarters of that (12.5k: 0.478 / 0.508 / 0.516), 0.05 little more (0.458 / 0.490 / 0.496). The
-   * smallest dihedral angle of the CT head's meshes goes from 17.2 to 3.4 degrees (1st
-   * percentile 17.4-17.6 -> 4.4-5.1); rendered against the full-resolution reference (stiff-aware
-   * default) the CT head's image RMSE goes 5.79 -> 4.38/255 at 12.5k, 3.26 -> 3.18 at 200k, at
-   * 3-6 % more render time (68.9 instead of 65.4 cell steps per ray at 200k). Cost, two threads
-   * of a shared 2-core machine: Colin27 resampled to 256^3, to 200k, 6.2-6.5 -> 7.7-7.8 s
-   * (relative RMS 0.02153 -> 0.01840; with CoarseningFraction 0 4.1-4.3 s, 0.02373 -> 4.7-5.0 s,
-   * 0.02075); the wavelet 7.2-8.1 s in two runs each, 0.5 / 0.1 (0.00256 -> 0.00242); the CT head to 200k
-   * 2.7 -> 2.9 s. Default 0.1.
+   * three quarters of that (12.5k: 0.478 / 0.508 / 0.516), 0.05 little more (0.458 / 0.490 /
+   * 0.496). The smallest dihedral angle of the CT head's meshes goes from 17.2 to 3.4 degrees
+   * (1st percentile 17.4-17.6 -> 4.4-5.1); rendered against the full-resolution reference
+   * (stiff-aware default) the CT head's image RMSE goes 5.79 -> 4.38/255 at 12.5k, 3.26 -> 3.18
+   * at 200k, at 3-6 % more render time (68.9 instead of 65.4 cell steps per ray at 200k). Cost,
+   * two threads of a shared 2-core machine: Colin27 resampled to 256^3, to 200k, 6.2-6.5 ->
+   * 7.7-7.8 s (relative RMS 0.02153 -> 0.01840; with CoarseningFraction 0 4.1-4.3 s, 0.02373 ->
+   * 4.7-5.0 s, 0.02075); the wavelet 7.2-8.1 s in two runs each, 0.5 / 0.1 (0.00256 ->
+   * 0.00242); the CT head to 200k 2.7 -> 2.9 s. Default 0.1.
    */
   vtkSetClampMacro(QualityFraction, double, 0.01, 1.0);
   vtkGetMacro(QualityFraction, double);
