@@ -240,6 +240,13 @@ bool ReduceVolumeUnguarded(const VolumeGrid& grid,
   result = ReductionResult();
   error.clear();
   Monitor mon(options);
+  // An aborted reduction: no mesh, Aborted set, no error.
+  auto aborted = [&result]()
+  {
+    result = ReductionResult();
+    result.Aborted = true;
+    return true;
+  };
 
   // --- Validation --------------------------------------------------------------------------
   const int* d = grid.Dims;
@@ -444,9 +451,7 @@ bool ReduceVolumeUnguarded(const VolumeGrid& grid,
   mon.Progress(0.1);
   if (mon.Aborted())
   {
-    result = ReductionResult();
-    result.Aborted = true;
-    return true;
+    return aborted();
   }
 
   // Finest useful level: a level-L cell has 1/2^L of the coarse cell's volume; below one voxel
@@ -686,9 +691,7 @@ bool ReduceVolumeUnguarded(const VolumeGrid& grid,
   }
   if (stop == BisectionMesh::Stop::Aborted)
   {
-    result = ReductionResult();
-    result.Aborted = true;
-    return true;
+    return aborted();
   }
   if (stop == BisectionMesh::Stop::Exhausted)
   {
@@ -763,15 +766,11 @@ bool ReduceVolumeUnguarded(const VolumeGrid& grid,
     }
     if (mon.Aborted())
     {
-      result = ReductionResult();
-      result.Aborted = true;
-      return true;
+      return aborted();
     }
     if (!AssignVoxels(tg, nbrs, vox, options.For, &mon))
     {
-      result = ReductionResult();
-      result.Aborted = true;
-      return true;
+      return aborted();
     }
     warmValues.assign(mesh.Value.begin(), mesh.Value.begin() + std::min(count, mesh.Value.size()));
     warmValues.resize(tg.X.size() / 3, 0.0);
@@ -820,9 +819,7 @@ bool ReduceVolumeUnguarded(const VolumeGrid& grid,
   {
     if (!fitL2OfCurrentTopology())
     {
-      result = ReductionResult();
-      result.Aborted = true;
-      return true;
+      return aborted();
     }
     CollapseControl cc;
     cc.TargetCells = targetN;
@@ -839,9 +836,7 @@ bool ReduceVolumeUnguarded(const VolumeGrid& grid,
     CollapseStats cs = CollapseEdges(leaves, vox, values, em, eb, ec, cc, options.For);
     if (cs.Aborted || mon.Aborted())
     {
-      result = ReductionResult();
-      result.Aborted = true;
-      return true;
+      return aborted();
     }
     result.Collapses = cs.Collapses;
     if (leaves.NumberOfTets() > targetN)
@@ -913,9 +908,7 @@ bool ReduceVolumeUnguarded(const VolumeGrid& grid,
       }
       else if (!fitL2OfCurrentTopology())
       {
-        result = ReductionResult();
-        result.Aborted = true;
-        return true;
+        return aborted();
       }
       FlipControl fc;
       fc.Rounds = options.FlipRounds;
@@ -947,9 +940,7 @@ bool ReduceVolumeUnguarded(const VolumeGrid& grid,
       }
       if (fs.Aborted || mon.Aborted())
       {
-        result = ReductionResult();
-        result.Aborted = true;
-        return true;
+        return aborted();
       }
       flipFloorQ.swap(fs.MeanRatioFloor);
       flipFloorS.swap(fs.SineFloor);
@@ -967,9 +958,7 @@ bool ReduceVolumeUnguarded(const VolumeGrid& grid,
       const bool flipped = options.FlipRounds > 0 && systemsCurrent(fit.U);
       if (!flipped && !fitL2OfCurrentTopology())
       {
-        result = ReductionResult();
-        result.Aborted = true;
-        return true;
+        return aborted();
       }
       RelocationControl rc;
       rc.Sweeps = sweepsPerPass;
@@ -994,9 +983,7 @@ bool ReduceVolumeUnguarded(const VolumeGrid& grid,
         RelocateVertices(leaves, vox, warmValues, em, eb, ec, rc, options.For);
       if (rs.Aborted)
       {
-        result = ReductionResult();
-        result.Aborted = true;
-        return true;
+        return aborted();
       }
       haveWarm = true;
       fitCurrent = false;
@@ -1028,9 +1015,7 @@ bool ReduceVolumeUnguarded(const VolumeGrid& grid,
       fit);
     if (fit.Aborted || mon.Aborted())
     {
-      result = ReductionResult();
-      result.Aborted = true;
-      return true;
+      return aborted();
     }
   }
   else if (options.Fit == FitMethod::LeastSquares)
