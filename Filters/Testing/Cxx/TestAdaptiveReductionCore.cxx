@@ -584,6 +584,10 @@ int main(int argc, char* argv[])
       20.0 * x * y;
   };
   const Volume sph = rtest::MakeVolume(n, n, n, sphere);
+  // An oblique planar step: with the sphere, a feature no axis-aligned refinement follows (the
+  // relocation, collapse and flip tests).
+  const Volume plane = rtest::MakeVolume(40, 36, 32,
+    [](int i, int j, int k) { return i + 0.6 * j + 0.3 * k > 30.7 ? 150.0 : 20.0; });
   Volume smo = rtest::MakeVolume(48, 40, 32, smooth);
   smo.Spacing[0] = 0.5;
   smo.Spacing[1] = 0.7;
@@ -751,8 +755,6 @@ int main(int argc, char* argv[])
   // --- Vertex relocation (OptimizationSweeps) ----------------------------------------------------
   {
     // A sphere and an oblique planar step: features no axis-aligned refinement follows.
-    const Volume plane = rtest::MakeVolume(40, 36, 32,
-      [](int i, int j, int k) { return i + 0.6 * j + 0.3 * k > 30.7 ? 150.0 : 20.0; });
     const Volume* vols[2] = { &sph, &plane };
     const char* names[2] = { "sphere", "oblique plane" };
     for (int s = 0; s < 2; ++s)
@@ -1020,8 +1022,6 @@ int main(int argc, char* argv[])
     // Refining past the target and collapsing back moves cells from where conformity alone put
     // them to the features: on the sphere and the oblique step, without flips and relocation so
     // that the collapses are measured alone.
-    const Volume plane = rtest::MakeVolume(40, 36, 32,
-      [](int i, int j, int k) { return i + 0.6 * j + 0.3 * k > 30.7 ? 150.0 : 20.0; });
     const Volume* vols[2] = { &sph, &plane };
     const char* names[2] = { "sphere", "oblique plane" };
     for (int s = 0; s < 2; ++s)
@@ -1142,8 +1142,6 @@ int main(int argc, char* argv[])
   {
     // The oblique step of the relocation tests: the Kuhn lattice's edges cross it, other
     // triangulations of the same vertices follow it better.
-    const Volume plane = rtest::MakeVolume(40, 36, 32,
-      [](int i, int j, int k) { return i + 0.6 * j + 0.3 * k > 30.7 ? 150.0 : 20.0; });
     const Volume* vols[2] = { &sph, &plane };
     const char* names[2] = { "sphere", "oblique plane" };
     for (int s = 0; s < 2; ++s)
