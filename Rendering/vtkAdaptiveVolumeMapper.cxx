@@ -106,6 +106,13 @@ bool vtkAdaptiveVolumeMapper::UpdateReduction()
     vtkErrorMacro("Field-data scalars are not supported; put them in the point or cell data.");
     return false;
   }
+  // Gradient opacity per mean voxel spacing, as VTK's image mappers measure it.
+  {
+    double sp[3];
+    image->GetSpacing(sp);
+    const double mean = (std::fabs(sp[0]) + std::fabs(sp[1]) + std::fabs(sp[2])) / 3.0;
+    this->Internal->Mapper->SetGradientOpacitySpacing(mean > 0.0 ? mean : 1.0);
+  }
   // Cell scalars are reduced as samples at the cell centres (vtkAdaptiveTetrahedralReduction).
   const bool cells = cellFlag == 1;
   if (scalars->GetNumberOfComponents() != 1)

@@ -23,7 +23,9 @@
  * scalars are reduced as samples at the cell centres (see vtkAdaptiveTetrahedralReduction). The blend mode (composite, maximum intensity, iso-surface with the values of
  * vtkVolumeProperty::GetIsoSurfaceValues()) and the render settings below are forwarded to the
  * internal vtkTetraRayCastMapper at each render; GetReduction() and GetTetraMapper() give the
- * internal objects for everything else (e.g. render statistics).
+ * internal objects for everything else (e.g. render statistics). A gradient opacity function
+ * is measured per mean voxel spacing of the image, as VTK's image mappers measure it
+ * (vtkTetraRayCastMapper::SetGradientOpacitySpacing is set from the input).
  *
  * @warning
  * Clipping planes are forwarded to the internal mapper, which cuts every ray exactly. Cropping

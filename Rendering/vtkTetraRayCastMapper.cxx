@@ -796,30 +796,14 @@ bool vtkTetraRayCastMapper::Internals::SetupFrameUnguarded(
     }
   }
 
-  // Gradient opacity and 2-D transfer functions are not applied (as by VTK's unstructured
-  // mappers): said once while they are set, so the image is not silently different from an
-  // image mapper's. An enabled gradient opacity that is 1 everywhere changes nothing.
-  bool unsupported = prop->GetTransferFunctionMode() == vtkVolumeProperty::TF_2D;
-  if (!unsupported && prop->HasGradientOpacity(0) && !prop->GetDisableGradientOpacity(0))
-  {
-    vtkPiecewiseFunction* go = prop->GetStoredGradientOpacity(0);
-    const int n = go ? go->GetSize() : 0;
-    for (int k = 0; k < n && !unsupported; ++k)
-    {
-      double node[4];
-      go->GetNodeValue(k, node);
-      unsupported = node[1] != 1.0;
-    }
-  }
+  // 2-D transfer functions are not applied (as by VTK's unstructured mappers): said once while
+  // one is set, so the image is not silently different from an image mapper's.
+  const bool unsupported = prop->GetTransferFunctionMode() == vtkVolumeProperty::TF_2D;
   if (unsupported && !in.WarnedUnsupportedTF)
   {
     vtkWarningWithObjectMacro(self,
-      "The volume property's "
-        << (prop->GetTransferFunctionMode() == vtkVolumeProperty::TF_2D
-               ? "2-D transfer function is"
-               : "gradient opacity function is")
-        << " not applied: this mapper renders the scalar opacity (and colour) transfer "
-           "functions only.");
+      "The volume property's 2-D transfer function is not applied: this mapper renders the "
+      "scalar opacity, gradient opacity and colour transfer functions.");
   }
   in.WarnedUnsupportedTF = unsupported;
 
@@ -834,6 +818,24 @@ bool vtkTetraRayCastMapper::Internals::SetupFrameUnguarded(
   }
   ConvertOpacity(prop->GetScalarOpacity(0), tf);
   tf.UnitDistance = std::max(prop->GetScalarOpacityUnitDistance(0), 1e-30);
+  // Gradient opacity with the image mappers' convention: the function of the gradient
+  // magnitude times GradientOpacitySpacing (their mean voxel spacing), clamped at a quarter of
+  // the scalar range (their table's range).
+  tf.GradientOpacityX.clear();
+  tf.GradientOpacityY.clear();
+  if (prop->HasGradientOpacity(0) && !prop->GetDisableGradientOpacity(0))
+  {
+    tetracast::TransferFunction go;
+    ConvertOpacity(prop->GetStoredGradientOpacity(0), go);
+    tf.GradientOpacityX = std::move(go.OpacityX);
+    tf.GradientOpacityY = std::move(go.OpacityY);
+    tf.GradientOpacityScale = self->GetGradientOpacitySpacing();
+    double range[2];
+    in.Mesh.GetScalarRange(range);
+    tf.GradientOpacityMaxMagnitude = range[1] > range[0]
+      ? 0.25 * (range[1] - range[0])
+      : std::numeric_limits<double>::infinity();
+  }
   tf.Convention = self->GetOpacityConvention() == vtkTetraRayCastMapper::LINEAR
     ? tetracast::OpacityConvention::Linear
     : tetracast::OpacityConvention::Exponential;
@@ -1195,6 +1197,7 @@ void vtkTetraRayCastMapper::PrintSelf(ostream& os, vtkIndent indent)
   os << indent << "SmoothGradients: " << this->SmoothGradients << "\n";
   os << indent << "ImageSampleDistance: " << this->ImageSampleDistance << "\n";
   os << indent << "ImageRefinementTolerance: " << this->ImageRefinementTolerance << "\n";
+  os << indent << "GradientOpacitySpacing: " << this->GradientOpacitySpacing << "\n";
   os << indent << "IntermixIntersectingGeometry: " << this->IntermixIntersectingGeometry << "\n";
   os << indent << "SkipEmptySpace: " << this->SkipEmptySpace << "\n";
   os << indent << "NumberOfVisibleTetrahedra: " << this->NumberOfVisibleTetrahedra << "\n";

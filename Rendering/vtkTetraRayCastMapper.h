@@ -18,10 +18,10 @@
  *   functions, ScalarOpacityUnitDistance with the image ray casters' convention
  *   tau = -ln(1 - alpha) / unitDistance (SetOpacityConventionToLinear() gives the
  *   unstructured integrators' tau = alpha / unitDistance), front-to-back compositing, early
- *   ray termination, the depth of opaque geometry already rendered. Not applied, as by VTK's
- *   unstructured-grid volume mappers: a gradient opacity function and a 2-D transfer
- *   function; one that is set (a gradient opacity enabled and not 1 everywhere) gets a
- *   warning, once until it is removed.
+ *   ray termination, the depth of opaque geometry already rendered, and the gradient opacity
+ *   function (when enabled; see SetGradientOpacitySpacing(); VTK's unstructured-grid mappers
+ *   ignore it). A 2-D transfer function is not applied and gets a warning, once until it is
+ *   removed.
  *   SetIntegrationModeToStiffAware() (default) splits each segment at the transfer function's
  *   nodes and integrates the optical depth exactly; SetIntegrationModeToTrapezoid() is the
  *   paper's plain trapezoid rule (fastest); SetIntegrationModeToReference() sub-steps finely
@@ -160,6 +160,23 @@ public:
 
   ///@{
   /**
+   * Gradient opacity (vtkVolumeProperty::SetGradientOpacity, enabled unless
+   * DisableGradientOpacity is on): every cell's gradient is constant, so its factor is exact.
+   * As VTK's image mappers do, the function is evaluated at the gradient magnitude (scalar
+   * units per world length, the vtkVolume's matrix included) times this length, clamped at a
+   * quarter of the scalar range. The image mappers measure per mean voxel spacing: set that
+   * spacing here to render a tetrahedrized or reduced image as they render the image
+   * (vtkAdaptiveVolumeMapper does). The factor scales the cell's extinction: the image
+   * mappers' product of each sample's opacity with it, for short samples, without their
+   * dependence on the sample distance. Not used by maximum intensity and iso-surfaces.
+   * Default 1 (per world unit); clamped to [1e-30, 1e30].
+   */
+  vtkSetClampMacro(GradientOpacitySpacing, double, 1e-30, 1e30);
+  vtkGetMacro(GradientOpacitySpacing, double);
+  ///@}
+
+  ///@{
+  /**
    * Stop rays at the depth of opaque geometry rendered before the volume. Default true.
    */
   vtkSetMacro(IntermixIntersectingGeometry, bool);
@@ -266,6 +283,7 @@ protected:
   bool SmoothGradients = true;
   double ImageSampleDistance = 1.0;
   double ImageRefinementTolerance = 0.0;
+  double GradientOpacitySpacing = 1.0;
   bool IntermixIntersectingGeometry = true;
   bool SkipEmptySpace = true;
 

@@ -91,6 +91,19 @@ bool CheckNodes(const std::vector<double>& xs,
 
 } // namespace
 
+double PreparedTF::GradientFactor(double g) const
+{
+  if (!this->GradientOpacity)
+  {
+    return 1.0;
+  }
+  const double m = std::isnan(g) ? 0.0 : std::min(this->GradientMax, this->GradientScale * g);
+  static const double one[1] = { 1.0 };
+  double f;
+  EvalSide(this->GradientX, this->GradientY.data(), 1, true, m, 1, one, &f);
+  return std::min(1.0, std::max(0.0, f));
+}
+
 std::vector<int> PreparedTF::OpaquePrefix() const
 {
   std::vector<int> prefix(this->Iv.size() + 1, 0);
@@ -134,6 +147,32 @@ bool PreparedTF::Prepare(const TransferFunction& tf, std::string& error)
       return false;
     }
   }
+  if (!CheckNodes(tf.GradientOpacityX, tf.GradientOpacityY.size(), 1, "gradient opacity", error))
+  {
+    return false;
+  }
+  this->GradientOpacity = false;
+  for (float y : tf.GradientOpacityY)
+  {
+    if (!std::isfinite(y))
+    {
+      error = "TransferFunction: non-finite gradient opacity";
+      return false;
+    }
+    this->GradientOpacity = this->GradientOpacity || y != 1.0f;
+  }
+  if (!tf.GradientOpacityX.empty() &&
+    (!(tf.GradientOpacityScale > 0.0) || !std::isfinite(tf.GradientOpacityScale) ||
+      !(tf.GradientOpacityMaxMagnitude > 0.0)))
+  {
+    error = "TransferFunction: GradientOpacityScale must be positive and finite, "
+            "GradientOpacityMaxMagnitude positive";
+    return false;
+  }
+  this->GradientX = tf.GradientOpacityX;
+  this->GradientY = tf.GradientOpacityY;
+  this->GradientScale = tf.GradientOpacityScale;
+  this->GradientMax = tf.GradientOpacityMaxMagnitude;
   this->Exponential = tf.Convention == OpacityConvention::Exponential;
   this->UnitDistance = tf.UnitDistance;
   this->InvUnit = 1.0 / tf.UnitDistance;

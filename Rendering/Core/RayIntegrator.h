@@ -289,6 +289,15 @@ struct PreparedTF
 
   bool Prepare(const TransferFunction& tf, std::string& error);
 
+  /// TransferFunction's gradient opacity, when it is set and not 1 at every node.
+  bool GradientOpacity = false;
+  std::vector<double> GradientX;
+  std::vector<float> GradientY;
+  double GradientScale = 1.0, GradientMax = 0.0;
+  /// The opacity factor in [0, 1] for gradient magnitude @a g (before the scale and the clamp;
+  /// NaN counts as 0).
+  double GradientFactor(double g) const;
+
   /// Number of intervals Iv[0..k) that are not Transparent, for k = 0..Iv.size(): with it
   /// TransparentOver() is two binary searches.
   std::vector<int> OpaquePrefix() const;

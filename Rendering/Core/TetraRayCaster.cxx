@@ -536,6 +536,17 @@ struct PolicyBase
   /// World length per unit of the ray parameter (RenderSettings::MeshToWorld; 1 without it):
   /// optical depths multiply segment lengths by it, positions along the ray do not.
   double LengthScale = 1.0;
+  /// Per cell, the gradient opacity factor (PreparedTF::GradientFactor of its gradient); null
+  /// without gradient opacity. It scales the cell's extinction, i.e. its optical depths, which
+  /// is the same as scaling its segment lengths: every integration rule stays as exact as it is.
+  const float* Gamma = nullptr;
+
+  /// LengthScale times the gradient opacity factor of @a cell.
+  TETRACAST_INLINE double DepthScale(std::int32_t cell) const
+  {
+    return this->Gamma ? this->LengthScale * static_cast<double>(this->Gamma[cell])
+                       : this->LengthScale;
+  }
 };
 
 inline void StoreComposite(const RayAccum& acc, float* px)
@@ -582,7 +593,7 @@ struct TrapezoidPolicy : PolicyBase
     this->LastC[0] = c1[0];
     this->LastC[1] = c1[1];
     this->LastC[2] = c1[2];
-    const double T = (t1 - t0) * this->LengthScale * 0.5 * (tau0 + tau1);
+    const double T = (t1 - t0) * this->DepthScale(cell) * 0.5 * (tau0 + tau1);
     if (!(T > 0.0))
     {
       return false;
@@ -615,6 +626,7 @@ struct StiffPolicy : PolicyBase
   // Table values at the last exit of the fast path.
   double FastS = std::numeric_limits<double>::quiet_NaN();
   double FastTau = 0.0, FastC[3] = { 0.0, 0.0, 0.0 };
+  double SegScale = 1.0; ///< DepthScale() of the segment's cell (Segment, Piece)
 
   void Reset()
   {
@@ -677,7 +689,7 @@ struct StiffPolicy : PolicyBase
     this->LastS = sb;
     this->LastTau = tb;
     const double tm = this->TF->MeanTauFromEnds(aa, ab, ta, tb);
-    const double lenW = len * this->LengthScale;
+    const double lenW = len * this->SegScale;
     const double T = lenW * tm;
     if (!(T > 0.0))
     {
@@ -729,6 +741,7 @@ struct StiffPolicy : PolicyBase
   {
     const PreparedTF& tf = *this->TF;
     const double len = t1 - t0;
+    this->SegScale = this->DepthScale(cell);
     // Entry value = previous exit value (Walk), so its interval is known already.
     const int k0 = s0 == this->SegS1 ? this->SegK1 : tf.LocateFrom(this->SegK1, s0);
     const int k1 = tf.LocateFrom(k0, s1);
@@ -773,7 +786,7 @@ struct StiffPolicy : PolicyBase
           const double tm = tf.Exponential
             ? std::max(0.0, 0.5 * (ta + tb) - du * du * (1.0 / 12.0) * tf.InvUnit)
             : 0.5 * (ta + tb);
-          const double lenW = len * this->LengthScale;
+          const double lenW = len * this->SegScale;
           const double T = lenW * tm;
           if (T <= FastEmissionDepth)
           {
@@ -834,12 +847,13 @@ struct ReferencePolicy : PolicyBase
     const int steps = static_cast<int>(std::min<double>(
       ReferenceMaxSteps, std::max<double>(ReferenceMinSteps, std::isfinite(n) ? n : 0.0)));
     const double h = len / steps;
+    const double depthScale = this->DepthScale(cell);
     for (int j = 0; j < steps; ++j)
     {
       const double u = (j + 0.5) / steps;
       double a, c[3];
       tf.Eval(s0 + (s1 - s0) * u, a, c);
-      const double T = h * this->LengthScale * tf.Tau(a);
+      const double T = h * depthScale * tf.Tau(a);
       if (!(T > 0.0))
       {
         continue;
@@ -1806,6 +1820,7 @@ struct RenderJob
   }
   double StopTransmittance;
   bool TerminationEnabled;
+  const float* Gamma = nullptr; ///< PolicyBase::Gamma
   // Shading
   std::vector<double> LightDir, LightColor;
   /// RenderSettings::MeshToWorld is not the identity: per-ray length scale and view direction,
@@ -1850,6 +1865,7 @@ void RenderTiles(const RenderJob& job, std::int64_t begin, std::int64_t end, Til
     pol.TF = job.TF;
     pol.Shader = &shader;
     pol.StopTransmittance = job.StopTransmittance;
+    pol.Gamma = job.Gamma;
     if constexpr (std::is_same<Policy, IsoPolicy>::value)
     {
       pol.Values = job.IsoValues.data();
@@ -2475,6 +2491,39 @@ bool RenderImageUnguarded(const PreparedMesh& mesh,
     {
       job.NormalMatrix[k] = cof[k] / det;
     }
+  }
+
+  // Gradient opacity: one factor per cell from its constant gradient, in the lengths of
+  // MeshToWorld (gradients transform with the inverse transpose, as the normals of shading).
+  std::vector<float> gamma;
+  if (ptf.GradientOpacity && settings.Blend == BlendMode::Composite)
+  {
+    gamma.resize(static_cast<std::size_t>(m->NumberOfTets));
+    auto fill = [&](std::int64_t b, std::int64_t e)
+    {
+      for (std::int64_t t = b; t < e; ++t)
+      {
+        const double* c = m->Cells[t].Coeff;
+        double g[3] = { c[1], c[2], c[3] };
+        if (job.Transformed)
+        {
+          const double* n = job.NormalMatrix;
+          const double gw[3] = { n[0] * g[0] + n[1] * g[1] + n[2] * g[2],
+            n[3] * g[0] + n[4] * g[1] + n[5] * g[2], n[6] * g[0] + n[7] * g[1] + n[8] * g[2] };
+          std::copy(gw, gw + 3, g);
+        }
+        gamma[t] = static_cast<float>(ptf.GradientFactor(std::hypot(g[0], g[1], g[2])));
+      }
+    };
+    if (settings.For)
+    {
+      settings.For(m->NumberOfTets, 4096, fill);
+    }
+    else
+    {
+      fill(0, m->NumberOfTets);
+    }
+    job.Gamma = gamma.data();
   }
 
   TileFunction fn = nullptr;

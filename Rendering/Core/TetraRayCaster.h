@@ -18,6 +18,7 @@
 #include <cstddef>
 #include <cstdint>
 #include <functional>
+#include <limits>
 #include <memory>
 #include <string>
 #include <vector>
@@ -86,6 +87,21 @@ struct TransferFunction
   bool ClampOpacity = true;    ///< outside the node range: end value (true) or 0 (false)
   double UnitDistance = 1.0;   ///< > 0
   OpacityConvention Convention = OpacityConvention::Exponential;
+  /// Gradient opacity (vtkVolumeProperty's gradient opacity function): a cell's extinction is
+  /// multiplied by this piecewise-linear function, clamped to its end values outside its nodes
+  /// and to [0, 1], of the magnitude G = min(GradientOpacityScale |grad f|,
+  /// GradientOpacityMaxMagnitude), where grad f is the cell's gradient (constant in a linear
+  /// cell, so the factor is exact) in scalar units per length of RenderSettings::MeshToWorld's
+  /// coordinates. VTK's image mappers multiply each sample's opacity by the factor; for short
+  /// samples that is this, without depending on a sample distance. Cell scalars have no
+  /// gradient inside a cell: G = 0. Empty nodes, or 1 at every node: no gradient opacity. Not
+  /// used by MaximumIntensity and IsoSurface.
+  std::vector<double> GradientOpacityX;
+  std::vector<float> GradientOpacityY; ///< 1 per node
+  double GradientOpacityScale = 1.0;   ///< > 0, finite (a length: VTK's image mappers use the
+                                       ///< mean voxel spacing)
+  /// > 0 (may be infinite; VTK's image mappers clamp at a quarter of the scalar range).
+  double GradientOpacityMaxMagnitude = std::numeric_limits<double>::infinity();
 };
 
 /// A directional light; direction points from the scene towards the light, in the coordinates

@@ -78,3 +78,33 @@ def test_linear_convention_matches_projected_tetrahedra(blobs):
     mapper.SetOpacityConventionToExponential()
     exp, _ = scene.render_window(mapper, prop, cam, (160, 160))
     assert rmse255(exp, theirs) > 2 * rmse255(ours, theirs)
+
+
+def test_gradient_opacity_matches_vtk_image_ray_caster(blobs):
+    img, grid, _, cam = blobs
+    from vtkmodules.vtkCommonDataModel import vtkPiecewiseFunction
+    prop = scene.make_property((0.0, 1.2), "ramp", unit_distance=1.0)
+    ramp = vtkPiecewiseFunction()
+    ramp.AddPoint(0.0, 0.0)
+    ramp.AddPoint(0.3, 1.0)
+    prop.SetGradientOpacity(ramp)
+    mapper = tetracast.vtkTetraRayCastMapper()
+    mapper.SetInputData(grid)
+    mapper.SetEarlyRayTerminationThreshold(1.0)
+    mapper.SetGradientOpacitySpacing(img.GetSpacing()[0])  # the image mappers' voxel
+    ours, _ = scene.render_window(mapper, prop, cam, (160, 160))
+    fixed = vtkFixedPointVolumeRayCastMapper()
+    fixed.SetInputData(img)
+    fixed.SetAutoAdjustSampleDistances(0)
+    fixed.SetSampleDistance(0.05 * img.GetSpacing()[0])
+    theirs, _ = scene.render_window(fixed, prop, cam, (160, 160))
+    prop.SetDisableGradientOpacity(1)
+    without, _ = scene.render_window(mapper, prop, cam, (160, 160))
+    assert theirs.max() > 0.1
+    # Per-cell gradients of the tetrahedra against central differences on the voxels,
+    # interpolated: they differ a little (measured 0.58/255). The gradient opacity itself
+    # changes the image far more (5.94/255), so the check can fail.
+    err, change = rmse255(ours, theirs), rmse255(without, theirs)
+    print("gradient opacity: %.2f/255 from VTK's image ray caster, %.2f/255 without it"
+          % (err, change))
+    assert err < 2.0 and change > 4 * err

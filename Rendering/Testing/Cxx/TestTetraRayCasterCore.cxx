@@ -2221,6 +2221,147 @@ void TestCellScalars()
 /// Memory running out inside a parallel loop (the mapper's vtkSMPTools adapter hands a
 /// worker's exception to the calling thread): Build and RenderImage return false with a
 /// message, nothing is thrown, and a failed Build leaves an empty mesh.
+/// Gradient opacity: a cell's extinction times the factor of its (constant) gradient, exact in
+/// every integration mode. Two half-blocks with slopes 0.2 and 0.6 along x (the kink on a mesh
+/// plane) have the factors 0.25 and 0.75 of the ramp 0 -> 1 over [0, 0.8]: the opacity of a ray
+/// is 1 - (1 - a)^((0.25 L1 + 0.75 L2) / u) (exponential) or 1 - exp(-a (0.25 L1 + 0.75 L2) / u).
+void TestGradientOpacity()
+{
+  std::printf("== gradient opacity\n");
+  const int n[3] = { 4, 4, 4 };
+  const double org[3] = { 0.0, 0.0, 0.0 };
+  Mesh m = MakeKuhnBox(n, org, 0.25,
+    [](double x, double, double) { return x < 0.5 ? 0.1 + 0.2 * x : 0.2 + 0.6 * (x - 0.5); });
+  PreparedMesh pm;
+  Check(Prepare(pm, m), "build 4^3 Kuhn block with two slopes");
+  Camera cam = LookAt({ 2.2, 1.7, 3.1 }, { 0.5, 0.5, 0.5 }, 35.0);
+  RenderSettings s;
+  SetCamera(cam, 48, 40, s);
+  s.EarlyRayTerminationThreshold = 1.0;
+  const double a = 0.3, unit = 0.2;
+  auto expected = [&](int i, int j, OpacityConvention conv, double g1, double g2)
+  {
+    double o[3], d[3], len;
+    PixelRay(s, i, j, o, d, len);
+    const double lo1[3] = { 0, 0, 0 }, hi1[3] = { 0.5, 1, 1 };
+    const double lo2[3] = { 0.5, 0, 0 }, hi2[3] = { 1, 1, 1 };
+    const double L = g1 * ClipLength(o, d, len, lo1, hi1) + g2 * ClipLength(o, d, len, lo2, hi2);
+    return conv == OpacityConvention::Exponential ? 1.0 - std::pow(1.0 - a, L / unit)
+                                                  : 1.0 - std::exp(-a * L / unit);
+  };
+  auto maxError = [&](const std::vector<float>& img, OpacityConvention conv, double g1, double g2)
+  {
+    double err = 0.0;
+    const double c[3] = { 1.0, 0.5, 0.25 };
+    for (int j = 0; j < s.Height; ++j)
+    {
+      for (int i = 0; i < s.Width; ++i)
+      {
+        const double alpha = expected(i, j, conv, g1, g2);
+        const float* px = img.data() + 4 * (j * s.Width + i);
+        err = std::max(err, std::fabs(px[3] - alpha));
+        for (int k = 0; k < 3; ++k)
+        {
+          err = std::max(err, std::fabs(px[k] - c[k] * alpha));
+        }
+      }
+    }
+    return err;
+  };
+  for (OpacityConvention conv : { OpacityConvention::Exponential, OpacityConvention::Linear })
+  {
+    for (IntegrationMode mode :
+      { IntegrationMode::Trapezoid, IntegrationMode::StiffAware, IntegrationMode::Reference })
+    {
+      s.Integration = mode;
+      TransferFunction tf = ConstantTF(a, unit, conv);
+      tf.GradientOpacityX = { 0.0, 0.8 };
+      tf.GradientOpacityY = { 0.0f, 1.0f };
+      std::vector<float> img;
+      RenderStats st;
+      bool ok = Render(pm, tf, s, img, st);
+      const double err = ok ? maxError(img, conv, 0.25, 0.75) : 1.0;
+      // The scale and the clamp: G = min(4 |grad f|, 0.8) gives 1 on the steep half and on the
+      // other (0.8 / 0.8), min(2 |grad f|, 0.8) gives 0.5 and 1.
+      tf.GradientOpacityScale = 4.0;
+      tf.GradientOpacityMaxMagnitude = 0.8;
+      std::vector<float> img2;
+      ok = Render(pm, tf, s, img2, st) && ok;
+      const double err2 = ok ? maxError(img2, conv, 1.0, 1.0) : 1.0;
+      tf.GradientOpacityScale = 2.0;
+      std::vector<float> img3;
+      ok = Render(pm, tf, s, img3, st) && ok;
+      const double err3 = ok ? maxError(img3, conv, 0.5, 1.0) : 1.0;
+      Check(ok && err <= 1e-6 && err2 <= 1e-6 && err3 <= 1e-6,
+        std::string(conv == OpacityConvention::Exponential ? "exponential " : "linear ") +
+          ModeName(mode) +
+          Fmt(": factors 0.25/0.75 max error %.3g, clamped 1/1 %.3g, scale 2 (0.5/1) %.3g "
+              "(<=1e-6)",
+            err, err2, err3));
+    }
+  }
+  // A factor of 1 everywhere, and MaximumIntensity, render the image without gradient opacity
+  // bit for bit; a factor of 0 everywhere renders nothing.
+  s.Integration = IntegrationMode::StiffAware;
+  TransferFunction plain = ConstantTF(a, unit, OpacityConvention::Exponential);
+  TransferFunction ones = plain, zeros = plain, ramp = plain;
+  ones.GradientOpacityX = { 0.0, 1.0 };
+  ones.GradientOpacityY = { 1.0f, 1.0f };
+  zeros.GradientOpacityX = { 0.5 };
+  zeros.GradientOpacityY = { 0.0f };
+  ramp.GradientOpacityX = { 0.0, 0.8 };
+  ramp.GradientOpacityY = { 0.0f, 1.0f };
+  std::vector<float> i0, i1, i2;
+  RenderStats st;
+  bool ok = Render(pm, plain, s, i0, st) && Render(pm, ones, s, i1, st) &&
+    Render(pm, zeros, s, i2, st);
+  double amax = 0.0;
+  for (std::size_t p = 3; p < i2.size(); p += 4)
+  {
+    amax = std::max(amax, double(i2[p]));
+  }
+  Check(ok && i0 == i1 && amax == 0.0,
+    Fmt("factor 1: identical image (%g); factor 0: max alpha %g", double(i0 == i1), amax));
+  s.Blend = BlendMode::MaximumIntensity;
+  ok = Render(pm, plain, s, i0, st) && Render(pm, ramp, s, i1, st);
+  Check(ok && i0 == i1, "maximum intensity ignores gradient opacity");
+  s.Blend = BlendMode::Composite;
+  // MeshToWorld: gradients are measured in its lengths. Doubling every length halves the
+  // gradient (factors 0.125 / 0.375) and doubles the depth per ray parameter: the same image
+  // as the factors 0.25 / 0.75 without the transform.
+  {
+    RenderSettings sw = s;
+    for (int k : { 0, 4, 8 })
+    {
+      sw.MeshToWorld[k] = 2.0;
+    }
+    std::vector<float> iw;
+    ok = Render(pm, ramp, sw, iw, st);
+    const double err = ok ? maxError(iw, OpacityConvention::Exponential, 0.25, 0.75) : 1.0;
+    Check(ok && err <= 1e-6, Fmt("MeshToWorld 2x: max error %.3g (<=1e-6)", err));
+  }
+  // Bad gradient opacity functions are refused.
+  const std::pair<const char*, std::function<void(TransferFunction&)>> bad[] = {
+    { "NaN value", [](TransferFunction& t) { t.GradientOpacityY[0] = NAN; } },
+    { "unsorted nodes", [](TransferFunction& t) { t.GradientOpacityX = { 0.8, 0.0 }; } },
+    { "count mismatch", [](TransferFunction& t) { t.GradientOpacityY.push_back(1.0f); } },
+    { "zero scale", [](TransferFunction& t) { t.GradientOpacityScale = 0.0; } },
+    { "infinite scale",
+      [](TransferFunction& t) { t.GradientOpacityScale = std::numeric_limits<double>::infinity(); } },
+    { "NaN clamp", [](TransferFunction& t) { t.GradientOpacityMaxMagnitude = NAN; } },
+  };
+  for (const auto& b : bad)
+  {
+    TransferFunction t = ramp;
+    b.second(t);
+    std::vector<float> img(4 * s.Width * s.Height);
+    std::string err;
+    const bool r = RenderImage(pm, t, s, img.data(), st, err);
+    Check(!r && err.find("radient") != std::string::npos,
+      std::string("refused: ") + b.first + " (" + err + ")");
+  }
+}
+
 void TestOutOfMemory()
 {
   std::printf("== out of memory inside a parallel loop\n");
@@ -2283,7 +2424,8 @@ int main()
     { "IsoSphere", TestIsoSphere },
     { "IsoAndShadingExtras", TestIsoAndShadingExtras },
     { "Degenerate", TestDegenerate },
-    { "CellScalars", TestCellScalars }, { "OutOfMemory", TestOutOfMemory } };
+    { "CellScalars", TestCellScalars }, { "GradientOpacity", TestGradientOpacity },
+    { "OutOfMemory", TestOutOfMemory } };
   for (const auto& t : tests)
   {
     const auto start = std::chrono::steady_clock::now();

@@ -192,36 +192,44 @@ def test_non_tetrahedral_cells_are_tetrahedralized_with_a_warning():
     assert rgba[..., 3].max() > 0
 
 
-def test_gradient_opacity_is_not_applied_and_warns_once():
+def test_gradient_opacity_scales_the_extinction_as_the_image_mappers_measure_it():
+    # f = 2x on [0, 2]^3: gradient magnitude 2 per world unit, scalar range [0, 4], so the
+    # magnitude is clamped at 1 (a quarter of the range), as VTK's image mappers clamp it.
     grid = testing.kuhn_grid(4, (0, 0, 0), (2.0, 2.0, 2.0), field=lambda x, y, z: 2.0 * x)
-    cam = front_camera(grid.GetBounds())
-    ok, plain, _, obs = render(grid, constant_property(0.3, 0.5), cam)
+    cam = front_camera(grid.GetBounds())  # every ray crosses the block's thickness 2
+    alpha, unit = 0.3, 0.5
+    ok, plain, _, obs = render(grid, constant_property(alpha, unit), cam)
     assert ok and not obs.warnings
-    prop = constant_property(0.3, 0.5)
+    prop = constant_property(alpha, unit)
     ones = vtkPiecewiseFunction()
     ones.AddPoint(0.0, 1.0)
     ones.AddPoint(100.0, 1.0)
     prop.SetGradientOpacity(ones)
     ok, same, _, obs = render(grid, prop, cam)
-    assert ok and not obs.warnings  # 1 everywhere changes nothing: no warning
-    assert np.array_equal(same, plain)
+    assert ok and not obs.warnings and np.array_equal(same, plain)  # 1 everywhere: no change
     ramp = vtkPiecewiseFunction()
     ramp.AddPoint(0.0, 0.0)
-    ramp.AddPoint(100.0, 1.0)
+    ramp.AddPoint(2.0, 1.0)
     prop.SetGradientOpacity(ramp)
     mapper = tetracast.vtkTetraRayCastMapper()
     mapper.SetInputData(grid)
+    assert mapper.GetGradientOpacitySpacing() == 1.0
     vol = scene.make_volume(mapper, prop)
     obs = testing.ErrorObserver(mapper)
-    images = []
-    for disable in (0, 0, 1, 0):
-        prop.SetDisableGradientOpacity(disable)
+    # Factor of the ramp at min(2 * spacing, 1): spacing 0.25 -> 0.25, 1 -> clamped 0.5.
+    for spacing, factor in ((0.25, 0.25), (1.0, 0.5), (0.1, 0.1)):
+        mapper.SetGradientOpacitySpacing(spacing)
         out = vtkImageData()
         assert mapper.RenderToImage(cam, vol, 32, 32, out)
-        images.append(scene.image_to_numpy(out))
-    # Warned when it is set, not again on the next frame; again after it was disabled.
-    assert sum("gradient opacity" in w for w in obs.warnings) == 2 and not obs.errors
-    assert all(np.array_equal(image, plain) for image in images)
+        rgba = scene.image_to_numpy(out)
+        expected = 1.0 - (1.0 - alpha) ** (factor * 2.0 / unit)
+        assert np.abs(rgba[..., 3] - expected).max() < 1e-5, (spacing, rgba[..., 3].max())
+        assert np.abs(rgba[..., 0] - expected).max() < 1e-5
+    prop.SetDisableGradientOpacity(1)
+    out = vtkImageData()
+    assert mapper.RenderToImage(cam, vol, 32, 32, out)
+    assert np.array_equal(scene.image_to_numpy(out), plain)
+    assert not obs.warnings and not obs.errors
 
 
 def test_cache_is_reused_and_rebuilt_on_change():
