@@ -181,18 +181,12 @@ TETRACAST_INLINE double Exp(double x)
 /// without the range reduction of Exp().
 TETRACAST_INLINE double ExpNegSmall(double T)
 {
-  return 1.0 -
-    T *
-    (1.0 -
-      T *
-        (1.0 / 2.0 -
-          T *
-            (1.0 / 6.0 -
-              T *
-                (1.0 / 24.0 -
-                  T *
-                    (1.0 / 120.0 -
-                      T * (1.0 / 720.0 - T * (1.0 / 5040.0 - T * (1.0 / 40320.0))))))));
+  // Estrin's scheme: the same polynomial with a dependency chain of about 5 operations
+  // instead of 16 (Horner), which the walk's next step does not have to wait for.
+  const double T2 = T * T, T4 = T2 * T2;
+  const double q0 = 1.0 - T, q1 = 1.0 / 2.0 - T * (1.0 / 6.0);
+  const double q2 = 1.0 / 24.0 - T * (1.0 / 120.0), q3 = 1.0 / 720.0 - T * (1.0 / 5040.0);
+  return (q0 + T2 * q1) + T4 * ((q2 + T2 * q3) + T4 * (1.0 / 40320.0));
 }
 
 /// log(x) for finite x > 0 (normal numbers): table of 128 mantissa intervals, log1p series of
@@ -328,8 +322,11 @@ struct PreparedTF
     {
       return std::max(0.0, e[0] - z * this->InvUnit);
     }
-    const double l1p =
-      z * (1.0 - z * (1.0 / 2.0 - z * (1.0 / 3.0 - z * (1.0 / 4.0 - z * (1.0 / 5.0 - z / 6.0)))));
+    // ln(1 + z) to degree 6, in Estrin's form (a short dependency chain, see ExpNegSmall).
+    const double z2 = z * z;
+    const double l1p = z *
+      ((1.0 - z * (1.0 / 2.0)) +
+        z2 * ((1.0 / 3.0 - z * (1.0 / 4.0)) + z2 * (1.0 / 5.0 - z * (1.0 / 6.0))));
     return std::max(0.0, e[0] - l1p * this->InvUnit);
   }
 
