@@ -25,7 +25,9 @@
  * internal vtkTetraRayCastMapper at each render; GetReduction() and GetTetraMapper() give the
  * internal objects for everything else (e.g. render statistics). A gradient opacity function
  * is measured per mean voxel spacing of the image, as VTK's image mappers measure it
- * (vtkTetraRayCastMapper::SetGradientOpacitySpacing is set from the input).
+ * (vtkTetraRayCastMapper::SetGradientOpacitySpacing is set from the input at every update,
+ * replacing a value set through GetTetraMapper()). Its clamp at a quarter of the scalar range
+ * uses the reduced mesh's range, which can be a little narrower than the image's.
  *
  * @warning
  * Clipping planes are forwarded to the internal mapper, which cuts every ray exactly. Cropping

@@ -286,8 +286,10 @@ struct vtkTetraRayCastMapper::Internals
   /// (empty when the tetrahedralization made new points: its attributes are then its own).
   /// With them the tetrahedralization depends on the geometry only, not on the scalars.
   std::vector<vtkIdType> TetPointIds, TetCellIds;
-  /// A gradient opacity or 2-D transfer function was warned about (see SetupFrame).
+  /// A 2-D transfer function was warned about (see SetupFrame).
   bool WarnedUnsupportedTF = false;
+  /// Gradient opacity on cell scalars (no gradient inside a cell) was warned about.
+  bool WarnedCellGradientOpacity = false;
 
   bool PrepareMesh(vtkDataSet* input, vtkDataArray* scalars, bool cellData, bool needGradients,
     bool smooth, bool needVertices, double& seconds, vtkDataSet* tetInput);
@@ -829,6 +831,7 @@ bool vtkTetraRayCastMapper::Internals::SetupFrameUnguarded(
     ConvertOpacity(prop->GetStoredGradientOpacity(0), go);
     tf.GradientOpacityX = std::move(go.OpacityX);
     tf.GradientOpacityY = std::move(go.OpacityY);
+    tf.ClampGradientOpacity = go.ClampOpacity;
     tf.GradientOpacityScale = self->GetGradientOpacitySpacing();
     double range[2];
     in.Mesh.GetScalarRange(range);
@@ -836,6 +839,16 @@ bool vtkTetraRayCastMapper::Internals::SetupFrameUnguarded(
       ? 0.25 * (range[1] - range[0])
       : std::numeric_limits<double>::infinity();
   }
+  const bool cellGradientOpacity = cellData &&
+    std::any_of(tf.GradientOpacityY.begin(), tf.GradientOpacityY.end(),
+      [](float y) { return y != 1.0f; });
+  if (cellGradientOpacity && !in.WarnedCellGradientOpacity)
+  {
+    vtkWarningWithObjectMacro(self,
+      "Gradient opacity on cell scalars: a cell's value is constant, its gradient zero, so "
+      "every cell takes the gradient opacity function's value at 0.");
+  }
+  in.WarnedCellGradientOpacity = cellGradientOpacity;
   tf.Convention = self->GetOpacityConvention() == vtkTetraRayCastMapper::LINEAR
     ? tetracast::OpacityConvention::Linear
     : tetracast::OpacityConvention::Exponential;
@@ -899,7 +912,7 @@ bool vtkTetraRayCastMapper::Internals::SetupFrameUnguarded(
   }
 
   // Empty-space skipping: the visible region is rebuilt when the mesh, the blend mode, the
-  // opacity function or the iso values changed.
+  // opacity function, the gradient opacity (with the volume's matrix) or the iso values changed.
   s.Skip = nullptr;
   self->NumberOfVisibleTetrahedra = in.Mesh.GetNumberOfTets();
   if (self->SkipEmptySpace)

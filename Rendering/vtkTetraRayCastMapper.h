@@ -163,13 +163,15 @@ public:
    * Gradient opacity (vtkVolumeProperty::SetGradientOpacity, enabled unless
    * DisableGradientOpacity is on): every cell's gradient is constant, so its factor is exact.
    * As VTK's image mappers do, the function is evaluated at the gradient magnitude (scalar
-   * units per world length, the vtkVolume's matrix included) times this length, clamped at a
-   * quarter of the scalar range. The image mappers measure per mean voxel spacing: set that
-   * spacing here to render a tetrahedrized or reduced image as they render the image
-   * (vtkAdaptiveVolumeMapper does). The factor scales the cell's extinction: the image
-   * mappers' product of each sample's opacity with it, for short samples, without their
-   * dependence on the sample distance. Not used by maximum intensity and iso-surfaces.
-   * Default 1 (per world unit); clamped to [1e-30, 1e30].
+   * units per length of the data's coordinates; the vtkVolume's matrix is not applied, as
+   * there) times this length, clamped at a quarter of the scalar range; beyond its last node
+   * it follows the function's Clamping. The image mappers measure per mean voxel spacing: set
+   * that spacing here to render a tetrahedrized or reduced image as they render the image
+   * (vtkAdaptiveVolumeMapper sets it from its input at every update). The factor scales the
+   * cell's extinction: the image mappers' product of each sample's opacity with it, for short
+   * samples, without their dependence on the sample distance. Cell scalars have no gradient
+   * inside a cell (every cell takes the value at 0; a warning says so). Not used by maximum
+   * intensity and iso-surfaces. Default 1; clamped to [1e-30, 1e30].
    */
   vtkSetClampMacro(GradientOpacitySpacing, double, 1e-30, 1e30);
   vtkGetMacro(GradientOpacitySpacing, double);

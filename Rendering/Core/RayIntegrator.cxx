@@ -100,7 +100,7 @@ double PreparedTF::GradientFactor(double g) const
   const double m = std::isnan(g) ? 0.0 : std::min(this->GradientMax, this->GradientScale * g);
   static const double one[1] = { 1.0 };
   double f;
-  EvalSide(this->GradientX, this->GradientY.data(), 1, true, m, 1, one, &f);
+  EvalSide(this->GradientX, this->GradientY.data(), 1, this->ClampGradient, m, 1, one, &f);
   return std::min(1.0, std::max(0.0, f));
 }
 
@@ -169,8 +169,12 @@ bool PreparedTF::Prepare(const TransferFunction& tf, std::string& error)
             "GradientOpacityMaxMagnitude positive";
     return false;
   }
+  // Without clamping the function is 0 outside its nodes: not 1 everywhere.
+  this->GradientOpacity = this->GradientOpacity ||
+    (!tf.ClampGradientOpacity && !tf.GradientOpacityX.empty());
   this->GradientX = tf.GradientOpacityX;
   this->GradientY = tf.GradientOpacityY;
+  this->ClampGradient = tf.ClampGradientOpacity;
   this->GradientScale = tf.GradientOpacityScale;
   this->GradientMax = tf.GradientOpacityMaxMagnitude;
   this->Exponential = tf.Convention == OpacityConvention::Exponential;

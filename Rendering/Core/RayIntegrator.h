@@ -283,10 +283,11 @@ struct PreparedTF
 
   bool Prepare(const TransferFunction& tf, std::string& error);
 
-  /// TransferFunction's gradient opacity, when it is set and not 1 at every node.
+  /// TransferFunction's gradient opacity, when it is set and not 1 everywhere.
   bool GradientOpacity = false;
   std::vector<double> GradientX;
   std::vector<float> GradientY;
+  bool ClampGradient = true;
   double GradientScale = 1.0, GradientMax = 0.0;
   /// The opacity factor in [0, 1] for gradient magnitude @a g (before the scale and the clamp;
   /// NaN counts as 0).

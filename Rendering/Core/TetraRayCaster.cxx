@@ -2133,6 +2133,51 @@ TileFunction PickShaded(bool shaded)
 // ---------------------------------------------------------------------------------------------
 // Empty-space skipping.
 
+namespace
+{
+/// The inverse transpose of the row-major 3x3 @a a (from its cofactors) into @a n; false when
+/// @a a is singular or not finite. Gradients and normals transform with it.
+bool InverseTranspose(const double a[9], double n[9])
+{
+  double cof[9];
+  for (int r = 0; r < 3; ++r)
+  {
+    for (int c = 0; c < 3; ++c)
+    {
+      const int r1 = (r + 1) % 3, r2 = (r + 2) % 3, c1 = (c + 1) % 3, c2 = (c + 2) % 3;
+      cof[3 * r + c] = a[3 * r1 + c1] * a[3 * r2 + c2] - a[3 * r1 + c2] * a[3 * r2 + c1];
+    }
+  }
+  const double det = a[0] * cof[0] + a[1] * cof[1] + a[2] * cof[2];
+  double amax = 0.0;
+  for (int k = 0; k < 9; ++k)
+  {
+    amax = std::max(amax, std::fabs(a[k]));
+  }
+  if (!std::isfinite(det) || !std::isfinite(amax) ||
+    !(std::fabs(det) > 1e-12 * amax * amax * amax))
+  {
+    return false;
+  }
+  for (int k = 0; k < 9; ++k)
+  {
+    n[k] = cof[k] / det;
+  }
+  return true;
+}
+
+/// The gradient opacity factor of cell @a t: PreparedTF::GradientFactor of the magnitude of its
+/// gradient in the mesh's coordinates (VTK's image mappers, too, measure gradients in the data's
+/// coordinates, whatever the vtkVolume's matrix).
+double CellGradientFactor(const PreparedMesh::Impl& m, std::int64_t t, const PreparedTF& tf)
+{
+  const double* c = m.Cells[t].Coeff;
+  return tf.GradientFactor(std::hypot(c[1], c[2], c[3]));
+}
+
+const double IdentityMatrix[9] = { 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0 };
+} // namespace
+
 struct ActiveRegion::Impl
 {
   // What it was built for.
@@ -2142,6 +2187,11 @@ struct ActiveRegion::Impl
   std::vector<float> OpacityY;
   bool ClampOpacity = true;
   std::vector<double> IsoValues;
+  /// The gradient opacity (TransferFunction).
+  std::vector<double> GradientX;
+  std::vector<float> GradientY;
+  bool ClampGradient = true;
+  double GradientScale = 1.0, GradientMax = 0.0;
 
   bool Active = false;
   std::int64_t Visible = 0;
@@ -2189,7 +2239,12 @@ bool ActiveRegion::Matches(
   }
   return settings.Blend != BlendMode::Composite ||
     (r->OpacityX == tf.OpacityX && r->OpacityY == tf.OpacityY &&
-      r->ClampOpacity == tf.ClampOpacity);
+      r->ClampOpacity == tf.ClampOpacity && r->GradientX == tf.GradientOpacityX &&
+      r->GradientY == tf.GradientOpacityY &&
+      (tf.GradientOpacityX.empty() ||
+        (r->ClampGradient == tf.ClampGradientOpacity &&
+          r->GradientScale == tf.GradientOpacityScale &&
+          r->GradientMax == tf.GradientOpacityMaxMagnitude)));
 }
 
 bool ActiveRegion::Build(const PreparedMesh& mesh,
@@ -2229,6 +2284,11 @@ bool ActiveRegion::BuildUnguarded(const PreparedMesh& mesh,
   r.OpacityY = tf.OpacityY;
   r.ClampOpacity = tf.ClampOpacity;
   r.IsoValues = settings.IsoValues;
+  r.GradientX = tf.GradientOpacityX;
+  r.GradientY = tf.GradientOpacityY;
+  r.ClampGradient = tf.ClampGradientOpacity;
+  r.GradientScale = tf.GradientOpacityScale;
+  r.GradientMax = tf.GradientOpacityMaxMagnitude;
   // Maximum intensity can take its value from any cell; flat cells carry their own crossing
   // rules (CrossFlat) that a region boundary through them would bypass.
   if (settings.Blend == BlendMode::MaximumIntensity || m->NumberOfDegenerate > 0 ||
@@ -2269,7 +2329,8 @@ bool ActiveRegion::BuildUnguarded(const PreparedMesh& mesh,
     {
       // Closed [lo, hi]: an iso value on a vertex keeps the cell (conservative).
       invisible = settings.Blend == BlendMode::Composite
-        ? ptf.TransparentOver(lo, hi, prefix)
+        ? ptf.TransparentOver(lo, hi, prefix) ||
+          (ptf.GradientOpacity && !(CellGradientFactor(*m, t, ptf) > 0.0))
         : std::lower_bound(iso.begin(), iso.end(), lo) ==
           std::upper_bound(iso.begin(), iso.end(), hi);
     }
@@ -2460,41 +2521,15 @@ bool RenderImageUnguarded(const PreparedMesh& mesh,
   }
 
   // The mesh's coordinates may be scaled or sheared against the world's (a vtkVolume matrix).
-  const double* a = settings.MeshToWorld;
-  static const double identity[9] = { 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0 };
-  job.Transformed = !std::equal(a, a + 9, identity);
-  if (job.Transformed)
+  job.Transformed = !std::equal(settings.MeshToWorld, settings.MeshToWorld + 9, IdentityMatrix);
+  if (job.Transformed && !InverseTranspose(settings.MeshToWorld, job.NormalMatrix))
   {
-    // Inverse transpose from the cofactors: N[r][c] = cofactor(r, c) / det.
-    double cof[9];
-    for (int r = 0; r < 3; ++r)
-    {
-      for (int c = 0; c < 3; ++c)
-      {
-        const int r1 = (r + 1) % 3, r2 = (r + 2) % 3, c1 = (c + 1) % 3, c2 = (c + 2) % 3;
-        cof[3 * r + c] = a[3 * r1 + c1] * a[3 * r2 + c2] - a[3 * r1 + c2] * a[3 * r2 + c1];
-      }
-    }
-    const double det = a[0] * cof[0] + a[1] * cof[1] + a[2] * cof[2];
-    double amax = 0.0;
-    for (int k = 0; k < 9; ++k)
-    {
-      amax = std::max(amax, std::fabs(a[k]));
-    }
-    if (!std::isfinite(det) || !std::isfinite(amax) ||
-      !(std::fabs(det) > 1e-12 * amax * amax * amax))
-    {
-      error = "RenderImage: MeshToWorld is singular or not finite";
-      return false;
-    }
-    for (int k = 0; k < 9; ++k)
-    {
-      job.NormalMatrix[k] = cof[k] / det;
-    }
+    error = "RenderImage: MeshToWorld is singular or not finite";
+    return false;
   }
 
-  // Gradient opacity: one factor per cell from its constant gradient, in the lengths of
-  // MeshToWorld (gradients transform with the inverse transpose, as the normals of shading).
+  // Gradient opacity: one factor per cell from its constant gradient (recomputed per frame: a
+  // few milliseconds for 200k cells on two threads).
   std::vector<float> gamma;
   if (ptf.GradientOpacity && settings.Blend == BlendMode::Composite)
   {
@@ -2503,16 +2538,7 @@ bool RenderImageUnguarded(const PreparedMesh& mesh,
     {
       for (std::int64_t t = b; t < e; ++t)
       {
-        const double* c = m->Cells[t].Coeff;
-        double g[3] = { c[1], c[2], c[3] };
-        if (job.Transformed)
-        {
-          const double* n = job.NormalMatrix;
-          const double gw[3] = { n[0] * g[0] + n[1] * g[1] + n[2] * g[2],
-            n[3] * g[0] + n[4] * g[1] + n[5] * g[2], n[6] * g[0] + n[7] * g[1] + n[8] * g[2] };
-          std::copy(gw, gw + 3, g);
-        }
-        gamma[t] = static_cast<float>(ptf.GradientFactor(std::hypot(g[0], g[1], g[2])));
+        gamma[t] = static_cast<float>(CellGradientFactor(*m, t, ptf));
       }
     };
     if (settings.For)

@@ -88,16 +88,18 @@ struct TransferFunction
   double UnitDistance = 1.0;   ///< > 0
   OpacityConvention Convention = OpacityConvention::Exponential;
   /// Gradient opacity (vtkVolumeProperty's gradient opacity function): a cell's extinction is
-  /// multiplied by this piecewise-linear function, clamped to its end values outside its nodes
-  /// and to [0, 1], of the magnitude G = min(GradientOpacityScale |grad f|,
-  /// GradientOpacityMaxMagnitude), where grad f is the cell's gradient (constant in a linear
-  /// cell, so the factor is exact) in scalar units per length of RenderSettings::MeshToWorld's
-  /// coordinates. VTK's image mappers multiply each sample's opacity by the factor; for short
-  /// samples that is this, without depending on a sample distance. Cell scalars have no
-  /// gradient inside a cell: G = 0. Empty nodes, or 1 at every node: no gradient opacity. Not
-  /// used by MaximumIntensity and IsoSurface.
+  /// multiplied by this piecewise-linear function (outside its nodes its end values, or 0
+  /// without ClampGradientOpacity; clamped to [0, 1]) of the magnitude G =
+  /// min(GradientOpacityScale |grad f|, GradientOpacityMaxMagnitude), where grad f is the
+  /// cell's gradient (constant in a linear cell, so the factor is exact) in scalar units per
+  /// length of the mesh's coordinates (not those of RenderSettings::MeshToWorld: VTK's image
+  /// mappers, too, ignore the vtkVolume's matrix there). VTK's image mappers multiply each
+  /// sample's opacity by the factor; for short samples that is this, without depending on a
+  /// sample distance. Cell scalars have no gradient inside a cell: G = 0. Empty nodes, or 1 at
+  /// every node: no gradient opacity. Not used by MaximumIntensity and IsoSurface.
   std::vector<double> GradientOpacityX;
   std::vector<float> GradientOpacityY; ///< 1 per node
+  bool ClampGradientOpacity = true;
   double GradientOpacityScale = 1.0;   ///< > 0, finite (a length: VTK's image mappers use the
                                        ///< mean voxel spacing)
   /// > 0 (may be infinite; VTK's image mappers clamp at a quarter of the scalar range).
@@ -264,8 +266,9 @@ private:
 
 /**
  * Empty-space skipping for one mesh and one "what is visible" setting: a cell is invisible when
- * the opacity transfer function is zero over its whole scalar range (composite, shaded or not)
- * or when no iso value lies in that range (iso-surfaces), and always when it has no data. The
+ * the opacity transfer function is zero over its whole scalar range or its gradient opacity
+ * factor is zero (composite, shaded or not), or when no iso value lies in that range
+ * (iso-surfaces), and always when it has no data. The
  * walk leaves the visible region where it meets an invisible cell and the ray re-enters through
  * a boundary hierarchy over the visible region's faces, so the invisible cells cost nothing.
  * This generalises the paper's entry (section 2.2) and its omitted empty cells (section 5) to a
@@ -286,7 +289,7 @@ public:
   bool Build(const PreparedMesh& mesh, const TransferFunction& tf, const RenderSettings& settings,
     std::string& error);
   /// True when it was built for this mesh (the same PreparedMesh::Build()) and the same
-  /// blend mode, opacity function and iso values.
+  /// blend mode, opacity and gradient opacity functions and iso values.
   bool Matches(
     const PreparedMesh& mesh, const TransferFunction& tf, const RenderSettings& settings) const;
   /// Some cells are skipped (false also when nothing was built).

@@ -91,7 +91,7 @@ def test_gradient_opacity_matches_vtk_image_ray_caster(blobs):
     mapper = tetracast.vtkTetraRayCastMapper()
     mapper.SetInputData(grid)
     mapper.SetEarlyRayTerminationThreshold(1.0)
-    mapper.SetGradientOpacitySpacing(img.GetSpacing()[0])  # the image mappers' voxel
+    mapper.SetGradientOpacitySpacing(sum(img.GetSpacing()) / 3.0)  # the image mappers' voxel
     ours, _ = scene.render_window(mapper, prop, cam, (160, 160))
     fixed = vtkFixedPointVolumeRayCastMapper()
     fixed.SetInputData(img)

@@ -244,6 +244,22 @@ extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size
     float(r.Unit()), float(r.Unit()) };
   tf.UnitDistance = std::pow(10.0, r.Range(-7, 2));
   tf.Convention = (r.Byte() & 1) ? OpacityConvention::Linear : OpacityConvention::Exponential;
+  if ((r.Byte() & 3) == 0)
+  {
+    // Gradient opacity: any nodes (steps included), scale and clamp.
+    double g = r.Range(0.0, 2.0);
+    for (int k = 1 + r.Byte() % 4; k > 0; --k)
+    {
+      tf.GradientOpacityX.push_back(g);
+      tf.GradientOpacityY.push_back(static_cast<float>(r.Range(-0.5, 1.5)));
+      g += (r.Byte() & 7) == 0 ? 0.0 : r.Range(1e-9, 3.0);
+    }
+    tf.GradientOpacityScale = std::pow(10.0, r.Range(-6, 6));
+    if (r.Byte() & 1)
+    {
+      tf.GradientOpacityMaxMagnitude = std::pow(10.0, r.Range(-6, 6));
+    }
+  }
 
   if (exact)
   {
@@ -251,6 +267,8 @@ extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size
     tf.OpacityY = { static_cast<float>(r.Range(0.05, 0.9)) };
     tf.UnitDistance = scale * r.Range(0.3, 3.0);
     tf.Convention = OpacityConvention::Exponential;
+    tf.GradientOpacityX.clear();
+    tf.GradientOpacityY.clear();
   }
   RenderSettings s;
   s.Width = 1 + r.Byte() % 8;

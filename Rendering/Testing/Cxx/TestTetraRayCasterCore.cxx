@@ -2218,9 +2218,6 @@ void TestCellScalars()
   Check(!Render(pc, tf, s, img, st), "iso-surfaces of cell scalars are refused");
 }
 
-/// Memory running out inside a parallel loop (the mapper's vtkSMPTools adapter hands a
-/// worker's exception to the calling thread): Build and RenderImage return false with a
-/// message, nothing is thrown, and a failed Build leaves an empty mesh.
 /// Gradient opacity: a cell's extinction times the factor of its (constant) gradient, exact in
 /// every integration mode. Two half-blocks with slopes 0.2 and 0.6 along x (the kink on a mesh
 /// plane) have the factors 0.25 and 0.75 of the ramp 0 -> 1 over [0, 0.8]: the opacity of a ray
@@ -2305,8 +2302,8 @@ void TestGradientOpacity()
   s.Integration = IntegrationMode::StiffAware;
   TransferFunction plain = ConstantTF(a, unit, OpacityConvention::Exponential);
   TransferFunction ones = plain, zeros = plain, ramp = plain;
-  ones.GradientOpacityX = { 0.0, 1.0 };
-  ones.GradientOpacityY = { 1.0f, 1.0f };
+  ones.GradientOpacityX = { 0.0, 0.1 }; // 1 from 0.1 on: every cell (slopes 0.2, 0.6)
+  ones.GradientOpacityY = { 0.0f, 1.0f };
   zeros.GradientOpacityX = { 0.5 };
   zeros.GradientOpacityY = { 0.0f };
   ramp.GradientOpacityX = { 0.0, 0.8 };
@@ -2326,9 +2323,9 @@ void TestGradientOpacity()
   ok = Render(pm, plain, s, i0, st) && Render(pm, ramp, s, i1, st);
   Check(ok && i0 == i1, "maximum intensity ignores gradient opacity");
   s.Blend = BlendMode::Composite;
-  // MeshToWorld: gradients are measured in its lengths. Doubling every length halves the
-  // gradient (factors 0.125 / 0.375) and doubles the depth per ray parameter: the same image
-  // as the factors 0.25 / 0.75 without the transform.
+  // MeshToWorld: gradients are measured in the mesh's coordinates, as VTK's image mappers
+  // ignore the vtkVolume's matrix. Doubling every length keeps the factors 0.25 / 0.75 and
+  // doubles the depth per ray parameter: the image of the factors 0.5 / 1.5.
   {
     RenderSettings sw = s;
     for (int k : { 0, 4, 8 })
@@ -2337,8 +2334,80 @@ void TestGradientOpacity()
     }
     std::vector<float> iw;
     ok = Render(pm, ramp, sw, iw, st);
-    const double err = ok ? maxError(iw, OpacityConvention::Exponential, 0.25, 0.75) : 1.0;
+    const double err = ok ? maxError(iw, OpacityConvention::Exponential, 0.5, 1.5) : 1.0;
     Check(ok && err <= 1e-6, Fmt("MeshToWorld 2x: max error %.3g (<=1e-6)", err));
+  }
+  // Without clamping the function is 0 beyond its last node: the steep half (0.6 > 0.4) vanishes.
+  {
+    TransferFunction open = plain;
+    open.GradientOpacityX = { 0.0, 0.4 };
+    open.GradientOpacityY = { 1.0f, 1.0f };
+    open.ClampGradientOpacity = false;
+    std::vector<float> img;
+    ok = Render(pm, open, s, img, st);
+    const double err = ok ? maxError(img, OpacityConvention::Exponential, 1.0, 0.0) : 1.0;
+    Check(ok && err <= 1e-6, Fmt("no clamping beyond the last node: max error %.3g", err));
+  }
+  // A transfer function with nodes inside the cells' ranges (the stiff-aware pieces and their
+  // cached end values) and shading: stiff-aware and trapezoid against the reference.
+  {
+    PreparedMesh pg;
+    Check(Prepare(pg, m, true), "build the two-slope block with gradients");
+    TransferFunction nodes = RampTF(0.05f, 0.9f, { 0.2f, 0.3f, 0.9f, 1.0f, 0.8f, 0.1f }, 0.1);
+    nodes.OpacityX = { 0.0, 0.15, 0.25, 0.32, 1.0 };
+    nodes.OpacityY = { 0.0f, 0.6f, 0.1f, 0.9f, 0.3f };
+    nodes.GradientOpacityX = { 0.0, 0.8 };
+    nodes.GradientOpacityY = { 0.0f, 1.0f };
+    for (bool shaded : { false, true })
+    {
+      RenderSettings sh = s;
+      sh.Shade.Enabled = shaded;
+      std::vector<float> ref, stiff, trap, none;
+      sh.Integration = IntegrationMode::Reference;
+      ok = Render(pg, nodes, sh, ref, st);
+      sh.Integration = IntegrationMode::StiffAware;
+      ok = Render(pg, nodes, sh, stiff, st) && ok;
+      sh.Integration = IntegrationMode::Trapezoid;
+      ok = Render(pg, nodes, sh, trap, st) && ok;
+      TransferFunction plainNodes = nodes;
+      plainNodes.GradientOpacityX.clear();
+      plainNodes.GradientOpacityY.clear();
+      sh.Integration = IntegrationMode::StiffAware;
+      ok = Render(pg, plainNodes, sh, none, st) && ok;
+      const double ds = MaxDifference(stiff, ref), dt = RmsDifference(trap, ref);
+      const double dn = MaxDifference(none, ref);
+      Check(ok && ds <= 2e-4 && dt <= 0.02 && dn > 0.05,
+        std::string(shaded ? "shaded" : "unshaded") +
+          Fmt(" ramp with nodes: stiff-aware max %.3g (<=2e-4), trapezoid RMS %.3g (<=0.02) "
+              "from the reference; without gradient opacity %.3g away",
+            ds, dt, dn));
+    }
+  }
+  // Empty-space skipping: cells with factor 0 are invisible (the flat half: 0 below 0.3), the
+  // image is the unskipped one, and the region follows the gradient opacity and MeshToWorld.
+  {
+    TransferFunction cut = plain;
+    cut.GradientOpacityX = { 0.3, 0.4 };
+    cut.GradientOpacityY = { 0.0f, 1.0f };
+    ActiveRegion region;
+    RenderStats full, skipped;
+    const double diff = SkipDifference(pm, cut, s, region, full, skipped);
+    std::vector<float> img;
+    s.Skip = &region;
+    ok = Render(pm, cut, s, img, st);
+    const double err = ok ? maxError(img, OpacityConvention::Exponential, 0.0, 1.0) : 1.0;
+    const bool half = 2 * region.GetNumberOfVisibleTets() == pm.GetNumberOfTets();
+    TransferFunction scaled = cut;
+    scaled.GradientOpacityScale = 2.0;
+    const bool stale = !region.Matches(pm, ramp, s) && !region.Matches(pm, scaled, s);
+    RenderSettings sw = s;
+    sw.MeshToWorld[0] = 2.0; // gradients in the mesh's coordinates: the region still holds
+    const bool kept = region.Matches(pm, cut, sw) && region.Matches(pm, cut, s);
+    s.Skip = nullptr;
+    Check(diff == 0.0 && skipped.SkippedEmptySpace && half && err <= 1e-6 && stale && kept,
+      Fmt("skipping factor-0 cells: difference %g, visible half (%g), max error %.3g; region "
+          "stale for another gradient opacity, kept for another MeshToWorld (%g)",
+        diff, double(half), err, double(stale && kept)));
   }
   // Bad gradient opacity functions are refused.
   const std::pair<const char*, std::function<void(TransferFunction&)>> bad[] = {
@@ -2347,7 +2416,8 @@ void TestGradientOpacity()
     { "count mismatch", [](TransferFunction& t) { t.GradientOpacityY.push_back(1.0f); } },
     { "zero scale", [](TransferFunction& t) { t.GradientOpacityScale = 0.0; } },
     { "infinite scale",
-      [](TransferFunction& t) { t.GradientOpacityScale = std::numeric_limits<double>::infinity(); } },
+      [](TransferFunction& t)
+      { t.GradientOpacityScale = std::numeric_limits<double>::infinity(); } },
     { "NaN clamp", [](TransferFunction& t) { t.GradientOpacityMaxMagnitude = NAN; } },
   };
   for (const auto& b : bad)
@@ -2362,6 +2432,9 @@ void TestGradientOpacity()
   }
 }
 
+/// Memory running out inside a parallel loop (the mapper's vtkSMPTools adapter hands a
+/// worker's exception to the calling thread): Build and RenderImage return false with a
+/// message, nothing is thrown, and a failed Build leaves an empty mesh.
 void TestOutOfMemory()
 {
   std::printf("== out of memory inside a parallel loop\n");
