@@ -615,6 +615,23 @@ def test_cell_scalars_maximum_intensity_and_shading():
     assert ok and np.abs(shaded - flat).max() > 0.05
 
 
+def test_gradient_opacity_on_cell_scalars_takes_the_value_at_zero_and_warns():
+    grid = _cell_scalar_grid(4, lambda x, y, z: 1.0 + 2.0 * x)
+    cam = front_camera(grid.GetBounds())
+    prop = constant_property(0.3, 0.5)
+    ok, plain, _, obs = render(grid, prop, cam)
+    assert ok and not obs.warnings
+    half = vtkPiecewiseFunction()  # 0.5 at gradient 0, 1 beyond 1
+    half.AddPoint(0.0, 0.5)
+    half.AddPoint(1.0, 1.0)
+    prop.SetGradientOpacity(half)
+    ok, rgba, _, obs = render(grid, prop, cam)
+    assert ok and sum("cell scalars" in w for w in obs.warnings) == 1
+    # Every cell's extinction halved: 1 - (1 - a)^(L / (2 u)) with L = 1 (the box) and u = 0.5.
+    expected = 1.0 - 0.7 ** 1.0
+    assert np.abs(rgba[..., 3][plain[..., 3] > 0] - expected).max() < 1e-5
+
+
 def test_cell_scalars_of_non_tetrahedral_cells():
     """Hexahedra with cell data are tetrahedralized (with the usual warning); every tetrahedron
     takes its hexahedron's value: the same image as tetrahedralizing them beforehand."""
