@@ -234,3 +234,16 @@ def test_corrupt_image_header_gives_an_error_not_a_crash(tmp_path):
     out = run("compare", str(small), str(huge))
     assert out.returncode != 0 and out.returncode != -6, out.stderr
     assert "declares 200000 x 200000 pixels" in out.stderr
+
+
+def test_render_with_gradient_opacity(tmp_path):
+    """--gradient-opacity fades the flat parts of the volume: fewer opaque pixels, same image
+    without it."""
+    plain, faded = str(tmp_path / "plain.png"), str(tmp_path / "faded.png")
+    for path, extra in ((plain, []), (faded, ["--gradient-opacity", "0.5"])):
+        out = run("render", "headsq", path, "--tets", "20000", "--size", "64", "64", *extra)
+        assert out.returncode == 0, out.stderr
+    out = run("compare", plain, faded)
+    rmse255 = float(re.search(r"\(([0-9.]+)/255\)", out.stdout).group(1))
+    assert rmse255 > 2.0, out.stdout  # measured 19/255
+    assert run("render", "headsq", faded, "--gradient-opacity", "2").returncode != 0

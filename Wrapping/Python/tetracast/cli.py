@@ -165,6 +165,10 @@ def _add_render_options(p):
     p.add_argument("--preset", choices=["ramp", "ct", "spike", "gray"], default=None,
                    help="transfer function (default: ct for headsq, else ramp)")
     p.add_argument("--shade", action="store_true", help="shade direct volume rendering")
+    p.add_argument("--gradient-opacity", type=_unit_float, default=None, metavar="F",
+                   help="gradient opacity: a ramp from 0 at gradient 0 to 1 at F times a "
+                        "quarter of the scalar range, per mean voxel spacing of a volume "
+                        "(per unit length for a mesh), as VTK's image mappers measure it")
     p.add_argument("--flat", action="store_true", help="flat per-cell gradients")
     p.add_argument("--azimuth", type=float, default=None, help="camera azimuth (degrees)")
     p.add_argument("--elevation", type=float, default=None, help="camera elevation (degrees)")
@@ -194,18 +198,25 @@ def _scalars(ds):
     return ds.GetPointData().GetScalars() or ds.GetCellData().GetScalars()
 
 
-def _render(grid, args, preset, scalar_range=None, view=None):
+def _render(grid, args, preset, scalar_range=None, view=None, spacing=1.0):
     from . import scene
+    from vtkmodules.vtkCommonDataModel import vtkPiecewiseFunction
 
     # The transfer function follows the original data's range when there is one: an L2 fit
     # overshoots a little at sharp edges, which must not shift the transfer function.
     rng = scalar_range or _scalars(grid).GetRange()
     prop = scene.make_property(rng, preset, bounds=grid.GetBounds(), shade=args.shade)
+    if getattr(args, "gradient_opacity", None):
+        ramp = vtkPiecewiseFunction()
+        ramp.AddPoint(0.0, 0.0)
+        ramp.AddPoint(args.gradient_opacity * 0.25 * max(rng[1] - rng[0], 1e-300), 1.0)
+        prop.SetGradientOpacity(ramp)
     if args.mode == "iso":
         values = args.iso or [0.5 * (rng[0] + rng[1])]
         for k, v in enumerate(values):
             prop.GetIsoSurfaceValues().SetValue(k, v)
     mapper = _make_mapper(grid, args)
+    mapper.SetGradientOpacitySpacing(spacing)
     v = dict(scene.VIEWS.get(view, {}))
     if args.azimuth is not None:
         v["azimuth"] = args.azimuth
@@ -283,7 +294,8 @@ def cmd_demo(args):
     dims = image.GetDimensions()
     red, grid, t_reduce = _reduce(image, args)
     preset = args.preset or ("ct" if args.data == "headsq" else "ramp")
-    rgb, t_render, mapper = _render(grid, args, preset, image.GetScalarRange(), args.data)
+    rgb, t_render, mapper = _render(grid, args, preset, image.GetScalarRange(), args.data,
+                                    sum(abs(h) for h in image.GetSpacing()) / 3.0)
     os.makedirs(args.output, exist_ok=True)
     png = os.path.join(args.output, "demo.png")
     vtu = os.path.join(args.output, "demo-reduced.vtu")
@@ -332,10 +344,12 @@ def cmd_render(args):
 
     grid = _load(args.input)
     rng = None
+    spacing = 1.0
     if isinstance(grid, vtkImageData):
         if not args.tets and not args.error:
             args.tets = 200000
         rng = grid.GetScalarRange()
+        spacing = sum(abs(h) for h in grid.GetSpacing()) / 3.0
         _, grid, _ = _reduce(grid, args)
     if _scalars(grid) is None:
         raise CliError("%r has no point or cell scalars to render" % args.input)
@@ -345,7 +359,7 @@ def cmd_render(args):
     name = args.input if rng is not None else (source or args.input)
     rng = rng or source_range
     preset = args.preset or ("ct" if name == "headsq" else "ramp")
-    rgb, seconds, mapper = _render(grid, args, preset, rng, name)
+    rgb, seconds, mapper = _render(grid, args, preset, rng, name, spacing)
     _write_png(rgb, args.output)
     print("%d x %d %s of %d tetrahedra in %.3f s: %d rays, %d pixels interpolated, %d cell "
           "steps, lost %d -> %s"
