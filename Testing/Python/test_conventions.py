@@ -44,17 +44,22 @@ def rmse255(a, b):
     return 255.0 * np.sqrt(((a - b) ** 2).mean())
 
 
+def fixed_point_image(img, prop, cam):
+    """vtkFixedPointVolumeRayCastMapper's image of @a img, sampled finely (20 per voxel)."""
+    fixed = vtkFixedPointVolumeRayCastMapper()
+    fixed.SetInputData(img)
+    fixed.SetAutoAdjustSampleDistances(0)
+    fixed.SetSampleDistance(0.05 * img.GetSpacing()[0])
+    return scene.render_window(fixed, prop, cam, (160, 160))[0]
+
+
 def test_exponential_convention_matches_vtk_image_ray_caster(blobs):
     img, grid, prop, cam = blobs
     mapper = tetracast.vtkTetraRayCastMapper()
     mapper.SetInputData(grid)
     mapper.SetEarlyRayTerminationThreshold(1.0)
     ours, _ = scene.render_window(mapper, prop, cam, (160, 160))
-    fixed = vtkFixedPointVolumeRayCastMapper()
-    fixed.SetInputData(img)
-    fixed.SetAutoAdjustSampleDistances(0)
-    fixed.SetSampleDistance(0.05 * img.GetSpacing()[0])
-    theirs, _ = scene.render_window(fixed, prop, cam, (160, 160))
+    theirs = fixed_point_image(img, prop, cam)
     assert theirs.max() > 0.2
     # Trilinear (VTK) and piecewise-linear (tetrahedra) interpolation of the same samples
     # differ a little; measured here: 0.52/255.
@@ -93,11 +98,7 @@ def test_gradient_opacity_matches_vtk_image_ray_caster(blobs):
     mapper.SetEarlyRayTerminationThreshold(1.0)
     mapper.SetGradientOpacitySpacing(sum(img.GetSpacing()) / 3.0)  # the image mappers' voxel
     ours, _ = scene.render_window(mapper, prop, cam, (160, 160))
-    fixed = vtkFixedPointVolumeRayCastMapper()
-    fixed.SetInputData(img)
-    fixed.SetAutoAdjustSampleDistances(0)
-    fixed.SetSampleDistance(0.05 * img.GetSpacing()[0])
-    theirs, _ = scene.render_window(fixed, prop, cam, (160, 160))
+    theirs = fixed_point_image(img, prop, cam)
     prop.SetDisableGradientOpacity(1)
     without, _ = scene.render_window(mapper, prop, cam, (160, 160))
     assert theirs.max() > 0.1

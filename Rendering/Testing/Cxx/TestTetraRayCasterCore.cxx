@@ -175,6 +175,16 @@ double SmoothField(double x, double y, double z)
     0.05 * std::sin(7.0 * x * y);
 }
 
+/// A 48x40 oblique view of the unit box, without early termination (exact Beer-Lambert checks).
+RenderSettings BlockView()
+{
+  Camera cam = LookAt({ 2.2, 1.7, 3.1 }, { 0.5, 0.5, 0.5 }, 35.0);
+  RenderSettings s;
+  SetCamera(cam, 48, 40, s);
+  s.EarlyRayTerminationThreshold = 1.0;
+  return s;
+}
+
 // ---------------------------------------------------------------------------------------------
 
 void TestBeerLambert()
@@ -185,10 +195,7 @@ void TestBeerLambert()
   Mesh m = MakeKuhnBox(n, org, 0.25, [](double, double, double) { return 0.5; });
   PreparedMesh pm;
   Check(Prepare(pm, m), "build 4^3 Kuhn block");
-  Camera cam = LookAt({ 2.2, 1.7, 3.1 }, { 0.5, 0.5, 0.5 }, 35.0);
-  RenderSettings s;
-  SetCamera(cam, 48, 40, s);
-  s.EarlyRayTerminationThreshold = 1.0;
+  RenderSettings s = BlockView();
   const std::vector<std::array<double, 6>> box = { { 0, 1, 0, 1, 0, 1 } };
   for (OpacityConvention conv : { OpacityConvention::Exponential, OpacityConvention::Linear })
   {
@@ -2231,10 +2238,7 @@ void TestGradientOpacity()
     [](double x, double, double) { return x < 0.5 ? 0.1 + 0.2 * x : 0.2 + 0.6 * (x - 0.5); });
   PreparedMesh pm;
   Check(Prepare(pm, m), "build 4^3 Kuhn block with two slopes");
-  Camera cam = LookAt({ 2.2, 1.7, 3.1 }, { 0.5, 0.5, 0.5 }, 35.0);
-  RenderSettings s;
-  SetCamera(cam, 48, 40, s);
-  s.EarlyRayTerminationThreshold = 1.0;
+  RenderSettings s = BlockView();
   const double a = 0.3, unit = 0.2;
   auto expected = [&](int i, int j, OpacityConvention conv, double g1, double g2)
   {
