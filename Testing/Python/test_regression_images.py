@@ -157,6 +157,27 @@ def test_reduced_ct_head_composite(head_reduced):
     testing.assert_image_matches(rgb, baseline("headsq_reduced_composite"), TOLERANCE)
 
 
+def test_reduced_ct_head_gradient_opacity(head_reduced):
+    """The CT head with a gradient opacity ramp (flat soft tissue fades, edges stay), measured
+    per mean voxel spacing as VTK's image mappers measure it."""
+    from vtkmodules.vtkCommonDataModel import vtkPiecewiseFunction
+
+    img, grid = head_reduced
+    lo, hi = img.GetScalarRange()
+    prop = scene.make_property((lo, hi), "ct", bounds=grid.GetBounds())
+    ramp = vtkPiecewiseFunction()
+    ramp.AddPoint(0.0, 0.0)
+    ramp.AddPoint(0.3 * 0.25 * (hi - lo), 1.0)
+    prop.SetGradientOpacity(ramp)
+    mapper = tetracast.vtkTetraRayCastMapper()
+    mapper.SetInputData(grid)
+    mapper.SetGradientOpacitySpacing(sum(img.GetSpacing()) / 3.0)
+    cam = scene.make_camera(grid.GetBounds(), **scene.VIEWS["headsq"])
+    rgb, _ = scene.render_window(mapper, prop, cam, (300, 300))
+    assert mapper.GetNumberOfLostRays() == 0
+    testing.assert_image_matches(rgb, baseline("headsq_reduced_gradient_opacity"), TOLERANCE)
+
+
 def test_reduced_ct_head_maximum_intensity(head_reduced):
     img, grid = head_reduced
     prop = scene.make_property(img.GetScalarRange(), "gray", bounds=grid.GetBounds())
