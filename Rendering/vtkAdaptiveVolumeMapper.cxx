@@ -121,6 +121,13 @@ bool vtkAdaptiveVolumeMapper::UpdateReduction()
                                       << " components; one is needed.");
     return false;
   }
+  // The gradient opacity's clamp at a quarter of the image's (finite) range, as the image
+  // mappers clamp it.
+  {
+    double range[2];
+    scalars->GetFiniteRange(range, 0);
+    this->Internal->Mapper->SetGradientOpacityScalarRange(range);
+  }
   const char* name = scalars->GetName();
   if ((!name || !*name) &&
     scalars != (cells ? image->GetCellData()->GetScalars() : image->GetPointData()->GetScalars()))

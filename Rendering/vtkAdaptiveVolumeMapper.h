@@ -26,8 +26,8 @@
  * internal objects for everything else (e.g. render statistics). A gradient opacity function
  * is measured per mean voxel spacing of the image, as VTK's image mappers measure it
  * (vtkTetraRayCastMapper::SetGradientOpacitySpacing is set from the input at every update,
- * replacing a value set through GetTetraMapper()). Its clamp at a quarter of the scalar range
- * uses the reduced mesh's range, which can be a little narrower than the image's.
+ * replacing a value set through GetTetraMapper()), and so is its clamp at a quarter of the
+ * image's scalar range (SetGradientOpacityScalarRange).
  *
  * @warning
  * Clipping planes are forwarded to the internal mapper, which cuts every ray exactly. Cropping

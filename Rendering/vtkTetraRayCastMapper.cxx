@@ -834,8 +834,12 @@ bool vtkTetraRayCastMapper::Internals::SetupFrameUnguarded(
     tf.ClampGradientOpacity = go.ClampOpacity;
     tf.GradientOpacityScale = self->GetGradientOpacitySpacing();
     double range[2];
-    in.Mesh.GetScalarRange(range);
-    tf.GradientOpacityMaxMagnitude = range[1] > range[0]
+    self->GetGradientOpacityScalarRange(range);
+    if (!(range[1] > range[0]) || !std::isfinite(range[1] - range[0]))
+    {
+      in.Mesh.GetScalarRange(range);
+    }
+    tf.GradientOpacityMaxMagnitude = range[1] > range[0] && std::isfinite(range[1] - range[0])
       ? 0.25 * (range[1] - range[0])
       : std::numeric_limits<double>::infinity();
   }
@@ -1211,6 +1215,8 @@ void vtkTetraRayCastMapper::PrintSelf(ostream& os, vtkIndent indent)
   os << indent << "ImageSampleDistance: " << this->ImageSampleDistance << "\n";
   os << indent << "ImageRefinementTolerance: " << this->ImageRefinementTolerance << "\n";
   os << indent << "GradientOpacitySpacing: " << this->GradientOpacitySpacing << "\n";
+  os << indent << "GradientOpacityScalarRange: " << this->GradientOpacityScalarRange[0] << " "
+     << this->GradientOpacityScalarRange[1] << "\n";
   os << indent << "IntermixIntersectingGeometry: " << this->IntermixIntersectingGeometry << "\n";
   os << indent << "SkipEmptySpace: " << this->SkipEmptySpace << "\n";
   os << indent << "NumberOfVisibleTetrahedra: " << this->NumberOfVisibleTetrahedra << "\n";

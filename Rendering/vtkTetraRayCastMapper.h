@@ -179,6 +179,17 @@ public:
 
   ///@{
   /**
+   * The scalar range whose quarter clamps the gradient magnitude (see
+   * SetGradientOpacitySpacing). Default (0, 0): the range of the rendered scalars.
+   * vtkAdaptiveVolumeMapper sets its image's range, which the image mappers use (the reduced
+   * mesh's range can be a little narrower).
+   */
+  vtkSetVector2Macro(GradientOpacityScalarRange, double);
+  vtkGetVector2Macro(GradientOpacityScalarRange, double);
+  ///@}
+
+  ///@{
+  /**
    * Stop rays at the depth of opaque geometry rendered before the volume. Default true.
    */
   vtkSetMacro(IntermixIntersectingGeometry, bool);
@@ -286,6 +297,7 @@ protected:
   double ImageSampleDistance = 1.0;
   double ImageRefinementTolerance = 0.0;
   double GradientOpacitySpacing = 1.0;
+  double GradientOpacityScalarRange[2] = { 0.0, 0.0 };
   bool IntermixIntersectingGeometry = true;
   bool SkipEmptySpace = true;
 

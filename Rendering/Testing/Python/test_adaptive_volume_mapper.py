@@ -127,6 +127,29 @@ def test_render_settings_are_forwarded_to_the_tetra_mapper(head):
     assert alpha.max() > 0.5  # the iso-surface of the skull is hit
 
 
+def test_gradient_opacity_is_measured_as_the_image_mappers_measure_it(head):
+    from vtkmodules.vtkCommonDataModel import vtkPiecewiseFunction
+
+    prop, cam = head_scene(head)
+    lo, hi = head.GetScalarRange()
+    mapper = adaptive_mapper(head, target=5000)
+    vol = scene.make_volume(mapper, prop)
+    out = vtkImageData()
+    assert mapper.RenderToImage(cam, vol, 48, 48, out)
+    plain = scene.image_to_numpy(out)
+    ramp = vtkPiecewiseFunction()
+    ramp.AddPoint(0.0, 0.0)
+    ramp.AddPoint(0.3 * 0.25 * (hi - lo), 1.0)
+    prop.SetGradientOpacity(ramp)
+    assert mapper.RenderToImage(cam, vol, 48, 48, out)
+    faded = scene.image_to_numpy(out)
+    inner = mapper.GetTetraMapper()
+    # Per mean voxel spacing, clamped at a quarter of the image's range.
+    assert inner.GetGradientOpacitySpacing() == pytest.approx(sum(head.GetSpacing()) / 3.0)
+    assert inner.GetGradientOpacityScalarRange() == pytest.approx((lo, hi))
+    assert faded[..., 3].sum() < 0.9 * plain[..., 3].sum()  # flat tissue fades
+
+
 def test_clipping_planes_are_forwarded_to_the_tetra_mapper(head):
     """A plane through the head along the view direction removes half of the image and leaves
     the other half as it was (those rays are not cut); the reduction is not redone."""

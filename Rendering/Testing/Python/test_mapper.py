@@ -225,6 +225,14 @@ def test_gradient_opacity_scales_the_extinction_as_the_image_mappers_measure_it(
         expected = 1.0 - (1.0 - alpha) ** (factor * 2.0 / unit)
         assert np.abs(rgba[..., 3] - expected).max() < 1e-5, (spacing, rgba[..., 3].max())
         assert np.abs(rgba[..., 0] - expected).max() < 1e-5
+    # The clamp at a quarter of a given scalar range: (0, 2) clamps the magnitude 2 at 0.5.
+    assert mapper.GetGradientOpacityScalarRange() == (0.0, 0.0)  # the scalars' own
+    mapper.SetGradientOpacitySpacing(1.0)
+    mapper.SetGradientOpacityScalarRange(0.0, 2.0)
+    out = vtkImageData()
+    assert mapper.RenderToImage(cam, vol, 32, 32, out)
+    expected = 1.0 - (1.0 - alpha) ** (0.25 * 2.0 / unit)
+    assert np.abs(scene.image_to_numpy(out)[..., 3] - expected).max() < 1e-5
     prop.SetDisableGradientOpacity(1)
     out = vtkImageData()
     assert mapper.RenderToImage(cam, vol, 32, 32, out)
