@@ -2135,37 +2135,6 @@ TileFunction PickShaded(bool shaded)
 
 namespace
 {
-/// The inverse transpose of the row-major 3x3 @a a (from its cofactors) into @a n; false when
-/// @a a is singular or not finite. Gradients and normals transform with it.
-bool InverseTranspose(const double a[9], double n[9])
-{
-  double cof[9];
-  for (int r = 0; r < 3; ++r)
-  {
-    for (int c = 0; c < 3; ++c)
-    {
-      const int r1 = (r + 1) % 3, r2 = (r + 2) % 3, c1 = (c + 1) % 3, c2 = (c + 2) % 3;
-      cof[3 * r + c] = a[3 * r1 + c1] * a[3 * r2 + c2] - a[3 * r1 + c2] * a[3 * r2 + c1];
-    }
-  }
-  const double det = a[0] * cof[0] + a[1] * cof[1] + a[2] * cof[2];
-  double amax = 0.0;
-  for (int k = 0; k < 9; ++k)
-  {
-    amax = std::max(amax, std::fabs(a[k]));
-  }
-  if (!std::isfinite(det) || !std::isfinite(amax) ||
-    !(std::fabs(det) > 1e-12 * amax * amax * amax))
-  {
-    return false;
-  }
-  for (int k = 0; k < 9; ++k)
-  {
-    n[k] = cof[k] / det;
-  }
-  return true;
-}
-
 /// The gradient opacity factor of cell @a t: PreparedTF::GradientFactor of the magnitude of its
 /// gradient in the mesh's coordinates (VTK's image mappers, too, measure gradients in the data's
 /// coordinates, whatever the vtkVolume's matrix).
@@ -2174,8 +2143,6 @@ double CellGradientFactor(const PreparedMesh::Impl& m, std::int64_t t, const Pre
   const double* c = m.Cells[t].Coeff;
   return tf.GradientFactor(std::hypot(c[1], c[2], c[3]));
 }
-
-const double IdentityMatrix[9] = { 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0 };
 } // namespace
 
 struct ActiveRegion::Impl
@@ -2521,11 +2488,37 @@ bool RenderImageUnguarded(const PreparedMesh& mesh,
   }
 
   // The mesh's coordinates may be scaled or sheared against the world's (a vtkVolume matrix).
-  job.Transformed = !std::equal(settings.MeshToWorld, settings.MeshToWorld + 9, IdentityMatrix);
-  if (job.Transformed && !InverseTranspose(settings.MeshToWorld, job.NormalMatrix))
+  const double* a = settings.MeshToWorld;
+  static const double identity[9] = { 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0 };
+  job.Transformed = !std::equal(a, a + 9, identity);
+  if (job.Transformed)
   {
-    error = "RenderImage: MeshToWorld is singular or not finite";
-    return false;
+    // Inverse transpose from the cofactors: N[r][c] = cofactor(r, c) / det.
+    double cof[9];
+    for (int r = 0; r < 3; ++r)
+    {
+      for (int c = 0; c < 3; ++c)
+      {
+        const int r1 = (r + 1) % 3, r2 = (r + 2) % 3, c1 = (c + 1) % 3, c2 = (c + 2) % 3;
+        cof[3 * r + c] = a[3 * r1 + c1] * a[3 * r2 + c2] - a[3 * r1 + c2] * a[3 * r2 + c1];
+      }
+    }
+    const double det = a[0] * cof[0] + a[1] * cof[1] + a[2] * cof[2];
+    double amax = 0.0;
+    for (int k = 0; k < 9; ++k)
+    {
+      amax = std::max(amax, std::fabs(a[k]));
+    }
+    if (!std::isfinite(det) || !std::isfinite(amax) ||
+      !(std::fabs(det) > 1e-12 * amax * amax * amax))
+    {
+      error = "RenderImage: MeshToWorld is singular or not finite";
+      return false;
+    }
+    for (int k = 0; k < 9; ++k)
+    {
+      job.NormalMatrix[k] = cof[k] / det;
+    }
   }
 
   // Gradient opacity: one factor per cell from its constant gradient (recomputed per frame: a
