@@ -835,12 +835,13 @@ bool vtkTetraRayCastMapper::Internals::SetupFrameUnguarded(
     tf.GradientOpacityScale = self->GetGradientOpacitySpacing();
     double range[2];
     self->GetGradientOpacityScalarRange(range);
-    if (!(range[1] > range[0]) || !std::isfinite(range[1] - range[0]))
+    auto width = [&range] { return range[1] - range[0]; }; // NaN and inf fail "> 0" below
+    if (!(width() > 0.0 && std::isfinite(width())))
     {
       in.Mesh.GetScalarRange(range);
     }
-    tf.GradientOpacityMaxMagnitude = range[1] > range[0] && std::isfinite(range[1] - range[0])
-      ? 0.25 * (range[1] - range[0])
+    tf.GradientOpacityMaxMagnitude = width() > 0.0 && std::isfinite(width())
+      ? 0.25 * width()
       : std::numeric_limits<double>::infinity();
   }
   const bool cellGradientOpacity = cellData &&
@@ -916,7 +917,7 @@ bool vtkTetraRayCastMapper::Internals::SetupFrameUnguarded(
   }
 
   // Empty-space skipping: the visible region is rebuilt when the mesh, the blend mode, the
-  // opacity function, the gradient opacity (with the volume's matrix) or the iso values changed.
+  // opacity function, the gradient opacity or the iso values changed.
   s.Skip = nullptr;
   self->NumberOfVisibleTetrahedra = in.Mesh.GetNumberOfTets();
   if (self->SkipEmptySpace)

@@ -192,6 +192,11 @@ def _make_mapper(grid, args):
     return mapper
 
 
+def _mean_spacing(image):
+    """The mean voxel spacing: the length VTK's image mappers measure gradients per."""
+    return sum(abs(h) for h in image.GetSpacing()) / 3.0
+
+
 def _scalars(ds):
     """The scalars the mapper renders by default: the point scalars, else the cell scalars
     (rendered constant per cell)."""
@@ -295,7 +300,7 @@ def cmd_demo(args):
     red, grid, t_reduce = _reduce(image, args)
     preset = args.preset or ("ct" if args.data == "headsq" else "ramp")
     rgb, t_render, mapper = _render(grid, args, preset, image.GetScalarRange(), args.data,
-                                    sum(abs(h) for h in image.GetSpacing()) / 3.0)
+                                    _mean_spacing(image))
     os.makedirs(args.output, exist_ok=True)
     png = os.path.join(args.output, "demo.png")
     vtu = os.path.join(args.output, "demo-reduced.vtu")
@@ -349,7 +354,7 @@ def cmd_render(args):
         if not args.tets and not args.error:
             args.tets = 200000
         rng = grid.GetScalarRange()
-        spacing = sum(abs(h) for h in grid.GetSpacing()) / 3.0
+        spacing = _mean_spacing(grid)
         _, grid, _ = _reduce(grid, args)
     if _scalars(grid) is None:
         raise CliError("%r has no point or cell scalars to render" % args.input)
