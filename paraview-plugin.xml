@@ -154,7 +154,7 @@
                          number_of_elements="1"
                          default_values="0">
         <BooleanDomain name="bool"/>
-        <Documentation>Leave out cells where the data lies outside the keep range.</Documentation>
+        <Documentation>Leave out cells where the data lies outside the keep range. The target number of tetrahedra then counts the kept cells only.</Documentation>
       </IntVectorProperty>
       <DoubleVectorProperty name="KeepRange"
                             command="SetKeepRange"

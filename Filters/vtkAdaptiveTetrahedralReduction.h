@@ -69,7 +69,12 @@ public:
   ///@{
   /**
    * Stop refining once the mesh has this many tetrahedra (0: no count target). The final count
-   * is close to, and not above, the target by more than one refinement step. Default 0.
+   * is close to, and not above, the target by more than one refinement step. With
+   * OmitEmptyCells the target counts the cells that are kept (the dropped ones do not use it
+   * up, so the kept region gets all of them); the edge flips and the vertex relocation then
+   * move faces onto the kept region's boundary, which can leave a few percent fewer kept cells
+   * (24,994 for 25,000 on the CT head above 20 % of its range, 7,469 for 8,000 on a binary
+   * sphere). Default 0.
    */
   vtkSetClampMacro(TargetNumberOfTetrahedra, vtkIdType, 0, VTK_ID_MAX);
   vtkGetMacro(TargetNumberOfTetrahedra, vtkIdType);
@@ -305,7 +310,9 @@ public:
   ///@{
   /**
    * Leave out cells where the data is empty: all voxels they cover and all their vertex values
-   * lie outside KeepRange. Default off.
+   * lie outside KeepRange. The count target (SetTargetNumberOfTetrahedra) counts the kept cells
+   * only, so at the same target the kept region is meshed more finely than in the whole box.
+   * Default off.
    */
   vtkSetMacro(OmitEmptyCells, bool);
   vtkGetMacro(OmitEmptyCells, bool);

@@ -185,8 +185,8 @@ void FitMesh(const VolumeGrid& g,
   }
 }
 
-/// SSE of the vertex values over the cells that will be kept (with OmitEmptyCells, cells whose
-/// voxels all lie on one side outside the keep range are dropped and do not count).
+/// SSE of the vertex values over the cells that will be kept (with OmitEmptyCells, the cells
+/// the output drops, DroppedCell, do not count).
 double KeptSSE(const LeafMesh& mesh,
   const SystemArray& em,
   const SystemArray& eb,
@@ -199,17 +199,22 @@ double KeptSSE(const LeafMesh& mesh,
     mesh.NumberOfTets(),
     [&](std::int64_t t)
     {
-      if (ctl.OmitEmpty && (mesh.FHi[t] < ctl.KeepLo || mesh.FLo[t] > ctl.KeepHi))
+      double ut[4];
+      CellValues(mesh, u, t, ut);
+      if (ctl.OmitEmpty && DroppedCell(mesh.FLo[t], mesh.FHi[t], ut, ctl.KeepLo, ctl.KeepHi))
       {
         return 0.0;
       }
-      double ut[4];
-      for (int i = 0; i < 4; ++i)
-      {
-        ut[i] = u[mesh.Tets[4 * t + i]];
-      }
       return CellSSE(&em[10 * t], &eb[4 * t], ec[t], ut);
     });
+}
+
+/// The cells of @a mesh with vertex values @a u that count towards the count target
+/// (CountedCells).
+std::int64_t KeptCells(const LeafMesh& mesh, const std::vector<double>& u,
+  const BisectionMesh::Control& ctl)
+{
+  return CountedCells(mesh, u, ctl.OmitEmpty, ctl.KeepLo, ctl.KeepHi);
 }
 
 /// Fit-driven refinement: the local estimator brings the mesh to this fraction of the target
@@ -519,16 +524,20 @@ bool ReduceVolumeUnguarded(const VolumeGrid& grid,
     options.Strategy == MeshStrategy::TetGenDelaunay || coarsen ? refineEnd + 0.1 : refineEnd;
   ctl.Progress0 = 0.1;
   ctl.Progress1 = refineEnd;
-  if (targetN > 0 && targetN <= mesh.NumberOfCells())
+  // With OmitEmptyCells the count target is the number of kept cells: the empty ones are
+  // dropped from the output, so they neither count nor take the target's cells.
+  const std::int64_t coarseCounted = mesh.CountedCells(ctl);
+  if (targetN > 0 && targetN <= coarseCounted)
   {
-    if (targetN < mesh.NumberOfCells())
+    if (targetN < coarseCounted)
     {
       Append(result.Warning,
         "TargetNumberOfTetrahedra " + std::to_string(targetN) + " is below the " +
-          std::to_string(mesh.NumberOfCells()) +
+          std::to_string(coarseCounted) +
+          (options.OmitEmptyCells ? " kept" : "") +
           " cells of the coarse mesh: returning the coarse mesh.");
     }
-    ctl.MaxTets = mesh.NumberOfCells();
+    ctl.MaxTets = coarseCounted;
   }
   else
   {
@@ -545,9 +554,9 @@ bool ReduceVolumeUnguarded(const VolumeGrid& grid,
     // closure of the last bisection may overshoot by a few cells; reserve a small margin.
     mesh.Reserve(finalMaxTets + 1024);
   }
-  if (fitDriven && finalMaxTets > mesh.NumberOfCells())
+  if (fitDriven && finalMaxTets > coarseCounted)
   {
-    ctl.MaxTets = std::max(mesh.NumberOfCells() + 1,
+    ctl.MaxTets = std::max(coarseCounted + 1,
       static_cast<std::int64_t>(FitDrivenStart * static_cast<double>(finalMaxTets)));
   }
 
@@ -592,6 +601,7 @@ bool ReduceVolumeUnguarded(const VolumeGrid& grid,
     const std::vector<double>& uu = options.Fit == FitMethod::LeastSquares ? fit.U : fit.Sampled;
     fitCurrent = true;
     mesh.Value = uu;
+    mesh.ValuesFitted = true;
     const double sse = KeptSSE(leaves, em, eb, ec, uu, ctl, options.For);
     if (sse <= thetaSSE)
     {
@@ -627,7 +637,7 @@ bool ReduceVolumeUnguarded(const VolumeGrid& grid,
         break;
       }
       fitCurrent = true;
-      const std::int64_t nt = leaves.NumberOfTets();
+      const std::int64_t nt = KeptCells(leaves, fit.U, ctl);
       CellErrors(leaves, em, eb, ec, fit.U, options.For, cellErr);
       mesh.SetFit(cellErr, fit.U);
       BisectionMesh::Control fc = ctl;
@@ -695,12 +705,14 @@ bool ReduceVolumeUnguarded(const VolumeGrid& grid,
   }
   if (stop == BisectionMesh::Stop::Exhausted)
   {
-    const bool countMissed = targetN > 0 && mesh.NumberOfCells() < targetN;
+    const std::int64_t counted = mesh.CountedCells(ctl);
+    const bool countMissed = targetN > 0 && counted < targetN;
     const bool errorMissed = targetE > 0.0;
     if (countMissed || errorMissed)
     {
       std::ostringstream os;
-      os << "Refinement stopped with " << mesh.NumberOfCells() << " cells before reaching the "
+      os << "Refinement stopped with " << counted << (options.OmitEmptyCells ? " kept" : "")
+         << " cells before reaching the "
          << (countMissed ? "target number of tetrahedra" : "target error")
          << ": every remaining cell is at the finest useful level (" << maxLevel
          << (maxLevel == options.MaximumLevel ? ", MaximumLevel" : ", limited by the voxel size")
@@ -729,6 +741,11 @@ bool ReduceVolumeUnguarded(const VolumeGrid& grid,
     // prefix (or refine further) so the count lands near the target.
     const double spacing[3] = { grid.Spacing[0], grid.Spacing[1], grid.Spacing[2] };
     std::size_t count = mesh.Value.size();
+    // With OmitEmptyCells the target counts kept cells; the Delaunay mesh's are not known before
+    // its voxels are assigned, so its count is scaled by the bisection's kept fraction.
+    const double keptFraction = mesh.NumberOfCells() > 0
+      ? static_cast<double>(mesh.CountedCells(ctl)) / static_cast<double>(mesh.NumberOfCells())
+      : 1.0;
     LeafMesh tg;
     std::vector<std::int32_t> nbrs;
     for (int attempt = 0; attempt < 4; ++attempt)
@@ -737,7 +754,8 @@ bool ReduceVolumeUnguarded(const VolumeGrid& grid,
       {
         return false;
       }
-      const std::int64_t nt = tg.NumberOfTets();
+      const std::int64_t nt = std::max<std::int64_t>(1,
+        std::llround(keptFraction * static_cast<double>(tg.NumberOfTets())));
       if (targetN <= 0 || std::llabs(nt - targetN) <= targetN / 50 || mon.Aborted())
       {
         break;
@@ -749,7 +767,7 @@ bool ReduceVolumeUnguarded(const VolumeGrid& grid,
         // Need more vertices than the bisection made: continue its greedy refinement.
         BisectionMesh::Control more = ctl;
         more.StopSSE = -1.0;
-        more.MaxTets = static_cast<std::int64_t>(mesh.NumberOfCells() * ratio * 1.02);
+        more.MaxTets = static_cast<std::int64_t>(mesh.CountedCells(ctl) * ratio * 1.02);
         more.Mon = &mon;
         if (mesh.Refine(more) == BisectionMesh::Stop::Aborted)
         {
@@ -815,7 +833,7 @@ bool ReduceVolumeUnguarded(const VolumeGrid& grid,
   // they come from), passed on to later flips and the relocation, so that all together keep the
   // relocation's bound.
   std::vector<double> flipFloorQ, flipFloorS;
-  if (coarsen && leaves.NumberOfTets() > targetN)
+  if (coarsen && KeptCells(leaves, fitCurrent ? fit.U : mesh.Value, ctl) > targetN)
   {
     if (!fitL2OfCurrentTopology())
     {
@@ -823,6 +841,9 @@ bool ReduceVolumeUnguarded(const VolumeGrid& grid,
     }
     CollapseControl cc;
     cc.TargetCells = targetN;
+    cc.OmitEmpty = ctl.OmitEmpty;
+    cc.KeepLo = ctl.KeepLo;
+    cc.KeepHi = ctl.KeepHi;
     cc.QualityFraction = options.QualityFraction;
     for (int a = 0; a < 3; ++a)
     {
@@ -839,10 +860,12 @@ bool ReduceVolumeUnguarded(const VolumeGrid& grid,
       return aborted();
     }
     result.Collapses = cs.Collapses;
-    if (leaves.NumberOfTets() > targetN)
+    const std::int64_t kept = KeptCells(leaves, values, ctl);
+    if (kept > targetN)
     {
       Append(result.Warning,
-        "The edge collapses stopped at " + std::to_string(leaves.NumberOfTets()) +
+        "The edge collapses stopped at " + std::to_string(kept) +
+          (options.OmitEmptyCells ? " kept" : "") +
           " cells, above the target: no further collapse was allowed within its rounds.");
     }
     if (cs.Rounds > 0)
@@ -921,7 +944,7 @@ bool ReduceVolumeUnguarded(const VolumeGrid& grid,
       {
         // No growth past the target (the bisection may overshoot it by a few cells): 2-3 flips
         // only as far as 3-2 flips or the remaining budget make room.
-        fc.MaxCellGrowth = std::max<std::int64_t>(0, targetN - leaves.NumberOfTets());
+        fc.MaxCellGrowth = std::max<std::int64_t>(0, targetN - KeptCells(leaves, fit.U, ctl));
       }
       if (!flipFloorQ.empty())
       {
@@ -1075,21 +1098,14 @@ bool ReduceVolumeUnguarded(const VolumeGrid& grid,
   std::vector<char> keep(nt, 1);
   if (options.OmitEmptyCells)
   {
-    const double lo = options.KeepRange[0], hi = options.KeepRange[1];
+    // The rule the count target counted with (CountedCells), in normalised values.
     for (std::int64_t t = 0; t < nt; ++t)
     {
       const bool hasVox = leaves.End[t] > leaves.Begin[t];
-      const double big = std::numeric_limits<double>::max();
-      const double vmin = hasVox ? fmin + leaves.FLo[t] * range : big;
-      const double vmax = hasVox ? fmin + leaves.FHi[t] * range : -big;
-      double umin = vmin, umax = vmax;
-      for (int i = 0; i < 4; ++i)
-      {
-        const double uv = fmin + u[leaves.Tets[4 * t + i]] * range;
-        umin = std::min(umin, uv);
-        umax = std::max(umax, uv);
-      }
-      if (umax < lo || umin > hi)
+      double ut[4];
+      CellValues(leaves, u, t, ut);
+      if (DroppedCell(hasVox ? leaves.FLo[t] : 1e30f, hasVox ? leaves.FHi[t] : -1e30f, ut,
+            ctl.KeepLo, ctl.KeepHi))
       {
         keep[t] = 0;
       }

@@ -323,7 +323,8 @@ CollapseStats CollapseEdges(LeafMesh& mesh,
   for (int round = 0; round < 3 * maxRounds; ++round)
   {
     nt = mesh.NumberOfTets();
-    if (nt <= ctl.TargetCells)
+    const std::int64_t counted = CountedCells(mesh, u, ctl.OmitEmpty, ctl.KeepLo, ctl.KeepHi);
+    if (counted <= ctl.TargetCells)
     {
       break;
     }
@@ -492,7 +493,7 @@ CollapseStats CollapseEdges(LeafMesh& mesh,
       order.end(),
       [&](std::int32_t a, std::int32_t b)
       { return bestKey[a] < bestKey[b] || (bestKey[a] == bestKey[b] && a < b); });
-    const std::int64_t excess = nt - ctl.TargetCells;
+    const std::int64_t excess = counted - ctl.TargetCells;
     const std::int64_t budget = final ? excess : std::max<std::int64_t>(1, (excess + 1) / 2);
     std::vector<char> used(nt, 0);
     std::vector<std::int32_t> accepted;

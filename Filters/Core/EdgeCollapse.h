@@ -45,6 +45,14 @@ namespace detail
 struct CollapseControl
 {
   std::int64_t TargetCells = 0; ///< collapse until the mesh has at most this many cells
+  /// Count only the cells that the output keeps (not DroppedCell: voxels or vertex values in
+  /// the keep range) towards TargetCells (OmitEmptyCells). The rounds' budgets still count
+  /// every removed cell, so collapses in the empty region stay allowed (and cheap): measured
+  /// against counting only kept cells there, the in-range RMS error of the CT head at 25k /
+  /// 100k kept cells 0.02779 / 0.01067 against 0.02835 / 0.01085, MRI 0.04497 / 0.02671 against
+  /// 0.04534 / 0.02690.
+  bool OmitEmpty = false;
+  float KeepLo = 0.f, KeepHi = 0.f;
   /// Rounds of evaluate-select-apply-refit; the last takes all the cells still to remove.
   /// Measured (ratio of the RMS error to uniform downsampling at equal count, refining to 1.5x
   /// the target): CT head 25k 8 / 4 / 3 / 2 rounds 0.450 / 0.451 / 0.454 / 0.477, MRI 25k

@@ -297,6 +297,29 @@ void VertexCorners(const std::vector<std::int32_t>& tets,
   }
 }
 
+/// OmitEmptyCells: a cell whose (normalised) voxel values span [lo, hi] is empty when they all
+/// lie on one side outside the keep range [keepLo, keepHi]; the refinement does not refine it
+/// (whether the output drops it also depends on its vertex values, see DroppedCell).
+inline bool OutsideKeep(float lo, float hi, float keepLo, float keepHi)
+{
+  return hi < keepLo || lo > keepHi;
+}
+
+/// Whether a cell is dropped from the output (as the reduction's last step decides): its voxels
+/// (value range [lo, hi]) and its four vertex values @a u all lie on one side outside the keep
+/// range. A cell with no voxel in the range but a vertex value inside is kept: its interpolant
+/// reaches into the range.
+inline bool DroppedCell(float lo, float hi, const double u[4], float keepLo, float keepHi)
+{
+  double a = lo, b = hi;
+  for (int i = 0; i < 4; ++i)
+  {
+    a = u[i] < a ? u[i] : a;
+    b = u[i] > b ? u[i] : b;
+  }
+  return b < keepLo || a > keepHi;
+}
+
 /// The mesh handed to the fit and the output: vertices in index space, 4 ids per cell, each
 /// cell's voxel range in the VoxelSet and its moments.
 struct LeafMesh
@@ -335,6 +358,36 @@ struct LeafMesh
     std::vector<Moments>().swap(this->Mom);
   }
 };
+
+/// Vertex values of cell @a t of @a mesh.
+inline void CellValues(const LeafMesh& mesh, const std::vector<double>& u, std::int64_t t,
+  double ut[4])
+{
+  for (int i = 0; i < 4; ++i)
+  {
+    ut[i] = u[static_cast<std::size_t>(mesh.Tets[4 * t + i])];
+  }
+}
+
+/// The cells of @a mesh, with vertex values @a u, that count towards a count target: with
+/// @a omit those that the output keeps (not DroppedCell), else all.
+inline std::int64_t CountedCells(const LeafMesh& mesh, const std::vector<double>& u, bool omit,
+  float keepLo, float keepHi)
+{
+  const std::int64_t nt = mesh.NumberOfTets();
+  if (!omit)
+  {
+    return nt;
+  }
+  std::int64_t n = 0;
+  for (std::int64_t t = 0; t < nt; ++t)
+  {
+    double ut[4];
+    CellValues(mesh, u, t, ut);
+    n += DroppedCell(mesh.FLo[t], mesh.FHi[t], ut, keepLo, keepHi) ? 0 : 1;
+  }
+  return n;
+}
 
 /// Whether @a em, @a eb, @a ec hold the element systems of @a nt cells and @a mesh's FLo/FHi
 /// their value ranges: the state the fit leaves and the flips, the relocation and the edge

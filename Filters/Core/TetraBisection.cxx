@@ -908,10 +908,24 @@ void BisectionMesh::Push(std::int32_t t)
   }
 }
 
+bool BisectionMesh::Dropped(const Cell& c, const Control& ctl) const
+{
+  if (!ctl.OmitEmpty || !this->ValuesFitted)
+  {
+    return false;
+  }
+  double u[4];
+  for (int i = 0; i < 4; ++i)
+  {
+    u[i] = this->Value[static_cast<std::size_t>(c.V[i])];
+  }
+  return DroppedCell(c.M.FMin, c.M.FMax, u, ctl.KeepLo, ctl.KeepHi);
+}
+
 bool BisectionMesh::Empty(const Cell& c) const
 {
   return this->Ctl && this->Ctl->OmitEmpty &&
-    (c.M.FMax < this->Ctl->KeepLo || c.M.FMin > this->Ctl->KeepHi);
+    OutsideKeep(c.M.FMin, c.M.FMax, this->Ctl->KeepLo, this->Ctl->KeepHi);
 }
 
 void BisectionMesh::Plane(const Cell& c, const double* z, double n[3], double& off) const
@@ -965,6 +979,20 @@ double BisectionMesh::Priority(const Cell& c) const
   return c.Est;
 }
 
+std::int64_t BisectionMesh::CountedCells(const Control& c) const
+{
+  if (!c.OmitEmpty || !this->ValuesFitted)
+  {
+    return this->NumberOfCells();
+  }
+  std::int64_t n = 0;
+  for (const Cell& cell : this->Cells)
+  {
+    n += this->Dropped(cell, c) ? 0 : 1;
+  }
+  return n;
+}
+
 double BisectionMesh::TotalEst() const
 {
   double s = 0.0;
@@ -999,8 +1027,9 @@ BisectionMesh::Stop BisectionMesh::Refine(const Control& ctl)
     this->Push(static_cast<std::int32_t>(t));
   }
   this->TotalEstAcc = this->TotalEst();
+  this->Counted = this->CountedCells(ctl);
   const double est0 = this->TotalEstAcc;
-  const std::int64_t n0 = this->NumberOfCells();
+  const std::int64_t n0 = this->Counted;
   std::int64_t iter = 0;
   Stop result = Stop::Exhausted;
   while (true)
@@ -1010,7 +1039,7 @@ BisectionMesh::Stop BisectionMesh::Refine(const Control& ctl)
       result = Stop::Failed;
       break;
     }
-    if (ctl.MaxTets > 0 && this->NumberOfCells() >= ctl.MaxTets)
+    if (ctl.MaxTets > 0 && this->Counted >= ctl.MaxTets)
     {
       result = Stop::Count;
       break;
@@ -1036,8 +1065,7 @@ BisectionMesh::Stop BisectionMesh::Refine(const Control& ctl)
       double frac = 0.0;
       if (ctl.MaxTets > n0)
       {
-        frac =
-          static_cast<double>(this->NumberOfCells() - n0) / static_cast<double>(ctl.MaxTets - n0);
+        frac = static_cast<double>(this->Counted - n0) / static_cast<double>(ctl.MaxTets - n0);
       }
       if (ctl.StopSSE > 0.0 && est0 > ctl.StopSSE && this->TotalEstAcc > 0.0)
       {
@@ -1287,6 +1315,12 @@ void BisectionMesh::BisectStar(const std::int32_t* star, std::size_t n, std::int
       c2.Fit = this->InheritedSSE(c2);
     }
     this->TotalEstAcc += this->Eff(c1) + this->Eff(c2) - this->Eff(p);
+    if (this->Ctl)
+    {
+      const Control& cc = *this->Ctl;
+      this->Counted += (this->Dropped(c1, cc) ? 0 : 1) + (this->Dropped(c2, cc) ? 0 : 1) -
+        (this->Dropped(p, cc) ? 0 : 1);
+    }
 
     // Faces: T1's face opposite m is the parent's face opposite xk (kept by t), T2's is the
     // parent's face opposite x0 (passes to t2); the parent's two faces containing the
@@ -1352,6 +1386,7 @@ void BisectionMesh::SetFit(const std::vector<double>& cellSSE, const std::vector
     this->Cells[t].Fit = cellSSE[t];
   }
   this->Value = values;
+  this->ValuesFitted = true;
 }
 
 void BisectionMesh::Reserve(std::int64_t cells)

@@ -106,7 +106,9 @@ public:
 
   struct Control
   {
-    std::int64_t MaxTets = 0; ///< stop when this many cells exist (0: no limit)
+    /// Stop when this many cells exist (0: no limit); with OmitEmpty, cells that are kept
+    /// (CountedCells).
+    std::int64_t MaxTets = 0;
     double StopSSE = -1.0;    ///< stop when the total local error drops to this
     int MaxLevel = 0;         ///< cells at this level are not refined
     bool OmitEmpty = false;   ///< cells whose voxels all lie on one side outside Keep are final
@@ -147,12 +149,21 @@ public:
   void SetFit(const std::vector<double>& cellSSE, const std::vector<double>& values);
 
   std::int64_t NumberOfCells() const { return static_cast<std::int64_t>(this->Cells.size()); }
+  /// The cells that count towards Control::MaxTets under @a c: with OmitEmpty, once the values
+  /// are fitted (ValuesFitted), those that the output would keep with the current vertex values
+  /// (not DroppedCell); else all. Before the first fit all count: the start values (samples)
+  /// lie within the data where the fit overshoots near sharp edges, so the kept count of the
+  /// fitted mesh would be underestimated and the refinement overshoot.
+  std::int64_t CountedCells(const Control& c) const;
   double TotalEst() const;
   int DeepestLevel() const;
 
   std::vector<std::int32_t> L; ///< integer lattice coordinates, 3 per vertex
   std::vector<double> X;       ///< index-space coordinates, 3 per vertex
   std::vector<double> Value;   ///< per-vertex warm start (midpoints get the edge average)
+  /// Value holds fitted values (SetFit, or set by the caller after a fit); midpoints since then
+  /// hold edge averages of them.
+  bool ValuesFitted = false;
   std::vector<Cell, LargeAllocator<Cell>> Cells;
   bool Consistent() const { return this->Faces.Consistent && !this->Broken; }
 
@@ -172,6 +183,9 @@ private:
   /// dropped: their error does not count and they are never refined.
   bool Empty(const Cell& c) const;
   double Eff(const Cell& c) const { return this->Empty(c) ? 0.0 : c.Est; }
+  /// Whether the output would drop @a c under @a ctl (DroppedCell with the current Value; never
+  /// before ValuesFitted, see CountedCells).
+  bool Dropped(const Cell& c, const Control& ctl) const;
   void Push(std::int32_t t);
   void RefineCell(std::int32_t t, int depth);
   bool CollectStar(std::int32_t t, std::int32_t a, std::int32_t b, std::vector<std::int32_t>& star);
@@ -197,6 +211,7 @@ private:
   VoxelSet* Vox = nullptr;
   bool Ranges = true;               ///< cells track their voxels' value range (Build)
   const ParallelFor* PF = nullptr;  ///< the seam passed to Build (outlives the mesh's use)
+  std::int64_t Counted = 0;         ///< CountedCells(*Ctl), kept current during Refine
   std::vector<Split> Splits;        ///< buffer of BisectStar
   FaceTable Faces;
   std::priority_queue<QItem> Queue;

@@ -1280,9 +1280,14 @@ int main(int argc, char* argv[])
     ReductionOptions of = o;
     of.OmitEmptyCells = false;
     Run(sph, of, full, err);
-    Check(ok && !r.Tets.empty() && r.Tets.size() < full.Tets.size(),
-      "OmitEmptyCells drops cells",
-      std::to_string(r.Tets.size() / 4) + " of " + std::to_string(full.Tets.size() / 4));
+    // The count target counts the kept cells: the dropped ones do not take the target's cells.
+    const std::size_t kept = r.Tets.size() / 4;
+    Check(ok && kept >= 0.95 * o.TargetNumberOfTetrahedra &&
+        kept <= 1.01 * o.TargetNumberOfTetrahedra,
+      "OmitEmptyCells: the count target is the number of kept cells",
+      std::to_string(kept) + " kept for a target of " +
+        std::to_string(o.TargetNumberOfTetrahedra) + " (" + std::to_string(full.Tets.size() / 4) +
+        " without omitting)");
     CheckValidMesh("sphere/omit-empty", r, sph, false);
     // Every kept cell touches the range: some vertex value or voxel inside [lo, hi] or both sides.
     double keptVol = 0;

@@ -129,24 +129,68 @@ def test_target_error_is_reached():
     assert coarse.GetOutput().GetNumberOfCells() < out.GetNumberOfCells()
 
 
-def test_omit_empty_cells_gives_smaller_mesh_without_empty_cells():
+@pytest.mark.parametrize("strategy", [0, 1])
+def test_omit_empty_cells_keeps_the_target_count_in_a_smaller_region(strategy):
     img = sphere_image(33)
-    _, full, _ = reduce(img, TargetNumberOfTetrahedra=8000)
-    red = tetracast.vtkAdaptiveTetrahedralReduction()
-    red.SetInputData(img)
-    red.SetTargetNumberOfTetrahedra(8000)
-    red.OmitEmptyCellsOn()
-    red.SetKeepRange(1.0, 1e300)
-    red.Update()
-    kept = red.GetOutput()
-    assert 0 < kept.GetNumberOfCells() < full.GetNumberOfCells()
+    _, full, _ = reduce(img, TargetNumberOfTetrahedra=8000, MeshingStrategy=strategy)
+    red, kept, obs = reduce(img, TargetNumberOfTetrahedra=8000, MeshingStrategy=strategy,
+                            OmitEmptyCells=True, KeepRange=(1.0, 1e300))
+    assert not obs.errors
+    # The count target counts the kept cells (the dropped ones do not use up the target). The
+    # flips and the relocation then move faces onto the sphere, so that fewer cells reach into
+    # the kept range: 7469 (bisection) and 7195 (TetGen) here; 5483 and 4901 when the target
+    # counted the dropped cells too.
+    assert 0.88 * 8000 <= kept.GetNumberOfCells() <= 1.02 * 8000
     pts, tets = testing.grid_arrays(kept)
-    assert testing.tet_volumes(pts, tets).min() > 0
+    vol = testing.tet_volumes(pts, tets)
+    assert vol.min() > 0
     _, counts = testing.mesh_faces(tets)
     assert counts.max() == 2
-    # The kept region still covers the sphere.
+    # A smaller region than the box, which still covers the sphere.
+    fpts, ftets = testing.grid_arrays(full)
+    assert vol.sum() < 0.5 * testing.tet_volumes(fpts, ftets).sum()
     b = kept.GetBounds()
     assert b[0] <= -0.6 and b[1] >= 0.6
+
+
+def in_range_rms(img, grid, lo):
+    """RMS error of @a grid's interpolant at the voxels of @a img with values >= lo (uncovered
+    voxels count with their distance to lo), relative to the data range, and how many of those
+    voxels the grid does not cover."""
+    from vtkmodules.vtkFiltersCore import vtkProbeFilter
+
+    arr = img.GetPointData().GetScalars()
+    vals = numpy_support.vtk_to_numpy(arr).astype(float)
+    probe = vtkProbeFilter()
+    probe.SetInputData(img)
+    probe.SetSourceData(grid)
+    probe.Update()
+    out = probe.GetOutput().GetPointData()
+    fitted = numpy_support.vtk_to_numpy(out.GetArray(arr.GetName())).astype(float)
+    mask = numpy_support.vtk_to_numpy(out.GetArray(probe.GetValidPointMaskArrayName())) > 0
+    inside = vals >= lo
+    err = np.where(mask[inside], fitted[inside] - vals[inside], vals[inside] - lo)
+    r = arr.GetRange()
+    return np.sqrt(np.mean(err ** 2)) / (r[1] - r[0]), int((~mask[inside]).sum())
+
+
+def test_omit_empty_cells_spends_the_cells_on_the_kept_region():
+    # The CT head without the air around it: at the same count the kept region gets finer
+    # cells than in the full box, so the data of interest is approximated better. Measured:
+    # in-range RMS 0.0278 kept against 0.0305 full at 25k (before the count target counted
+    # kept cells, the kept mesh had 21.7k cells and 0.0302).
+    img = data.load("headsq")
+    r = img.GetPointData().GetScalars().GetRange()
+    lo = r[0] + 0.2 * (r[1] - r[0])
+    _, full, _ = reduce(img, TargetNumberOfTetrahedra=25000)
+    red, kept, obs = reduce(img, TargetNumberOfTetrahedra=25000, OmitEmptyCells=True,
+                            KeepRange=(lo, 1e300))
+    assert not obs.errors
+    assert 0.95 * 25000 <= kept.GetNumberOfCells() <= 1.01 * 25000
+    rms_kept, uncovered = in_range_rms(img, kept, lo)
+    rms_full, _ = in_range_rms(img, full, lo)
+    assert uncovered == 0
+    assert rms_kept < 0.95 * rms_full
 
 
 def test_tetgen_strategy_gives_a_valid_fitted_mesh():
