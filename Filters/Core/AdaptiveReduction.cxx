@@ -524,8 +524,9 @@ bool ReduceVolumeUnguarded(const VolumeGrid& grid,
     options.Strategy == MeshStrategy::TetGenDelaunay || coarsen ? refineEnd + 0.1 : refineEnd;
   ctl.Progress0 = 0.1;
   ctl.Progress1 = refineEnd;
-  // With OmitEmptyCells the count target is the number of kept cells: the empty ones are
-  // dropped from the output, so they neither count nor take the target's cells.
+  // With OmitEmptyCells the count target is the number of kept cells (BisectionMesh::
+  // CountedCells): the dropped ones neither count nor take the target's cells. Before the first
+  // fit every cell counts, the coarse mesh's too.
   const std::int64_t coarseCounted = mesh.CountedCells(ctl);
   if (targetN > 0 && targetN <= coarseCounted)
   {
@@ -534,7 +535,6 @@ bool ReduceVolumeUnguarded(const VolumeGrid& grid,
       Append(result.Warning,
         "TargetNumberOfTetrahedra " + std::to_string(targetN) + " is below the " +
           std::to_string(coarseCounted) +
-          (options.OmitEmptyCells ? " kept" : "") +
           " cells of the coarse mesh: returning the coarse mesh.");
     }
     ctl.MaxTets = coarseCounted;
