@@ -97,6 +97,14 @@ def test_quick_report_structure_and_sanity(tmp_path):
         assert 0.0 < a["adaptive_relative_rms"] < a["uniform_relative_rms"] <= 1.0, a
         assert abs(a["uniform_tets"] - a["adaptive_tets"]) <= 0.2 * a["adaptive_tets"], a
         assert a["ratio"] < 1.0, a
+    # Omitting empty cells at the same count target: the kept mesh has about the target's
+    # cells, covers every voxel the transfer function shows and approximates them better.
+    om = res["omit_empty_cells"]
+    assert [r["mesh"] for r in om] == ["whole box", "kept region (OmitEmptyCells)"]
+    whole, kept = om
+    assert 0.85 * kept["target"] <= kept["tets"] <= 1.02 * kept["target"], kept
+    assert kept["uncovered_in_range_voxels"] == 0 and kept["lost_rays"] == 0, kept
+    assert 0.0 < kept["in_range_relative_rms"] < whole["in_range_relative_rms"], om
     # The comparison (same mesh, lower error) exists for VTK's unstructured mappers,
     # and the paper's settings (trapezoid, early termination 0.8) are among the options.
     assert any(q.get("same_mesh_ratio") for q in res["ratios"] if q["baseline"] == "bunyk")

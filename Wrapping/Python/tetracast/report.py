@@ -452,6 +452,46 @@ def uniform_voxel_error(image, coarse_image):
     return float(np.sqrt(np.mean(err * err)) / rng), float(np.abs(err).max() / rng)
 
 
+def in_range_voxel_error(image, grid, lo):
+    """Error of @a grid's piecewise-linear function at the voxels of @a image whose value is at
+    least @a lo (what a transfer function that is transparent below @a lo shows): (RMS
+    relative to the finite data range, number of those voxels @a grid does not cover). An
+    uncovered voxel counts with its distance to @a lo."""
+    from vtkmodules.util.numpy_support import vtk_to_numpy
+    from vtkmodules.vtkFiltersCore import vtkProbeFilter
+
+    arr = image.GetPointData().GetScalars()
+    vals = vtk_to_numpy(arr).astype(np.float64)
+    probe = vtkProbeFilter()
+    probe.SetInputData(image)
+    probe.SetSourceData(grid)
+    probe.Update()
+    out = probe.GetOutput().GetPointData()
+    fitted = vtk_to_numpy(out.GetArray(arr.GetName())).astype(np.float64)
+    mask = vtk_to_numpy(out.GetArray(probe.GetValidPointMaskArrayName())) > 0
+    ok = np.isfinite(vals)
+    inside = ok & (vals >= lo)
+    if not inside.any():
+        return 0.0, 0
+    err = np.where(mask[inside], fitted[inside] - vals[inside], vals[inside] - lo)
+    rng = float(vals[ok].max() - vals[ok].min()) or 1.0
+    return float(np.sqrt(np.mean(err * err)) / rng), int((~mask[inside]).sum())
+
+
+def transparent_below(prop):
+    """The largest scalar below which @a prop's scalar opacity is 0 (its first nodes), or None
+    when the function is not 0 at its first node."""
+    f = prop.GetScalarOpacity()
+    node = [0.0] * 4
+    lo = None
+    for i in range(f.GetSize()):
+        f.GetNodeValue(i, node)
+        if node[1] != 0.0:
+            break
+        lo = node[0]
+    return lo
+
+
 def resample(image, dims):
     """Uniform downsampling: the volume sampled (trilinearly) on a coarser grid with the same
     bounds."""
@@ -916,6 +956,54 @@ class Report:
             mapper.SetSkipEmptySpace(True)
         self.skip_result = rows
 
+    def omit_empty(self):
+        """Issue 3's "leave out what the scene does not need": the largest level reduced again
+        with OmitEmptyCells, dropping the cells where the data lies below the transfer
+        function's transparent range, at the same count target (which then counts kept cells
+        only). Against the full-box mesh: cells, the error at the voxels the transfer function
+        shows, and the default render's time and image error."""
+        lo = transparent_below(self.prop)
+        if lo is None or not self.meshes:
+            self.skipped.append({"part": "omit empty cells",
+                                 "reason": "the transfer function has no transparent range"})
+            return
+        target = max(self.meshes)
+        rows = []
+        for omit in (False, True):
+            if omit:
+                import tetracast
+
+                red = tetracast.vtkAdaptiveTetrahedralReduction()
+                red.SetInputData(self.image)
+                red.SetTargetNumberOfTetrahedra(int(target))
+                red.OmitEmptyCellsOn()
+                red.SetKeepRange(lo, 1e300)
+                t0 = time.perf_counter()
+                red.Update()
+                t_red = time.perf_counter() - t0
+                grid = red.GetOutput()
+            else:
+                grid = self.meshes[target]
+                t_red = next(r["reduction_s"] for r in self.rows
+                             if r["method"] == "tetracast adaptive" and r["target"] == target)
+            rms, uncovered = in_range_voxel_error(self.image, grid, lo)
+            mapper = make_tetracast(grid, *DEFAULT_VARIANT, "exponential")
+            rgb, t, pre = time_tetracast(mapper, self.prop, self.camera, self.size,
+                                         self.cfg["repeats"])
+            err = image_error(rgb, self.ref_exp)
+            rows.append({"mesh": "kept region (OmitEmptyCells)" if omit else "whole box",
+                         "target": target, "tets": grid.GetNumberOfCells(),
+                         "vertices": grid.GetNumberOfPoints(), "keep_from": lo,
+                         "reduction_s": t_red, "in_range_relative_rms": rms,
+                         "uncovered_in_range_voxels": uncovered, "render_s": t,
+                         "preprocess_s": pre, "rmse255": err["rmse255"],
+                         "memory_mb": mapper.GetPreprocessedMemory() / 1e6,
+                         "lost_rays": mapper.GetNumberOfLostRays()})
+            self.progress("omit empty cells: %s, %d tets, in-range RMS %.5f, render %.3f s, "
+                          "%.2f/255" % (rows[-1]["mesh"], rows[-1]["tets"], rms, t,
+                                        err["rmse255"]))
+        self.omit_result = rows
+
     def blend_modes(self):
         """Issue 5: iso-surface rendering (smooth and flat gradients), shaded and unshaded
         direct volume rendering and MIP on the same (largest) mesh, same camera and size."""
@@ -1200,6 +1288,7 @@ class Report:
                   "scaling": getattr(self, "scaling_result", None),
                   "blend_modes": getattr(self, "blend_result", None),
                   "empty_space_skipping": getattr(self, "skip_result", None),
+                  "omit_empty_cells": getattr(self, "omit_result", None),
                   "approximation": self.approximation(),
                   "stability": getattr(self, "stability_result", None),
                   "skipped": self.skipped}
@@ -1423,6 +1512,21 @@ def write_markdown(result, path):
                 r["preprocess_s"], r["cell_steps"], r["entries"], r["visible_tets"],
                 r["lost_rays"], _f(r.get("speedup"), "%.2fx"),
                 _f(r.get("max_difference"), "%.2g")))
+    om = result.get("omit_empty_cells") or []
+    if om:
+        lines += ["", "## Omitting empty cells (OmitEmptyCells) at the same count target", "",
+                  "Cells are dropped where the data lies below %s, where the transfer function is "
+                  "transparent; the count target then counts the kept cells only. In-range RMS: "
+                  "the mesh's function at the voxels at or above that value, relative to the data "
+                  "range." % _f(om[0]["keep_from"], "%g"), "",
+                  "| mesh | target | tets | vertices | reduction s | in-range RMS | uncovered "
+                  "in-range voxels | render s | preprocessed MB | RMSE/255 | lost rays |",
+                  "|---|---|---|---|---|---|---|---|---|---|---|"]
+        for r in om:
+            lines.append("| %s | %d | %d | %d | %.2f | %.5f | %d | %.3f | %.1f | %.2f | %d |" % (
+                r["mesh"], r["target"], r["tets"], r["vertices"], r["reduction_s"],
+                r["in_range_relative_rms"], r["uncovered_in_range_voxels"], r["render_s"],
+                r["memory_mb"], r["rmse255"], r["lost_rays"]))
     st = result.get("stability")
     if st:
         lines += ["", "## Stability suite (Testing/Stability, docs/STABILITY.md)", "",
@@ -1455,6 +1559,7 @@ def run(args):
     rep.full_mesh()
     rep.adaptive_levels()
     rep.uniform_levels()
+    rep.omit_empty()
     rep.blend_modes()
     rep.stability()
     if rep.scaling:
