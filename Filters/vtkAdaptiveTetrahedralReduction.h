@@ -73,8 +73,12 @@ public:
    * OmitEmptyCells the target counts the cells that are kept (the dropped ones do not use it
    * up, so the kept region gets all of them); the edge flips and the vertex relocation then
    * move faces onto the kept region's boundary, which can leave a few percent fewer kept cells
-   * (24,994 for 25,000 on the CT head above 20 % of its range, 7,469 for 8,000 on a binary
-   * sphere). Default 0.
+   * (25,047 for 25,000 on the CT head above 20 % of its range, 7,236 for 8,000 on a binary
+   * sphere). With FitMethod SAMPLING the cells are counted with the L2 values that drive the
+   * refinement, while the output keeps cells by the sampled values: the count can then also be
+   * above the target on sharp data (8,341 for 8,000, 6,519 for 6,000 on the sphere). Without
+   * FitDrivenRefinement the local estimator may find every remaining cell exact before the
+   * target is reached (a warning says so). Default 0.
    */
   vtkSetClampMacro(TargetNumberOfTetrahedra, vtkIdType, 0, VTK_ID_MAX);
   vtkGetMacro(TargetNumberOfTetrahedra, vtkIdType);

@@ -582,7 +582,11 @@ bool ReduceVolumeUnguarded(const VolumeGrid& grid,
       return false;
     }
     fitCurrent = false;
-    if (fitDriven || targetE <= 0.0 || stop != BisectionMesh::Stop::Error)
+    // With OmitEmptyCells a count stop before any fit counted every cell (CountedCells): fit,
+    // then go on refining with the kept cells counted.
+    const bool recount = options.OmitEmptyCells && stop == BisectionMesh::Stop::Count &&
+      !mesh.ValuesFitted && !fitDriven;
+    if (!recount && (fitDriven || targetE <= 0.0 || stop != BisectionMesh::Stop::Error))
     {
       break;
     }
@@ -602,6 +606,10 @@ bool ReduceVolumeUnguarded(const VolumeGrid& grid,
     fitCurrent = true;
     mesh.Value = uu;
     mesh.ValuesFitted = true;
+    if (recount)
+    {
+      continue;
+    }
     const double sse = KeptSSE(leaves, em, eb, ec, uu, ctl, options.For);
     if (sse <= thetaSSE)
     {
@@ -637,7 +645,18 @@ bool ReduceVolumeUnguarded(const VolumeGrid& grid,
         break;
       }
       fitCurrent = true;
+      // Counted with the L2 values, as the bisection counts (SetFit below) and the collapses
+      // do: the L2 fit drives the refinement whatever options.Fit says. With FitMethod::Sampling
+      // the output's values differ (no overshoot at sharp edges), so is its kept count.
       const std::int64_t nt = KeptCells(leaves, fit.U, ctl);
+      if (options.OmitEmptyCells && nt > 0 && finalMaxTets > 0)
+      {
+        // The mesh holds more cells than it counts: reserve for the target at the current
+        // ratio, so that the cells and the face table do not grow by doubling.
+        mesh.Reserve(static_cast<std::int64_t>(1.05 * static_cast<double>(finalMaxTets) *
+                       static_cast<double>(leaves.NumberOfTets()) / static_cast<double>(nt)) +
+          1024);
+      }
       CellErrors(leaves, em, eb, ec, fit.U, options.For, cellErr);
       mesh.SetFit(cellErr, fit.U);
       BisectionMesh::Control fc = ctl;
@@ -833,7 +852,9 @@ bool ReduceVolumeUnguarded(const VolumeGrid& grid,
   // they come from), passed on to later flips and the relocation, so that all together keep the
   // relocation's bound.
   std::vector<double> flipFloorQ, flipFloorS;
-  if (coarsen && KeptCells(leaves, fitCurrent ? fit.U : mesh.Value, ctl) > targetN)
+  // mesh.Value: the current values of the exported mesh (the last fit's; with
+  // FitMethod::Sampling outside fit-driven refinement, its sampling).
+  if (coarsen && KeptCells(leaves, mesh.Value, ctl) > targetN)
   {
     if (!fitL2OfCurrentTopology())
     {

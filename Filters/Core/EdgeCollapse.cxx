@@ -520,7 +520,28 @@ CollapseStats CollapseEdges(LeafMesh& mesh,
       }
       accepted.push_back(v);
       threshold = bestKey[v];
-      removedCells += bestRemoved[v];
+      if (ctl.OmitEmpty)
+      {
+        // The budget is in counted cells: the removed cells (those around the edge v-w) that
+        // the output keeps. Collapses in empty space stay allowed but do not use it up.
+        const std::int32_t w = bestW[v];
+        for (std::int64_t q = cx.VtStart[v]; q < cx.VtStart[v + 1]; ++q)
+        {
+          const std::int32_t t = cx.VtList[q];
+          const std::int32_t* tv = &mesh.Tets[4 * static_cast<std::size_t>(t)];
+          if (tv[0] == w || tv[1] == w || tv[2] == w || tv[3] == w)
+          {
+            double ut[4];
+            CellValues(mesh, u, t, ut);
+            removedCells +=
+              DroppedCell(mesh.FLo[t], mesh.FHi[t], ut, ctl.KeepLo, ctl.KeepHi) ? 0 : 1;
+          }
+        }
+      }
+      else
+      {
+        removedCells += bestRemoved[v];
+      }
     }
     if (accepted.empty())
     {

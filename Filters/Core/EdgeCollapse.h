@@ -46,11 +46,13 @@ struct CollapseControl
 {
   std::int64_t TargetCells = 0; ///< collapse until the mesh has at most this many cells
   /// Count only the cells that the output keeps (not DroppedCell: voxels or vertex values in
-  /// the keep range) towards TargetCells (OmitEmptyCells). The rounds' budgets still count
-  /// every removed cell, so collapses in the empty region stay allowed (and cheap): measured
-  /// against counting only kept cells there, the in-range RMS error of the CT head at 25k /
-  /// 100k kept cells 0.02779 / 0.01067 against 0.02835 / 0.01085, MRI 0.04497 / 0.02671 against
-  /// 0.04534 / 0.02690.
+  /// the keep range) towards TargetCells (OmitEmptyCells), in the rounds' budgets too.
+  /// Collapses that remove only dropped cells stay allowed (they are cheap and rank first) but
+  /// do not use up a budget. Measured against budgets counting every removed cell (CT head
+  /// above 20 % of its range to 200k kept cells): 7 rounds instead of 10, the collapses 1.6 s
+  /// instead of 2.7 s; in-range RMS error of the CT head at 25k / 100k / 200k 0.02819 / 0.01083
+  /// / 0.00509 against 0.02779 / 0.01067 / 0.00505, MRI 25k / 100k 0.04523 / 0.02682 against
+  /// 0.04497 / 0.02671.
   bool OmitEmpty = false;
   float KeepLo = 0.f, KeepHi = 0.f;
   /// Rounds of evaluate-select-apply-refit; the last takes all the cells still to remove.

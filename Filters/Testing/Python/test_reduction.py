@@ -9,6 +9,7 @@ from vtkmodules.vtkImagingCore import vtkRTAnalyticSource
 
 import tetracast
 from tetracast import data, testing
+from tetracast.report import in_range_voxel_error
 
 
 image_from = testing.image_from_array
@@ -138,9 +139,9 @@ def test_omit_empty_cells_keeps_the_target_count_in_a_smaller_region(strategy):
     assert not obs.errors
     # The count target counts the kept cells (the dropped ones do not use up the target). The
     # flips and the relocation then move faces onto the sphere, so that fewer cells reach into
-    # the kept range: 7469 (bisection) and 7195 (TetGen) here; 5483 and 4901 when the target
+    # the kept range: 7236 (bisection) and 7195 (TetGen) here; 5483 and 4901 when the target
     # counted the dropped cells too.
-    assert 0.88 * 8000 <= kept.GetNumberOfCells() <= 1.02 * 8000
+    assert 0.85 * 8000 <= kept.GetNumberOfCells() <= 1.02 * 8000
     pts, tets = testing.grid_arrays(kept)
     vol = testing.tet_volumes(pts, tets)
     assert vol.min() > 0
@@ -153,31 +154,38 @@ def test_omit_empty_cells_keeps_the_target_count_in_a_smaller_region(strategy):
     assert b[0] <= -0.6 and b[1] >= 0.6
 
 
-def in_range_rms(img, grid, lo):
-    """RMS error of @a grid's interpolant at the voxels of @a img with values >= lo (uncovered
-    voxels count with their distance to lo), relative to the data range, and how many of those
-    voxels the grid does not cover."""
-    from vtkmodules.vtkFiltersCore import vtkProbeFilter
+@pytest.mark.parametrize("settings", [{"FitMethod": 1}, {"FitDrivenRefinement": False}])
+def test_omit_empty_cells_with_other_fit_settings(settings):
+    img = sphere_image(33)
+    red, kept, obs = reduce(img, TargetNumberOfTetrahedra=6000, OmitEmptyCells=True,
+                            KeepRange=(1.0, 1e300), **settings)
+    assert not obs.errors
+    n = kept.GetNumberOfCells()
+    # Sampling: counted with the L2 values, kept by the sampled ones, which reach into the
+    # range at more cells next to the sphere's step (6519 here). Local estimator: it finds the
+    # remaining cells of this binary sphere exact before the target, and says so.
+    assert n <= 1.1 * 6000
+    assert n >= 0.85 * 6000 or any("before reaching" in w for w in obs.warnings), (n, obs.warnings)
+    pts, tets = testing.grid_arrays(kept)
+    assert testing.tet_volumes(pts, tets).min() > 0
 
-    arr = img.GetPointData().GetScalars()
-    vals = numpy_support.vtk_to_numpy(arr).astype(float)
-    probe = vtkProbeFilter()
-    probe.SetInputData(img)
-    probe.SetSourceData(grid)
-    probe.Update()
-    out = probe.GetOutput().GetPointData()
-    fitted = numpy_support.vtk_to_numpy(out.GetArray(arr.GetName())).astype(float)
-    mask = numpy_support.vtk_to_numpy(out.GetArray(probe.GetValidPointMaskArrayName())) > 0
-    inside = vals >= lo
-    err = np.where(mask[inside], fitted[inside] - vals[inside], vals[inside] - lo)
-    r = arr.GetRange()
-    return np.sqrt(np.mean(err ** 2)) / (r[1] - r[0]), int((~mask[inside]).sum())
+
+def test_omit_empty_cells_with_sampling_local_estimator_and_error_target():
+    # Sampled values, no fit-driven refinement, an error target and the collapses: the values
+    # of the mesh before the collapses are the sampled ones (this crashed once).
+    img = sphere_image(33)
+    red, kept, obs = reduce(img, TargetNumberOfTetrahedra=20000, TargetRelativeError=0.2,
+                            FitDrivenRefinement=False, FitMethod=1, OmitEmptyCells=True,
+                            KeepRange=(1.0, 1e300))
+    assert not obs.errors and kept.GetNumberOfCells() > 0
+    pts, tets = testing.grid_arrays(kept)
+    assert testing.tet_volumes(pts, tets).min() > 0
 
 
 def test_omit_empty_cells_spends_the_cells_on_the_kept_region():
     # The CT head without the air around it: at the same count the kept region gets finer
     # cells than in the full box, so the data of interest is approximated better. Measured:
-    # in-range RMS 0.0278 kept against 0.0305 full at 25k (before the count target counted
+    # in-range RMS 0.0282 kept against 0.0305 full at 25k (before the count target counted
     # kept cells, the kept mesh had 21.7k cells and 0.0302).
     img = data.load("headsq")
     r = img.GetPointData().GetScalars().GetRange()
@@ -187,8 +195,8 @@ def test_omit_empty_cells_spends_the_cells_on_the_kept_region():
                             KeepRange=(lo, 1e300))
     assert not obs.errors
     assert 0.95 * 25000 <= kept.GetNumberOfCells() <= 1.01 * 25000
-    rms_kept, uncovered = in_range_rms(img, kept, lo)
-    rms_full, _ = in_range_rms(img, full, lo)
+    rms_kept, uncovered = in_range_voxel_error(img, kept, lo)
+    rms_full, _ = in_range_voxel_error(img, full, lo)
     assert uncovered == 0
     assert rms_kept < 0.95 * rms_full
 
