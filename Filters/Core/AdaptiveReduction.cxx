@@ -543,7 +543,27 @@ bool ReduceVolumeUnguarded(const VolumeGrid& grid,
   {
     ctl.MaxTets = refineN;
   }
-  const double thetaSSE = targetE * targetE * static_cast<double>(nfinite);
+  // The error target's SSE over the voxels the error is reported over: all finite ones, or with
+  // OmitEmptyCells those of the kept cells (updated at every check, see keptTheta).
+  double thetaSSE = targetE * targetE * static_cast<double>(nfinite);
+  auto keptTheta = [&](const LeafMesh& m, const std::vector<double>& u)
+  {
+    if (!options.OmitEmptyCells)
+    {
+      return thetaSSE;
+    }
+    double n = 0.0;
+    for (std::int64_t t = 0; t < m.NumberOfTets(); ++t)
+    {
+      double ut[4];
+      CellValues(m, u, t, ut);
+      if (!DroppedCell(m.FLo[t], m.FHi[t], ut, ctl.KeepLo, ctl.KeepHi))
+      {
+        n += static_cast<double>(m.End[t] - m.Begin[t]);
+      }
+    }
+    return targetE * targetE * n;
+  };
   // Fit-driven refinement (see the pass list at the top) is driven by the L2 fit whatever
   // options.Fit says, so both fit methods give the same mesh for a count target.
   const bool fitDriven = options.FitDrivenRefinement;
@@ -611,6 +631,7 @@ bool ReduceVolumeUnguarded(const VolumeGrid& grid,
       continue;
     }
     const double sse = KeptSSE(leaves, em, eb, ec, uu, ctl, options.For);
+    thetaSSE = keptTheta(leaves, uu);
     if (sse <= thetaSSE)
     {
       break;
@@ -668,6 +689,7 @@ bool ReduceVolumeUnguarded(const VolumeGrid& grid,
         const std::vector<double>& uu =
           options.Fit == FitMethod::LeastSquares ? fit.U : fit.Sampled;
         const double sse = KeptSSE(leaves, em, eb, ec, uu, ctl, options.For);
+        thetaSSE = keptTheta(leaves, uu);
         if (sse <= thetaSSE)
         {
           stop = BisectionMesh::Stop::Error;

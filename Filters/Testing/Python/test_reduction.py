@@ -182,6 +182,19 @@ def test_omit_empty_cells_with_sampling_local_estimator_and_error_target():
     assert testing.tet_volumes(pts, tets).min() > 0
 
 
+def test_omit_empty_cells_meets_an_error_target_over_the_kept_voxels():
+    # The error is reported over the voxels of the kept cells, and the target is now checked
+    # over the same voxels (it was checked over all of them: 0.0410 for a 0.04 target, 13.7k
+    # cells, with a warning; now 0.0187 with 65.6k cells, as without OmitEmptyCells the passes
+    # after the refinement take the error well below the target).
+    img = data.load("headsq")
+    r = img.GetPointData().GetScalars().GetRange()
+    red, kept, obs = reduce(img, TargetRelativeError=0.04, OmitEmptyCells=True,
+                            KeepRange=(r[0] + 0.2 * (r[1] - r[0]), 1e300))
+    assert not obs.errors and not obs.warnings, obs.warnings
+    assert 0.0 < red.GetRelativeRMSError() <= 0.04
+
+
 def test_omit_empty_cells_spends_the_cells_on_the_kept_region():
     # The CT head without the air around it: at the same count the kept region gets finer
     # cells than in the full box, so the data of interest is approximated better. Measured:
