@@ -744,6 +744,9 @@ bool ReduceVolumeUnguarded(const VolumeGrid& grid,
   {
     return aborted();
   }
+  // Said at the end only if the returned mesh misses the error target too: the flips and the
+  // relocation after the refinement often take the error below it.
+  std::string exhaustedBeforeError;
   if (stop == BisectionMesh::Stop::Exhausted)
   {
     const std::int64_t counted = mesh.CountedCells(ctl);
@@ -758,7 +761,14 @@ bool ReduceVolumeUnguarded(const VolumeGrid& grid,
          << ": every remaining cell is at the finest useful level (" << maxLevel
          << (maxLevel == options.MaximumLevel ? ", MaximumLevel" : ", limited by the voxel size")
          << ") or already fits its voxels exactly.";
-      Append(result.Warning, os.str());
+      if (countMissed)
+      {
+        Append(result.Warning, os.str());
+      }
+      else
+      {
+        exhaustedBeforeError = os.str();
+      }
     }
   }
   mon.Progress(refineEnd);
@@ -1254,6 +1264,12 @@ bool ReduceVolumeUnguarded(const VolumeGrid& grid,
     os << "Reached relative RMS error " << result.RelativeRmsError << " above the target "
        << targetE << ".";
     Append(result.Warning, os.str());
+  }
+  if (!exhaustedBeforeError.empty() && result.RelativeRmsError > targetE * 1.0001)
+  {
+    Append(result.Warning,
+      exhaustedBeforeError + " Relative RMS error " + std::to_string(result.RelativeRmsError) +
+        ", above the target " + std::to_string(targetE) + ".");
   }
   mon.Progress(1.0);
   return true;

@@ -193,6 +193,13 @@ def test_omit_empty_cells_meets_an_error_target_over_the_kept_voxels():
                             KeepRange=(r[0] + 0.2 * (r[1] - r[0]), 1e300))
     assert not obs.errors and not obs.warnings, obs.warnings
     assert 0.0 < red.GetRelativeRMSError() <= 0.04
+    # On the binary sphere the refinement runs out of cells to refine before the target (every
+    # cell at the finest useful level), but the returned mesh meets it (0.0031 for 0.05): no
+    # warning then (one used to say the target was not reached).
+    red, kept, obs = reduce(sphere_image(33), TargetRelativeError=0.05, OmitEmptyCells=True,
+                            KeepRange=(1.0, 1e300))
+    assert not obs.errors and not obs.warnings, obs.warnings
+    assert 0.0 < red.GetRelativeRMSError() <= 0.05
 
 
 def test_omit_empty_cells_spends_the_cells_on_the_kept_region():
