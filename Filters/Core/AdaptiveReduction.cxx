@@ -214,7 +214,7 @@ double KeptSSE(const LeafMesh& mesh,
 std::int64_t KeptCells(const LeafMesh& mesh, const std::vector<double>& u,
   const BisectionMesh::Control& ctl)
 {
-  return CountedCells(mesh, u, ctl.OmitEmpty, ctl.KeepLo, ctl.KeepHi);
+  return CountedCells(mesh, u, ctl.OmitEmpty, ctl.KeepLo, ctl.KeepHi).Cells;
 }
 
 /// Fit-driven refinement: the local estimator brings the mesh to this fraction of the target
@@ -548,21 +548,9 @@ bool ReduceVolumeUnguarded(const VolumeGrid& grid,
   double thetaSSE = targetE * targetE * static_cast<double>(nfinite);
   auto keptTheta = [&](const LeafMesh& m, const std::vector<double>& u)
   {
-    if (!options.OmitEmptyCells)
-    {
-      return thetaSSE;
-    }
-    double n = 0.0;
-    for (std::int64_t t = 0; t < m.NumberOfTets(); ++t)
-    {
-      double ut[4];
-      CellValues(m, u, t, ut);
-      if (!DroppedCell(m.FLo[t], m.FHi[t], ut, ctl.KeepLo, ctl.KeepHi))
-      {
-        n += static_cast<double>(m.End[t] - m.Begin[t]);
-      }
-    }
-    return targetE * targetE * n;
+    return options.OmitEmptyCells
+      ? targetE * targetE * CountedCells(m, u, true, ctl.KeepLo, ctl.KeepHi).Voxels
+      : thetaSSE;
   };
   // Fit-driven refinement (see the pass list at the top) is driven by the L2 fit whatever
   // options.Fit says, so both fit methods give the same mesh for a count target.

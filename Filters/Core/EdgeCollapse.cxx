@@ -323,7 +323,8 @@ CollapseStats CollapseEdges(LeafMesh& mesh,
   for (int round = 0; round < 3 * maxRounds; ++round)
   {
     nt = mesh.NumberOfTets();
-    const std::int64_t counted = CountedCells(mesh, u, ctl.OmitEmpty, ctl.KeepLo, ctl.KeepHi);
+    const std::int64_t counted =
+      CountedCells(mesh, u, ctl.OmitEmpty, ctl.KeepLo, ctl.KeepHi).Cells;
     if (counted <= ctl.TargetCells)
     {
       break;

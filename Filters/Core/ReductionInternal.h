@@ -369,22 +369,29 @@ inline void CellValues(const LeafMesh& mesh, const std::vector<double>& u, std::
   }
 }
 
-/// The cells of @a mesh, with vertex values @a u, that count towards a count target: with
-/// @a omit those that the output keeps (not DroppedCell), else all.
-inline std::int64_t CountedCells(const LeafMesh& mesh, const std::vector<double>& u, bool omit,
+/// The cells of @a mesh, with vertex values @a u, that count towards a count target, and
+/// their voxels: with @a omit those that the output keeps (not DroppedCell), else all.
+struct CountedPart
+{
+  std::int64_t Cells = 0;
+  double Voxels = 0.0;
+};
+inline CountedPart CountedCells(const LeafMesh& mesh, const std::vector<double>& u, bool omit,
   float keepLo, float keepHi)
 {
-  const std::int64_t nt = mesh.NumberOfTets();
-  if (!omit)
-  {
-    return nt;
-  }
-  std::int64_t n = 0;
-  for (std::int64_t t = 0; t < nt; ++t)
+  CountedPart n;
+  for (std::int64_t t = 0; t < mesh.NumberOfTets(); ++t)
   {
     double ut[4];
-    CellValues(mesh, u, t, ut);
-    n += DroppedCell(mesh.FLo[t], mesh.FHi[t], ut, keepLo, keepHi) ? 0 : 1;
+    if (omit)
+    {
+      CellValues(mesh, u, t, ut);
+    }
+    if (!omit || !DroppedCell(mesh.FLo[t], mesh.FHi[t], ut, keepLo, keepHi))
+    {
+      ++n.Cells;
+      n.Voxels += static_cast<double>(mesh.End[t] - mesh.Begin[t]);
+    }
   }
   return n;
 }
