@@ -87,12 +87,8 @@ def test_linear_convention_matches_projected_tetrahedra(blobs):
 
 def test_gradient_opacity_matches_vtk_image_ray_caster(blobs):
     img, grid, _, cam = blobs
-    from vtkmodules.vtkCommonDataModel import vtkPiecewiseFunction
     prop = scene.make_property((0.0, 1.2), "ramp", unit_distance=1.0)
-    ramp = vtkPiecewiseFunction()
-    ramp.AddPoint(0.0, 0.0)
-    ramp.AddPoint(0.3, 1.0)
-    prop.SetGradientOpacity(ramp)
+    scene.set_gradient_opacity(prop, (0.0, 0.0), (0.3, 1.0))
     mapper = tetracast.vtkTetraRayCastMapper()
     mapper.SetInputData(grid)
     mapper.SetEarlyRayTerminationThreshold(1.0)

@@ -160,15 +160,11 @@ def test_reduced_ct_head_composite(head_reduced):
 def test_reduced_ct_head_gradient_opacity(head_reduced):
     """The CT head with a gradient opacity ramp (flat soft tissue fades, edges stay), measured
     per mean voxel spacing as VTK's image mappers measure it."""
-    from vtkmodules.vtkCommonDataModel import vtkPiecewiseFunction
 
     img, grid = head_reduced
     lo, hi = img.GetScalarRange()
     prop = scene.make_property((lo, hi), "ct", bounds=grid.GetBounds())
-    ramp = vtkPiecewiseFunction()
-    ramp.AddPoint(0.0, 0.0)
-    ramp.AddPoint(0.3 * 0.25 * (hi - lo), 1.0)
-    prop.SetGradientOpacity(ramp)
+    scene.set_gradient_opacity_ramp(prop, 0.3, (lo, hi))
     mapper = tetracast.vtkTetraRayCastMapper()
     mapper.SetInputData(grid)
     mapper.SetGradientOpacitySpacing(sum(img.GetSpacing()) / 3.0)

@@ -128,7 +128,6 @@ def test_render_settings_are_forwarded_to_the_tetra_mapper(head):
 
 
 def test_gradient_opacity_is_measured_as_the_image_mappers_measure_it(head):
-    from vtkmodules.vtkCommonDataModel import vtkPiecewiseFunction
 
     prop, cam = head_scene(head)
     lo, hi = head.GetScalarRange()
@@ -137,10 +136,7 @@ def test_gradient_opacity_is_measured_as_the_image_mappers_measure_it(head):
     out = vtkImageData()
     assert mapper.RenderToImage(cam, vol, 48, 48, out)
     plain = scene.image_to_numpy(out)
-    ramp = vtkPiecewiseFunction()
-    ramp.AddPoint(0.0, 0.0)
-    ramp.AddPoint(0.3 * 0.25 * (hi - lo), 1.0)
-    prop.SetGradientOpacity(ramp)
+    scene.set_gradient_opacity_ramp(prop, 0.3, (lo, hi))
     assert mapper.RenderToImage(cam, vol, 48, 48, out)
     faded = scene.image_to_numpy(out)
     inner = mapper.GetTetraMapper()

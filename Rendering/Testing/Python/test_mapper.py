@@ -201,16 +201,10 @@ def test_gradient_opacity_scales_the_extinction_as_the_image_mappers_measure_it(
     ok, plain, _, obs = render(grid, constant_property(alpha, unit), cam)
     assert ok and not obs.warnings
     prop = constant_property(alpha, unit)
-    ones = vtkPiecewiseFunction()
-    ones.AddPoint(0.0, 1.0)
-    ones.AddPoint(100.0, 1.0)
-    prop.SetGradientOpacity(ones)
+    scene.set_gradient_opacity(prop, (0.0, 1.0), (100.0, 1.0))
     ok, same, _, obs = render(grid, prop, cam)
     assert ok and not obs.warnings and np.array_equal(same, plain)  # 1 everywhere: no change
-    ramp = vtkPiecewiseFunction()
-    ramp.AddPoint(0.0, 0.0)
-    ramp.AddPoint(2.0, 1.0)
-    prop.SetGradientOpacity(ramp)
+    scene.set_gradient_opacity(prop, (0.0, 0.0), (2.0, 1.0))
     mapper = tetracast.vtkTetraRayCastMapper()
     mapper.SetInputData(grid)
     assert mapper.GetGradientOpacitySpacing() == 1.0
@@ -629,10 +623,7 @@ def test_gradient_opacity_on_cell_scalars_takes_the_value_at_zero_and_warns():
     prop = constant_property(0.3, 0.5)
     ok, plain, _, obs = render(grid, prop, cam)
     assert ok and not obs.warnings
-    half = vtkPiecewiseFunction()  # 0.5 at gradient 0, 1 beyond 1
-    half.AddPoint(0.0, 0.5)
-    half.AddPoint(1.0, 1.0)
-    prop.SetGradientOpacity(half)
+    scene.set_gradient_opacity(prop, (0.0, 0.5), (1.0, 1.0))  # 0.5 at gradient 0, 1 beyond 1
     ok, rgba, _, obs = render(grid, prop, cam)
     assert ok and sum("cell scalars" in w for w in obs.warnings) == 1
     # Every cell's extinction halved: 1 - (1 - a)^(L / (2 u)) with L = 1 (the box) and u = 0.5.

@@ -205,17 +205,13 @@ def _scalars(ds):
 
 def _render(grid, args, preset, scalar_range=None, view=None, spacing=1.0):
     from . import scene
-    from vtkmodules.vtkCommonDataModel import vtkPiecewiseFunction
 
     # The transfer function follows the original data's range when there is one: an L2 fit
     # overshoots a little at sharp edges, which must not shift the transfer function.
     rng = scalar_range or _scalars(grid).GetRange()
     prop = scene.make_property(rng, preset, bounds=grid.GetBounds(), shade=args.shade)
     if getattr(args, "gradient_opacity", None):
-        ramp = vtkPiecewiseFunction()
-        ramp.AddPoint(0.0, 0.0)
-        ramp.AddPoint(args.gradient_opacity * 0.25 * max(rng[1] - rng[0], 1e-300), 1.0)
-        prop.SetGradientOpacity(ramp)
+        scene.set_gradient_opacity_ramp(prop, args.gradient_opacity, rng)
     if args.mode == "iso":
         values = args.iso or [0.5 * (rng[0] + rng[1])]
         for k, v in enumerate(values):

@@ -94,6 +94,23 @@ def make_property(scalar_range, preset="ramp", unit_distance=None, bounds=None, 
     return prop
 
 
+def set_gradient_opacity(prop, *points):
+    """Sets @a prop's gradient opacity to the piecewise-linear function through @a points,
+    (gradient magnitude, factor) pairs; returns the function."""
+    f = vtkPiecewiseFunction()
+    for x, y in points:
+        f.AddPoint(x, y)
+    prop.SetGradientOpacity(f)
+    return f
+
+
+def set_gradient_opacity_ramp(prop, fraction, scalar_range):
+    """The command line's ``--gradient-opacity F``: a ramp from 0 at gradient 0 to 1 at F times a
+    quarter of @a scalar_range (the image mappers clamp gradients there)."""
+    span = max(float(scalar_range[1]) - float(scalar_range[0]), 1e-300)
+    return set_gradient_opacity(prop, (0.0, 0.0), (fraction * 0.25 * span, 1.0))
+
+
 def make_camera(bounds, azimuth=30.0, elevation=20.0, view_angle=30.0, parallel=False,
                 zoom=1.0, view_up=(0.0, 0.0, 1.0)):
     """A camera looking at the centre of @a bounds from a direction given in degrees, at a
