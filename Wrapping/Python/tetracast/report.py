@@ -509,13 +509,17 @@ def resample(image, dims):
     return r.GetOutput()
 
 
-def reduce(image, target):
-    """Adaptive L2 reduction -> (filter, grid, seconds)."""
+def reduce(image, target, keep_from=None):
+    """Adaptive L2 reduction -> (filter, grid, seconds); with @a keep_from, OmitEmptyCells with
+    the keep range [keep_from, +inf)."""
     import tetracast
 
     red = tetracast.vtkAdaptiveTetrahedralReduction()
     red.SetInputData(image)
     red.SetTargetNumberOfTetrahedra(int(target))
+    if keep_from is not None:
+        red.OmitEmptyCellsOn()
+        red.SetKeepRange(keep_from, 1e300)
     t0 = time.perf_counter()
     red.Update()
     return red, red.GetOutput(), time.perf_counter() - t0
@@ -971,17 +975,7 @@ class Report:
         rows = []
         for omit in (False, True):
             if omit:
-                import tetracast
-
-                red = tetracast.vtkAdaptiveTetrahedralReduction()
-                red.SetInputData(self.image)
-                red.SetTargetNumberOfTetrahedra(int(target))
-                red.OmitEmptyCellsOn()
-                red.SetKeepRange(lo, 1e300)
-                t0 = time.perf_counter()
-                red.Update()
-                t_red = time.perf_counter() - t0
-                grid = red.GetOutput()
+                _, grid, t_red = reduce(self.image, target, keep_from=lo)
             else:
                 grid = self.meshes[target]
                 t_red = next(r["reduction_s"] for r in self.rows
