@@ -55,6 +55,18 @@
         <Documentation>Stop refining once the RMS error divided by the data range is at most
         this (0: no error target).</Documentation>
       </DoubleVectorProperty>
+      <IntVectorProperty name="SearchErrorTarget"
+                         command="SetSearchErrorTarget"
+                         number_of_elements="1"
+                         default_values="1"
+                         panel_visibility="advanced">
+        <BooleanDomain name="bool"/>
+        <Documentation>With an error target and no count target: search for the smallest number
+        of tetrahedra whose reduction meets the error (a pilot refinement, then a few reductions
+        with count targets). Off: refine until the fit meets the target, then optimise that
+        mesh, whose error then ends 2-3x below the target with several times the
+        cells.</Documentation>
+      </IntVectorProperty>
       <IntVectorProperty name="MaximumLevel"
                          command="SetMaximumLevel"
                          number_of_elements="1"

@@ -77,6 +77,7 @@ int vtkAdaptiveTetrahedralReduction::RequestData(vtkInformation*,
   this->RelativeRMSError = this->RelativeMaximumError = this->SamplingRelativeRMSError = 0.0;
   this->NumberOfLevels = this->NumberOfFitIterations = this->NumberOfOptimizationPasses = 0;
   this->NumberOfCollapses = 0;
+  this->NumberOfErrorTargetReductions = 0;
   if (!input || !output)
   {
     vtkErrorMacro("Needs a vtkImageData input.");
@@ -198,6 +199,7 @@ int vtkAdaptiveTetrahedralReduction::RequestData(vtkInformation*,
   tetracast::ReductionOptions options;
   options.TargetNumberOfTetrahedra = this->TargetNumberOfTetrahedra;
   options.TargetRelativeError = this->TargetRelativeError;
+  options.SearchErrorTarget = this->SearchErrorTarget;
   options.MaximumLevel = this->MaximumLevel;
   options.Fit = this->FitMethod == SAMPLING ? tetracast::FitMethod::Sampling
                                             : tetracast::FitMethod::LeastSquares;
@@ -341,6 +343,7 @@ int vtkAdaptiveTetrahedralReduction::RequestData(vtkInformation*,
   this->NumberOfFitIterations = result.FitIterations;
   this->NumberOfOptimizationPasses = result.OptimizationPasses;
   this->NumberOfCollapses = static_cast<vtkIdType>(result.Collapses);
+  this->NumberOfErrorTargetReductions = result.ErrorTargetReductions;
   return 1;
 }
 
@@ -350,6 +353,7 @@ void vtkAdaptiveTetrahedralReduction::PrintSelf(ostream& os, vtkIndent indent)
   this->Superclass::PrintSelf(os, indent);
   os << indent << "TargetNumberOfTetrahedra: " << this->TargetNumberOfTetrahedra << "\n";
   os << indent << "TargetRelativeError: " << this->TargetRelativeError << "\n";
+  os << indent << "SearchErrorTarget: " << (this->SearchErrorTarget ? "On" : "Off") << "\n";
   os << indent << "MaximumLevel: " << this->MaximumLevel << "\n";
   os << indent << "FitMethod: " << (this->FitMethod == SAMPLING ? "Sampling" : "LeastSquares")
      << "\n";
@@ -370,4 +374,5 @@ void vtkAdaptiveTetrahedralReduction::PrintSelf(ostream& os, vtkIndent indent)
   os << indent << "NumberOfLevels: " << this->NumberOfLevels << "\n";
   os << indent << "NumberOfOptimizationPasses: " << this->NumberOfOptimizationPasses << "\n";
   os << indent << "NumberOfCollapses: " << this->NumberOfCollapses << "\n";
+  os << indent << "NumberOfErrorTargetReductions: " << this->NumberOfErrorTargetReductions << "\n";
 }

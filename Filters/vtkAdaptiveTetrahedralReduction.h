@@ -24,7 +24,8 @@
  *    sweep of 5 alternate (flips, sweep, flips, sweep for the default 2 sweeps).
  *
  * Refinement stops at whichever comes first: TargetNumberOfTetrahedra, TargetRelativeError
- * (RMS error divided by the data range) or MaximumLevel. Fine cells end up where the data
+ * (RMS error divided by the data range) or MaximumLevel. An error target alone is met by
+ * searching for the smallest count whose reduction meets it (SearchErrorTarget). Fine cells end up where the data
  * varies fast, coarse ones where it is smooth; with OmitEmptyCells, none where the data lies
  * outside KeepRange (the output is then possibly non-convex).
  *
@@ -87,10 +88,33 @@ public:
   ///@{
   /**
    * Stop refining once the RMS error over all voxels, divided by the data range, is at most
-   * this (0: no error target). When neither target is set, 0.01 is used. Default 0.
+   * this (0: no error target). When neither target is set, 0.01 is used. Without a count target
+   * see SearchErrorTarget. Default 0.
    */
   vtkSetClampMacro(TargetRelativeError, double, 0.0, 1.0);
   vtkGetMacro(TargetRelativeError, double);
+  ///@}
+
+  ///@{
+  /**
+   * With an error target and no count target: find the smallest number of tetrahedra whose
+   * reduction meets the error (on). The collapses, flips and relocation after the refinement
+   * take the error 2-3x below what the refinement stopped at, so refining until the fit meets
+   * the target (off) returns several times the cells the target needs: CT head, target 0.02 /
+   * 0.01 / 0.005: 145,923 / 366,855 / 1,552,499 cells at 0.0079 / 0.0028 / 0.0010 (1.7 / 4.6 /
+   * 18.2 s) off, 31,601 / 94,916 / 191,300 cells at 0.0187 / 0.0094 / 0.0048 (1.2 / 3.6 / 11.8
+   * s) on; Colin27 resampled to 256^3, target 0.02: 1,043,445 cells at 0.0084 in 23.5 s off,
+   * 171,470 cells at 0.0197 in 28.8 s on. The search makes a pilot refinement without those
+   * steps to 2.5 times the target, then reductions with count targets (a secant on log count
+   * against log error, bracketed by the counts that met and missed; at most 6), and returns the
+   * smallest that met the target (or the largest tried, with a warning);
+   * GetNumberOfErrorTargetReductions() tells how many ran. Without collapses, flips and
+   * relocation there is nothing to search for (the refinement's error is the result's). Default
+   * on.
+   */
+  vtkSetMacro(SearchErrorTarget, bool);
+  vtkGetMacro(SearchErrorTarget, bool);
+  vtkBooleanMacro(SearchErrorTarget, bool);
   ///@}
 
   ///@{
@@ -260,7 +284,8 @@ public:
    * refitted. A collapse keeps every changed cell at QualityFraction of the quality of the
    * cell it comes from, as the flips and the relocation do. Conformity of bisection makes cells
    * around every refined edge; the collapses take back those the data does not need. 0 turns
-   * them off; an error target alone or TETGEN_DELAUNAY does not use them.
+   * them off; TETGEN_DELAUNAY does not use them, an error target alone only through the
+   * reductions of its search (SearchErrorTarget).
    *
    * Measured with the defaults otherwise, before QualityFraction went from 0.5 to 0.1 (ratio of the
    * RMS error to uniform downsampling at equal count, the benchmark report's grids, 12.5k / 25k /
@@ -337,8 +362,9 @@ public:
    * Results of the last update: RMS and maximum error over the voxels divided by the data
    * range, the same RMS error with vertex sampling instead of the fit, the deepest level
    * reached, the conjugate-gradient iterations of the final fit, the passes of flips and
-   * relocation made (OptimizationTolerance may end them before OptimizationSweeps) and the edge
-   * collapses made (CoarseningFraction).
+   * relocation made (OptimizationTolerance may end them before OptimizationSweeps), the edge
+   * collapses made (CoarseningFraction) and the reductions with a count target made by the
+   * error target's search (SearchErrorTarget; 0 without a search).
    */
   vtkGetMacro(RelativeRMSError, double);
   vtkGetMacro(RelativeMaximumError, double);
@@ -347,6 +373,7 @@ public:
   vtkGetMacro(NumberOfFitIterations, int);
   vtkGetMacro(NumberOfOptimizationPasses, int);
   vtkGetMacro(NumberOfCollapses, vtkIdType);
+  vtkGetMacro(NumberOfErrorTargetReductions, int);
   ///@}
 
 protected:
@@ -359,6 +386,7 @@ protected:
 
   vtkIdType TargetNumberOfTetrahedra = 0;
   double TargetRelativeError = 0.0;
+  bool SearchErrorTarget = true;
   int MaximumLevel = 30;
   int FitMethod = LEAST_SQUARES;
   int MeshingStrategy = BISECTION;
@@ -379,6 +407,7 @@ protected:
   int NumberOfFitIterations = 0;
   int NumberOfOptimizationPasses = 0;
   vtkIdType NumberOfCollapses = 0;
+  int NumberOfErrorTargetReductions = 0;
 
 private:
   vtkAdaptiveTetrahedralReduction(const vtkAdaptiveTetrahedralReduction&) = delete;

@@ -31,6 +31,9 @@
  *     first pass from the values the relocation left (it updates the systems it changes);
  *  4. L2 fit (or sampling) of the vertex values, then one exact pass over all voxels for the
  *     reported errors (L2 and sampled), per-cell errors, omission of empty cells, output.
+ * An error target without a count target (SearchErrorTarget, ReduceToError) runs 1-3 as a pilot
+ * refinement, then the whole pipeline with count targets until the smallest count that meets
+ * the error is found.
  */
 #include "AdaptiveReduction.h"
 
@@ -216,6 +219,16 @@ std::int64_t KeptCells(const LeafMesh& mesh, const std::vector<double>& u,
 {
   return CountedCells(mesh, u, ctl.OmitEmpty, ctl.KeepLo, ctl.KeepHi).Cells;
 }
+
+std::string IgnoredRemark(std::int64_t n)
+{
+  return "Ignored " + std::to_string(n) + " NaN/Inf voxels.";
+}
+
+/// Said when neither target is set (the error target 0.01 is used).
+constexpr const char* DefaultErrorRemark =
+  "Neither TargetNumberOfTetrahedra nor TargetRelativeError set: using a target relative RMS "
+  "error of 0.01.";
 
 /// Fit-driven refinement: the local estimator brings the mesh to this fraction of the target
 /// count, then every round grows the cell count by at most this factor. Measured on the
@@ -403,7 +416,8 @@ bool ReduceVolumeUnguarded(const VolumeGrid& grid,
   const double invRange = range > 0.0 ? 1.0 / range : 0.0;
   if (nfinite < nvox)
   {
-    Append(result.Warning, "Ignored " + std::to_string(nvox - nfinite) + " NaN/Inf voxels.");
+    result.IgnoredVoxels = static_cast<std::int64_t>(nvox - nfinite);
+    Append(result.Warning, IgnoredRemark(result.IgnoredVoxels));
   }
 
   std::int64_t targetN = options.TargetNumberOfTetrahedra;
@@ -411,9 +425,7 @@ bool ReduceVolumeUnguarded(const VolumeGrid& grid,
   if (targetN == 0 && targetE == 0.0)
   {
     targetE = 0.01;
-    Append(result.Warning,
-      "Neither TargetNumberOfTetrahedra nor TargetRelativeError set: using a target relative "
-      "RMS error of 0.01.");
+    Append(result.Warning, DefaultErrorRemark);
   }
   result.EffectiveTargetRelativeError = targetE;
   mon.Progress(0.0);
@@ -487,6 +499,7 @@ bool ReduceVolumeUnguarded(const VolumeGrid& grid,
           std::to_string(static_cast<std::int64_t>(reachable)) +
           " cells of a uniform refinement to the finest useful level: clamped.");
       targetN = static_cast<std::int64_t>(reachable);
+      result.CountTargetUnreachable = true;
     }
   }
   // Refinement past the target, then edge collapses back to it (bisection strategy only: TetGen
@@ -752,6 +765,7 @@ bool ReduceVolumeUnguarded(const VolumeGrid& grid,
       if (countMissed)
       {
         Append(result.Warning, os.str());
+        result.CountTargetUnreachable = true;
       }
       else
       {
@@ -1299,6 +1313,201 @@ bool FloatBuffer::Allocate(std::size_t n)
   return true;
 }
 
+namespace
+{
+/// Error target search (ReduceToError): the pilot refinement stops at this multiple of the error
+/// target, about the error that the collapses, flips and relocation at its count bring down to
+/// the target (its ratio on the benchmark data: 1.4-2.6).
+constexpr double PilotErrorFactor = 2.5;
+/// At most this many reductions with a count target after the pilot.
+constexpr int MaxSearchReductions = 6;
+/// A reduction whose error is at least this fraction of the target ends the search.
+constexpr double SearchCloseEnough = 0.9;
+/// The next count is aimed at this fraction of the target, so that it meets the target when the
+/// error falls a little slower than predicted.
+constexpr double SearchAim = 0.97;
+
+/**
+ * An error target without a count target, when the pipeline lowers the error after the
+ * refinement (collapses, flips, relocation): the refinement alone stops where its fit meets the
+ * target and the later steps then take the error 2-3x below it, with several times the cells a
+ * count target needs for the same error (CT head, target 0.02: 145,923 cells at 0.0079; the count
+ * target reaches 0.0192 with 30,000). Instead: a pilot refinement without those steps to
+ * PilotErrorFactor times the target gives a first count; reductions with count targets then
+ * search (safeguarded secant on log count against log error, bracketed by the counts that met
+ * and missed the target) for the smallest count whose error meets the target. Returns the
+ * smallest reduction that met it (or the last one, with a warning).
+ */
+bool ReduceToError(const VolumeGrid& grid,
+  const ReductionOptions& options,
+  double targetE,
+  ReductionResult& result,
+  std::string& error)
+{
+  auto sub = [&](ReductionOptions o, double p0, double p1, ReductionResult& r)
+  {
+    if (options.Progress)
+    {
+      o.Progress = [&options, p0, p1](double f) { options.Progress(p0 + (p1 - p0) * f); };
+    }
+    return ReduceVolumeUnguarded(grid, o, r, error);
+  };
+  constexpr double pilotEnd = 0.1;
+  ReductionOptions pilotOptions = options;
+  pilotOptions.TargetNumberOfTetrahedra = 0;
+  pilotOptions.TargetRelativeError = PilotErrorFactor * targetE;
+  pilotOptions.CoarseningFraction = 0.0;
+  pilotOptions.FlipRounds = 0;
+  pilotOptions.OptimizationSweeps = 0;
+  ReductionResult pilot;
+  if (!sub(pilotOptions, 0.0, pilotEnd, pilot))
+  {
+    return false;
+  }
+  if (pilot.Aborted)
+  {
+    result = std::move(pilot);
+    return true;
+  }
+  const std::int64_t coarse = pilot.CoarseNumberOfTetrahedra;
+  std::int64_t n = std::max<std::int64_t>(coarse + 1, pilot.Tets.size() / 4);
+
+  ReductionResult best, last;
+  bool haveBest = false;
+  std::int64_t lo = 0, hi = 0; // largest count that missed, smallest that met the target
+  double nLast = 0.0, eLast = 0.0;
+  int runs = 0;
+  for (int k = 0; k < MaxSearchReductions; ++k)
+  {
+    ReductionOptions o = options;
+    o.TargetNumberOfTetrahedra = n;
+    o.TargetRelativeError = 0.0;
+    ReductionResult r;
+    const double p0 = pilotEnd + (1.0 - pilotEnd) * k / MaxSearchReductions;
+    const double p1 = pilotEnd + (1.0 - pilotEnd) * (k + 1) / MaxSearchReductions;
+    if (!sub(o, p0, p1, r))
+    {
+      return false;
+    }
+    if (r.Aborted)
+    {
+      result = std::move(r);
+      return true;
+    }
+    ++runs;
+    const std::int64_t cells = static_cast<std::int64_t>(r.Tets.size() / 4);
+    const double e = r.RelativeRmsError;
+    // The count cannot grow (clamped target, or the refinement ran out of refinable cells).
+    const bool capped = r.CountTargetUnreachable;
+    const bool met = e <= targetE;
+    if (met)
+    {
+      hi = n;
+    }
+    else
+    {
+      lo = std::max(lo, n);
+    }
+    double next = 0.0;
+    if (e > 0.0 && std::isfinite(e))
+    {
+      // e ~ N^-alpha: alpha from the last two reductions (measured 0.15-1: low on noisy data
+      // at low counts, high on sharp data at high counts).
+      double alpha = 0.5;
+      if (nLast > 0.0 && eLast > 0.0 && static_cast<double>(n) != nLast && e != eLast)
+      {
+        alpha = std::log(eLast / e) / std::log(static_cast<double>(n) / nLast);
+        alpha = std::min(1.5, std::max(0.1, alpha));
+      }
+      next = static_cast<double>(n) * std::pow(e / (SearchAim * targetE), 1.0 / alpha);
+    }
+    nLast = static_cast<double>(n);
+    eLast = e;
+    if (met && (!haveBest || cells < static_cast<std::int64_t>(best.Tets.size() / 4)))
+    {
+      best = std::move(r);
+      haveBest = true;
+    }
+    else
+    {
+      last = std::move(r);
+    }
+    if ((met && e >= SearchCloseEnough * targetE) || (!met && capped) || !(next > 0.0))
+    {
+      break;
+    }
+    // Strictly inside the bracket, and a step of at least 3 %.
+    const double upper = hi > 0 ? 0.97 * static_cast<double>(hi) : 1e18;
+    const double lower = std::max(static_cast<double>(coarse + 1), 1.03 * static_cast<double>(lo));
+    if (hi > 0 && lo > 0)
+    {
+      next = std::min(upper, std::max(lower, next));
+    }
+    else if (met)
+    {
+      next = std::max(static_cast<double>(coarse + 1),
+        std::min(upper, std::max(next, 0.125 * static_cast<double>(n))));
+    }
+    else
+    {
+      next = std::max(lower, std::min(next, 8.0 * static_cast<double>(n)));
+    }
+    if (!(lower <= upper) || std::llround(next) == n)
+    {
+      break;
+    }
+    n = std::llround(next);
+  }
+  result = haveBest ? std::move(best) : std::move(last);
+  result.EffectiveTargetRelativeError = targetE;
+  result.ErrorTargetReductions = runs;
+  // The remarks of the reductions concern the search's own count targets: only the input's and
+  // the search's are passed on.
+  result.Warning.clear();
+  if (result.IgnoredVoxels > 0)
+  {
+    Append(result.Warning, IgnoredRemark(result.IgnoredVoxels));
+  }
+  if (options.TargetRelativeError == 0.0)
+  {
+    Append(result.Warning, DefaultErrorRemark);
+  }
+  if (!haveBest)
+  {
+    Append(result.Warning,
+      "The error target " + std::to_string(targetE) + " was not met: the largest mesh tried (" +
+        std::to_string(result.Tets.size() / 4) + " cells) has a relative RMS error of " +
+        std::to_string(result.RelativeRmsError) +
+        (result.CountTargetUnreachable
+            ? " and no more cells are possible: every cell is at the finest useful level "
+              "(MaximumLevel, or the voxel size) or fits its voxels exactly."
+            : "."));
+  }
+  if (options.Progress)
+  {
+    options.Progress(1.0);
+  }
+  return true;
+}
+
+bool ReduceVolumeDispatch(const VolumeGrid& grid,
+  const ReductionOptions& options,
+  ReductionResult& result,
+  std::string& error)
+{
+  const bool errorOnly = options.TargetNumberOfTetrahedra == 0;
+  const double targetE = options.TargetRelativeError > 0.0 ? options.TargetRelativeError : 0.01;
+  const bool lowersAfterRefinement = options.FlipRounds > 0 || options.OptimizationSweeps > 0 ||
+    (options.CoarseningFraction > 0.0 && options.Strategy == MeshStrategy::Bisection);
+  if (errorOnly && options.SearchErrorTarget && lowersAfterRefinement &&
+    std::isfinite(options.TargetRelativeError) && options.TargetRelativeError >= 0.0)
+  {
+    return ReduceToError(grid, options, targetE, result, error);
+  }
+  return ReduceVolumeUnguarded(grid, options, result, error);
+}
+} // namespace
+
 bool ReduceVolume(const VolumeGrid& grid,
   const ReductionOptions& options,
   ReductionResult& result,
@@ -1309,7 +1518,7 @@ bool ReduceVolume(const VolumeGrid& grid,
   // process. What was built is freed.
   try
   {
-    return ReduceVolumeUnguarded(grid, options, result, error);
+    return ReduceVolumeDispatch(grid, options, result, error);
   }
   catch (const std::bad_alloc&)
   {

@@ -99,6 +99,13 @@ struct ReductionOptions
   /// the VTK class for the measured trade-off.
   double QualityFraction = 0.1;
 
+  /// With an error target and no count target, when collapses, flips or relocation run: search
+  /// for the smallest count whose reduction meets the error (a pilot refinement, then reductions
+  /// with count targets; see ReduceToError in the .cxx). false: refine until the refinement's
+  /// fit meets the target, then optimise that mesh (its error ends 2-3x below the target, with
+  /// several times the cells).
+  bool SearchErrorTarget = true;
+
   /// Leave out cells where the data is empty: every voxel covered by the cell and every vertex
   /// value lies outside [KeepRange[0], KeepRange[1]], all on the same side (below or above), so
   /// the linear interpolant cannot cross the range inside the cell. Such regions are not refined.
@@ -138,6 +145,13 @@ struct ReductionResult
   /// OptimizationTolerance ended them); 0 when neither ran.
   int OptimizationPasses = 0;
   std::int64_t Collapses = 0; ///< edge collapses made (CoarseningFraction)
+  /// Reductions with a count target made by the error target's search (SearchErrorTarget); 0
+  /// when there was no search.
+  int ErrorTargetReductions = 0;
+  /// The count target could not be reached: above what the finest useful level allows
+  /// (clamped), or every cell was at that level or exact first (both with a warning).
+  bool CountTargetUnreachable = false;
+  std::int64_t IgnoredVoxels = 0; ///< NaN/Inf voxels of the input
 };
 
 /**

@@ -750,6 +750,41 @@ int main(int argc, char* argv[])
     Check(r4.Levels <= 4 && !r4.Warning.empty(),
       "MaximumLevel stops refinement (with a remark)",
       "levels " + std::to_string(r4.Levels) + ": " + r4.Warning);
+
+    // The error target's search against refining until the fit meets the target: the target is
+    // met by both, the search with fewer cells and closer to the target (the flips and the
+    // relocation take the refinement's mesh far below it).
+    ReductionOptions os;
+    os.TargetRelativeError = 0.02;
+    ReductionResult rs, rn;
+    Run(sph, os, rs, err);
+    os.SearchErrorTarget = false;
+    Run(sph, os, rn, err);
+    Check(rs.RelativeRmsError <= 0.02 && rn.RelativeRmsError <= 0.02 &&
+        rs.Tets.size() < rn.Tets.size() && rs.RelativeRmsError > rn.RelativeRmsError &&
+        rs.ErrorTargetReductions >= 1 && rs.ErrorTargetReductions <= 6 &&
+        rn.ErrorTargetReductions == 0 && rs.Warning.empty(),
+      "the error target's search meets the target with fewer cells",
+      "search: " + std::to_string(rs.Tets.size() / 4) + " tets, " + Num(rs.RelativeRmsError) +
+        ", " + std::to_string(rs.ErrorTargetReductions) +
+        " reductions; without: " + std::to_string(rn.Tets.size() / 4) + " tets, " +
+        Num(rn.RelativeRmsError) + (rs.Warning.empty() ? "" : "; " + rs.Warning));
+    // Abort during a reduction of the search (after the pilot's 0.1 of the progress).
+    ReductionOptions oa = os;
+    oa.SearchErrorTarget = true;
+    CheckAbortWithin(sph, oa, 0.2, 0.5, "abort during the error target's search returns Aborted");
+    // An error target the level limit cannot reach: the search ends at the largest mesh with a
+    // warning, not after endless reductions.
+    ReductionOptions ol;
+    ol.TargetRelativeError = 1e-4;
+    ol.MaximumLevel = 3;
+    ReductionResult rl;
+    const bool okl = Run(sph, ol, rl, err);
+    Check(okl && rl.RelativeRmsError > 1e-4 && !rl.Warning.empty() &&
+        rl.ErrorTargetReductions >= 1 && rl.ErrorTargetReductions <= 6,
+      "an unreachable error target ends the search with a warning",
+      std::to_string(rl.Tets.size() / 4) + " tets, " + Num(rl.RelativeRmsError) + ", " +
+        std::to_string(rl.ErrorTargetReductions) + " reductions; " + rl.Warning);
   }
 
   // --- Vertex relocation (OptimizationSweeps) ----------------------------------------------------
@@ -1094,10 +1129,12 @@ int main(int argc, char* argv[])
             Num(rq.RelativeRmsError));
       }
     }
-    // No count target, or the TetGen strategy: nothing to collapse.
+    // No count target (without the error target's search, whose reductions have one), or the
+    // TetGen strategy: nothing to collapse.
     {
       ReductionOptions o;
       o.TargetRelativeError = 0.01;
+      o.SearchErrorTarget = false;
       ReductionResult r;
       std::string err;
       Run(sph, o, r, err);

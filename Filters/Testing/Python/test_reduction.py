@@ -130,6 +130,26 @@ def test_target_error_is_reached():
     assert coarse.GetOutput().GetNumberOfCells() < out.GetNumberOfCells()
 
 
+def test_error_target_search_meets_the_target_with_far_fewer_cells():
+    # Refining until the fit meets the target and then optimising that mesh (SearchErrorTarget
+    # off) ends far below the target with several times the cells (measured: 145,923 cells at
+    # 0.0079 for 0.02); the search returns about the count that the target needs (31,601 cells
+    # at 0.0187).
+    img = data.load("headsq")
+    on, out_on, obs_on = reduce(img, TargetRelativeError=0.02)
+    off, out_off, obs_off = reduce(img, TargetRelativeError=0.02, SearchErrorTarget=False)
+    assert not obs_on.errors and not obs_on.warnings, obs_on.warnings
+    assert not obs_off.errors
+    assert 0.6 * 0.02 < on.GetRelativeRMSError() <= 0.02
+    assert off.GetRelativeRMSError() <= 0.02
+    assert out_on.GetNumberOfCells() < 0.4 * out_off.GetNumberOfCells()
+    assert 1 <= on.GetNumberOfErrorTargetReductions() <= 6
+    assert off.GetNumberOfErrorTargetReductions() == 0
+    assert on.GetSearchErrorTarget() and "SearchErrorTarget: On" in str(on)
+    pts, tets = testing.grid_arrays(out_on)
+    assert testing.tet_volumes(pts, tets).min() > 0.0
+
+
 @pytest.mark.parametrize("strategy", [0, 1])
 def test_omit_empty_cells_keeps_the_target_count_in_a_smaller_region(strategy):
     img = sphere_image(33)
