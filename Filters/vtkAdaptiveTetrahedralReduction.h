@@ -25,7 +25,7 @@
  *
  * Refinement stops at whichever comes first: TargetNumberOfTetrahedra, TargetRelativeError
  * (RMS error divided by the data range) or MaximumLevel. An error target alone is met by
- * searching for the smallest count whose reduction meets it (SearchErrorTarget). Fine cells end up where the data
+ * searching for a small count whose reduction meets it (SearchErrorTarget). Fine cells end up where the data
  * varies fast, coarse ones where it is smooth; with OmitEmptyCells, none where the data lies
  * outside KeepRange (the output is then possibly non-convex).
  *
@@ -97,20 +97,25 @@ public:
 
   ///@{
   /**
-   * With an error target and no count target: find the smallest number of tetrahedra whose
+   * With an error target and no count target: search for a small number of tetrahedra whose
    * reduction meets the error (on). The collapses, flips and relocation after the refinement
    * take the error 2-3x below what the refinement stopped at, so refining until the fit meets
-   * the target (off) returns several times the cells the target needs: CT head, target 0.02 /
-   * 0.01 / 0.005: 145,923 / 366,855 / 1,552,499 cells at 0.0079 / 0.0028 / 0.0010 (1.7 / 4.6 /
-   * 18.2 s) off, 31,601 / 94,916 / 191,300 cells at 0.0187 / 0.0094 / 0.0048 (1.2 / 3.6 / 11.8
-   * s) on; Colin27 resampled to 256^3, target 0.02: 1,043,445 cells at 0.0084 in 23.5 s off,
-   * 171,470 cells at 0.0197 in 28.8 s on. The search makes a pilot refinement without those
-   * steps to 2.5 times the target, then reductions with count targets (a secant on log count
-   * against log error, bracketed by the counts that met and missed; at most 6), and returns the
-   * smallest that met the target (or the largest tried, with a warning);
-   * GetNumberOfErrorTargetReductions() tells how many ran. Without collapses, flips and
-   * relocation there is nothing to search for (the refinement's error is the result's). Default
-   * on.
+   * the target (off) returns several times the cells the target needs. Measured (cells at
+   * relative RMS error in seconds, off -> on): CT head, target 0.02 / 0.01 / 0.005: 145,923 at
+   * 0.0079 in 1.7 s / 366,855 at 0.0028 in 4.6 s / 1,552,499 at 0.0010 in 18.2 s -> 31,601 at
+   * 0.0187 in 1.2 s / 94,916 at 0.0094 in 3.1 s / 191,300 at 0.0048 in 9.6 s; MRI (brainsmall),
+   * 0.05 / 0.03: 8,785 at 0.0349 in 0.29 s / 91,902 at 0.0174 in 1.3 s -> 1,753 at 0.0491 in
+   * 0.88 s / 15,885 at 0.0284 in 1.1 s; Colin27 resampled to 256^3, 0.02: 1,043,445 at 0.0084
+   * in 23.5 s -> 169,264 at 0.0199 in 13.0 s. Small meshes can take longer than without the
+   * search (the MRI at 0.05: 3x). The search makes a pilot refinement without those steps to
+   * 2.5 times the target, then at most 6 reductions with count targets (a secant on log count
+   * against log error, bracketed by the counts that met and missed the target, ending at one
+   * within 0.9 of the target) and returns the smallest that met it. When none did (a level
+   * limit, or sampled values that the passes do not lower), the reduction without the search is
+   * made too and the better of the two returned, with a warning if it misses the target.
+   * GetNumberOfErrorTargetReductions() tells how many reductions with count targets ran.
+   * Without collapses, flips and relocation there is nothing to search for (the refinement's
+   * error is the result's). Default on.
    */
   vtkSetMacro(SearchErrorTarget, bool);
   vtkGetMacro(SearchErrorTarget, bool);

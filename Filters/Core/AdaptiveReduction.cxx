@@ -31,9 +31,9 @@
  *     first pass from the values the relocation left (it updates the systems it changes);
  *  4. L2 fit (or sampling) of the vertex values, then one exact pass over all voxels for the
  *     reported errors (L2 and sampled), per-cell errors, omission of empty cells, output.
- * An error target without a count target (SearchErrorTarget, ReduceToError) runs 1-3 as a pilot
- * refinement, then the whole pipeline with count targets until the smallest count that meets
- * the error is found.
+ * An error target without a count target (SearchErrorTarget, ReduceToError) runs the pipeline
+ * first as a pilot without 2c, 3b and 3c, then whole with count targets until a count that meets
+ * the error is found (at most 6 times; then once without a count target if none did).
  */
 #include "AdaptiveReduction.h"
 
@@ -250,23 +250,10 @@ void Append(std::string& w, const std::string& s)
 
 namespace
 {
-bool ReduceVolumeUnguarded(const VolumeGrid& grid,
-  const ReductionOptions& options,
-  ReductionResult& result,
-  std::string& error)
+/// The input and option checks of ReduceVolume(): false with @a error for input that cannot
+/// give a mesh or conflicting options.
+bool ValidateInput(const VolumeGrid& grid, const ReductionOptions& options, std::string& error)
 {
-  result = ReductionResult();
-  error.clear();
-  Monitor mon(options);
-  // An aborted reduction: no mesh, Aborted set, no error.
-  auto aborted = [&result]()
-  {
-    result = ReductionResult();
-    result.Aborted = true;
-    return true;
-  };
-
-  // --- Validation --------------------------------------------------------------------------
   const int* d = grid.Dims;
   if (!grid.Values || d[0] <= 0 || d[1] <= 0 || d[2] <= 0)
   {
@@ -354,6 +341,31 @@ bool ReduceVolumeUnguarded(const VolumeGrid& grid,
     error = "the image is too large for the reduction core (more than 2^32 voxel positions)";
     return false;
   }
+
+  return true;
+}
+
+bool ReduceVolumeUnguarded(const VolumeGrid& grid,
+  const ReductionOptions& options,
+  ReductionResult& result,
+  std::string& error)
+{
+  result = ReductionResult();
+  error.clear();
+  Monitor mon(options);
+  // An aborted reduction: no mesh, Aborted set, no error.
+  auto aborted = [&result]()
+  {
+    result = ReductionResult();
+    result.Aborted = true;
+    return true;
+  };
+
+  if (!ValidateInput(grid, options, error))
+  {
+    return false;
+  }
+  const int* d = grid.Dims;
 
   // --- Range of the finite data -----------------------------------------------------------------
   const std::size_t nvox = static_cast<std::size_t>(d[0]) * d[1] * d[2];
@@ -445,6 +457,7 @@ bool ReduceVolumeUnguarded(const VolumeGrid& grid,
       nb[a] = static_cast<int>(std::max(1L, std::min<long>(n, d[a] - 1)));
     }
   }
+  const int bx = BitsFor(d[0]), by = BitsFor(d[1]);
   VoxelSet vox;
   vox.Dims[0] = d[0];
   vox.Dims[1] = d[1];
@@ -748,6 +761,7 @@ bool ReduceVolumeUnguarded(const VolumeGrid& grid,
   // Said at the end only if the returned mesh misses the error target too: the flips and the
   // relocation after the refinement often take the error below it.
   std::string exhaustedBeforeError;
+  result.RefinementExhausted = stop == BisectionMesh::Stop::Exhausted;
   if (stop == BisectionMesh::Stop::Exhausted)
   {
     const std::int64_t counted = mesh.CountedCells(ctl);
@@ -1335,8 +1349,10 @@ constexpr double SearchAim = 0.97;
  * target reaches 0.0192 with 30,000). Instead: a pilot refinement without those steps to
  * PilotErrorFactor times the target gives a first count; reductions with count targets then
  * search (safeguarded secant on log count against log error, bracketed by the counts that met
- * and missed the target) for the smallest count whose error meets the target. Returns the
- * smallest reduction that met it (or the last one, with a warning).
+ * and missed the target) for a small count whose error meets the target, and the smallest that
+ * met it is returned. When none did (the error stopped falling, or the count cannot grow), the
+ * reduction without a count target (the refinement to the target, then the passes, which may
+ * grow the mesh) is made too, and the better of the two returned.
  */
 bool ReduceToError(const VolumeGrid& grid,
   const ReductionOptions& options,
@@ -1344,38 +1360,56 @@ bool ReduceToError(const VolumeGrid& grid,
   ReductionResult& result,
   std::string& error)
 {
+  result = ReductionResult();
   auto sub = [&](ReductionOptions o, double p0, double p1, ReductionResult& r)
   {
     if (options.Progress)
     {
       o.Progress = [&options, p0, p1](double f) { options.Progress(p0 + (p1 - p0) * f); };
     }
-    return ReduceVolumeUnguarded(grid, o, r, error);
+    if (!ReduceVolumeUnguarded(grid, o, r, error))
+    {
+      result = ReductionResult();
+      return false;
+    }
+    return true;
   };
   constexpr double pilotEnd = 0.1;
-  ReductionOptions pilotOptions = options;
-  pilotOptions.TargetNumberOfTetrahedra = 0;
-  pilotOptions.TargetRelativeError = PilotErrorFactor * targetE;
-  pilotOptions.CoarseningFraction = 0.0;
-  pilotOptions.FlipRounds = 0;
-  pilotOptions.OptimizationSweeps = 0;
-  ReductionResult pilot;
-  if (!sub(pilotOptions, 0.0, pilotEnd, pilot))
+  std::int64_t coarse = 0, n = 0;
   {
-    return false;
-  }
-  if (pilot.Aborted)
-  {
-    result = std::move(pilot);
-    return true;
-  }
-  const std::int64_t coarse = pilot.CoarseNumberOfTetrahedra;
-  std::int64_t n = std::max<std::int64_t>(coarse + 1, pilot.Tets.size() / 4);
+    ReductionOptions pilotOptions = options;
+    pilotOptions.TargetNumberOfTetrahedra = 0;
+    pilotOptions.TargetRelativeError = PilotErrorFactor * targetE;
+    pilotOptions.CoarseningFraction = 0.0;
+    pilotOptions.FlipRounds = 0;
+    pilotOptions.OptimizationSweeps = 0;
+    ReductionResult pilot;
+    if (!sub(pilotOptions, 0.0, pilotEnd, pilot))
+    {
+      return false;
+    }
+    if (pilot.Aborted)
+    {
+      result = std::move(pilot);
+      return true;
+    }
+    coarse = pilot.CoarseNumberOfTetrahedra;
+    n = static_cast<std::int64_t>(pilot.Tets.size() / 4);
+    if (pilot.RelativeRmsError > pilotOptions.TargetRelativeError)
+    {
+      // The pilot ran out of refinable cells before its own, looser target (sharp data: the
+      // binary sphere's fit stays at 0.034): the passes lower such errors most, start lower.
+      n /= 8;
+    }
+    n = std::max(coarse, n);
+  } // the pilot's mesh is freed here
 
-  ReductionResult best, last;
-  bool haveBest = false;
+  ReductionResult best;   // the smallest reduction that met the target
+  ReductionResult closest; // without one: the lowest error so far (fewer cells on ties)
+  bool haveBest = false, haveClosest = false;
   std::int64_t lo = 0, hi = 0; // largest count that missed, smallest that met the target
   double nLast = 0.0, eLast = 0.0;
+  bool stalled = false; // the error stopped falling with more cells, or the count cannot grow
   int runs = 0;
   for (int k = 0; k < MaxSearchReductions; ++k)
   {
@@ -1383,8 +1417,8 @@ bool ReduceToError(const VolumeGrid& grid,
     o.TargetNumberOfTetrahedra = n;
     o.TargetRelativeError = 0.0;
     ReductionResult r;
-    const double p0 = pilotEnd + (1.0 - pilotEnd) * k / MaxSearchReductions;
-    const double p1 = pilotEnd + (1.0 - pilotEnd) * (k + 1) / MaxSearchReductions;
+    const double p0 = pilotEnd + (0.9 - pilotEnd) * k / MaxSearchReductions;
+    const double p1 = pilotEnd + (0.9 - pilotEnd) * (k + 1) / MaxSearchReductions;
     if (!sub(o, p0, p1, r))
     {
       return false;
@@ -1397,9 +1431,10 @@ bool ReduceToError(const VolumeGrid& grid,
     ++runs;
     const std::int64_t cells = static_cast<std::int64_t>(r.Tets.size() / 4);
     const double e = r.RelativeRmsError;
-    // The count cannot grow (clamped target, or the refinement ran out of refinable cells).
-    const bool capped = r.CountTargetUnreachable;
     const bool met = e <= targetE;
+    // The count cannot grow (clamped target, or the refinement ran out of refinable cells).
+    const bool capped = r.CountTargetUnreachable || r.RefinementExhausted;
+    const bool rising = nLast > 0.0 && static_cast<double>(n) > nLast && !(e < eLast);
     if (met)
     {
       hi = n;
@@ -1407,6 +1442,7 @@ bool ReduceToError(const VolumeGrid& grid,
     else
     {
       lo = std::max(lo, n);
+      stalled = stalled || capped || rising;
     }
     double next = 0.0;
     if (e > 0.0 && std::isfinite(e))
@@ -1423,34 +1459,46 @@ bool ReduceToError(const VolumeGrid& grid,
     }
     nLast = static_cast<double>(n);
     eLast = e;
-    if (met && (!haveBest || cells < static_cast<std::int64_t>(best.Tets.size() / 4)))
+    if (met)
     {
-      best = std::move(r);
-      haveBest = true;
+      if (!haveBest || cells < static_cast<std::int64_t>(best.Tets.size() / 4))
+      {
+        best = std::move(r);
+        haveBest = true;
+      }
+      closest = ReductionResult(); // no longer needed
+      haveClosest = false;
     }
-    else
+    else if (!haveBest &&
+      (!haveClosest || e < closest.RelativeRmsError ||
+        (e == closest.RelativeRmsError && r.Tets.size() < closest.Tets.size())))
     {
-      last = std::move(r);
+      closest = std::move(r);
+      haveClosest = true;
     }
-    if ((met && e >= SearchCloseEnough * targetE) || (!met && capped) || !(next > 0.0))
+    if ((met && e >= SearchCloseEnough * targetE) || (!met && stalled) || !(next > 0.0))
     {
       break;
     }
-    // Strictly inside the bracket, and a step of at least 3 %.
-    const double upper = hi > 0 ? 0.97 * static_cast<double>(hi) : 1e18;
-    const double lower = std::max(static_cast<double>(coarse + 1), 1.03 * static_cast<double>(lo));
+    // Strictly inside the bracket, by at least 3 % (and one cell).
+    const double upper = hi > 0
+      ? static_cast<double>(hi) - std::max(1.0, 0.03 * static_cast<double>(hi))
+      : 1e18;
+    const double lower = lo > 0
+      ? static_cast<double>(lo) + std::max(1.0, 0.03 * static_cast<double>(lo))
+      : static_cast<double>(coarse);
     if (hi > 0 && lo > 0)
     {
       next = std::min(upper, std::max(lower, next));
     }
     else if (met)
     {
-      next = std::max(static_cast<double>(coarse + 1),
+      next = std::max(static_cast<double>(coarse),
         std::min(upper, std::max(next, 0.125 * static_cast<double>(n))));
     }
     else
     {
-      next = std::max(lower, std::min(next, 8.0 * static_cast<double>(n)));
+      next = std::max(lower, std::min(next, 4.0 * static_cast<double>(n)));
     }
     if (!(lower <= upper) || std::llround(next) == n)
     {
@@ -1458,12 +1506,37 @@ bool ReduceToError(const VolumeGrid& grid,
     }
     n = std::llround(next);
   }
-  result = haveBest ? std::move(best) : std::move(last);
+  if (!haveBest)
+  {
+    // No count met the target: the reduction without a count target, whose passes may grow the
+    // mesh past what the search's count targets allow (2-3 flips), and the better of the two.
+    ReductionOptions o = options;
+    o.SearchErrorTarget = false;
+    ReductionResult r;
+    if (!sub(o, 0.9, 1.0, r))
+    {
+      return false;
+    }
+    if (r.Aborted)
+    {
+      result = std::move(r);
+      return true;
+    }
+    if (r.RelativeRmsError <= targetE || !haveClosest ||
+      r.RelativeRmsError < closest.RelativeRmsError)
+    {
+      closest = std::move(r);
+      haveClosest = true;
+    }
+  }
+  result = haveBest ? std::move(best) : std::move(closest);
   result.EffectiveTargetRelativeError = targetE;
   result.ErrorTargetReductions = runs;
   // The remarks of the reductions concern the search's own count targets: only the input's and
   // the search's are passed on.
   result.Warning.clear();
+  const bool atLimit = result.RefinementExhausted || result.CountTargetUnreachable;
+  result.CountTargetUnreachable = false;
   if (result.IgnoredVoxels > 0)
   {
     Append(result.Warning, IgnoredRemark(result.IgnoredVoxels));
@@ -1472,15 +1545,15 @@ bool ReduceToError(const VolumeGrid& grid,
   {
     Append(result.Warning, DefaultErrorRemark);
   }
-  if (!haveBest)
+  if (result.RelativeRmsError > targetE)
   {
     Append(result.Warning,
-      "The error target " + std::to_string(targetE) + " was not met: the largest mesh tried (" +
+      "The error target " + std::to_string(targetE) + " was not met: the best mesh found (" +
         std::to_string(result.Tets.size() / 4) + " cells) has a relative RMS error of " +
         std::to_string(result.RelativeRmsError) +
-        (result.CountTargetUnreachable
-            ? " and no more cells are possible: every cell is at the finest useful level "
-              "(MaximumLevel, or the voxel size) or fits its voxels exactly."
+        (atLimit
+            ? "; every cell is at the finest useful level (MaximumLevel, or the voxel size) or "
+              "fits its voxels exactly."
             : "."));
   }
   if (options.Progress)
@@ -1499,9 +1572,14 @@ bool ReduceVolumeDispatch(const VolumeGrid& grid,
   const double targetE = options.TargetRelativeError > 0.0 ? options.TargetRelativeError : 0.01;
   const bool lowersAfterRefinement = options.FlipRounds > 0 || options.OptimizationSweeps > 0 ||
     (options.CoarseningFraction > 0.0 && options.Strategy == MeshStrategy::Bisection);
-  if (errorOnly && options.SearchErrorTarget && lowersAfterRefinement &&
-    std::isfinite(options.TargetRelativeError) && options.TargetRelativeError >= 0.0)
+  if (errorOnly && options.SearchErrorTarget && lowersAfterRefinement)
   {
+    // Bad input fails before the pilot (whose options differ from the caller's).
+    if (!ValidateInput(grid, options, error))
+    {
+      result = ReductionResult();
+      return false;
+    }
     return ReduceToError(grid, options, targetE, result, error);
   }
   return ReduceVolumeUnguarded(grid, options, result, error);

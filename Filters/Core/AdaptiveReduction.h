@@ -100,10 +100,10 @@ struct ReductionOptions
   double QualityFraction = 0.1;
 
   /// With an error target and no count target, when collapses, flips or relocation run: search
-  /// for the smallest count whose reduction meets the error (a pilot refinement, then reductions
-  /// with count targets; see ReduceToError in the .cxx). false: refine until the refinement's
-  /// fit meets the target, then optimise that mesh (its error ends 2-3x below the target, with
-  /// several times the cells).
+  /// for a small count whose reduction meets the error (a pilot refinement, then at most 6
+  /// reductions with count targets; the smallest that met the target among those tried; see
+  /// ReduceToError in the .cxx). false: refine until the refinement's fit meets the target, then
+  /// optimise that mesh (its error ends 2-3x below the target, with several times the cells).
   bool SearchErrorTarget = true;
 
   /// Leave out cells where the data is empty: every voxel covered by the cell and every vertex
@@ -151,6 +151,8 @@ struct ReductionResult
   /// The count target could not be reached: above what the finest useful level allows
   /// (clamped), or every cell was at that level or exact first (both with a warning).
   bool CountTargetUnreachable = false;
+  /// The refinement stopped because every cell was at the finest useful level or exact.
+  bool RefinementExhausted = false;
   std::int64_t IgnoredVoxels = 0; ///< NaN/Inf voxels of the input
 };
 

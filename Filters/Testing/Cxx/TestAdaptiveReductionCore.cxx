@@ -769,6 +769,50 @@ int main(int argc, char* argv[])
         ", " + std::to_string(rs.ErrorTargetReductions) +
         " reductions; without: " + std::to_string(rn.Tets.size() / 4) + " tets, " +
         Num(rn.RelativeRmsError) + (rs.Warning.empty() ? "" : "; " + rs.Warning));
+    // Where the count targets cannot meet the target (sampled values on the binary sphere, a
+    // low level limit), the reduction without the search is made too and the better returned:
+    // never worse than without the search, and the target met when that meets it.
+    struct Hard
+    {
+      const char* Name;
+      FitMethod Fit;
+      int Level;
+      double Target;
+    };
+    for (const Hard& h : { Hard{ "sampling", FitMethod::Sampling, 30, 0.02 },
+           Hard{ "MaximumLevel 5", FitMethod::LeastSquares, 5, 0.07 } })
+    {
+      ReductionOptions oh;
+      oh.TargetRelativeError = h.Target;
+      oh.Fit = h.Fit;
+      oh.MaximumLevel = h.Level;
+      ReductionResult hs, hn;
+      Run(sph, oh, hs, err);
+      oh.SearchErrorTarget = false;
+      Run(sph, oh, hn, err);
+      const bool noWorse = hs.RelativeRmsError <= std::max(h.Target, hn.RelativeRmsError);
+      Check(noWorse && (hs.RelativeRmsError <= h.Target) == (hs.Warning.empty()),
+        (std::string("error target search, ") + h.Name +
+          ": no worse than without it, a warning exactly when missed")
+          .c_str(),
+        "search " + std::to_string(hs.Tets.size() / 4) + " tets " + Num(hs.RelativeRmsError) +
+          " (" + std::to_string(hs.ErrorTargetReductions) + " reductions), without " +
+          std::to_string(hn.Tets.size() / 4) + " tets " + Num(hn.RelativeRmsError) + "; " +
+          hs.Warning);
+    }
+    // Bad options fail before any work (no progress), and the result of an earlier call is not
+    // left behind.
+    {
+      ReductionOptions ob = os;
+      ob.SearchErrorTarget = true;
+      ob.OptimizationSweeps = -1;
+      int reports = 0;
+      ob.Progress = [&](double) { ++reports; };
+      ReductionResult rb = rs;
+      const bool okb = Run(sph, ob, rb, err);
+      Check(!okb && reports == 0 && rb.Tets.empty() && !err.empty(),
+        "error target search: bad options fail at once and clear the result", err);
+    }
     // Abort during a reduction of the search (after the pilot's 0.1 of the progress).
     ReductionOptions oa = os;
     oa.SearchErrorTarget = true;
