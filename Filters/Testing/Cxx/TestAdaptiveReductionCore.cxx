@@ -757,7 +757,17 @@ int main(int argc, char* argv[])
     ReductionOptions os;
     os.TargetRelativeError = 0.02;
     ReductionResult rs, rn;
+    std::vector<double> searchProgress;
+    os.Progress = [&](double f) { searchProgress.push_back(f); };
     Run(sph, os, rs, err);
+    os.Progress = nullptr;
+    bool searchMono = !searchProgress.empty() && searchProgress.back() == 1.0;
+    for (std::size_t i = 1; i < searchProgress.size(); ++i)
+    {
+      searchMono = searchMono && searchProgress[i] >= searchProgress[i - 1];
+    }
+    Check(searchMono, "the error target's search reports monotone progress ending at 1",
+      std::to_string(searchProgress.size()) + " reports");
     os.SearchErrorTarget = false;
     Run(sph, os, rn, err);
     Check(rs.RelativeRmsError <= 0.02 && rn.RelativeRmsError <= 0.02 &&
