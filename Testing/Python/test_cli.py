@@ -154,6 +154,25 @@ def test_reduce_option_against_the_defaults(extra, tmp_path):
     assert errors[0][1] < 0.95 * errors[1][1], errors
 
 
+def test_reduce_error_target_searches_for_the_count(tmp_path):
+    """--error alone searches for a count that meets the target (measured on the CT head at
+    0.02: 31,601 cells at 0.0187); --no-error-search refines to the target and optimises that
+    mesh, ending far below the target with several times the cells (145,923 at 0.0079)."""
+    import re
+
+    found = []
+    for extra in ([], ["--no-error-search"]):
+        out = run("reduce", "headsq", str(tmp_path / "h.vtu"), "--error", "0.02", *extra)
+        assert out.returncode == 0, out.stderr
+        m = re.search(r"(\d+) tetrahedra, .*relative RMS error ([0-9.]+)", out.stdout)
+        assert m, out.stdout
+        found.append((int(m.group(1)), float(m.group(2)), "error target search" in out.stdout))
+    (n_on, e_on, said_on), (n_off, e_off, said_off) = found
+    assert e_on <= 0.02 and e_off <= 0.02, found
+    assert n_on < 0.4 * n_off and e_on > e_off, found
+    assert said_on and not said_off, found
+
+
 def test_reduce_flips_and_sweeps_options(tmp_path):
     """--flips 0 --sweeps 0 turns off the two optimisations of the final mesh: about the same
     cell count (the relocation keeps it, the flips change it by their 2-3 and 3-2 flips, never

@@ -97,6 +97,8 @@ def _reduce(image, args, quiet=False):
         red.SetTargetNumberOfTetrahedra(args.tets)
     if args.error:
         red.SetTargetRelativeError(args.error)
+    if getattr(args, "no_error_search", False):
+        red.SearchErrorTargetOff()
     if args.max_level is not None:
         red.SetMaximumLevel(args.max_level)
     if args.strategy == "tetgen":
@@ -130,6 +132,10 @@ def _add_reduce_options(p):
                    help="target number of tetrahedra")
     p.add_argument("--error", type=_unit_float, default=None,
                    help="target RMS error relative to the data range")
+    p.add_argument("--no-error-search", action="store_true",
+                   help="with --error alone: refine until the fit meets it and optimise that "
+                        "mesh (ends well below the target, with more cells) instead of searching "
+                        "for a count that meets it")
     p.add_argument("--max-level", type=int, default=None, help="maximum bisection level")
     p.add_argument("--strategy", choices=["bisection", "tetgen"], default="bisection")
     p.add_argument("--fit", choices=["l2", "sampling"], default="l2")
@@ -333,10 +339,13 @@ def cmd_reduce(args):
     red, grid, seconds = _reduce(image, args)
     _tag_source(grid, image, args.input)
     _write_vtu(grid, args.output)
+    search = red.GetNumberOfErrorTargetReductions()
     print("%d tetrahedra, %d vertices, relative RMS error %.5f (sampling %.5f), max %.5f, "
-          "%.2f s -> %s" % (grid.GetNumberOfCells(), grid.GetNumberOfPoints(),
-                            red.GetRelativeRMSError(), red.GetSamplingRelativeRMSError(),
-                            red.GetRelativeMaximumError(), seconds, args.output))
+          "%.2f s%s -> %s" % (grid.GetNumberOfCells(), grid.GetNumberOfPoints(),
+                              red.GetRelativeRMSError(), red.GetSamplingRelativeRMSError(),
+                              red.GetRelativeMaximumError(), seconds,
+                              ", error target search: %d reductions" % search if search else "",
+                              args.output))
     return 0
 
 
