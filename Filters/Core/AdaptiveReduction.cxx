@@ -225,7 +225,8 @@ std::string IgnoredRemark(std::int64_t n)
   return "Ignored " + std::to_string(n) + " NaN/Inf voxels.";
 }
 
-/// Said when neither target is set (the error target 0.01 is used).
+/// The error target when neither target is set, and what is said then.
+constexpr double DefaultTargetRelativeError = 0.01;
 constexpr const char* DefaultErrorRemark =
   "Neither TargetNumberOfTetrahedra nor TargetRelativeError set: using a target relative RMS "
   "error of 0.01.";
@@ -436,7 +437,7 @@ bool ReduceVolumeUnguarded(const VolumeGrid& grid,
   double targetE = options.TargetRelativeError;
   if (targetN == 0 && targetE == 0.0)
   {
-    targetE = 0.01;
+    targetE = DefaultTargetRelativeError;
     Append(result.Warning, DefaultErrorRemark);
   }
   result.EffectiveTargetRelativeError = targetE;
@@ -1569,7 +1570,8 @@ bool ReduceVolumeDispatch(const VolumeGrid& grid,
   std::string& error)
 {
   const bool errorOnly = options.TargetNumberOfTetrahedra == 0;
-  const double targetE = options.TargetRelativeError > 0.0 ? options.TargetRelativeError : 0.01;
+  const double targetE = options.TargetRelativeError > 0.0 ? options.TargetRelativeError
+                                                          : DefaultTargetRelativeError;
   const bool lowersAfterRefinement = options.FlipRounds > 0 || options.OptimizationSweeps > 0 ||
     (options.CoarseningFraction > 0.0 && options.Strategy == MeshStrategy::Bisection);
   if (errorOnly && options.SearchErrorTarget && lowersAfterRefinement)
