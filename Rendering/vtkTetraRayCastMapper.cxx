@@ -1075,6 +1075,13 @@ void vtkTetraRayCastMapper::Render(vtkRenderer* ren, vtkVolume* vol)
   tetracast::RenderSettings& s = frame.Settings;
   s.Width = viewport[0];
   s.Height = viewport[1];
+  this->LastRenderWasInteractive =
+    ren->GetRenderWindow()->GetDesiredUpdateRate() >= this->InteractiveUpdateRate;
+  if (this->LastRenderWasInteractive)
+  {
+    s.ImageRefinementTolerance =
+      std::max(s.ImageRefinementTolerance, this->InteractiveImageRefinementTolerance);
+  }
   // The aspect the renderer's camera uses for the geometry (vtkRenderer::GetAspect can be stale
   // until the window size changes).
   const double aspectRatio = ren->GetTiledAspectRatio();
@@ -1215,6 +1222,10 @@ void vtkTetraRayCastMapper::PrintSelf(ostream& os, vtkIndent indent)
   os << indent << "SmoothGradients: " << this->SmoothGradients << "\n";
   os << indent << "ImageSampleDistance: " << this->ImageSampleDistance << "\n";
   os << indent << "ImageRefinementTolerance: " << this->ImageRefinementTolerance << "\n";
+  os << indent << "InteractiveImageRefinementTolerance: "
+     << this->InteractiveImageRefinementTolerance << "\n";
+  os << indent << "InteractiveUpdateRate: " << this->InteractiveUpdateRate << "\n";
+  os << indent << "LastRenderWasInteractive: " << this->LastRenderWasInteractive << "\n";
   os << indent << "GradientOpacitySpacing: " << this->GradientOpacitySpacing << "\n";
   os << indent << "GradientOpacityScalarRange: " << this->GradientOpacityScalarRange[0] << " "
      << this->GradientOpacityScalarRange[1] << "\n";

@@ -160,6 +160,26 @@ public:
 
   ///@{
   /**
+   * Interactive renders. Render() counts as interactive when the render window's
+   * DesiredUpdateRate is at or above InteractiveUpdateRate (the rule of vtkSmartVolumeMapper;
+   * vtkRenderWindowInteractor raises the rate to its DesiredUpdateRate, 15 by default, while the
+   * user drags, and lowers it to its StillUpdateRate for the render after). An interactive
+   * render uses adaptive image refinement with at least InteractiveImageRefinementTolerance
+   * (see ImageRefinementTolerance); still renders and RenderToImage() are not affected.
+   * 0 turns it off. Defaults: tolerance 16/255 (frames 2.5-3.8x faster at 500x500 on the
+   * report's 200k meshes in the default integration mode, within 0.56-0.92/255 RMS of the
+   * mesh's converged image there), rate 1.
+   */
+  vtkSetClampMacro(InteractiveImageRefinementTolerance, double, 0.0, 1.0);
+  vtkGetMacro(InteractiveImageRefinementTolerance, double);
+  vtkSetClampMacro(InteractiveUpdateRate, double, 1.0e-10, 1.0e10);
+  vtkGetMacro(InteractiveUpdateRate, double);
+  /// Whether the last Render() was interactive (see InteractiveUpdateRate).
+  vtkGetMacro(LastRenderWasInteractive, bool);
+  ///@}
+
+  ///@{
+  /**
    * Gradient opacity (vtkVolumeProperty::SetGradientOpacity, enabled unless
    * DisableGradientOpacity is on): every cell's gradient is constant, so its factor is exact.
    * As VTK's image mappers do, the function is evaluated at the gradient magnitude (scalar
@@ -296,6 +316,9 @@ protected:
   bool SmoothGradients = true;
   double ImageSampleDistance = 1.0;
   double ImageRefinementTolerance = 0.0;
+  double InteractiveImageRefinementTolerance = 16.0 / 255.0;
+  double InteractiveUpdateRate = 1.0;
+  bool LastRenderWasInteractive = false;
   double GradientOpacitySpacing = 1.0;
   double GradientOpacityScalarRange[2] = { 0.0, 0.0 };
   bool IntermixIntersectingGeometry = true;

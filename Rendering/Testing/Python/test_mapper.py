@@ -126,6 +126,53 @@ def test_adaptive_image_refinement_casts_fewer_rays_and_stays_close():
     assert mapper.GetImageRefinementTolerance() == 0.0
 
 
+def test_interactive_renders_refine_the_image_and_still_renders_do_not():
+    grid = testing.kuhn_grid(6, field=lambda x, y, z: np.sin(3 * x) + np.cos(2 * y) + z)
+    rng = grid.GetPointData().GetScalars().GetRange()
+    prop = scene.make_property(rng, "ramp", bounds=grid.GetBounds())
+    cam = scene.make_camera(grid.GetBounds(), 30, 20)
+    size = (96, 80)
+    mapper = tetracast.vtkTetraRayCastMapper()
+    mapper.SetInputData(grid)
+    obs = testing.ErrorObserver(mapper)
+    assert mapper.GetInteractiveImageRefinementTolerance() == pytest.approx(16.0 / 255)
+    assert mapper.GetInteractiveUpdateRate() == 1.0
+    # A still render (a new window's DesiredUpdateRate is 0.0001): one ray per pixel.
+    still, _ = scene.render_window(mapper, prop, cam, size)
+    assert not mapper.GetLastRenderWasInteractive()
+    assert mapper.GetNumberOfRays() == size[0] * size[1]
+    assert mapper.GetNumberOfInterpolatedPixels() == 0
+    # While the user drags, vtkRenderWindowInteractor raises the rate to 15.
+    moving, _ = scene.render_window(mapper, prop, cam, size, update_rate=15.0)
+    assert mapper.GetLastRenderWasInteractive()
+    rays, interp = mapper.GetNumberOfRays(), mapper.GetNumberOfInterpolatedPixels()
+    assert rays + interp == size[0] * size[1] and rays < size[0] * size[1] // 2, (rays, interp)
+    diff = np.abs(moving - still)
+    assert math.sqrt((diff ** 2).mean()) < 2.0 / 255 and diff.max() > 0.0
+    # The offscreen path is never interactive, and a larger still tolerance is kept.
+    out = vtkImageData()
+    assert mapper.RenderToImage(cam, scene.make_volume(mapper, prop), size[0], size[1], out)
+    assert mapper.GetNumberOfInterpolatedPixels() == 0
+    mapper.SetImageRefinementTolerance(0.2)
+    scene.render_window(mapper, prop, cam, size, update_rate=15.0)
+    coarse = mapper.GetNumberOfRays()
+    mapper.SetImageRefinementTolerance(0.0)
+    # Off: interactive renders cast every ray; a rate below InteractiveUpdateRate is still.
+    mapper.SetInteractiveImageRefinementTolerance(0.0)
+    scene.render_window(mapper, prop, cam, size, update_rate=15.0)
+    assert mapper.GetLastRenderWasInteractive()
+    assert mapper.GetNumberOfInterpolatedPixels() == 0
+    mapper.SetInteractiveImageRefinementTolerance(16.0 / 255)
+    mapper.SetInteractiveUpdateRate(20.0)
+    scene.render_window(mapper, prop, cam, size, update_rate=15.0)
+    assert not mapper.GetLastRenderWasInteractive()
+    assert mapper.GetNumberOfInterpolatedPixels() == 0
+    assert coarse <= rays
+    mapper.SetInteractiveImageRefinementTolerance(2.0)  # clamped like every VTK setting
+    assert mapper.GetInteractiveImageRefinementTolerance() == 1.0
+    assert not obs.errors
+
+
 def test_stiff_aware_handles_a_spike_the_trapezoid_misses():
     grid = testing.kuhn_grid(3, field=lambda x, y, z: 10.0 * z)
     prop = scene.make_property((0, 10), "spike", unit_distance=0.05)

@@ -234,12 +234,15 @@ def _shared_window(size):
     return _WINDOW
 
 
-def render_window(mapper, prop, camera, size, background=BACKGROUND, repeats=1):
+def render_window(mapper, prop, camera, size, background=BACKGROUND, repeats=1,
+                  update_rate=None):
     """Render in a real (offscreen) vtkRenderWindow with any volume mapper -> (rgb, seconds).
 
     The time is that of the last of @a repeats renders, so the first render's setup (mesh
     preprocessing, texture upload) can be excluded with repeats=2. The window is shared by all
-    calls in a process (see _shared_window).
+    calls in a process (see _shared_window). @a update_rate: the window's DesiredUpdateRate for
+    these renders (as vtkRenderWindowInteractor sets it while the user drags, e.g. 15), restored
+    afterwards; None keeps the window's (a still render).
     """
     import time
 
@@ -257,14 +260,21 @@ def render_window(mapper, prop, camera, size, background=BACKGROUND, repeats=1):
     cam.DeepCopy(camera)
     ren.SetActiveCamera(cam)
     seconds = 0.0
-    for _ in range(max(1, repeats)):
-        t0 = time.perf_counter()
-        win.Render()
-        seconds = time.perf_counter() - t0
-    grab = vtkWindowToImageFilter()
-    grab.SetInput(win)
-    grab.ReadFrontBufferOff()
-    grab.Update()
+    still_rate = win.GetDesiredUpdateRate()
+    if update_rate is not None:
+        win.SetDesiredUpdateRate(float(update_rate))
+    try:
+        for _ in range(max(1, repeats)):
+            t0 = time.perf_counter()
+            win.Render()
+            seconds = time.perf_counter() - t0
+        # The grab renders the window again: still at the same rate.
+        grab = vtkWindowToImageFilter()
+        grab.SetInput(win)
+        grab.ReadFrontBufferOff()
+        grab.Update()
+    finally:
+        win.SetDesiredUpdateRate(still_rate)
     rgb = image_to_numpy(grab.GetOutput())[..., :3] / 255.0
     ren.RemoveVolume(volume)
     mapper.ReleaseGraphicsResources(win)
