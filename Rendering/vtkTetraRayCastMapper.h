@@ -166,7 +166,7 @@ public:
    * user drags, and lowers it to its StillUpdateRate for the render after). An interactive
    * render uses adaptive image refinement with at least InteractiveImageRefinementTolerance
    * (see ImageRefinementTolerance); still renders and RenderToImage() are not affected.
-   * 0 turns it off. Defaults: tolerance 16/255 (frames 2.5-3.8x faster at 500x500 on the
+   * 0 turns it off. Defaults: tolerance 16/255 (frames 3.0-3.9x faster at 500x500 on the
    * report's 200k meshes in the default integration mode, within 0.56-0.92/255 RMS of the
    * mesh's converged image there), rate 1.
    */

@@ -155,7 +155,7 @@ def test_interactive_renders_refine_the_image_and_still_renders_do_not():
     assert mapper.GetNumberOfInterpolatedPixels() == 0
     mapper.SetImageRefinementTolerance(0.2)
     scene.render_window(mapper, prop, cam, size, update_rate=15.0)
-    coarse = mapper.GetNumberOfRays()
+    assert mapper.GetNumberOfRays() <= rays
     mapper.SetImageRefinementTolerance(0.0)
     # Off: interactive renders cast every ray; a rate below InteractiveUpdateRate is still.
     mapper.SetInteractiveImageRefinementTolerance(0.0)
@@ -167,7 +167,6 @@ def test_interactive_renders_refine_the_image_and_still_renders_do_not():
     scene.render_window(mapper, prop, cam, size, update_rate=15.0)
     assert not mapper.GetLastRenderWasInteractive()
     assert mapper.GetNumberOfInterpolatedPixels() == 0
-    assert coarse <= rays
     mapper.SetInteractiveImageRefinementTolerance(2.0)  # clamped like every VTK setting
     assert mapper.GetInteractiveImageRefinementTolerance() == 1.0
     assert not obs.errors

@@ -268,7 +268,7 @@ def render_window(mapper, prop, camera, size, background=BACKGROUND, repeats=1,
             t0 = time.perf_counter()
             win.Render()
             seconds = time.perf_counter() - t0
-        # The grab renders the window again: still at the same rate.
+        # The grab renders the window once more, at the same rate.
         grab = vtkWindowToImageFilter()
         grab.SetInput(win)
         grab.ReadFrontBufferOff()
