@@ -160,7 +160,6 @@ def test_reduced_ct_head_composite(head_reduced):
 def test_reduced_ct_head_gradient_opacity(head_reduced):
     """The CT head with a gradient opacity ramp (flat soft tissue fades, edges stay), measured
     per mean voxel spacing as VTK's image mappers measure it."""
-
     img, grid = head_reduced
     lo, hi = img.GetScalarRange()
     prop = scene.make_property((lo, hi), "ct", bounds=grid.GetBounds())

@@ -128,7 +128,6 @@ def test_render_settings_are_forwarded_to_the_tetra_mapper(head):
 
 
 def test_gradient_opacity_is_measured_as_the_image_mappers_measure_it(head):
-
     prop, cam = head_scene(head)
     lo, hi = head.GetScalarRange()
     mapper = adaptive_mapper(head, target=5000)
