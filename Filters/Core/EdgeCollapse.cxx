@@ -2,6 +2,7 @@
 #include "EdgeCollapse.h"
 
 #include "L2Fit.h"
+#include "SimdKernels.h"
 #include "TetraBisection.h"
 #include "VertexRelocation.h"
 
@@ -28,11 +29,50 @@ inline double Lambdas(const double* R, double x, double y, double z, double l[4]
   return std::min(std::min(l[0], l[1]), std::min(l[2], l[3]));
 }
 
+#if defined(TETRACAST_HAVE_AVX2_KERNEL)
+/// Lambdas() of point (x, y, z) in n cells at once: their maps transposed (entry i of cell c at
+/// RT[i * stride + c], n rounded up to 4 lanes), the smallest coordinate of each into m. Same
+/// operations in the same order as Lambdas() (no FMA: -ffp-contract=off), so the same values.
+__attribute__((target("avx2"))) void SmallestLambdasAVX2(const double* RT, std::size_t stride,
+  std::size_t n, double x, double y, double z, double* m)
+{
+  const __m256d px = _mm256_set1_pd(x), py = _mm256_set1_pd(y), pz = _mm256_set1_pd(z);
+  const __m256d one = _mm256_set1_pd(1.0);
+  for (std::size_t c = 0; c < n; c += 4)
+  {
+    const double* r = RT + c;
+    const __m256d qx = _mm256_sub_pd(px, _mm256_loadu_pd(r + 9 * stride));
+    const __m256d qy = _mm256_sub_pd(py, _mm256_loadu_pd(r + 10 * stride));
+    const __m256d qz = _mm256_sub_pd(pz, _mm256_loadu_pd(r + 11 * stride));
+    __m256d l[4];
+    for (int i = 1; i < 4; ++i)
+    {
+      const double* ri = r + 3 * (i - 1) * stride;
+      l[i] = _mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(_mm256_loadu_pd(ri), qx),
+                             _mm256_mul_pd(_mm256_loadu_pd(ri + stride), qy)),
+        _mm256_mul_pd(_mm256_loadu_pd(ri + 2 * stride), qz));
+    }
+    l[0] = _mm256_sub_pd(_mm256_sub_pd(_mm256_sub_pd(one, l[1]), l[2]), l[3]);
+    // std::min(a, b) is (b < a ? b : a), i.e. _mm256_min_pd(b, a).
+    _mm256_storeu_pd(
+      m + c, _mm256_min_pd(_mm256_min_pd(l[3], l[2]), _mm256_min_pd(l[1], l[0])));
+  }
+}
+#endif
+
+/// One sampled voxel of a cell (see Context::Samples).
+struct Sample
+{
+  std::uint32_t Pos; ///< as VoxelSet::Pos
+  float Val;         ///< as VoxelSet::Val
+};
+
 /// Per-thread work space of one evaluation.
 struct Scratch
 {
   std::vector<char> Alive;
   std::vector<double> R, UU;
+  std::vector<double> RT, M; ///< R transposed (SmallestLambdasAVX2), its smallest coordinates
   std::vector<std::pair<double, std::int32_t>> Link;
 };
 
@@ -48,6 +88,14 @@ struct Context
   std::vector<std::int32_t> VtList; ///< cells of each vertex, in cell order
   std::vector<double> Sign;         ///< orientation of each cell
   std::vector<double> SampledSSE;   ///< SSE of each cell's sampled voxels (weighted)
+  /// The sampled voxels of every cell (every Stride(t)-th of its range) gathered in cell order:
+  /// cell t's are Samples[SampleBegin[t] .. SampleBegin[t + 1]), of weight SampleWeight[t]. The
+  /// evaluations read them 10-20 times per round (each cell lies in the stars of its four
+  /// vertices, each star is tried with up to EdgesPerVertex edges); gathered, a cell's samples
+  /// take one or two cache lines instead of two per sample spread over the voxel set.
+  std::vector<Sample, NoInitAllocator<Sample>>* Samples = nullptr;
+  std::vector<std::uint32_t> SampleBegin;
+  std::vector<float> SampleWeight;
   const SystemArray* Em = nullptr;  ///< element systems: the cells' exact SSE
   const SystemArray* Eb = nullptr;
   const SystemArray* Ec = nullptr;
@@ -164,6 +212,29 @@ struct Context
         return false;
       }
     }
+    // For the voxels that leave their cell, the new cells' maps transposed for a vectorized
+    // search (dead and padding lanes zero, skipped by the search anyway).
+    const std::size_t lanes = (n + 3) & ~static_cast<std::size_t>(3);
+#if defined(TETRACAST_HAVE_AVX2_KERNEL)
+    const bool vectorSearch = ActiveSimdKernel() == SimdKernel::AVX2;
+#else
+    const bool vectorSearch = false;
+#endif
+    if (vectorSearch)
+    {
+      s.RT.assign(12 * lanes, 0.0);
+      s.M.resize(lanes);
+      for (std::size_t k = 0; k < n; ++k)
+      {
+        if (s.Alive[k])
+        {
+          for (int i = 0; i < 12; ++i)
+          {
+            s.RT[i * lanes + k] = s.R[12 * k + i];
+          }
+        }
+      }
+    }
     // The SSE before, over the same voxels as after: the sampled ones, or with @a owner every
     // voxel (from the element systems).
     double sse = 0.0, old = 0.0;
@@ -189,15 +260,20 @@ struct Context
     // cell exceeds the bound.
     const double limit = old + bound * removed;
     std::size_t last = n; // the new cell of the last voxel that left its cell
+    const Sample* samples = this->Samples->data();
     for (std::size_t k = 0; k < n; ++k)
     {
       const std::int32_t t = this->VtList[b + k];
-      const std::uint32_t stride = owner ? 1 : this->Stride(t);
-      const double weight = stride;
-      for (std::uint32_t q = this->Mesh.Begin[t]; q < this->Mesh.End[t]; q += stride)
+      // With @a owner every voxel of the cell, else its gathered samples.
+      const std::uint32_t qb = owner ? this->Mesh.Begin[t] : this->SampleBegin[t];
+      const std::uint32_t qe = owner ? this->Mesh.End[t] : this->SampleBegin[t + 1];
+      const double weight = owner ? 1.0 : this->SampleWeight[t];
+      for (std::uint32_t q = qb; q < qe; ++q)
       {
+        const std::uint32_t pos = owner ? this->Vox.Pos[q] : samples[q].Pos;
+        const double val = owner ? this->Vox.Val[q] : samples[q].Val;
         int ix, iy, iz;
-        this->Vox.Decode(this->Vox.Pos[q], ix, iy, iz);
+        this->Vox.Decode(pos, ix, iy, iz);
         const double x = ix, y = iy, z = iz;
         double l[4];
         std::size_t kb = n;
@@ -214,6 +290,41 @@ struct Context
           double best = -std::numeric_limits<double>::infinity();
           double lbest[4] = { 0.0, 0.0, 0.0, 0.0 };
           std::size_t cbest = n;
+#if defined(TETRACAST_HAVE_AVX2_KERNEL)
+          if (vectorSearch)
+          {
+            // The same choice as the loop below: the first cell in its order (last, then 0,
+            // 1, ...) that contains the voxel, else the first of the largest smallest
+            // coordinate; the chosen cell's coordinates are recomputed as the loop has them.
+            SmallestLambdasAVX2(s.RT.data(), lanes, lanes, x, y, z, s.M.data());
+            for (std::size_t i = 0; i <= n; ++i)
+            {
+              const std::size_t c = i == 0 ? last : i - 1;
+              if (c >= n || !s.Alive[c] || (i > 0 && c == last))
+              {
+                continue;
+              }
+              const double m = s.M[c];
+              if (m >= -1e-9)
+              {
+                kb = c;
+                last = c;
+                break;
+              }
+              if (m > best)
+              {
+                best = m;
+                cbest = c;
+              }
+            }
+            kb = kb == n ? cbest : kb;
+            if (kb < n)
+            {
+              Lambdas(&s.R[12 * kb], x, y, z, l);
+            }
+          }
+          else
+#endif
           for (std::size_t i = 0; i <= n; ++i)
           {
             const std::size_t c = i == 0 ? last : i - 1;
@@ -237,15 +348,18 @@ struct Context
               std::copy(lc, lc + 4, lbest);
             }
           }
-          if (kb == n)
+          if (kb == n && !vectorSearch)
           {
             kb = cbest;
             std::copy(lbest, lbest + 4, l);
           }
         }
+        if (kb >= n)
+        {
+          return false; // no coordinates to compare (not finite): not allowed
+        }
         const double* uu = &s.UU[4 * kb];
-        const double r =
-          l[0] * uu[0] + l[1] * uu[1] + l[2] * uu[2] + l[3] * uu[3] - this->Vox.Val[q];
+        const double r = l[0] * uu[0] + l[1] * uu[1] + l[2] * uu[2] + l[3] * uu[3] - val;
         sse += weight * r * r;
         if (owner)
         {
@@ -316,6 +430,7 @@ CollapseStats CollapseEdges(LeafMesh& mesh,
   std::vector<std::uint32_t, NoInitAllocator<std::uint32_t>> cursor;
   decltype(vox.Pos) pos2;
   decltype(vox.Val) val2;
+  std::vector<Sample, NoInitAllocator<Sample>> samples; // Context::Samples, reused by the rounds
   // MaxRounds rounds, the last one final; more final rounds while one still removes cells
   // (the disjoint stars of one round cover about a fifth of the cells: removing half of them,
   // CoarseningFraction 1, takes 7-8 rounds), at most 2 MaxRounds more.
@@ -353,6 +468,18 @@ CollapseStats CollapseEdges(LeafMesh& mesh,
     }
     cx.Sign.resize(nt);
     cx.SampledSSE.resize(nt);
+    cx.SampleBegin.resize(nt + 1);
+    cx.SampleWeight.resize(nt);
+    cx.SampleBegin[0] = 0;
+    for (std::int64_t t = 0; t < nt; ++t)
+    {
+      const std::uint32_t stride = cx.Stride(static_cast<std::int32_t>(t));
+      cx.SampleWeight[t] = static_cast<float>(stride);
+      cx.SampleBegin[t + 1] =
+        cx.SampleBegin[t] + (mesh.End[t] - mesh.Begin[t] + stride - 1) / stride;
+    }
+    samples.resize(cx.SampleBegin[nt]);
+    cx.Samples = &samples;
     RunFor(pf,
       nt,
       64,
@@ -373,6 +500,7 @@ CollapseStats CollapseEdges(LeafMesh& mesh,
           BarycentricMap(P, R);
           double sse = 0.0;
           const std::uint32_t stride = cx.Stride(static_cast<std::int32_t>(t));
+          Sample* out = samples.data() + cx.SampleBegin[t];
           for (std::uint32_t q = mesh.Begin[t]; q < mesh.End[t]; q += stride)
           {
             int ix, iy, iz;
@@ -382,6 +510,7 @@ CollapseStats CollapseEdges(LeafMesh& mesh,
             const double r =
               l[0] * ut[0] + l[1] * ut[1] + l[2] * ut[2] + l[3] * ut[3] - vox.Val[q];
             sse += r * r;
+            *out++ = Sample{ vox.Pos[q], vox.Val[q] };
           }
           cx.SampledSSE[t] = stride * sse;
         }
@@ -398,14 +527,29 @@ CollapseStats CollapseEdges(LeafMesh& mesh,
     std::vector<double> bestKey(nv, 0.0);
     std::vector<int> bestRemoved(nv, 0);
     std::vector<std::int64_t> evals(nv, 0);
+    // The vertices are evaluated in the order of their first cell's voxel range: the bisection
+    // leaves the ranges in the order of its tree, so neighbouring vertices come close together
+    // and the cells of a star are still in cache when the star of the next vertex reads them
+    // (each cell lies in four stars). Each vertex's result is its own: the order only changes
+    // the time.
+    std::vector<std::pair<std::uint32_t, std::int32_t>> evalOrder(nv);
+    for (std::int64_t v = 0; v < nv; ++v)
+    {
+      const std::uint32_t key = cx.VtStart[v + 1] > cx.VtStart[v]
+        ? mesh.Begin[cx.VtList[cx.VtStart[v]]]
+        : 0u;
+      evalOrder[v] = { key, static_cast<std::int32_t>(v) };
+    }
+    std::sort(evalOrder.begin(), evalOrder.end());
     RunFor(pf,
       nv,
       16,
       [&](std::int64_t b, std::int64_t e)
       {
         thread_local Scratch s;
-        for (std::int64_t v = b; v < e; ++v)
+        for (std::int64_t i = b; i < e; ++i)
         {
+          const std::int64_t v = evalOrder[i].second;
           const double* xv = cx.X(static_cast<std::int32_t>(v));
           int fixed = 0; // axes along which v lies on the box boundary
           for (int a = 0; a < 3; ++a)
@@ -658,10 +802,18 @@ CollapseStats CollapseEdges(LeafMesh& mesh,
         }
       }
     };
-    for (const std::int32_t v : accepted)
-    {
-      forStarVoxels(v, [&](std::uint32_t j) { ++newBegin[newCell[owner[j]] + 1]; });
-    }
+    // The stars are disjoint and so are their new cells (each voxel's owner is a cell of its
+    // own star): the stars count in parallel.
+    RunFor(pf,
+      static_cast<std::int64_t>(accepted.size()),
+      4,
+      [&](std::int64_t b, std::int64_t e)
+      {
+        for (std::int64_t i = b; i < e; ++i)
+        {
+          forStarVoxels(accepted[i], [&](std::uint32_t j) { ++newBegin[newCell[owner[j]] + 1]; });
+        }
+      });
     for (std::int64_t t = 0; t < nt2; ++t)
     {
       newBegin[t + 1] += newBegin[t];

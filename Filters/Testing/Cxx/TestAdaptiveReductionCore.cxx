@@ -933,8 +933,8 @@ int main(int argc, char* argv[])
       }
       Check(same, (nm + ": 3 relocation sweeps bit-identical serial vs 2/3 threads").c_str());
       // The voxel loops' variants (plain C++, SSE2, AVX2 where the processor has it: the
-      // relocation's, the flips' and the bisection's) give the same mesh bit for bit
-      // (SimdKernels.h).
+      // relocation's, the flips', the collapses' and the bisection's) give the same mesh bit
+      // for bit (SimdKernels.h).
       std::string variants;
       bool sameKernels = true;
       const std::pair<detail::SimdKernel, const char*> kernels[3] = {
