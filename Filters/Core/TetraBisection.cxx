@@ -1260,6 +1260,28 @@ void BisectionMesh::BisectStar(const std::int32_t* star, std::size_t n, std::int
     this->PrepareSplit(star[s], m, this->Splits[s]);
     voxels += this->Splits[s].C1.End - this->Splits[s].C1.Begin;
   }
+  // The face table's slots that the bookkeeping below will touch (the parent's faces, the
+  // children's), requested now so that their loads overlap with each other and with the voxel
+  // work instead of waiting in turn.
+  for (std::size_t s = 0; s < n; ++s)
+  {
+    const Split& sp = this->Splits[s];
+    const std::int32_t* pv = this->Cells[sp.T].V;
+    const int k = this->Cells[sp.T].Tag;
+    for (int i = 0; i < 4; ++i)
+    {
+      std::uint32_t f[3];
+      if (i != k)
+      {
+        FaceOf(pv, i, f);
+        this->Faces.Prefetch(f);
+        FaceOf(sp.C1.V, i, f);
+        this->Faces.Prefetch(f);
+        FaceOf(sp.C2.V, i, f);
+        this->Faces.Prefetch(f);
+      }
+    }
+  }
   VoxelSet& vox = *this->Vox;
   auto partition = [&](std::int64_t b, std::int64_t e)
   {

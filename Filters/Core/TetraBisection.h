@@ -52,6 +52,15 @@ public:
   void Replace(std::uint32_t a, std::uint32_t b, std::uint32_t c, std::int32_t from, std::int32_t to);
   /// The cell other than t sharing the face, -1 on the boundary.
   std::int32_t Other(std::uint32_t a, std::uint32_t b, std::uint32_t c, std::int32_t t) const;
+  /// Requests the face's slot ahead of its use (a hint: the table's slots are spread over
+  /// tens of MB, so every lookup would otherwise wait on memory in turn).
+  void Prefetch(const std::uint32_t k[3]) const
+  {
+    if (!this->Slots.empty())
+    {
+      __builtin_prefetch(&this->Slots[Hash(k[0], k[1], k[2]) & this->Mask]);
+    }
+  }
   /// False when a face was ever claimed by a third cell (a conformity bug; checked by tests).
   bool Consistent = true;
 
