@@ -116,6 +116,12 @@ def test_quick_report_structure_and_sanity(tmp_path):
     assert [r["threads"] for r in s["threads"]["in_process"]] == [1, 2]
     assert [r["smp_estimated_threads"] for r in s["threads"]["subprocess"]] == [1, 2]
     assert all(r["seconds"] > 0.0 and r["tets"] > 0 for r in s["reduction"]["rows"])
+    # The largest volume in several workers, its seconds their median; the others once.
+    rows = s["reduction"]["rows"]
+    big = max(rows, key=lambda r: r["n"])
+    assert len(big["seconds_runs"]) == 2, big
+    assert big["seconds"] == sorted(big["seconds_runs"])[0]
+    assert all(len(r["seconds_runs"]) == 1 for r in rows if r is not big)
     assert s["reduction"]["exponent"] is not None
 
     # Blend modes on one mesh (issue 5): every mode timed, gradients cost memory only where

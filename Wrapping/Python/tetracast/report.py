@@ -62,6 +62,7 @@ FULL = {
     "image_sizes": [128, 256, 384, 512],
     "volume_sizes": [64, 96, 128, 192, 256],
     "volume_target": 200000,
+    "volume_repeats": 3,
     "thread_counts": [1, 2],
     "reference_max_tets": 8000000,
 }
@@ -75,6 +76,7 @@ QUICK = {
     "image_sizes": [64, 128],
     "volume_sizes": [24, 48],
     "volume_target": 8000,
+    "volume_repeats": 2,
     "thread_counts": [1, 2],
     "reference_max_tets": 8000000,
 }
@@ -908,12 +910,21 @@ class Report:
                 threads[key + "_speedup"] = rs[0]["render_s"] / rs[-1]["render_s"]
         result["threads"] = threads
 
+        # The largest volume (issue 3's 256^3 in the full report) in volume_repeats fresh
+        # workers, one after the other: this machine's speed drifts by up to 1.5x over minutes,
+        # so one run says little. Its row gives the median and every run.
         rows = []
+        largest = max(self.cfg["volume_sizes"])
         for n in self.cfg["volume_sizes"]:
-            r = self._worker(["reduce", str(n), str(self.cfg["volume_target"])])
+            runs = [self._worker(["reduce", str(n), str(self.cfg["volume_target"])])
+                    for _ in range(self.cfg["volume_repeats"] if n == largest else 1)]
+            r = dict(sorted(runs, key=lambda x: x["seconds"])[(len(runs) - 1) // 2])
+            r["seconds_runs"] = [x["seconds"] for x in runs]
+            r["peak_rss_mb"] = max(x["peak_rss_mb"] for x in runs)
             rows.append(r)
-            self.progress("scaling: reduce synthetic %d^3 to %d tetrahedra: %.2f s, peak %.0f MB"
-                          % (n, r["tets"], r["seconds"], r["peak_rss_mb"]))
+            self.progress("scaling: reduce synthetic %d^3 to %d tetrahedra: %s s, peak %.0f MB"
+                          % (n, r["tets"], " / ".join("%.2f" % x for x in r["seconds_runs"]),
+                             r["peak_rss_mb"]))
         result["reduction"] = {"target": self.cfg["volume_target"], "rows": rows,
                                "exponent": fit_power([r["voxels"] for r in rows],
                                                      [r["seconds"] for r in rows])}
@@ -1460,13 +1471,17 @@ def write_markdown(result, path):
         lines.append("Speed-up 1 -> 2 threads: in process %s, subprocess %s." % (
             _f(t.get("in_process_speedup"), "%.2f"), _f(t.get("subprocess_speedup"), "%.2f")))
         red = s["reduction"]
-        lines += ["", "Reduction of a synthetic smooth volume to %d tetrahedra:" % red["target"],
-                  "", "| volume | voxels | seconds | tets | relative RMS | peak RSS MB |",
-                  "|---|---|---|---|---|---|"]
+        lines += ["", "Reduction of a synthetic smooth volume to %d tetrahedra (seconds: the median "
+                  "of the runs, the lower middle one of an even count; each run in a fresh worker process, "
+                  "one after the other):"
+                  % red["target"],
+                  "", "| volume | voxels | seconds | runs | tets | relative RMS | peak RSS MB |",
+                  "|---|---|---|---|---|---|---|"]
         for r in red["rows"]:
-            lines.append("| %d^3 | %d | %.2f | %d | %.4f | %.0f |" % (
-                r["n"], r["voxels"], r["seconds"], r["tets"], r["relative_rms_error"],
-                r["peak_rss_mb"]))
+            lines.append("| %d^3 | %d | %.2f | %s | %d | %.4f | %.0f |" % (
+                r["n"], r["voxels"], r["seconds"],
+                " / ".join("%.2f" % x for x in r.get("seconds_runs", [r["seconds"]])), r["tets"],
+                r["relative_rms_error"], r["peak_rss_mb"]))
         lines.append("")
         lines.append("Fitted growth: time ~ voxels^%s." % _f(red["exponent"], "%.2f"))
     et = result.get("early_termination_factor") or []
