@@ -117,6 +117,23 @@ struct Context
 
   const double* X(std::int32_t v) const { return &this->Mesh.X[3 * static_cast<std::size_t>(v)]; }
 
+  /// Requests what the evaluations of vertex v read per cell of its star (hints only: the
+  /// evaluation of the vertex before it overlaps their loads).
+  TETRACAST_KEEP_HINTS void PrefetchStar(std::int32_t v) const
+  {
+    for (std::int64_t q = this->VtStart[v]; q < this->VtStart[v + 1]; ++q)
+    {
+      const std::int32_t t = this->VtList[q];
+      __builtin_prefetch(&this->Mesh.Tets[4 * static_cast<std::size_t>(t)]);
+      __builtin_prefetch(&this->Sign[t]);
+      __builtin_prefetch(&this->SampleBegin[t]);
+      __builtin_prefetch(&this->SampledSSE[t]);
+      __builtin_prefetch(&this->FloorQ[t]);
+      __builtin_prefetch(&this->FloorS[t]);
+      __builtin_prefetch(this->Samples->data() + this->SampleBegin[t]);
+    }
+  }
+
   /// The costs are sums over every Stride(t)-th voxel of cell t (weighted by the stride): about
   /// SamplesPerCell voxels per cell whatever its size.
   std::uint32_t Stride(std::int32_t t) const
@@ -550,6 +567,10 @@ CollapseStats CollapseEdges(LeafMesh& mesh,
         for (std::int64_t i = b; i < e; ++i)
         {
           const std::int64_t v = evalOrder[i].second;
+          if (i + 1 < e)
+          {
+            cx.PrefetchStar(evalOrder[i + 1].second);
+          }
           const double* xv = cx.X(static_cast<std::int32_t>(v));
           int fixed = 0; // axes along which v lies on the box boundary
           for (int a = 0; a < 3; ++a)

@@ -12,14 +12,6 @@
 #include <type_traits>
 #include <utility>
 
-// GCC counts a function that only issues cache hints as free of side effects and drops its
-// calls (its results are unused): keep it out of that analysis.
-#if defined(__GNUC__) && !defined(__clang__)
-#define TETRACAST_KEEP_HINTS __attribute__((noipa))
-#else
-#define TETRACAST_KEEP_HINTS
-#endif
-
 namespace tetracast
 {
 namespace detail
