@@ -307,40 +307,13 @@ struct Context
           double best = -std::numeric_limits<double>::infinity();
           double lbest[4] = { 0.0, 0.0, 0.0, 0.0 };
           std::size_t cbest = n;
+          // With the vectorized search every cell's smallest coordinate comes from one call;
+          // the choice is the same, and the chosen cell's coordinates are recomputed after it.
 #if defined(TETRACAST_HAVE_AVX2_KERNEL)
           if (vectorSearch)
           {
-            // The same choice as the loop below: the first cell in its order (last, then 0,
-            // 1, ...) that contains the voxel, else the first of the largest smallest
-            // coordinate; the chosen cell's coordinates are recomputed as the loop has them.
             SmallestLambdasAVX2(s.RT.data(), lanes, lanes, x, y, z, s.M.data());
-            for (std::size_t i = 0; i <= n; ++i)
-            {
-              const std::size_t c = i == 0 ? last : i - 1;
-              if (c >= n || !s.Alive[c] || (i > 0 && c == last))
-              {
-                continue;
-              }
-              const double m = s.M[c];
-              if (m >= -1e-9)
-              {
-                kb = c;
-                last = c;
-                break;
-              }
-              if (m > best)
-              {
-                best = m;
-                cbest = c;
-              }
-            }
-            kb = kb == n ? cbest : kb;
-            if (kb < n)
-            {
-              Lambdas(&s.R[12 * kb], x, y, z, l);
-            }
           }
-          else
 #endif
           for (std::size_t i = 0; i <= n; ++i)
           {
@@ -350,25 +323,35 @@ struct Context
               continue;
             }
             double lc[4];
-            const double m = Lambdas(&s.R[12 * c], x, y, z, lc);
+            const double m = vectorSearch ? s.M[c] : Lambdas(&s.R[12 * c], x, y, z, lc);
             if (m >= -1e-9)
             {
               kb = c;
               last = c;
-              std::copy(lc, lc + 4, l);
+              if (!vectorSearch)
+              {
+                std::copy(lc, lc + 4, l);
+              }
               break;
             }
             if (m > best)
             {
               best = m;
               cbest = c;
-              std::copy(lc, lc + 4, lbest);
+              if (!vectorSearch)
+              {
+                std::copy(lc, lc + 4, lbest);
+              }
             }
           }
-          if (kb == n && !vectorSearch)
+          if (kb == n)
           {
             kb = cbest;
             std::copy(lbest, lbest + 4, l);
+          }
+          if (vectorSearch && kb < n)
+          {
+            Lambdas(&s.R[12 * kb], x, y, z, l);
           }
         }
         if (kb >= n)
