@@ -51,6 +51,7 @@
 #include <limits>
 #include <new>
 #include <sstream>
+#include <type_traits>
 
 namespace tetracast
 {
@@ -136,6 +137,125 @@ struct FitOutcome
   int Iterations = 0;
   bool Aborted = false;
 };
+
+/// Old indices of the cells and vertices of a mesh that SpatialOrder() renumbered, in their new
+/// order.
+struct Renumbering
+{
+  std::vector<std::int32_t> OldCell, OldVertex;
+
+  /// @a values, one per old vertex, in the new order (unchanged if not one per vertex).
+  void VerticesToNew(std::vector<double>& values) const
+  {
+    if (values.size() == this->OldVertex.size())
+    {
+      std::vector<double> y(values.size());
+      for (std::size_t v = 0; v < y.size(); ++v)
+      {
+        y[v] = values[this->OldVertex[v]];
+      }
+      values.swap(y);
+    }
+  }
+};
+
+/// Renumbers the cells of @a m in the order of their voxel ranges (the bisection tree's order,
+/// in which the cells around a vertex mostly lie close together) and the vertices in the order
+/// those cells first use them (unused vertices last, in their order).
+Renumbering SpatialOrder(LeafMesh& m)
+{
+  Renumbering rn;
+  const std::size_t nt = static_cast<std::size_t>(m.NumberOfTets());
+  const std::size_t nv = m.X.size() / 3;
+  std::vector<std::int32_t>& order = rn.OldCell;
+  {
+    // By range start, then (cells without voxels share one) by old index: a stable radix sort
+    // of the cell ids by their 32-bit range start, 16 bits at a time.
+    order.resize(nt);
+    std::vector<std::int32_t> tmp(nt);
+    for (std::size_t t = 0; t < nt; ++t)
+    {
+      tmp[t] = static_cast<std::int32_t>(t);
+    }
+    std::vector<std::size_t> count(1u << 16);
+    for (int shift = 0; shift < 32; shift += 16)
+    {
+      std::fill(count.begin(), count.end(), 0);
+      for (std::size_t t = 0; t < nt; ++t)
+      {
+        ++count[(m.Begin[t] >> shift) & 0xFFFFu];
+      }
+      std::size_t sum = 0;
+      for (std::size_t& c : count)
+      {
+        const std::size_t n = c;
+        c = sum;
+        sum += n;
+      }
+      for (std::size_t k = 0; k < nt; ++k)
+      {
+        const std::int32_t t = tmp[k];
+        order[count[(m.Begin[t] >> shift) & 0xFFFFu]++] = t;
+      }
+      tmp.swap(order);
+    }
+    order.swap(tmp);
+  }
+  std::vector<std::int32_t> newId(nv, -1);
+  std::vector<std::int32_t>& oldOf = rn.OldVertex;
+  oldOf.reserve(nv);
+  std::vector<std::int32_t> tets(4 * nt);
+  for (std::size_t k = 0; k < nt; ++k)
+  {
+    for (int i = 0; i < 4; ++i)
+    {
+      const std::int32_t v = m.Tets[4 * static_cast<std::size_t>(order[k]) + i];
+      if (newId[v] < 0)
+      {
+        newId[v] = static_cast<std::int32_t>(oldOf.size());
+        oldOf.push_back(v);
+      }
+      tets[4 * k + i] = newId[v];
+    }
+  }
+  for (std::size_t v = 0; v < nv; ++v)
+  {
+    if (newId[v] < 0)
+    {
+      newId[v] = static_cast<std::int32_t>(oldOf.size());
+      oldOf.push_back(static_cast<std::int32_t>(v));
+    }
+  }
+  m.Tets.swap(tets);
+  std::vector<double> x(3 * nv);
+  for (std::size_t v = 0; v < nv; ++v)
+  {
+    for (int a = 0; a < 3; ++a)
+    {
+      x[3 * v + a] = m.X[3 * static_cast<std::size_t>(oldOf[v]) + a];
+    }
+  }
+  m.X.swap(x);
+  auto permute = [&](auto& arr)
+  {
+    if (arr.size() == nt)
+    {
+      std::remove_reference_t<decltype(arr)> y(nt);
+      for (std::size_t k = 0; k < nt; ++k)
+      {
+        y[k] = arr[order[k]];
+      }
+      arr.swap(y);
+    }
+  };
+  permute(m.Begin);
+  permute(m.End);
+  permute(m.Mom);
+  permute(m.Level);
+  permute(m.FLo);
+  permute(m.FHi);
+  return rn;
+}
 
 /// Vertex values for @a mesh by the requested method; @a warm is the start of CG.
 void FitMesh(const VolumeGrid& g,
@@ -794,10 +914,31 @@ bool ReduceVolumeUnguarded(const VolumeGrid& grid,
   if (!fitCurrent)
   {
     mesh.Export(leaves);
-    if (options.Strategy != MeshStrategy::TetGenDelaunay)
+  }
+  if (options.Strategy == MeshStrategy::Bisection)
+  {
+    // The cells in the order of their voxel ranges (the bisection tree's), the vertices in the
+    // order those cells first use them: bisection appends the second child of every split, so
+    // the cells around a vertex lay anywhere in the arrays and every pass below that walks
+    // stars waited on memory. Measured (synthetic 256^3 to 200k, 4 alternating runs, with the
+    // relocation's colouring by star size): edge collapses 2.18 -> 1.76 s, flips, relocation
+    // and final fit 1.34 -> 1.15 s, the whole reduction 5.34 -> 4.71 s. (TetGen takes a prefix
+    // of the bisection's vertices in their creation order: not renumbered.)
+    const Renumbering rn = SpatialOrder(leaves);
+    rn.VerticesToNew(mesh.Value);
+    if (fitCurrent)
     {
-      mesh.ElementSystems(options.For, em, eb, ec);
+      rn.VerticesToNew(fit.U);
+      rn.VerticesToNew(fit.Sampled);
     }
+    ComputeElementSystems(leaves.NumberOfTets(),
+      leaves.X,
+      [&](std::int64_t k) -> const std::int32_t* { return &leaves.Tets[4 * k]; },
+      [&](std::int64_t k) -> const Moments& { return mesh.Cells[rn.OldCell[k]].M; },
+      options.For,
+      em,
+      eb,
+      ec);
   }
   bool haveWarm = fitCurrent || !fit.U.empty();
   std::vector<double> warmValues = mesh.Value;

@@ -20,9 +20,10 @@
  * move between the cells of the star. Boundary vertices move only within their box face or edge;
  * box corners stay. Between sweeps the caller refits all values (RelocationControl::Refit).
  *
- * Vertices that share no cell are independent: the sweep runs over a greedy colouring (by vertex
- * id) of the edge graph, one colour after the other, the vertices of one colour in parallel, so
- * the result does not depend on the thread count. The topology is not changed.
+ * Vertices that share no cell are independent: the sweep runs over a greedy colouring (largest
+ * stars first, then by vertex id) of the edge graph, one colour after the other, the vertices of
+ * one colour in parallel, so the result does not depend on the thread count. The topology is not
+ * changed.
  */
 #ifndef tetracast_VertexRelocation_h
 #define tetracast_VertexRelocation_h
