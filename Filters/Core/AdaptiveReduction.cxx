@@ -924,6 +924,9 @@ bool ReduceVolumeUnguarded(const VolumeGrid& grid,
     // relocation's colouring by star size): edge collapses 2.18 -> 1.76 s, flips, relocation
     // and final fit 1.34 -> 1.15 s, the whole reduction 5.34 -> 4.71 s. (TetGen takes a prefix
     // of the bisection's vertices in their creation order: not renumbered.)
+    // The element systems follow in the new order from the bisection's cells (when the fit is
+    // current they existed in the old order: recomputed, the same values, rather than permuted
+    // through a second copy at the memory peak).
     const Renumbering rn = SpatialOrder(leaves);
     rn.VerticesToNew(mesh.Value);
     if (fitCurrent)

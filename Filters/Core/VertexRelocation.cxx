@@ -1215,7 +1215,7 @@ RelocationStats RelocateVertices(LeafMesh& mesh,
       byDegree.end(),
       [&](std::int32_t a, std::int32_t b)
       { return cx.VtStart[a + 1] - cx.VtStart[a] > cx.VtStart[b + 1] - cx.VtStart[b]; });
-    for (const std::int32_t v : byDegree)
+    for (const std::int64_t v : byDegree)
     {
       int fa = 0;
       for (int a = 0; a < 3; ++a)
