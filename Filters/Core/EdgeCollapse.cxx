@@ -527,32 +527,21 @@ CollapseStats CollapseEdges(LeafMesh& mesh,
     std::vector<double> bestKey(nv, 0.0);
     std::vector<int> bestRemoved(nv, 0);
     std::vector<std::int64_t> evals(nv, 0);
-    // The vertices are evaluated in the order of their first cell's voxel range: the bisection
-    // leaves the ranges in the order of its tree, so neighbouring vertices come close together
-    // and the cells of a star are still in cache when the star of the next vertex reads them
-    // (each cell lies in four stars). Each vertex's result is its own: the order only changes
-    // the time.
-    std::vector<std::pair<std::uint32_t, std::int32_t>> evalOrder(nv);
-    for (std::int64_t v = 0; v < nv; ++v)
-    {
-      const std::uint32_t key = cx.VtStart[v + 1] > cx.VtStart[v]
-        ? mesh.Begin[cx.VtList[cx.VtStart[v]]]
-        : 0u;
-      evalOrder[v] = { key, static_cast<std::int32_t>(v) };
-    }
-    std::sort(evalOrder.begin(), evalOrder.end());
+    // The vertices in id order: the reduction numbers them spatially (the order in which the
+    // cells, sorted by voxel range, first use them; the compaction below keeps it), so the cells
+    // of a star are still in cache when the star of the next vertex reads them (each cell lies
+    // in four stars). Each vertex's result is its own: the order only changes the time.
     RunFor(pf,
       nv,
       16,
       [&](std::int64_t b, std::int64_t e)
       {
         thread_local Scratch s;
-        for (std::int64_t i = b; i < e; ++i)
+        for (std::int64_t v = b; v < e; ++v)
         {
-          const std::int64_t v = evalOrder[i].second;
-          if (i + 1 < e)
+          if (v + 1 < e)
           {
-            cx.PrefetchStar(evalOrder[i + 1].second);
+            cx.PrefetchStar(static_cast<std::int32_t>(v + 1));
           }
           const double* xv = cx.X(static_cast<std::int32_t>(v));
           int fixed = 0; // axes along which v lies on the box boundary
