@@ -536,7 +536,7 @@ CollapseStats CollapseEdges(LeafMesh& mesh,
       16,
       [&](std::int64_t b, std::int64_t e)
       {
-        thread_local Scratch s;
+        Scratch& s = ThreadLocal<Scratch>();
         for (std::int64_t v = b; v < e; ++v)
         {
           if (v + 1 < e)
@@ -701,7 +701,7 @@ CollapseStats CollapseEdges(LeafMesh& mesh,
       4,
       [&](std::int64_t b, std::int64_t e)
       {
-        thread_local Scratch s;
+        Scratch& s = ThreadLocal<Scratch>();
         for (std::int64_t i = b; i < e; ++i)
         {
           const std::int32_t v = accepted[i];

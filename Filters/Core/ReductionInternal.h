@@ -37,6 +37,22 @@ namespace tetracast
 namespace detail
 {
 
+/// The calling thread's instance of T (work space reused from call to call). Out of GCC's
+/// interprocedural analysis on purpose: with `thread_local T s;` in a loop body, GCC cloned the
+/// callees that take s by reference with s propagated as a constant, and in a shared library
+/// every access of s in those clones became a __tls_get_addr call (48 in the relocation's
+/// Visit, 15 in each Evaluate, some inside voxel loops, spilling the registers around them).
+/// Through this function the callers hold a plain reference.
+template <typename T>
+#if defined(__GNUC__)
+__attribute__((noinline, noipa))
+#endif
+T& ThreadLocal()
+{
+  thread_local T instance;
+  return instance;
+}
+
 /// Large blocks on Linux (from 1 MB): whole 2 MB pages, aligned and advised for transparent huge
 /// pages, so that first touching the voxel arrays (134 MB at 256^3) costs a few hundred page
 /// faults instead of tens of thousands, and the per-pass temporaries (LargeVector) a few each

@@ -1346,7 +1346,7 @@ RelocationStats RelocateVertices(LeafMesh& mesh,
         8,
         [&](std::int64_t b, std::int64_t e)
         {
-          thread_local Star s;
+          Star& s = ThreadLocal<Star>();
           // The stars of a colour lie anywhere in the voxel arrays (scrambled order, above):
           // gathering a star's voxels waited on memory for most of its time. The next star's
           // voxels and the one after's id lists are requested ahead (hints only; same result).
