@@ -8,6 +8,13 @@ target_link_libraries(TetraCastFiltersCore PUBLIC TetGen::TetGen)
 # multiply-adds; GCC contracts by default in C++ when the target has FMA (e.g. -march=native).
 target_compile_options(TetraCastFiltersCore PRIVATE
   $<$<CXX_COMPILER_ID:GNU,Clang>:-ffp-contract=off>)
+# Internal to the module's shared library: hidden, so that the core's calls between its files
+# bind directly (not through the PLT, e.g. the per-cell BarycentricMap of every evaluation) and
+# the library exports only the VTK class.
+set_target_properties(TetraCastFiltersCore PROPERTIES
+  CXX_VISIBILITY_PRESET hidden
+  VISIBILITY_INLINES_HIDDEN ON
+  POSITION_INDEPENDENT_CODE ON)
 
 vtk_module_add_module(TetraCast::Filters
   CLASSES
