@@ -859,7 +859,7 @@ bool BisectionMesh::Build(const VolumeGrid& grid,
   {
     this->AddFaces(static_cast<std::int32_t>(c));
   }
-  this->Queue = std::priority_queue<QItem>();
+  this->Queue.Clear();
   this->Broken = false;
   return true;
 }
@@ -1021,7 +1021,8 @@ BisectionMesh::Stop BisectionMesh::Refine(const Control& ctl)
   }
   this->Ctl = &ctl;
   // Rebuild the queue: MaxLevel and the emptiness rule may differ from the previous call.
-  this->Queue = std::priority_queue<QItem>();
+  this->Queue.Clear();
+  this->Queue.Reserve(this->Cells.size() + 1024);
   for (std::size_t t = 0; t < this->Cells.size(); ++t)
   {
     this->Push(static_cast<std::int32_t>(t));
@@ -1093,6 +1094,7 @@ BisectionMesh::Stop BisectionMesh::Refine(const Control& ctl)
     }
   }
   this->Ctl = nullptr;
+  this->Queue = RefineQueue(); // not held through the passes that follow
   return result;
 }
 
@@ -1426,7 +1428,7 @@ void BisectionMesh::ReleaseTopology()
   std::vector<Cell, LargeAllocator<Cell>>().swap(this->Cells);
   std::vector<std::int32_t>().swap(this->L);
   this->Faces = FaceTable();
-  this->Queue = std::priority_queue<QItem>();
+  this->Queue = RefineQueue();
   std::vector<std::vector<std::int32_t>>().swap(this->Stars);
 }
 

@@ -187,6 +187,16 @@ private:
       return this->E < o.E || (this->E == o.E && this->T > o.T);
     }
   };
+  /// The refinement queue, its array from AllocateLarge: it holds every refinable cell and
+  /// grows by the children of every split (megabytes), and as a plain std::vector each doubling
+  /// faulted in its copy 4 KB page by 4 KB page (a fifth of the reduction's page faults on
+  /// Colin27 at 256^3). Sized to the cells at the start of every refinement call, freed at its
+  /// end.
+  struct RefineQueue : std::priority_queue<QItem, std::vector<QItem, LargeAllocator<QItem>>>
+  {
+    void Clear() { this->c.clear(); }
+    void Reserve(std::size_t n) { this->c.reserve(n); }
+  };
   bool Refinable(const Cell& c) const;
   /// With OmitEmptyCells, cells whose voxels all lie on one side outside the keep range will be
   /// dropped: their error does not count and they are never refined.
@@ -223,7 +233,7 @@ private:
   std::int64_t Counted = 0;         ///< CountedCells(*Ctl), kept current during Refine
   std::vector<Split> Splits;        ///< buffer of BisectStar
   FaceTable Faces;
-  std::priority_queue<QItem> Queue;
+  RefineQueue Queue;
   std::vector<std::vector<std::int32_t>> Stars; ///< one buffer per recursion depth
   double Scale[3] = { 1.0, 1.0, 1.0 };          ///< index units per lattice unit
   double TotalEstAcc = 0.0;
