@@ -44,8 +44,10 @@ namespace detail
 /// Visit, 15 in each Evaluate, some inside voxel loops, spilling the registers around them).
 /// Through this function the callers hold a plain reference.
 template <typename T>
-#if defined(__GNUC__)
-__attribute__((noinline, noipa))
+#if defined(__GNUC__) && !defined(__clang__)
+__attribute__((noipa))
+#elif defined(__GNUC__)
+__attribute__((noinline))
 #endif
 T& ThreadLocal()
 {
