@@ -10,11 +10,10 @@ target_compile_options(TetraCastFiltersCore PRIVATE
   $<$<CXX_COMPILER_ID:GNU,Clang>:-ffp-contract=off>)
 # Internal to the module's shared library: hidden, so that the core's calls between its files
 # bind directly (not through the PLT, e.g. the per-cell BarycentricMap of every evaluation) and
-# the library exports only the VTK class.
+# the library exports none of the core's functions.
 set_target_properties(TetraCastFiltersCore PROPERTIES
   CXX_VISIBILITY_PRESET hidden
-  VISIBILITY_INLINES_HIDDEN ON
-  POSITION_INDEPENDENT_CODE ON)
+  VISIBILITY_INLINES_HIDDEN ON)
 
 vtk_module_add_module(TetraCast::Filters
   CLASSES

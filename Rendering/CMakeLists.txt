@@ -7,11 +7,10 @@ find_package(Threads REQUIRED)
 target_link_libraries(TetraCastRenderingCore PUBLIC OpenImageIO::OpenImageIO Threads::Threads)
 # Internal to the module's shared library, as the filters' core: hidden, so that the core's calls
 # between its files bind directly (not through the PLT, e.g. the per-ray boundary search) and the
-# library exports only the VTK classes.
+# library exports none of the core's functions.
 set_target_properties(TetraCastRenderingCore PROPERTIES
   CXX_VISIBILITY_PRESET hidden
-  VISIBILITY_INLINES_HIDDEN ON
-  POSITION_INDEPENDENT_CODE ON)
+  VISIBILITY_INLINES_HIDDEN ON)
 
 vtk_module_add_module(TetraCast::Rendering
   CLASSES

@@ -41,7 +41,8 @@ namespace detail
 /// interprocedural analysis on purpose: with `thread_local T s;` in a loop body, GCC cloned the
 /// callees that take s by reference with s propagated as a constant, and in a shared library
 /// every access of s in those clones became a __tls_get_addr call (48 in the relocation's
-/// Visit, 15 in each Evaluate, some inside voxel loops, spilling the registers around them).
+/// Visit, 15 in each Evaluate, one inside the collapses' voxel loop, with the registers spilled
+/// around it).
 /// Through this function the callers hold a plain reference.
 template <typename T>
 #if defined(__GNUC__) && !defined(__clang__)
