@@ -808,7 +808,7 @@ bool ReduceVolumeUnguarded(const VolumeGrid& grid,
       if (options.OmitEmptyCells && nt > 0 && finalMaxTets > 0)
       {
         // The mesh holds more cells than it counts: reserve for the target at the current
-        // ratio, so that the cells and the face table do not grow by doubling.
+        // ratio, so that the cells and the neighbour table do not grow by doubling.
         mesh.Reserve(static_cast<std::int64_t>(1.05 * static_cast<double>(finalMaxTets) *
                        static_cast<double>(leaves.NumberOfTets()) / static_cast<double>(nt)) +
           1024);
@@ -1008,8 +1008,8 @@ bool ReduceVolumeUnguarded(const VolumeGrid& grid,
     fitCurrent = false;
     mon.Progress(passStart);
   }
-  // The refinement's topology (cells with moments, face hash, queue) is no longer needed: free it
-  // before the fit and the output arrays are allocated (about 70 MB at 200k cells).
+  // The refinement's topology (cells with moments, neighbour table, queue) is no longer needed:
+  // free it before the fit and the output arrays are allocated (about 70 MB at 200k cells).
   const int deepestBisectionLevel = mesh.DeepestLevel();
   mesh.ReleaseTopology();
 

@@ -15,7 +15,6 @@ namespace detail
 
 namespace
 {
-constexpr std::uint32_t EmptyKey = 0xFFFFFFFFu;
 /// Lattice units per coarse block edge: every 3 bisection levels halve the Kuhn cube, so
 /// 2^LatticeBits keeps all midpoints exact for 3 * LatticeBits levels.
 constexpr int LatticeBits = 12;
@@ -461,184 +460,6 @@ void RangeMoments(const VoxelSet& vox,
 }
 
 //------------------------------------------------------------------------------------------------
-// FaceTable: linear probing with backward-shift deletion (no tombstones, so the table does not
-// fill up with the faces of cells that were bisected long ago).
-std::uint64_t FaceTable::Hash(std::uint32_t a, std::uint32_t b, std::uint32_t c)
-{
-  std::uint64_t h = a * 0x9E3779B97F4A7C15ull;
-  h ^= (b + 0x632BE59BD9B4E019ull) * 0xC2B2AE3D27D4EB4Full;
-  h ^= (c + 0x85EBCA77C2B2AE63ull) * 0x165667B19E3779F9ull;
-  h ^= h >> 31;
-  h *= 0xD6E8FEB86659FD93ull;
-  h ^= h >> 32;
-  return h;
-}
-
-void FaceTable::Reserve(std::size_t faces)
-{
-  std::size_t cap = 64;
-  while (cap < 2 * faces)
-  {
-    cap *= 2;
-  }
-  if (cap <= this->Slots.size())
-  {
-    return;
-  }
-  std::vector<Slot, LargeAllocator<Slot>> old;
-  old.swap(this->Slots);
-  Slot empty;
-  empty.K[0] = empty.K[1] = empty.K[2] = EmptyKey;
-  empty.T[0] = empty.T[1] = -1;
-  this->Slots.assign(cap, empty);
-  this->Mask = cap - 1;
-  for (const Slot& s : old)
-  {
-    if (s.K[0] != EmptyKey)
-    {
-      this->Slots[this->Find(s.K)] = s;
-    }
-  }
-}
-
-void FaceTable::Grow()
-{
-  this->Reserve(this->Slots.size());
-}
-
-std::size_t FaceTable::Find(const std::uint32_t k[3]) const
-{
-  std::size_t i = Hash(k[0], k[1], k[2]) & this->Mask;
-  while (true)
-  {
-    const Slot& s = this->Slots[i];
-    if (s.K[0] == EmptyKey || (s.K[0] == k[0] && s.K[1] == k[1] && s.K[2] == k[2]))
-    {
-      return i;
-    }
-    i = (i + 1) & this->Mask;
-  }
-}
-
-void FaceTable::Add(std::uint32_t a, std::uint32_t b, std::uint32_t c, std::int32_t t)
-{
-  if (2 * (this->Count + 1) > this->Slots.size())
-  {
-    this->Grow();
-  }
-  const std::uint32_t k[3] = { a, b, c };
-  Slot& s = this->Slots[this->Find(k)];
-  if (s.K[0] == EmptyKey)
-  {
-    s.K[0] = a;
-    s.K[1] = b;
-    s.K[2] = c;
-    s.T[0] = t;
-    s.T[1] = -1;
-    ++this->Count;
-  }
-  else if (s.T[0] < 0)
-  {
-    s.T[0] = t;
-  }
-  else if (s.T[1] < 0)
-  {
-    s.T[1] = t;
-  }
-  else
-  {
-    this->Consistent = false;
-  }
-}
-
-void FaceTable::Remove(std::uint32_t a, std::uint32_t b, std::uint32_t c, std::int32_t t)
-{
-  const std::uint32_t k[3] = { a, b, c };
-  std::size_t i = this->Find(k);
-  Slot& s = this->Slots[i];
-  if (s.K[0] == EmptyKey)
-  {
-    this->Consistent = false;
-    return;
-  }
-  if (s.T[0] == t)
-  {
-    s.T[0] = -1;
-  }
-  else if (s.T[1] == t)
-  {
-    s.T[1] = -1;
-  }
-  else
-  {
-    this->Consistent = false;
-  }
-  if (s.T[0] >= 0 || s.T[1] >= 0)
-  {
-    return;
-  }
-  // Backward-shift deletion.
-  --this->Count;
-  std::size_t j = i;
-  while (true)
-  {
-    j = (j + 1) & this->Mask;
-    if (this->Slots[j].K[0] == EmptyKey)
-    {
-      break;
-    }
-    const std::size_t home =
-      Hash(this->Slots[j].K[0], this->Slots[j].K[1], this->Slots[j].K[2]) & this->Mask;
-    const bool stays = (i <= j) ? (i < home && home <= j) : (i < home || home <= j);
-    if (!stays)
-    {
-      this->Slots[i] = this->Slots[j];
-      i = j;
-    }
-  }
-  this->Slots[i].K[0] = this->Slots[i].K[1] = this->Slots[i].K[2] = EmptyKey;
-  this->Slots[i].T[0] = this->Slots[i].T[1] = -1;
-}
-
-void FaceTable::Replace(
-  std::uint32_t a, std::uint32_t b, std::uint32_t c, std::int32_t from, std::int32_t to)
-{
-  const std::uint32_t k[3] = { a, b, c };
-  Slot& s = this->Slots[this->Find(k)];
-  if (s.K[0] == EmptyKey)
-  {
-    this->Consistent = false;
-  }
-  else if (s.T[0] == from)
-  {
-    s.T[0] = to;
-  }
-  else if (s.T[1] == from)
-  {
-    s.T[1] = to;
-  }
-  else
-  {
-    this->Consistent = false;
-  }
-}
-
-std::int32_t FaceTable::Other(std::uint32_t a,
-  std::uint32_t b,
-  std::uint32_t c,
-  std::int32_t t) const
-{
-  Sort3(a, b, c);
-  const std::uint32_t k[3] = { a, b, c };
-  const Slot& s = this->Slots[this->Find(k)];
-  if (s.K[0] == EmptyKey)
-  {
-    return -1;
-  }
-  return s.T[0] == t ? s.T[1] : s.T[0];
-}
-
-//------------------------------------------------------------------------------------------------
 bool BisectionMesh::Build(const VolumeGrid& grid,
   const int nb[3],
   double fmin,
@@ -853,28 +674,54 @@ bool BisectionMesh::Build(const VolumeGrid& grid,
       }
     });
 
-  this->Faces = FaceTable();
-  this->Faces.Reserve(4 * this->Cells.size());
-  for (std::size_t c = 0; c < this->Cells.size(); ++c)
+  // Neighbours of the coarse cells (at most 48): their faces sorted by vertex triple, equal
+  // triples paired.
+  this->Broken = false;
+  struct FaceKey
   {
-    this->AddFaces(static_cast<std::int32_t>(c));
+    std::uint32_t K[3];
+    std::int32_t Slot; // 4 * cell + face
+    bool operator<(const FaceKey& o) const
+    {
+      return std::lexicographical_compare(this->K, this->K + 3, o.K, o.K + 3) ||
+        (std::equal(this->K, this->K + 3, o.K) && this->Slot < o.Slot);
+    }
+  };
+  std::vector<FaceKey> faces(4 * ncells);
+  for (std::size_t c = 0; c < ncells; ++c)
+  {
+    for (int i = 0; i < 4; ++i)
+    {
+      FaceKey& f = faces[4 * c + i];
+      FaceOf(this->Cells[c].V, i, f.K);
+      f.Slot = static_cast<std::int32_t>(4 * c + i);
+    }
+  }
+  std::sort(faces.begin(), faces.end());
+  this->Nbr.assign(4 * ncells, -1);
+  for (std::size_t q = 0; q < faces.size();)
+  {
+    std::size_t r = q + 1;
+    while (r < faces.size() && std::equal(faces[q].K, faces[q].K + 3, faces[r].K))
+    {
+      ++r;
+    }
+    if (r - q == 2)
+    {
+      this->Nbr[faces[q].Slot] = faces[q + 1].Slot / 4;
+      this->Nbr[faces[q + 1].Slot] = faces[q].Slot / 4;
+    }
+    else if (r - q > 2)
+    {
+      this->Broken = true; // a face of three cells: not a conforming mesh
+    }
+    q = r;
   }
   this->Queue.Clear();
-  this->Broken = false;
   return true;
 }
 
 //------------------------------------------------------------------------------------------------
-void BisectionMesh::AddFaces(std::int32_t t)
-{
-  for (int i = 0; i < 4; ++i)
-  {
-    std::uint32_t k[3];
-    FaceOf(this->Cells[t].V, i, k);
-    this->Faces.Add(k[0], k[1], k[2], t);
-  }
-}
-
 bool BisectionMesh::Refinable(const Cell& c) const
 {
   // The local best fit needs 4 voxels; the continuous fit also improves cells with fewer (their
@@ -1105,25 +952,31 @@ bool BisectionMesh::CollectStar(std::int32_t t,
 {
   star.clear();
   star.push_back(t);
-  std::int32_t others[2];
+  int others[2]; // the positions in t of the two vertices off the edge
   int n = 0;
   for (int i = 0; i < 4; ++i)
   {
     const std::int32_t v = this->Cells[t].V[i];
     if (v != a && v != b)
     {
-      others[n++] = v;
+      others[n++] = i;
     }
   }
-  // Walk around the edge through the faces (a, b, third); a closed walk returns to t, an open
-  // one (edge on the boundary) is completed by walking the other way from t.
+  if (n != 2)
+  {
+    return false;
+  }
+  // Walk around the edge through the faces (a, b, third): the face of cur opposite its
+  // position `opp`; a closed walk returns to t, an open one (edge on the boundary) is completed
+  // by walking the other way from t.
   for (int dir = 0; dir < 2; ++dir)
   {
     std::int32_t cur = t;
-    std::int32_t third = others[dir];
+    std::int32_t third = this->Cells[t].V[others[dir]];
+    int opp = others[1 - dir];
     for (int guard = 0; guard < 256; ++guard)
     {
-      const std::int32_t nb = this->Faces.Other(a, b, third, cur);
+      const std::int32_t nb = this->Nbr[4 * static_cast<std::size_t>(cur) + opp];
       if (nb < 0)
       {
         break;
@@ -1133,17 +986,32 @@ bool BisectionMesh::CollectStar(std::int32_t t,
         return dir == 0;
       }
       star.push_back(nb);
-      std::int32_t q = -1;
+      // In nb: a, b, third (the face crossed) and the new vertex q; the next face is (a, b, q),
+      // opposite third.
+      const std::int32_t* nv = this->Cells[nb].V;
+      int onEdge = 0, at = -1, q = -1;
       for (int i = 0; i < 4; ++i)
       {
-        const std::int32_t v = this->Cells[nb].V[i];
-        if (v != a && v != b && v != third)
+        if (nv[i] == a || nv[i] == b)
         {
-          q = v;
+          ++onEdge;
+        }
+        else if (nv[i] == third)
+        {
+          at = i;
+        }
+        else
+        {
+          q = i;
         }
       }
+      if (onEdge != 2 || at < 0 || q < 0)
+      {
+        return false; // the table does not match the cells
+      }
       cur = nb;
-      third = q;
+      third = nv[q];
+      opp = at;
       if (guard == 255)
       {
         return false;
@@ -1254,7 +1122,7 @@ void BisectionMesh::BisectStar(const std::int32_t* star, std::size_t n, std::int
   // points on the plane go to T1 (both children contain them, any choice is valid). Moments are
   // accumulated in each child's frame (its vertex 0). The star's cells own disjoint voxel
   // ranges, so their partitions, and then the moments of their children, are independent tasks;
-  // the mesh bookkeeping (faces, queue, running error) follows serially in star order.
+  // the mesh bookkeeping (neighbours, queue, running error) follows serially in star order.
   this->Splits.resize(n);
   std::uint64_t voxels = 0;
   for (std::size_t s = 0; s < n; ++s)
@@ -1262,26 +1130,17 @@ void BisectionMesh::BisectStar(const std::int32_t* star, std::size_t n, std::int
     this->PrepareSplit(star[s], m, this->Splits[s]);
     voxels += this->Splits[s].C1.End - this->Splits[s].C1.Begin;
   }
-  // The face table's slots that the bookkeeping below will touch (the parent's faces, the
-  // children's), requested now so that their loads overlap with each other and with the voxel
-  // work instead of waiting in turn.
+  // The cells across the parents' faces opposite x0 (outside the star, anywhere in the mesh)
+  // get T2 below: their entries requested now, so that the loads overlap with the voxel work.
+  const std::int32_t firstNew = static_cast<std::int32_t>(this->Cells.size());
   for (std::size_t s = 0; s < n; ++s)
   {
-    const Split& sp = this->Splits[s];
-    const std::int32_t* pv = this->Cells[sp.T].V;
-    const int k = this->Cells[sp.T].Tag;
-    for (int i = 0; i < 4; ++i)
+    Split& sp = this->Splits[s];
+    sp.T2 = firstNew + static_cast<std::int32_t>(s);
+    std::copy_n(&this->Nbr[4 * static_cast<std::size_t>(sp.T)], 4, sp.PN);
+    if (sp.PN[0] >= 0)
     {
-      std::uint32_t f[3];
-      if (i != k)
-      {
-        FaceOf(pv, i, f);
-        this->Faces.Prefetch(f);
-        FaceOf(sp.C1.V, i, f);
-        this->Faces.Prefetch(f);
-        FaceOf(sp.C2.V, i, f);
-        this->Faces.Prefetch(f);
-      }
+      __builtin_prefetch(&this->Nbr[4 * static_cast<std::size_t>(sp.PN[0])]);
     }
   }
   VoxelSet& vox = *this->Vox;
@@ -1346,38 +1205,65 @@ void BisectionMesh::BisectStar(const std::int32_t* star, std::size_t n, std::int
         (this->Dropped(p, cc) ? 0 : 1);
     }
 
-    // Faces: T1's face opposite m is the parent's face opposite xk (kept by t), T2's is the
-    // parent's face opposite x0 (passes to t2); the parent's two faces containing the
-    // refinement edge are split. Only these change in the face table.
+    // Neighbours (x0 = a, xk = b): T1 keeps the parent's across the face opposite xk (the cell
+    // there keeps pointing to t), T2 takes the one across the face opposite x0 (that cell is
+    // told), the children share their new face, and across the parent's two faces containing
+    // the refinement edge lie the children of star members that contain a (for T1) or b (T2).
     const int k = p.Tag;
-    const std::int32_t t2 = static_cast<std::int32_t>(this->Cells.size());
+    const std::int32_t t2 = sp.T2;
+    const std::int32_t a = p.V[0];
+    const std::int32_t b = p.V[k];
+    auto childWith = [&](std::int32_t y, std::int32_t x) -> std::int32_t
+    {
+      if (y < 0)
+      {
+        return -1;
+      }
+      for (std::size_t q = 0; q < n; ++q)
+      {
+        if (this->Splits[q].T == y)
+        {
+          return this->Splits[q].C1.V[0] == x ? y : this->Splits[q].T2;
+        }
+      }
+      this->Broken = true; // across a face containing the edge, but not in its star
+      return -1;
+    };
+    std::int32_t n1[4], n2[4];
+    n1[0] = t2;
+    n1[k] = sp.PN[k];
+    n2[k - 1] = t;
+    n2[k] = sp.PN[0];
     for (int i = 1; i < 4; ++i)
     {
       if (i != k)
       {
-        std::uint32_t f[3];
-        FaceOf(p.V, i, f);
-        this->Faces.Remove(f[0], f[1], f[2], t);
+        n1[i] = childWith(sp.PN[i], a);
+        // T2 holds the parent's vertex i at position i - 1 before xk's, at i after it.
+        n2[i < k ? i - 1 : i] = childWith(sp.PN[i], b);
       }
     }
+    if (sp.PN[0] >= 0)
     {
-      std::uint32_t f[3];
-      FaceOf(p.V, 0, f);
-      this->Faces.Replace(f[0], f[1], f[2], t, t2);
+      std::int32_t* z = &this->Nbr[4 * static_cast<std::size_t>(sp.PN[0])];
+      std::int32_t* at = std::find(z, z + 4, t);
+      if (at == z + 4)
+      {
+        this->Broken = true;
+      }
+      else
+      {
+        *at = t2;
+      }
     }
     this->Cells[t] = c1;
-    this->Cells.push_back(c2);
-    for (int i = 0; i < 4; ++i)
+    std::copy_n(n1, 4, &this->Nbr[4 * static_cast<std::size_t>(t)]);
+    if (static_cast<std::int32_t>(this->Cells.size()) != t2)
     {
-      if (i != k)
-      {
-        std::uint32_t f[3];
-        FaceOf(c1.V, i, f);
-        this->Faces.Add(f[0], f[1], f[2], t);
-        FaceOf(c2.V, i, f);
-        this->Faces.Add(f[0], f[1], f[2], t2);
-      }
+      this->Broken = true;
     }
+    this->Cells.push_back(c2);
+    this->Nbr.insert(this->Nbr.end(), n2, n2 + 4);
     if (this->Ctl)
     {
       this->Push(t);
@@ -1418,8 +1304,7 @@ void BisectionMesh::Reserve(std::int64_t cells)
   if (cells > 0)
   {
     this->Cells.reserve(static_cast<std::size_t>(cells));
-    // Each cell has 4 faces, interior faces are shared: about 2 faces per cell.
-    this->Faces.Reserve(2 * static_cast<std::size_t>(cells) + 4096);
+    this->Nbr.reserve(4 * static_cast<std::size_t>(cells));
   }
 }
 
@@ -1427,7 +1312,7 @@ void BisectionMesh::ReleaseTopology()
 {
   std::vector<Cell, LargeAllocator<Cell>>().swap(this->Cells);
   std::vector<std::int32_t>().swap(this->L);
-  this->Faces = FaceTable();
+  std::vector<std::int32_t, LargeAllocator<std::int32_t>>().swap(this->Nbr);
   this->Queue = RefineQueue();
   std::vector<std::vector<std::int32_t>>().swap(this->Stars);
 }

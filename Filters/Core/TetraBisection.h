@@ -15,7 +15,10 @@
  * its refinement edge, after recursively refining those star members whose refinement edge
  * differs, keeps the mesh conforming at every step and terminates; all tetrahedra stay in
  * the few similarity classes of the Kuhn simplex (Arnold, Mukherjee, Pouly 2000). Stars are
- * found through a face hash (sorted vertex triple -> the two cells sharing it).
+ * walked through a neighbour table (the cell across each face of every cell), which a
+ * bisection updates locally: the children's neighbours are the parent's, its star neighbours'
+ * children, and each other; of the cells outside the star only the one across the parent's
+ * face opposite x0 changes, to T2.
  *
  * Every cell owns a contiguous range of the VoxelSet; a bisection partitions that range in place by
  * the bisecting plane (lambda_0 = lambda_k), then sums each child's moments over its part in
@@ -40,43 +43,6 @@ namespace tetracast
 {
 namespace detail
 {
-
-/// Open-addressing hash from a sorted vertex triple to the (at most two) cells sharing it.
-class FaceTable
-{
-public:
-  void Reserve(std::size_t faces);
-  void Add(std::uint32_t a, std::uint32_t b, std::uint32_t c, std::int32_t t);
-  void Remove(std::uint32_t a, std::uint32_t b, std::uint32_t c, std::int32_t t);
-  /// Hands the face over from cell @a from to cell @a to.
-  void Replace(std::uint32_t a, std::uint32_t b, std::uint32_t c, std::int32_t from, std::int32_t to);
-  /// The cell other than t sharing the face, -1 on the boundary.
-  std::int32_t Other(std::uint32_t a, std::uint32_t b, std::uint32_t c, std::int32_t t) const;
-  /// Requests the face's slot ahead of its use (a hint: the table's slots are spread over
-  /// tens of MB, so every lookup would otherwise wait on memory in turn).
-  void Prefetch(const std::uint32_t k[3]) const
-  {
-    if (!this->Slots.empty())
-    {
-      __builtin_prefetch(&this->Slots[Hash(k[0], k[1], k[2]) & this->Mask]);
-    }
-  }
-  /// False when a face was ever claimed by a third cell (a conformity bug; checked by tests).
-  bool Consistent = true;
-
-private:
-  struct Slot
-  {
-    std::uint32_t K[3];
-    std::int32_t T[2];
-  };
-  static std::uint64_t Hash(std::uint32_t a, std::uint32_t b, std::uint32_t c);
-  std::size_t Find(const std::uint32_t k[3]) const; // slot index; empty slot if absent
-  void Grow();
-  std::vector<Slot, LargeAllocator<Slot>> Slots;
-  std::size_t Mask = 0;
-  std::size_t Count = 0;
-};
 
 /// Moments of the voxels [b, e) relative to @a org, in index order, with their value range
 /// (the kernel of the bisection's own moment sums).
@@ -149,9 +115,9 @@ public:
     SystemArray& eb,
     SystemArray& ec) const;
 
-  /// Capacity for @a cells cells (and their faces), so that refinement does not reallocate.
+  /// Capacity for @a cells cells (and their neighbours), so that refinement does not reallocate.
   void Reserve(std::int64_t cells);
-  /// Frees cells, faces and queue; X and Value stay. The mesh cannot be refined afterwards.
+  /// Frees cells, neighbours and queue; X and Value stay. The mesh cannot be refined afterwards.
   void ReleaseTopology();
 
   /// Sets Cell::Fit of every cell (same order as Export) and Value to the fitted vertex values.
@@ -174,7 +140,9 @@ public:
   /// hold edge averages of them.
   bool ValuesFitted = false;
   std::vector<Cell, LargeAllocator<Cell>> Cells;
-  bool Consistent() const { return this->Faces.Consistent && !this->Broken; }
+  /// False when the neighbour table was ever found inconsistent (a conformity bug; checked by
+  /// tests).
+  bool Consistent() const { return !this->Broken; }
 
 private:
   struct QItem
@@ -212,6 +180,8 @@ private:
   struct Split
   {
     std::int32_t T;
+    std::int32_t T2;    ///< index of the second child
+    std::int32_t PN[4]; ///< the parent's neighbours
     std::uint32_t Mid;
     Cell C1, C2;
     double Nrm[3], Off;
@@ -225,14 +195,14 @@ private:
   double Priority(const Cell& c) const;
   /// SSE of the current vertex values (Value) on cell @a c, from its moments.
   double InheritedSSE(const Cell& c) const;
-  void AddFaces(std::int32_t t);
 
   VoxelSet* Vox = nullptr;
-  bool Ranges = true;               ///< cells track their voxels' value range (Build)
-  const ParallelFor* PF = nullptr;  ///< the seam passed to Build (outlives the mesh's use)
-  std::int64_t Counted = 0;         ///< CountedCells(*Ctl), kept current during Refine
-  std::vector<Split> Splits;        ///< buffer of BisectStar
-  FaceTable Faces;
+  bool Ranges = true;              ///< cells track their voxels' value range (Build)
+  const ParallelFor* PF = nullptr; ///< the seam passed to Build (outlives the mesh's use)
+  std::int64_t Counted = 0;        ///< CountedCells(*Ctl), kept current during Refine
+  std::vector<Split> Splits;       ///< buffer of BisectStar
+  /// 4 per cell: the cell across the face opposite vertex i, -1 on the boundary of the box.
+  std::vector<std::int32_t, LargeAllocator<std::int32_t>> Nbr;
   RefineQueue Queue;
   std::vector<std::vector<std::int32_t>> Stars; ///< one buffer per recursion depth
   double Scale[3] = { 1.0, 1.0, 1.0 };          ///< index units per lattice unit
