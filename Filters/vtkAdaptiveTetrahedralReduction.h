@@ -46,10 +46,11 @@
  * collapses to 0.4 and the optimization passes to 0.9 (the refinement to 0.8 without them);
  * AbortExecute, checked between progress steps and within the fits, returns an empty output.
  * The optimization is most of the time on a large volume: vtkRTAnalyticSource's 256^3 wavelet
- * to 200,000 tetrahedra took 6.5 / 6.7 s with the defaults on two threads of a shared 2-core
- * machine, 4.6 / 5.0 s with CoarseningFraction 0 (relative RMS error 0.00243 / 0.00252; 2.2 s
+ * to 200,000 tetrahedra took 5.9 / 5.9 s with the defaults on two threads of a shared 2-core
+ * machine, 4.4 s with CoarseningFraction 0 (relative RMS error 0.00243 / 0.00252; 2.2 s
  * with neither collapses, sweeps nor flips, 0.0043 in an earlier measurement); Colin27
- * resampled to 256^3 6.4 / 6.9 s against 4.6 / 5.1 s (0.01822 / 0.02069).
+ * resampled to 256^3 6.1 / 6.2 s against 4.5 s (0.01822 / 0.02069); the benchmark report's
+ * smooth synthetic volume 3.7 s.
  *
  * @sa
  * vtkTetraRayCastMapper vtkAdaptiveVolumeMapper vtkDataSetTriangleFilter
