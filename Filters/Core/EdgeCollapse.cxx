@@ -144,7 +144,8 @@ struct Context
 
   /// Collapse of v into w: false if not allowed; else the SSE increase of v's star with the
   /// values fixed and the number of cells removed. With @a owner, the new cell of every voxel
-  /// of the star is written there (indexed by voxel).
+  /// of the star is written there, in the star's order (its cells in order, each cell's voxels
+  /// ascending).
   bool Evaluate(std::int32_t v,
     std::int32_t w,
     Scratch& s,
@@ -278,6 +279,7 @@ struct Context
     const double limit = old + bound * removed;
     std::size_t last = n; // the new cell of the last voxel that left its cell
     const Sample* samples = this->Samples->data();
+    std::size_t o = 0; // next entry of owner
     for (std::size_t k = 0; k < n; ++k)
     {
       const std::int32_t t = this->VtList[b + k];
@@ -363,7 +365,7 @@ struct Context
         sse += weight * r * r;
         if (owner)
         {
-          owner[q] = this->VtList[b + kb];
+          owner[o++] = this->VtList[b + kb];
         }
       }
       if (!(sse <= limit))
@@ -691,9 +693,22 @@ CollapseStats CollapseEdges(LeafMesh& mesh,
       continue;
     }
 
-    // New owners of the voxels of the accepted stars (disjoint: each voxel written once).
+    // New owners of the voxels of the accepted stars, star after star in star order (the
+    // accepted stars only: in the first round about a fifth of the voxels, the rest of a
+    // per-voxel array would be first touched for nothing).
     const std::size_t nvox = vox.Pos.size();
-    owner.resize(nvox);
+    std::vector<std::size_t> ownerAt(accepted.size() + 1, 0);
+    for (std::size_t i = 0; i < accepted.size(); ++i)
+    {
+      std::size_t cnt = 0;
+      for (std::int64_t q = cx.VtStart[accepted[i]]; q < cx.VtStart[accepted[i] + 1]; ++q)
+      {
+        const std::int32_t t = cx.VtList[q];
+        cnt += mesh.End[t] - mesh.Begin[t];
+      }
+      ownerAt[i + 1] = ownerAt[i] + cnt;
+    }
+    owner.resize(ownerAt.back());
     std::vector<char> ok(accepted.size(), 1);
     std::vector<double> exactCost(accepted.size(), 0.0);
     RunFor(pf,
@@ -706,7 +721,8 @@ CollapseStats CollapseEdges(LeafMesh& mesh,
         {
           const std::int32_t v = accepted[i];
           int removed;
-          ok[i] = cx.Evaluate(v, bestW[v], s, exactCost[i], removed, owner.data()) ? 1 : 0;
+          ok[i] =
+            cx.Evaluate(v, bestW[v], s, exactCost[i], removed, owner.data() + ownerAt[i]) ? 1 : 0;
         }
       });
     std::vector<char> deadCell(nt, 0), changed(nt, 0), deadVert(nv, 0);
@@ -720,10 +736,12 @@ CollapseStats CollapseEdges(LeafMesh& mesh,
       if (!ok[i])
       {
         // Cannot happen (the same evaluation as above); the star keeps its cells and voxels.
+        std::size_t o = ownerAt[i];
         for (std::int64_t q = cx.VtStart[v]; q < cx.VtStart[v + 1]; ++q)
         {
           const std::int32_t t = cx.VtList[q];
-          std::fill(owner.begin() + mesh.Begin[t], owner.begin() + mesh.End[t], t);
+          std::fill(owner.begin() + o, owner.begin() + o + (mesh.End[t] - mesh.Begin[t]), t);
+          o += mesh.End[t] - mesh.Begin[t];
         }
         continue;
       }
@@ -784,14 +802,17 @@ CollapseStats CollapseEdges(LeafMesh& mesh,
         newBegin[newCell[t] + 1] = mesh.End[t] - mesh.Begin[t];
       }
     }
-    auto forStarVoxels = [&](std::int32_t v, auto&& body)
+    // The voxels of accepted star i in its order, with their owner entries.
+    auto forStarVoxels = [&](std::size_t i, auto&& body)
     {
+      const std::int32_t v = accepted[i];
+      const std::int32_t* own = owner.data() + ownerAt[i];
       for (std::int64_t q = cx.VtStart[v]; q < cx.VtStart[v + 1]; ++q)
       {
         const std::int32_t t = cx.VtList[q];
         for (std::uint32_t j = mesh.Begin[t]; j < mesh.End[t]; ++j)
         {
-          body(j);
+          body(j, *own++);
         }
       }
     };
@@ -804,7 +825,8 @@ CollapseStats CollapseEdges(LeafMesh& mesh,
       {
         for (std::int64_t i = b; i < e; ++i)
         {
-          forStarVoxels(accepted[i], [&](std::uint32_t j) { ++newBegin[newCell[owner[j]] + 1]; });
+          forStarVoxels(static_cast<std::size_t>(i),
+            [&](std::uint32_t, std::int32_t t) { ++newBegin[newCell[t] + 1]; });
         }
       });
     for (std::int64_t t = 0; t < nt2; ++t)
@@ -847,10 +869,10 @@ CollapseStats CollapseEdges(LeafMesh& mesh,
               cursor[o] = newBegin[o];
             }
           }
-          forStarVoxels(v,
-            [&](std::uint32_t j)
+          forStarVoxels(static_cast<std::size_t>(i),
+            [&](std::uint32_t j, std::int32_t t)
             {
-              const std::uint32_t to = cursor[newCell[owner[j]]]++;
+              const std::uint32_t to = cursor[newCell[t]]++;
               pos2[to] = vox.Pos[j];
               val2[to] = vox.Val[j];
             });
