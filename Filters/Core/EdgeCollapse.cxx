@@ -8,6 +8,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstring>
 #include <limits>
 #include <utility>
 
@@ -430,8 +431,8 @@ CollapseStats CollapseEdges(LeafMesh& mesh,
   bool final = false;      // take all the cells still to remove, without the bound
   std::vector<std::int32_t, NoInitAllocator<std::int32_t>> owner;
   std::vector<std::uint32_t, NoInitAllocator<std::uint32_t>> cursor;
-  decltype(vox.Pos) pos2;
-  decltype(vox.Val) val2;
+  decltype(vox.Pos) starPos; // the accepted stars' voxels while they are regrouped
+  decltype(vox.Val) starVal;
   std::vector<Sample, NoInitAllocator<Sample>> samples; // Context::Samples, reused by the rounds
   // MaxRounds rounds, the last one final; more final rounds while one still removes cells
   // (the disjoint stars of one round cover about a fifth of the cells: removing half of them,
@@ -696,7 +697,6 @@ CollapseStats CollapseEdges(LeafMesh& mesh,
     // New owners of the voxels of the accepted stars, star after star in star order (the
     // accepted stars only: in the first round about a fifth of the voxels, the rest of a
     // per-voxel array would be first touched for nothing).
-    const std::size_t nvox = vox.Pos.size();
     std::vector<std::size_t> ownerAt(accepted.size() + 1, 0);
     for (std::size_t i = 0; i < accepted.size(); ++i)
     {
@@ -833,26 +833,31 @@ CollapseStats CollapseEdges(LeafMesh& mesh,
     {
       newBegin[t + 1] += newBegin[t];
     }
-    pos2.resize(nvox);
-    val2.resize(nvox);
-    RunFor(pf,
-      nt,
-      256,
-      [&](std::int64_t b, std::int64_t e)
-      {
-        for (std::int64_t t = b; t < e; ++t)
-        {
-          if (!changed[t])
-          {
-            const std::uint32_t to = newBegin[newCell[t]];
-            std::copy(vox.Pos.begin() + mesh.Begin[t], vox.Pos.begin() + mesh.End[t],
-              pos2.begin() + to);
-            std::copy(vox.Val.begin() + mesh.Begin[t], vox.Val.begin() + mesh.End[t],
-              val2.begin() + to);
-          }
-        }
-      });
+    // In place, with a buffer for the accepted stars' voxels only (a full second copy of the
+    // voxel arrays was first touched in the first round, 134 MB at 256^3): (1) the stars'
+    // voxels are gathered into the buffer, grouped by new cell (star after star, each star's new
+    // cells in its order); (2) the unchanged runs move to their new offsets, those moving down
+    // in ascending order, then those moving up in descending order: runs keep their order, so
+    // a run never lands on one that has not moved yet; (3) the buffer's groups fill the gaps
+    // left, which are exactly the new cells of the stars.
+    starPos.resize(ownerAt.back());
+    starVal.resize(ownerAt.back());
     cursor.resize(nt2);
+    // The buffer offset of each of the star's new cells (the same both times it is needed).
+    auto forStarNewCells = [&](std::size_t i, auto&& body)
+    {
+      const std::int32_t v = accepted[i];
+      std::size_t at = ownerAt[i];
+      for (std::int64_t q = cx.VtStart[v]; q < cx.VtStart[v + 1]; ++q)
+      {
+        const std::int32_t o = newCell[cx.VtList[q]];
+        if (o >= 0)
+        {
+          body(o, at);
+          at += newBegin[o + 1] - newBegin[o];
+        }
+      }
+    };
     RunFor(pf,
       static_cast<std::int64_t>(accepted.size()),
       4,
@@ -860,26 +865,56 @@ CollapseStats CollapseEdges(LeafMesh& mesh,
       {
         for (std::int64_t i = b; i < e; ++i)
         {
-          const std::int32_t v = accepted[i];
-          for (std::int64_t q = cx.VtStart[v]; q < cx.VtStart[v + 1]; ++q)
-          {
-            const std::int32_t o = newCell[cx.VtList[q]];
-            if (o >= 0)
-            {
-              cursor[o] = newBegin[o];
-            }
-          }
+          forStarNewCells(static_cast<std::size_t>(i),
+            [&](std::int32_t o, std::size_t at) { cursor[o] = static_cast<std::uint32_t>(at); });
           forStarVoxels(static_cast<std::size_t>(i),
             [&](std::uint32_t j, std::int32_t t)
             {
               const std::uint32_t to = cursor[newCell[t]]++;
-              pos2[to] = vox.Pos[j];
-              val2[to] = vox.Val[j];
+              starPos[to] = vox.Pos[j];
+              starVal[to] = vox.Val[j];
             });
         }
       });
-    vox.Pos.swap(pos2);
-    vox.Val.swap(val2);
+    auto moveRun = [&](std::int64_t t)
+    {
+      const std::uint32_t from = mesh.Begin[t], to = newBegin[newCell[t]];
+      const std::uint32_t len = mesh.End[t] - mesh.Begin[t];
+      std::memmove(vox.Pos.data() + to, vox.Pos.data() + from, len * sizeof(std::uint32_t));
+      std::memmove(vox.Val.data() + to, vox.Val.data() + from, len * sizeof(float));
+    };
+    for (std::int64_t t = 0; t < nt; ++t)
+    {
+      if (!changed[t] && newBegin[newCell[t]] < mesh.Begin[t])
+      {
+        moveRun(t);
+      }
+    }
+    for (std::int64_t t = nt - 1; t >= 0; --t)
+    {
+      if (!changed[t] && newBegin[newCell[t]] > mesh.Begin[t])
+      {
+        moveRun(t);
+      }
+    }
+    RunFor(pf,
+      static_cast<std::int64_t>(accepted.size()),
+      4,
+      [&](std::int64_t b, std::int64_t e)
+      {
+        for (std::int64_t i = b; i < e; ++i)
+        {
+          forStarNewCells(static_cast<std::size_t>(i),
+            [&](std::int32_t o, std::size_t at)
+            {
+              const std::size_t len = newBegin[o + 1] - newBegin[o];
+              std::copy(starPos.begin() + at, starPos.begin() + at + len,
+                vox.Pos.begin() + newBegin[o]);
+              std::copy(starVal.begin() + at, starVal.begin() + at + len,
+                vox.Val.begin() + newBegin[o]);
+            });
+        }
+      });
 
     // Cell arrays in place (a cell only moves down); the element systems and value ranges of
     // unchanged cells move with them, those of changed cells are computed from their voxels.
