@@ -1312,6 +1312,26 @@ FlipStats FlipEdgesImpl(LeafMesh& mesh,
     stats.Failed = true;
     return stats;
   }
+  // What the gather below does not need goes first, back to the system (most of it in
+  // mid-sized blocks that glibc would keep resident): the rounds' candidates and the per-slot
+  // arrays already copied out. At 256^3 to 200k some 110 MB, under which the gather's new
+  // array would otherwise have come, the pass's peak (above the collapses' and the
+  // relocation's) and on this virtual machine 2.7-3.6 ms per 2 MB page touched first.
+  LargeVector<Candidate>().swap(cands);
+  LargeVector<Candidate>().swap(good);
+  std::vector<std::vector<Candidate>>().swap(blockCands);
+  std::vector<char>().swap(active);
+  std::vector<char>().swap(touched);
+  LargeVector<std::int32_t>().swap(fl.T);
+  LargeVector<std::int32_t>().swap(fl.N);
+  LargeVector<double>().swap(fl.SSE);
+  LargeVector<double>().swap(fl.Cnt);
+  LargeVector<double>().swap(fl.FloorQ);
+  LargeVector<double>().swap(fl.FloorS);
+  LargeVector<int>().swap(fl.Level);
+#if defined(__GLIBC__)
+  malloc_trim(0);
+#endif
   {
     // Gather straight into new arrays, cell by cell, positions then values (one new array at a
     // time: 4 bytes per voxel at the peak).
@@ -1335,8 +1355,6 @@ FlipStats FlipEdgesImpl(LeafMesh& mesh,
     gather(vox.Pos);
     gather(vox.Val);
   }
-  LargeVector<std::int32_t>().swap(fl.T);
-  LargeVector<std::int32_t>().swap(fl.N);
   fl.Blocks.clear();
   fl.Blocks.shrink_to_fit();
   mesh.Tets.swap(tets);
