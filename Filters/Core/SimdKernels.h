@@ -4,8 +4,9 @@
  * @brief Choice among the variants of the reduction's voxel loops (plain C++, SSE2, AVX2).
  *
  * The vertex relocation and the edge flips evaluate candidate cells over their voxels, the edge
- * collapses search the new cell of each voxel that leaves its cell, and the bisection sums the
- * moments of new cells, in loops that come in several variants. Every
+ * collapses search the new cell of each voxel that leaves its cell, and the bisection splits a
+ * cell's voxels by the bisecting plane and sums the moments of the new cells, in loops that come
+ * in several variants. Every
  * variant computes each voxel's terms with the same operations in the same order and no fused
  * multiply-add (the core is compiled with -ffp-contract=off, so that a build for a processor
  * with FMA does not contract them either), and sums them in the same order, so all give the

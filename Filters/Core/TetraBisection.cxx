@@ -441,9 +441,115 @@ std::uint32_t PartitionKernel(
   return kept;
 }
 
+#if defined(TETRACAST_HAVE_AVX2_KERNEL)
+/// For PartitionStableAVX2, per mask of the four lanes that stay: the byte shuffles that pack
+/// those lanes (Keep) and the others (Other) to the front in lane order, and their number.
+struct LanePacks
+{
+  alignas(16) std::uint8_t Keep[16][16];
+  alignas(16) std::uint8_t Other[16][16];
+  std::uint32_t Kept[16];
+  LanePacks()
+  {
+    for (int m = 0; m < 16; ++m)
+    {
+      int k = 0, o = 0;
+      for (int l = 0; l < 4; ++l)
+      {
+        std::uint8_t* to = (m >> l) & 1 ? &this->Keep[m][4 * k++] : &this->Other[m][4 * o++];
+        for (int c = 0; c < 4; ++c)
+        {
+          to[c] = static_cast<std::uint8_t>(4 * l + c);
+        }
+      }
+      this->Kept[m] = static_cast<std::uint32_t>(k);
+      std::fill(&this->Keep[m][4 * k], &this->Keep[m][16], std::uint8_t(0x80)); // zero lanes
+      std::fill(&this->Other[m][4 * o], &this->Other[m][16], std::uint8_t(0x80));
+    }
+  }
+};
+const LanePacks PackTables;
+
+/// PartitionKernel's stable branch-free partition (ranges up to StablePartitionVoxels) four
+/// voxels at a time: the sides from n0 x + n1 y + n2 z in four lanes, with the same products
+/// summed in the same order as DirectCoords::Dot and TableCoords::Dot (no FMA), so the same
+/// sides and the same order of both parts; each side's lanes packed by a byte shuffle and stored
+/// whole (the lanes past the packed ones land on slots that are rewritten later: the kept
+/// part's on slots already read, the other part's in the buffer, which has 4 slots to spare).
+__attribute__((target("avx2"))) std::uint32_t PartitionStableAVX2(VoxelSet& vox,
+  std::uint32_t b,
+  std::uint32_t e,
+  const double n[3],
+  double off,
+  std::uint32_t* op,
+  float* ov)
+{
+  std::uint32_t* pos = vox.Pos.data();
+  float* val = vox.Val.data();
+  const __m128i mx = _mm_set1_epi32(static_cast<int>(vox.MaskX));
+  const __m128i my = _mm_set1_epi32(static_cast<int>(vox.MaskY));
+  const __m128i sy = _mm_cvtsi32_si128(vox.ShiftY);
+  const __m128i sz = _mm_cvtsi32_si128(vox.ShiftZ);
+  const __m256d c0 = _mm256_set1_pd(n[0]), c1 = _mm256_set1_pd(n[1]), c2 = _mm256_set1_pd(n[2]);
+  const __m256d vo = _mm256_set1_pd(off);
+  std::uint32_t kept = b;
+  std::size_t other = 0;
+  std::uint32_t q = b;
+  for (; q + 4 <= e; q += 4)
+  {
+    const __m128i p = _mm_loadu_si128(reinterpret_cast<const __m128i*>(pos + q));
+    const __m128i v = _mm_castps_si128(_mm_loadu_ps(val + q));
+    const __m256d x = _mm256_cvtepi32_pd(_mm_and_si128(p, mx));
+    const __m256d y = _mm256_cvtepi32_pd(_mm_and_si128(_mm_srl_epi32(p, sy), my));
+    const __m256d z = _mm256_cvtepi32_pd(_mm_srl_epi32(p, sz));
+    const __m256d d = _mm256_add_pd(
+      _mm256_add_pd(_mm256_mul_pd(c0, x), _mm256_mul_pd(c1, y)), _mm256_mul_pd(c2, z));
+    const int m = _mm256_movemask_pd(_mm256_cmp_pd(d, vo, _CMP_GE_OQ));
+    const __m128i sk = _mm_load_si128(reinterpret_cast<const __m128i*>(PackTables.Keep[m]));
+    const __m128i so = _mm_load_si128(reinterpret_cast<const __m128i*>(PackTables.Other[m]));
+    _mm_storeu_si128(reinterpret_cast<__m128i*>(pos + kept), _mm_shuffle_epi8(p, sk));
+    _mm_storeu_si128(reinterpret_cast<__m128i*>(val + kept), _mm_shuffle_epi8(v, sk));
+    _mm_storeu_si128(reinterpret_cast<__m128i*>(op + other), _mm_shuffle_epi8(p, so));
+    _mm_storeu_si128(reinterpret_cast<__m128i*>(ov + other), _mm_shuffle_epi8(v, so));
+    kept += PackTables.Kept[m];
+    other += 4 - PackTables.Kept[m];
+  }
+  const DirectCoords dc = MakeDirect(vox, n);
+  for (; q < e; ++q)
+  {
+    const std::uint32_t p = pos[q];
+    const float v = val[q];
+    const std::uint32_t keep = dc.Dot(p) >= off ? 1u : 0u;
+    pos[kept] = p;
+    val[kept] = v;
+    op[other] = p;
+    ov[other] = v;
+    kept += keep;
+    other += 1u - keep;
+  }
+  std::copy(op, op + other, pos + kept);
+  std::copy(ov, ov + other, val + kept);
+  return kept;
+}
+
+/// The other side's buffer of PartitionStableAVX2 (4 slots to spare for its whole stores).
+struct PartitionScratch
+{
+  std::vector<std::uint32_t> Pos = std::vector<std::uint32_t>(StablePartitionVoxels + 4);
+  std::vector<float> Val = std::vector<float>(StablePartitionVoxels + 4);
+};
+#endif
+
 std::uint32_t PartitionRange(
   VoxelSet& vox, std::uint32_t b, std::uint32_t e, const double n[3], double off)
 {
+#if defined(TETRACAST_HAVE_AVX2_KERNEL)
+  if (e - b <= StablePartitionVoxels && ActiveSimdKernel() == SimdKernel::AVX2)
+  {
+    PartitionScratch& s = ThreadLocal<PartitionScratch>();
+    return PartitionStableAVX2(vox, b, e, n, off, s.Pos.data(), s.Val.data());
+  }
+#endif
   // n0 x + n1 y + n2 z, evaluated left to right from the same products either way.
   return UseTables(vox, b, e) ? PartitionKernel(vox, b, e, MakeTables(vox, n, false), off)
                               : PartitionKernel(vox, b, e, MakeDirect(vox, n), off);
