@@ -49,8 +49,8 @@
  * to 200,000 tetrahedra took 5.9 / 5.9 s with the defaults on two threads of a shared 2-core
  * machine, 4.4 s with CoarseningFraction 0 (relative RMS error 0.00243 / 0.00252; 2.2 s
  * with neither collapses, sweeps nor flips, 0.0043 in an earlier measurement); Colin27
- * resampled to 256^3 6.1 / 6.2 s against 4.5 s (0.01822 / 0.02069); the benchmark report's
- * smooth synthetic volume 3.7 s.
+ * resampled to 256^3 5.9-6.2 s against 4.5 s (0.01822 / 0.02069); the benchmark report's
+ * smooth synthetic volume 3.4-4.2 s (peak memory about 590 MB).
  *
  * @sa
  * vtkTetraRayCastMapper vtkAdaptiveVolumeMapper vtkDataSetTriangleFilter
