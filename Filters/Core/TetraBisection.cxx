@@ -385,6 +385,38 @@ void AccumulateMoments(const VoxelSet& vox,
 /// scan.
 constexpr std::uint32_t StablePartitionVoxels = 1u << 16;
 
+/// The stable branch-free partition (PartitionKernel) of the voxels [q, e), continuing the
+/// kept part at @a kept and the other side's buffer at @a other; then the other side is copied
+/// behind the kept part. Returns the first index of the other side.
+template <typename Coords>
+std::uint32_t StablePartitionFrom(std::uint32_t* pos,
+  float* val,
+  std::uint32_t q,
+  std::uint32_t e,
+  const Coords& cc,
+  double off,
+  std::uint32_t kept,
+  std::size_t other,
+  std::uint32_t* op,
+  float* ov)
+{
+  for (; q < e; ++q)
+  {
+    const std::uint32_t p = pos[q];
+    const float v = val[q];
+    const std::uint32_t keep = cc.Dot(p) >= off ? 1u : 0u;
+    pos[kept] = p;
+    val[kept] = v;
+    op[other] = p;
+    ov[other] = v;
+    kept += keep;
+    other += 1u - keep;
+  }
+  std::copy(op, op + other, pos + kept);
+  std::copy(ov, ov + other, val + kept);
+  return kept;
+}
+
 /// Partitions the voxels [b, e) in place by the plane n.x >= off, those first; returns the
 /// first index of the other side. Up to StablePartitionVoxels stably (both sides keep their
 /// order) and without branches on the side (half the voxels go either way: a branch
@@ -422,23 +454,7 @@ std::uint32_t PartitionKernel(
   thread_local std::vector<float> otherVal(StablePartitionVoxels);
   std::uint32_t* op = otherPos.data();
   float* ov = otherVal.data();
-  std::uint32_t kept = b;
-  std::size_t other = 0;
-  for (std::uint32_t q = b; q < e; ++q)
-  {
-    const std::uint32_t p = pos[q];
-    const float v = val[q];
-    const std::uint32_t keep = cc.Dot(p) >= off ? 1u : 0u;
-    pos[kept] = p;
-    val[kept] = v;
-    op[other] = p;
-    ov[other] = v;
-    kept += keep;
-    other += 1u - keep;
-  }
-  std::copy(op, op + other, pos + kept);
-  std::copy(ov, ov + other, val + kept);
-  return kept;
+  return StablePartitionFrom(pos, val, b, e, cc, off, b, 0, op, ov);
 }
 
 #if defined(TETRACAST_HAVE_AVX2_KERNEL)
@@ -514,22 +530,7 @@ __attribute__((target("avx2"))) std::uint32_t PartitionStableAVX2(VoxelSet& vox,
     kept += PackTables.Kept[m];
     other += 4 - PackTables.Kept[m];
   }
-  const DirectCoords dc = MakeDirect(vox, n);
-  for (; q < e; ++q)
-  {
-    const std::uint32_t p = pos[q];
-    const float v = val[q];
-    const std::uint32_t keep = dc.Dot(p) >= off ? 1u : 0u;
-    pos[kept] = p;
-    val[kept] = v;
-    op[other] = p;
-    ov[other] = v;
-    kept += keep;
-    other += 1u - keep;
-  }
-  std::copy(op, op + other, pos + kept);
-  std::copy(ov, ov + other, val + kept);
-  return kept;
+  return StablePartitionFrom(pos, val, q, e, MakeDirect(vox, n), off, kept, other, op, ov);
 }
 
 /// The other side's buffer of PartitionStableAVX2 (4 slots to spare for its whole stores).
