@@ -385,6 +385,14 @@ void AccumulateMoments(const VoxelSet& vox,
 /// scan.
 constexpr std::uint32_t StablePartitionVoxels = 1u << 16;
 
+/// The other side's buffer of the stable partition, per thread (4 slots to spare for the whole
+/// stores of PartitionStableAVX2).
+struct PartitionScratch
+{
+  std::vector<std::uint32_t> Pos = std::vector<std::uint32_t>(StablePartitionVoxels + 4);
+  std::vector<float> Val = std::vector<float>(StablePartitionVoxels + 4);
+};
+
 /// The stable branch-free partition (PartitionKernel) of the voxels [q, e), continuing the
 /// kept part at @a kept and the other side's buffer at @a other; then the other side is copied
 /// behind the kept part. Returns the first index of the other side.
@@ -450,10 +458,9 @@ std::uint32_t PartitionKernel(
     }
     return i;
   }
-  thread_local std::vector<std::uint32_t> otherPos(StablePartitionVoxels);
-  thread_local std::vector<float> otherVal(StablePartitionVoxels);
-  std::uint32_t* op = otherPos.data();
-  float* ov = otherVal.data();
+  PartitionScratch& s = ThreadLocal<PartitionScratch>();
+  std::uint32_t* op = s.Pos.data();
+  float* ov = s.Val.data();
   return StablePartitionFrom(pos, val, b, e, cc, off, b, 0, op, ov);
 }
 
@@ -533,12 +540,6 @@ __attribute__((target("avx2"))) std::uint32_t PartitionStableAVX2(VoxelSet& vox,
   return StablePartitionFrom(pos, val, q, e, MakeDirect(vox, n), off, kept, other, op, ov);
 }
 
-/// The other side's buffer of PartitionStableAVX2 (4 slots to spare for its whole stores).
-struct PartitionScratch
-{
-  std::vector<std::uint32_t> Pos = std::vector<std::uint32_t>(StablePartitionVoxels + 4);
-  std::vector<float> Val = std::vector<float>(StablePartitionVoxels + 4);
-};
 #endif
 
 std::uint32_t PartitionRange(
