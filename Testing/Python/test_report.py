@@ -123,6 +123,17 @@ def test_quick_report_structure_and_sanity(tmp_path):
     assert big["seconds"] == sorted(big["seconds_runs"])[0]
     assert all(len(r["seconds_runs"]) == 1 for r in rows if r is not big)
     assert s["reduction"]["exponent"] is not None
+    # The largest size again on the report's real data, defaults and without coarsening, each
+    # in volume_repeats workers: both reach the target, the defaults (with the collapses) with
+    # the smaller error.
+    real = {r["variant"]: r for r in s["reduction_real"]}
+    assert set(real) == {"defaults", "CoarseningFraction 0"}, real
+    for r in real.values():
+        assert r["n"] == big["n"] and len(r["seconds_runs"]) == 2, r
+        assert 0.9 * r["target"] <= r["tets"] <= 1.01 * r["target"], r
+        assert r["seconds"] == sorted(r["seconds_runs"])[0] and r["peak_rss_mb"] > 0.0, r
+    assert 0.0 < real["defaults"]["relative_rms_error"] \
+        < real["CoarseningFraction 0"]["relative_rms_error"], real
 
     # Blend modes on one mesh (issue 5): every mode timed, gradients cost memory only where
     # used (shaded composite, smooth iso-surfaces).

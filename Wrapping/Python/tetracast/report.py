@@ -928,6 +928,29 @@ class Report:
         result["reduction"] = {"target": self.cfg["volume_target"], "rows": rows,
                                "exponent": fit_power([r["voxels"] for r in rows],
                                                      [r["seconds"] for r in rows])}
+        # The same size on this report's real data (resampled to largest^3: real data sets here
+        # are smaller), with the defaults and without coarsening (the faster setting), the two
+        # alternating so that both see the same drift of the machine.
+        variants = [("defaults", {}), ("CoarseningFraction 0", {"CoarseningFraction": 0.0})]
+        runs = {label: [] for label, _ in variants}
+        for _ in range(self.cfg["volume_repeats"]):
+            for label, options in variants:
+                runs[label].append(self._worker(["reduce-data", self.name, str(largest),
+                                                 str(self.cfg["volume_target"]),
+                                                 json.dumps(options)]))
+        real = []
+        for label, _ in variants:
+            r = dict(sorted(runs[label], key=lambda x: x["seconds"])[(len(runs[label]) - 1) // 2])
+            r["variant"] = label
+            r["seconds_runs"] = [x["seconds"] for x in runs[label]]
+            r["peak_rss_mb"] = max(x["peak_rss_mb"] for x in runs[label])
+            real.append(r)
+            self.progress("scaling: reduce %s resampled to %d^3 to %d tetrahedra (%s): %s s, "
+                          "relative RMS %.5f, peak %.0f MB"
+                          % (self.name, largest, r["tets"], label,
+                             " / ".join("%.2f" % x for x in r["seconds_runs"]),
+                             r["relative_rms_error"], r["peak_rss_mb"]))
+        result["reduction_real"] = real
         self.scaling_result = result
 
     # -- analysis and output -------------------------------------------------------------------
@@ -1484,6 +1507,17 @@ def write_markdown(result, path):
                 r["relative_rms_error"], r["peak_rss_mb"]))
         lines.append("")
         lines.append("Fitted growth: time ~ voxels^%s." % _f(red["exponent"], "%.2f"))
+        real = s.get("reduction_real") or []
+        if real:
+            lines += ["", "The same size on this report's data set, resampled trilinearly to "
+                      "N^3 over its bounds (runs alternate between the two settings):", "",
+                      "| data | volume | settings | seconds | runs | tets | relative RMS | "
+                      "peak RSS MB |", "|---|---|---|---|---|---|---|---|"]
+            for r in real:
+                lines.append("| %s (%s) | %d^3 | %s | %.2f | %s | %d | %.5f | %.0f |" % (
+                    os.path.basename(r["dataset"]), r["scalar_type"], r["n"], r["variant"],
+                    r["seconds"], " / ".join("%.2f" % x for x in r["seconds_runs"]), r["tets"],
+                    r["relative_rms_error"], r["peak_rss_mb"]))
     et = result.get("early_termination_factor") or []
     if et:
         lines += ["", "## Early termination: full-mesh time / reduced-mesh time (stiff-aware)",

@@ -9,6 +9,9 @@ Commands::
     render VTU SIZE CONFIG_JSON   render a mesh with vtkTetraRayCastMapper (stiff-aware, default
                                   termination); CONFIG_JSON holds range, preset, view, repeats
     reduce N TARGET               reduce a synthetic smooth N^3 volume to TARGET tetrahedra
+    reduce-data NAME N TARGET OPTIONS_JSON
+                                  reduce data set NAME resampled to N^3 to TARGET tetrahedra
+                                  with filter options {"CoarseningFraction": 0.0, ...}
 """
 
 import json
@@ -100,6 +103,47 @@ def cmd_reduce(n, target):
             "peak_rss_mb": _peak_rss_mb()}
 
 
+def resampled_volume(name, n):
+    """Data set @a name (tetracast.data) resampled trilinearly to exactly N^3 voxels over its
+    bounds (the real data here is smaller than 256^3; the reduction's time at 256^3 on real
+    data, not only on the smooth synthetic volume)."""
+    from vtkmodules.vtkImagingCore import vtkImageReslice
+
+    from . import data
+
+    img = data.load(name)
+    lo, hi = img.GetBounds()[0::2], img.GetBounds()[1::2]
+    rs = vtkImageReslice()
+    rs.SetInputData(img)
+    rs.SetInterpolationModeToLinear()
+    rs.SetOutputOrigin(lo)
+    rs.SetOutputSpacing([(h - l) / (n - 1) for l, h in zip(lo, hi)])
+    rs.SetOutputExtent(0, n - 1, 0, n - 1, 0, n - 1)
+    rs.Update()
+    return rs.GetOutput()
+
+
+def cmd_reduce_data(name, n, target, options):
+    """Like cmd_reduce, on resampled_volume(name, n), with filter options (SetX(value))."""
+    import tetracast
+
+    img = resampled_volume(name, n)
+    red = tetracast.vtkAdaptiveTetrahedralReduction()
+    red.SetInputData(img)
+    red.SetTargetNumberOfTetrahedra(target)
+    for key, value in sorted(options.items()):
+        getattr(red, "Set" + key)(value)
+    t0 = time.perf_counter()
+    red.Update()
+    seconds = time.perf_counter() - t0
+    out = red.GetOutput()
+    return {"dataset": name, "n": n, "voxels": n ** 3, "target": target, "options": options,
+            "scalar_type": img.GetPointData().GetScalars().GetDataTypeAsString(),
+            "seconds": seconds, "tets": out.GetNumberOfCells(),
+            "vertices": out.GetNumberOfPoints(),
+            "relative_rms_error": red.GetRelativeRMSError(), "peak_rss_mb": _peak_rss_mb()}
+
+
 def _peak_rss_mb():
     """Peak resident memory of this process (MB), volume and interpreter included.
 
@@ -120,6 +164,8 @@ def main(argv):
         result = cmd_render(argv[1], int(argv[2]), json.loads(argv[3]))
     elif len(argv) >= 3 and argv[0] == "reduce":
         result = cmd_reduce(int(argv[1]), int(argv[2]))
+    elif len(argv) >= 5 and argv[0] == "reduce-data":
+        result = cmd_reduce_data(argv[1], int(argv[2]), int(argv[3]), json.loads(argv[4]))
     else:
         sys.stderr.write(__doc__)
         return 2
