@@ -95,6 +95,15 @@ TC_VARIANTS = [("stiff", 0.99), ("stiff", 1.0), ("stiff", 0.8),
 DEFAULT_VARIANT = ("stiff", 0.99)
 
 
+def _median_run(runs):
+    """Of reduction runs (report_worker results): the median one by time (the lower middle of
+    an even count) with every run's seconds and the highest peak memory."""
+    r = dict(sorted(runs, key=lambda x: x["seconds"])[(len(runs) - 1) // 2])
+    r["seconds_runs"] = [x["seconds"] for x in runs]
+    r["peak_rss_mb"] = max(x["peak_rss_mb"] for x in runs)
+    return r
+
+
 class Progress:
     """One line per step on stderr, with the elapsed time."""
 
@@ -916,11 +925,8 @@ class Report:
         rows = []
         largest = max(self.cfg["volume_sizes"])
         for n in self.cfg["volume_sizes"]:
-            runs = [self._worker(["reduce", str(n), str(self.cfg["volume_target"])])
-                    for _ in range(self.cfg["volume_repeats"] if n == largest else 1)]
-            r = dict(sorted(runs, key=lambda x: x["seconds"])[(len(runs) - 1) // 2])
-            r["seconds_runs"] = [x["seconds"] for x in runs]
-            r["peak_rss_mb"] = max(x["peak_rss_mb"] for x in runs)
+            r = _median_run([self._worker(["reduce", str(n), str(self.cfg["volume_target"])])
+                             for _ in range(self.cfg["volume_repeats"] if n == largest else 1)])
             rows.append(r)
             self.progress("scaling: reduce synthetic %d^3 to %d tetrahedra: %s s, peak %.0f MB"
                           % (n, r["tets"], " / ".join("%.2f" % x for x in r["seconds_runs"]),
@@ -940,10 +946,8 @@ class Report:
                                                  json.dumps(options)]))
         real = []
         for label, _ in variants:
-            r = dict(sorted(runs[label], key=lambda x: x["seconds"])[(len(runs[label]) - 1) // 2])
+            r = _median_run(runs[label])
             r["variant"] = label
-            r["seconds_runs"] = [x["seconds"] for x in runs[label]]
-            r["peak_rss_mb"] = max(x["peak_rss_mb"] for x in runs[label])
             real.append(r)
             self.progress("scaling: reduce %s resampled to %d^3 to %d tetrahedra (%s): %s s, "
                           "relative RMS %.5f, peak %.0f MB"

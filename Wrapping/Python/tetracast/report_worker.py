@@ -86,21 +86,29 @@ def cmd_render(vtu, size, config):
             "env_VTK_SMP_MAX_THREADS": os.environ.get("VTK_SMP_MAX_THREADS")}
 
 
-def cmd_reduce(n, target):
+def _timed_reduction(img, target, options=None):
+    """vtkAdaptiveTetrahedralReduction of @a img to @a target tetrahedra with filter options
+    (SetX(value)), timed: the fields every reduce command reports."""
     import tetracast
 
-    img = synthetic_volume(n)
     red = tetracast.vtkAdaptiveTetrahedralReduction()
     red.SetInputData(img)
     red.SetTargetNumberOfTetrahedra(target)
+    for key, value in sorted((options or {}).items()):
+        getattr(red, "Set" + key)(value)
     t0 = time.perf_counter()
     red.Update()
     seconds = time.perf_counter() - t0
     out = red.GetOutput()
-    return {"n": n, "voxels": n ** 3, "target": target, "seconds": seconds,
-            "tets": out.GetNumberOfCells(), "vertices": out.GetNumberOfPoints(),
-            "relative_rms_error": red.GetRelativeRMSError(),
-            "peak_rss_mb": _peak_rss_mb()}
+    return {"target": target, "seconds": seconds, "tets": out.GetNumberOfCells(),
+            "vertices": out.GetNumberOfPoints(),
+            "relative_rms_error": red.GetRelativeRMSError(), "peak_rss_mb": _peak_rss_mb()}
+
+
+def cmd_reduce(n, target):
+    result = {"n": n, "voxels": n ** 3}
+    result.update(_timed_reduction(synthetic_volume(n), target))
+    return result
 
 
 def resampled_volume(name, n):
@@ -125,23 +133,11 @@ def resampled_volume(name, n):
 
 def cmd_reduce_data(name, n, target, options):
     """Like cmd_reduce, on resampled_volume(name, n), with filter options (SetX(value))."""
-    import tetracast
-
     img = resampled_volume(name, n)
-    red = tetracast.vtkAdaptiveTetrahedralReduction()
-    red.SetInputData(img)
-    red.SetTargetNumberOfTetrahedra(target)
-    for key, value in sorted(options.items()):
-        getattr(red, "Set" + key)(value)
-    t0 = time.perf_counter()
-    red.Update()
-    seconds = time.perf_counter() - t0
-    out = red.GetOutput()
-    return {"dataset": name, "n": n, "voxels": n ** 3, "target": target, "options": options,
-            "scalar_type": img.GetPointData().GetScalars().GetDataTypeAsString(),
-            "seconds": seconds, "tets": out.GetNumberOfCells(),
-            "vertices": out.GetNumberOfPoints(),
-            "relative_rms_error": red.GetRelativeRMSError(), "peak_rss_mb": _peak_rss_mb()}
+    result = {"dataset": name, "n": n, "voxels": n ** 3, "options": options,
+              "scalar_type": img.GetPointData().GetScalars().GetDataTypeAsString()}
+    result.update(_timed_reduction(img, target, options))
+    return result
 
 
 def _peak_rss_mb():
