@@ -97,6 +97,23 @@ def test_quick_report_structure_and_sanity(tmp_path):
         assert 0.0 < a["adaptive_relative_rms"] < a["uniform_relative_rms"] <= 1.0, a
         assert abs(a["uniform_tets"] - a["adaptive_tets"]) <= 0.2 * a["adaptive_tets"], a
         assert a["ratio"] < 1.0, a
+    # Both meshing strategies at every level, near the target; the summary follows the rows.
+    ms = res["meshing_strategies"]
+    assert ms["default"] == "bisection" and ms["other"] == "tetgen delaunay", ms
+    assert [lv["target"] for lv in ms["levels"]] == sorted(res["meta"]["config"]["levels"])
+    for lv in ms["levels"]:
+        for side in ("default", "other"):
+            assert 0.9 * lv["target"] <= lv[side + "_tets"] <= 1.02 * lv["target"], lv
+            assert 0.0 < lv[side + "_relative_rms"] <= lv[side + "_relative_max"], lv
+            assert lv[side + "_s"] > 0.0 and 0.0 < lv[side + "_uniform_ratio"] < 1.0, lv
+        assert lv["lower_rms"] == (lv["default"] if lv["default_relative_rms"]
+                                   <= lv["other_relative_rms"] else lv["other"]), lv
+    assert ms["default_lower_rms_levels"] == sum(lv["lower_rms"] == "bisection"
+                                                 for lv in ms["levels"])
+    assert (out / "strategies.csv").is_file()
+    # The bisection mesh of the table-1 level is the one compared here.
+    t1 = {r["cells"]: r for r in levels}
+    assert all(lv["default_tets"] in t1 for lv in ms["levels"]), (t1, ms)
     # Omitting empty cells at the same count target: the kept mesh has about the target's
     # cells, covers every voxel the transfer function shows and approximates them better.
     om = res["omit_empty_cells"]

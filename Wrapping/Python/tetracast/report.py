@@ -520,20 +520,75 @@ def resample(image, dims):
     return r.GetOutput()
 
 
-def reduce(image, target, keep_from=None):
+def reduce(image, target, keep_from=None, strategy=None):
     """Adaptive L2 reduction -> (filter, grid, seconds); with @a keep_from, OmitEmptyCells with
-    the keep range [keep_from, +inf)."""
+    the keep range [keep_from, +inf); with @a strategy, that MeshingStrategy (else the
+    default)."""
     import tetracast
 
     red = tetracast.vtkAdaptiveTetrahedralReduction()
     red.SetInputData(image)
     red.SetTargetNumberOfTetrahedra(int(target))
+    if strategy is not None:
+        red.SetMeshingStrategy(strategy)
     if keep_from is not None:
         red.OmitEmptyCellsOn()
         red.SetKeepRange(keep_from, 1e300)
     t0 = time.perf_counter()
     red.Update()
     return red, red.GetOutput(), time.perf_counter() - t0
+
+
+STRATEGY_NAMES = {0: "bisection", 1: "tetgen delaunay"}
+
+
+def strategy_row(red, grid, target, seconds):
+    """One reduction of the meshing-strategy comparison."""
+    return {"strategy": STRATEGY_NAMES.get(red.GetMeshingStrategy(),
+                                           str(red.GetMeshingStrategy())),
+            "default": red.GetMeshingStrategy() ==
+            type(red)().GetMeshingStrategy(),
+            "target": target, "tets": grid.GetNumberOfCells(),
+            "vertices": grid.GetNumberOfPoints(), "reduction_s": seconds,
+            "l2_relative_rms": red.GetRelativeRMSError(),
+            "l2_relative_max": red.GetRelativeMaximumError()}
+
+
+def compare_strategies(rows, approximation):
+    """Level by level, the strategies' errors and times (with the uniform grid's error where
+    the approximation table has it): the lower RMS and the time ratio other / default; then a
+    summary of the levels each strategy wins."""
+    uniform = {a["target"]: a["uniform_relative_rms"] for a in approximation}
+    levels = []
+    for target in sorted({r["target"] for r in rows}):
+        d = [r for r in rows if r["target"] == target and r["default"]]
+        o = [r for r in rows if r["target"] == target and not r["default"]]
+        if not d or not o:
+            continue
+        d, o = d[0], o[0]
+        u = uniform.get(target)
+        levels.append({
+            "target": target, "default": d["strategy"], "other": o["strategy"],
+            "default_tets": d["tets"], "other_tets": o["tets"],
+            "default_relative_rms": d["l2_relative_rms"],
+            "other_relative_rms": o["l2_relative_rms"],
+            "default_relative_max": d["l2_relative_max"],
+            "other_relative_max": o["l2_relative_max"],
+            "default_s": d["reduction_s"], "other_s": o["reduction_s"],
+            "rms_ratio_other_over_default": o["l2_relative_rms"]
+            / max(d["l2_relative_rms"], 1e-300),
+            "time_ratio_other_over_default": o["reduction_s"] / max(d["reduction_s"], 1e-300),
+            "default_uniform_ratio": d["l2_relative_rms"] / u if u else None,
+            "other_uniform_ratio": o["l2_relative_rms"] / u if u else None,
+            "lower_rms": d["strategy"] if d["l2_relative_rms"] <= o["l2_relative_rms"]
+            else o["strategy"]})
+    if not levels:
+        return None
+    wins = sum(1 for lv in levels if lv["lower_rms"] == lv["default"])
+    times = sorted(lv["time_ratio_other_over_default"] for lv in levels)
+    return {"levels": levels, "default": levels[0]["default"], "other": levels[0]["other"],
+            "default_lower_rms_levels": wins, "number_of_levels": len(levels),
+            "median_time_ratio_other_over_default": times[len(times) // 2]}
 
 
 # ------------------------------------------------------------------------------------------
@@ -564,6 +619,7 @@ class Report:
         if getattr(args, "reference_max_tets", None):
             self.cfg["reference_max_tets"] = args.reference_max_tets
         self.skipped = []  # {"part", "reason"}: measurements left out, and why
+        self.strategy_rows = []  # one reduction per level and meshing strategy
         self.size = (self.cfg["size"], self.cfg["size"])
 
     # -- set-up -------------------------------------------------------------------------------
@@ -741,6 +797,7 @@ class Report:
                     "l2_relative_rms": red.GetRelativeRMSError(),
                     "l2_relative_max": red.GetRelativeMaximumError(),
                     "sampling_relative_rms": red.GetSamplingRelativeRMSError()}
+            self.strategy_rows.append(strategy_row(red, grid, target, t_red))
             mapper = make_tetracast(grid, "reference", 1.0, "exponential")
             mesh_ref, _, pre = time_tetracast(mapper, self.prop, self.camera, self.size, 1)
             memory = mapper.GetPreprocessedMemory() / 1e6
@@ -811,6 +868,25 @@ class Report:
                          mesh_reference=mesh_ref)
             if target == self.cfg["levels"][-1]:
                 self.images["uniform"] = rgb
+
+    def meshing_strategies(self):
+        """Issue 3's two meshing strategies at every level: the default (the adaptive_levels
+        reduction above) and the other one, same target, same data, one reduction each in this
+        process. Which has the lower L2 error at how many levels, and at what time."""
+        import tetracast
+
+        cls = tetracast.vtkAdaptiveTetrahedralReduction
+        default = cls().GetMeshingStrategy()
+        other = cls.TETGEN_DELAUNAY if default == cls.BISECTION else cls.BISECTION
+        for target in sorted(self.meshes):
+            red, grid, t_red = reduce(self.image, target, strategy=other)
+            self.strategy_rows.append(strategy_row(red, grid, target, t_red))
+            self.progress("meshing strategy %s, level %d: %d tetrahedra in %.2f s (L2 relative "
+                          "RMS %.5f)" % (self.strategy_rows[-1]["strategy"], target,
+                                         grid.GetNumberOfCells(), t_red,
+                                         red.GetRelativeRMSError()))
+        self.strategy_result = compare_strategies(self.strategy_rows,
+                                                  self.approximation())
 
     def fixed_point(self):
         """vtkFixedPointVolumeRayCastMapper on the full-resolution volume."""
@@ -1322,6 +1398,7 @@ class Report:
                   "empty_space_skipping": getattr(self, "skip_result", None),
                   "omit_empty_cells": getattr(self, "omit_result", None),
                   "approximation": self.approximation(),
+                  "meshing_strategies": getattr(self, "strategy_result", None),
                   "stability": getattr(self, "stability_result", None),
                   "skipped": self.skipped}
         with open(os.path.join(self.output, "results.json"), "w") as f:
@@ -1329,6 +1406,9 @@ class Report:
         write_csv(os.path.join(self.output, "results.csv"), self.rows)
         write_csv(os.path.join(self.output, "table1.csv"), result["table1"])
         write_csv(os.path.join(self.output, "ratios.csv"), result["ratios"])
+        if result["meshing_strategies"]:
+            write_csv(os.path.join(self.output, "strategies.csv"),
+                      result["meshing_strategies"]["levels"])
         report_plots.error_vs_time(result, os.path.join(self.output, "error_vs_time.png"))
         report_plots.time_vs_tets(result, os.path.join(self.output, "time_vs_tets.png"))
         if result["scaling"]:
@@ -1453,6 +1533,31 @@ def write_markdown(result, path):
                 _f(a.get("adaptive_relative_max"), "%.4f"), a["uniform_tets"],
                 "x".join(str(v) for v in a["uniform_grid"]), a["uniform_relative_rms"],
                 a["uniform_relative_max"], a["ratio"]))
+    ms = result.get("meshing_strategies")
+    if ms:
+        lines += ["", "## Meshing strategies (MeshingStrategy)", "",
+                  "The same reduction with each strategy, level by level: %s (the default: "
+                  "error-driven bisection, then edge collapses, flips and relocation) and %s "
+                  "(TetGen's Delaunay tetrahedralization of the vertices the bisection chose, "
+                  "fitted and optimized the same way, without collapses). L2 relative RMS and "
+                  "maximum over the voxels, reduction time in this process; ratio: RMS over the "
+                  "uniform grid's at that level." % (ms["default"], ms["other"]), "",
+                  "| level | %s tets | RMS | max | s | ratio | %s tets | RMS | max | s | ratio "
+                  "| lower RMS | time %s / %s |" % (ms["default"], ms["other"], ms["other"],
+                                                     ms["default"]), "|" + "---|" * 13]
+        for lv in ms["levels"]:
+            lines.append("| %d | %d | %.5f | %.4f | %.2f | %s | %d | %.5f | %.4f | %.2f | %s | "
+                         "%s | %.2f |" % (
+                             lv["target"], lv["default_tets"], lv["default_relative_rms"],
+                             lv["default_relative_max"], lv["default_s"],
+                             _f(lv["default_uniform_ratio"]), lv["other_tets"],
+                             lv["other_relative_rms"], lv["other_relative_max"], lv["other_s"],
+                             _f(lv["other_uniform_ratio"]), lv["lower_rms"],
+                             lv["time_ratio_other_over_default"]))
+        lines += ["", "The default (%s) has the lower RMS at %d of %d levels; %s takes %.2fx "
+                  "its time (median over the levels)." % (
+                      ms["default"], ms["default_lower_rms_levels"], ms["number_of_levels"],
+                      ms["other"], ms["median_time_ratio_other_over_default"])]
     same = [q for q in result["ratios"] if q.get("same_mesh_ratio")]
     if same:
         lines += ["", "On the same mesh (same tetrahedra, transfer function and camera): the "
@@ -1606,6 +1711,7 @@ def run(args):
     rep.full_mesh()
     rep.adaptive_levels()
     rep.uniform_levels()
+    rep.meshing_strategies()
     rep.omit_empty()
     rep.blend_modes()
     rep.stability()
