@@ -880,6 +880,11 @@ class Report:
         other = cls.TETGEN_DELAUNAY if default == cls.BISECTION else cls.BISECTION
         for target in sorted(self.meshes):
             red, grid, t_red = reduce(self.image, target, strategy=other)
+            if grid.GetNumberOfCells() == 0:
+                self.skipped.append({"part": "meshing strategy %s, level %d"
+                                     % (STRATEGY_NAMES.get(other, other), target),
+                                     "reason": "the reduction gave an empty mesh"})
+                continue
             self.strategy_rows.append(strategy_row(red, grid, target, t_red))
             self.progress("meshing strategy %s, level %d: %d tetrahedra in %.2f s (L2 relative "
                           "RMS %.5f)" % (self.strategy_rows[-1]["strategy"], target,
