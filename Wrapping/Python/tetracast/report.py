@@ -539,15 +539,19 @@ def reduce(image, target, keep_from=None, strategy=None):
     return red, red.GetOutput(), time.perf_counter() - t0
 
 
-STRATEGY_NAMES = {0: "bisection", 1: "tetgen delaunay"}
+# vtkAdaptiveTetrahedralReduction's MeshingStrategy values (BISECTION, TETGEN_DELAUNAY): name,
+# and what the strategy does, for the summary.
+STRATEGIES = {0: ("bisection", "error-driven bisection, then edge collapses, flips and "
+                               "relocation"),
+              1: ("tetgen delaunay", "TetGen's Delaunay tetrahedralization of the vertices the "
+                                     "bisection chose, flipped and relocated the same way, "
+                                     "without collapses")}
 
 
-def strategy_row(red, grid, target, seconds):
-    """One reduction of the meshing-strategy comparison."""
-    return {"strategy": STRATEGY_NAMES.get(red.GetMeshingStrategy(),
-                                           str(red.GetMeshingStrategy())),
-            "default": red.GetMeshingStrategy() ==
-            type(red)().GetMeshingStrategy(),
+def strategy_row(red, grid, target, seconds, default):
+    """One reduction of the meshing-strategy comparison (@a default: it used the default)."""
+    name, how = STRATEGIES.get(red.GetMeshingStrategy(), (str(red.GetMeshingStrategy()), "?"))
+    return {"strategy": name, "how": how, "default": default,
             "target": target, "tets": grid.GetNumberOfCells(),
             "vertices": grid.GetNumberOfPoints(), "reduction_s": seconds,
             "l2_relative_rms": red.GetRelativeRMSError(),
@@ -569,6 +573,7 @@ def compare_strategies(rows, approximation):
         u = uniform.get(target)
         levels.append({
             "target": target, "default": d["strategy"], "other": o["strategy"],
+            "default_how": d["how"], "other_how": o["how"],
             "default_tets": d["tets"], "other_tets": o["tets"],
             "default_relative_rms": d["l2_relative_rms"],
             "other_relative_rms": o["l2_relative_rms"],
@@ -797,7 +802,7 @@ class Report:
                     "l2_relative_rms": red.GetRelativeRMSError(),
                     "l2_relative_max": red.GetRelativeMaximumError(),
                     "sampling_relative_rms": red.GetSamplingRelativeRMSError()}
-            self.strategy_rows.append(strategy_row(red, grid, target, t_red))
+            self.strategy_rows.append(strategy_row(red, grid, target, t_red, True))
             mapper = make_tetracast(grid, "reference", 1.0, "exponential")
             mesh_ref, _, pre = time_tetracast(mapper, self.prop, self.camera, self.size, 1)
             memory = mapper.GetPreprocessedMemory() / 1e6
@@ -882,10 +887,10 @@ class Report:
             red, grid, t_red = reduce(self.image, target, strategy=other)
             if grid.GetNumberOfCells() == 0:
                 self.skipped.append({"part": "meshing strategy %s, level %d"
-                                     % (STRATEGY_NAMES.get(other, other), target),
+                                     % (STRATEGIES.get(other, (other,))[0], target),
                                      "reason": "the reduction gave an empty mesh"})
                 continue
-            self.strategy_rows.append(strategy_row(red, grid, target, t_red))
+            self.strategy_rows.append(strategy_row(red, grid, target, t_red, False))
             self.progress("meshing strategy %s, level %d: %d tetrahedra in %.2f s (L2 relative "
                           "RMS %.5f)" % (self.strategy_rows[-1]["strategy"], target,
                                          grid.GetNumberOfCells(), t_red,
@@ -1541,12 +1546,11 @@ def write_markdown(result, path):
     ms = result.get("meshing_strategies")
     if ms:
         lines += ["", "## Meshing strategies (MeshingStrategy)", "",
-                  "The same reduction with each strategy, level by level: %s (the default: "
-                  "error-driven bisection, then edge collapses, flips and relocation) and %s "
-                  "(TetGen's Delaunay tetrahedralization of the vertices the bisection chose, "
-                  "fitted and optimized the same way, without collapses). L2 relative RMS and "
-                  "maximum over the voxels, reduction time in this process; ratio: RMS over the "
-                  "uniform grid's at that level." % (ms["default"], ms["other"]), "",
+                  "The same reduction with each strategy, level by level: %s (the default: %s) "
+                  "and %s (%s), each fitted the same way. L2 relative RMS and maximum over the "
+                  "voxels, reduction time in this process; ratio: RMS over the uniform grid's "
+                  "at that level." % (ms["default"], ms["levels"][0]["default_how"], ms["other"],
+                                      ms["levels"][0]["other_how"]), "",
                   "| level | %s tets | RMS | max | s | ratio | %s tets | RMS | max | s | ratio "
                   "| lower RMS | time %s / %s |" % (ms["default"], ms["other"], ms["other"],
                                                      ms["default"]), "|" + "---|" * 13]
