@@ -30,7 +30,7 @@ def test_quick_report_structure_and_sanity(tmp_path):
     assert "[report" in proc.stderr  # progress lines
 
     for name in ("results.json", "results.csv", "table1.csv", "ratios.csv", "error_vs_time.png",
-                 "time_vs_tets.png", "scaling.png", "plate.png"):
+                 "time_vs_tets.png", "approximation.png", "scaling.png", "plate.png"):
         path = out / name
         assert path.is_file() and path.stat().st_size > 0, name
     with open(out / "results.json") as f:

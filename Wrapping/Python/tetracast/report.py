@@ -1421,6 +1421,8 @@ class Report:
                       result["meshing_strategies"]["levels"])
         report_plots.error_vs_time(result, os.path.join(self.output, "error_vs_time.png"))
         report_plots.time_vs_tets(result, os.path.join(self.output, "time_vs_tets.png"))
+        if result["approximation"]:
+            report_plots.approximation(result, os.path.join(self.output, "approximation.png"))
         if result["scaling"]:
             report_plots.scaling(result, os.path.join(self.output, "scaling.png"))
         report_plots.plate(result, self.images, os.path.join(self.output, "plate.png"))

@@ -117,6 +117,54 @@ def time_vs_tets(result, path):
     plt.close(fig)
 
 
+def approximation(result, path):
+    """Issue 3's curves: the voxel error (RMS and maximum, relative to the data range) against
+    tetrahedra of the adaptive L2 mesh (each meshing strategy) and of uniform downsampling +
+    vtkDataSetTriangleFilter; the RMS ratio adaptive / uniform beside them."""
+    ap = sorted(result["approximation"], key=lambda a: a["target"])
+    ms = result.get("meshing_strategies")
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.6))
+    ax = axes[0]
+    for key, ls, marker_fill in (("rms", "-", "full"), ("max", "--", "none")):
+        ax.plot([a["uniform_tets"] for a in ap], [a["uniform_relative_" + key] for a in ap],
+                ls=ls, fillstyle=marker_fill, label="uniform + triangle filter, " + key,
+                **STYLES["uniform + tetracast"])
+        ax.plot([a["adaptive_tets"] for a in ap], [a["adaptive_relative_" + key] for a in ap],
+                ls=ls, fillstyle=marker_fill, label="adaptive L2 (default), " + key,
+                **STYLES["tetracast adaptive"])
+        if ms:
+            lv = ms["levels"]
+            ax.plot([r["other_tets"] for r in lv], [r["other_relative_" + key] for r in lv],
+                    ls=ls, fillstyle=marker_fill, color="C5", marker="d",
+                    label="adaptive L2 (%s), %s" % (ms["other"], key))
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("tetrahedra")
+    ax.set_ylabel("voxel error, relative to the data range")
+    ax.set_title("approximation error against tetrahedra", fontsize=10)
+    ax.legend(fontsize=7)
+    ax = axes[1]
+    ax.plot([a["adaptive_tets"] for a in ap], [a["ratio"] for a in ap],
+            label="adaptive L2 (default) / uniform", **STYLES["tetracast adaptive"])
+    if ms:
+        lv = [r for r in ms["levels"] if r["other_uniform_ratio"] is not None]
+        ax.plot([r["other_tets"] for r in lv], [r["other_uniform_ratio"] for r in lv],
+                color="C5", marker="d", label="adaptive L2 (%s) / uniform" % ms["other"])
+    ax.axhline(0.5, color="k", ls=":", label="issue 3's target (0.5)")
+    ax.set_xscale("log")
+    ax.set_ylim(0.0, 1.0)
+    ax.set_xlabel("tetrahedra")
+    ax.set_ylabel("RMS ratio at about equal count")
+    ax.set_title("RMS error against uniform downsampling", fontsize=10)
+    ax.legend(fontsize=7)
+    for ax in axes:
+        ax.grid(True, which="both", alpha=0.3)
+    fig.suptitle("%s" % result["meta"]["dataset"], fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
 def scaling(result, path):
     """Render time against image size and threads; reduction time against volume size."""
     s = result["scaling"]
