@@ -573,7 +573,6 @@ def compare_strategies(rows, approximation):
         u = uniform.get(target)
         levels.append({
             "target": target, "default": d["strategy"], "other": o["strategy"],
-            "default_how": d["how"], "other_how": o["how"],
             "default_tets": d["tets"], "other_tets": o["tets"],
             "default_relative_rms": d["l2_relative_rms"],
             "other_relative_rms": o["l2_relative_rms"],
@@ -589,9 +588,11 @@ def compare_strategies(rows, approximation):
             else o["strategy"]})
     if not levels:
         return None
+    how = {r["strategy"]: r["how"] for r in rows}
     wins = sum(1 for lv in levels if lv["lower_rms"] == lv["default"])
     times = sorted(lv["time_ratio_other_over_default"] for lv in levels)
     return {"levels": levels, "default": levels[0]["default"], "other": levels[0]["other"],
+            "default_how": how[levels[0]["default"]], "other_how": how[levels[0]["other"]],
             "default_lower_rms_levels": wins, "number_of_levels": len(levels),
             "median_time_ratio_other_over_default": times[len(times) // 2]}
 
@@ -1551,8 +1552,8 @@ def write_markdown(result, path):
                   "The same reduction with each strategy, level by level: %s (the default: %s) "
                   "and %s (%s), each fitted the same way. L2 relative RMS and maximum over the "
                   "voxels, reduction time in this process; ratio: RMS over the uniform grid's "
-                  "at that level." % (ms["default"], ms["levels"][0]["default_how"], ms["other"],
-                                      ms["levels"][0]["other_how"]), "",
+                  "at that level." % (ms["default"], ms["default_how"], ms["other"],
+                                      ms["other_how"]), "",
                   "| level | %s tets | RMS | max | s | ratio | %s tets | RMS | max | s | ratio "
                   "| lower RMS | time %s / %s |" % (ms["default"], ms["other"], ms["other"],
                                                      ms["default"]), "|" + "---|" * 13]

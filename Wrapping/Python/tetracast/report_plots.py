@@ -159,7 +159,7 @@ def approximation(result, path):
     ax.legend(fontsize=7)
     for ax in axes:
         ax.grid(True, which="both", alpha=0.3)
-    fig.suptitle("%s" % result["meta"]["dataset"], fontsize=10)
+    fig.suptitle(result["meta"]["dataset"], fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)
