@@ -248,3 +248,119 @@ def test_anisotropic_spacing_1_to_1000_through_filter_and_mapper():
         rgba, mapper = render(out, prop, cam)
         assert mapper.GetNumberOfLostRays() == 0
         assert rgba[..., 3].max() > 0.05
+
+
+def random_case(rng):
+    """A random image (a 3-D one, or one axis of 1 voxel) and filter settings for
+    test_random_option_combinations."""
+    flat_axis = rng.random() < 0.15
+    dims = [int(rng.choice([2, 3, 5, 8, 13, 21])) for _ in range(3)]
+    if flat_axis:
+        dims[int(rng.integers(0, 3))] = 1
+    z, y, x = np.meshgrid(*(np.linspace(-1, 1, d) for d in dims[::-1]), indexing="ij")
+    kind = int(rng.integers(0, 5))
+    if kind == 0:
+        v = rng.normal(size=x.shape)
+    elif kind == 1:
+        v = (x * x + y * y + z * z < rng.uniform(0.1, 1.0)).astype(float) * rng.uniform(1, 1e6)
+    elif kind == 2:
+        v = np.full(x.shape, rng.uniform(-1e3, 1e3))
+    elif kind == 3:
+        v = x + 2 * y - z
+    else:
+        v = np.zeros(x.shape)
+        v.flat[rng.integers(0, v.size, size=max(1, v.size // 50))] = rng.uniform(-1e30, 1e30)
+    if rng.random() < 0.2:
+        v.flat[rng.integers(0, v.size, size=max(1, v.size // 10))] = np.nan
+        v.flat[0] = 0.0  # never all NaN (its own test)
+    dtype = [np.uint8, np.int16, np.float32, np.float64][int(rng.integers(0, 4))]
+    if np.issubdtype(dtype, np.integer):
+        finite = np.nan_to_num(v, nan=0.0)
+        lo, hi = finite.min(), finite.max()
+        v = ((finite - lo) / (hi - lo if hi > lo else 1.0) * 200).astype(dtype)
+    else:
+        v = v.astype(dtype)
+    spacing = [float(rng.choice([0.5, 1.0, 3.0]))] * 3
+    if rng.random() < 0.3:
+        spacing = [float(rng.choice([1e-3, 1.0, 1e3])) for _ in range(3)]
+    settings = {}
+    r = rng.random()
+    if r < 0.45:
+        settings["TargetNumberOfTetrahedra"] = int(rng.choice([1, 10, 100, 1000, 5000, 10 ** 9]))
+    elif r < 0.8:
+        settings["TargetRelativeError"] = float(rng.choice([1e-6, 1e-3, 0.02, 0.5]))
+    else:
+        settings["TargetNumberOfTetrahedra"] = int(rng.choice([50, 2000]))
+        settings["TargetRelativeError"] = float(rng.choice([1e-3, 0.05]))
+    for key, p, choices in (
+            ("MeshingStrategy", 0.3, [1]), ("FitMethod", 0.3, [1]), ("OmitEmptyCells", 0.3, [True]),
+            ("OptimizationSweeps", 0.2, [0, 1, 3]), ("FlipRounds", 0.2, [0, 1]),
+            ("CoarseningFraction", 0.2, [0.0, 1.0]), ("QualityFraction", 0.2, [0.01, 1.0]),
+            ("MaximumLevel", 0.1, [0, 1, 3]), ("FitDrivenRefinement", 0.15, [False]),
+            ("SearchErrorTarget", 0.15, [False]), ("OptimizationTolerance", 0.15, [0.0, 1.0]),
+            ("FitRegularization", 0.15, [0.0, 1.0])):
+        if rng.random() < p:
+            settings[key] = choices[int(rng.integers(0, len(choices)))]
+    return v, spacing, settings, flat_axis
+
+
+def test_random_option_combinations():
+    """Invariant, for 120 seeded random images (noise, a step sphere, constant, a ramp, sparse
+    spikes up to 1e30, NaN voxels, four scalar types, anisotropic spacing) and random
+    combinations of every filter setting (strategy, fit, omission with a keep range, passes,
+    flips, collapses, quality, levels, error target search, regularization): an image with an
+    axis of one voxel is a clear error with no cells; any other gives a conforming mesh with
+    positive volumes, at most two cells per face and finite values under the input's array
+    name, tiling the box unless empty cells are omitted, no more cells than a count target
+    allows (1.1x + 64) unless a warning says why, and it renders finite with no lost rays."""
+    rng = np.random.default_rng(20261216)
+    for case in range(120):
+        v, spacing, settings, flat_axis = random_case(rng)
+        img = image_from(v, spacing=spacing)
+        if settings.get("OmitEmptyCells"):
+            lo, hi = float(np.nanmin(v)), float(np.nanmax(v))
+            a = lo + (hi - lo) * rng.uniform(0.0, 0.6)
+            settings["KeepRange"] = (a, a + (hi - lo) * rng.uniform(0.0, 1.0))
+        keep = settings.pop("KeepRange", None)
+        red = tetracast.vtkAdaptiveTetrahedralReduction()
+        red.SetInputData(img)
+        red.SetInputArrayToProcess(0, 0, 0, 0, "f")
+        for key, value in settings.items():
+            getattr(red, "Set" + key)(value)
+        if keep is not None:
+            red.SetKeepRange(*keep)
+        obs = testing.ErrorObserver(red)
+        red.Update()
+        out = red.GetOutput()
+        what = "case %d: dims %s %s spacing %s %s keep %s" % (
+            case, v.shape[::-1], v.dtype, spacing, settings, keep)
+        if flat_axis:
+            assert obs.errors and out.GetNumberOfCells() == 0, what
+            continue
+        assert not obs.errors, (what, obs.errors)
+        if out.GetNumberOfCells() == 0:
+            assert settings.get("OmitEmptyCells"), what  # everything outside the keep range
+            continue
+        hi = [(n - 1) * s for n, s in zip(v.shape[::-1], spacing)]
+        if settings.get("OmitEmptyCells"):
+            pts, tets = testing.grid_arrays(out)
+            assert np.all(testing.tet_volumes(pts, tets) > 0), what
+            assert testing.mesh_faces(tets)[1].max() <= 2, what
+        else:
+            check_mesh(out, (0, 0, 0), hi)
+        assert out.GetPointData().GetScalars().GetName() == "f", what
+        vals = numpy_support.vtk_to_numpy(out.GetPointData().GetScalars()).astype(np.float64)
+        assert np.all(np.isfinite(vals)), what
+        target = settings.get("TargetNumberOfTetrahedra", 0)
+        if 0 < target < 10 ** 9 and "TargetRelativeError" not in settings and \
+                not settings.get("OmitEmptyCells"):
+            assert out.GetNumberOfCells() <= 1.1 * target + 64 or \
+                any("above the target" in w for w in obs.warnings), (what, obs.warnings)
+        lo, top = float(vals.min()), float(vals.max())
+        b = out.GetBounds()
+        unit = 0.05 * max(b[1] - b[0], b[3] - b[2], b[5] - b[4])
+        _, mapper = render(out, property_for(lo, top if top > lo else lo + 1.0, unit),
+                           scene.make_camera(b, azimuth=float(rng.uniform(0, 360)),
+                                             elevation=float(rng.uniform(-60, 60))),
+                           size=(24, 24))
+        assert mapper.GetNumberOfLostRays() == 0, what
