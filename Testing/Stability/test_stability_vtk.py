@@ -316,24 +316,13 @@ def test_random_option_combinations():
     rng = np.random.default_rng(20261216)
     for case in range(120):
         v, spacing, settings, flat_axis = random_case(rng)
-        img = image_from(v, spacing=spacing)
         if settings.get("OmitEmptyCells"):
             lo, hi = float(np.nanmin(v)), float(np.nanmax(v))
             a = lo + (hi - lo) * rng.uniform(0.0, 0.6)
             settings["KeepRange"] = (a, a + (hi - lo) * rng.uniform(0.0, 1.0))
-        keep = settings.pop("KeepRange", None)
-        red = tetracast.vtkAdaptiveTetrahedralReduction()
-        red.SetInputData(img)
-        red.SetInputArrayToProcess(0, 0, 0, 0, "f")
-        for key, value in settings.items():
-            getattr(red, "Set" + key)(value)
-        if keep is not None:
-            red.SetKeepRange(*keep)
-        obs = testing.ErrorObserver(red)
-        red.Update()
-        out = red.GetOutput()
-        what = "case %d: dims %s %s spacing %s %s keep %s" % (
-            case, v.shape[::-1], v.dtype, spacing, settings, keep)
+        out, obs = reduce(image_from(v, spacing=spacing), **settings)
+        what = "case %d: dims %s %s spacing %s %s" % (
+            case, v.shape[::-1], v.dtype, spacing, settings)
         if flat_axis:
             assert obs.errors and out.GetNumberOfCells() == 0, what
             continue
@@ -341,13 +330,12 @@ def test_random_option_combinations():
         if out.GetNumberOfCells() == 0:
             assert settings.get("OmitEmptyCells"), what  # everything outside the keep range
             continue
-        hi = [(n - 1) * s for n, s in zip(v.shape[::-1], spacing)]
         if settings.get("OmitEmptyCells"):
             pts, tets = testing.grid_arrays(out)
             assert np.all(testing.tet_volumes(pts, tets) > 0), what
             assert testing.mesh_faces(tets)[1].max() <= 2, what
         else:
-            check_mesh(out, (0, 0, 0), hi)
+            check_mesh(out, (0, 0, 0), [(n - 1) * s for n, s in zip(v.shape[::-1], spacing)])
         assert out.GetPointData().GetScalars().GetName() == "f", what
         vals = numpy_support.vtk_to_numpy(out.GetPointData().GetScalars()).astype(np.float64)
         assert np.all(np.isfinite(vals)), what
