@@ -106,25 +106,39 @@ constexpr int RelocationIterations = 2;
 
 
 /// Per-thread work space of one vertex star. The star's voxels are kept grouped by cell
-/// (Start), so that a candidate position is evaluated cell by cell with the cell's map at hand.
+/// (Start) as the visit found them, so that a pass over them runs cell by cell with the cell's
+/// map at hand; candidates are evaluated against that partition (see LaneSums).
 struct Star
 {
   std::vector<std::int32_t> Cells;       ///< star cells
   std::vector<int> Loc;                  ///< local index of the vertex in each
   std::vector<double> Sign;              ///< orientation sign of each at the start of the visit
-  std::vector<double> R;                 ///< barycentric maps, 12 per cell
+  std::vector<double> R;                 ///< barycentric maps at the candidate, 12 per cell
+  std::vector<double> R0;                ///< and at the start of the visit
   std::vector<double> UU;                ///< the cells' vertex values, the moving vertex's set to 0
   std::vector<std::size_t> Start;        ///< voxels of cell k: [Start[k], Start[k+1])
   /// The star's voxels: index coordinates (exact as int32; converted to double in the loops)
-  /// and values (the voxel set's floats), a quarter of the bytes of doubles to gather, regroup
-  /// and stream through each evaluation.
-  std::vector<std::int32_t> Px, Py, Pz;
-  std::vector<float> F;
-  std::vector<std::uint32_t> Ids;
-  std::vector<std::int32_t> Own;  ///< local cell of each voxel
-  std::vector<std::size_t> EscJ;  ///< voxels that left their cell at the candidate
+  /// and values (the voxel set's floats).
+  /// Sized without a zero fill (Load writes every entry).
+  template <typename T>
+  using Array = std::vector<T, NoInitAllocator<T>>;
+  Array<std::int32_t> Px, Py, Pz;
+  Array<float> F;
+  /// Per voxel: its barycentric coordinates in its cell at the start of the visit (in the
+  /// cell's vertex order) and its residual there with the moving vertex's value 0 (LaneSums).
+  Array<double> L0[4];
+  Array<double> Res;
+  std::vector<double> M; ///< per cell: the moments M0, M1, M2 of the start (LaneSums)
+  std::vector<double> W; ///< per cell: those of the voxels that stay at the candidate
+  std::vector<double> Coef; ///< per cell: c_0..c_3 of the candidate (LaneSums)
+  double P0[3] = { 0.0, 0.0, 0.0 }; ///< the vertex's position at the start of the visit
+  std::vector<std::size_t> EscJ;  ///< voxels that left their cell at the candidate (ascending)
   std::vector<std::int8_t> EscFace; ///< the local face of its cell each crosses first
+  std::vector<std::int32_t> EscOwn; ///< the cell each was in
   std::vector<std::int32_t> EscK; ///< and the cell they moved to
+  /// EscJ, EscOwn and EscK of the last accepted candidate (the partition the visit leaves).
+  std::vector<std::size_t> AccJ;
+  std::vector<std::int32_t> AccOwn, AccK;
   std::vector<std::int32_t> Nbr;  ///< 4 per cell: star cell across the face opposite i
   std::vector<std::int64_t> Grow; ///< change of each cell's voxel count at the candidate
   std::vector<std::pair<std::uint64_t, std::int32_t>> Keys; ///< adjacency work space
@@ -132,27 +146,41 @@ struct Star
   /// the squared normal of the fixed face abc and the sum of the three (13 per cell).
   std::vector<double> Fixed;
   std::vector<double> Ak, Bk; ///< per cell: sum a lambda_v, sum lambda_v^2
-  // Regrouping buffers.
-  std::vector<std::int32_t> Bx, By, Bz;
-  std::vector<float> BF;
-  std::vector<std::uint32_t> BIds;
-  std::vector<std::size_t> Fill;
+  std::vector<std::uint32_t> InIds; ///< ids of the voxels that change cell (end of a visit)
+  std::vector<std::uint32_t> NewCnt; ///< per cell: its voxel count at the end of a visit
+  std::vector<char> Changed;         ///< per cell: its voxels change
 };
 
-/// The voxel sums of one star cell at a candidate position (Context::Evaluate): with lambda the
-/// cell's barycentric coordinates of a voxel, "in" whether it stays inside (min lambda >= -1e-9;
-/// those that leave are appended to EscJ in voxel order), a = (sum lambda_i u_i - f) in and
-/// lv = lambda_L in for the moving vertex's local index L: ak = sum lv a, bk = sum lv^2,
-/// aa = sum a^2. The sums run in four interleaved lanes (voxel r of the cell in lane r mod 4),
-/// combined as (lane 0 + lane 2) + (lane 1 + lane 3): a single running sum was a chain of
-/// dependent additions that bounded the loop, the most frequent in the reduction. Every variant
-/// below (plain C++, SSE2, AVX2) computes each lane with the same operations in the same order
-/// and no fused multiply-add, so the mesh is the same on every x86-64 processor.
+/// A visit evaluates its candidate positions against the star's partition at the start of the
+/// visit. Moving the vertex from p0 to p changes a star cell's barycentric coordinates of a
+/// point x by a multiple of the moving vertex's own one: lambda_i(x; p) = lambda_i(x; p0) +
+/// c_i lambda_L(x; p0), with c_i = lambda_i(p0; p) - [i == L] (lambda_i(.; p) - lambda_i(.; p0)
+/// is affine and vanishes on the face opposite the vertex, where lambda_L(.; p0) does). With
+/// the moving vertex's value left out (u_L = 0), a voxel's residual in its cell is then
+/// r + tau lambda_L0 (r = sum_i lambda_i(x; p0) u_i - f, tau = sum_i c_i u_i) and its
+/// coordinate of the moving vertex s lambda_L0 (s = 1 + c_L): the voxel sums every candidate
+/// needs are those of three moments of the start, M0 = sum r^2, M1 = sum lambda_L0 r, M2 =
+/// sum lambda_L0^2, per cell: sum lv a = s (M1 + tau M2), sum lv^2 = s^2 M2, sum a^2 = M0 +
+/// 2 tau M1 + tau^2 M2. The start pass (StartSums) computes the moments and keeps every voxel's
+/// start coordinates; a candidate's pass (EscapeScan) only finds the voxels that leave their
+/// cell (min lambda < -1e-9), whose terms are taken out of the moments and added in the cell
+/// they move to (Context::Evaluate). Against evaluating every voxel at every candidate and
+/// regrouping the star's voxels after every accepted step, the same sums up to rounding (the
+/// same moves on the 256^3 wavelet to 200k) and, with callgrind on one thread, 35.3 -> 27.2
+/// billion instructions in its relocation (81.7 -> 73.6 in the whole reduction); the leaving
+/// voxels are now those of the start partition, so after an accepted step there are more per
+/// candidate (172 against 123 per evaluation in the first sweep), each placed by a short walk.
+///
+/// The sums run in four interleaved lanes (voxel r of the cell in lane r mod 4), combined as
+/// (lane 0 + lane 2) + (lane 1 + lane 3): a single running sum was a chain of dependent
+/// additions that bounded the loop. Every variant below (plain C++, SSE2, AVX2) computes each
+/// lane with the same operations in the same order and no fused multiply-add, so the mesh is
+/// the same on every x86-64 processor.
 struct LaneSums
 {
-  double Ak[4] = { 0.0, 0.0, 0.0, 0.0 };
-  double Bk[4] = { 0.0, 0.0, 0.0, 0.0 };
-  double Aa[4] = { 0.0, 0.0, 0.0, 0.0 };
+  double M0[4] = { 0.0, 0.0, 0.0, 0.0 };
+  double M1[4] = { 0.0, 0.0, 0.0, 0.0 };
+  double M2[4] = { 0.0, 0.0, 0.0, 0.0 };
 };
 
 /// The first index of the smallest of four barycentric coordinates, without branches (the
@@ -173,10 +201,13 @@ struct EscapeList
 {
   std::vector<std::size_t>& J;
   std::vector<std::int8_t>& Face;
+  std::vector<std::int32_t>& Cell; ///< the star cell each leaves (K at the time)
+  std::int32_t K = 0;              ///< the star cell whose voxels are being scanned
   void Add(std::size_t j, double l0, double l1, double l2, double l3)
   {
     this->J.push_back(j);
     this->Face.push_back(static_cast<std::int8_t>(ArgMin4(l0, l1, l2, l3)));
+    this->Cell.push_back(this->K);
   }
   /// The lanes set in mask (of n, voxels j, j + 1, ...) with their coordinates l0..l3[lane].
   void AddLanes(int mask, int n, std::size_t j, const double* l0, const double* l1,
@@ -192,11 +223,19 @@ struct EscapeList
   }
 };
 
-/// Voxels [j, end) one by one, voxel j in lane 0, j + 1 in lane 1, ... (j is the cell's first
-/// voxel or, after the vector loops, a multiple of 4 past it).
+/// The start coordinates of a star's voxels (per voxel, in its cell's vertex order) and the
+/// residuals r (see LaneSums), in the star's voxel order.
+struct StartCoords
+{
+  double* L[4];
+  double* Res;
+};
+
+/// StartSums, voxels [j, end) one by one, voxel j in lane 0, j + 1 in lane 1, ... (j is the
+/// cell's first voxel or, after the vector loop, a multiple of 4 past it).
 template <int L>
-inline void CellSumsScalar(const Star& s, std::size_t j, std::size_t end, const double* R,
-  const double* uu, LaneSums& acc, EscapeList& esc)
+inline void StartSumsScalar(const Star& s, std::size_t j, std::size_t end, const double* R,
+  const double* uu, const StartCoords& sc, LaneSums& acc, EscapeList& esc)
 {
   for (int lane = 0; j < end; ++j, lane = (lane + 1) & 3)
   {
@@ -207,32 +246,64 @@ inline void CellSumsScalar(const Star& s, std::size_t j, std::size_t end, const 
     l[3] = R[6] * qx + R[7] * qy + R[8] * qz;
     l[0] = 1.0 - l[1] - l[2] - l[3];
     const double m = std::min(std::min(l[3], l[2]), std::min(l[1], l[0]));
-    const double in = m >= -1e-9 ? 1.0 : 0.0;
     if (m < -1e-9)
     {
       esc.Add(j, l[0], l[1], l[2], l[3]);
     }
-    const double a =
-      (l[0] * uu[0] + l[1] * uu[1] + l[2] * uu[2] + l[3] * uu[3] - static_cast<double>(s.F[j])) *
-      in;
-    const double lv = l[L] * in;
-    acc.Ak[lane] += lv * a;
-    acc.Bk[lane] += lv * lv;
-    acc.Aa[lane] += a * a;
+    const double r =
+      l[0] * uu[0] + l[1] * uu[1] + l[2] * uu[2] + l[3] * uu[3] - static_cast<double>(s.F[j]);
+    for (int i = 0; i < 4; ++i)
+    {
+      sc.L[i][j] = l[i];
+    }
+    sc.Res[j] = r;
+    acc.M0[lane] += r * r;
+    acc.M1[lane] += l[L] * r;
+    acc.M2[lane] += l[L] * l[L];
+  }
+}
+
+/// EscapeScan, voxels [j, end) one by one (see StartSumsScalar): lambda_i = lambda_i0 + c_i
+/// lambda_L0.
+template <int L>
+inline void EscapeScanScalar(std::size_t j, std::size_t end, const double* c,
+  const StartCoords& sc, EscapeList& esc)
+{
+  for (; j < end; ++j)
+  {
+    const double lv = sc.L[L][j];
+    double l[4];
+    for (int i = 0; i < 4; ++i)
+    {
+      l[i] = sc.L[i][j] + c[i] * lv;
+    }
+    const double m = std::min(std::min(l[3], l[2]), std::min(l[1], l[0]));
+    if (m < -1e-9)
+    {
+      esc.Add(j, l[0], l[1], l[2], l[3]);
+    }
   }
 }
 
 template <int L>
-void CellSumsGeneric(const Star& s, std::size_t k, const double* R, const double* uu,
-  LaneSums& acc, EscapeList& esc)
+void StartSumsGeneric(const Star& s, std::size_t k, const double* R, const double* uu,
+  const StartCoords& sc, LaneSums& acc, EscapeList& esc)
 {
-  CellSumsScalar<L>(s, s.Start[k], s.Start[k + 1], R, uu, acc, esc);
+  StartSumsScalar<L>(s, s.Start[k], s.Start[k + 1], R, uu, sc, acc, esc);
+}
+
+template <int L>
+void EscapeScanGeneric(
+  const Star& s, std::size_t k, const double* c, const StartCoords& sc, EscapeList& esc)
+{
+  EscapeScanScalar<L>(s.Start[k], s.Start[k + 1], c, sc, esc);
 }
 
 #if defined(__SSE2__)
+/// SSE2: two voxels per register, lanes 0-1 in the first, 2-3 in the second.
 template <int L>
-void CellSumsSSE2(const Star& s, std::size_t k, const double* R, const double* uu,
-  LaneSums& acc, EscapeList& esc)
+void StartSumsSSE2(const Star& s, std::size_t k, const double* R, const double* uu,
+  const StartCoords& sc, LaneSums& acc, EscapeList& esc)
 {
   const std::int32_t* __restrict px = s.Px.data();
   const std::int32_t* __restrict py = s.Py.data();
@@ -241,11 +312,10 @@ void CellSumsSSE2(const Star& s, std::size_t k, const double* R, const double* u
   std::size_t j = s.Start[k];
   const std::size_t end = s.Start[k + 1];
   const CellMap2 map(R, uu);
-  const __m128d one = _mm_set1_pd(1.0), tol = _mm_set1_pd(-1e-9);
-  // Lanes 0-1 in the first registers, 2-3 in the second.
-  __m128d vak[2] = { _mm_setzero_pd(), _mm_setzero_pd() };
-  __m128d vbk[2] = { _mm_setzero_pd(), _mm_setzero_pd() };
-  __m128d vaa[2] = { _mm_setzero_pd(), _mm_setzero_pd() };
+  const __m128d tol = _mm_set1_pd(-1e-9);
+  __m128d m0[2] = { _mm_setzero_pd(), _mm_setzero_pd() };
+  __m128d m1[2] = { _mm_setzero_pd(), _mm_setzero_pd() };
+  __m128d m2[2] = { _mm_setzero_pd(), _mm_setzero_pd() };
   for (; j + 4 <= end; j += 4)
   {
     for (int h = 0; h < 2; ++h)
@@ -256,38 +326,71 @@ void CellSumsSSE2(const Star& s, std::size_t k, const double* R, const double* u
       // std::min(a, b) is (b < a ? b : a), which is min_pd(b, a).
       const __m128d m = _mm_min_pd(_mm_min_pd(l[0], l[1]), _mm_min_pd(l[2], l[3]));
       const int out = _mm_movemask_pd(_mm_cmplt_pd(m, tol));
+      for (int c = 0; c < 4; ++c)
+      {
+        _mm_storeu_pd(sc.L[c] + i, l[c]);
+      }
       if (out != 0)
       {
-        double v[4][2];
-        for (int c = 0; c < 4; ++c)
-        {
-          _mm_storeu_pd(v[c], l[c]);
-        }
-        esc.AddLanes(out, 2, i, v[0], v[1], v[2], v[3]);
+        esc.AddLanes(out, 2, i, sc.L[0] + i, sc.L[1] + i, sc.L[2] + i, sc.L[3] + i);
       }
-      const __m128d in = _mm_and_pd(_mm_cmpge_pd(m, tol), one);
-      const __m128d a = _mm_mul_pd(_mm_sub_pd(map.Value(l), Load2(fv + i)), in);
-      const __m128d lv = _mm_mul_pd(l[L], in);
-      vak[h] = _mm_add_pd(vak[h], _mm_mul_pd(lv, a));
-      vbk[h] = _mm_add_pd(vbk[h], _mm_mul_pd(lv, lv));
-      vaa[h] = _mm_add_pd(vaa[h], _mm_mul_pd(a, a));
+      const __m128d r = _mm_sub_pd(map.Value(l), Load2(fv + i));
+      _mm_storeu_pd(sc.Res + i, r);
+      m0[h] = _mm_add_pd(m0[h], _mm_mul_pd(r, r));
+      m1[h] = _mm_add_pd(m1[h], _mm_mul_pd(l[L], r));
+      m2[h] = _mm_add_pd(m2[h], _mm_mul_pd(l[L], l[L]));
     }
   }
   for (int h = 0; h < 2; ++h)
   {
-    _mm_storeu_pd(acc.Ak + 2 * h, vak[h]);
-    _mm_storeu_pd(acc.Bk + 2 * h, vbk[h]);
-    _mm_storeu_pd(acc.Aa + 2 * h, vaa[h]);
+    _mm_storeu_pd(acc.M0 + 2 * h, m0[h]);
+    _mm_storeu_pd(acc.M1 + 2 * h, m1[h]);
+    _mm_storeu_pd(acc.M2 + 2 * h, m2[h]);
   }
-  CellSumsScalar<L>(s, j, end, R, uu, acc, esc);
+  StartSumsScalar<L>(s, j, end, R, uu, sc, acc, esc);
+}
+
+template <int L>
+void EscapeScanSSE2(
+  const Star& s, std::size_t k, const double* c, const StartCoords& sc, EscapeList& esc)
+{
+  std::size_t j = s.Start[k];
+  const std::size_t end = s.Start[k + 1];
+  const __m128d tol = _mm_set1_pd(-1e-9);
+  __m128d vc[4];
+  for (int i = 0; i < 4; ++i)
+  {
+    vc[i] = _mm_set1_pd(c[i]);
+  }
+  for (; j + 2 <= end; j += 2)
+  {
+    const __m128d v = _mm_loadu_pd(sc.L[L] + j);
+    __m128d l[4];
+    for (int i = 0; i < 4; ++i)
+    {
+      l[i] = _mm_add_pd(_mm_loadu_pd(sc.L[i] + j), _mm_mul_pd(vc[i], v));
+    }
+    const __m128d m = _mm_min_pd(_mm_min_pd(l[0], l[1]), _mm_min_pd(l[2], l[3]));
+    const int out = _mm_movemask_pd(_mm_cmplt_pd(m, tol));
+    if (out != 0)
+    {
+      double w[4][2];
+      for (int i = 0; i < 4; ++i)
+      {
+        _mm_storeu_pd(w[i], l[i]);
+      }
+      esc.AddLanes(out, 2, j, w[0], w[1], w[2], w[3]);
+    }
+  }
+  EscapeScanScalar<L>(j, end, c, sc, esc);
 }
 #endif
 
 #if defined(TETRACAST_HAVE_AVX2_KERNEL)
-/// AVX2 (no FMA: the same roundings as the other variants), chosen at run time.
+/// AVX2 (no FMA: the same roundings as the plain variant), chosen at run time.
 template <int L>
-__attribute__((target("avx2"))) void CellSumsAVX2(const Star& s, std::size_t k,
-  const double* R, const double* uu, LaneSums& acc, EscapeList& esc)
+__attribute__((target("avx2"))) void StartSumsAVX2(const Star& s, std::size_t k,
+  const double* R, const double* uu, const StartCoords& sc, LaneSums& acc, EscapeList& esc)
 {
   const std::int32_t* __restrict px = s.Px.data();
   const std::int32_t* __restrict py = s.Py.data();
@@ -296,8 +399,8 @@ __attribute__((target("avx2"))) void CellSumsAVX2(const Star& s, std::size_t k,
   std::size_t j = s.Start[k];
   const std::size_t end = s.Start[k + 1];
   const CellMap4 map(R, uu);
-  const __m256d one = _mm256_set1_pd(1.0), tol = _mm256_set1_pd(-1e-9);
-  __m256d vak = _mm256_setzero_pd(), vbk = _mm256_setzero_pd(), vaa = _mm256_setzero_pd();
+  const __m256d tol = _mm256_set1_pd(-1e-9);
+  __m256d m0 = _mm256_setzero_pd(), m1 = _mm256_setzero_pd(), m2 = _mm256_setzero_pd();
   for (; j + 4 <= end; j += 4)
   {
     __m256d l[4];
@@ -306,46 +409,95 @@ __attribute__((target("avx2"))) void CellSumsAVX2(const Star& s, std::size_t k,
       _mm256_cvtepi32_pd(_mm_loadu_si128(reinterpret_cast<const __m128i*>(pz + j))), l);
     const __m256d m = _mm256_min_pd(_mm256_min_pd(l[0], l[1]), _mm256_min_pd(l[2], l[3]));
     const int out = _mm256_movemask_pd(_mm256_cmp_pd(m, tol, _CMP_LT_OQ));
+    for (int i = 0; i < 4; ++i)
+    {
+      _mm256_storeu_pd(sc.L[i] + j, l[i]);
+    }
     if (out != 0)
     {
-      double v[4][4];
-      for (int c = 0; c < 4; ++c)
-      {
-        _mm256_storeu_pd(v[c], l[c]);
-      }
-      esc.AddLanes(out, 4, j, v[0], v[1], v[2], v[3]);
+      esc.AddLanes(out, 4, j, sc.L[0] + j, sc.L[1] + j, sc.L[2] + j, sc.L[3] + j);
     }
-    const __m256d in = _mm256_and_pd(_mm256_cmp_pd(m, tol, _CMP_GE_OQ), one);
     const __m256d f = _mm256_cvtps_pd(_mm_loadu_ps(fv + j));
-    const __m256d a = _mm256_mul_pd(_mm256_sub_pd(map.Value(l), f), in);
-    const __m256d lv = _mm256_mul_pd(l[L], in);
-    vak = _mm256_add_pd(vak, _mm256_mul_pd(lv, a));
-    vbk = _mm256_add_pd(vbk, _mm256_mul_pd(lv, lv));
-    vaa = _mm256_add_pd(vaa, _mm256_mul_pd(a, a));
+    const __m256d r = _mm256_sub_pd(map.Value(l), f);
+    _mm256_storeu_pd(sc.Res + j, r);
+    m0 = _mm256_add_pd(m0, _mm256_mul_pd(r, r));
+    m1 = _mm256_add_pd(m1, _mm256_mul_pd(l[L], r));
+    m2 = _mm256_add_pd(m2, _mm256_mul_pd(l[L], l[L]));
   }
-  _mm256_storeu_pd(acc.Ak, vak);
-  _mm256_storeu_pd(acc.Bk, vbk);
-  _mm256_storeu_pd(acc.Aa, vaa);
-  CellSumsScalar<L>(s, j, end, R, uu, acc, esc);
+  _mm256_storeu_pd(acc.M0, m0);
+  _mm256_storeu_pd(acc.M1, m1);
+  _mm256_storeu_pd(acc.M2, m2);
+  StartSumsScalar<L>(s, j, end, R, uu, sc, acc, esc);
+}
+
+template <int L>
+__attribute__((target("avx2"))) void EscapeScanAVX2(
+  const Star& s, std::size_t k, const double* c, const StartCoords& sc, EscapeList& esc)
+{
+  std::size_t j = s.Start[k];
+  const std::size_t end = s.Start[k + 1];
+  const __m256d tol = _mm256_set1_pd(-1e-9);
+  __m256d vc[4];
+  for (int i = 0; i < 4; ++i)
+  {
+    vc[i] = _mm256_set1_pd(c[i]);
+  }
+  const double* __restrict l0 = sc.L[0];
+  const double* __restrict l1 = sc.L[1];
+  const double* __restrict l2 = sc.L[2];
+  const double* __restrict l3 = sc.L[3];
+  const double* __restrict lv = sc.L[L];
+  for (; j + 4 <= end; j += 4)
+  {
+    const __m256d v = _mm256_loadu_pd(lv + j);
+    __m256d l[4];
+    l[0] = _mm256_add_pd(_mm256_loadu_pd(l0 + j), _mm256_mul_pd(vc[0], v));
+    l[1] = _mm256_add_pd(_mm256_loadu_pd(l1 + j), _mm256_mul_pd(vc[1], v));
+    l[2] = _mm256_add_pd(_mm256_loadu_pd(l2 + j), _mm256_mul_pd(vc[2], v));
+    l[3] = _mm256_add_pd(_mm256_loadu_pd(l3 + j), _mm256_mul_pd(vc[3], v));
+    const __m256d m = _mm256_min_pd(_mm256_min_pd(l[0], l[1]), _mm256_min_pd(l[2], l[3]));
+    const int out = _mm256_movemask_pd(_mm256_cmp_pd(m, tol, _CMP_LT_OQ));
+    if (out != 0)
+    {
+      double w[4][4];
+      for (int i = 0; i < 4; ++i)
+      {
+        _mm256_storeu_pd(w[i], l[i]);
+      }
+      esc.AddLanes(out, 4, j, w[0], w[1], w[2], w[3]);
+    }
+  }
+  EscapeScanScalar<L>(j, end, c, sc, esc);
 }
 #endif
 
-using CellSumsFn = void (*)(
-  const Star&, std::size_t, const double*, const double*, LaneSums&, EscapeList&);
+using StartSumsFn = void (*)(const Star&, std::size_t, const double*, const double*,
+  const StartCoords&, LaneSums&, EscapeList&);
+using EscapeScanFn = void (*)(
+  const Star&, std::size_t, const double*, const StartCoords&, EscapeList&);
+
+struct RelocationKernels
+{
+  StartSumsFn Start[4];
+  EscapeScanFn Scan[4];
+};
 
 #if defined(TETRACAST_HAVE_AVX2_KERNEL)
-const CellSumsFn KernelsAVX2[4] = { CellSumsAVX2<0>, CellSumsAVX2<1>, CellSumsAVX2<2>,
-  CellSumsAVX2<3> };
+const RelocationKernels KernelsAVX2 = { { StartSumsAVX2<0>, StartSumsAVX2<1>, StartSumsAVX2<2>,
+                                          StartSumsAVX2<3> },
+  { EscapeScanAVX2<0>, EscapeScanAVX2<1>, EscapeScanAVX2<2>, EscapeScanAVX2<3> } };
 #endif
 #if defined(__SSE2__)
-const CellSumsFn KernelsSSE2[4] = { CellSumsSSE2<0>, CellSumsSSE2<1>, CellSumsSSE2<2>,
-  CellSumsSSE2<3> };
+const RelocationKernels KernelsSSE2 = { { StartSumsSSE2<0>, StartSumsSSE2<1>, StartSumsSSE2<2>,
+                                          StartSumsSSE2<3> },
+  { EscapeScanSSE2<0>, EscapeScanSSE2<1>, EscapeScanSSE2<2>, EscapeScanSSE2<3> } };
 #endif
-const CellSumsFn KernelsGeneric[4] = { CellSumsGeneric<0>, CellSumsGeneric<1>,
-  CellSumsGeneric<2>, CellSumsGeneric<3> };
+const RelocationKernels KernelsGeneric = { { StartSumsGeneric<0>, StartSumsGeneric<1>,
+                                             StartSumsGeneric<2>, StartSumsGeneric<3> },
+  { EscapeScanGeneric<0>, EscapeScanGeneric<1>, EscapeScanGeneric<2>, EscapeScanGeneric<3> } };
 
-/// The variant in use, per local index of the moving vertex.
-const CellSumsFn* CellSumsKernels()
+/// The variant in use.
+const RelocationKernels& ActiveRelocationKernels()
 {
   switch (ActiveSimdKernel())
   {
@@ -361,19 +513,6 @@ const CellSumsFn* CellSumsKernels()
       return KernelsGeneric;
   }
 }
-
-/// The sums of star cell k (see LaneSums), combined.
-inline void CellSums(Star& s, std::size_t k, const double* R, const double* uu, double& ak,
-  double& bk, double& aa)
-{
-  LaneSums acc;
-  EscapeList esc{ s.EscJ, s.EscFace };
-  CellSumsKernels()[s.Loc[k]](s, k, R, uu, acc, esc);
-  ak = (acc.Ak[0] + acc.Ak[2]) + (acc.Ak[1] + acc.Ak[3]);
-  bk = (acc.Bk[0] + acc.Bk[2]) + (acc.Bk[1] + acc.Bk[3]);
-  aa = (acc.Aa[0] + acc.Aa[2]) + (acc.Aa[1] + acc.Aa[3]);
-}
-
 struct Context
 {
   LeafMesh& Mesh;
@@ -577,12 +716,18 @@ struct Context
                    nz = u[0] * w[1] - u[1] * w[0];
       fx[12] = nx * nx + ny * ny + nz * nz;
     }
-    s.Ids.resize(nv);
-    s.Own.resize(nv);
     s.Px.resize(nv);
     s.Py.resize(nv);
     s.Pz.resize(nv);
     s.F.resize(nv);
+    for (auto& l : s.L0)
+    {
+      l.resize(nv);
+    }
+    s.Res.resize(nv);
+    s.R0.resize(12 * n);
+    s.M.resize(3 * n);
+    s.W.resize(3 * n);
     for (std::size_t k = 0; k < n; ++k)
     {
       std::size_t j = s.Start[k];
@@ -593,8 +738,6 @@ struct Context
         const std::uint32_t id = ids[c];
         int x, y, z;
         this->Vox.Decode(this->Vox.Pos[id], x, y, z);
-        s.Ids[j] = id;
-        s.Own[j] = static_cast<std::int32_t>(k);
         s.Px[j] = x;
         s.Py[j] = y;
         s.Pz[j] = z;
@@ -605,14 +748,17 @@ struct Context
   }
 
   /// Star error with the vertex at p and its value re-fitted (and, with @a grad, its gradient
-  /// with respect to p); false if a cell would be invalid. Voxels that change cell are listed
-  /// in EscJ/EscK.
+  /// with respect to p); false if a cell would be invalid. Voxels that change cell (against the
+  /// partition at the start of the visit) are listed in EscJ/EscK. @a start: p is the vertex's
+  /// position at the start of the visit, whose coordinates and moments this call computes (the
+  /// first call of a visit); otherwise those are used (see LaneSums).
   bool Evaluate(std::int64_t v,
     const double p[3],
     Star& s,
     double& err,
     double& uStar,
-    double* grad) const
+    double* grad,
+    bool start) const
   {
     const std::size_t n = s.Cells.size();
     for (std::size_t k = 0; k < n; ++k)
@@ -665,21 +811,73 @@ struct Context
       }
       BarycentricMap(P, &s.R[12 * k]);
     }
-    double saa = 0.0;
     // Voxels that leave their cell (min lambda < -1e-9) are listed while the loop passes them,
     // in voxel order.
     s.EscJ.clear();
     s.EscFace.clear();
     s.EscK.clear();
+    s.EscOwn.clear();
+    EscapeList esc{ s.EscJ, s.EscFace, s.EscOwn };
+    const StartCoords sc{ { s.L0[0].data(), s.L0[1].data(), s.L0[2].data(), s.L0[3].data() },
+      s.Res.data() };
+    const RelocationKernels& kernels = ActiveRelocationKernels();
+    if (start)
+    {
+      std::copy(s.R.begin(), s.R.end(), s.R0.begin());
+      for (std::size_t k = 0; k < n; ++k)
+      {
+        LaneSums acc;
+        esc.K = static_cast<std::int32_t>(k);
+        kernels.Start[s.Loc[k]](s, k, &s.R0[12 * k], &s.UU[4 * k], sc, acc, esc);
+        s.M[3 * k] = (acc.M0[0] + acc.M0[2]) + (acc.M0[1] + acc.M0[3]);
+        s.M[3 * k + 1] = (acc.M1[0] + acc.M1[2]) + (acc.M1[1] + acc.M1[3]);
+        s.M[3 * k + 2] = (acc.M2[0] + acc.M2[2]) + (acc.M2[1] + acc.M2[3]);
+      }
+    }
+    // Per cell: lambda_i(.; p) = lambda_i0 + c_i lambda_L0 (see LaneSums), c_i from the
+    // candidate's map at the start position.
+    s.Coef.resize(4 * n);
     for (std::size_t k = 0; k < n; ++k)
     {
+      double* c = &s.Coef[4 * k];
+      if (start)
+      {
+        c[0] = c[1] = c[2] = c[3] = 0.0;
+        continue;
+      }
       const double* R = &s.R[12 * k];
+      const double qx = s.P0[0] - R[9], qy = s.P0[1] - R[10], qz = s.P0[2] - R[11];
+      c[1] = R[0] * qx + R[1] * qy + R[2] * qz;
+      c[2] = R[3] * qx + R[4] * qy + R[5] * qz;
+      c[3] = R[6] * qx + R[7] * qy + R[8] * qz;
+      c[0] = 1.0 - c[1] - c[2] - c[3];
+      c[s.Loc[k]] -= 1.0;
+      esc.K = static_cast<std::int32_t>(k);
+      kernels.Scan[s.Loc[k]](s, k, c, sc, esc);
+    }
+    // The moments of the voxels that stay in their cell, then the sums at the candidate.
+    std::copy(s.M.begin(), s.M.end(), s.W.begin());
+    for (std::size_t e = 0; e < s.EscJ.size(); ++e)
+    {
+      const std::size_t j = s.EscJ[e];
+      const std::int32_t own = s.EscOwn[e];
+      double* w = &s.W[3 * static_cast<std::size_t>(own)];
+      const double r = s.Res[j], l = s.L0[s.Loc[own]][j];
+      w[0] -= r * r;
+      w[1] -= l * r;
+      w[2] -= l * l;
+    }
+    double saa = 0.0;
+    for (std::size_t k = 0; k < n; ++k)
+    {
+      const double* c = &s.Coef[4 * k];
       const double* uu = &s.UU[4 * k];
-      double ak, bk, aa;
-      CellSums(s, k, R, uu, ak, bk, aa);
-      s.Ak[k] = ak;
-      s.Bk[k] = bk;
-      saa += aa;
+      const double* w = &s.W[3 * k];
+      const double tau = ((c[0] * uu[0] + c[1] * uu[1]) + c[2] * uu[2]) + c[3] * uu[3];
+      const double sk = 1.0 + c[s.Loc[k]];
+      s.Ak[k] = sk * (w[1] + tau * w[2]);
+      s.Bk[k] = sk * sk * w[2];
+      saa += (w[0] + 2.0 * tau * w[1]) + tau * tau * w[2];
     }
     // Voxels that left their cell: the star cell they lie deepest in (ties to the first).
     auto lambdas = [&s](std::size_t c, std::size_t j, double l[4])
@@ -697,9 +895,9 @@ struct Context
     if (!s.EscJ.empty())
     {
       s.Grow.assign(n, 0);
-      for (std::size_t j : s.EscJ)
+      for (const std::int32_t own : s.EscOwn)
       {
-        --s.Grow[s.Own[j]];
+        --s.Grow[own];
       }
     }
     for (std::size_t e = 0; e < s.EscJ.size(); ++e)
@@ -708,7 +906,7 @@ struct Context
       // shortest edge); if the walk fails, the cell the voxel lies deepest in. The first step
       // leaves the voxel's cell across the face the voxel loop found (it is outside that cell).
       const std::size_t j = s.EscJ[e];
-      std::size_t kb = static_cast<std::size_t>(s.Own[j]);
+      std::size_t kb = static_cast<std::size_t>(s.EscOwn[e]);
       double lb[4] = { 0.0, 0.0, 0.0, 0.0 };
       bool found = false;
       for (int step = 0; step < 8; ++step)
@@ -810,70 +1008,80 @@ struct Context
     return true;
   }
 
-  /// Moves the escaped voxels of the last evaluation to their new cells and regroups.
-  static void Accept(Star& s)
+  /// Moves the voxels that left their cell at the last accepted candidate (AccJ, AccOwn, AccK)
+  /// to their new cells in the cells' voxel lists (Slots, Cnt), which still hold the partition
+  /// the visit started from: a changed cell keeps its other voxels in their order and gets its
+  /// new ones appended in voxel order; the other cells' lists are left as they are.
+  void Commit(Star& s)
   {
-    if (s.EscJ.empty())
-    {
-      return;
-    }
-    // A counting sort by the new owner, stable (every cell's voxels stay in ascending order of
-    // their previous index); the counts follow from the escapes alone, and while a cell's old
-    // run is scanned its own cursor stays in a register (a counter in memory incremented voxel
-    // after voxel was a chain of stores and reloads that bounded the loop).
     const std::size_t n = s.Cells.size();
-    const std::size_t nv = s.Ids.size();
-    s.Fill.assign(n + 1, 0);
-    for (std::size_t k = 0; k < n; ++k)
+    const std::size_t m = s.AccJ.size();
+    s.Changed.assign(n, 0);
+    s.InIds.resize(m);
+    for (std::size_t e = 0; e < m; ++e)
     {
-      s.Fill[k + 1] = s.Start[k + 1] - s.Start[k];
-    }
-    for (std::size_t e = 0; e < s.EscJ.size(); ++e)
-    {
-      --s.Fill[s.Own[s.EscJ[e]] + 1];
-      ++s.Fill[s.EscK[e] + 1];
-      s.Own[s.EscJ[e]] = s.EscK[e];
-    }
-    for (std::size_t k = 0; k < n; ++k)
-    {
-      s.Fill[k + 1] += s.Fill[k];
-    }
-    s.Bx.resize(nv);
-    s.By.resize(nv);
-    s.Bz.resize(nv);
-    s.BF.resize(nv);
-    s.BIds.resize(nv);
-    for (std::size_t k = 0; k < n; ++k)
-    {
-      std::size_t cur = s.Fill[k];
-      const std::int32_t own = static_cast<std::int32_t>(k);
-      for (std::size_t j = s.Start[k]; j < s.Start[k + 1]; ++j)
+      const std::int32_t own = s.AccOwn[e];
+      // Read before any list changes.
+      s.InIds[e] = this->Slots[this->Off[s.Cells[own]] + (s.AccJ[e] - s.Start[own])];
+      if (s.AccK[e] != own)
       {
-        const std::int32_t w = s.Own[j];
-        const std::size_t q = w == own ? cur++ : s.Fill[w]++;
-        s.Bx[q] = s.Px[j];
-        s.By[q] = s.Py[j];
-        s.Bz[q] = s.Pz[j];
-        s.BF[q] = s.F[j];
-        s.BIds[q] = s.Ids[j];
+        s.Changed[own] = 1;
+        s.Changed[s.AccK[e]] = 1;
       }
-      s.Fill[k] = cur;
     }
-    // Fill[k] is now the end of cell k's new run, Fill[k - 1] its start.
-    for (std::size_t k = n; k > 0; --k)
-    {
-      s.Start[k] = s.Fill[k - 1];
-    }
-    s.Start[0] = 0;
-    s.Px.swap(s.Bx);
-    s.Py.swap(s.By);
-    s.Pz.swap(s.Bz);
-    s.F.swap(s.BF);
-    s.Ids.swap(s.BIds);
+    s.NewCnt.resize(n);
+    // The leaving voxels, ascending, come cell by cell (cells hold consecutive ranges).
+    std::size_t e = 0;
     for (std::size_t k = 0; k < n; ++k)
     {
-      std::fill(
-        s.Own.begin() + s.Start[k], s.Own.begin() + s.Start[k + 1], static_cast<std::int32_t>(k));
+      const std::size_t e0 = e;
+      while (e < m && s.AccOwn[e] == static_cast<std::int32_t>(k))
+      {
+        ++e;
+      }
+      if (!s.Changed[k])
+      {
+        continue;
+      }
+      // The runs between the leaving voxels move up (a few percent of the voxels leave).
+      std::uint32_t* slot = &this->Slots[this->Off[s.Cells[k]]];
+      const std::size_t cnt = s.Start[k + 1] - s.Start[k];
+      std::size_t w = 0, r = 0;
+      for (std::size_t q = e0; q < e; ++q)
+      {
+        if (s.AccK[q] == static_cast<std::int32_t>(k))
+        {
+          continue; // back in its own cell: part of the run
+        }
+        const std::size_t c = s.AccJ[q] - s.Start[k];
+        if (w != r)
+        {
+          std::memmove(slot + w, slot + r, (c - r) * sizeof(std::uint32_t));
+        }
+        w += c - r;
+        r = c + 1;
+      }
+      if (w != r)
+      {
+        std::memmove(slot + w, slot + r, (cnt - r) * sizeof(std::uint32_t));
+      }
+      w += cnt - r;
+      s.NewCnt[k] = static_cast<std::uint32_t>(w);
+    }
+    for (std::size_t f = 0; f < m; ++f)
+    {
+      const std::int32_t k = s.AccK[f];
+      if (k != s.AccOwn[f])
+      {
+        this->Slots[this->Off[s.Cells[k]] + s.NewCnt[k]++] = s.InIds[f];
+      }
+    }
+    for (std::size_t k = 0; k < n; ++k)
+    {
+      if (s.Changed[k])
+      {
+        this->Cnt[s.Cells[k]] = s.NewCnt[k];
+      }
     }
   }
 
@@ -889,19 +1097,22 @@ struct Context
   double Visit(std::int64_t v, int freeAxes, Star& s, std::int64_t& evals, std::int64_t& moves)
   {
     this->Load(v, s);
-    if (s.Ids.empty())
+    if (s.Start.back() == 0)
     {
       return 0.0;
     }
     double p[3] = { this->Mesh.X[3 * v], this->Mesh.X[3 * v + 1], this->Mesh.X[3 * v + 2] };
+    std::copy(p, p + 3, s.P0);
     double e0 = 0.0, u0 = 0.0, g[3];
     ++evals;
-    if (!this->Evaluate(v, p, s, e0, u0, g))
+    if (!this->Evaluate(v, p, s, e0, u0, g, true))
     {
       return 0.0;
     }
-    Accept(s);
-    if (!(e0 > 1e-12 * static_cast<double>(s.Ids.size())))
+    s.AccJ.clear();
+    s.AccOwn.clear();
+    s.AccK.clear();
+    if (!(e0 > 1e-12 * static_cast<double>(s.Start.back())))
     {
       return 0.0;
     }
@@ -953,7 +1164,7 @@ struct Context
           cand[a] = p[a] - h * g[a] / gn;
         }
         ++evals;
-        const bool valid = this->Evaluate(v, cand, s, e, uc, gc);
+        const bool valid = this->Evaluate(v, cand, s, e, uc, gc, false);
         // The model through this trial (e is set only for a valid one).
         const double c = valid ? (e - best + gn * h) / (h * h) : 0.0;
         if (valid && e < best * (1.0 - 1e-6))
@@ -964,7 +1175,9 @@ struct Context
           bestU = uc;
           std::copy(cand, cand + 3, p);
           std::copy(gc, gc + 3, g);
-          Accept(s);
+          s.AccJ.swap(s.EscJ);
+          s.AccOwn.swap(s.EscOwn);
+          s.AccK.swap(s.EscK);
           moved = true;
         }
         else if (valid)
@@ -990,16 +1203,12 @@ struct Context
       return 0.0;
     }
     ++moves;
+    Commit(s);
     std::copy(p, p + 3, &this->Mesh.X[3 * v]);
     this->U[v] = bestU;
-    for (std::size_t k = 0; k < s.Cells.size(); ++k)
+    for (const std::int32_t t : s.Cells)
     {
-      const std::int32_t t = s.Cells[k];
       this->Dirty[t] = 1; // the stars of one colour are disjoint: no other thread writes t
-      this->Cnt[t] = static_cast<std::uint32_t>(s.Start[k + 1] - s.Start[k]);
-      std::copy(s.Ids.begin() + s.Start[k],
-        s.Ids.begin() + s.Start[k + 1],
-        this->Slots.begin() + this->Off[t]);
     }
     return e0 - best;
   }

@@ -8,8 +8,9 @@
  * count (r-adaptivity). A sweep visits every vertex whose star has an error density (SSE per
  * voxel, from the element systems) of at least VisitDensity times the mean, and descends the
  * exact L2 error of the star over its voxels, with the vertex value re-fitted (the link vertices
- * keep theirs) and the fit's pull towards the sampled value included. The gradient comes from
- * the same voxel pass:
+ * keep theirs) and the fit's pull towards the sampled value included; a candidate position's
+ * voxel sums come from moments of the star at the start of the visit and the voxels that change
+ * cell (see VertexRelocation.cxx, LaneSums). The gradient comes from the same sums:
  * moving the vertex by d changes the interpolant at x by -lambda_v(x) grad f_h . d. Steps of at
  * most a quarter of the shortest incident edge along -grad, shortened up to three times (to the
  * minimum of a quadratic model of the error along the step; see Visit), at most two steps per
