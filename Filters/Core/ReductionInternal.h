@@ -172,6 +172,41 @@ struct Moments
     this->FF += f * f;
   }
 
+  /// The same sums with the coordinates relative to an origin @a d further on (x - d for x).
+  void MoveOrigin(const double d[3])
+  {
+    const int ia[6] = { 0, 0, 0, 1, 1, 2 }, ib[6] = { 0, 1, 2, 1, 2, 2 };
+    for (int q = 0; q < 6; ++q)
+    {
+      const int a = ia[q], b = ib[q];
+      this->Sxx[q] += (this->N * d[a] * d[b] - d[a] * this->S[b]) - d[b] * this->S[a];
+    }
+    for (int a = 0; a < 3; ++a)
+    {
+      this->FX[a] -= d[a] * this->F;
+      this->S[a] -= this->N * d[a];
+    }
+  }
+
+  /// The sums of a voxel set less those of its subset @a o (same origin; the value range is
+  /// not subtracted).
+  Moments& operator-=(const Moments& o)
+  {
+    this->N -= o.N;
+    for (int a = 0; a < 3; ++a)
+    {
+      this->S[a] -= o.S[a];
+      this->FX[a] -= o.FX[a];
+    }
+    for (int a = 0; a < 6; ++a)
+    {
+      this->Sxx[a] -= o.Sxx[a];
+    }
+    this->F -= o.F;
+    this->FF -= o.FF;
+    return *this;
+  }
+
   Moments& operator+=(const Moments& o)
   {
     this->N += o.N;

@@ -636,6 +636,7 @@ bool BisectionMesh::Build(const VolumeGrid& grid,
       }
       c.Tag = 3;
       c.Level = 0;
+      c.Derived = 0;
       c.Version = 0;
       c.Begin = c.End = 0;
       c.Est = 0.0;
@@ -1273,18 +1274,76 @@ void BisectionMesh::BisectStar(const std::int32_t* star, std::size_t n, std::int
       {
         AccumulateMoments(vox, sp.Mid, sp.C2.End, sp.Org[1], this->Ranges, sp.C2.M);
       }
+      sp.C1.Derived = sp.C2.Derived = 0;
+    }
+  };
+  // Without value ranges (which do not subtract), the moments of the child with more voxels are
+  // its parent's less its sibling's, moved to its origin: half the voxel work of a split. Only
+  // from a parent whose own moments were summed, so that the rounding of a subtraction never
+  // carries on to a grandchild (a chain of them would leave the moments of small cells, and
+  // their error estimates, with the rounding of their large ancestors'): two thirds of the
+  // splits then subtract. Measured (callgrind, one thread, the 256^3 wavelet to 200k): 73.5 ->
+  // 69.9 billion instructions in the whole reduction, the same final mesh (the same relocation
+  // moves and errors); CT head, MRI and Colin27 at 12.5k and 200k the same ratios to uniform.
+  auto derived = [&](std::int64_t b, std::int64_t e)
+  {
+    for (std::int64_t q = b; q < e; ++q)
+    {
+      Split& sp = this->Splits[q];
+      const Cell& p = this->Cells[sp.T];
+      if (p.Derived)
+      {
+        AccumulateMoments(vox, sp.C1.Begin, sp.Mid, sp.Org[0], false, sp.C1.M);
+        AccumulateMoments(vox, sp.Mid, sp.C2.End, sp.Org[1], false, sp.C2.M);
+        sp.C1.Derived = sp.C2.Derived = 0;
+        continue;
+      }
+      const bool first = sp.Mid - sp.C1.Begin <= sp.C2.End - sp.Mid; // sum the smaller child
+      Cell& summed = first ? sp.C1 : sp.C2;
+      Cell& rest = first ? sp.C2 : sp.C1;
+      const double* os = sp.Org[first ? 0 : 1];
+      const double* orest = sp.Org[first ? 1 : 0];
+      AccumulateMoments(vox, first ? sp.C1.Begin : sp.Mid, first ? sp.Mid : sp.C2.End, os, false,
+        summed.M);
+      const double* op = &this->X[3 * static_cast<std::size_t>(p.V[0])];
+      double dp[3], ds[3];
+      for (int a = 0; a < 3; ++a)
+      {
+        dp[a] = orest[a] - op[a];
+        ds[a] = orest[a] - os[a];
+      }
+      Moments m = p.M, sm = summed.M;
+      m.MoveOrigin(dp);
+      sm.MoveOrigin(ds);
+      m -= sm;
+      if (!(m.N > 0.0))
+      {
+        m = Moments();
+      }
+      m.FMin = 0.0f; // the bound of all values, as AccumulateMoments gives it without ranges
+      m.FMax = 1.0f;
+      rest.M = m;
+      summed.Derived = 0;
+      rest.Derived = 1;
     }
   };
   const std::int64_t ns = static_cast<std::int64_t>(n);
   if (this->PF && voxels >= ParallelStarVoxels)
   {
     (*this->PF)(ns, 1, partition);
-    (*this->PF)(2 * ns, 1, moments);
+    if (this->Ranges)
+    {
+      (*this->PF)(2 * ns, 1, moments);
+    }
+    else
+    {
+      (*this->PF)(ns, 1, derived);
+    }
   }
   else
   {
     partition(0, ns);
-    moments(0, 2 * ns);
+    this->Ranges ? moments(0, 2 * ns) : derived(0, ns);
   }
 
   for (std::size_t s = 0; s < n; ++s)

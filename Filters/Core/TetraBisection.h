@@ -61,6 +61,8 @@ public:
     std::uint32_t Begin, End;
     std::uint32_t Version;
     std::uint8_t Tag, Level;
+    /// M is its parent's less its sibling's (BisectStar), not summed over its own voxels.
+    std::uint8_t Derived;
     double Est; ///< LocalBestFitSSE of this cell
     double Fit; ///< SSE of the current vertex values on this cell (fit-driven refinement)
     Moments M;
