@@ -310,13 +310,12 @@ struct Context
           double best = -std::numeric_limits<double>::infinity();
           double lbest[4] = { 0.0, 0.0, 0.0, 0.0 };
           std::size_t cbest = n;
-          // With the vectorized search every cell's smallest coordinate comes from one call;
-          // the choice is the same, and the chosen cell's coordinates are recomputed after it.
+          // With the vectorized search every other cell's smallest coordinate comes from one
+          // call, made only when the last voxel's cell does not hold this one (the same values
+          // as Lambdas(), so the same choice); the chosen cell's coordinates are recomputed
+          // after it.
 #if defined(TETRACAST_HAVE_AVX2_KERNEL)
-          if (vectorSearch)
-          {
-            SmallestLambdasAVX2(s.RT.data(), lanes, lanes, x, y, z, s.M.data());
-          }
+          bool searched = false;
 #endif
           for (std::size_t i = 0; i <= n; ++i)
           {
@@ -325,8 +324,16 @@ struct Context
             {
               continue;
             }
+#if defined(TETRACAST_HAVE_AVX2_KERNEL)
+            if (vectorSearch && i > 0 && !searched)
+            {
+              SmallestLambdasAVX2(s.RT.data(), lanes, lanes, x, y, z, s.M.data());
+              searched = true;
+            }
+#endif
             double lc[4];
-            const double m = vectorSearch ? s.M[c] : Lambdas(&s.R[12 * c], x, y, z, lc);
+            const double m =
+              vectorSearch && i > 0 ? s.M[c] : Lambdas(&s.R[12 * c], x, y, z, lc);
             if (m >= -1e-9)
             {
               kb = c;
