@@ -264,18 +264,16 @@ inline void StartSumsScalar(const Star& s, std::size_t j, std::size_t end, const
 }
 
 /// EscapeScan, voxels [j, end) one by one (see StartSumsScalar): lambda_i = lambda_i0 + c_i
-/// lambda_L0.
-template <int L>
+/// lambda_L0, with lambda_L0 the moving vertex's start coordinates @a lv (one of sc.L).
 inline void EscapeScanScalar(std::size_t j, std::size_t end, const double* c,
-  const StartCoords& sc, EscapeList& esc)
+  const double* lv, const StartCoords& sc, EscapeList& esc)
 {
   for (; j < end; ++j)
   {
-    const double lv = sc.L[L][j];
     double l[4];
     for (int i = 0; i < 4; ++i)
     {
-      l[i] = sc.L[i][j] + c[i] * lv;
+      l[i] = sc.L[i][j] + c[i] * lv[j];
     }
     const double m = std::min(std::min(l[3], l[2]), std::min(l[1], l[0]));
     if (m < -1e-9)
@@ -292,11 +290,10 @@ void StartSumsGeneric(const Star& s, std::size_t k, const double* R, const doubl
   StartSumsScalar<L>(s, s.Start[k], s.Start[k + 1], R, uu, sc, acc, esc);
 }
 
-template <int L>
-void EscapeScanGeneric(
-  const Star& s, std::size_t k, const double* c, const StartCoords& sc, EscapeList& esc)
+void EscapeScanGeneric(const Star& s, std::size_t k, const double* c, const double* lv,
+  const StartCoords& sc, EscapeList& esc)
 {
-  EscapeScanScalar<L>(s.Start[k], s.Start[k + 1], c, sc, esc);
+  EscapeScanScalar(s.Start[k], s.Start[k + 1], c, lv, sc, esc);
 }
 
 #if defined(__SSE2__)
@@ -350,9 +347,8 @@ void StartSumsSSE2(const Star& s, std::size_t k, const double* R, const double* 
   StartSumsScalar<L>(s, j, end, R, uu, sc, acc, esc);
 }
 
-template <int L>
-void EscapeScanSSE2(
-  const Star& s, std::size_t k, const double* c, const StartCoords& sc, EscapeList& esc)
+void EscapeScanSSE2(const Star& s, std::size_t k, const double* c, const double* lv,
+  const StartCoords& sc, EscapeList& esc)
 {
   std::size_t j = s.Start[k];
   const std::size_t end = s.Start[k + 1];
@@ -364,7 +360,7 @@ void EscapeScanSSE2(
   }
   for (; j + 2 <= end; j += 2)
   {
-    const __m128d v = _mm_loadu_pd(sc.L[L] + j);
+    const __m128d v = _mm_loadu_pd(lv + j);
     __m128d l[4];
     for (int i = 0; i < 4; ++i)
     {
@@ -382,7 +378,7 @@ void EscapeScanSSE2(
       esc.AddLanes(out, 2, j, w[0], w[1], w[2], w[3]);
     }
   }
-  EscapeScanScalar<L>(j, end, c, sc, esc);
+  EscapeScanScalar(j, end, c, lv, sc, esc);
 }
 #endif
 
@@ -430,9 +426,8 @@ __attribute__((target("avx2"))) void StartSumsAVX2(const Star& s, std::size_t k,
   StartSumsScalar<L>(s, j, end, R, uu, sc, acc, esc);
 }
 
-template <int L>
-__attribute__((target("avx2"))) void EscapeScanAVX2(
-  const Star& s, std::size_t k, const double* c, const StartCoords& sc, EscapeList& esc)
+__attribute__((target("avx2"))) void EscapeScanAVX2(const Star& s, std::size_t k,
+  const double* c, const double* lv, const StartCoords& sc, EscapeList& esc)
 {
   std::size_t j = s.Start[k];
   const std::size_t end = s.Start[k + 1];
@@ -446,7 +441,6 @@ __attribute__((target("avx2"))) void EscapeScanAVX2(
   const double* __restrict l1 = sc.L[1];
   const double* __restrict l2 = sc.L[2];
   const double* __restrict l3 = sc.L[3];
-  const double* __restrict lv = sc.L[L];
   for (; j + 4 <= end; j += 4)
   {
     const __m256d v = _mm256_loadu_pd(lv + j);
@@ -467,34 +461,36 @@ __attribute__((target("avx2"))) void EscapeScanAVX2(
       esc.AddLanes(out, 4, j, w[0], w[1], w[2], w[3]);
     }
   }
-  EscapeScanScalar<L>(j, end, c, sc, esc);
+  EscapeScanScalar(j, end, c, lv, sc, esc);
 }
 #endif
 
 using StartSumsFn = void (*)(const Star&, std::size_t, const double*, const double*,
   const StartCoords&, LaneSums&, EscapeList&);
 using EscapeScanFn = void (*)(
-  const Star&, std::size_t, const double*, const StartCoords&, EscapeList&);
+  const Star&, std::size_t, const double*, const double*, const StartCoords&, EscapeList&);
 
+/// StartSums per local index of the moving vertex (it picks the moments' coordinate), one
+/// EscapeScan (it gets that coordinate's array).
 struct RelocationKernels
 {
   StartSumsFn Start[4];
-  EscapeScanFn Scan[4];
+  EscapeScanFn Scan;
 };
 
 #if defined(TETRACAST_HAVE_AVX2_KERNEL)
 const RelocationKernels KernelsAVX2 = { { StartSumsAVX2<0>, StartSumsAVX2<1>, StartSumsAVX2<2>,
                                           StartSumsAVX2<3> },
-  { EscapeScanAVX2<0>, EscapeScanAVX2<1>, EscapeScanAVX2<2>, EscapeScanAVX2<3> } };
+  EscapeScanAVX2 };
 #endif
 #if defined(__SSE2__)
 const RelocationKernels KernelsSSE2 = { { StartSumsSSE2<0>, StartSumsSSE2<1>, StartSumsSSE2<2>,
                                           StartSumsSSE2<3> },
-  { EscapeScanSSE2<0>, EscapeScanSSE2<1>, EscapeScanSSE2<2>, EscapeScanSSE2<3> } };
+  EscapeScanSSE2 };
 #endif
 const RelocationKernels KernelsGeneric = { { StartSumsGeneric<0>, StartSumsGeneric<1>,
                                              StartSumsGeneric<2>, StartSumsGeneric<3> },
-  { EscapeScanGeneric<0>, EscapeScanGeneric<1>, EscapeScanGeneric<2>, EscapeScanGeneric<3> } };
+  EscapeScanGeneric };
 
 /// The variant in use.
 const RelocationKernels& ActiveRelocationKernels()
@@ -853,7 +849,7 @@ struct Context
       c[0] = 1.0 - c[1] - c[2] - c[3];
       c[s.Loc[k]] -= 1.0;
       esc.K = static_cast<std::int32_t>(k);
-      kernels.Scan[s.Loc[k]](s, k, c, sc, esc);
+      kernels.Scan(s, k, c, sc.L[s.Loc[k]], sc, esc);
     }
     // The moments of the voxels that stay in their cell, then the sums at the candidate.
     std::copy(s.M.begin(), s.M.end(), s.W.begin());
