@@ -30,15 +30,130 @@ inline double Lambdas(const double* R, double x, double y, double z, double l[4]
   return std::min(std::min(l[0], l[1]), std::min(l[2], l[3]));
 }
 
+/// One cell's voxels decoded, with their coordinates in a cell and their residuals against its
+/// values (CellPass): the new cells' test of the voxels of their old cells.
+struct CellPassOut
+{
+  std::vector<double> X, Y, Z, F;      ///< index-space position and value
+  std::vector<double> L[4];            ///< barycentric coordinates in the cell
+  std::vector<double> Res;             ///< interpolant - value, where Inside
+  std::vector<unsigned char> Inside;   ///< smallest coordinate >= -1e-9 (never for NaN)
+  void Resize(std::size_t n)
+  {
+    const std::size_t m = (n + 3) & ~static_cast<std::size_t>(3);
+    for (auto* v : { &this->X, &this->Y, &this->Z, &this->F, &this->L[0], &this->L[1],
+           &this->L[2], &this->L[3], &this->Res })
+    {
+      if (v->size() < m)
+      {
+        v->resize(m);
+      }
+    }
+    if (this->Inside.size() < m)
+    {
+      this->Inside.resize(m);
+    }
+  }
+};
+
+/// The n voxels at pos[j * step], val[j * step] (step 1: the voxel set's arrays, 2: Samples)
+/// decoded into @a out and, with a map R (else only decoded), their coordinates in that cell,
+/// as Lambdas() computes them, and residuals l . uu - f, as the evaluation does.
+void CellPassGeneric(const VoxelSet& vox, const std::uint32_t* pos, const float* val,
+  std::size_t step, std::size_t n, const double* R, const double* uu, CellPassOut& out)
+{
+  for (std::size_t j = 0; j < n; ++j)
+  {
+    int ix, iy, iz;
+    vox.Decode(pos[j * step], ix, iy, iz);
+    const double x = ix, y = iy, z = iz, f = val[j * step];
+    out.X[j] = x;
+    out.Y[j] = y;
+    out.Z[j] = z;
+    out.F[j] = f;
+    if (!R)
+    {
+      continue;
+    }
+    double l[4];
+    out.Inside[j] = Lambdas(R, x, y, z, l) >= -1e-9 ? 1 : 0;
+    for (int i = 0; i < 4; ++i)
+    {
+      out.L[i][j] = l[i];
+    }
+    out.Res[j] = l[0] * uu[0] + l[1] * uu[1] + l[2] * uu[2] + l[3] * uu[3] - f;
+  }
+}
+
 #if defined(TETRACAST_HAVE_AVX2_KERNEL)
+/// CellPassGeneric four voxels at a time (the same operations in the same order: the same
+/// values).
+__attribute__((target("avx2"))) void CellPassAVX2(const VoxelSet& vox, const std::uint32_t* pos,
+  const float* val, std::size_t step, std::size_t n, const double* R, const double* uu,
+  CellPassOut& out)
+{
+  const __m128i mx = _mm_set1_epi32(static_cast<int>(vox.MaskX));
+  const __m128i my = _mm_set1_epi32(static_cast<int>(vox.MaskY));
+  const __m128i sy = _mm_cvtsi32_si128(static_cast<int>(vox.ShiftY));
+  const __m128i sz = _mm_cvtsi32_si128(static_cast<int>(vox.ShiftZ));
+  const double zero[12] = {};
+  const double zu[4] = {};
+  const CellMap4 map(R ? R : zero, R ? uu : zu);
+  const __m256d floor = _mm256_set1_pd(-1e-9);
+  for (std::size_t j = 0; j < n; j += 4)
+  {
+    // The last group's missing voxels repeat its last one (computed, not used).
+    alignas(16) std::uint32_t p4[4];
+    alignas(16) float f4[4];
+    for (std::size_t b = 0; b < 4; ++b)
+    {
+      const std::size_t q = std::min(j + b, n - 1) * step;
+      p4[b] = pos[q];
+      f4[b] = val[q];
+    }
+    const __m128i p = _mm_load_si128(reinterpret_cast<const __m128i*>(p4));
+    const __m256d x = _mm256_cvtepi32_pd(_mm_and_si128(p, mx));
+    const __m256d y = _mm256_cvtepi32_pd(_mm_and_si128(_mm_srl_epi32(p, sy), my));
+    const __m256d z = _mm256_cvtepi32_pd(_mm_srl_epi32(p, sz));
+    const __m256d f = _mm256_cvtps_pd(_mm_load_ps(f4));
+    _mm256_storeu_pd(out.X.data() + j, x);
+    _mm256_storeu_pd(out.Y.data() + j, y);
+    _mm256_storeu_pd(out.Z.data() + j, z);
+    _mm256_storeu_pd(out.F.data() + j, f);
+    if (!R)
+    {
+      continue;
+    }
+    __m256d l[4];
+    map.Lambdas(x, y, z, l);
+    // std::min(a, b) is (b < a ? b : a), i.e. _mm256_min_pd(b, a).
+    const __m256d m = _mm256_min_pd(_mm256_min_pd(l[3], l[2]), _mm256_min_pd(l[1], l[0]));
+    for (int i = 0; i < 4; ++i)
+    {
+      _mm256_storeu_pd(out.L[i].data() + j, l[i]);
+    }
+    _mm256_storeu_pd(out.Res.data() + j, _mm256_sub_pd(map.Value(l), f));
+    const int in = _mm256_movemask_pd(_mm256_cmp_pd(m, floor, _CMP_GE_OQ));
+    for (int b = 0; b < 4; ++b)
+    {
+      out.Inside[j + b] = static_cast<unsigned char>((in >> b) & 1);
+    }
+  }
+}
+
 /// Lambdas() of point (x, y, z) in n cells at once: their maps transposed (entry i of cell c at
 /// RT[i * stride + c], n rounded up to 4 lanes), the smallest coordinate of each into m. Same
 /// operations in the same order as Lambdas() (no FMA: -ffp-contract=off), so the same values.
-__attribute__((target("avx2"))) void SmallestLambdasAVX2(const double* RT, std::size_t stride,
-  std::size_t n, double x, double y, double z, double* m)
+/// Returns the first cell, in order, that holds the point (smallest coordinate >= -1e-9) among
+/// those whose bit is set in live (4 bits per group of lanes), n if none; from that cell on, m
+/// is not written.
+__attribute__((target("avx2"))) std::size_t SmallestLambdasAVX2(const double* RT,
+  std::size_t stride, std::size_t n, double x, double y, double z, const unsigned char* live,
+  double* m)
 {
   const __m256d px = _mm256_set1_pd(x), py = _mm256_set1_pd(y), pz = _mm256_set1_pd(z);
   const __m256d one = _mm256_set1_pd(1.0);
+  const __m256d floor = _mm256_set1_pd(-1e-9);
   for (std::size_t c = 0; c < n; c += 4)
   {
     const double* r = RT + c;
@@ -54,10 +169,15 @@ __attribute__((target("avx2"))) void SmallestLambdasAVX2(const double* RT, std::
         _mm256_mul_pd(_mm256_loadu_pd(ri + 2 * stride), qz));
     }
     l[0] = _mm256_sub_pd(_mm256_sub_pd(_mm256_sub_pd(one, l[1]), l[2]), l[3]);
-    // std::min(a, b) is (b < a ? b : a), i.e. _mm256_min_pd(b, a).
-    _mm256_storeu_pd(
-      m + c, _mm256_min_pd(_mm256_min_pd(l[3], l[2]), _mm256_min_pd(l[1], l[0])));
+    const __m256d mc = _mm256_min_pd(_mm256_min_pd(l[3], l[2]), _mm256_min_pd(l[1], l[0]));
+    const int in = _mm256_movemask_pd(_mm256_cmp_pd(mc, floor, _CMP_GE_OQ)) & live[c / 4];
+    if (in != 0)
+    {
+      return c + static_cast<std::size_t>(__builtin_ctz(static_cast<unsigned>(in)));
+    }
+    _mm256_storeu_pd(m + c, mc);
   }
+  return n;
 }
 #endif
 
@@ -68,12 +188,16 @@ struct Sample
   float Val;         ///< as VoxelSet::Val
 };
 
+static_assert(sizeof(Sample) == 2 * sizeof(std::uint32_t), "CellPass reads Samples with step 2");
+
 /// Per-thread work space of one evaluation.
 struct Scratch
 {
   std::vector<char> Alive;
   std::vector<double> R, UU;
   std::vector<double> RT, M; ///< R transposed (SmallestLambdasAVX2), its smallest coordinates
+  std::vector<unsigned char> Live; ///< SmallestLambdasAVX2's cells to search, 4 bits per group
+  CellPassOut Pass;
   std::vector<std::pair<double, std::int32_t>> Link;
 };
 
@@ -243,10 +367,12 @@ struct Context
     {
       s.RT.assign(12 * lanes, 0.0);
       s.M.resize(lanes);
+      s.Live.assign(lanes / 4, 0);
       for (std::size_t k = 0; k < n; ++k)
       {
         if (s.Alive[k])
         {
+          s.Live[k / 4] |= static_cast<unsigned char>(1 << (k % 4));
           for (int i = 0; i < 12; ++i)
           {
             s.RT[i * lanes + k] = s.R[12 * k + i];
@@ -279,97 +405,138 @@ struct Context
     // cell exceeds the bound.
     const double limit = old + bound * removed;
     std::size_t last = n; // the new cell of the last voxel that left its cell
+    // The new cell that holds a voxel that left its cell (the star's union is unchanged), or
+    // the one it lies deepest in (round-off on a face); n if none (not finite). Consecutive
+    // voxels of a cell mostly land in the same new cell: the last one's is tried first. With
+    // the vectorized search the other cells are then tested in one call, which stops at the
+    // first that holds the voxel (the same values as Lambdas(), so the same choice), and only
+    // when none does are their smallest coordinates compared; the chosen cell's coordinates
+    // are recomputed after it.
+    auto search = [&](double x, double y, double z, double l[4]) -> std::size_t
+    {
+      double best = -std::numeric_limits<double>::infinity();
+      double lbest[4] = { 0.0, 0.0, 0.0, 0.0 };
+      std::size_t cbest = n;
+      if (last < n && s.Alive[last])
+      {
+        double lc[4];
+        const double m = Lambdas(&s.R[12 * last], x, y, z, lc);
+        if (m >= -1e-9)
+        {
+          std::copy(lc, lc + 4, l);
+          return last;
+        }
+        if (m > best)
+        {
+          best = m;
+          cbest = last;
+          std::copy(lc, lc + 4, lbest);
+        }
+      }
+#if defined(TETRACAST_HAVE_AVX2_KERNEL)
+      if (vectorSearch)
+      {
+        if (last < n)
+        {
+          s.Live[last / 4] &= static_cast<unsigned char>(~(1 << (last % 4)));
+        }
+        const std::size_t c =
+          SmallestLambdasAVX2(s.RT.data(), lanes, lanes, x, y, z, s.Live.data(), s.M.data());
+        if (last < n && s.Alive[last])
+        {
+          s.Live[last / 4] |= static_cast<unsigned char>(1 << (last % 4));
+        }
+        if (c < n)
+        {
+          last = c;
+          Lambdas(&s.R[12 * c], x, y, z, l);
+          return c;
+        }
+        for (std::size_t k = 0; k < n; ++k)
+        {
+          if (s.Alive[k] && k != last && s.M[k] > best)
+          {
+            best = s.M[k];
+            cbest = k;
+          }
+        }
+        if (cbest < n)
+        {
+          Lambdas(&s.R[12 * cbest], x, y, z, l);
+        }
+        return cbest;
+      }
+#endif
+      for (std::size_t c = 0; c < n; ++c)
+      {
+        if (!s.Alive[c] || c == last)
+        {
+          continue;
+        }
+        double lc[4];
+        const double m = Lambdas(&s.R[12 * c], x, y, z, lc);
+        if (m >= -1e-9)
+        {
+          last = c;
+          std::copy(lc, lc + 4, l);
+          return c;
+        }
+        if (m > best)
+        {
+          best = m;
+          cbest = c;
+          std::copy(lc, lc + 4, lbest);
+        }
+      }
+      std::copy(lbest, lbest + 4, l);
+      return cbest;
+    };
     const Sample* samples = this->Samples->data();
     std::size_t o = 0; // next entry of owner
+    CellPassOut& pass = s.Pass;
     for (std::size_t k = 0; k < n; ++k)
     {
       const std::int32_t t = this->VtList[b + k];
-      // With @a owner every voxel of the cell, else its gathered samples.
+      // With @a owner every voxel of the cell, else its gathered samples: decoded, and tested
+      // against the cell's new shape (if it has one) in one pass.
       const std::uint32_t qb = owner ? this->Mesh.Begin[t] : this->SampleBegin[t];
       const std::uint32_t qe = owner ? this->Mesh.End[t] : this->SampleBegin[t + 1];
       const double weight = owner ? 1.0 : this->SampleWeight[t];
-      for (std::uint32_t q = qb; q < qe; ++q)
+      const std::size_t cnt = qe - qb;
+      const std::uint32_t* pos = owner ? &this->Vox.Pos[qb] : &samples[qb].Pos;
+      const float* val = owner ? &this->Vox.Val[qb] : &samples[qb].Val;
+      const std::size_t step = owner ? 1 : sizeof(Sample) / sizeof(std::uint32_t);
+      const double* R = s.Alive[k] ? &s.R[12 * k] : nullptr;
+      pass.Resize(cnt);
+#if defined(TETRACAST_HAVE_AVX2_KERNEL)
+      if (vectorSearch)
       {
-        const std::uint32_t pos = owner ? this->Vox.Pos[q] : samples[q].Pos;
-        const double val = owner ? this->Vox.Val[q] : samples[q].Val;
-        int ix, iy, iz;
-        this->Vox.Decode(pos, ix, iy, iz);
-        const double x = ix, y = iy, z = iz;
-        double l[4];
-        std::size_t kb = n;
-        if (s.Alive[k] && Lambdas(&s.R[12 * k], x, y, z, l) >= -1e-9)
+        CellPassAVX2(this->Vox, pos, val, step, cnt, R, &s.UU[4 * k], pass);
+      }
+      else
+#endif
+      {
+        CellPassGeneric(this->Vox, pos, val, step, cnt, R, &s.UU[4 * k], pass);
+      }
+      for (std::size_t j = 0; j < cnt; ++j)
+      {
+        std::size_t kb = k;
+        double r;
+        if (R && pass.Inside[j])
         {
-          kb = k;
+          r = pass.Res[j];
         }
         else
         {
-          // The new cell that contains the voxel (the star's union is unchanged), or the one
-          // it lies deepest in (round-off on a face).
-          // Consecutive voxels of a cell mostly land in the same new cell: the last one's
-          // is tried first.
-          double best = -std::numeric_limits<double>::infinity();
-          double lbest[4] = { 0.0, 0.0, 0.0, 0.0 };
-          std::size_t cbest = n;
-          // With the vectorized search every other cell's smallest coordinate comes from one
-          // call, made only when the last voxel's cell does not hold this one (the same values
-          // as Lambdas(), so the same choice); the chosen cell's coordinates are recomputed
-          // after it.
-#if defined(TETRACAST_HAVE_AVX2_KERNEL)
-          bool searched = false;
-#endif
-          for (std::size_t i = 0; i <= n; ++i)
+          double l[4];
+          kb = search(pass.X[j], pass.Y[j], pass.Z[j], l);
+          if (kb >= n)
           {
-            const std::size_t c = i == 0 ? last : i - 1;
-            if (c >= n || !s.Alive[c] || (i > 0 && c == last))
-            {
-              continue;
-            }
-#if defined(TETRACAST_HAVE_AVX2_KERNEL)
-            if (vectorSearch && i > 0 && !searched)
-            {
-              SmallestLambdasAVX2(s.RT.data(), lanes, lanes, x, y, z, s.M.data());
-              searched = true;
-            }
-#endif
-            double lc[4];
-            const double m =
-              vectorSearch && i > 0 ? s.M[c] : Lambdas(&s.R[12 * c], x, y, z, lc);
-            if (m >= -1e-9)
-            {
-              kb = c;
-              last = c;
-              if (!vectorSearch)
-              {
-                std::copy(lc, lc + 4, l);
-              }
-              break;
-            }
-            if (m > best)
-            {
-              best = m;
-              cbest = c;
-              if (!vectorSearch)
-              {
-                std::copy(lc, lc + 4, lbest);
-              }
-            }
+            return false; // no coordinates to compare (not finite): not allowed
           }
-          if (kb == n)
-          {
-            kb = cbest;
-            std::copy(lbest, lbest + 4, l);
-          }
-          if (vectorSearch && kb < n)
-          {
-            Lambdas(&s.R[12 * kb], x, y, z, l);
-          }
+          const double* uu = &s.UU[4 * kb];
+          r = l[0] * uu[0] + l[1] * uu[1] + l[2] * uu[2] + l[3] * uu[3] - pass.F[j];
         }
-        if (kb >= n)
-        {
-          return false; // no coordinates to compare (not finite): not allowed
-        }
-        const double* uu = &s.UU[4 * kb];
-        const double r = l[0] * uu[0] + l[1] * uu[1] + l[2] * uu[2] + l[3] * uu[3] - val;
         sse += weight * r * r;
         if (owner)
         {

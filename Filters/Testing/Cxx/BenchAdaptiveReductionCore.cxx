@@ -292,8 +292,23 @@ int main(int argc, char* argv[])
       const auto t0 = std::chrono::steady_clock::now();
       const bool ok = ReduceVolume(v.Grid(), o, r, err);
       const double t = Seconds(t0);
+      // A fingerprint of the mesh (FNV-1a over its points, cells and values): two builds that
+      // print the same one made the same mesh bit for bit.
+      std::uint64_t print = 1469598103934665603ull;
+      auto hash = [&print](const void* p, std::size_t n)
+      {
+        const unsigned char* c = static_cast<const unsigned char*>(p);
+        for (std::size_t i = 0; i < n; ++i)
+        {
+          print = (print ^ c[i]) * 1099511628211ull;
+        }
+      };
+      hash(r.Points.data(), r.Points.size() * sizeof(double));
+      hash(r.Tets.data(), r.Tets.size() * sizeof(std::int64_t));
+      hash(r.PointValues.data(), r.PointValues.size() * sizeof(float));
       std::printf("bisection %d thread(s): ok=%d %zu tets %zu points, %.3f s, rel RMS %.5f "
-                  "(sampled %.5f), rel max %.4f, levels %d, CG its %d, peak RSS %.0f MB %s\n",
+                  "(sampled %.5f), rel max %.4f, levels %d, CG its %d, peak RSS %.0f MB, mesh "
+                  "%016llx %s\n",
         threads,
         ok,
         r.Tets.size() / 4,
@@ -305,6 +320,7 @@ int main(int argc, char* argv[])
         r.Levels,
         r.FitIterations,
         PeakRssMB(),
+        static_cast<unsigned long long>(print),
         err.c_str());
     }
     if (tetgen)
