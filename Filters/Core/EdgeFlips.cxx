@@ -195,6 +195,98 @@ __attribute__((target("avx2"))) void CellErrorsAVX2(const double* R, const doubl
 }
 #endif
 
+/// Owner among the nnew new cells of voxel j (the first whose smallest barycentric coordinate
+/// is at least -1e-9, else the one it lies deepest in, ties to the first) and its squared error.
+inline void SelectOwner(int nnew, const VoxelBatch& b, std::size_t j, int* own, double* e)
+{
+  int best = 0;
+  double bestMn = -std::numeric_limits<double>::infinity(), bestErr = 0.0;
+  for (int k = 0; k < nnew; ++k)
+  {
+    const double mn = b.Mn[k][j];
+    if (mn >= -1e-9)
+    {
+      own[j] = k;
+      e[j] = b.Err[k][j];
+      return;
+    }
+    if (mn > bestMn)
+    {
+      bestMn = mn;
+      best = k;
+      bestErr = b.Err[k][j];
+    }
+  }
+  own[j] = best;
+  e[j] = bestErr;
+}
+
+/// SelectOwner for each of the n gathered voxels (the choice is exact in every variant).
+using SelectOwnersFn = void (*)(int nnew, const VoxelBatch& b, std::size_t n, int* own, double* e);
+
+void SelectOwnersGeneric(int nnew, const VoxelBatch& b, std::size_t n, int* own, double* e)
+{
+  for (std::size_t j = 0; j < n; ++j)
+  {
+    SelectOwner(nnew, b, j, own, e);
+  }
+}
+
+#if defined(TETRACAST_HAVE_AVX2_KERNEL)
+/// Four voxels at a time: each new cell in order takes the lanes that hold their voxel and are
+/// still free; lanes that none holds fall back to SelectOwner.
+__attribute__((target("avx2"))) void SelectOwnersAVX2(
+  int nnew, const VoxelBatch& b, std::size_t n, int* own, double* e)
+{
+  const __m256d floor = _mm256_set1_pd(-1e-9);
+  std::size_t j = 0;
+  for (; j + 4 <= n; j += 4)
+  {
+    __m256d ev = _mm256_setzero_pd(), ov = _mm256_setzero_pd(), found = _mm256_setzero_pd();
+    for (int k = 0; k < nnew; ++k)
+    {
+      const __m256d in = _mm256_andnot_pd(
+        found, _mm256_cmp_pd(_mm256_loadu_pd(b.Mn[k].data() + j), floor, _CMP_GE_OQ));
+      ev = _mm256_blendv_pd(ev, _mm256_loadu_pd(b.Err[k].data() + j), in);
+      ov = _mm256_blendv_pd(ov, _mm256_set1_pd(static_cast<double>(k)), in);
+      found = _mm256_or_pd(found, in);
+      if (_mm256_movemask_pd(found) == 0xF)
+      {
+        break;
+      }
+    }
+    _mm256_storeu_pd(e + j, ev);
+    _mm_storeu_si128(reinterpret_cast<__m128i*>(own + j), _mm256_cvttpd_epi32(ov));
+    const int done = _mm256_movemask_pd(found);
+    if (done != 0xF)
+    {
+      for (std::size_t q = 0; q < 4; ++q)
+      {
+        if (!((done >> q) & 1))
+        {
+          SelectOwner(nnew, b, j + q, own, e);
+        }
+      }
+    }
+  }
+  for (; j < n; ++j)
+  {
+    SelectOwner(nnew, b, j, own, e);
+  }
+}
+#endif
+
+SelectOwnersFn SelectOwnersKernel()
+{
+#if defined(TETRACAST_HAVE_AVX2_KERNEL)
+  if (ActiveSimdKernel() == SimdKernel::AVX2)
+  {
+    return SelectOwnersAVX2;
+  }
+#endif
+  return SelectOwnersGeneric;
+}
+
 CellErrorsFn CellErrorsKernel()
 {
   switch (ActiveSimdKernel())
@@ -571,7 +663,7 @@ public:
   }
 
   /// Owner among the new cells of each gathered voxel and its squared error; returns sum + the
-  /// errors, added in voxel order (the running sum overlaps the owner search).
+  /// errors, added in voxel order.
   double LocateAll(const Region& g, const double uu[4][4], VoxelBatch& b, double sum = 0.0) const
   {
     const std::size_t n = b.Ids.size();
@@ -584,33 +676,9 @@ public:
     }
     b.Own.resize(n);
     b.E.resize(n);
+    SelectOwnersKernel()(g.NNew, b, n, b.Own.data(), b.E.data());
     for (std::size_t j = 0; j < n; ++j)
     {
-      int best = 0;
-      double bestMn = -std::numeric_limits<double>::infinity(), bestErr = 0.0;
-      bool found = false;
-      for (int k = 0; k < g.NNew; ++k)
-      {
-        const double mn = b.Mn[k][j];
-        if (mn >= -1e-9)
-        {
-          b.Own[j] = k;
-          b.E[j] = b.Err[k][j];
-          found = true;
-          break;
-        }
-        if (mn > bestMn)
-        {
-          bestMn = mn;
-          best = k;
-          bestErr = b.Err[k][j];
-        }
-      }
-      if (!found)
-      {
-        b.Own[j] = best;
-        b.E[j] = bestErr;
-      }
       sum += b.E[j];
     }
     return sum;
