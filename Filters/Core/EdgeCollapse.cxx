@@ -359,7 +359,7 @@ struct Context
     // search (dead and padding lanes zero, skipped by the search anyway).
     const std::size_t lanes = (n + 3) & ~static_cast<std::size_t>(3);
 #if defined(TETRACAST_HAVE_AVX2_KERNEL)
-    const bool vectorSearch = ActiveSimdKernel() == SimdKernel::AVX2;
+    const bool vectorSearch = UsesAVX2(ActiveSimdKernel());
 #else
     const bool vectorSearch = false;
 #endif

@@ -195,6 +195,36 @@ __attribute__((target("avx2"))) void CellErrorsAVX2(const double* R, const doubl
 }
 #endif
 
+#if defined(TETRACAST_HAVE_AVX512_KERNEL)
+/// The int32 values at p of the lanes set, as doubles: a 512-bit masked load (AVX-512F; the
+/// 256-bit one needs VL) of which the low half is used.
+__attribute__((target("avx512f"))) inline __m512d MaskedInts8(__mmask8 lanes, const std::int32_t* p)
+{
+  return _mm512_cvtepi32_pd(_mm512_castsi512_si256(_mm512_maskz_loadu_epi32(lanes, p)));
+}
+
+/// CellErrorsAVX2 eight voxels at a time (AVX-512F), the last 1-7 with masked loads.
+__attribute__((target("avx512f"))) void CellErrorsAVX512(const double* R, const double* uu,
+  const VoxelBatch& b, std::size_t n, double* mn, double* err)
+{
+  const CellMap8 map(R, uu);
+  for (std::size_t j = 0; j < n; j += 8)
+  {
+    const __mmask8 lanes =
+      n - j >= 8 ? static_cast<__mmask8>(0xFF) : static_cast<__mmask8>((1u << (n - j)) - 1u);
+    __m512d l[4];
+    map.Lambdas(MaskedInts8(lanes, b.X.data() + j), MaskedInts8(lanes, b.Y.data() + j),
+      MaskedInts8(lanes, b.Z.data() + j), l);
+    _mm512_mask_storeu_pd(
+      mn + j, lanes, _mm512_min_pd(_mm512_min_pd(l[3], l[2]), _mm512_min_pd(l[1], l[0])));
+    const __m512d f =
+      _mm512_cvtps_pd(_mm512_castps512_ps256(_mm512_maskz_loadu_ps(lanes, b.F.data() + j)));
+    const __m512d e = _mm512_sub_pd(map.Value(l), f);
+    _mm512_mask_storeu_pd(err + j, lanes, _mm512_mul_pd(e, e));
+  }
+}
+#endif
+
 /// Owner among the nnew new cells of voxel j (the first whose smallest barycentric coordinate
 /// is at least -1e-9, else the one it lies deepest in, ties to the first) and its squared error.
 inline void SelectOwner(int nnew, const VoxelBatch& b, std::size_t j, int* own, double* e)
@@ -279,7 +309,7 @@ __attribute__((target("avx2"))) void SelectOwnersAVX2(
 SelectOwnersFn SelectOwnersKernel()
 {
 #if defined(TETRACAST_HAVE_AVX2_KERNEL)
-  if (ActiveSimdKernel() == SimdKernel::AVX2)
+  if (UsesAVX2(ActiveSimdKernel()))
   {
     return SelectOwnersAVX2;
   }
@@ -291,6 +321,10 @@ CellErrorsFn CellErrorsKernel()
 {
   switch (ActiveSimdKernel())
   {
+#if defined(TETRACAST_HAVE_AVX512_KERNEL)
+    case SimdKernel::AVX512:
+      return CellErrorsAVX512;
+#endif
 #if defined(TETRACAST_HAVE_AVX2_KERNEL)
     case SimdKernel::AVX2:
       return CellErrorsAVX2;

@@ -29,15 +29,23 @@ bool Supported(SimdKernel k)
 #else
       return false;
 #endif
+    case SimdKernel::AVX512:
+#if defined(TETRACAST_HAVE_AVX512_KERNEL)
+      __builtin_cpu_init();
+      return __builtin_cpu_supports("avx2") != 0 && __builtin_cpu_supports("avx512f") != 0;
+#else
+      return false;
+#endif
   }
   return false;
 }
 
 SimdKernel Best()
 {
-  return Supported(SimdKernel::AVX2) ? SimdKernel::AVX2
-    : Supported(SimdKernel::SSE2)    ? SimdKernel::SSE2
-                                     : SimdKernel::Generic;
+  return Supported(SimdKernel::AVX512) ? SimdKernel::AVX512
+    : Supported(SimdKernel::AVX2)      ? SimdKernel::AVX2
+    : Supported(SimdKernel::SSE2)      ? SimdKernel::SSE2
+                                       : SimdKernel::Generic;
 }
 } // namespace
 

@@ -19,6 +19,7 @@
 
 #if defined(__GNUC__) && defined(__x86_64__)
 #define TETRACAST_HAVE_AVX2_KERNEL 1
+#define TETRACAST_HAVE_AVX512_KERNEL 1
 #endif
 
 #include <atomic>
@@ -41,8 +42,15 @@ enum class SimdKernel
   Automatic = 0, ///< the fastest the processor runs
   Generic = 1,   ///< plain C++
   SSE2 = 2,
-  AVX2 = 3
+  AVX2 = 3,
+  AVX512 = 4 ///< AVX-512F where a loop has such a variant, AVX2 elsewhere
 };
+
+/// Whether variant k runs the AVX2 loops (AVX512 does, for the loops without a 512-bit one).
+inline bool UsesAVX2(SimdKernel k)
+{
+  return k == SimdKernel::AVX2 || k == SimdKernel::AVX512;
+}
 
 /// Forces a variant for all later reductions in the process (for tests that compare them);
 /// false, and nothing changed, when this build or processor does not have it.
@@ -147,6 +155,46 @@ struct CellMap4
       _mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(l[0], this->U[0]), _mm256_mul_pd(l[1], this->U[1])),
         _mm256_mul_pd(l[2], this->U[2])),
       _mm256_mul_pd(l[3], this->U[3]));
+  }
+};
+#endif
+
+#if defined(TETRACAST_HAVE_AVX512_KERNEL)
+/// CellMap4 for eight voxels at a time (AVX-512F: only for the run-time chosen variants).
+struct CellMap8
+{
+  __m512d R[12];
+  __m512d U[4];
+  __attribute__((target("avx512f"))) CellMap8(const double* r, const double* u)
+  {
+    for (int i = 0; i < 12; ++i)
+    {
+      this->R[i] = _mm512_set1_pd(r[i]);
+    }
+    for (int i = 0; i < 4; ++i)
+    {
+      this->U[i] = _mm512_set1_pd(u[i]);
+    }
+  }
+  __attribute__((target("avx512f"))) void Lambdas(__m512d x, __m512d y, __m512d z, __m512d l[4]) const
+  {
+    const __m512d qx = _mm512_sub_pd(x, this->R[9]);
+    const __m512d qy = _mm512_sub_pd(y, this->R[10]);
+    const __m512d qz = _mm512_sub_pd(z, this->R[11]);
+    for (int i = 1; i < 4; ++i)
+    {
+      const __m512d* r = this->R + 3 * (i - 1);
+      l[i] = _mm512_add_pd(
+        _mm512_add_pd(_mm512_mul_pd(r[0], qx), _mm512_mul_pd(r[1], qy)), _mm512_mul_pd(r[2], qz));
+    }
+    l[0] = _mm512_sub_pd(_mm512_sub_pd(_mm512_sub_pd(_mm512_set1_pd(1.0), l[1]), l[2]), l[3]);
+  }
+  __attribute__((target("avx512f"))) __m512d Value(const __m512d l[4]) const
+  {
+    return _mm512_add_pd(
+      _mm512_add_pd(_mm512_add_pd(_mm512_mul_pd(l[0], this->U[0]), _mm512_mul_pd(l[1], this->U[1])),
+        _mm512_mul_pd(l[2], this->U[2])),
+      _mm512_mul_pd(l[3], this->U[3]));
   }
 };
 #endif

@@ -349,7 +349,7 @@ inline void AccumulateDispatch(const VoxelSet& vox,
   Moments& out)
 {
 #if defined(TETRACAST_HAVE_AVX2_KERNEL)
-  if (ActiveSimdKernel() == SimdKernel::AVX2)
+  if (UsesAVX2(ActiveSimdKernel()))
   {
     AccumulateKernelAVX2<Range>(vox, b, e, cc, out);
     return;
@@ -546,7 +546,7 @@ std::uint32_t PartitionRange(
   VoxelSet& vox, std::uint32_t b, std::uint32_t e, const double n[3], double off)
 {
 #if defined(TETRACAST_HAVE_AVX2_KERNEL)
-  if (e - b <= StablePartitionVoxels && ActiveSimdKernel() == SimdKernel::AVX2)
+  if (e - b <= StablePartitionVoxels && UsesAVX2(ActiveSimdKernel()))
   {
     PartitionScratch& s = ThreadLocal<PartitionScratch>();
     return PartitionStableAVX2(vox, b, e, n, off, s.Pos.data(), s.Val.data());

@@ -213,12 +213,11 @@ struct EscapeList
   void AddLanes(int mask, int n, std::size_t j, const double* l0, const double* l1,
     const double* l2, const double* l3)
   {
-    for (int b = 0; b < n; ++b)
+    // The set bits in order, lowest first (a loop over all n lanes mispredicts its tests).
+    for (unsigned m = static_cast<unsigned>(mask) & ((1u << n) - 1u); m != 0; m &= m - 1)
     {
-      if (mask & (1 << b))
-      {
-        this->Add(j + b, l0[b], l1[b], l2[b], l3[b]);
-      }
+      const int b = __builtin_ctz(m);
+      this->Add(j + b, l0[b], l1[b], l2[b], l3[b]);
     }
   }
 };
@@ -465,6 +464,130 @@ __attribute__((target("avx2"))) void EscapeScanAVX2(const Star& s, std::size_t k
 }
 #endif
 
+#if defined(TETRACAST_HAVE_AVX512_KERNEL)
+/// LaneSums' terms of four voxels, r^2, l r and l^2 (as StartSumsAVX2 adds them).
+__attribute__((target("avx2"))) inline void AddLaneSums(__m256d r, __m256d l, __m256d m[3])
+{
+  m[0] = _mm256_add_pd(m[0], _mm256_mul_pd(r, r));
+  m[1] = _mm256_add_pd(m[1], _mm256_mul_pd(l, r));
+  m[2] = _mm256_add_pd(m[2], _mm256_mul_pd(l, l));
+}
+
+/// StartSumsAVX2 eight voxels at a time (AVX-512F). The sums stay four lanes wide and take
+/// the first four voxels, then the next four, as StartSumsAVX2 does: the same roundings.
+template <int L>
+__attribute__((target("avx2,avx512f"))) void StartSumsAVX512(const Star& s, std::size_t k,
+  const double* R, const double* uu, const StartCoords& sc, LaneSums& acc, EscapeList& esc)
+{
+  const std::int32_t* __restrict px = s.Px.data();
+  const std::int32_t* __restrict py = s.Py.data();
+  const std::int32_t* __restrict pz = s.Pz.data();
+  const float* __restrict fv = s.F.data();
+  std::size_t j = s.Start[k];
+  const std::size_t end = s.Start[k + 1];
+  const CellMap8 map8(R, uu);
+  const CellMap4 map(R, uu);
+  const __m512d tol8 = _mm512_set1_pd(-1e-9);
+  const __m256d tol = _mm256_set1_pd(-1e-9);
+  __m256d sums[3] = { _mm256_setzero_pd(), _mm256_setzero_pd(), _mm256_setzero_pd() };
+  for (; j + 8 <= end; j += 8)
+  {
+    __m512d l[4];
+    map8.Lambdas(_mm512_cvtepi32_pd(_mm256_loadu_si256(reinterpret_cast<const __m256i*>(px + j))),
+      _mm512_cvtepi32_pd(_mm256_loadu_si256(reinterpret_cast<const __m256i*>(py + j))),
+      _mm512_cvtepi32_pd(_mm256_loadu_si256(reinterpret_cast<const __m256i*>(pz + j))), l);
+    const __m512d m = _mm512_min_pd(_mm512_min_pd(l[0], l[1]), _mm512_min_pd(l[2], l[3]));
+    const int out = static_cast<int>(_mm512_cmp_pd_mask(m, tol8, _CMP_LT_OQ));
+    for (int i = 0; i < 4; ++i)
+    {
+      _mm512_storeu_pd(sc.L[i] + j, l[i]);
+    }
+    if (out != 0)
+    {
+      esc.AddLanes(out, 8, j, sc.L[0] + j, sc.L[1] + j, sc.L[2] + j, sc.L[3] + j);
+    }
+    const __m512d f = _mm512_cvtps_pd(_mm256_loadu_ps(fv + j));
+    const __m512d r = _mm512_sub_pd(map8.Value(l), f);
+    _mm512_storeu_pd(sc.Res + j, r);
+    AddLaneSums(_mm512_castpd512_pd256(r), _mm512_castpd512_pd256(l[L]), sums);
+    AddLaneSums(_mm512_extractf64x4_pd(r, 1), _mm512_extractf64x4_pd(l[L], 1), sums);
+  }
+  for (; j + 4 <= end; j += 4)
+  {
+    __m256d l[4];
+    map.Lambdas(_mm256_cvtepi32_pd(_mm_loadu_si128(reinterpret_cast<const __m128i*>(px + j))),
+      _mm256_cvtepi32_pd(_mm_loadu_si128(reinterpret_cast<const __m128i*>(py + j))),
+      _mm256_cvtepi32_pd(_mm_loadu_si128(reinterpret_cast<const __m128i*>(pz + j))), l);
+    const __m256d m = _mm256_min_pd(_mm256_min_pd(l[0], l[1]), _mm256_min_pd(l[2], l[3]));
+    const int out = _mm256_movemask_pd(_mm256_cmp_pd(m, tol, _CMP_LT_OQ));
+    for (int i = 0; i < 4; ++i)
+    {
+      _mm256_storeu_pd(sc.L[i] + j, l[i]);
+    }
+    if (out != 0)
+    {
+      esc.AddLanes(out, 4, j, sc.L[0] + j, sc.L[1] + j, sc.L[2] + j, sc.L[3] + j);
+    }
+    const __m256d f = _mm256_cvtps_pd(_mm_loadu_ps(fv + j));
+    const __m256d r = _mm256_sub_pd(map.Value(l), f);
+    _mm256_storeu_pd(sc.Res + j, r);
+    AddLaneSums(r, l[L], sums);
+  }
+  _mm256_storeu_pd(acc.M0, sums[0]);
+  _mm256_storeu_pd(acc.M1, sums[1]);
+  _mm256_storeu_pd(acc.M2, sums[2]);
+  StartSumsScalar<L>(s, j, end, R, uu, sc, acc, esc);
+}
+
+/// EscapeScanAVX2's step for the voxels at..at + n - 1 (lanes: their mask).
+__attribute__((target("avx512f"))) inline void EscapeScan8(std::size_t at, __mmask8 lanes, int n,
+  const __m512d vc[4], const double* lv, const StartCoords& sc, EscapeList& esc)
+{
+  const __m512d tol = _mm512_set1_pd(-1e-9);
+  const __m512d v = _mm512_maskz_loadu_pd(lanes, lv + at);
+  __m512d l[4];
+  for (int i = 0; i < 4; ++i)
+  {
+    l[i] = _mm512_add_pd(_mm512_maskz_loadu_pd(lanes, sc.L[i] + at), _mm512_mul_pd(vc[i], v));
+  }
+  const __m512d m = _mm512_min_pd(_mm512_min_pd(l[0], l[1]), _mm512_min_pd(l[2], l[3]));
+  const int out = static_cast<int>(_mm512_mask_cmp_pd_mask(lanes, m, tol, _CMP_LT_OQ));
+  if (out != 0)
+  {
+    double w[4][8];
+    for (int i = 0; i < 4; ++i)
+    {
+      _mm512_storeu_pd(w[i], l[i]);
+    }
+    esc.AddLanes(out, n, at, w[0], w[1], w[2], w[3]);
+  }
+}
+
+/// EscapeScanAVX2 eight voxels at a time (AVX-512F; escapes listed in voxel order as there).
+__attribute__((target("avx512f"))) void EscapeScanAVX512(const Star& s, std::size_t k,
+  const double* c, const double* lv, const StartCoords& sc, EscapeList& esc)
+{
+  std::size_t j = s.Start[k];
+  const std::size_t end = s.Start[k + 1];
+  __m512d vc[4];
+  for (int i = 0; i < 4; ++i)
+  {
+    vc[i] = _mm512_set1_pd(c[i]);
+  }
+  for (; j + 8 <= end; j += 8)
+  {
+    EscapeScan8(j, 0xFF, 8, vc, lv, sc, esc);
+  }
+  if (j < end)
+  {
+    // The last 1-7 voxels with masked loads (the lanes past the cell are never read).
+    const int n = static_cast<int>(end - j);
+    EscapeScan8(j, static_cast<__mmask8>((1u << n) - 1u), n, vc, lv, sc, esc);
+  }
+}
+
+#endif
+
 using StartSumsFn = void (*)(const Star&, std::size_t, const double*, const double*,
   const StartCoords&, LaneSums&, EscapeList&);
 using EscapeScanFn = void (*)(
@@ -483,6 +606,11 @@ const RelocationKernels KernelsAVX2 = { { StartSumsAVX2<0>, StartSumsAVX2<1>, St
                                           StartSumsAVX2<3> },
   EscapeScanAVX2 };
 #endif
+#if defined(TETRACAST_HAVE_AVX512_KERNEL)
+const RelocationKernels KernelsAVX512 = { { StartSumsAVX512<0>, StartSumsAVX512<1>,
+                                            StartSumsAVX512<2>, StartSumsAVX512<3> },
+  EscapeScanAVX512 };
+#endif
 #if defined(__SSE2__)
 const RelocationKernels KernelsSSE2 = { { StartSumsSSE2<0>, StartSumsSSE2<1>, StartSumsSSE2<2>,
                                           StartSumsSSE2<3> },
@@ -497,6 +625,10 @@ const RelocationKernels& ActiveRelocationKernels()
 {
   switch (ActiveSimdKernel())
   {
+#if defined(TETRACAST_HAVE_AVX512_KERNEL)
+    case SimdKernel::AVX512:
+      return KernelsAVX512;
+#endif
 #if defined(TETRACAST_HAVE_AVX2_KERNEL)
     case SimdKernel::AVX2:
       return KernelsAVX2;

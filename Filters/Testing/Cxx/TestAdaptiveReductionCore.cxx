@@ -932,14 +932,14 @@ int main(int argc, char* argv[])
         same = same && SameResult(r3, rt);
       }
       Check(same, (nm + ": 3 relocation sweeps bit-identical serial vs 2/3 threads").c_str());
-      // The voxel loops' variants (plain C++, SSE2, AVX2 where the processor has it: the
-      // relocation's, the flips', the collapses' and the bisection's) give the same mesh bit
-      // for bit (SimdKernels.h).
+      // The voxel loops' variants (plain C++, SSE2, AVX2 and AVX-512 where the processor has
+      // them: the relocation's, the flips', the collapses' and the bisection's) give the same
+      // mesh bit for bit (SimdKernels.h).
       std::string variants;
       bool sameKernels = true;
-      const std::pair<detail::SimdKernel, const char*> kernels[3] = {
+      const std::pair<detail::SimdKernel, const char*> kernels[4] = {
         { detail::SimdKernel::Generic, "generic" }, { detail::SimdKernel::SSE2, "SSE2" },
-        { detail::SimdKernel::AVX2, "AVX2" }
+        { detail::SimdKernel::AVX2, "AVX2" }, { detail::SimdKernel::AVX512, "AVX-512" }
       };
       for (const auto& kn : kernels)
       {
