@@ -389,8 +389,9 @@ constexpr std::uint32_t StablePartitionVoxels = 1u << 16;
 /// stores of PartitionStableAVX2).
 struct PartitionScratch
 {
-  std::vector<std::uint32_t> Pos = std::vector<std::uint32_t>(StablePartitionVoxels + 4);
-  std::vector<float> Val = std::vector<float>(StablePartitionVoxels + 4);
+  // Slack for the vector variants' full-width stores past the last voxel (16 lanes).
+  std::vector<std::uint32_t> Pos = std::vector<std::uint32_t>(StablePartitionVoxels + 16);
+  std::vector<float> Val = std::vector<float>(StablePartitionVoxels + 16);
 };
 
 /// The stable branch-free partition (PartitionKernel) of the voxels [q, e), continuing the
@@ -542,9 +543,70 @@ __attribute__((target("avx2"))) std::uint32_t PartitionStableAVX2(VoxelSet& vox,
 
 #endif
 
+#if defined(TETRACAST_HAVE_AVX512_KERNEL)
+/// PartitionStableAVX2 sixteen voxels at a time (AVX-512F): the sides packed by compressing
+/// the lanes of each (no tables), the rest as the scalar kernel.
+__attribute__((target("avx512f"))) std::uint32_t PartitionStableAVX512(VoxelSet& vox,
+  std::uint32_t b,
+  std::uint32_t e,
+  const double n[3],
+  double off,
+  std::uint32_t* op,
+  float* ov)
+{
+  std::uint32_t* pos = vox.Pos.data();
+  float* val = vox.Val.data();
+  const __m512i mx = _mm512_set1_epi32(static_cast<int>(vox.MaskX));
+  const __m512i my = _mm512_set1_epi32(static_cast<int>(vox.MaskY));
+  const __m128i sy = _mm_cvtsi32_si128(vox.ShiftY);
+  const __m128i sz = _mm_cvtsi32_si128(vox.ShiftZ);
+  const __m512d c0 = _mm512_set1_pd(n[0]), c1 = _mm512_set1_pd(n[1]), c2 = _mm512_set1_pd(n[2]);
+  const __m512d vo = _mm512_set1_pd(off);
+  std::uint32_t kept = b;
+  std::size_t other = 0;
+  std::uint32_t q = b;
+  for (; q + 16 <= e; q += 16)
+  {
+    const __m512i p = _mm512_loadu_si512(pos + q);
+    const __m512i v = _mm512_loadu_si512(val + q);
+    const __m512i xi = _mm512_and_si512(p, mx);
+    const __m512i yi = _mm512_and_si512(_mm512_srl_epi32(p, sy), my);
+    const __m512i zi = _mm512_srl_epi32(p, sz);
+    // n0 x + n1 y + n2 z of the low eight voxels, then of the high eight.
+    const __m512d dl = _mm512_add_pd(
+      _mm512_add_pd(_mm512_mul_pd(c0, _mm512_cvtepi32_pd(_mm512_castsi512_si256(xi))),
+        _mm512_mul_pd(c1, _mm512_cvtepi32_pd(_mm512_castsi512_si256(yi)))),
+      _mm512_mul_pd(c2, _mm512_cvtepi32_pd(_mm512_castsi512_si256(zi))));
+    const __m512d dh = _mm512_add_pd(
+      _mm512_add_pd(_mm512_mul_pd(c0, _mm512_cvtepi32_pd(_mm512_extracti64x4_epi64(xi, 1))),
+        _mm512_mul_pd(c1, _mm512_cvtepi32_pd(_mm512_extracti64x4_epi64(yi, 1)))),
+      _mm512_mul_pd(c2, _mm512_cvtepi32_pd(_mm512_extracti64x4_epi64(zi, 1))));
+    const int m = static_cast<int>(_mm512_cmp_pd_mask(dl, vo, _CMP_GE_OQ)) |
+      (static_cast<int>(_mm512_cmp_pd_mask(dh, vo, _CMP_GE_OQ)) << 8);
+    const __mmask16 keep = static_cast<__mmask16>(m);
+    const __mmask16 rest = static_cast<__mmask16>(~m);
+    _mm512_storeu_si512(pos + kept, _mm512_maskz_compress_epi32(keep, p));
+    _mm512_storeu_si512(val + kept, _mm512_maskz_compress_epi32(keep, v));
+    _mm512_storeu_si512(op + other, _mm512_maskz_compress_epi32(rest, p));
+    _mm512_storeu_si512(ov + other, _mm512_maskz_compress_epi32(rest, v));
+    const int k = __builtin_popcount(static_cast<unsigned>(m));
+    kept += static_cast<std::uint32_t>(k);
+    other += static_cast<std::size_t>(16 - k);
+  }
+  return StablePartitionFrom(pos, val, q, e, MakeDirect(vox, n), off, kept, other, op, ov);
+}
+#endif
+
 std::uint32_t PartitionRange(
   VoxelSet& vox, std::uint32_t b, std::uint32_t e, const double n[3], double off)
 {
+#if defined(TETRACAST_HAVE_AVX512_KERNEL)
+  if (e - b <= StablePartitionVoxels && ActiveSimdKernel() == SimdKernel::AVX512)
+  {
+    PartitionScratch& s = ThreadLocal<PartitionScratch>();
+    return PartitionStableAVX512(vox, b, e, n, off, s.Pos.data(), s.Val.data());
+  }
+#endif
 #if defined(TETRACAST_HAVE_AVX2_KERNEL)
   if (e - b <= StablePartitionVoxels && UsesAVX2(ActiveSimdKernel()))
   {
