@@ -1,7 +1,8 @@
 // SPDX-License-Identifier: BSD-3-Clause
 /**
  * @file SimdKernels.h
- * @brief Choice among the variants of the reduction's voxel loops (plain C++, SSE2, AVX2).
+ * @brief Choice among the variants of the reduction's voxel loops (plain C++, SSE2, AVX2,
+ * AVX-512).
  *
  * The vertex relocation and the edge flips evaluate candidate cells over their voxels, the edge
  * collapses search the new cell of each voxel that leaves its cell, and the bisection splits a
@@ -10,9 +11,12 @@
  * variant computes each voxel's terms with the same operations in the same order and no fused
  * multiply-add (the core is compiled with -ffp-contract=off, so that a build for a processor
  * with FMA does not contract them either), and sums them in the same order, so all give the
- * same mesh bit for bit; the fastest one the processor runs is used (AVX2 is compiled with a
- * function attribute and chosen at run time, so the build needs no special flags and runs on
- * any x86-64 processor).
+ * same mesh bit for bit; the fastest one the processor runs is used (AVX2 and AVX-512F are
+ * compiled with function attributes and chosen at run time, so the build needs no special flags
+ * and runs on any x86-64 processor). The AVX-512 variant has its own loops where eight or
+ * sixteen voxels at a time pay (the relocation's start sums and escape scan, the flips' cell
+ * errors, the bisection's partition) and runs the AVX2 ones elsewhere; sums over voxels keep
+ * the four lanes of the AVX2 loops, so eight voxels are added as two groups of four.
  */
 #ifndef tetracast_SimdKernels_h
 #define tetracast_SimdKernels_h
