@@ -417,21 +417,28 @@ struct Context
       double best = -std::numeric_limits<double>::infinity();
       double lbest[4] = { 0.0, 0.0, 0.0, 0.0 };
       std::size_t cbest = n;
-      if (last < n && s.Alive[last])
+      // Whether new cell c holds the voxel (its coordinates then in l); else c is kept if the
+      // voxel lies deeper in it than in the cells tried before.
+      auto holds = [&](std::size_t c)
       {
         double lc[4];
-        const double m = Lambdas(&s.R[12 * last], x, y, z, lc);
+        const double m = Lambdas(&s.R[12 * c], x, y, z, lc);
         if (m >= -1e-9)
         {
           std::copy(lc, lc + 4, l);
-          return last;
+          return true;
         }
         if (m > best)
         {
           best = m;
-          cbest = last;
+          cbest = c;
           std::copy(lc, lc + 4, lbest);
         }
+        return false;
+      };
+      if (last < n && s.Alive[last] && holds(last))
+      {
+        return last;
       }
 #if defined(TETRACAST_HAVE_AVX2_KERNEL)
       if (vectorSearch)
@@ -469,23 +476,10 @@ struct Context
 #endif
       for (std::size_t c = 0; c < n; ++c)
       {
-        if (!s.Alive[c] || c == last)
-        {
-          continue;
-        }
-        double lc[4];
-        const double m = Lambdas(&s.R[12 * c], x, y, z, lc);
-        if (m >= -1e-9)
+        if (s.Alive[c] && c != last && holds(c))
         {
           last = c;
-          std::copy(lc, lc + 4, l);
           return c;
-        }
-        if (m > best)
-        {
-          best = m;
-          cbest = c;
-          std::copy(lc, lc + 4, lbest);
         }
       }
       std::copy(lbest, lbest + 4, l);

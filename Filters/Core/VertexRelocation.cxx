@@ -382,20 +382,27 @@ void EscapeScanSSE2(const Star& s, std::size_t k, const double* c, const double*
 #endif
 
 #if defined(TETRACAST_HAVE_AVX2_KERNEL)
-/// AVX2 (no FMA: the same roundings as the plain variant), chosen at run time.
+/// LaneSums' terms of four voxels, r^2, l r and l^2, added to the sums' lanes.
+__attribute__((target("avx2"))) inline void AddLaneSums(__m256d r, __m256d l, __m256d m[3])
+{
+  m[0] = _mm256_add_pd(m[0], _mm256_mul_pd(r, r));
+  m[1] = _mm256_add_pd(m[1], _mm256_mul_pd(l, r));
+  m[2] = _mm256_add_pd(m[2], _mm256_mul_pd(l, l));
+}
+
+/// StartSums of the voxels [j, end) of a cell, four at a time, continuing the lane sums @a sums
+/// (the last 1-3 voxels by StartSumsScalar, which continues from them in acc).
 template <int L>
-__attribute__((target("avx2"))) void StartSumsAVX2(const Star& s, std::size_t k,
-  const double* R, const double* uu, const StartCoords& sc, LaneSums& acc, EscapeList& esc)
+__attribute__((target("avx2"))) void StartSumsAVX2From(const Star& s, std::size_t j,
+  std::size_t end, const double* R, const double* uu, const StartCoords& sc, __m256d sums[3],
+  LaneSums& acc, EscapeList& esc)
 {
   const std::int32_t* __restrict px = s.Px.data();
   const std::int32_t* __restrict py = s.Py.data();
   const std::int32_t* __restrict pz = s.Pz.data();
   const float* __restrict fv = s.F.data();
-  std::size_t j = s.Start[k];
-  const std::size_t end = s.Start[k + 1];
   const CellMap4 map(R, uu);
   const __m256d tol = _mm256_set1_pd(-1e-9);
-  __m256d m0 = _mm256_setzero_pd(), m1 = _mm256_setzero_pd(), m2 = _mm256_setzero_pd();
   for (; j + 4 <= end; j += 4)
   {
     __m256d l[4];
@@ -415,14 +422,21 @@ __attribute__((target("avx2"))) void StartSumsAVX2(const Star& s, std::size_t k,
     const __m256d f = _mm256_cvtps_pd(_mm_loadu_ps(fv + j));
     const __m256d r = _mm256_sub_pd(map.Value(l), f);
     _mm256_storeu_pd(sc.Res + j, r);
-    m0 = _mm256_add_pd(m0, _mm256_mul_pd(r, r));
-    m1 = _mm256_add_pd(m1, _mm256_mul_pd(l[L], r));
-    m2 = _mm256_add_pd(m2, _mm256_mul_pd(l[L], l[L]));
+    AddLaneSums(r, l[L], sums);
   }
-  _mm256_storeu_pd(acc.M0, m0);
-  _mm256_storeu_pd(acc.M1, m1);
-  _mm256_storeu_pd(acc.M2, m2);
+  _mm256_storeu_pd(acc.M0, sums[0]);
+  _mm256_storeu_pd(acc.M1, sums[1]);
+  _mm256_storeu_pd(acc.M2, sums[2]);
   StartSumsScalar<L>(s, j, end, R, uu, sc, acc, esc);
+}
+
+/// AVX2 (no FMA: the same roundings as the plain variant), chosen at run time.
+template <int L>
+__attribute__((target("avx2"))) void StartSumsAVX2(const Star& s, std::size_t k,
+  const double* R, const double* uu, const StartCoords& sc, LaneSums& acc, EscapeList& esc)
+{
+  __m256d sums[3] = { _mm256_setzero_pd(), _mm256_setzero_pd(), _mm256_setzero_pd() };
+  StartSumsAVX2From<L>(s, s.Start[k], s.Start[k + 1], R, uu, sc, sums, acc, esc);
 }
 
 __attribute__((target("avx2"))) void EscapeScanAVX2(const Star& s, std::size_t k,
@@ -465,16 +479,9 @@ __attribute__((target("avx2"))) void EscapeScanAVX2(const Star& s, std::size_t k
 #endif
 
 #if defined(TETRACAST_HAVE_AVX512_KERNEL)
-/// LaneSums' terms of four voxels, r^2, l r and l^2 (as StartSumsAVX2 adds them).
-__attribute__((target("avx2"))) inline void AddLaneSums(__m256d r, __m256d l, __m256d m[3])
-{
-  m[0] = _mm256_add_pd(m[0], _mm256_mul_pd(r, r));
-  m[1] = _mm256_add_pd(m[1], _mm256_mul_pd(l, r));
-  m[2] = _mm256_add_pd(m[2], _mm256_mul_pd(l, l));
-}
-
-/// StartSumsAVX2 eight voxels at a time (AVX-512F). The sums stay four lanes wide and take
-/// the first four voxels, then the next four, as StartSumsAVX2 does: the same roundings.
+/// StartSumsAVX2 eight voxels at a time (AVX-512F), the last 1-7 by StartSumsAVX2From. The sums
+/// stay four lanes wide and take the first four voxels, then the next four, as StartSumsAVX2
+/// does: the same roundings.
 template <int L>
 __attribute__((target("avx2,avx512f"))) void StartSumsAVX512(const Star& s, std::size_t k,
   const double* R, const double* uu, const StartCoords& sc, LaneSums& acc, EscapeList& esc)
@@ -486,9 +493,7 @@ __attribute__((target("avx2,avx512f"))) void StartSumsAVX512(const Star& s, std:
   std::size_t j = s.Start[k];
   const std::size_t end = s.Start[k + 1];
   const CellMap8 map8(R, uu);
-  const CellMap4 map(R, uu);
   const __m512d tol8 = _mm512_set1_pd(-1e-9);
-  const __m256d tol = _mm256_set1_pd(-1e-9);
   __m256d sums[3] = { _mm256_setzero_pd(), _mm256_setzero_pd(), _mm256_setzero_pd() };
   for (; j + 8 <= end; j += 8)
   {
@@ -512,31 +517,7 @@ __attribute__((target("avx2,avx512f"))) void StartSumsAVX512(const Star& s, std:
     AddLaneSums(_mm512_castpd512_pd256(r), _mm512_castpd512_pd256(l[L]), sums);
     AddLaneSums(_mm512_extractf64x4_pd(r, 1), _mm512_extractf64x4_pd(l[L], 1), sums);
   }
-  for (; j + 4 <= end; j += 4)
-  {
-    __m256d l[4];
-    map.Lambdas(_mm256_cvtepi32_pd(_mm_loadu_si128(reinterpret_cast<const __m128i*>(px + j))),
-      _mm256_cvtepi32_pd(_mm_loadu_si128(reinterpret_cast<const __m128i*>(py + j))),
-      _mm256_cvtepi32_pd(_mm_loadu_si128(reinterpret_cast<const __m128i*>(pz + j))), l);
-    const __m256d m = _mm256_min_pd(_mm256_min_pd(l[0], l[1]), _mm256_min_pd(l[2], l[3]));
-    const int out = _mm256_movemask_pd(_mm256_cmp_pd(m, tol, _CMP_LT_OQ));
-    for (int i = 0; i < 4; ++i)
-    {
-      _mm256_storeu_pd(sc.L[i] + j, l[i]);
-    }
-    if (out != 0)
-    {
-      esc.AddLanes(out, 4, j, sc.L[0] + j, sc.L[1] + j, sc.L[2] + j, sc.L[3] + j);
-    }
-    const __m256d f = _mm256_cvtps_pd(_mm_loadu_ps(fv + j));
-    const __m256d r = _mm256_sub_pd(map.Value(l), f);
-    _mm256_storeu_pd(sc.Res + j, r);
-    AddLaneSums(r, l[L], sums);
-  }
-  _mm256_storeu_pd(acc.M0, sums[0]);
-  _mm256_storeu_pd(acc.M1, sums[1]);
-  _mm256_storeu_pd(acc.M2, sums[2]);
-  StartSumsScalar<L>(s, j, end, R, uu, sc, acc, esc);
+  StartSumsAVX2From<L>(s, j, end, R, uu, sc, sums, acc, esc);
 }
 
 /// EscapeScanAVX2's step for the voxels at..at + n - 1 (lanes: their mask).
