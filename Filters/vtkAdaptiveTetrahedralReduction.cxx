@@ -213,6 +213,7 @@ int vtkAdaptiveTetrahedralReduction::RequestData(vtkInformation*,
   options.FlipRounds = this->FlipRounds;
   options.CoarseningFraction = this->CoarseningFraction;
   options.QualityFraction = this->QualityFraction;
+  options.OptimizationVoxelStride = this->OptimizationVoxelStride;
   options.OmitEmptyCells = this->OmitEmptyCells;
   options.KeepRange[0] = this->KeepRange[0];
   options.KeepRange[1] = this->KeepRange[1];
@@ -366,6 +367,7 @@ void vtkAdaptiveTetrahedralReduction::PrintSelf(ostream& os, vtkIndent indent)
   os << indent << "FlipRounds: " << this->FlipRounds << "\n";
   os << indent << "CoarseningFraction: " << this->CoarseningFraction << "\n";
   os << indent << "QualityFraction: " << this->QualityFraction << "\n";
+  os << indent << "OptimizationVoxelStride: " << this->OptimizationVoxelStride << "\n";
   os << indent << "OmitEmptyCells: " << this->OmitEmptyCells << "\n";
   os << indent << "KeepRange: " << this->KeepRange[0] << ", " << this->KeepRange[1] << "\n";
   os << indent << "RelativeRMSError: " << this->RelativeRMSError << "\n";

@@ -344,6 +344,31 @@ public:
 
   ///@{
   /**
+   * The edge collapses, flips and relocation judge every change by the voxels of the cells it
+   * touches (1), or by a regular sublattice of them: one voxel in 2 (i + j + k even) or one in
+   * 4 (i + 2j + 3k a multiple of 4); the final fit, the errors and the output come from all
+   * voxels again (each voxel is located in the optimized mesh by a walk from its neighbour's
+   * cell; the result does not depend on the thread count). Other values are an error. For
+   * volumes that are smooth at the voxel scale, above all resampled or oversampled ones, where
+   * a sublattice tells the passes what all voxels would; on data with detail at the voxel scale
+   * it costs error, and with few voxels per cell it neither saves time nor keeps the error.
+   * Measured (relative RMS over all voxels for 1 / 2 / 4, two threads of a shared 2-core
+   * machine): Colin27 resampled to 256^3, to 200k, 0.01829 / 0.01828 / 0.01826 in 6.9 / 6.0 /
+   * 5.5 s (one alternation in a slow stretch; the benchmark report has the medians); the CT
+   * head resampled to 256^3, 200k, 0.00565 / 0.00565 / 0.00575 in 4.8 / 4.4 / 4.1 s; native
+   * Colin27 (181x217x181) 12.5k 0.05122 / 0.05128 / 0.05102 in 1.21 / 0.88 / 0.69 s, 200k
+   * 0.02148 / 0.02153 / 0.02202; the native MRI (brainsmall, 128x128x84) 12.5k 0.02992 / 0.03026
+   * / 0.03032, 25k 0.02490 / 0.02522 / 0.02641; the native CT head (64x64x93) 12.5k 0.02829 /
+   * 0.02831 / 0.02981; at 200k cells of the native CT head and MRI (2-7 voxels per cell) 0.00461
+   * / 0.00885 / 0.01394 and 0.01135 / 0.01429 / 0.01782 at about the same time: not for such
+   * data. Default 1.
+   */
+  vtkSetClampMacro(OptimizationVoxelStride, int, 1, 4);
+  vtkGetMacro(OptimizationVoxelStride, int);
+  ///@}
+
+  ///@{
+  /**
    * Leave out cells where the data is empty: all voxels they cover and all their vertex values
    * lie outside KeepRange. The count target (SetTargetNumberOfTetrahedra) counts the kept cells
    * only, so at the same target the kept region is meshed more finely than in the whole box.
@@ -403,6 +428,7 @@ protected:
   int FlipRounds = 3;
   double CoarseningFraction = 0.5;
   double QualityFraction = 0.1;
+  int OptimizationVoxelStride = 1;
   bool OmitEmptyCells = false;
   double KeepRange[2] = { 1.0, VTK_DOUBLE_MAX };
 

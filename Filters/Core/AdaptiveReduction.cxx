@@ -44,6 +44,7 @@
 #include "TetGenMesher.h"
 #include "TetraBisection.h"
 #include "VertexRelocation.h"
+#include "VoxelSubsample.h"
 
 #include <algorithm>
 #include <cmath>
@@ -441,6 +442,12 @@ bool ValidateInput(const VolumeGrid& grid, const ReductionOptions& options, std:
   if (!(options.CoarseningFraction >= 0.0 && options.CoarseningFraction <= 1.0))
   {
     error = "CoarseningFraction must be in [0, 1] (0 disables the edge collapses)";
+    return false;
+  }
+  if (options.OptimizationVoxelStride != 1 && options.OptimizationVoxelStride != 2 &&
+    options.OptimizationVoxelStride != 4)
+  {
+    error = "OptimizationVoxelStride must be 1, 2 or 4 (every voxel, one in 2, one in 4)";
     return false;
   }
   if (!(options.QualityFraction > 0.0 && options.QualityFraction <= 1.0))
@@ -1047,6 +1054,16 @@ bool ReduceVolumeUnguarded(const VolumeGrid& grid,
   std::vector<double> flipFloorQ, flipFloorS;
   // mesh.Value: the current values of the exported mesh (the last fit's; with
   // FitMethod::Sampling outside fit-driven refinement, its sampling).
+  // The collapses, flips and relocation on a sublattice of the voxels (OptimizationVoxelStride):
+  // the element systems and the fit follow from its moments; all voxels come back after them.
+  const bool passesRun = coarsen || options.FlipRounds > 0 || options.OptimizationSweeps > 0;
+  const int voxelStride = passesRun ? options.OptimizationVoxelStride : 1;
+  VoxelSet allVoxels; // their arrays while the passes run on the sublattice
+  if (voxelStride > 1)
+  {
+    SubsampleVoxels(leaves, vox, voxelStride, options.For, allVoxels, em, eb, ec);
+    fitCurrent = false;
+  }
   if (coarsen && KeptCells(leaves, mesh.Value, ctl) > targetN)
   {
     if (!fitL2OfCurrentTopology())
@@ -1234,6 +1251,16 @@ bool ReduceVolumeUnguarded(const VolumeGrid& grid,
     {
       break;
     }
+  }
+  if (voxelStride > 1)
+  {
+    if (!PartitionAllVoxels(
+          grid, fmin, invRange, voxelStride, leaves, vox, allVoxels, options.For, em, eb, ec))
+    {
+      error = "internal error: a voxel that no cell of the optimized mesh holds";
+      return false;
+    }
+    fitCurrent = false; // the final fit below: from all voxels, warm from the passes' values
   }
   if (!fitCurrent)
   {

@@ -98,6 +98,11 @@ struct ReductionOptions
   /// follow the data more closely (lower error at equal count), higher keeps them rounder. See
   /// the VTK class for the measured trade-off.
   double QualityFraction = 0.1;
+  /// The collapses, flips and relocation judge their changes on every voxel (1) or on a regular
+  /// sublattice of the voxels, one in 2 or one in 4 (see VoxelSubsample.h); the final fit, the
+  /// errors and the output use all voxels. For volumes that are smooth at the voxel scale
+  /// (resampled, oversampled); see the VTK class for the measured errors and times.
+  int OptimizationVoxelStride = 1;
 
   /// With an error target and no count target, when collapses, flips or relocation run: search
   /// for a small count whose reduction meets the error (a pilot refinement, then at most 6

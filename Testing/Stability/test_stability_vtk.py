@@ -298,7 +298,7 @@ def random_case(rng):
             ("CoarseningFraction", 0.2, [0.0, 1.0]), ("QualityFraction", 0.2, [0.01, 1.0]),
             ("MaximumLevel", 0.1, [0, 1, 3]), ("FitDrivenRefinement", 0.15, [False]),
             ("SearchErrorTarget", 0.15, [False]), ("OptimizationTolerance", 0.15, [0.0, 1.0]),
-            ("FitRegularization", 0.15, [0.0, 1.0])):
+            ("FitRegularization", 0.15, [0.0, 1.0]), ("OptimizationVoxelStride", 0.3, [2, 4])):
         if rng.random() < p:
             settings[key] = choices[int(rng.integers(0, len(choices)))]
     return v, spacing, settings, flat_axis
@@ -308,7 +308,8 @@ def test_random_option_combinations():
     """Invariant, for 120 seeded random images (noise, a step sphere, constant, a ramp, sparse
     spikes up to 1e30, NaN voxels, four scalar types, anisotropic spacing) and random
     combinations of every filter setting (strategy, fit, omission with a keep range, passes,
-    flips, collapses, quality, levels, error target search, regularization): an image with an
+    flips, collapses, quality, levels, error target search, regularization, the passes'
+    voxel sublattice): an image with an
     axis of one voxel is a clear error with no cells; any other gives a conforming mesh with
     positive volumes, at most two cells per face and finite values under the input's array
     name, tiling the box unless empty cells are omitted, no more cells than a count target
