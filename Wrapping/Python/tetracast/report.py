@@ -1022,9 +1022,11 @@ class Report:
                                "exponent": fit_power([r["voxels"] for r in rows],
                                                      [r["seconds"] for r in rows])}
         # The same size on this report's real data (resampled to largest^3: real data sets here
-        # are smaller), with the defaults and without coarsening (the faster setting), the two
-        # alternating so that both see the same drift of the machine.
-        variants = [("defaults", {}), ("CoarseningFraction 0", {"CoarseningFraction": 0.0})]
+        # are smaller), with the defaults, without coarsening (faster, larger error) and with
+        # the passes on one voxel in 4 (faster; the resampled data is smooth at the voxel
+        # scale), alternating so that all see the same drift of the machine.
+        variants = [("defaults", {}), ("CoarseningFraction 0", {"CoarseningFraction": 0.0}),
+                    ("OptimizationVoxelStride 4", {"OptimizationVoxelStride": 4})]
         runs = {label: [] for label, _ in variants}
         for _ in range(self.cfg["volume_repeats"]):
             for label, options in variants:
@@ -1631,7 +1633,7 @@ def write_markdown(result, path):
         real = s.get("reduction_real") or []
         if real:
             lines += ["", "The same size on this report's data set, resampled trilinearly to "
-                      "N^3 over its bounds (runs alternate between the two settings):", "",
+                      "N^3 over its bounds (runs alternate between the settings):", "",
                       "| data | volume | settings | seconds | runs | tets | relative RMS | "
                       "peak RSS MB |", "|---|---|---|---|---|---|---|---|"]
             for r in real:
