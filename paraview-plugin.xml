@@ -154,19 +154,21 @@
       <IntVectorProperty name="OptimizationVoxelStride"
                          command="SetOptimizationVoxelStride"
                          number_of_elements="1"
-                         default_values="1"
+                         default_values="0"
                          panel_visibility="advanced">
         <EnumerationDomain name="enum">
+          <Entry value="0" text="automatic"/>
           <Entry value="1" text="every voxel"/>
           <Entry value="2" text="one voxel in 2"/>
           <Entry value="4" text="one voxel in 4"/>
         </EnumerationDomain>
         <Documentation>The voxels the collapses, flips and vertex relocation judge their changes
         by: all of them, or a regular sublattice (the final fit, the errors and the output use all
-        voxels). For volumes smooth at the voxel scale (resampled, oversampled): Colin27
-        resampled to 256^3, reduced to 200,000 tetrahedra, takes about a fifth less time with
-        one voxel in 4 at the same error; on native data with detail at the voxel scale it
-        costs error (1-6 % on the MRI at 12,500-25,000 cells).</Documentation>
+        voxels). Automatic takes a sublattice only for a volume smooth at the voxel scale (as
+        resampled or oversampled ones are) whose cells hold many voxels: Colin27 resampled to
+        256^3 and reduced to 200,000 tetrahedra takes about a fifth less time at the same error;
+        scans at their native resolution keep every voxel (a sublattice would cost them 1-6 %
+        error).</Documentation>
       </IntVectorProperty>
       <IntVectorProperty name="FitDrivenRefinement"
                          command="SetFitDrivenRefinement"

@@ -78,6 +78,7 @@ int vtkAdaptiveTetrahedralReduction::RequestData(vtkInformation*,
   this->NumberOfLevels = this->NumberOfFitIterations = this->NumberOfOptimizationPasses = 0;
   this->NumberOfCollapses = 0;
   this->NumberOfErrorTargetReductions = 0;
+  this->EffectiveOptimizationVoxelStride = 1;
   if (!input || !output)
   {
     vtkErrorMacro("Needs a vtkImageData input.");
@@ -343,6 +344,7 @@ int vtkAdaptiveTetrahedralReduction::RequestData(vtkInformation*,
   this->NumberOfLevels = result.Levels;
   this->NumberOfFitIterations = result.FitIterations;
   this->NumberOfOptimizationPasses = result.OptimizationPasses;
+  this->EffectiveOptimizationVoxelStride = result.OptimizationVoxelStride;
   this->NumberOfCollapses = static_cast<vtkIdType>(result.Collapses);
   this->NumberOfErrorTargetReductions = result.ErrorTargetReductions;
   return 1;
@@ -368,6 +370,8 @@ void vtkAdaptiveTetrahedralReduction::PrintSelf(ostream& os, vtkIndent indent)
   os << indent << "CoarseningFraction: " << this->CoarseningFraction << "\n";
   os << indent << "QualityFraction: " << this->QualityFraction << "\n";
   os << indent << "OptimizationVoxelStride: " << this->OptimizationVoxelStride << "\n";
+  os << indent << "EffectiveOptimizationVoxelStride: " << this->EffectiveOptimizationVoxelStride
+     << "\n";
   os << indent << "OmitEmptyCells: " << this->OmitEmptyCells << "\n";
   os << indent << "KeepRange: " << this->KeepRange[0] << ", " << this->KeepRange[1] << "\n";
   os << indent << "RelativeRMSError: " << this->RelativeRMSError << "\n";

@@ -348,10 +348,14 @@ public:
    * touches (1), or by a regular sublattice of them: one voxel in 2 (i + j + k even) or one in
    * 4 (i + 2j + 3k a multiple of 4); the final fit, the errors and the output come from all
    * voxels again (each voxel is located in the optimized mesh by a walk from its neighbour's
-   * cell; the result does not depend on the thread count). Other values are an error. For
-   * volumes that are smooth at the voxel scale, above all resampled or oversampled ones, where
-   * a sublattice tells the passes what all voxels would; on data with detail at the voxel scale
-   * it costs error, and with few voxels per cell it neither saves time nor keeps the error.
+   * cell; the result does not depend on the thread count). 0 (the default) chooses: a
+   * sublattice only for a volume smooth at the voxel scale, the RMS difference between a voxel
+   * and the mean of its six neighbours at most 0.8 % of the data range (measured: the CT head,
+   * MRI and Colin27 resampled to 256^3 0.19 / 0.40 / 0.56 %, the same scans at their native
+   * resolution 2.3 / 1.9 / 1.2 %), whose cells will hold on average at least 40 voxels (one in
+   * 2) or 80 (one in 4); else every voxel. GetEffectiveOptimizationVoxelStride() tells which
+   * ran. Other values are an error. Where the data has detail at the voxel scale a sublattice
+   * costs error, and with few voxels per cell it neither saves time nor keeps the error.
    * Measured (relative RMS over all voxels for 1 / 2 / 4, two threads of a shared 2-core
    * machine): Colin27 resampled to 256^3, to 200k, 0.01829 / 0.01828 / 0.01826 in 6.9 / 6.0 /
    * 5.5 s (one alternation in a slow stretch; the benchmark report has the medians); the CT
@@ -360,11 +364,13 @@ public:
    * 0.02148 / 0.02153 / 0.02202; the native MRI (brainsmall, 128x128x84) 12.5k 0.02992 / 0.03026
    * / 0.03032, 25k 0.02490 / 0.02522 / 0.02641; the native CT head (64x64x93) 12.5k 0.02829 /
    * 0.02831 / 0.02981; at 200k cells of the native CT head and MRI (2-7 voxels per cell) 0.00461
-   * / 0.00885 / 0.01394 and 0.01135 / 0.01429 / 0.01782 at about the same time: not for such
-   * data. Default 1.
+   * / 0.00885 / 0.01394 and 0.01135 / 0.01429 / 0.01782 at about the same time. The automatic
+   * choice keeps every voxel for all the native data above. Default 0.
    */
-  vtkSetClampMacro(OptimizationVoxelStride, int, 1, 4);
+  vtkSetClampMacro(OptimizationVoxelStride, int, 0, 4);
   vtkGetMacro(OptimizationVoxelStride, int);
+  /// The stride the last update used (1 also when no collapse, flip or relocation ran).
+  vtkGetMacro(EffectiveOptimizationVoxelStride, int);
   ///@}
 
   ///@{
@@ -428,7 +434,8 @@ protected:
   int FlipRounds = 3;
   double CoarseningFraction = 0.5;
   double QualityFraction = 0.1;
-  int OptimizationVoxelStride = 1;
+  int OptimizationVoxelStride = 0;
+  int EffectiveOptimizationVoxelStride = 1;
   bool OmitEmptyCells = false;
   double KeepRange[2] = { 1.0, VTK_DOUBLE_MAX };
 

@@ -72,6 +72,26 @@ int BitsFor(int n)
 
 /// Trilinear sample of the normalised data at index-space point x, ignoring non-finite corners
 /// (weights renormalised). Returns NaN if no corner with non-zero weight is finite.
+/// The automatic OptimizationVoxelStride: a sublattice only where it tells the passes what all
+/// voxels would, on a volume smooth at the voxel scale (VoxelScaleRoughness at most
+/// AutoStrideRoughness; measured: resampled CT head / MRI / Colin27 0.0019 / 0.0040 / 0.0056,
+/// the same data at native resolution 0.023 / 0.019 / 0.012) whose cells will hold many voxels
+/// (on average at least AutoStride2Voxels for one in 2, AutoStride4Voxels for one in 4: with
+/// fewer the passes' time does not depend much on the voxels and their choices get noisy).
+/// @a roughness is only evaluated when the count allows a sublattice.
+constexpr double AutoStrideRoughness = 0.008;
+constexpr double AutoStride2Voxels = 40.0;
+constexpr double AutoStride4Voxels = 80.0;
+template <typename Roughness>
+int AutoVoxelStride(double voxelsPerCell, Roughness&& roughness)
+{
+  if (!(voxelsPerCell >= AutoStride2Voxels) || !(roughness() <= AutoStrideRoughness))
+  {
+    return 1;
+  }
+  return voxelsPerCell >= AutoStride4Voxels ? 4 : 2;
+}
+
 double SampleTrilinear(const VolumeGrid& g, const double* x, double fmin, double invRange)
 {
   int i0[3];
@@ -444,10 +464,11 @@ bool ValidateInput(const VolumeGrid& grid, const ReductionOptions& options, std:
     error = "CoarseningFraction must be in [0, 1] (0 disables the edge collapses)";
     return false;
   }
-  if (options.OptimizationVoxelStride != 1 && options.OptimizationVoxelStride != 2 &&
-    options.OptimizationVoxelStride != 4)
+  if (options.OptimizationVoxelStride != 0 && options.OptimizationVoxelStride != 1 &&
+    options.OptimizationVoxelStride != 2 && options.OptimizationVoxelStride != 4)
   {
-    error = "OptimizationVoxelStride must be 1, 2 or 4 (every voxel, one in 2, one in 4)";
+    error = "OptimizationVoxelStride must be 0 (automatic), 1, 2 or 4 (every voxel, one in 2, "
+            "one in 4)";
     return false;
   }
   if (!(options.QualityFraction > 0.0 && options.QualityFraction <= 1.0))
@@ -1057,7 +1078,15 @@ bool ReduceVolumeUnguarded(const VolumeGrid& grid,
   // The collapses, flips and relocation on a sublattice of the voxels (OptimizationVoxelStride):
   // the element systems and the fit follow from its moments; all voxels come back after them.
   const bool passesRun = coarsen || options.FlipRounds > 0 || options.OptimizationSweeps > 0;
-  const int voxelStride = passesRun ? options.OptimizationVoxelStride : 1;
+  int voxelStride = passesRun ? options.OptimizationVoxelStride : 1;
+  if (voxelStride == 0)
+  {
+    const double cells =
+      static_cast<double>(targetN > 0 ? targetN : std::max<std::int64_t>(1, leaves.NumberOfTets()));
+    voxelStride = AutoVoxelStride(static_cast<double>(nfinite) / cells,
+      [&]() { return VoxelScaleRoughness(grid, invRange, options.For); });
+  }
+  result.OptimizationVoxelStride = voxelStride;
   VoxelSet allVoxels; // their arrays while the passes run on the sublattice
   if (voxelStride > 1)
   {

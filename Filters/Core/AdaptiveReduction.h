@@ -100,9 +100,10 @@ struct ReductionOptions
   double QualityFraction = 0.1;
   /// The collapses, flips and relocation judge their changes on every voxel (1) or on a regular
   /// sublattice of the voxels, one in 2 or one in 4 (see VoxelSubsample.h); the final fit, the
-  /// errors and the output use all voxels. For volumes that are smooth at the voxel scale
-  /// (resampled, oversampled); see the VTK class for the measured errors and times.
-  int OptimizationVoxelStride = 1;
+  /// errors and the output use all voxels. 0: automatic, a sublattice only for volumes smooth
+  /// at the voxel scale with many voxels per cell (AutoVoxelStride in the .cxx); see the VTK
+  /// class for the rule and the measured errors and times.
+  int OptimizationVoxelStride = 0;
 
   /// With an error target and no count target, when collapses, flips or relocation run: search
   /// for a small count whose reduction meets the error (a pilot refinement, then at most 6
@@ -149,6 +150,9 @@ struct ReductionResult
   /// Passes of flips and relocation made (at most OptimizationSweeps with flips; fewer when
   /// OptimizationTolerance ended them); 0 when neither ran.
   int OptimizationPasses = 0;
+  /// The voxel sublattice the collapses, flips and relocation used (OptimizationVoxelStride;
+  /// the automatic choice when 0): 1 every voxel (also when none of them ran), 2 or 4.
+  int OptimizationVoxelStride = 1;
   std::int64_t Collapses = 0; ///< edge collapses made (CoarseningFraction)
   /// Reductions with a count target made by the error target's search (SearchErrorTarget); 0
   /// when there was no search.

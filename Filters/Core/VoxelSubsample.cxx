@@ -59,6 +59,57 @@ void CellSystems(LeafMesh& mesh,
 } // namespace
 
 //------------------------------------------------------------------------------------------------
+double VoxelScaleRoughness(const VolumeGrid& grid, double invRange, const ParallelFor& pf)
+{
+  const int* d = grid.Dims;
+  if (d[0] < 3 || d[1] < 3 || d[2] < 3)
+  {
+    return 0.0;
+  }
+  const std::size_t nx = static_cast<std::size_t>(d[0]);
+  const std::size_t nxy = nx * static_cast<std::size_t>(d[1]);
+  const float* f = grid.Values;
+  std::vector<double> sum(static_cast<std::size_t>(d[2]), 0.0), count(sum.size(), 0.0);
+  RunFor(pf,
+    d[2] - 2,
+    1,
+    [&](std::int64_t b, std::int64_t e)
+    {
+      for (std::int64_t k = b + 1; k < e + 1; ++k)
+      {
+        double s = 0.0, n = 0.0;
+        for (int j = 1; j + 1 < d[1]; ++j)
+        {
+          const std::size_t row = nx * j + nxy * k;
+          for (int i = 1 + ((1 + j + k) & 1); i + 1 < d[0]; i += 2) // i + j + k odd
+          {
+            const std::size_t q = row + i;
+            const double c = f[q];
+            const double m = (static_cast<double>(f[q - 1]) + f[q + 1] + f[q - nx] + f[q + nx] +
+                               f[q - nxy] + f[q + nxy]) /
+              6.0;
+            const double r = (c - m) * invRange;
+            if (std::isfinite(r))
+            {
+              s += r * r;
+              n += 1.0;
+            }
+          }
+        }
+        sum[k] = s;
+        count[k] = n;
+      }
+    });
+  double s = 0.0, n = 0.0;
+  for (std::size_t k = 0; k < sum.size(); ++k)
+  {
+    s += sum[k];
+    n += count[k];
+  }
+  return n > 0.0 ? std::sqrt(s / n) : 0.0;
+}
+
+//------------------------------------------------------------------------------------------------
 void SubsampleVoxels(LeafMesh& mesh,
   VoxelSet& vox,
   int stride,

@@ -29,6 +29,14 @@ inline bool OnLattice(int i, int j, int k, int stride)
                      : (stride == 4 ? ((i + 2 * j + 3 * k) & 3) == 0 : true);
 }
 
+/// How rough @a grid is at the voxel scale: the RMS, over the voxels with i + j + k odd whose six
+/// face neighbours are all finite, of the difference between the voxel and the mean of those
+/// neighbours, relative to the data range (times @a invRange, 1 / range). Small
+/// for resampled or oversampled volumes (0.0019-0.0056 for the CT head, MRI and Colin27
+/// resampled to 256^3), larger for scans at their native resolution (0.012-0.023). Summed per
+/// slab in slab order: the same for any thread count.
+double VoxelScaleRoughness(const VolumeGrid& grid, double invRange, const ParallelFor& pf);
+
 /// Keeps the voxels of @a vox on the lattice of @a stride, each cell's in their order. The
 /// cells' ranges (mesh.Begin / End), element systems (@a em, @a eb, @a ec) and value ranges
 /// follow. The arrays of all voxels go to @a spare (PartitionAllVoxels reuses their memory:

@@ -1,5 +1,5 @@
 """OptimizationVoxelStride: the collapses, flips and relocation on a sublattice of the voxels;
-the final fit, the reported errors and the output from all voxels."""
+the final fit, the reported errors and the output from all voxels; the automatic choice."""
 
 import numpy as np
 import pytest
@@ -93,7 +93,36 @@ def test_sublattice_passes_do_not_depend_on_the_thread_count():
         assert all(np.array_equal(a, b) for a, b in zip(meshes[0], other))
 
 
-def test_stride_other_than_1_2_4_is_a_clear_error():
+def test_automatic_stride_only_for_smooth_data_with_many_voxels_per_cell():
+    img, values = smooth_image()
+    red, obs = reduce(img, 0, target=1000)  # 110 voxels per cell
+    assert not obs.errors and red.GetEffectiveOptimizationVoxelStride() == 4
+    assert red.GetRelativeRMSError() == pytest.approx(probe_rms(red.GetOutput(), values),
+                                                      rel=2e-3)
+    red, _ = reduce(img, 0, target=2000)  # 55 per cell
+    assert red.GetEffectiveOptimizationVoxelStride() == 2
+    red, _ = reduce(img, 0, target=6000)  # 18 per cell
+    assert red.GetEffectiveOptimizationVoxelStride() == 1
+    # Detail at the voxel scale (noise on the same field): every voxel.
+    noisy = smooth_image()[0]
+    v = numpy_support.vtk_to_numpy(noisy.GetPointData().GetScalars())
+    v += np.random.default_rng(3).normal(0.0, 0.05, v.shape).astype(np.float32)
+    red, _ = reduce(noisy, 0, target=1000)
+    assert red.GetEffectiveOptimizationVoxelStride() == 1
+    # Explicit strides are used as given; without any pass there is none.
+    red, _ = reduce(img, 2, target=1000)
+    assert red.GetEffectiveOptimizationVoxelStride() == 2
+    red = tetracast.vtkAdaptiveTetrahedralReduction()
+    red.SetInputData(img)
+    red.SetTargetNumberOfTetrahedra(1000)
+    red.SetCoarseningFraction(0.0)
+    red.SetFlipRounds(0)
+    red.SetOptimizationSweeps(0)
+    red.Update()
+    assert red.GetEffectiveOptimizationVoxelStride() == 1
+
+
+def test_stride_other_than_0_1_2_4_is_a_clear_error():
     img, _ = smooth_image(16)
     red, obs = reduce(img, 3, target=500)
     assert obs.errors and "OptimizationVoxelStride" in " ".join(obs.errors)
