@@ -140,11 +140,11 @@ def test_quick_report_structure_and_sanity(tmp_path):
     assert big["seconds"] == sorted(big["seconds_runs"])[0]
     assert all(len(r["seconds_runs"]) == 1 for r in rows if r is not big)
     assert s["reduction"]["exponent"] is not None
-    # The largest size again on the report's real data, defaults, without coarsening and with
-    # the passes on one voxel in 4, each in volume_repeats workers: all reach the target, the
-    # defaults (with the collapses) with a smaller error than without them.
+    # The largest size again on the report's real data, defaults, with every voxel and without
+    # coarsening, each in volume_repeats workers: all reach the target, the defaults (with the
+    # collapses) with a smaller error than without them.
     real = {r["variant"]: r for r in s["reduction_real"]}
-    assert set(real) == {"defaults", "CoarseningFraction 0", "OptimizationVoxelStride 4"}, real
+    assert set(real) == {"defaults", "OptimizationVoxelStride 1", "CoarseningFraction 0"}, real
     for r in real.values():
         assert r["n"] == big["n"] and len(r["seconds_runs"]) == 2, r
         assert 0.9 * r["target"] <= r["tets"] <= 1.01 * r["target"], r

@@ -1022,11 +1022,12 @@ class Report:
                                "exponent": fit_power([r["voxels"] for r in rows],
                                                      [r["seconds"] for r in rows])}
         # The same size on this report's real data (resampled to largest^3: real data sets here
-        # are smaller), with the defaults, without coarsening (faster, larger error) and with
-        # the passes on one voxel in 4 (faster; the resampled data is smooth at the voxel
-        # scale), alternating so that all see the same drift of the machine.
-        variants = [("defaults", {}), ("CoarseningFraction 0", {"CoarseningFraction": 0.0}),
-                    ("OptimizationVoxelStride 4", {"OptimizationVoxelStride": 4})]
+        # are smaller), with the defaults (the passes on a voxel sublattice where the data is
+        # smooth at the voxel scale, as resampled data is), with every voxel (the former
+        # default) and without coarsening (faster, larger error), alternating so that all see
+        # the same drift of the machine.
+        variants = [("defaults", {}), ("OptimizationVoxelStride 1", {"OptimizationVoxelStride": 1}),
+                    ("CoarseningFraction 0", {"CoarseningFraction": 0.0})]
         runs = {label: [] for label, _ in variants}
         for _ in range(self.cfg["volume_repeats"]):
             for label, options in variants:

@@ -102,7 +102,9 @@ def _timed_reduction(img, target, options=None):
     out = red.GetOutput()
     return {"target": target, "seconds": seconds, "tets": out.GetNumberOfCells(),
             "vertices": out.GetNumberOfPoints(),
-            "relative_rms_error": red.GetRelativeRMSError(), "peak_rss_mb": _peak_rss_mb()}
+            "relative_rms_error": red.GetRelativeRMSError(),
+            "voxel_stride": red.GetEffectiveOptimizationVoxelStride(),
+            "peak_rss_mb": _peak_rss_mb()}
 
 
 def cmd_reduce(n, target):
