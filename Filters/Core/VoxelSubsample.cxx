@@ -169,8 +169,11 @@ void SubsampleVoxels(LeafMesh& mesh,
     });
   vox.Pos.swap(pos);
   vox.Val.swap(val);
+  // The positions' array is kept for PartitionAllVoxels (its cell-per-voxel table: memory
+  // touched again rather than taken afresh); the values go, which keeps the peak below that
+  // of the passes on every voxel.
   spare.Pos.swap(pos);
-  spare.Val.swap(val);
+  decltype(vox.Val)().swap(val);
   for (std::int64_t t = 0; t < nt; ++t)
   {
     mesh.Begin[t] = start[t];
@@ -480,7 +483,6 @@ bool PartitionAllVoxels(const VolumeGrid& grid,
     mesh.End[t] = n;
   }
   vox.Pos.resize(n);
-  vox.Val.swap(spare.Val); // the set-aside values' memory (the values are taken from the grid)
   vox.Val.resize(n);
   RunFor(pf,
     nchunks,

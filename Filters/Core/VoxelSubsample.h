@@ -39,8 +39,8 @@ double VoxelScaleRoughness(const VolumeGrid& grid, double invRange, const Parall
 
 /// Keeps the voxels of @a vox on the lattice of @a stride, each cell's in their order. The
 /// cells' ranges (mesh.Begin / End), element systems (@a em, @a eb, @a ec) and value ranges
-/// follow. The arrays of all voxels go to @a spare (PartitionAllVoxels reuses their memory:
-/// touched again, not taken afresh).
+/// follow. The positions' array of all voxels goes to @a spare (PartitionAllVoxels reuses its
+/// memory: touched again, not taken afresh), their values' array is freed.
 void SubsampleVoxels(LeafMesh& mesh,
   VoxelSet& vox,
   int stride,
@@ -56,8 +56,8 @@ void SubsampleVoxels(LeafMesh& mesh,
 /// and value ranges. On entry
 /// @a vox holds the lattice voxels of @a stride partitioned by @a mesh; every other voxel is
 /// found by a walk through the cells from the cell of the nearest voxel of its row that has
-/// one, so the result does not depend on the thread count. @a spare: the arrays
-/// SubsampleVoxels set aside (their memory is used, then released). False only when the walks
+/// one, so the result does not depend on the thread count. @a spare: the array
+/// SubsampleVoxels set aside (its memory is used, then released). False only when the walks
 /// meet an inconsistent mesh (a voxel no cell holds).
 bool PartitionAllVoxels(const VolumeGrid& grid,
   double fmin,
