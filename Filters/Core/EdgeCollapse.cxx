@@ -1142,15 +1142,8 @@ CollapseStats CollapseEdges(LeafMesh& mesh,
           {
             P[i] = &mesh.X[3 * static_cast<std::size_t>(mesh.Tets[4 * t + i])];
           }
-          Moments m;
-          RangeMoments(vox, mesh.Begin[t], mesh.End[t], P[0], m);
-          if (!ElementSystem(m, P, &em[10 * t], &eb[4 * t], ec[t]))
-          {
-            std::fill(&em[10 * t], &em[10 * t] + 10, 0.0);
-            std::fill(&eb[4 * t], &eb[4 * t] + 4, 0.0);
-          }
-          mesh.FLo[t] = m.FMin;
-          mesh.FHi[t] = m.FMax;
+          RangeSystem(vox, mesh.Begin[t], mesh.End[t], P, &em[10 * t], &eb[4 * t], ec[t],
+            mesh.FLo[t], mesh.FHi[t]);
         }
       });
     ++st.Rounds;

@@ -1508,21 +1508,13 @@ FlipStats FlipEdgesImpl(LeafMesh& mesh,
             hi[t] = mesh.FHi[o];
             continue;
           }
-          Moments m;
-          RangeMoments(
-            vox, mesh.Begin[t], mesh.End[t], &mesh.X[3 * static_cast<std::size_t>(mesh.Tets[4 * t])], m);
           const double* P[4];
           for (int i = 0; i < 4; ++i)
           {
             P[i] = &mesh.X[3 * static_cast<std::size_t>(mesh.Tets[4 * t + i])];
           }
-          if (!ElementSystem(m, P, &nm[10 * t], &nb[4 * t], nc[t]))
-          {
-            std::fill(&nm[10 * t], &nm[10 * t] + 10, 0.0);
-            std::fill(&nb[4 * t], &nb[4 * t] + 4, 0.0);
-          }
-          lo[t] = m.FMin;
-          hi[t] = m.FMax;
+          RangeSystem(
+            vox, mesh.Begin[t], mesh.End[t], P, &nm[10 * t], &nb[4 * t], nc[t], lo[t], hi[t]);
         }
       });
     em->swap(nm);

@@ -629,6 +629,27 @@ void RangeMoments(const VoxelSet& vox,
   AccumulateMoments(vox, b, e, org, true, out);
 }
 
+void RangeSystem(const VoxelSet& vox,
+  std::uint32_t b,
+  std::uint32_t e,
+  const double* const P[4],
+  double M[10],
+  double B[4],
+  double& C,
+  float& lo,
+  float& hi)
+{
+  Moments m;
+  RangeMoments(vox, b, e, P[0], m);
+  if (!ElementSystem(m, P, M, B, C))
+  {
+    std::fill(M, M + 10, 0.0);
+    std::fill(B, B + 4, 0.0);
+  }
+  lo = m.FMin;
+  hi = m.FMax;
+}
+
 //------------------------------------------------------------------------------------------------
 bool BisectionMesh::Build(const VolumeGrid& grid,
   const int nb[3],

@@ -52,6 +52,19 @@ void RangeMoments(const VoxelSet& vox,
   const double org[3],
   Moments& out);
 
+/// The element system (@a M, @a B, @a C; M and B zero for a flat cell, as
+/// ComputeElementSystems() makes them) and the value range of the voxels [b, e) of the cell
+/// with vertices @a P: what the passes compute for every cell they change.
+void RangeSystem(const VoxelSet& vox,
+  std::uint32_t b,
+  std::uint32_t e,
+  const double* const P[4],
+  double M[10],
+  double B[4],
+  double& C,
+  float& lo,
+  float& hi);
+
 class BisectionMesh
 {
 public:

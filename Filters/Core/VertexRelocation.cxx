@@ -1431,15 +1431,8 @@ void Repartition(Context& cx,
         }
         cx.Dirty[t] = 0;
         // As ComputeElementSystems() and CompactMoments() do for a cell.
-        Moments m;
-        RangeMoments(vox, mesh.Begin[t], mesh.End[t], P[0], m);
-        if (!ElementSystem(m, P, &em[10 * t], &eb[4 * t], ec[t]))
-        {
-          std::fill(&em[10 * t], &em[10 * t] + 10, 0.0);
-          std::fill(&eb[4 * t], &eb[4 * t] + 4, 0.0);
-        }
-        mesh.FLo[t] = m.FMin;
-        mesh.FHi[t] = m.FMax;
+        RangeSystem(vox, mesh.Begin[t], mesh.End[t], P, &em[10 * t], &eb[4 * t], ec[t],
+          mesh.FLo[t], mesh.FHi[t]);
       }
     });
 }
