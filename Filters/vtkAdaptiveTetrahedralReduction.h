@@ -309,8 +309,9 @@ public:
    * 0.441 / 0.394 / 0.343 -> 0.493 / 0.461 / 0.405 / 0.357 / 0.302; Colin27 0.550 / 0.506 / 0.489 /
    * 0.460 / 0.412 -> 0.4999 / 0.472 / 0.451 / 0.416 / 0.369; Colin27 at 256^3 to 200k 4.7-5.0 ->
    * 7.2-7.4 s (alternating, a fast phase of the machine; 5.1-5.5 -> 7.8-8.1 s in a slow one). Set 0
-   * where time matters more than error (the 5 s target for 256^3 to 200k holds only then, and then
-   * barely). Default 0.5.
+   * where time matters more than error (before the automatic voxel sublattice of
+   * OptimizationVoxelStride, the 5 s target for 256^3 to 200k held only then; with it the
+   * defaults meet it on the resampled data sets, see there). Default 0.5.
    */
   vtkSetClampMacro(CoarseningFraction, double, 0.0, 1.0);
   vtkGetMacro(CoarseningFraction, double);
