@@ -43,6 +43,7 @@ def test_no_command_prints_help_and_fails():
     (["reduce", "headsq", "out.vtu", "--coarsening", "1.5"], "must be in [0, 1]"),
     (["reduce", "headsq", "out.vtu", "--quality", "0"], "must be in [0.01, 1]"),
     (["reduce", "headsq", "out.vtu", "--quality", "1.5"], "must be in [0.01, 1]"),
+    (["reduce", "headsq", "out.vtu", "--voxel-stride", "3"], "invalid choice"),
     (["render", "headsq", "out.png", "--refine", "-0.1"], "must be"),
     (["bogus"], "invalid choice"),
 ])

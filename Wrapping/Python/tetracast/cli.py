@@ -113,6 +113,8 @@ def _reduce(image, args, quiet=False):
         red.SetCoarseningFraction(args.coarsening)
     if args.quality is not None:
         red.SetQualityFraction(args.quality)
+    if args.voxel_stride is not None:
+        red.SetOptimizationVoxelStride(args.voxel_stride)
     if args.omit_below is not None:
         red.OmitEmptyCellsOn()
         red.SetKeepRange(args.omit_below, 1e300)
@@ -151,6 +153,10 @@ def _add_reduce_options(p):
                    help="fraction of the bisection cells' shape quality that the collapses, "
                         "flips and relocation keep, in [0.01, 1] (default 0.1; higher: rounder "
                         "cells, larger error)")
+    p.add_argument("--voxel-stride", type=int, choices=[0, 1, 2, 4], default=None,
+                   help="voxels the collapses, flips and relocation judge by: 1 every voxel, 2 "
+                        "or 4 one in 2 or 4 (the final fit and the errors use all); 0 "
+                        "(default) one in 2 or 4 only for volumes smooth at the voxel scale")
     p.add_argument("--omit-below", type=float, default=None,
                    help="leave out cells whose data is below this value everywhere")
 
