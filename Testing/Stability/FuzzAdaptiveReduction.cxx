@@ -75,6 +75,12 @@ extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size
     }
   }
   g.Values = v.data();
+  // The passes' voxel sublattice, from a byte after the values (older inputs end before it:
+  // 0, automatic, the default): 0, 1, 2 or 4.
+  {
+    static const int strides[4] = { 0, 1, 2, 4 };
+    o.OptimizationVoxelStride = strides[byte() % 4];
+  }
   ReductionResult r;
   std::string err;
   if (!ReduceVolume(g, o, r, err))
