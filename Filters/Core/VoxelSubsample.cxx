@@ -74,7 +74,7 @@ double VoxelScaleRoughness(const VolumeGrid& grid, double invRange, const Parall
         for (int j = 1; j + 1 < d[1]; ++j)
         {
           const std::size_t row = nx * j + nxy * k;
-          for (int i = 1 + ((1 + j + k) & 1); i + 1 < d[0]; i += 2) // i + j + k odd
+          for (int i = 1 + ((j + k) & 1); i + 1 < d[0]; i += 2) // i + j + k odd
           {
             const std::size_t q = row + i;
             const double c = f[q];
