@@ -185,6 +185,9 @@ struct Walker
   const std::vector<double>& R;        ///< 12 per cell (BarycentricMap)
   const std::vector<std::int32_t>& N;  ///< 4 per cell, neighbour opposite vertex i, -1 none
   std::int64_t NumberOfCells;
+  /// Searches over all cells left (each costs a pass over the cells: a mesh that needed many
+  /// is not a partition of the box, and gets an error rather than hours of searching).
+  std::atomic<std::int64_t>* FullSearches;
 
   /// The smallest barycentric coordinate of (x, y, z) in cell t and its index.
   int Worst(std::int64_t t, double x, double y, double z, double& lmin) const
@@ -236,6 +239,10 @@ struct Walker
     }
     // A walk can circle in a mesh that is not Delaunay (rare, and never far from the start):
     // the cell whose smallest coordinate is the largest, over all cells.
+    if (this->FullSearches->fetch_sub(1) <= 0)
+    {
+      return -1;
+    }
     std::int64_t best = -1;
     double bestL = -std::numeric_limits<double>::infinity();
     for (std::int64_t c = 0; c < this->NumberOfCells; ++c)
@@ -360,7 +367,8 @@ bool PartitionAllVoxels(const VolumeGrid& grid,
   // coordinates stepped along the row), else a walk starts across the face it left by (or, at
   // the start of a row, at the cell of the first lattice voxel ahead): about 2.4 cells visited
   // per walk, a walk for 2 voxels in 5 (Colin27 resampled to 256^3, 200k cells, 1 in 4).
-  const Walker walker{ maps, nbr, nt };
+  std::atomic<std::int64_t> fullSearches(1024);
+  const Walker walker{ maps, nbr, nt, &fullSearches };
   const float* f = grid.Values;
   std::atomic<bool> lost(false);
   RunFor(pf,
