@@ -70,8 +70,6 @@ int BitsFor(int n)
   return b;
 }
 
-/// Trilinear sample of the normalised data at index-space point x, ignoring non-finite corners
-/// (weights renormalised). Returns NaN if no corner with non-zero weight is finite.
 /// The automatic OptimizationVoxelStride: a sublattice only where it tells the passes what all
 /// voxels would, on a volume smooth at the voxel scale (VoxelScaleRoughness at most
 /// AutoStrideRoughness; measured: resampled CT head / MRI / Colin27 0.0019 / 0.0040 / 0.0056,
@@ -92,6 +90,8 @@ int AutoVoxelStride(double voxelsPerCell, Roughness&& roughness)
   return voxelsPerCell >= AutoStride4Voxels ? 4 : 2;
 }
 
+/// Trilinear sample of the normalised data at index-space point x, ignoring non-finite corners
+/// (weights renormalised). Returns NaN if no corner with non-zero weight is finite.
 double SampleTrilinear(const VolumeGrid& g, const double* x, double fmin, double invRange)
 {
   int i0[3];
@@ -1069,14 +1069,8 @@ bool ReduceVolumeUnguarded(const VolumeGrid& grid,
     return true;
   };
 
-  // Quality floors of the cells after the collapses or the flips (those of the bisection cells
-  // they come from), passed on to later flips and the relocation, so that all together keep the
-  // relocation's bound.
-  std::vector<double> flipFloorQ, flipFloorS;
-  // mesh.Value: the current values of the exported mesh (the last fit's; with
-  // FitMethod::Sampling outside fit-driven refinement, its sampling).
   // The collapses, flips and relocation on a sublattice of the voxels (OptimizationVoxelStride):
-  // the element systems and the fit follow from its moments; all voxels come back after them.
+  // the element systems and the fit follow from its voxels; all voxels come back after them.
   const bool passesRun = coarsen || options.FlipRounds > 0 || options.OptimizationSweeps > 0;
   int voxelStride = passesRun ? options.OptimizationVoxelStride : 1;
   if (voxelStride == 0)
@@ -1087,12 +1081,18 @@ bool ReduceVolumeUnguarded(const VolumeGrid& grid,
       [&]() { return VoxelScaleRoughness(grid, invRange, options.For); });
   }
   result.OptimizationVoxelStride = voxelStride;
-  VoxelSet allVoxels; // their arrays while the passes run on the sublattice
+  VoxelSet allVoxels; // the positions' array of all voxels while the passes run
   if (voxelStride > 1)
   {
     SubsampleVoxels(leaves, vox, voxelStride, options.For, allVoxels, em, eb, ec);
     fitCurrent = false;
   }
+  // Quality floors of the cells after the collapses or the flips (those of the bisection cells
+  // they come from), passed on to later flips and the relocation, so that all together keep the
+  // relocation's bound.
+  std::vector<double> flipFloorQ, flipFloorS;
+  // mesh.Value: the current values of the exported mesh (the last fit's; with
+  // FitMethod::Sampling outside fit-driven refinement, its sampling).
   if (coarsen && KeptCells(leaves, mesh.Value, ctl) > targetN)
   {
     if (!fitL2OfCurrentTopology())
