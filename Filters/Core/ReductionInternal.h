@@ -17,6 +17,7 @@
 
 #include "AdaptiveReduction.h"
 
+#include <algorithm>
 #include <cstdint>
 #include <functional>
 #include <memory>
@@ -120,6 +121,38 @@ struct NoInitAllocator : LargeAllocator<T>
 /// Element system arrays of the L2 fit (10 + 4 + 1 doubles per cell): every entry is written
 /// when they are computed, so sizing them does not zero them first.
 using SystemArray = std::vector<double, NoInitAllocator<double>>;
+
+/// A voxel's value as the voxel arrays hold it, (f - fmin) * invRange clamped to [0, 1]: the
+/// bisection's partition and the final one after the passes on a voxel sublattice
+/// (PartitionAllVoxels) must store the same floats.
+inline float NormalisedVoxel(float value, double fmin, double invRange)
+{
+  const double v = (static_cast<double>(value) - fmin) * invRange;
+  return static_cast<float>(std::min(1.0, std::max(0.0, v)));
+}
+
+/// The offsets of a counting sort by cell that is stable in grid order over chunks of the grid:
+/// @a count[c * ncells + cell] holds how many voxels of chunk c go to the cell and becomes that
+/// chunk's first slot in the cell's range; the ranges follow one another in cell order and
+/// @a range(cell, begin, end) receives each. Returns the total.
+template <typename Range>
+std::uint32_t ChunkOffsets(
+  std::vector<std::uint32_t>& count, std::size_t ncells, std::int64_t nchunks, Range&& range)
+{
+  std::uint32_t n = 0;
+  for (std::size_t cell = 0; cell < ncells; ++cell)
+  {
+    const std::uint32_t begin = n;
+    for (std::int64_t c = 0; c < nchunks; ++c)
+    {
+      const std::uint32_t m = count[c * ncells + cell];
+      count[c * ncells + cell] = n;
+      n += m;
+    }
+    range(cell, begin, n);
+  }
+  return n;
+}
 
 /// Finite voxels, partitioned by cell. Positions are in voxel index space: voxel (i,j,k) sits at
 /// the point (i,j,k); the mesh lives in the same space and is mapped to world coordinates at the

@@ -812,18 +812,14 @@ bool BisectionMesh::Build(const VolumeGrid& grid,
         forFiniteVoxels(c, [&](int, int, int, std::size_t cell, float) { ++cnt[cell]; });
       }
     });
-  std::uint32_t nfinite = 0;
-  for (std::size_t cell = 0; cell < ncells; ++cell)
-  {
-    this->Cells[cell].Begin = nfinite;
-    for (std::int64_t c = 0; c < nchunks; ++c)
+  const std::uint32_t nfinite = ChunkOffsets(count,
+    ncells,
+    nchunks,
+    [&](std::size_t cell, std::uint32_t begin, std::uint32_t end)
     {
-      const std::uint32_t n = count[c * ncells + cell];
-      count[c * ncells + cell] = nfinite; // becomes the chunk's fill offset
-      nfinite += n;
-    }
-    this->Cells[cell].End = nfinite;
-  }
+      this->Cells[cell].Begin = begin;
+      this->Cells[cell].End = end;
+    });
   if (nfinite == 0)
   {
     return false;
@@ -845,8 +841,7 @@ bool BisectionMesh::Build(const VolumeGrid& grid,
             vox.Pos[q] = static_cast<std::uint32_t>(i) |
               (static_cast<std::uint32_t>(j) << vox.ShiftY) |
               (static_cast<std::uint32_t>(k) << vox.ShiftZ);
-            const double v = (static_cast<double>(value) - fmin) * invRange;
-            vox.Val[q] = static_cast<float>(std::min(1.0, std::max(0.0, v)));
+            vox.Val[q] = NormalisedVoxel(value, fmin, invRange);
           });
       }
     });

@@ -454,6 +454,17 @@ bool PartitionAllVoxels(const VolumeGrid& grid,
   const std::int64_t nchunks = std::min<std::int64_t>(d[2], 8);
   auto chunkK = [&](std::int64_t c) { return static_cast<std::size_t>(d[2] * c / nchunks); };
   std::vector<std::uint32_t> count(static_cast<std::size_t>(nchunks * nt), 0);
+  // Both passes visit the placed voxels of one chunk of slabs in grid order.
+  auto forPlaced = [&](std::int64_t c, auto&& visit)
+  {
+    for (std::size_t q = chunkK(c) * nxy; q < chunkK(c + 1) * nxy; ++q)
+    {
+      if (own[q] != None)
+      {
+        visit(q, own[q]);
+      }
+    }
+  };
   RunFor(pf,
     nchunks,
     1,
@@ -462,27 +473,17 @@ bool PartitionAllVoxels(const VolumeGrid& grid,
       for (std::int64_t c = c0; c < c1; ++c)
       {
         std::uint32_t* cnt = &count[c * nt];
-        for (std::size_t q = chunkK(c) * nxy; q < chunkK(c + 1) * nxy; ++q)
-        {
-          if (own[q] != None)
-          {
-            ++cnt[own[q]];
-          }
-        }
+        forPlaced(c, [&](std::size_t, std::uint32_t t) { ++cnt[t]; });
       }
     });
-  std::uint32_t n = 0;
-  for (std::int64_t t = 0; t < nt; ++t)
-  {
-    mesh.Begin[t] = n;
-    for (std::int64_t c = 0; c < nchunks; ++c)
+  const std::uint32_t n = ChunkOffsets(count,
+    static_cast<std::size_t>(nt),
+    nchunks,
+    [&](std::size_t t, std::uint32_t begin, std::uint32_t end)
     {
-      const std::uint32_t m = count[c * nt + t];
-      count[c * nt + t] = n;
-      n += m;
-    }
-    mesh.End[t] = n;
-  }
+      mesh.Begin[t] = begin;
+      mesh.End[t] = end;
+    });
   vox.Pos.resize(n);
   vox.Val.resize(n);
   RunFor(pf,
@@ -493,20 +494,17 @@ bool PartitionAllVoxels(const VolumeGrid& grid,
       for (std::int64_t c = c0; c < c1; ++c)
       {
         std::uint32_t* at = &count[c * nt];
-        for (std::size_t q = chunkK(c) * nxy; q < chunkK(c + 1) * nxy; ++q)
-        {
-          if (own[q] == None)
+        forPlaced(c,
+          [&](std::size_t q, std::uint32_t t)
           {
-            continue;
-          }
-          const std::uint32_t s = at[own[q]]++;
-          const std::uint32_t i = static_cast<std::uint32_t>(q % nx);
-          const std::uint32_t j = static_cast<std::uint32_t>((q / nx) % static_cast<std::size_t>(d[1]));
-          const std::uint32_t k = static_cast<std::uint32_t>(q / nxy);
-          vox.Pos[s] = i | (j << vox.ShiftY) | (k << vox.ShiftZ);
-          const double v = (static_cast<double>(f[q]) - fmin) * invRange;
-          vox.Val[s] = static_cast<float>(std::min(1.0, std::max(0.0, v)));
-        }
+            const std::uint32_t s = at[t]++;
+            const std::uint32_t i = static_cast<std::uint32_t>(q % nx);
+            const std::uint32_t j =
+              static_cast<std::uint32_t>((q / nx) % static_cast<std::size_t>(d[1]));
+            const std::uint32_t k = static_cast<std::uint32_t>(q / nxy);
+            vox.Pos[s] = i | (j << vox.ShiftY) | (k << vox.ShiftZ);
+            vox.Val[s] = NormalisedVoxel(f[q], fmin, invRange);
+          });
       }
     });
   decltype(own)().swap(own);
